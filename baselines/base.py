@@ -1,0 +1,226 @@
+"""The ``Baseline`` plug-in interface of the PPO harness.
+
+The harness (``pgbaselines.BaselinePPO``) keeps stable-baselines3's rollout collection, critic
+V^π and clipped surrogate. Once per PPO iteration it hands the filled rollout to the baseline,
+which returns the advantage the policy is updated with (paper eq. for ∇J:
+A_t = G^λ_t − b(s_t)), and for every minibatch asks the baseline for the actor loss (the
+default is SB3's clipped surrogate; action-dependent control variates add their correction).
+
+Lifecycle, in the order the harness calls it::
+
+    setup(ctx)                      once, when the model is built (ctx: spaces, policy, TaskSpec, γ, λ)
+    callbacks()                     SB3 callbacks to run during rollouts (e.g. fill a replay buffer)
+    per PPO iteration:
+        fit_before_update(rollout)  fit own networks on the fresh batch (Stein φ, Q-Prop Q_w)
+        advantages(rollout)         raw advantages (n_steps, n_envs), before PPO's normalisation
+        policy_loss(mb)             per minibatch, every epoch: the actor loss to minimise
+        fit_after_update(rollout)   fitting that must not see this batch's update (Stein `unbiased`)
+    state_dict() / load_state_dict(state)   own networks, optimisers, replay buffer
+
+Every ``fit_*`` returns a dict of diagnostics (floats) that land in the per-iteration metrics
+under ``baseline/<key>``. A baseline never touches the critic or the policy optimiser.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from abc import ABC
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+
+from pgbaselines.envs.task_spec import TaskSpec
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.buffers import RolloutBuffer
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.distributions import Distribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+
+@dataclass(frozen=True)
+class NoConfig:
+    """Config of a baseline that has no knobs."""
+
+
+@dataclass
+class BaselineContext:
+    """What a baseline gets once, at set-up."""
+
+    observation_space: spaces.Space
+    action_space: spaces.Space
+    policy: ActorCriticPolicy
+    task_spec: TaskSpec | None  # None for an env that has no RL info (any gymnasium id)
+    gamma: float
+    gae_lambda: float
+    n_envs: int
+    n_steps: int
+    seed: int | None
+    device: th.device
+    model: Any = None  # the BaselinePPO itself, for what the fields above do not cover
+
+
+def compute_gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    episode_starts: np.ndarray,
+    last_values: np.ndarray,
+    last_dones: np.ndarray,
+    gamma: float,
+    gae_lambda: float,
+) -> np.ndarray:
+    """GAE(γ, λ) advantages for arrays shaped (n_steps, n_envs), exactly as SB3's
+    ``RolloutBuffer.compute_returns_and_advantage`` computes them (same order of operations, so
+    with the critic's values it reproduces SB3's advantages bit for bit in float32)."""
+    n_steps = rewards.shape[0]
+    advantages = np.zeros_like(rewards, dtype=np.float32)
+    last_gae_lam = 0
+    for step in reversed(range(n_steps)):
+        if step == n_steps - 1:
+            next_non_terminal = 1.0 - last_dones.astype(np.float32)
+            next_values = last_values
+        else:
+            next_non_terminal = 1.0 - episode_starts[step + 1]
+            next_values = values[step + 1]
+        delta = rewards[step] + gamma * next_values * next_non_terminal - values[step]
+        last_gae_lam = delta + gamma * gae_lambda * next_non_terminal * last_gae_lam
+        advantages[step] = last_gae_lam
+    return advantages
+
+
+@dataclass
+class Rollout:
+    """One filled rollout, arrays shaped (n_steps, n_envs, ...) as SB3 stores them.
+
+    ``actions`` are the unclipped actions sampled from the policy (what SB3 stores);
+    ``returns`` are the TD(λ) returns G^λ = GAE(V^π) + V^π the critic is trained on, and
+    ``critic_advantages`` the GAE advantages of the critic (the ``vpi`` advantage).
+    ``last_observations`` / ``last_values`` / ``last_dones`` describe the state after the last
+    step (for bootstrapping). ``terminal_observations[(step, env)]`` holds the true final
+    observation of every episode that ended by time limit (SB3 bootstraps those rewards with
+    γ V^π(terminal) already, see SB3 PR #658).
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    episode_starts: np.ndarray
+    values: np.ndarray
+    log_probs: np.ndarray
+    returns: np.ndarray
+    critic_advantages: np.ndarray
+    last_observations: np.ndarray
+    last_values: np.ndarray
+    last_dones: np.ndarray
+    gamma: float
+    gae_lambda: float
+    buffer: RolloutBuffer | None = None
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.rewards.shape[0])
+
+    @property
+    def n_envs(self) -> int:
+        return int(self.rewards.shape[1])
+
+    def gae(self, values: np.ndarray, last_values: np.ndarray) -> np.ndarray:
+        """GAE of this rollout with another value function (e.g. V_oc) in place of V^π."""
+        return compute_gae(
+            self.rewards, values, self.episode_starts, last_values, self.last_dones, self.gamma, self.gae_lambda
+        )
+
+    @staticmethod
+    def flatten(array: np.ndarray) -> np.ndarray:
+        """(n_steps, n_envs, ...) → (n_envs * n_steps, ...) in the order of the buffer's samples
+        (SB3's ``swap_and_flatten``), so that ``Minibatch.indices`` index the result."""
+        a = np.asarray(array)
+        return a.swapaxes(0, 1).reshape(a.shape[0] * a.shape[1], *a.shape[2:])
+
+
+@dataclass
+class Minibatch:
+    """One PPO minibatch as the harness has evaluated it under the current policy.
+
+    ``indices`` index the flattened rollout (``Rollout.flatten``), so a baseline can look up
+    per-sample quantities it computed at ``advantages`` time (Stein's ξ, Q-Prop's η).
+    ``advantages`` are the minibatch advantages after PPO's normalisation (if enabled),
+    ``raw_advantages`` before it. ``clipped_surrogate`` is SB3's loss
+    −mean(min(r·A, clip(r)·A)), computed with exactly SB3's operations.
+    """
+
+    observations: th.Tensor
+    actions: th.Tensor
+    old_log_prob: th.Tensor
+    raw_advantages: th.Tensor
+    advantages: th.Tensor
+    indices: np.ndarray
+    log_prob: th.Tensor
+    ratio: th.Tensor
+    distribution: Distribution
+    clip_range: float
+    clipped_surrogate: th.Tensor
+    policy: ActorCriticPolicy
+    epoch: int
+
+
+class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclasses override some
+    """Base class of every baseline. Subclasses set ``name`` (via ``@register_baseline``),
+    ``summary`` (one line for ``pgbaselines list``) and ``Config`` (a frozen dataclass)."""
+
+    name: ClassVar[str] = ""
+    summary: ClassVar[str] = ""
+    Config: ClassVar[type] = NoConfig
+    requires_task_spec: ClassVar[bool] = False
+    # True for baselines whose advantage depends on the action (Stein, Q-Prop): the
+    # estimator-correctness harness then checks them with their own correction term.
+    action_dependent: ClassVar[bool] = False
+
+    def __init__(self, config: Any = None) -> None:
+        self.config = config if config is not None else self.Config()
+        if not isinstance(self.config, self.Config):
+            raise TypeError(f"{type(self).__name__} expects a {self.Config.__name__}, got {type(config).__name__}")
+        self.ctx: BaselineContext | None = None
+
+    # ---- lifecycle ---------------------------------------------------------------------------
+    def setup(self, ctx: BaselineContext) -> None:
+        if self.requires_task_spec and ctx.task_spec is None:
+            from pgbaselines.envs.config_tools import ConfigError
+
+            raise ConfigError(
+                f"baseline {self.name!r} needs the env's TaskSpec (RL info) and this env has none; "
+                "use an env of pgbaselines (see `pgbaselines list`) or a baseline without that need"
+            )
+        self.ctx = ctx
+
+    def callbacks(self) -> list[BaseCallback]:
+        return []
+
+    def fit_before_update(self, rollout: Rollout) -> dict[str, float]:
+        return {}
+
+    def advantages(self, rollout: Rollout) -> np.ndarray:
+        """Raw advantages (n_steps, n_envs) for the policy update; default: the critic's GAE."""
+        return rollout.critic_advantages
+
+    def policy_loss(self, mb: Minibatch) -> th.Tensor:
+        """Actor loss of one minibatch; default: SB3's clipped surrogate."""
+        return mb.clipped_surrogate
+
+    def fit_after_update(self, rollout: Rollout) -> dict[str, float]:
+        return {}
+
+    # ---- persistence -------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume this baseline mid-training (tensors, arrays, numbers)."""
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state:
+            raise ValueError(f"baseline {self.name!r} has no state to load, got keys {sorted(state)}")
+
+    def config_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self.config)

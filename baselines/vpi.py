@@ -1,0 +1,15 @@
+"""``vpi``: the on-policy value function V^π as baseline — stock PPO (Schulman et al. 2017).
+
+b(s) = V^π(s), A = GAE(γ, λ) of the critic: every hook keeps the base class's default, so
+``BaselinePPO`` with ``vpi`` reproduces stable-baselines3's PPO bit for bit.
+"""
+
+from __future__ import annotations
+
+from pgbaselines.baselines.base import Baseline
+from pgbaselines.baselines.registry import register_baseline
+
+
+@register_baseline("vpi")
+class ValueFunctionBaseline(Baseline):
+    summary = "on-policy critic V^π as baseline (stock PPO with GAE)"

@@ -1,0 +1,3 @@
+from pgbaselines.cli import main
+
+main()

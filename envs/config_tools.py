@@ -1,0 +1,118 @@
+"""Strict construction of frozen config dataclasses, shared by every layer of the suite.
+
+This lives in ``envs`` because it is the bottom layer: ``baselines`` and ``benchmark`` import it,
+it imports nothing of ours. Unknown keys and values of the wrong type are errors that name the
+key and the valid choices, so that a typo in an experiment file never runs silently.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, TypeVar, get_args, get_origin
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A user-facing configuration problem. The message is one line, naming what is wrong and
+    what is valid; the CLI prints it and exits with code 2."""
+
+
+def _check_value(name: str, value: Any, annotation: Any) -> Any:
+    origin = get_origin(annotation)
+    if annotation is Any:
+        return value
+    if origin is typing.Literal:
+        choices = get_args(annotation)
+        if value not in choices:
+            raise ConfigError(f"{name}: {value!r} is not valid; choose one of {', '.join(map(repr, choices))}")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        errors = []
+        for arg in get_args(annotation):
+            if arg is type(None):
+                if value is None:
+                    return None
+                continue
+            try:
+                return _check_value(name, value, arg)
+            except ConfigError as err:
+                errors.append(str(err))
+        raise ConfigError(errors[0] if errors else f"{name}: {value!r} is not valid")
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{name}: expected a list, got {value!r}")
+        args = get_args(annotation)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_check_value(f"{name}[{i}]", v, args[0]) for i, v in enumerate(value))
+        if args and len(args) != len(value):
+            raise ConfigError(f"{name}: expected {len(args)} values, got {len(value)}")
+        return tuple(_check_value(f"{name}[{i}]", v, a) for i, (v, a) in enumerate(zip(value, args, strict=False)))
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{name}: expected a number, got {value!r}")
+        return float(value)
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name}: expected an integer, got {value!r}")
+        return value
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name}: expected true or false, got {value!r}")
+        return value
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name}: expected a string, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(annotation) and isinstance(value, Mapping):
+        return build_config(annotation, value, where=name)
+    return value
+
+
+def build_config(cls: type[T], values: Mapping[str, Any] | None = None, where: str = "") -> T:
+    """Build the frozen dataclass ``cls`` from ``values``; unknown keys and bad types raise
+    ``ConfigError`` naming the key (prefixed with ``where``) and the valid keys."""
+    values = dict(values or {})
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    prefix = f"{where}." if where else ""
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"unknown key {prefix}{unknown[0]!r}; valid keys: {', '.join(sorted(fields)) or '(none)'}"
+        )
+    checked = {k: _check_value(f"{prefix}{k}", v, hints[k]) for k, v in values.items()}
+    try:
+        return cls(**checked)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{where or cls.__name__}: {err}") from None
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """JSON-friendly dict of a (nested) config dataclass; tuples become lists."""
+
+    def convert(v: Any) -> Any:
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            return {f.name: convert(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, tuple | list):
+            return [convert(x) for x in v]
+        return v
+
+    return convert(config)
+
+
+def describe_fields(cls: type) -> list[tuple[str, str, Any]]:
+    """(name, type, default) of each field, for ``pgbaselines list``."""
+    hints = typing.get_type_hints(cls)
+    rows = []
+    for f in dataclasses.fields(cls):
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else None
+        )
+        rows.append((f.name, getattr(hints[f.name], "__name__", str(hints[f.name])), default))
+    return rows

@@ -1,0 +1,174 @@
+"""The "RL info" of a task (paper §III-A) as one typed, frozen object.
+
+A ``TaskSpec`` is what an environment tells a baseline about itself: the robot type, which
+observation components are physical state, the map, the obstacles, the start region and the
+reward regions with their values. The OC baseline reads it to pick a robot system model and to
+build its optimal-control problem; nothing in it is learned.
+
+Geometry is 2D in the plane of motion: ``(x, y)`` for the car, ``(x, z)`` for the planar
+quadrotor. All lengths in [m], angles in [rad], time in [s].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+RobotType = Literal["car", "quadrotor"]
+Outcome = Literal["none", "goal", "collision", "trap"]
+# Integer codes used by vectorised classification (see ``TaskSpec.classify``).
+OUTCOME_NONE, OUTCOME_GOAL, OUTCOME_COLLISION, OUTCOME_TRAP = 0, 1, 2, 3
+OUTCOME_NAMES: tuple[Outcome, ...] = ("none", "goal", "collision", "trap")
+
+
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned rectangle given by its centre and half extents [m]."""
+
+    center: tuple[float, float]
+    half_extents: tuple[float, float]
+
+    def inflated(self, margin: float) -> Box:
+        return Box(self.center, (self.half_extents[0] + margin, self.half_extents[1] + margin))
+
+    @property
+    def lower(self) -> tuple[float, float]:
+        return (self.center[0] - self.half_extents[0], self.center[1] - self.half_extents[1])
+
+    @property
+    def upper(self) -> tuple[float, float]:
+        return (self.center[0] + self.half_extents[0], self.center[1] + self.half_extents[1])
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Euclidean distance [m] from each point (..., 2) to the box (0 inside)."""
+        p = np.asarray(points, dtype=np.float64)
+        d = np.abs(p - np.asarray(self.center)) - np.asarray(self.half_extents)
+        return np.linalg.norm(np.maximum(d, 0.0), axis=-1)
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        p = np.asarray(points, dtype=np.float64)
+        d = np.abs(p - np.asarray(self.center)) - np.asarray(self.half_extents)
+        return np.all(d <= 0.0, axis=-1)
+
+
+@dataclass(frozen=True)
+class Disc:
+    """Disc given by its centre and radius [m]."""
+
+    center: tuple[float, float]
+    radius: float
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        p = np.asarray(points, dtype=np.float64)
+        return np.linalg.norm(p - np.asarray(self.center), axis=-1) <= self.radius
+
+
+@dataclass(frozen=True)
+class StateComponent:
+    """One physical state component of the observation vector."""
+
+    name: str  # e.g. "x", "theta", "v_z"
+    index: int  # position in the observation vector
+    unit: str  # e.g. "m", "rad", "m/s"
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class StartRegion:
+    """Start distribution: position uniform in ``center ± half_extents``; other named state
+    components uniform in their ``(low, high)`` interval (equal bounds = fixed value)."""
+
+    center: tuple[float, float]
+    half_extents: tuple[float, float]
+    others: tuple[tuple[str, float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """RL info of a sparse-reward navigation task (paper §III-A).
+
+    ``collision_margin`` is the robot's footprint radius [m]: a position collides when its
+    distance to an obstacle is below it (``collision_shape = "round"``, the car's disc
+    footprint) or when it lies in the obstacle inflated by it as a rectangle
+    (``collision_shape = "box"``, the quadrotor's inflated rectangles), and when it leaves the
+    map shrunk by the same margin. ``classify`` evaluates exactly the env's own reward rule on
+    positions; the env tests check that they agree.
+    """
+
+    env_id: str
+    robot_type: RobotType
+    state_components: tuple[StateComponent, ...]
+    position_names: tuple[str, str]  # which components form the 2D position, e.g. ("x", "y")
+    map_bounds: tuple[tuple[float, float], tuple[float, float]]  # ((lo, hi) of axis 0, of axis 1)
+    obstacles: tuple[Box, ...]
+    collision_margin: float
+    collision_shape: Literal["round", "box"]
+    start: StartRegion
+    goal: Disc
+    goal_reward: float
+    collision_reward: float
+    trap: Box | None = None
+    trap_reward: float = 0.0
+    timeout_reward: float = 0.0
+    step_reward: float = 0.0  # reward in the intermediate area I
+    dt: float = 0.1  # [s] control period of one env step
+    max_episode_steps: int = 300
+    n_rays: int = 8
+    ray_max_range: float = 5.0  # [m]
+    observation_size: int = 0
+    extra: tuple[tuple[str, float], ...] = field(default=())  # env-specific constants (name, value)
+
+    # ---- derived look-ups -------------------------------------------------------------------
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.state_components)
+
+    def index_of(self, name: str) -> int:
+        for c in self.state_components:
+            if c.name == name:
+                return c.index
+        raise KeyError(f"unknown state component {name!r}; valid: {', '.join(self.state_names)}")
+
+    @property
+    def position_indices(self) -> tuple[int, int]:
+        return (self.index_of(self.position_names[0]), self.index_of(self.position_names[1]))
+
+    def constant(self, name: str) -> float:
+        for key, value in self.extra:
+            if key == name:
+                return value
+        raise KeyError(f"unknown constant {name!r}; valid: {', '.join(k for k, _ in self.extra)}")
+
+    # ---- the reward rule on positions ---------------------------------------------------------
+    def collides(self, positions: np.ndarray) -> np.ndarray:
+        p = np.asarray(positions, dtype=np.float64)
+        (x_lo, x_hi), (y_lo, y_hi) = self.map_bounds
+        m = self.collision_margin
+        hit = (p[..., 0] < x_lo + m) | (p[..., 0] > x_hi - m) | (p[..., 1] < y_lo + m) | (p[..., 1] > y_hi - m)
+        for box in self.obstacles:
+            if self.collision_shape == "round":
+                hit |= box.distance(p) < m
+            else:
+                hit |= box.inflated(m).contains(p)
+        return hit
+
+    def classify(self, positions: np.ndarray) -> np.ndarray:
+        """Outcome code per position (OUTCOME_*). Priority: goal, trap, collision — the goal and
+        the trap are checked first so that a trap on the floor is reached before the floor."""
+        p = np.asarray(positions, dtype=np.float64)
+        out = np.full(p.shape[:-1], OUTCOME_NONE, dtype=np.int64)
+        out[self.collides(p)] = OUTCOME_COLLISION
+        if self.trap is not None:
+            out[self.trap.contains(p)] = OUTCOME_TRAP
+        out[self.goal.contains(p)] = OUTCOME_GOAL
+        return out
+
+    def reward_of_outcome(self, outcome: np.ndarray) -> np.ndarray:
+        table = np.array([self.step_reward, self.goal_reward, self.collision_reward, self.trap_reward])
+        return table[np.asarray(outcome, dtype=np.int64)]
+
+    def reward(self, positions: np.ndarray) -> np.ndarray:
+        """The task reward r(x) written in the position only (paper criterion 2)."""
+        return self.reward_of_outcome(self.classify(positions))
