@@ -1,0 +1,387 @@
+"""``BaselinePPO``: stable-baselines3's PPO with the baseline b(s) made a plug-in.
+
+The paper's estimator is ∇J = E[Σ_t ∇ log π(a_t|s_t) (G^λ_t − b(s_t))] (paper eq. for ∇J,
+"gae actor critic"). SB3's PPO fixes b = V^π. Here rollout collection, the critic and the
+clipped surrogate stay SB3's; the advantage and the actor loss of each minibatch come from a
+``Baseline`` (``pgbaselines.baselines``). SB3 is extended only through its hooks:
+
+- ``rollout_buffer_class``: ``BaselineRolloutBuffer`` remembers the bootstrap values and yields
+  minibatches that carry their sample indices;
+- callbacks: the baseline's own (e.g. Q-Prop's replay feed) and an episode-outcome counter;
+- one ``train()`` override (SB3's loop, with the two delegation points and the metrics).
+
+With ``baseline="vpi"`` every delegation returns SB3's own tensor, so training is bit-identical
+to stock ``PPO`` with the same seed (``tests/benchmark/test_harness.py``).
+"""
+
+from __future__ import annotations
+
+import io
+import pathlib
+import time
+import zipfile
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+from stable_baselines3.common.utils import explained_variance
+from stable_baselines3.common.vec_env import VecEnv
+from torch.nn import functional as F
+
+from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
+from pgbaselines.envs.task_spec import TaskSpec
+from pgbaselines.metrics import EpisodeOutcomeCallback, advantage_spread, policy_gradient_variance
+
+BASELINE_STATE_ENTRY = "baseline_state.pt"  # extra zip entry; SB3's loader ignores non-.pth names
+
+
+class IndexedRolloutBufferSamples(NamedTuple):
+    """SB3's ``RolloutBufferSamples`` plus the flat sample indices of the minibatch."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    old_values: th.Tensor
+    old_log_prob: th.Tensor
+    advantages: th.Tensor
+    returns: th.Tensor
+    indices: np.ndarray
+
+
+class BaselineRolloutBuffer(RolloutBuffer):
+    """SB3's rollout buffer that also keeps what a baseline needs to redo GAE with its own
+    values (the bootstrap values and dones after the last step) and tags minibatches with
+    their indices into the flattened buffer."""
+
+    last_values: np.ndarray
+    last_dones: np.ndarray
+
+    def compute_returns_and_advantage(self, last_values: th.Tensor, dones: np.ndarray) -> None:
+        super().compute_returns_and_advantage(last_values, dones)
+        self.last_values = last_values.clone().cpu().numpy().flatten()
+        self.last_dones = np.asarray(dones).copy()
+
+    def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> IndexedRolloutBufferSamples:  # type: ignore[override]
+        return IndexedRolloutBufferSamples(*super()._get_samples(batch_inds, env), indices=batch_inds)
+
+
+def _task_spec_of(env: VecEnv | None) -> TaskSpec | None:
+    if env is None:
+        return None
+    try:
+        spec = env.get_attr("task_spec", [0])[0]
+    except AttributeError:
+        return None
+    return spec if isinstance(spec, TaskSpec) else None
+
+
+class BaselinePPO(PPO):
+    """PPO whose advantage and actor loss come from a baseline plug-in.
+
+    :param baseline: a registered baseline name (``pgbaselines list``) or a ``Baseline``
+    :param baseline_kwargs: config of the named baseline (keys of its ``Config``)
+    :param task_spec: RL info for baselines that need it; default: the env's ``task_spec``
+    :param measure_pg_variance: compute the policy-gradient variance of the first epoch
+        (one extra backward pass of the actor loss per minibatch of epoch 0)
+    Everything else is SB3 ``PPO``'s.
+    """
+
+    def __init__(
+        self,
+        policy: str | type,
+        env: Any,
+        baseline: str | Baseline = "vpi",
+        baseline_kwargs: dict[str, Any] | None = None,
+        task_spec: TaskSpec | None = None,
+        measure_pg_variance: bool = True,
+        _init_setup_model: bool = True,
+        **ppo_kwargs: Any,
+    ) -> None:
+        if isinstance(baseline, Baseline):
+            if baseline_kwargs:
+                raise ValueError("baseline_kwargs only apply to a baseline given by name")
+            self._baseline_instance: Baseline | None = baseline
+            self.baseline_name = baseline.name
+            self.baseline_config = baseline.config_dict()
+        else:
+            self._baseline_instance = None
+            self.baseline_name = baseline
+            self.baseline_config = dict(baseline_kwargs or {})
+        self.task_spec = task_spec
+        self.measure_pg_variance = measure_pg_variance
+        buffer_class = ppo_kwargs.pop("rollout_buffer_class", None) or BaselineRolloutBuffer
+        if not issubclass(buffer_class, BaselineRolloutBuffer):
+            raise TypeError("rollout_buffer_class must subclass BaselineRolloutBuffer")
+        self.iteration_listeners: list[Callable[[dict[str, float]], None]] = []
+        self.last_iteration_metrics: dict[str, float] = {}
+        super().__init__(policy, env, rollout_buffer_class=buffer_class, _init_setup_model=False, **ppo_kwargs)
+        if _init_setup_model:
+            self._setup_model()
+
+    # ---- set-up ------------------------------------------------------------------------------
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if self.task_spec is None:
+            self.task_spec = _task_spec_of(self.env)
+        if self._baseline_instance is not None:
+            self.baseline = self._baseline_instance
+            self._baseline_instance = None
+        else:
+            self.baseline = make_baseline(self.baseline_name, self.baseline_config)
+        self.baseline.setup(
+            BaselineContext(
+                observation_space=self.observation_space,
+                action_space=self.action_space,
+                policy=self.policy,
+                task_spec=self.task_spec,
+                gamma=self.gamma,
+                gae_lambda=self.gae_lambda,
+                n_envs=self.n_envs,
+                n_steps=self.n_steps,
+                seed=self.seed,
+                device=self.device,
+                model=self,
+            )
+        )
+        self._outcomes = EpisodeOutcomeCallback()
+        # The actor's parameters: everything the actor loss can reach (not the critic head).
+        critic_prefixes = ("value_net.", "mlp_extractor.value_net.", "vf_features_extractor.")
+        self._actor_params = [
+            p for n, p in self.policy.named_parameters() if p.requires_grad and not n.startswith(critic_prefixes)
+        ]
+
+    def _init_callback(self, callback: Any, progress_bar: bool = False) -> BaseCallback:
+        # The callback hook: the outcome counter and the baseline's own callbacks run with the user's.
+        if isinstance(callback, list):
+            callback = CallbackList(callback)
+        elif callback is not None and not isinstance(callback, BaseCallback):
+            callback = ConvertCallback(callback)
+        extra: list[BaseCallback] = [self._outcomes, *self.baseline.callbacks()]
+        merged = CallbackList(extra + ([callback] if callback is not None else []))
+        return super()._init_callback(merged, progress_bar)
+
+    # ---- the one override --------------------------------------------------------------------
+    def _rollout_view(self) -> Rollout:
+        buf = self.rollout_buffer
+        assert isinstance(buf, BaselineRolloutBuffer)
+        return Rollout(
+            observations=buf.observations,
+            actions=buf.actions,
+            rewards=buf.rewards,
+            episode_starts=buf.episode_starts,
+            values=buf.values,
+            log_probs=buf.log_probs,
+            returns=buf.returns,
+            critic_advantages=buf.advantages.copy(),
+            last_observations=np.asarray(self._last_obs),
+            last_values=buf.last_values,
+            last_dones=buf.last_dones,
+            gamma=self.gamma,
+            gae_lambda=self.gae_lambda,
+            buffer=buf,
+        )
+
+    def train(self) -> None:  # noqa: C901 - SB3's loop plus two delegation points, kept in one place
+        """SB3's ``PPO.train`` with the advantage and the actor loss delegated to the baseline."""
+        started = time.perf_counter()
+        metrics: dict[str, float] = {}
+        rollout = self._rollout_view()
+        for key, value in self.baseline.fit_before_update(rollout).items():
+            metrics[f"baseline/{key}"] = float(value)
+        advantages_raw = np.asarray(self.baseline.advantages(rollout), dtype=np.float32)
+        if advantages_raw.shape != self.rollout_buffer.advantages.shape:
+            raise ValueError(
+                f"baseline {self.baseline.name!r} returned advantages of shape {advantages_raw.shape}, "
+                f"expected {self.rollout_buffer.advantages.shape}"
+            )
+        if advantages_raw is not self.rollout_buffer.advantages:
+            self.rollout_buffer.advantages[...] = advantages_raw
+        metrics.update({f"advantage/{k}": v for k, v in advantage_spread(advantages_raw).items()})
+        # The effective baseline b = G^λ − A (for vpi: V^π itself).
+        effective_baseline = (self.rollout_buffer.returns - self.rollout_buffer.advantages).flatten()
+        metrics["baseline/explained_variance"] = float(
+            explained_variance(effective_baseline, self.rollout_buffer.returns.flatten())
+        )
+
+        # ---- SB3's PPO.train from here, unchanged except where marked ----
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
+        if self.clip_range_vf is not None:
+            clip_range_vf = self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
+
+        entropy_losses = []
+        pg_losses, value_losses = [], []
+        clip_fractions = []
+        first_epoch_gradients: list[th.Tensor] = []  # marked: for the policy-gradient variance
+
+        continue_training = True
+        for epoch in range(self.n_epochs):
+            approx_kl_divs = []
+            for rollout_data in self.rollout_buffer.get(self.batch_size):
+                actions = rollout_data.actions
+                if isinstance(self.action_space, spaces.Discrete):
+                    actions = rollout_data.actions.long().flatten()
+
+                values, log_prob, entropy = self.policy.evaluate_actions(rollout_data.observations, actions)
+                values = values.flatten()
+                advantages = rollout_data.advantages
+                if self.normalize_advantage and len(advantages) > 1:
+                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+                ratio = th.exp(log_prob - rollout_data.old_log_prob)
+
+                policy_loss_1 = advantages * ratio
+                policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
+                policy_loss = -th.min(policy_loss_1, policy_loss_2).mean()
+                # marked: the baseline's actor loss (default: the clipped surrogate above, unchanged).
+                # evaluate_actions leaves the current distribution in policy.action_dist.
+                policy_loss = self.baseline.policy_loss(
+                    Minibatch(
+                        observations=rollout_data.observations,
+                        actions=rollout_data.actions,
+                        old_log_prob=rollout_data.old_log_prob,
+                        raw_advantages=rollout_data.advantages,
+                        advantages=advantages,
+                        indices=rollout_data.indices,
+                        log_prob=log_prob,
+                        ratio=ratio,
+                        distribution=self.policy.action_dist,
+                        clip_range=float(clip_range),
+                        clipped_surrogate=policy_loss,
+                        policy=self.policy,
+                        epoch=epoch,
+                    )
+                )
+                if epoch == 0 and self.measure_pg_variance:
+                    grads = th.autograd.grad(policy_loss, self._actor_params, retain_graph=True, allow_unused=True)
+                    first_epoch_gradients.append(
+                        th.cat([
+                            (g if g is not None else th.zeros_like(p)).flatten()
+                            for g, p in zip(grads, self._actor_params, strict=True)
+                        ]).detach()
+                    )
+
+                pg_losses.append(policy_loss.item())
+                clip_fraction = th.mean((th.abs(ratio - 1) > clip_range).float()).item()
+                clip_fractions.append(clip_fraction)
+
+                if self.clip_range_vf is None:
+                    values_pred = values
+                else:
+                    values_pred = rollout_data.old_values + th.clamp(
+                        values - rollout_data.old_values, -clip_range_vf, clip_range_vf
+                    )
+                value_loss = F.mse_loss(rollout_data.returns, values_pred)
+                value_losses.append(value_loss.item())
+
+                if entropy is None:
+                    entropy_loss = -th.mean(-log_prob)
+                else:
+                    entropy_loss = -th.mean(entropy)
+                entropy_losses.append(entropy_loss.item())
+
+                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+
+                with th.no_grad():
+                    log_ratio = log_prob - rollout_data.old_log_prob
+                    approx_kl_div = th.mean((th.exp(log_ratio) - 1) - log_ratio).cpu().numpy()
+                    approx_kl_divs.append(approx_kl_div)
+
+                if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:
+                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
+                    break
+
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+
+            self._n_updates += 1
+            if not continue_training:
+                break
+
+        explained_var = explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten())
+
+        self.logger.record("train/entropy_loss", np.mean(entropy_losses))
+        self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
+        self.logger.record("train/value_loss", np.mean(value_losses))
+        self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
+        self.logger.record("train/clip_fraction", np.mean(clip_fractions))
+        self.logger.record("train/loss", loss.item())
+        self.logger.record("train/explained_variance", explained_var)
+        if hasattr(self.policy, "log_std"):
+            self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/clip_range", clip_range)
+        if self.clip_range_vf is not None:
+            self.logger.record("train/clip_range_vf", clip_range_vf)
+        # ---- end of SB3's loop ----
+
+        for key, value in self.baseline.fit_after_update(rollout).items():
+            metrics[f"baseline/{key}"] = float(value)
+        metrics.update(policy_gradient_variance(first_epoch_gradients))
+        metrics.update(
+            {
+                "train/entropy_loss": float(np.mean(entropy_losses)),
+                "train/policy_loss": float(np.mean(pg_losses)),
+                "train/value_loss": float(np.mean(value_losses)),
+                "train/approx_kl": float(np.mean(approx_kl_divs)),
+                "train/clip_fraction": float(np.mean(clip_fractions)),
+                "train/critic_explained_variance": float(explained_var),
+                "train/n_updates": float(self._n_updates),
+                "train/update_seconds": time.perf_counter() - started,
+            }
+        )
+        if hasattr(self.policy, "log_std"):
+            metrics["train/std"] = float(th.exp(self.policy.log_std).mean().item())
+        metrics.update(self._outcomes.pop_iteration())
+        metrics["time/total_timesteps"] = float(self.num_timesteps)
+        for key, value in metrics.items():
+            if key.startswith(("advantage/", "baseline/", "pg/", "rollout/outcome_")):
+                self.logger.record(key, value)
+        self.last_iteration_metrics = metrics
+        for listener in self.iteration_listeners:
+            listener(metrics)
+
+    # ---- persistence: the baseline's own state travels inside SB3's zip ---------------------
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "baseline",
+            "_baseline_instance",
+            "_outcomes",
+            "_actor_params",
+            "iteration_listeners",
+            "last_iteration_metrics",
+        ]
+
+    def save(self, path: str | pathlib.Path | io.BufferedIOBase, exclude: Any = None, include: Any = None) -> None:
+        if isinstance(path, io.BufferedIOBase):
+            raise TypeError("BaselinePPO.save needs a file path (the baseline's state is added to the zip)")
+        path = pathlib.Path(path)
+        if path.suffix != ".zip":
+            path = path.with_suffix(".zip")
+        super().save(path, exclude=exclude, include=include)
+        buffer = io.BytesIO()
+        th.save(self.baseline.state_dict(), buffer)
+        with zipfile.ZipFile(path, mode="a") as archive:
+            archive.writestr(BASELINE_STATE_ENTRY, buffer.getvalue())
+
+    @classmethod
+    def load(cls, path: str | pathlib.Path, env: Any = None, device: str = "auto", **kwargs: Any) -> BaselinePPO:  # type: ignore[override]
+        path = pathlib.Path(path)
+        if path.suffix != ".zip" and not path.exists():
+            path = path.with_suffix(".zip")
+        model = super().load(path, env=env, device=device, **kwargs)
+        with zipfile.ZipFile(path) as archive:
+            if BASELINE_STATE_ENTRY in archive.namelist():
+                state = th.load(io.BytesIO(archive.read(BASELINE_STATE_ENTRY)), weights_only=False)
+                model.baseline.load_state_dict(state)
+        return model

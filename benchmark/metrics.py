@@ -1,0 +1,89 @@
+"""Per-iteration metrics of a trial: episode outcomes, advantage spread, gradient variance.
+
+Definitions (all per PPO iteration = one rollout of ``n_steps × n_envs`` env steps):
+
+- **outcome rates**: fractions of the episodes that *ended* during the rollout whose final
+  ``info`` says ``is_success`` / ``is_trap`` / ``is_collision`` / ``is_timeout`` (NaN when no
+  episode ended); ``episodes`` counts them; return and length come from SB3's ``Monitor``
+  ``info["episode"]``.
+- **advantage spread** (paper Fig. 5): statistics of the raw advantages A_t the policy is
+  updated with, *before* PPO's per-minibatch normalisation: mean, std, p5, p25, p50, p75, p95
+  and the fraction > 0.
+- **policy-gradient variance**: let g_i be the gradient of minibatch i's actor loss (the loss
+  the baseline returns) with respect to the actor's parameters (policy MLP, action head and
+  log-std; not the critic), taken in the first epoch just before minibatch i's optimiser step,
+  for the M minibatches of that epoch. ``pg/variance`` = tr Cov(g) = Σ_i ‖g_i − ḡ‖² / (M − 1);
+  ``pg/mean_norm_sq`` = ‖ḡ‖²; ``pg/snr`` = ‖ḡ‖² / tr Cov(g). Larger minibatches give smaller
+  variance, so compare baselines at equal ``batch_size`` only.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+OUTCOME_KEYS = ("is_success", "is_trap", "is_collision", "is_timeout")
+_PERCENTILES = (5, 25, 50, 75, 95)
+
+
+def advantage_spread(advantages: np.ndarray) -> dict[str, float]:
+    """Spread of raw advantages: mean, std, p5..p95, fraction > 0."""
+    a = np.asarray(advantages, dtype=np.float64).ravel()
+    stats = {"mean": float(a.mean()), "std": float(a.std())}
+    for q, v in zip(_PERCENTILES, np.percentile(a, _PERCENTILES), strict=True):
+        stats[f"p{q}"] = float(v)
+    stats["frac_positive"] = float(np.mean(a > 0))
+    return stats
+
+
+def policy_gradient_variance(gradients: list[th.Tensor]) -> dict[str, float]:
+    """tr Cov of minibatch gradient vectors (see the module docstring); NaN for M < 2."""
+    if len(gradients) < 2:
+        return {"pg/variance": float("nan"), "pg/mean_norm_sq": float("nan"), "pg/snr": float("nan")}
+    g = th.stack(gradients).double()
+    mean = g.mean(dim=0)
+    variance = float(((g - mean) ** 2).sum(dim=1).sum() / (g.shape[0] - 1))
+    mean_sq = float((mean**2).sum())
+    return {"pg/variance": variance, "pg/mean_norm_sq": mean_sq, "pg/snr": mean_sq / variance if variance else float("nan")}
+
+
+def summarize_outcomes(infos: list[dict[str, Any]]) -> dict[str, float]:
+    """Outcome rates, mean return and length of the final infos of ended episodes."""
+    n = len(infos)
+    out: dict[str, float] = {"rollout/episodes": float(n)}
+    for key in OUTCOME_KEYS:
+        name = key.removeprefix("is_")
+        out[f"rollout/outcome_{name}_rate"] = (
+            float(np.mean([bool(info.get(key, False)) for info in infos])) if n else float("nan")
+        )
+    returns = [info["episode"]["r"] for info in infos if "episode" in info]
+    lengths = [info["episode"]["l"] for info in infos if "episode" in info]
+    out["rollout/episode_return"] = float(np.mean(returns)) if returns else float("nan")
+    out["rollout/episode_length"] = float(np.mean(lengths)) if lengths else float("nan")
+    return out
+
+
+class EpisodeOutcomeCallback(BaseCallback):
+    """Collects the final ``info`` of every episode that ends during a rollout."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._ended: list[dict[str, Any]] = []
+
+    def _on_step(self) -> bool:
+        for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
+            if done:
+                info = dict(info)
+                # A time-limit end is a timeout even when the env does not report it itself.
+                if info.get("TimeLimit.truncated", False):
+                    info.setdefault("is_timeout", True)
+                self._ended.append(info)
+        return True
+
+    def pop_iteration(self) -> dict[str, float]:
+        summary = summarize_outcomes(self._ended)
+        self._ended = []
+        return summary
