@@ -222,5 +222,9 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
         if state:
             raise ValueError(f"baseline {self.name!r} has no state to load, got keys {sorted(state)}")
 
+    def trial_info(self) -> dict[str, Any]:
+        """Facts a trial records in its ``result.json`` (e.g. the OC cache key it used)."""
+        return {}
+
     def config_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self.config)
