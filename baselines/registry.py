@@ -80,4 +80,4 @@ def get_baseline_class(name: str) -> type[Baseline]:
 def make_baseline(name: str, config: Mapping[str, Any] | None = None) -> Baseline:
     """Instantiate a registered baseline with its config built strictly from ``config``."""
     cls = get_baseline_class(name)
-    return cls(build_config(cls.Config, config or {}, where=f"baselines.{name}"))
+    return cls(build_config(cls.Config, config or {}, where=f"baseline.{name}"))

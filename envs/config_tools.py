@@ -82,7 +82,7 @@ def build_config(cls: type[T], values: Mapping[str, Any] | None = None, where: s
     unknown = sorted(set(values) - set(fields))
     if unknown:
         raise ConfigError(
-            f"unknown key {prefix}{unknown[0]!r}; valid keys: {', '.join(sorted(fields)) or '(none)'}"
+            f"unknown key {prefix + unknown[0]!r}; valid keys: {', '.join(sorted(fields)) or '(none)'}"
         )
     checked = {k: _check_value(f"{prefix}{k}", v, hints[k]) for k, v in values.items()}
     try:

@@ -1,0 +1,252 @@
+"""The ``pgbaselines`` command line (also ``python -m pgbaselines``).
+
+Every user error (unknown name, bad key or value, missing file) prints one line naming the
+problem and the valid choices and exits with code 2; nothing is half-written.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from pgbaselines.envs.config_tools import ConfigError
+
+app = typer.Typer(
+    add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+    help="Benchmark policy-gradient baselines (V^π, Stein, Q-Prop, OC) in one PPO harness.",
+)
+perf_app = typer.Typer(no_args_is_help=True, help="Speed benchmarks (figures and ratios against a reference).")
+app.add_typer(perf_app, name="perf")
+
+F = TypeVar("F", bound=Callable[..., Any])
+out_console = Console()
+
+
+def user_errors(fn: F) -> F:
+    """Turn user errors into one line on stderr and exit code 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except ConfigError as err:
+            print(f"error: {err}", file=sys.stderr)
+            raise typer.Exit(2) from None
+        except FileNotFoundError as err:
+            print(f"error: no such file or folder: {err.filename or err}", file=sys.stderr)
+            raise typer.Exit(2) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+@app.command("list")
+@user_errors
+def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False) -> None:
+    """List the registered environments and baselines (with their config fields)."""
+    from pgbaselines.baselines import available_baselines
+    from pgbaselines.envs import env_summaries
+    from pgbaselines.envs.config_tools import describe_fields
+
+    envs = env_summaries()
+    baselines = {
+        name: {
+            "summary": cls.summary,
+            "requires_task_spec": cls.requires_task_spec,
+            "config": [{"name": n, "type": t, "default": d} for n, t, d in describe_fields(cls.Config)],
+        }
+        for name, cls in available_baselines().items()
+    }
+    if as_json:
+        print(json.dumps({"envs": envs, "baselines": baselines}, indent=2, default=str))
+        return
+    table = Table(title="environments")
+    table.add_column("id")
+    table.add_column("summary")
+    for env_id, summary in envs.items():
+        table.add_row(env_id, summary)
+    out_console.print(table)
+    table = Table(title="baselines")
+    table.add_column("name")
+    table.add_column("summary")
+    table.add_column("config (defaults)")
+    for name, info in baselines.items():
+        fields = ", ".join(f"{f['name']}={f['default']!r}" for f in info["config"]) or "-"
+        table.add_row(name, info["summary"], fields)
+    out_console.print(table)
+
+
+@app.command("run")
+@user_errors
+def run_command(
+    experiment: Annotated[str, typer.Argument(help="Packaged experiment (quick, paper, …) or a TOML path.")] = "quick",
+    out: Annotated[Path | None, typer.Option(help="Run folder (default runs/<experiment>).")] = None,
+    workers: Annotated[int | None, typer.Option(help="Parallel trials (default: the machine's cores).")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override, e.g. ppo.n_steps=256.")] = None,
+    envs: Annotated[str | None, typer.Option(help="Comma-separated env ids to run.")] = None,
+    baselines: Annotated[str | None, typer.Option(help="Comma-separated baselines to run.")] = None,
+    seeds: Annotated[str | None, typer.Option(help="Comma-separated seeds to run.")] = None,
+    backend: Annotated[str, typer.Option(help="local | ray")] = "local",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address (with --backend ray).")] = None,
+    force: Annotated[bool, typer.Option(help="Reuse a run folder that holds a different experiment.")] = False,
+    report: Annotated[bool, typer.Option(help="Write the report of the run folder at the end.")] = True,
+) -> None:
+    """Run (or resume) an experiment grid: env × baseline × seed trials."""
+    from pgbaselines.config import load_experiment
+    from pgbaselines.runner import run_experiment
+
+    def split(text: str | None) -> list[str] | None:
+        return [s.strip() for s in text.split(",") if s.strip()] if text else None
+
+    try:
+        seed_list = [int(s) for s in split(seeds) or []] or None
+    except ValueError:
+        raise ConfigError(f"--seeds must be comma-separated integers, got {seeds!r}") from None
+    exp = load_experiment(experiment, set_ or [], split(envs), split(baselines), seed_list)
+    run_dir = out or Path("runs") / exp.name
+    summary = run_experiment(
+        exp, run_dir, workers=workers, backend=backend, address=address, force=force,
+        command=["pgbaselines", *sys.argv[1:]],
+    )
+    print(
+        f"{len(summary.completed)} trial(s) run, {summary.skipped} already complete, {len(summary.failed)} failed "
+        f"in {summary.wall_seconds:.0f} s → {run_dir}",
+        file=sys.stderr,
+    )
+    for folder, error in summary.failed:
+        print(f"failed: {folder}: {error} (see error.txt there)", file=sys.stderr)
+    if report:
+        _write_report(run_dir, None)
+    if summary.failed:
+        raise typer.Exit(1)
+
+
+def _write_report(run_dir: Path, out: Path | None) -> None:
+    try:
+        from pgbaselines.report.build import write_report
+    except ImportError:
+        from pgbaselines.report_summary import print_summary
+
+        print_summary(run_dir, out_console)
+        return
+    path = write_report(run_dir, out)
+    print(f"report: {path}", file=sys.stderr)
+
+
+@app.command("report")
+@user_errors
+def report_command(
+    run_dir: Annotated[Path, typer.Argument(help="A run folder written by `pgbaselines run`.")],
+    out: Annotated[Path | None, typer.Option(help="Report folder (default RUN_DIR/report).")] = None,
+) -> None:
+    """Write trials.csv, curves.csv, summary.csv, report.md and figures for a run folder."""
+    if not (run_dir / "experiment.toml").is_file():
+        raise ConfigError(f"{run_dir} is not a run folder (no experiment.toml); give a folder written by `pgbaselines run`")
+    _write_report(run_dir, out)
+
+
+@app.command("show-env")
+@user_errors
+def show_env_command(
+    env_id: Annotated[str, typer.Argument(help="Env id, e.g. pgbaselines/QuadTrap-v0.")],
+    out: Annotated[Path, typer.Option(help="PNG file to write.")] = Path("env.png"),
+    seed: Annotated[int, typer.Option(help="Seed of the sample state whose rays are drawn.")] = 0,
+) -> None:
+    """Draw an env's map: obstacles, start, goal, trap and the lidar rays of a sample state."""
+    from pgbaselines.config import check_env_id
+    from pgbaselines.maps import save_env_map
+
+    check_env_id(env_id)
+    save_env_map(env_id, out, seed=seed)
+    print(f"wrote {out}", file=sys.stderr)
+
+
+@app.command("oc-value")
+@user_errors
+def oc_value_command(
+    env_id: Annotated[str, typer.Argument(help="Env id with a TaskSpec, e.g. pgbaselines/CarNav-v0.")],
+    set_: Annotated[list[str] | None, typer.Option("--set", help="OC config override, e.g. horizon=40.")] = None,
+    out: Annotated[Path, typer.Option(help="Folder for the heatmap and trajectory plots.")] = Path("oc-value"),
+) -> None:
+    """Build (or load from cache) V_oc for an env and draw its value heatmap (paper Fig. 4)."""
+    from pgbaselines.config import _parse_value, check_env_id
+    from pgbaselines.oc_value import oc_value_command as build
+
+    check_env_id(env_id)
+    overrides = {}
+    for item in set_ or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value")
+        key, value = item.split("=", 1)
+        overrides[key.strip()] = _parse_value(value.strip())
+    build(env_id, overrides, out)
+
+
+@app.command("check-estimators")
+@user_errors
+def check_estimators_command(
+    batches: Annotated[int, typer.Option(help="Independent batches per variant.")] = 400,
+    batch_size: Annotated[int, typer.Option(help="Samples per batch.")] = 64,
+    seed: Annotated[int, typer.Option(help="Seed of the whole check.")] = 0,
+    out: Annotated[Path | None, typer.Option(help="Also write the markdown table here.")] = None,
+) -> None:
+    """Bias and variance of each baseline's gradient estimator on an analytic problem."""
+    from pgbaselines.estimator_check import check_estimators_command as check
+
+    check(batches=batches, batch_size=batch_size, seed=seed, out=out)
+
+
+def _print_rows(title: str, rows: list[dict[str, Any]]) -> None:
+    if not rows:
+        return
+    table = Table(title=title)
+    for key in rows[0]:
+        table.add_column(str(key))
+    for row in rows:
+        table.add_row(*(f"{v:,.3g}" if isinstance(v, float) else str(v) for v in row.values()))
+    out_console.print(table)
+
+
+@perf_app.command("envs")
+@user_errors
+def perf_envs(seconds: Annotated[float, typer.Option(help="Seconds per measured row.")] = 1.0) -> None:
+    """Env-steps/s: single env, batched env at N=1/16/64, SB3 DummyVecEnv (one process, side by side)."""
+    from pgbaselines.perf_envs import env_perf_table
+
+    _print_rows("env steps per second", env_perf_table(seconds_per_row=seconds))
+
+
+@perf_app.command("harness")
+@user_errors
+def perf_harness(iterations: Annotated[int, typer.Option(help="PPO iterations per measured row.")] = 3) -> None:
+    """BaselinePPO(vpi) against stock SB3 PPO; per-iteration cost of each baseline; worker speed-up."""
+    from pgbaselines.perf_harness import harness_perf_tables
+
+    for title, rows in harness_perf_tables(iterations=iterations):
+        _print_rows(title, rows)
+
+
+@perf_app.command("oc")
+@user_errors
+def perf_oc(
+    envs: Annotated[str, typer.Option(help="Comma-separated env ids.")] = "pgbaselines/CarNav-v0,pgbaselines/QuadTrap-v0",
+) -> None:
+    """OC dataset build time: 1 vs 2 workers, warm vs cold starts, cache hit."""
+    from pgbaselines.oc_value import oc_perf_table
+
+    _print_rows("OC value-function build", oc_perf_table([e.strip() for e in envs.split(",") if e.strip()]))
+
+
+def main() -> None:
+    app(prog_name="pgbaselines")
+
+
+if __name__ == "__main__":
+    main()

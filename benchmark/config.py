@@ -1,0 +1,337 @@
+"""Experiments: a TOML file → a validated ``Experiment`` → one ``TrialConfig`` per grid cell.
+
+An experiment file looks like this (every key optional except ``name``)::
+
+    name = "quick"
+    envs = ["pgbaselines/CarNav-v0", "pgbaselines/QuadTrap-v0"]
+    baselines = ["vpi", "oc", "stein", "qprop"]
+    seeds = [0, 1]
+    iterations = 20                 # PPO iterations of n_steps × n_envs env steps each
+
+    [ppo]                           # PPOConfig fields
+    n_steps = 512
+    [ppo_overrides."pgbaselines/QuadTrap-v0"]   # per-env PPO overrides
+    gamma = 0.99
+    [baseline.oc]                   # per-baseline config (the baseline's Config fields)
+    horizon = 40
+    [env."pgbaselines/CarNav-v0"]   # env config (the env's Config fields)
+    timeout_penalty = -400.0
+    [eval]                          # EvalConfig fields
+    every_iterations = 5
+
+A trial is a pure function of its ``TrialConfig`` (which includes the seed): the same config
+gives the same numbers. Unknown keys and bad values raise ``ConfigError`` naming the key and
+the valid choices.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import importlib.resources
+import json
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict
+
+PACKAGED_EXPERIMENTS = "pgbaselines.experiments"
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters. Defaults: the paper code's settings (DESIGN.md §5 / issue 3)."""
+
+    n_steps: int = 1024  # env steps per env per iteration
+    n_envs: int = 1
+    batch_size: int = 64
+    n_epochs: int = 10
+    learning_rate: float = 3e-4
+    gamma: float = 0.998
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    normalize_advantage: bool = True
+    target_kl: float | None = None
+    net_arch: tuple[int, ...] = (64, 64)
+    activation: Literal["tanh", "relu"] = "tanh"
+    measure_pg_variance: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("n_steps", "n_envs", "batch_size", "n_epochs"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"ppo.{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
+            raise ConfigError("ppo.gamma must be in (0, 1] and ppo.gae_lambda in [0, 1]")
+        if self.batch_size > self.n_steps * self.n_envs:
+            raise ConfigError(
+                f"ppo.batch_size ({self.batch_size}) exceeds the rollout size n_steps × n_envs "
+                f"({self.n_steps * self.n_envs})"
+            )
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Periodic evaluation of the deterministic policy on held-out seeds."""
+
+    every_iterations: int = 10  # also after the last iteration; 0 = only at the end
+    episodes: int = 20
+    seed_offset: int = 100_000  # evaluation seeds: trial seed + offset + episode index
+    deterministic: bool = True
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    """Everything one (env, baseline, seed) trial depends on."""
+
+    experiment: str
+    env_id: str
+    baseline: str
+    seed: int
+    iterations: int
+    ppo: PPOConfig
+    eval: EvalConfig
+    env_config: Mapping[str, Any] = field(default_factory=dict)
+    baseline_config: Mapping[str, Any] = field(default_factory=dict)
+    save_model: bool = True
+    tensorboard: bool = False
+
+    @property
+    def total_timesteps(self) -> int:
+        return self.iterations * self.ppo.n_steps * self.ppo.n_envs
+
+    def to_dict(self) -> dict[str, Any]:
+        return config_to_dict(self)
+
+    def digest(self) -> str:
+        """Stable hash of the resolved config; a trial folder is only reused for the same one."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrialConfig:
+        data = dict(data)
+        data["ppo"] = build_config(PPOConfig, data.get("ppo", {}), where="ppo")
+        data["eval"] = build_config(EvalConfig, data.get("eval", {}), where="eval")
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A validated experiment: the grid envs × baselines × seeds and what each trial gets."""
+
+    name: str
+    description: str
+    envs: tuple[str, ...]
+    baselines: tuple[str, ...]
+    seeds: tuple[int, ...]
+    iterations: int
+    ppo: Mapping[str, Any]
+    ppo_overrides: Mapping[str, Mapping[str, Any]]
+    baseline: Mapping[str, Mapping[str, Any]]
+    env: Mapping[str, Mapping[str, Any]]
+    eval: Mapping[str, Any]
+    save_model: bool
+    tensorboard: bool
+    raw: Mapping[str, Any]  # the resolved TOML document, for the run folder
+
+    def trials(self) -> list[TrialConfig]:
+        """The grid, env-major then baseline then seed (the same seeds for every baseline)."""
+        out = []
+        for env_id in self.envs:
+            ppo = build_config(PPOConfig, {**self.ppo, **self.ppo_overrides.get(env_id, {})}, where="ppo")
+            ev = build_config(EvalConfig, self.eval, where="eval")
+            for name in self.baselines:
+                for seed in self.seeds:
+                    out.append(
+                        TrialConfig(
+                            experiment=self.name,
+                            env_id=env_id,
+                            baseline=name,
+                            seed=seed,
+                            iterations=self.iterations,
+                            ppo=ppo,
+                            eval=ev,
+                            env_config=dict(self.env.get(env_id, {})),
+                            baseline_config=dict(self.baseline.get(name, {})),
+                            save_model=self.save_model,
+                            tensorboard=self.tensorboard,
+                        )
+                    )
+        return out
+
+
+_TOP_KEYS = {
+    "name": str,
+    "description": str,
+    "envs": list,
+    "baselines": list,
+    "seeds": list,
+    "iterations": int,
+    "ppo": dict,
+    "ppo_overrides": dict,
+    "baseline": dict,
+    "env": dict,
+    "eval": dict,
+    "save_model": bool,
+    "tensorboard": bool,
+}
+
+
+def _parse_value(text: str) -> Any:
+    """A ``--set`` value: TOML syntax (numbers, booleans, lists, quoted strings) or a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(document: dict[str, Any], assignments: list[str]) -> dict[str, Any]:
+    """Apply ``key.sub=value`` assignments. Quoted segments may contain dots:
+    ``env."pgbaselines/CarNav-v0".timeout_penalty=-400``."""
+    doc = copy.deepcopy(document)
+    for assignment in assignments:
+        if "=" not in assignment:
+            raise ConfigError(f"--set {assignment!r}: expected key=value, e.g. ppo.n_steps=256")
+        key, value = assignment.split("=", 1)
+        try:
+            node: Any = tomllib.loads(f"{key.strip()} = 0")
+        except tomllib.TOMLDecodeError:
+            raise ConfigError(f"--set {assignment!r}: {key!r} is not a valid dotted key") from None
+        parts = []
+        while isinstance(node, dict):
+            (k,) = node.keys()
+            parts.append(k)
+            node = node[k]
+        target = doc
+        for part in parts[:-1]:
+            target = target.setdefault(part, {})
+            if not isinstance(target, dict):
+                raise ConfigError(f"--set {assignment!r}: {part!r} is not a table")
+        target[parts[-1]] = _parse_value(value.strip())
+    return doc
+
+
+def _validate_keys(document: Mapping[str, Any]) -> None:
+    for key, value in document.items():
+        if key not in _TOP_KEYS:
+            raise ConfigError(f"unknown experiment key {key!r}; valid keys: {', '.join(sorted(_TOP_KEYS))}")
+        expected = _TOP_KEYS[key]
+        if not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
+            raise ConfigError(f"experiment key {key!r} must be a {expected.__name__}, got {value!r}")
+
+
+def check_env_id(env_id: str) -> None:
+    """Our envs and any registered gymnasium id are valid; anything else is a ConfigError."""
+    import gymnasium
+
+    import pgbaselines.envs  # noqa: F401 - registers pgbaselines/* ids
+
+    if env_id not in gymnasium.registry:
+        ours = sorted(k for k in gymnasium.registry if k.startswith("pgbaselines/"))
+        raise ConfigError(
+            f"unknown env {env_id!r}; pgbaselines envs: {', '.join(ours) or '(none)'} "
+            "(any registered gymnasium id also works)"
+        )
+
+
+def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
+    """Validate a TOML document into an ``Experiment`` (every referenced name must exist)."""
+    from pgbaselines.baselines import get_baseline_class
+
+    _validate_keys(document)
+    if "name" not in document:
+        raise ConfigError("experiment needs a name (top-level key 'name')")
+    envs = tuple(document.get("envs", ["pgbaselines/CarNav-v0", "pgbaselines/QuadTrap-v0"]))
+    for env_id in envs:
+        check_env_id(env_id)
+    baselines = tuple(document.get("baselines", ["vpi"]))
+    for name in baselines:
+        get_baseline_class(name)
+    seeds = tuple(document.get("seeds", [0]))
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+        raise ConfigError(f"seeds must be a non-empty list of integers >= 0, got {list(seeds)}")
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
+    iterations = document.get("iterations", 10)
+    if iterations <= 0:
+        raise ConfigError(f"iterations must be > 0, got {iterations}")
+    for section, valid in (("ppo_overrides", envs), ("env", envs), ("baseline", baselines)):
+        for key in document.get(section, {}):
+            if key not in valid:
+                raise ConfigError(
+                    f"[{section}.{key!r}] names something not in this experiment; valid: {', '.join(valid)}"
+                )
+    exp = Experiment(
+        name=document["name"],
+        description=document.get("description", ""),
+        envs=envs,
+        baselines=baselines,
+        seeds=seeds,
+        iterations=iterations,
+        ppo=dict(document.get("ppo", {})),
+        ppo_overrides={k: dict(v) for k, v in document.get("ppo_overrides", {}).items()},
+        baseline={k: dict(v) for k, v in document.get("baseline", {}).items()},
+        env={k: dict(v) for k, v in document.get("env", {}).items()},
+        eval=dict(document.get("eval", {})),
+        save_model=document.get("save_model", True),
+        tensorboard=document.get("tensorboard", False),
+        raw=dict(document),
+    )
+    # Build every sub-config once now so that a bad key fails before any trial starts.
+    for env_id in envs:
+        build_config(PPOConfig, {**exp.ppo, **exp.ppo_overrides.get(env_id, {})}, where="ppo")
+    build_config(EvalConfig, exp.eval, where="eval")
+    for name in baselines:
+        cls = get_baseline_class(name)
+        build_config(cls.Config, exp.baseline.get(name, {}), where=f"baseline.{name}")
+    return exp
+
+
+def packaged_experiments() -> dict[str, Path]:
+    root = importlib.resources.files(PACKAGED_EXPERIMENTS)
+    return {Path(p.name).stem: Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
+
+
+def load_document(source: str) -> dict[str, Any]:
+    """A packaged experiment name (``quick``, ``paper``, …) or a path to a TOML file."""
+    packaged = packaged_experiments()
+    if source in packaged:
+        path = packaged[source]
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise ConfigError(
+                f"experiment {source!r} is neither a packaged experiment ({', '.join(sorted(packaged))}) "
+                "nor an existing TOML file"
+            )
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: invalid TOML: {err}") from None
+
+
+def load_experiment(
+    source: str,
+    assignments: list[str] | None = None,
+    envs: list[str] | None = None,
+    baselines: list[str] | None = None,
+    seeds: list[int] | None = None,
+) -> Experiment:
+    document = apply_overrides(load_document(source), assignments or [])
+    if envs:
+        document["envs"] = envs
+    if baselines:
+        document["baselines"] = baselines
+    if seeds:
+        document["seeds"] = seeds
+    # Drop per-name sections the selection no longer includes.
+    for section, keep in (("ppo_overrides", "envs"), ("env", "envs"), ("baseline", "baselines")):
+        if section in document and keep in document:
+            document[section] = {k: v for k, v in document[section].items() if k in document[keep]}
+    return experiment_from_document(document)

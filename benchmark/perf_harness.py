@@ -1,0 +1,139 @@
+"""``pgbaselines perf harness``: the harness's cost against stock SB3, side by side in one process.
+
+Rows (env-steps/s, higher is better; each timing is the best of ``repeats`` alternating runs
+so that both sides see the same machine load):
+
+1. ``BaselinePPO`` + ``vpi`` against stock ``PPO`` on the same batched env and settings —
+   the paper settings (1 env × 1024 steps, minibatch 64, 10 epochs) and a larger-minibatch
+   setting (16 envs × 256 steps, minibatch 512, 5 epochs); target ratio ≥ 0.95. The
+   policy-gradient variance measurement (one extra backward per minibatch of epoch 0) is
+   reported on and off.
+2. The same through SB3's ``DummyVecEnv`` of single envs, for reference.
+3. Per-iteration wall time of each registered baseline against ``vpi`` at the paper settings.
+4. The speed-up of ``--workers 2`` over ``--workers 1`` on a small grid (target ≥ 1.8×).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch as th
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+
+from pgbaselines.baselines import available_baselines
+from pgbaselines.envs import make_vec
+from pgbaselines.harness import BaselinePPO
+
+ENV_ID = "pgbaselines/CarNav-v0"
+SETTINGS = {
+    "paper (1×1024, mb 64, 10 ep)": {"n_envs": 1, "n_steps": 1024, "batch_size": 64, "n_epochs": 10},
+    "large-batch (16×256, mb 512, 5 ep)": {"n_envs": 16, "n_steps": 256, "batch_size": 512, "n_epochs": 5},
+}
+
+
+def _steps_per_second(factory: Callable[[], Any], iterations: int) -> float:
+    model = factory()
+    steps = iterations * model.n_steps * model.n_envs
+    model.learn(model.n_steps * model.n_envs)  # warm-up iteration (allocations, first compile paths)
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    return steps / (time.perf_counter() - start)
+
+
+def _best_alternating(factories: dict[str, Callable[[], Any]], iterations: int, repeats: int) -> dict[str, float]:
+    best = dict.fromkeys(factories, 0.0)
+    for _ in range(repeats):
+        for name, factory in factories.items():
+            best[name] = max(best[name], _steps_per_second(factory, iterations))
+    return best
+
+
+def harness_rows(iterations: int = 3, repeats: int = 2) -> list[dict[str, Any]]:
+    th.set_num_threads(1)
+    rows = []
+    for label, s in SETTINGS.items():
+        ppo_kwargs = {k: v for k, v in s.items() if k != "n_envs"} | {"seed": 0, "device": "cpu", "verbose": 0}
+        batched = lambda: make_vec(ENV_ID, s["n_envs"], seed=0)  # noqa: E731
+        dummy = lambda: make_vec_env(ENV_ID, n_envs=s["n_envs"], seed=0)  # noqa: E731
+        speeds = _best_alternating(
+            {
+                "stock": lambda: PPO("MlpPolicy", batched(), **ppo_kwargs),
+                "ours": lambda: BaselinePPO("MlpPolicy", batched(), baseline="vpi", **ppo_kwargs),
+                "ours_no_pgvar": lambda: BaselinePPO(
+                    "MlpPolicy", batched(), baseline="vpi", measure_pg_variance=False, **ppo_kwargs
+                ),
+                "stock_dummy": lambda: PPO("MlpPolicy", dummy(), **ppo_kwargs),
+            },
+            iterations,
+            repeats,
+        )
+        rows.append(
+            {
+                "setting": label,
+                "stock PPO steps/s": speeds["stock"],
+                "BaselinePPO vpi steps/s": speeds["ours"],
+                "ratio": speeds["ours"] / speeds["stock"],
+                "vpi without pg-variance": speeds["ours_no_pgvar"],
+                "ratio (no pg-var)": speeds["ours_no_pgvar"] / speeds["stock"],
+                "stock via DummyVecEnv": speeds["stock_dummy"],
+            }
+        )
+    return rows
+
+
+def baseline_rows(iterations: int = 2, repeats: int = 1) -> list[dict[str, Any]]:
+    """Seconds per PPO iteration of every baseline at the paper settings, against vpi."""
+    th.set_num_threads(1)
+    s = SETTINGS["paper (1×1024, mb 64, 10 ep)"]
+    ppo_kwargs = {k: v for k, v in s.items() if k != "n_envs"} | {"seed": 0, "device": "cpu", "verbose": 0}
+    factories = {
+        name: (lambda name=name: BaselinePPO("MlpPolicy", make_vec(ENV_ID, 1, seed=0), baseline=name, **ppo_kwargs))
+        for name in available_baselines()
+    }
+    speeds = _best_alternating(factories, iterations, repeats)
+    per_iteration = {name: s["n_steps"] / v for name, v in speeds.items()}
+    return [
+        {"baseline": name, "seconds/iteration": sec, "× vpi": sec / per_iteration["vpi"]}
+        for name, sec in per_iteration.items()
+    ]
+
+
+def worker_rows() -> list[dict[str, Any]]:
+    """Wall time of a 4-trial vpi grid with 1 and with 2 workers (fresh folders)."""
+    from rich.console import Console
+
+    from pgbaselines.config import experiment_from_document
+    from pgbaselines.runner import run_experiment
+
+    doc = {
+        "name": "perf-workers",
+        "envs": [ENV_ID],
+        "baselines": ["vpi"],
+        "seeds": [0, 1, 2, 3],
+        "iterations": 8,
+        "ppo": {"n_steps": 512, "batch_size": 64, "n_epochs": 4},
+        "eval": {"every_iterations": 0, "episodes": 4},
+        "save_model": False,
+    }
+    walls = {}
+    quiet = Console(stderr=True, quiet=True)
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            started = time.perf_counter()
+            run_experiment(experiment_from_document(doc), Path(tmp), workers=workers, console=quiet, command=["perf"])
+            walls[workers] = time.perf_counter() - started
+    return [{"grid": "4 vpi trials × 8 iterations × 512 steps", "workers 1 [s]": walls[1], "workers 2 [s]": walls[2],
+             "speed-up": walls[1] / walls[2]}]
+
+
+def harness_perf_tables(iterations: int = 3) -> list[tuple[str, list[dict[str, Any]]]]:
+    return [
+        ("BaselinePPO(vpi) vs stock SB3 PPO, env-steps/s on " + ENV_ID, harness_rows(iterations)),
+        ("seconds per PPO iteration at the paper settings", baseline_rows()),
+        ("process-pool speed-up", worker_rows()),
+    ]

@@ -1,0 +1,177 @@
+"""The grid runner: every (env, baseline, seed) trial of an experiment, resumable.
+
+Trials that are complete in the run folder (``result.json`` present, same config digest) are
+skipped; half-written ones are redone from scratch. Trials run in-process (``workers=1``) or in
+a local process pool (one torch thread per worker), or on Ray (``backend="ray"``, see
+``ray_backend``). Each backend runs the same ``execute_trial`` so the results are identical.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from pgbaselines.config import Experiment, TrialConfig
+from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.store import RunStore, atomic_write_text
+
+BACKENDS = ("local", "ray")
+
+
+@dataclass
+class RunSummary:
+    run_dir: Path
+    total: int
+    skipped: int
+    completed: list[dict[str, Any]] = field(default_factory=list)
+    failed: list[tuple[str, str]] = field(default_factory=list)  # (trial folder, error line)
+    wall_seconds: float = 0.0
+
+
+def execute_trial(trial_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
+    """Run one trial from scratch in its folder (the unit of work of every backend)."""
+    from pgbaselines.trial import run_trial
+
+    trial = TrialConfig.from_dict(trial_dict)
+    store = RunStore(Path(run_dir))
+    folder = store.begin_trial(trial)
+    try:
+        return run_trial(trial, folder)
+    except Exception:
+        atomic_write_text(folder / "error.txt", traceback.format_exc())
+        raise
+
+
+def default_workers() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def _label(trial: TrialConfig) -> str:
+    return f"{trial.env_id.removeprefix('pgbaselines/')}/{trial.baseline}/seed-{trial.seed}"
+
+
+class _Display:
+    """Live progress (rich) on a terminal; one line per finished trial otherwise."""
+
+    def __init__(self, total: int, console: Console) -> None:
+        self.console = console
+        self.live = console.is_terminal
+        self.running = 0
+        self.progress = Progress(
+            TextColumn("[bold]trials"), BarColumn(), MofNCompleteColumn(), TextColumn("running {task.fields[running]}"),
+            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console, disable=not self.live,
+        )
+        self.task = self.progress.add_task("trials", total=total, running=0)
+
+    def __enter__(self) -> _Display:
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.progress.__exit__(*exc)
+
+    def started(self) -> None:
+        self.running += 1
+        self.progress.update(self.task, running=self.running)
+
+    def finished(self, label: str, ok: bool, detail: str) -> None:
+        self.running -= 1
+        self.progress.update(self.task, advance=1, running=self.running)
+        if not self.live:
+            print(f"{'done' if ok else 'FAILED'} {label}: {detail}", file=sys.stderr, flush=True)
+
+
+def _describe(result: dict[str, Any]) -> str:
+    parts = [f"{k}={result[k]:.2f}" for k in ("success_rate", "trap_rate", "collision_rate") if k in result]
+    return " ".join(parts) + f" ({result.get('wall_seconds', 0.0):.0f} s)"
+
+
+def _run_local(
+    pending: list[TrialConfig], run_dir: Path, workers: int, on_start: Callable[[], None],
+    on_done: Callable[[TrialConfig, dict[str, Any] | None, str | None], None],
+) -> None:
+    if workers <= 1:
+        for trial in pending:
+            on_start()
+            try:
+                result = execute_trial(trial.to_dict(), str(run_dir))
+            except Exception as err:  # noqa: BLE001 - a failing trial must not stop the grid
+                on_done(trial, None, f"{type(err).__name__}: {err}")
+            else:
+                on_done(trial, result, None)
+        return
+    # spawn: clean workers (no forked torch/casadi state); each runs one torch thread.
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        queue = list(pending)
+        running: dict[Future[dict[str, Any]], TrialConfig] = {}
+        try:
+            while queue or running:
+                while queue and len(running) < workers:
+                    trial = queue.pop(0)
+                    running[pool.submit(execute_trial, trial.to_dict(), str(run_dir))] = trial
+                    on_start()
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in done:
+                    trial = running.pop(future)
+                    err = future.exception()
+                    on_done(trial, None if err else future.result(), f"{type(err).__name__}: {err}" if err else None)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+def run_experiment(
+    experiment: Experiment,
+    run_dir: Path,
+    workers: int | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    force: bool = False,
+    command: list[str] | None = None,
+    console: Console | None = None,
+) -> RunSummary:
+    """Run every missing trial of ``experiment`` into ``run_dir``."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    workers = workers or default_workers()
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    console = console or Console(stderr=True)
+    store = RunStore(run_dir)
+    store.prepare(experiment, command or sys.argv, force=force)
+    trials = experiment.trials()
+    pending = [t for t in trials if not store.is_complete(t)]
+    summary = RunSummary(run_dir=run_dir, total=len(trials), skipped=len(trials) - len(pending))
+    started = time.perf_counter()
+
+    with _Display(len(pending), console) as display:
+
+        def on_done(trial: TrialConfig, result: dict[str, Any] | None, error: str | None) -> None:
+            if result is not None:
+                summary.completed.append(result)
+                display.finished(_label(trial), True, _describe(result))
+            else:
+                summary.failed.append((str(store.trial_dir(trial)), error or "unknown error"))
+                display.finished(_label(trial), False, error or "")
+
+        if backend == "ray":
+            from pgbaselines.ray_backend import run_on_ray
+
+            run_on_ray(pending, run_dir, address=address, on_start=display.started, on_done=on_done)
+        else:
+            _run_local(pending, run_dir, workers, display.started, on_done)
+
+    summary.wall_seconds = time.perf_counter() - started
+    store.finish_invocation(summary.wall_seconds, len(pending))
+    return summary

@@ -1,0 +1,216 @@
+"""The run store: one folder per run, one sub-folder per trial, every file written atomically.
+
+Layout::
+
+    RUN_DIR/
+      experiment.toml      the resolved experiment (after --set/--envs/… selections)
+      run.json             command lines, git revision, package versions, machine facts
+      <env>/<baseline>/seed-<k>/
+        config.json        the resolved TrialConfig and its digest (written first)
+        progress.csv       one row per PPO iteration (appended while the trial runs)
+        eval.csv           one row per periodic evaluation
+        model.zip          the trained BaselinePPO (with the baseline's own state)
+        result.json        written last, atomically: a trial is complete iff this exists
+
+A trial folder without ``result.json`` is half-written and is redone from scratch on resume; a
+complete trial is never redone. A run folder holding a different experiment is refused unless
+``force``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterable, Mapping
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from pgbaselines.config import Experiment, TrialConfig
+from pgbaselines.envs.config_tools import ConfigError
+
+TRACKED_PACKAGES = (
+    "pgbaselines", "stable-baselines3", "torch", "gymnasium", "numpy", "casadi", "highway-env",
+    "pandas", "rliable", "matplotlib", "ray",
+)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write via a temporary file in the same folder and ``os.replace`` (never half a file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: Path, data: Any) -> None:
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True, default=_json_default) + "\n")
+
+
+def _json_default(value: Any) -> Any:
+    if hasattr(value, "item"):
+        return value.item()
+    if isinstance(value, tuple | set):
+        return list(value)
+    return str(value)
+
+
+def env_slug(env_id: str) -> str:
+    """Folder name of an env id: ``pgbaselines/CarNav-v0`` → ``CarNav-v0``; other namespaces keep
+    theirs with ``/`` replaced."""
+    return env_id.removeprefix("pgbaselines/").replace("/", "__")
+
+
+def trial_dir(run_dir: Path, trial: TrialConfig) -> Path:
+    return run_dir / env_slug(trial.env_id) / trial.baseline / f"seed-{trial.seed}"
+
+
+def git_revision() -> str:
+    root = Path(__file__).resolve().parent.parent
+    try:
+        rev = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=5, check=True,
+        ).stdout.strip()
+        return rev + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def package_versions() -> dict[str, str]:
+    out = {}
+    for name in TRACKED_PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def machine_facts() -> dict[str, Any]:
+    return {
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "processor": platform.machine(),
+        "cpus": os.cpu_count(),
+        "hostname": platform.node(),
+    }
+
+
+class RunStore:
+    """A run folder for one experiment."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.run_dir = Path(run_dir)
+
+    # ---- the run as a whole ------------------------------------------------------------------
+    def prepare(self, experiment: Experiment, command: list[str], force: bool = False) -> None:
+        """Create the folder, or check that it holds the same experiment (resume)."""
+        toml_path = self.run_dir / "experiment.toml"
+        new_toml = tomli_w.dumps(dict(experiment.raw))
+        if toml_path.exists():
+            if toml_path.read_text() != new_toml and not force:
+                raise ConfigError(
+                    f"{self.run_dir} holds a different experiment ({toml_path}); "
+                    "choose another --out or pass --force to reuse it"
+                )
+        atomic_write_text(toml_path, new_toml)
+        run_info = self.run_info()
+        run_info.setdefault("invocations", []).append(
+            {
+                "command": command,
+                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "git_revision": git_revision(),
+                "packages": package_versions(),
+                "machine": machine_facts(),
+            }
+        )
+        run_info["experiment"] = experiment.name
+        atomic_write_json(self.run_dir / "run.json", run_info)
+
+    def run_info(self) -> dict[str, Any]:
+        path = self.run_dir / "run.json"
+        return json.loads(path.read_text()) if path.exists() else {}
+
+    def finish_invocation(self, wall_seconds: float, trials_run: int) -> None:
+        info = self.run_info()
+        if info.get("invocations"):
+            info["invocations"][-1].update({"wall_seconds": wall_seconds, "trials_run": trials_run})
+            atomic_write_json(self.run_dir / "run.json", info)
+
+    # ---- trials ------------------------------------------------------------------------------
+    def trial_dir(self, trial: TrialConfig) -> Path:
+        return trial_dir(self.run_dir, trial)
+
+    def is_complete(self, trial: TrialConfig) -> bool:
+        folder = self.trial_dir(trial)
+        result, config = folder / "result.json", folder / "config.json"
+        if not (result.exists() and config.exists()):
+            return False
+        return json.loads(config.read_text()).get("digest") == trial.digest()
+
+    def begin_trial(self, trial: TrialConfig) -> Path:
+        """A fresh folder for the trial (a half-written one is removed first)."""
+        folder = self.trial_dir(trial)
+        if folder.exists():
+            shutil.rmtree(folder)
+        folder.mkdir(parents=True)
+        atomic_write_json(folder / "config.json", {"digest": trial.digest(), "trial": trial.to_dict()})
+        return folder
+
+    def trial_folders(self) -> list[Path]:
+        return sorted(p.parent for p in self.run_dir.glob("*/*/seed-*/config.json"))
+
+
+class CsvAppender:
+    """Appends rows to a CSV whose header is fixed by the first row (later rows may only use
+    those keys; missing ones are empty). Flushed every row so a live run can be watched."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._fields: list[str] | None = None
+
+    def append(self, row: Mapping[str, Any]) -> None:
+        new = self._fields is None
+        if new:
+            self._fields = list(row)
+        with self.path.open("a", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=self._fields, extrasaction="ignore")
+            if new:
+                writer.writeheader()
+            writer.writerow(dict(row))
+
+
+def read_csv_rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def write_csv(path: Path, rows: Iterable[Mapping[str, Any]], fields: list[str]) -> None:
+    import io
+
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=fields, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow(dict(row))
+    atomic_write_text(path, buffer.getvalue())

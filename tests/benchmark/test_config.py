@@ -1,0 +1,84 @@
+"""Experiment files: validation, overrides, the grid."""
+
+from __future__ import annotations
+
+import pytest
+
+from pgbaselines.config import (
+    TrialConfig,
+    apply_overrides,
+    experiment_from_document,
+    load_experiment,
+    packaged_experiments,
+)
+from pgbaselines.envs.config_tools import ConfigError
+
+DOC = {
+    "name": "t",
+    "envs": ["Pendulum-v1"],
+    "baselines": ["vpi"],
+    "seeds": [0, 1],
+    "iterations": 2,
+    "ppo": {"n_steps": 64, "batch_size": 32},
+}
+
+
+def test_grid_is_env_baseline_seed_with_shared_seeds():
+    exp = experiment_from_document(DOC)
+    trials = exp.trials()
+    assert [(t.env_id, t.baseline, t.seed) for t in trials] == [("Pendulum-v1", "vpi", 0), ("Pendulum-v1", "vpi", 1)]
+    assert trials[0].total_timesteps == 2 * 64
+    assert trials[0].digest() != trials[1].digest()
+    assert TrialConfig.from_dict(trials[0].to_dict()) == trials[0]
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"nmae": "x"}, "unknown experiment key 'nmae'; valid keys: "),
+        ({"ppo": {"n_step": 3}}, "unknown key 'ppo.n_step'; valid keys: "),
+        ({"ppo": {"gamma": "high"}}, "ppo.gamma: expected a number"),
+        ({"ppo": {"activation": "gelu"}}, "ppo.activation: 'gelu' is not valid; choose one of 'tanh', 'relu'"),
+        ({"ppo": {"batch_size": 4096}}, "exceeds the rollout size"),
+        ({"envs": ["NoSuchEnv-v9"]}, "unknown env 'NoSuchEnv-v9'"),
+        ({"baselines": ["nope"]}, "unknown baseline 'nope'; known baselines:"),
+        ({"seeds": [1, 1]}, "seeds must be distinct"),
+        ({"iterations": 0}, "iterations must be > 0"),
+        ({"baseline": {"qq": {}}}, "names something not in this experiment"),
+        ({"eval": {"episodes": "many"}}, "eval.episodes: expected an integer"),
+    ],
+)
+def test_bad_input_names_the_key_and_the_valid_choices(change, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        experiment_from_document({**DOC, **change})
+
+
+def test_set_overrides_use_toml_values_and_quoted_keys():
+    doc = apply_overrides(DOC, ["ppo.n_steps=128", 'env."pgbaselines/CarNav-v0".timeout_penalty=-400', "seeds=[3]"])
+    assert doc["ppo"]["n_steps"] == 128 and doc["seeds"] == [3]
+    assert doc["env"]["pgbaselines/CarNav-v0"]["timeout_penalty"] == -400
+    assert DOC["ppo"]["n_steps"] == 64  # the input is not modified
+    with pytest.raises(ConfigError, match="expected key=value"):
+        apply_overrides(DOC, ["ppo.n_steps"])
+
+
+def test_packaged_experiments_validate():
+    names = packaged_experiments()
+    assert {"quick", "paper"} <= set(names)
+    for name in names:
+        exp = load_experiment(name)
+        assert exp.trials()
+
+
+def test_paper_experiment_has_the_paper_settings():
+    exp = load_experiment("paper")
+    ppo = exp.trials()[0].ppo
+    assert (exp.iterations, ppo.n_steps, ppo.n_epochs, ppo.batch_size) == (300, 1024, 10, 64)
+    assert (ppo.clip_range, ppo.learning_rate, ppo.gamma, ppo.gae_lambda) == (0.2, 3e-4, 0.998, 0.95)
+    assert ppo.net_arch == (64, 64) and ppo.activation == "tanh"
+    assert len(exp.seeds) == 10 and set(exp.baselines) == {"vpi", "oc", "stein", "qprop"}
+
+
+def test_missing_experiment_file_is_a_clear_error():
+    with pytest.raises(ConfigError, match="neither a packaged experiment"):
+        load_experiment("does/not/exist.toml")

@@ -1,0 +1,5 @@
+"""Shared test settings: one torch thread, tiny budgets."""
+
+import torch
+
+torch.set_num_threads(1)
