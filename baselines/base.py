@@ -31,7 +31,6 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import torch as th
 from gymnasium import spaces
-
 from pgbaselines.envs.task_spec import TaskSpec
 
 if TYPE_CHECKING:
@@ -186,6 +185,15 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
         self.ctx: BaselineContext | None = None
 
     # ---- lifecycle ---------------------------------------------------------------------------
+    @classmethod
+    def prepare(cls, config: Any, task_spec: TaskSpec | None, workers: int) -> dict[str, Any]:
+        """Work shared by every trial of one (env, config) pair, done once by the runner in its
+        own process before the trials start, with ``workers`` processes to use (e.g. the OC
+        baseline builds its value function into the cache so that trials only load it). It must
+        not change any trial's numbers: a trial gives the same result whether or not it ran.
+        Returns facts to print (may be empty)."""
+        return {}
+
     def setup(self, ctx: BaselineContext) -> None:
         if self.requires_task_spec and ctx.task_spec is None:
             from pgbaselines.envs.config_tools import ConfigError

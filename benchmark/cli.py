@@ -14,10 +14,9 @@ from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
 import typer
+from pgbaselines.envs.config_tools import ConfigError
 from rich.console import Console
 from rich.table import Table
-
-from pgbaselines.envs.config_tools import ConfigError
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -28,6 +27,7 @@ app.add_typer(perf_app, name="perf")
 
 F = TypeVar("F", bound=Callable[..., Any])
 out_console = Console()
+DEFAULT_OC_ENVS = ("pgbaselines/CarNav-v0", "pgbaselines/QuadTrap-v0")
 
 
 def user_errors(fn: F) -> F:
@@ -148,7 +148,9 @@ def report_command(
 ) -> None:
     """Write trials.csv, curves.csv, summary.csv, report.md and figures for a run folder."""
     if not (run_dir / "experiment.toml").is_file():
-        raise ConfigError(f"{run_dir} is not a run folder (no experiment.toml); give a folder written by `pgbaselines run`")
+        raise ConfigError(
+            f"{run_dir} is not a run folder (no experiment.toml); give a folder written by `pgbaselines run`"
+        )
     _write_report(run_dir, out)
 
 
@@ -236,7 +238,7 @@ def perf_harness(iterations: Annotated[int, typer.Option(help="PPO iterations pe
 @perf_app.command("oc")
 @user_errors
 def perf_oc(
-    envs: Annotated[str, typer.Option(help="Comma-separated env ids.")] = "pgbaselines/CarNav-v0,pgbaselines/QuadTrap-v0",
+    envs: Annotated[str, typer.Option(help="Comma-separated env ids.")] = ",".join(DEFAULT_OC_ENVS),
 ) -> None:
     """OC dataset build time: 1 vs 2 workers, warm vs cold starts, cache hit."""
     from pgbaselines.oc_value import oc_perf_table

@@ -26,16 +26,15 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
+from pgbaselines.envs.task_spec import TaskSpec
+from pgbaselines.metrics import EpisodeOutcomeCallback, advantage_spread, policy_gradient_variance
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.utils import explained_variance
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
-
-from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
-from pgbaselines.envs.task_spec import TaskSpec
-from pgbaselines.metrics import EpisodeOutcomeCallback, advantage_spread, policy_gradient_variance
 
 BASELINE_STATE_ENTRY = "baseline_state.pt"  # extra zip entry; SB3's loader ignores non-.pth names
 
@@ -185,7 +184,7 @@ class BaselinePPO(PPO):
             buffer=buf,
         )
 
-    def train(self) -> None:  # noqa: C901 - SB3's loop plus two delegation points, kept in one place
+    def train(self) -> None:
         """SB3's ``PPO.train`` with the advantage and the actor loss delegated to the baseline."""
         started = time.perf_counter()
         metrics: dict[str, float] = {}

@@ -47,7 +47,8 @@ def policy_gradient_variance(gradients: list[th.Tensor]) -> dict[str, float]:
     mean = g.mean(dim=0)
     variance = float(((g - mean) ** 2).sum(dim=1).sum() / (g.shape[0] - 1))
     mean_sq = float((mean**2).sum())
-    return {"pg/variance": variance, "pg/mean_norm_sq": mean_sq, "pg/snr": mean_sq / variance if variance else float("nan")}
+    snr = mean_sq / variance if variance else float("nan")
+    return {"pg/variance": variance, "pg/mean_norm_sq": mean_sq, "pg/snr": snr}
 
 
 def summarize_outcomes(infos: list[dict[str, Any]]) -> dict[str, float]:

@@ -22,12 +22,11 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
-from stable_baselines3 import PPO
-from stable_baselines3.common.env_util import make_vec_env
-
 from pgbaselines.baselines import available_baselines
 from pgbaselines.envs import make_vec
 from pgbaselines.harness import BaselinePPO
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
 
 ENV_ID = "pgbaselines/CarNav-v0"
 SETTINGS = {
@@ -53,25 +52,27 @@ def _best_alternating(factories: dict[str, Callable[[], Any]], iterations: int, 
     return best
 
 
+def _harness_factories(s: dict[str, int]) -> dict[str, Callable[[], Any]]:
+    ppo_kwargs = {k: v for k, v in s.items() if k != "n_envs"} | {"seed": 0, "device": "cpu", "verbose": 0}
+
+    def batched() -> Any:
+        return make_vec(ENV_ID, s["n_envs"], seed=0)
+
+    return {
+        "stock": lambda: PPO("MlpPolicy", batched(), **ppo_kwargs),
+        "ours": lambda: BaselinePPO("MlpPolicy", batched(), baseline="vpi", **ppo_kwargs),
+        "ours_no_pgvar": lambda: BaselinePPO(
+            "MlpPolicy", batched(), baseline="vpi", measure_pg_variance=False, **ppo_kwargs
+        ),
+        "stock_dummy": lambda: PPO("MlpPolicy", make_vec_env(ENV_ID, n_envs=s["n_envs"], seed=0), **ppo_kwargs),
+    }
+
+
 def harness_rows(iterations: int = 3, repeats: int = 2) -> list[dict[str, Any]]:
     th.set_num_threads(1)
     rows = []
     for label, s in SETTINGS.items():
-        ppo_kwargs = {k: v for k, v in s.items() if k != "n_envs"} | {"seed": 0, "device": "cpu", "verbose": 0}
-        batched = lambda: make_vec(ENV_ID, s["n_envs"], seed=0)  # noqa: E731
-        dummy = lambda: make_vec_env(ENV_ID, n_envs=s["n_envs"], seed=0)  # noqa: E731
-        speeds = _best_alternating(
-            {
-                "stock": lambda: PPO("MlpPolicy", batched(), **ppo_kwargs),
-                "ours": lambda: BaselinePPO("MlpPolicy", batched(), baseline="vpi", **ppo_kwargs),
-                "ours_no_pgvar": lambda: BaselinePPO(
-                    "MlpPolicy", batched(), baseline="vpi", measure_pg_variance=False, **ppo_kwargs
-                ),
-                "stock_dummy": lambda: PPO("MlpPolicy", dummy(), **ppo_kwargs),
-            },
-            iterations,
-            repeats,
-        )
+        speeds = _best_alternating(_harness_factories(s), iterations, repeats)
         rows.append(
             {
                 "setting": label,
@@ -105,10 +106,9 @@ def baseline_rows(iterations: int = 2, repeats: int = 1) -> list[dict[str, Any]]
 
 def worker_rows() -> list[dict[str, Any]]:
     """Wall time of a 4-trial vpi grid with 1 and with 2 workers (fresh folders)."""
-    from rich.console import Console
-
     from pgbaselines.config import experiment_from_document
     from pgbaselines.runner import run_experiment
+    from rich.console import Console
 
     doc = {
         "name": "perf-workers",

@@ -8,6 +8,7 @@ a local process pool (one torch thread per worker), or on Ray (``backend="ray"``
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -19,12 +20,12 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
+from pgbaselines.baselines import Baseline
 from pgbaselines.config import Experiment, TrialConfig
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.store import RunStore, atomic_write_text
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 BACKENDS = ("local", "ray")
 
@@ -51,6 +52,31 @@ def execute_trial(trial_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
     except Exception:
         atomic_write_text(folder / "error.txt", traceback.format_exc())
         raise
+
+
+def prepare_shared(pending: list[TrialConfig], workers: int, console: Console) -> None:
+    """Run each baseline's ``prepare`` once per distinct (env, env config, baseline config)."""
+    from pgbaselines.baselines import get_baseline_class
+    from pgbaselines.envs import make_env, task_spec_of
+    from pgbaselines.envs.config_tools import build_config
+
+    seen: set[str] = set()
+    for trial in pending:
+        key = json.dumps([trial.env_id, trial.env_config, trial.baseline, trial.baseline_config], sort_keys=True)
+        if key in seen:
+            continue
+        seen.add(key)
+        cls = get_baseline_class(trial.baseline)
+        if cls.prepare.__func__ is Baseline.prepare.__func__:
+            continue  # nothing to prepare
+        env = make_env(trial.env_id, dict(trial.env_config) or None)
+        spec = task_spec_of(env)
+        env.close()
+        config = build_config(cls.Config, trial.baseline_config, where=f"baseline.{trial.baseline}")
+        facts = cls.prepare(config, spec, workers)
+        if facts:
+            described = ", ".join(f"{k}={v}" for k, v in facts.items())
+            console.print(f"prepared {trial.baseline} for {trial.env_id}: {described}")
 
 
 def default_workers() -> int:
@@ -106,7 +132,7 @@ def _run_local(
             on_start()
             try:
                 result = execute_trial(trial.to_dict(), str(run_dir))
-            except Exception as err:  # noqa: BLE001 - a failing trial must not stop the grid
+            except Exception as err:
                 on_done(trial, None, f"{type(err).__name__}: {err}")
             else:
                 on_done(trial, result, None)
@@ -154,6 +180,7 @@ def run_experiment(
     pending = [t for t in trials if not store.is_complete(t)]
     summary = RunSummary(run_dir=run_dir, total=len(trials), skipped=len(trials) - len(pending))
     started = time.perf_counter()
+    prepare_shared(pending, workers, console)
 
     with _Display(len(pending), console) as display:
 

@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 import torch as th
-
 from pgbaselines.config import TrialConfig
 from pgbaselines.envs import make_vec
 from pgbaselines.harness import BaselinePPO
@@ -30,7 +29,7 @@ def evaluate_policy_outcomes(
 ) -> dict[str, float]:
     """Run ``episodes`` episodes (one per env copy, seeds ``seed + j``) with the policy and
     return outcome rates and the mean return. Uses no training RNG (deterministic actions)."""
-    env = make_vec(env_id, episodes, seed=seed, **env_config)
+    env = make_vec(env_id, episodes, seed=seed, config=env_config or None)
     obs = env.reset()
     finished = np.zeros(episodes, dtype=bool)
     returns = np.zeros(episodes)
@@ -58,7 +57,7 @@ def evaluate_policy_outcomes(
 
 def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> BaselinePPO:
     ppo = trial.ppo
-    env = make_vec(trial.env_id, ppo.n_envs, seed=trial.seed, **dict(trial.env_config))
+    env = make_vec(trial.env_id, ppo.n_envs, seed=trial.seed, config=dict(trial.env_config) or None)
     activation = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU}[ppo.activation]
     return BaselinePPO(
         "MlpPolicy",

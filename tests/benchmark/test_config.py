@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-
 from pgbaselines.config import (
     TrialConfig,
     apply_overrides,

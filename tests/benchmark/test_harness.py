@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3 import PPO
-from stable_baselines3.common.env_util import make_vec_env
-
 from pgbaselines import BaselinePPO
 from pgbaselines.baselines import Baseline, Minibatch, Rollout, compute_gae
 from pgbaselines.envs.config_tools import ConfigError
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
 
 TINY = dict(n_steps=32, batch_size=16, n_epochs=2, seed=7, device="cpu")
 
@@ -139,10 +138,10 @@ def test_baseline_needing_task_spec_fails_clearly_on_plain_gym_env():
         requires_task_spec = True
 
     NeedsSpec.name = "needs-spec"
-    with pytest.raises(ConfigError, match="needs the env's TaskSpec"):
+    with pytest.raises(ConfigError, match=r"needs the env's TaskSpec"):
         BaselinePPO("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=1), baseline=NeedsSpec(), device="cpu")
 
 
 def test_unknown_baseline_name_lists_known_ones():
-    with pytest.raises(ConfigError, match="known baselines: .*vpi"):
+    with pytest.raises(ConfigError, match=r"known baselines: .*vpi"):
         BaselinePPO("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=1), baseline="nope", device="cpu")

@@ -1,0 +1,70 @@
+"""Run trials as Ray tasks: one task per (env, baseline, seed), one CPU each, retried on failure.
+
+Every task runs the same ``runner.execute_trial`` as the local pool and writes into the same
+store layout, so ``report`` and resume work unchanged. The run folder must be reachable at the
+same path from every node (a shared or cluster file system) when ``address`` points at a
+multi-node cluster; on one machine any folder works.
+
+Install with the ``ray`` extra (``pip install -c constraints.txt ".[ray]"``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from pgbaselines.config import TrialConfig
+from pgbaselines.envs.config_tools import ConfigError
+
+MAX_RETRIES = 2  # a worker that dies (node loss, OOM kill) is retried; the trial restarts from scratch
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError(
+            "--backend ray needs Ray: pip install -c constraints.txt \".[ray]\" (or choose --backend local)"
+        ) from None
+    return ray
+
+
+def ensure_ray(address: str | None, num_cpus: int | None = None) -> Any:
+    """Connect to ``address`` (a running cluster) or start a local Ray instance."""
+    ray = _import_ray()
+    if not ray.is_initialized():
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+        if address:
+            kwargs["address"] = address
+        elif num_cpus:
+            kwargs["num_cpus"] = num_cpus
+        ray.init(**kwargs)
+    return ray
+
+
+def run_on_ray(
+    pending: list[TrialConfig],
+    run_dir: Path,
+    address: str | None,
+    on_start: Callable[[], None],
+    on_done: Callable[[TrialConfig, dict[str, Any] | None, str | None], None],
+    num_cpus: int | None = None,
+) -> None:
+    ray = ensure_ray(address, num_cpus)
+    from pgbaselines.runner import execute_trial
+
+    remote = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(execute_trial)
+    refs = {}
+    for trial in pending:
+        refs[remote.remote(trial.to_dict(), str(Path(run_dir).resolve()))] = trial
+        on_start()
+    while refs:
+        done, _ = ray.wait(list(refs), num_returns=1)
+        for ref in done:
+            trial = refs.pop(ref)
+            try:
+                on_done(trial, ray.get(ref), None)
+            except ray.exceptions.RayError as err:
+                cause = getattr(err, "cause", None) or err
+                on_done(trial, None, f"{type(cause).__name__}: {str(cause).splitlines()[0] if str(cause) else ''}")
