@@ -1,0 +1,112 @@
+"""``write_report(run_dir, out)``: a run folder → trials.csv, curves.csv, summary.csv, report.md, figures.
+
+Deterministic by construction: rows are in grid order (env, baseline, seed as in the
+experiment), floats are written in Python's shortest round-trip form, intervals use a fixed
+bootstrap seed, PNGs carry no software or time metadata, and the figures folder is emptied of
+old PNGs first so a figure that can no longer be drawn does not linger. Regenerating from the
+same run folder therefore rewrites identical bytes.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import pandas as pd
+from pgbaselines.report.analysis import CellSummary, aggregate_success, summarize, summary_frame
+from pgbaselines.report.figures import FigureResult, advantage_spread, gradient_variance, learning_curves, outcome_bars
+from pgbaselines.report.load import RunData, curves_frame, load_run, trials_frame
+from pgbaselines.report.markdown import render
+from pgbaselines.report.paper import check_claims, paper_points
+from pgbaselines.report.stats import DEFAULT_SEED, PUBLICATION_REPS
+from pgbaselines.report.style import palette
+from pgbaselines.store import atomic_write_text
+
+FIGURES_DIR = "figures"
+
+
+def write_frame(frame: pd.DataFrame, path: Path) -> None:
+    """CSV with "\\n" line ends, empty cells for missing values, round-trip floats; atomic."""
+    buffer = io.StringIO()
+    frame.to_csv(buffer, index=False, lineterminator="\n", na_rep="")
+    atomic_write_text(path, buffer.getvalue())
+
+
+def _has_trap(run: RunData, env: str, trials: pd.DataFrame) -> bool:
+    """Whether the env has a trap region: from its TaskSpec when the env package knows it, else
+    from the data (a trap rate > 0 anywhere)."""
+    try:
+        from pgbaselines.envs import task_spec_of
+
+        spec = task_spec_of(env)
+    except ImportError:
+        spec = None
+    if spec is not None:
+        return spec.trap is not None
+    rows = trials[trials["env"] == env]
+    return bool(len(rows) and (rows["trap_rate"].fillna(0) > 0).any())
+
+
+def _safe(draw: Callable[[], FigureResult], key: str, env: str, title: str) -> FigureResult:
+    """Draw a figure; an unexpected error becomes a skipped figure whose reason names it (the
+    report is still written, and says what went wrong)."""
+    try:
+        return draw()
+    except Exception as err:
+        return FigureResult(key, env, title, skipped=f"drawing failed: {type(err).__name__}: {err}")
+
+
+def draw_figures(
+    run: RunData, cells: list[CellSummary], trials: pd.DataFrame, fig_dir: Path, maps: bool = True
+) -> list[FigureResult]:
+    """Every figure of every env, in report order (drawn or skipped with the reason)."""
+    colors = palette(run.baselines)
+    points = paper_points() if run.name == "paper" else {}
+    out = []
+    for env in run.envs:
+        out.append(_safe(lambda env=env: learning_curves(run, env, fig_dir, colors), "curves", env, "Learning curves"))
+        out.append(_safe(
+            lambda env=env: outcome_bars(cells, env, fig_dir, colors, _has_trap(run, env, trials), points.get(env)),
+            "outcomes", env, "Final outcome rates"))
+        out.append(_safe(lambda env=env: advantage_spread(run, env, fig_dir, colors), "advantage", env,
+                         "Advantage spread"))
+        out.append(_safe(lambda env=env: gradient_variance(run, env, fig_dir, colors), "pg_variance", env,
+                         "Policy-gradient variance"))
+        if maps:
+            from pgbaselines.report.figures_maps import trajectories, value_heatmap
+
+            out.append(_safe(lambda env=env: value_heatmap(run, env, fig_dir), "voc", env, "V_oc heatmap"))
+            out.append(_safe(lambda env=env: trajectories(run, env, fig_dir, colors), "trajectories", env,
+                             "Trajectories of the final policies"))
+    return out
+
+
+def write_report(
+    run_dir: Path, out: Path | None = None, reps: int = PUBLICATION_REPS, seed: int = DEFAULT_SEED, maps: bool = True,
+) -> Path:
+    """Write the report of ``run_dir`` into ``out`` (default ``RUN_DIR/report``) and return the
+    path of report.md. ``reps`` bootstrap replicates per interval (50,000 for publication; tests
+    pass fewer); ``maps=False`` leaves out the figures that load models or build V_oc."""
+    run_dir = Path(run_dir)
+    out = Path(out) if out is not None else run_dir / "report"
+    run = load_run(run_dir)
+    fig_dir = out / FIGURES_DIR
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    for old in sorted(fig_dir.glob("*.png")):
+        old.unlink()
+
+    trials = trials_frame(run)
+    write_frame(trials.astype({"steps_to_80pct_success": "Int64"}) if len(trials) else trials, out / "trials.csv")
+    write_frame(curves_frame(run), out / "curves.csv")
+    cells = summarize(run, trials, reps=reps, seed=seed)
+    write_frame(summary_frame(cells), out / "summary.csv")
+    aggregates = aggregate_success(run, trials, reps=reps, seed=seed)
+    checks = check_claims(run, cells, reps=reps, seed=seed)
+    figures = draw_figures(run, cells, trials, fig_dir, maps=maps)
+    trial_seconds = float(trials["wall_seconds"].sum()) if len(trials) else math.nan
+    text = render(run, cells, aggregates, checks, figures, reps, seed, trial_seconds)
+    path = out / "report.md"
+    atomic_write_text(path, text)
+    return path

@@ -1,0 +1,174 @@
+"""Figures drawn on the env's map: trajectories of the final policies (paper Figs. 2, 8) and the
+V_oc heatmap (paper Fig. 4).
+
+These need more than the CSVs — the saved models, the env, its ``TaskSpec``, the map drawing
+(``pgbaselines.maps.draw_env_map``) and, for the heatmap, the OC module — so each checks its
+inputs and returns a skipped ``FigureResult`` naming what is missing instead of drawing anything
+approximate.
+
+Trajectories: every baseline's final policy (``model.zip`` of its lowest ``TRAJECTORY_TRIALS``
+seeds) is rolled out deterministically from the same ``TRAJECTORY_STARTS`` env seeds (the first
+held-out evaluation seeds, ``eval.seed_offset + j``), so all baselines start from the same states
+and a difference between panels is the policies'.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pgbaselines.report.figures import FigureResult
+from pgbaselines.report.load import RunData, TrialData
+from pgbaselines.report.style import OUTCOME_STYLE, new_figure, save_figure
+from pgbaselines.store import env_slug
+
+TRAJECTORY_TRIALS = 3  # seeds per baseline whose final policy is drawn
+TRAJECTORY_STARTS = 3  # start states (env seeds) per policy
+DEFAULT_SEED_OFFSET = 100_000  # EvalConfig.seed_offset's default, when a config lacks it
+
+
+@dataclass(frozen=True)
+class Path2D:
+    """One episode's planar path [m] and how it ended."""
+
+    points: np.ndarray  # (T, 2): x–y (car) or x–z (quadrotor)
+    outcome: str  # "success" | "trap" | "collision" | "timeout"
+
+
+def _outcome(info: Mapping[str, Any]) -> str:
+    for key, name in (("is_success", "success"), ("is_trap", "trap"), ("is_collision", "collision")):
+        if info.get(key, False):
+            return name
+    return "timeout"
+
+
+def _env_config(trial: TrialData) -> dict[str, Any] | None:
+    return dict(trial.config.get("env_config") or {}) or None
+
+
+def rollout_paths(model: Any, venv: Any, position_indices: tuple[int, int], max_steps: int = 10_000) -> list[Path2D]:
+    """Run one deterministic episode in each copy of ``venv`` and return the planar paths
+    (the last point is the terminal observation, before the VecEnv's automatic reset)."""
+    ix, iy = position_indices
+    obs = venv.reset()
+    n = obs.shape[0]
+    points: list[list[np.ndarray]] = [[obs[i, [ix, iy]].astype(np.float64)] for i in range(n)]
+    outcomes = ["timeout"] * n
+    finished = np.zeros(n, dtype=bool)
+    for _ in range(max_steps):
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, dones, infos = venv.step(action)
+        for i in np.flatnonzero(~finished):
+            if dones[i]:
+                last = np.asarray(infos[i].get("terminal_observation", obs[i]))
+                points[i].append(last[[ix, iy]].astype(np.float64))
+                outcomes[i] = _outcome(infos[i])
+                finished[i] = True
+            else:
+                points[i].append(obs[i, [ix, iy]].astype(np.float64))
+        if finished.all():
+            break
+    return [Path2D(np.stack(p), o) for p, o in zip(points, outcomes, strict=True)]
+
+
+def _policy_paths(trial: TrialData) -> tuple[list[Path2D], Any]:
+    """Paths of one trial's final policy from the fixed starts; also the env's TaskSpec."""
+    from pgbaselines import BaselinePPO
+    from pgbaselines.envs import make_vec, task_spec_of
+
+    offset = int((trial.config.get("eval") or {}).get("seed_offset", DEFAULT_SEED_OFFSET))
+    venv = make_vec(trial.env_id, TRAJECTORY_STARTS, seed=offset, config=_env_config(trial))
+    try:
+        spec = task_spec_of(venv)
+        if spec is None:
+            raise LookupError(f"{trial.env_id} has no TaskSpec")
+        model = BaselinePPO.load(trial.folder / "model.zip", env=venv, device="cpu")
+        return rollout_paths(model, venv, spec.position_indices), spec
+    finally:
+        venv.close()
+
+
+def _draw_paths(ax: Any, paths: list[Path2D], color: str, linestyle: str = "-") -> None:
+    for p in paths:
+        ax.plot(p.points[:, 0], p.points[:, 1], color=color, linewidth=1.3, alpha=0.85, linestyle=linestyle)
+        marker, _ = OUTCOME_STYLE[p.outcome]
+        ax.plot(p.points[-1, 0], p.points[-1, 1], marker=marker, color=color, markeredgecolor="black",
+                markersize=9 if marker == "*" else 7, linestyle="none", zorder=5)
+
+
+def trajectories(run: RunData, env: str, out_dir: Path, colors: Mapping[str, str]) -> FigureResult:
+    """Final policies' paths over the env map: ``oc`` vs ``vpi`` overlaid first (paper Fig. 8),
+    then one panel per baseline."""
+    title = "Trajectories of the final policies"
+    try:
+        from pgbaselines.maps import draw_env_map
+    except ImportError as err:
+        return FigureResult("trajectories", env, title, skipped=f"the map drawing is not available ({err})")
+    try:
+        from pgbaselines.envs import task_spec_of
+    except ImportError as err:
+        return FigureResult("trajectories", env, title, skipped=f"the env package is not available ({err})")
+    if task_spec_of(env) is None:
+        return FigureResult("trajectories", env, title, skipped=f"{env} has no TaskSpec (no map to draw on)")
+    paths: dict[str, list[Path2D]] = {}
+    problems: list[str] = []
+    spec = None
+    for name in run.baselines:
+        trials = [t for t in run.complete_trials(env, name) if (t.folder / "model.zip").is_file()][:TRAJECTORY_TRIALS]
+        if not trials:
+            problems.append(f"{name}: no saved model")
+            continue
+        for t in trials:
+            try:
+                found, spec = _policy_paths(t)
+            except Exception as err:
+                problems.append(f"{name} seed {t.seed}: {type(err).__name__}: {err}")
+                continue
+            paths.setdefault(name, []).extend(found)
+    if not paths or spec is None:
+        reason = "; ".join(problems) or "no complete trials"
+        return FigureResult("trajectories", env, title, skipped=f"no policy could be rolled out ({reason})")
+    pair = [n for n in ("vpi", "oc") if n in paths]
+    panels = ([("oc vs vpi", pair)] if len(pair) == 2 else []) + [(n, [n]) for n in paths]
+    ncols = min(3, len(panels))
+    nrows = -(-len(panels) // ncols)
+    fig = new_figure(4.3 * ncols, 4.3 * nrows + 0.6)
+    axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).ravel()
+    for ax, (label, names) in zip(axes, panels, strict=False):
+        draw_env_map(spec, ax=ax)
+        for name in names:
+            _draw_paths(ax, paths[name], colors[name], "--" if len(names) > 1 else "-")
+        counts = ", ".join(f"{n}: {sum(p.outcome == 'success' for p in paths[n])}/{len(paths[n])} goal" for n in names)
+        ax.set_title(f"{label}  ({counts})", fontsize=9)
+    for ax in axes[len(panels):]:
+        ax.set_visible(False)
+    handles = [axes[0].plot([], [], marker=m, color="gray", markeredgecolor="black", linestyle="none", label=lbl)[0]
+               for m, lbl in OUTCOME_STYLE.values()]
+    handles += [axes[0].plot([], [], color=colors[n], linewidth=2, label=n)[0] for n in paths]
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8)
+    axis_names = "x–y" if spec.robot_type == "car" else "x–z"
+    fig.suptitle(f"{env}: final deterministic policies ({axis_names}), "
+                 f"{TRAJECTORY_STARTS} fixed starts × up to {TRAJECTORY_TRIALS} seeds", fontsize=11)
+    path = save_figure(fig, out_dir / f"trajectories_{env_slug(env)}.png")
+    caption = (f"The final policies of each baseline's lowest {TRAJECTORY_TRIALS} seeds, rolled out deterministically "
+               f"from the first {TRAJECTORY_STARTS} held-out evaluation seeds (the same starts for every baseline); "
+               "end markers show how each episode ended.")
+    if problems:
+        caption += " Not drawn: " + "; ".join(problems) + "."
+    return FigureResult("trajectories", env, title, path.name, caption=caption)
+
+
+def value_heatmap(run: RunData, env: str, out_dir: Path) -> FigureResult:
+    """V_oc over the map plane (paper Fig. 4), from the OC module's cache with the run's oc config."""
+    title = "V_oc heatmap"
+    trials = run.complete_trials(env, "oc")
+    if not trials:
+        return FigureResult("voc", env, title, skipped="the run has no complete oc trials on this env")
+    try:
+        from pgbaselines.baselines.oc import build_value_function  # noqa: F401
+    except ImportError as err:
+        return FigureResult("voc", env, title, skipped=f"the OC module is not available ({err})")
+    return FigureResult("voc", env, title, skipped="not implemented yet")

@@ -1,0 +1,212 @@
+"""report.md: the run's provenance, per-env tables with 95 % CIs, figures and the paper check.
+
+Pure text rendering of what ``build`` computed: no statistics are computed here and no time
+stamps are written, so the same run folder always renders to the same bytes.
+"""
+
+from __future__ import annotations
+
+import math
+import shlex
+from collections.abc import Mapping
+from typing import Any
+
+from pgbaselines.report.analysis import POI_METRICS, REFERENCE, Aggregate, CellSummary
+from pgbaselines.report.figures import FigureResult
+from pgbaselines.report.load import FINAL_WINDOW, SUCCESS_THRESHOLD, RunData
+from pgbaselines.report.paper import ClaimCheck
+from pgbaselines.report.stats import Estimate
+
+TABLE_METRICS = (
+    ("success_rate", "success"), ("trap_rate", "trap"), ("collision_rate", "collision"),
+    ("timeout_rate", "timeout"), ("final_return", "final return"),
+    ("final_training_return", f"training return (last {FINAL_WINDOW} it.)"),
+)
+
+
+def fmt(x: float, metric: str) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "–"
+    return f"{x:.2f}" if metric.endswith("_rate") or metric.startswith("poi") else f"{x:.0f}"
+
+
+def fmt_est(e: Estimate | None, metric: str) -> str:
+    if e is None or math.isnan(e.value):
+        return "–"
+    return f"{fmt(e.value, metric)} [{fmt(e.low, metric)}, {fmt(e.high, metric)}]"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(cell.replace("|", "\\|") for cell in row) + " |" for row in rows]
+    return [*out, ""]
+
+
+def _hours(seconds: float) -> str:
+    if math.isnan(seconds):
+        return "–"
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.1f} min" if seconds < 7200 else f"{seconds / 3600:.2f} h"
+
+
+# ---- header -------------------------------------------------------------------------------------
+def header_lines(run: RunData, trial_seconds: float) -> list[str]:
+    lines = [f"# Report: `{run.name}`", ""]
+    if run.partial:
+        done = sum(d for _, _, d, _ in run.cell_counts())
+        planned = sum(p for _, _, _, p in run.cell_counts())
+        lines += [f"> **PARTIAL** — {done} of {planned} planned trials are complete; "
+                  "every number below is over the complete trials only.", ""]
+    if run.description:
+        lines += [run.description.strip(), ""]
+    invocations: list[dict[str, Any]] = list(run.run_info.get("invocations", []))
+    lines += ["## Run", ""]
+    rows = [["run folder", f"`{run.run_dir.name}`"], ["seeds", ", ".join(map(str, run.seeds)) or "–"]]
+    for env in run.envs:
+        budget = run.trial_budget(env)
+        if budget:
+            total = budget["iterations"] * budget["n_steps"] * budget["n_envs"]
+            rows.append([f"budget `{env}`", f"{budget['iterations']} iterations × {budget['n_steps']} n_steps × "
+                         f"{budget['n_envs']} n_envs = {total:,} env steps per trial"])
+    revisions = list(dict.fromkeys(str(i.get("git_revision", "unknown")) for i in invocations))
+    rows.append(["git revision", ", ".join(f"`{r}`" for r in revisions) or "–"])
+    walls = [float(i["wall_seconds"]) for i in invocations if "wall_seconds" in i]
+    rows.append(["wall time", f"{_hours(sum(walls))} over {len(invocations)} invocation(s)"
+                 + ("" if len(walls) == len(invocations) else f" ({len(invocations) - len(walls)} unfinished)")])
+    rows.append(["trial compute time", f"{_hours(trial_seconds)} summed over complete trials"])
+    machine = invocations[-1].get("machine", {}) if invocations else {}
+    if machine:
+        rows.append(["machine", ", ".join(f"{k} {machine[k]}" for k in sorted(machine))])
+    lines += _table(["", ""], rows)
+    if invocations:
+        lines += ["Command line(s):", "", "```"]
+        lines += [f"{shlex.join(map(str, i.get('command', [])))}    # started {i.get('started', '?')}"
+                  for i in invocations]
+        lines += ["```", ""]
+        packages = invocations[-1].get("packages", {})
+        changed = sorted({k for i in invocations for k, v in i.get("packages", {}).items() if packages.get(k) != v})
+        if packages:
+            lines += ["Package versions (last invocation):", ""]
+            lines += _table(["package", "version"], [[k, str(packages[k])] for k in sorted(packages)])
+        if changed:
+            lines += [f"Package versions changed between invocations: {', '.join(changed)}.", ""]
+    return lines
+
+
+def completeness_lines(run: RunData) -> list[str]:
+    lines = ["## Completeness", ""]
+    rows = []
+    for env in run.envs:
+        counts = {b: (d, p) for e, b, d, p in run.cell_counts() if e == env}
+        rows.append([f"`{env}`"] + [f"{counts[b][0]}/{counts[b][1]}" for b in run.baselines])
+    lines += _table(["env", *list(run.baselines)], rows)
+    incomplete = [t for t in run.trials if t.status == "incomplete"]
+    stale = [t for t in run.trials if t.status == "stale"]
+    if incomplete:
+        lines += ["Folders without result.json (running or failed; excluded): "
+                  + ", ".join(f"`{t.folder.relative_to(run.run_dir)}`" for t in incomplete) + ".", ""]
+    if stale:
+        lines += ["Folders holding another config than the experiment's (excluded): "
+                  + ", ".join(f"`{t.folder.relative_to(run.run_dir)}`" for t in stale) + ".", ""]
+    if run.grid_note:
+        lines += [f"Note: {run.grid_note}.", ""]
+    return lines
+
+
+# ---- per env ------------------------------------------------------------------------------------
+def env_lines(env: str, cells: list[CellSummary], figures: list[FigureResult]) -> list[str]:
+    cells = [c for c in cells if c.env == env]
+    lines = [f"## `{env}`", "", "### Final policies (deterministic evaluation after the last iteration)", ""]
+    header = ["baseline", "n"] + [label for _, label in TABLE_METRICS] + [f"reached {SUCCESS_THRESHOLD:.0%} success"]
+    rows, iqm_rows = [], []
+    for c in cells:
+        reached = f"{c.n_reached}/{c.n_trials}" + (f" (median {c.median_steps:,.0f} steps)" if c.n_reached else "")
+        rows.append([f"**{c.baseline}**", f"{c.n_trials}/{c.n_planned}"]
+                    + [fmt_est(c.mean.get(m), m) for m, _ in TABLE_METRICS] + [reached if c.n_trials else "–"])
+        iqm_rows.append([f"**{c.baseline}**", f"{c.n_trials}"] + [fmt_est(c.iqm.get(m), m) for m, _ in TABLE_METRICS])
+    lines += ["Mean over seeds [95 % stratified-bootstrap CI]; rates are over the evaluation episodes; "
+              "the final return is the evaluation's, the training return is the mean over the last "
+              f"{FINAL_WINDOW} iterations' rollout episodes.", ""]
+    lines += _table(header, rows)
+    lines += ["Interquartile mean (IQM) [95 % CI]:", ""]
+    lines += _table(["baseline", "n"] + [label for _, label in TABLE_METRICS], iqm_rows)
+    lines += poi_lines(cells)
+    for fig in figures:
+        if fig.env != env:
+            continue
+        lines += [f"### {fig.title}", ""]
+        if fig.path:
+            lines += [f"![{fig.title}, {env}](figures/{fig.path})", ""]
+            if fig.caption:
+                lines += [f"*{fig.caption}*", ""]
+        else:
+            lines += [f"Not drawn: {fig.skipped}.", ""]
+    return lines
+
+
+def poi_lines(cells: list[CellSummary]) -> list[str]:
+    lines = [f"### Probability of improvement over `{REFERENCE}`", ""]
+    if not any(c.baseline == REFERENCE and c.n_trials for c in cells):
+        return [*lines, f"Not computed: the run has no complete `{REFERENCE}` trials on this env.", ""]
+    others = [c for c in cells if c.baseline != REFERENCE]
+    if not others:
+        return [*lines, f"Not computed: no baseline other than `{REFERENCE}`.", ""]
+    lines += [f"P(X > {REFERENCE}) over pairs of seeds (0.5 = no difference) [95 % CI]:", ""]
+    rows = [[f"**{c.baseline}**"] + [fmt_est(c.poi.get(k), "poi") for k in POI_METRICS] for c in others]
+    return lines + _table(["baseline", "final success rate", "final return"], rows)
+
+
+def aggregate_lines(aggregates: list[Aggregate], n_envs: int) -> list[str]:
+    if not aggregates:
+        return []
+    lines = [f"## Success rate across all {n_envs} envs", "",
+             "Runs × envs, bootstrap stratified over envs (baselines with the same number of complete seeds "
+             "on every env):", ""]
+    rows = [[f"**{a.baseline}**", str(a.n_runs), fmt_est(a.mean, "success_rate"), fmt_est(a.iqm, "success_rate")]
+            for a in aggregates]
+    return lines + _table(["baseline", "seeds", "mean [95 % CI]", "IQM [95 % CI]"], rows)
+
+
+def paper_lines(checks: list[ClaimCheck]) -> list[str]:
+    if not checks:
+        return []
+    lines = ["## The paper's numbers beside ours", "",
+             "Rule: a table value agrees when it lies inside our 95 % CI; a value read off a curve (given ± a "
+             "tolerance) agrees when our CI overlaps it; see `pgbaselines.report.paper`.", ""]
+    rows = [[f"`{c.env}`", c.claim, c.source, c.paper, c.ours, f"**{c.verdict}**"] for c in checks]
+    lines += _table(["env", "paper's claim", "where", "paper", "ours [95 % CI]", "verdict"], rows)
+    lines += [f"- {c.claim} ({c.env}): {c.sentence}" for c in checks] + [""]
+    return lines
+
+
+def method_lines(reps: int, seed: int) -> list[str]:
+    return [
+        "## How the numbers are computed", "",
+        f"- Confidence intervals: rliable's stratified bootstrap, percentile method, {reps:,} replicates, numpy "
+        f"global RNG seeded with {seed} before every interval (rliable samples from it), so regenerating the "
+        "report gives the same numbers.",
+        "- Probability of improvement: rliable's `probability_of_improvement` (Mann–Whitney U / n_x n_y) with "
+        "its independent stratified bootstrap interval.",
+        f"- Steps to {SUCCESS_THRESHOLD:.0%} success: env steps of the first periodic evaluation whose success "
+        "rate is at least that; the median is over the seeds that reached it.",
+        "- Only complete trials (result.json present, config digest of the experiment) enter any number or figure.",
+        "- Files: `trials.csv` (one row per trial), `curves.csv` (every progress.csv / eval.csv series, long "
+        "format), `summary.csv` (the tables above).",
+        "",
+    ]
+
+
+def render(
+    run: RunData, cells: list[CellSummary], aggregates: list[Aggregate], checks: list[ClaimCheck],
+    figures: list[FigureResult], reps: int, seed: int, trial_seconds: float,
+    extra: Mapping[str, list[str]] | None = None,
+) -> str:
+    lines = header_lines(run, trial_seconds) + completeness_lines(run)
+    lines += paper_lines(checks)
+    for env in run.envs:
+        lines += env_lines(env, cells, figures)
+        lines += list((extra or {}).get(env, []))
+    lines += aggregate_lines(aggregates, len(run.envs))
+    lines += method_lines(reps, seed)
+    return "\n".join(lines).rstrip() + "\n"

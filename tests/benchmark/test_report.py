@@ -1,0 +1,196 @@
+"""The report: statistics on hand-made arrays, and a report of a real two-trial run folder."""
+
+from __future__ import annotations
+
+import io
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from pgbaselines.config import experiment_from_document
+from pgbaselines.report import stats
+from pgbaselines.report.analysis import CellSummary
+from pgbaselines.report.build import write_report
+from pgbaselines.report.load import RunData
+from pgbaselines.report.paper import QUAD, check_claims
+from pgbaselines.report.stats import Estimate
+from pgbaselines.report.style import BASELINE_COLORS, EXTRA_COLORS, palette
+from pgbaselines.report_summary import print_summary
+from pgbaselines.runner import run_experiment
+from rich.console import Console
+from rliable import metrics as rly_metrics
+
+REPS = 200  # bootstrap replicates in tests (publication: 50,000)
+ENV = "pgbaselines/CarNav-v0"
+
+TRIALS_COLUMNS = [
+    "env", "baseline", "seed", "iterations", "timesteps", "success_rate", "trap_rate", "collision_rate",
+    "timeout_rate", "final_return", "final_length", "final_training_return", "mean_training_return",
+    "steps_to_80pct_success", "wall_seconds",
+]
+CURVES_COLUMNS = ["env", "baseline", "seed", "iteration", "timesteps", "metric", "value"]
+_METRICS = ["success_rate", "trap_rate", "collision_rate", "timeout_rate", "final_return", "final_training_return"]
+SUMMARY_COLUMNS = [
+    "env", "baseline", "n_trials", "n_planned",
+    *[f"{m}_{s}" for m in _METRICS for s in ("mean", "ci_low", "ci_high", "iqm", "iqm_ci_low", "iqm_ci_high")],
+    "n_reached_80pct", "median_steps_to_80pct",
+    "poi_success_vs_vpi", "poi_success_vs_vpi_ci_low", "poi_success_vs_vpi_ci_high",
+    "poi_return_vs_vpi", "poi_return_vs_vpi_ci_low", "poi_return_vs_vpi_ci_high",
+]
+
+
+# ---- statistics ----------------------------------------------------------------------------------
+def test_iqm_of_a_known_array():
+    assert stats.iqm(np.arange(1.0, 9.0)) == pytest.approx(4.5)  # mean of 3, 4, 5, 6
+    assert stats.iqm(np.array([0.0, 1.0, 1.0, 1.0, 100.0])) == pytest.approx(1.0)  # the outlier is cut
+
+
+def test_fast_statistics_reproduce_rliable():
+    rng = np.random.default_rng(0)
+    for n in range(1, 12):
+        a = rng.random((n, 3))
+        for j in range(3):
+            assert stats.iqm_columns(a)[j] == rly_metrics.aggregate_iqm(a[:, j])
+        x = rng.integers(0, 3, (n, 2)).astype(float)
+        y = rng.integers(0, 3, (n + 2, 2)).astype(float)
+        assert stats.improvement_probability(x, y) == pytest.approx(rly_metrics.probability_of_improvement(x, y))
+
+
+def test_bootstrap_interval_covers_the_truth_at_about_the_stated_rate():
+    rng = np.random.default_rng(123)
+    truth, hits, trials = 0.3, 0, 100
+    for _ in range(trials):
+        sample = rng.normal(truth, 1.0, size=(12, 1))
+        mean, _ = stats.column_estimates(sample, reps=REPS, seed=0)
+        hits += mean[0].contains(truth)
+    # 95 % nominal; the percentile bootstrap undercovers a little at n = 12.
+    assert 0.85 <= hits / trials <= 1.0
+
+
+def test_intervals_are_seeded_and_leave_the_global_rng_alone():
+    scores = np.random.default_rng(1).random((8, 2))
+    np.random.seed(42)
+    before = np.random.random()
+    np.random.seed(42)
+    a = stats.column_estimates(scores, reps=REPS, seed=7)
+    after = np.random.random()
+    b = stats.column_estimates(scores, reps=REPS, seed=7)
+    assert a == b
+    assert after == before  # the caller's RNG stream is untouched
+    poi = stats.probability_of_improvement(scores[:, 0] + 1.0, scores[:, 1], reps=REPS)
+    assert poi.value == 1.0 and poi.low == 1.0
+
+
+def test_palette_is_fixed_for_known_names_and_deterministic_for_unknown():
+    colors = palette(["zeta", "oc", "alpha", "vpi"])
+    assert colors["oc"] == BASELINE_COLORS["oc"] and colors["vpi"] == BASELINE_COLORS["vpi"]
+    assert colors["alpha"] == EXTRA_COLORS[0] and colors["zeta"] == EXTRA_COLORS[1]
+    assert palette(["vpi", "alpha", "zeta"]) == {k: colors[k] for k in ("vpi", "alpha", "zeta")}
+
+
+def test_paper_claims_are_computed_from_the_numbers():
+    run = RunData(run_dir=Path("."), document={}, run_info={}, name="paper", description="", envs=(QUAD,),
+                  baselines=("vpi", "oc"), seeds=(0, 1), planned={}, trials=[])
+    vpi = CellSummary(QUAD, "vpi", 2, 2, mean={"success_rate": Estimate(0.1, 0.05, 0.2),
+                                               "trap_rate": Estimate(0.3, 0.2, 0.4)})
+    oc = CellSummary(QUAD, "oc", 0, 2)
+    checks = {c.claim: c for c in check_claims(run, [vpi, oc], reps=REPS)}
+    assert checks["PPO w/o OC baseline: success rate 0.13"].verdict == "agrees"  # 0.13 ∈ [0.05, 0.2]
+    trap = checks["PPO w/o OC baseline: trap rate 0.65"]
+    assert trap.verdict == "disagrees" and "above" in trap.sentence
+    assert checks["PPO w/ OC baseline: success rate 0.87"].verdict == "cannot check"
+    other = RunData(**{**run.__dict__, "name": "quick"})
+    assert check_claims(other, [vpi, oc], reps=REPS) == []
+
+
+# ---- a real run folder -----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two real vpi trials (seeds 0, 1) of a tiny budget on CarNav."""
+    doc = {
+        "name": "tiny", "description": "two-trial report test", "envs": [ENV], "baselines": ["vpi"],
+        "seeds": [0, 1], "iterations": 2, "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 1},
+        "eval": {"every_iterations": 1, "episodes": 2},
+    }
+    folder = tmp_path_factory.mktemp("run") / "tiny"
+    summary = run_experiment(experiment_from_document(doc), folder, workers=1, command=["pgbaselines", "run", "t"],
+                             console=Console(file=io.StringIO()))
+    assert not summary.failed and len(summary.completed) == 2
+    return folder
+
+
+@pytest.fixture(scope="module")
+def report(run_dir: Path) -> Path:
+    return write_report(run_dir, reps=REPS)
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_csv_schemas(report: Path):
+    trials = pd.read_csv(report.parent / "trials.csv")
+    assert list(trials.columns) == TRIALS_COLUMNS
+    keys = list(zip(trials["env"], trials["baseline"], trials["seed"], strict=True))
+    assert keys == [(ENV, "vpi", 0), (ENV, "vpi", 1)]
+    assert (trials["iterations"] == 2).all() and (trials["timesteps"] == 128).all()
+    curves = pd.read_csv(report.parent / "curves.csv")
+    assert list(curves.columns) == CURVES_COLUMNS
+    metrics = set(curves["metric"])
+    assert {"advantage/p5", "advantage/p95", "pg/variance", "eval/success_rate", "eval/return"} <= metrics
+    evals = curves[curves["metric"] == "eval/success_rate"]
+    assert len(evals) == 4 and sorted(evals["timesteps"].unique()) == [64, 128]  # 2 seeds × 2 evaluations
+    summary = pd.read_csv(report.parent / "summary.csv")
+    assert list(summary.columns) == SUMMARY_COLUMNS
+    assert summary[["n_trials", "n_planned"]].values.tolist() == [[2, 2]]
+    assert summary["success_rate_ci_low"].iloc[0] <= summary["success_rate_mean"].iloc[0]
+
+
+def test_report_contents(report: Path, run_dir: Path):
+    text = report.read_text()
+    assert report == run_dir / "report" / "report.md"
+    assert text.startswith("# Report: `tiny`") and "two-trial report test" in text
+    assert "PARTIAL" not in text
+    for needle in ("pgbaselines run t", "git revision", "| seeds | 0, 1 |",
+                   "2 iterations × 64 n_steps × 1 n_envs = 128 env steps per trial", "stable-baselines3",
+                   "| `pgbaselines/CarNav-v0` | 2/2 |", "95 % stratified-bootstrap CI", "200 replicates"):
+        assert needle in text, needle
+    links = [line.split("](")[1].rstrip(")") for line in text.splitlines() if line.startswith("![")]
+    assert links, "no figure embedded"
+    for link in links:
+        assert not Path(link).is_absolute() and (report.parent / link).is_file()
+    assert "figures/curves_CarNav-v0.png" in links and "figures/advantage_CarNav-v0.png" in links
+    # Figures whose inputs are missing are named with the reason, never drawn.
+    assert "### V_oc heatmap" in text and "Not drawn: the run has no complete oc trials" in text
+    assert "Not computed: no baseline other than `vpi`" in text
+
+
+def test_report_is_byte_identical_when_regenerated(report: Path, run_dir: Path, tmp_path: Path):
+    first = _files(report.parent)
+    write_report(run_dir, reps=REPS)
+    assert _files(report.parent) == first
+    again = write_report(run_dir, tmp_path / "elsewhere", reps=REPS)
+    assert _files(again.parent) == first
+
+
+def test_partial_run_is_reported_as_partial(run_dir: Path, tmp_path: Path):
+    partial = tmp_path / "partial"
+    shutil.copytree(run_dir, partial, ignore=shutil.ignore_patterns("report"))
+    (partial / "CarNav-v0" / "vpi" / "seed-1" / "result.json").unlink()
+    text = write_report(partial, reps=REPS).read_text()
+    assert "**PARTIAL** — 1 of 2 planned trials are complete" in text
+    assert "| `pgbaselines/CarNav-v0` | 1/2 |" in text
+    assert "`CarNav-v0/vpi/seed-1`" in text  # the incomplete folder is named
+    trials = pd.read_csv(partial / "report" / "trials.csv")
+    assert trials["seed"].tolist() == [0]
+    summary = pd.read_csv(partial / "report" / "summary.csv")
+    assert summary[["n_trials", "n_planned"]].values.tolist() == [[1, 2]]
+
+
+def test_console_summary(run_dir: Path):
+    buffer = io.StringIO()
+    print_summary(run_dir, Console(file=buffer, width=160))
+    out = buffer.getvalue()
+    assert "CarNav-v0" in out and "vpi" in out and "success" in out
