@@ -1,0 +1,284 @@
+"""QuadTrap-v0: a planar quadrotor that must climb around obstacles to a goal, past a trap.
+
+The paper's second task (§IV-E, DESIGN.md §4), simulated in numpy instead of ROS. The physics
+and the rangefinder live in ``QuadTrapCore`` (N copies at once); ``QuadTrapEnv`` is that core
+with N = 1, and ``pgbaselines.envs.vec.BatchedVecEnv`` runs it with N copies.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .base import BatchCore, TaskEnv, start_region_problems, wrap_angle
+from .config_tools import ConfigError
+from .geometry import RayCaster
+from .task_spec import Box, Disc, StartRegion, StateComponent, TaskSpec
+
+QUAD_TRAP_ID = "pgbaselines/QuadTrap-v0"
+_POS_SLACK = 1.0  # [m] observation bounds beyond the map (positions are clipped there in the obs)
+
+
+@dataclass(frozen=True)
+class QuadTrapConfig:
+    """Every number of the quadrotor task (DESIGN.md §4); build with ``build_config``."""
+
+    map_bounds: tuple[tuple[float, float], tuple[float, float]] = ((-5.0, 5.0), (0.0, 10.0))  # [m] x, z
+    obstacles: tuple[tuple[float, float, float, float], ...] = (
+        (-2.0, 5.0, 0.75, 0.75), (1.0, 8.5, 0.75, 0.5), (3.75, 5.0, 1.5, 0.75), (0.0, 1.0, 0.25, 1.0),
+    )  # [m] (centre x, centre z, half width, half height)  # fmt: skip
+    inflation: float = 0.55  # [m] collision margin around obstacles, walls, ground and ceiling
+    start_center: tuple[float, float] = (3.75, 2.0)  # [m]
+    start_half_extent: float = 0.5  # [m] start uniform in centre ± this per axis; level, at rest
+    goal_center: tuple[float, float] = (4.0, 9.0)  # [m]
+    goal_radius: float = 1.0  # [m]
+    trap_center: tuple[float, float] = (3.75, 0.5)  # [m] on the floor right below the start area
+    trap_half_extents: tuple[float, float] = (0.7, 0.5)  # [m] x ∈ [3.05, 4.45], z ∈ [0, 1]
+    mass: float = 1.25  # m [kg]
+    arm: float = 0.3  # l [m]
+    inertia: float = 0.125  # I_yy [kg m²]
+    drag_v: float = 0.25  # C_D^v [kg/s]
+    drag_psi: float = 0.02255  # C_D^ψ [kg m²/s]
+    gravity: float = 9.81  # g [m/s²]
+    thrust_min: float = 0.0  # [N] per rotor at action −1
+    thrust_max: float = 12.0  # [N] per rotor at action +1; hover mg/2 = 6.13 N sits near action 0
+    dt: float = 0.05  # [s] control period (20 Hz)
+    motor_time_constant: float = 0.0  # [s] first-order rotor lag; 0 = off (thrust = command)
+    accel_noise_std: float = 0.0  # [m/s²] additive Gaussian noise on dv_x/dt and dv_z/dt; 0 = off
+    angular_accel_noise_std: float = 0.0  # [rad/s²] additive Gaussian noise on dω/dt; 0 = off
+    n_rays: int = 8
+    ray_max_range: float = 5.0  # [m] half the map height
+    goal_reward: float = 1000.0
+    collision_reward: float = -400.0
+    trap_reward: float = 100.0
+    timeout_penalty: float = 0.0  # reward added on the timeout step (≤ 0)
+    max_episode_steps: int = 400  # time limit [steps] = 20 s
+
+    def __post_init__(self) -> None:
+        problems = []
+        for name in ("inflation", "goal_radius", "mass", "arm", "inertia", "drag_v", "drag_psi", "dt",
+                     "ray_max_range", "start_half_extent"):
+            if getattr(self, name) <= 0.0:
+                problems.append(f"{name} must be > 0")
+        if min(self.trap_half_extents) <= 0.0:
+            problems.append("trap_half_extents must be > 0")
+        if min(self.motor_time_constant, self.accel_noise_std, self.angular_accel_noise_std) < 0.0:
+            problems.append("motor_time_constant and the noise levels must be ≥ 0")
+        if not self.thrust_min < 0.5 * self.mass * self.gravity < self.thrust_max:
+            problems.append("thrust_min < m·g/2 < thrust_max is needed (hover and falling reachable)")
+        if self.n_rays < 1 or self.max_episode_steps < 1:
+            problems.append("n_rays and max_episode_steps must be ≥ 1")
+        if self.timeout_penalty > 0.0:
+            problems.append("timeout_penalty is the reward added on timeout: use a value ≤ 0, e.g. -400")
+        if not problems:
+            problems = start_region_problems(quad_task_spec(self))
+        if problems:
+            raise ConfigError(f"QuadTrapConfig: {problems[0]}")
+
+    @property
+    def speed_bound(self) -> float:
+        """[m/s] no speed exceeds this from rest: drag balances full thrust plus gravity."""
+        return (2.0 * self.thrust_max + self.mass * self.gravity) / self.drag_v
+
+    @property
+    def rate_bound(self) -> float:
+        """[rad/s] no turn rate exceeds this: rotational drag balances the largest torque."""
+        return self.arm * (self.thrust_max - self.thrust_min) / self.drag_psi
+
+
+def quad_task_spec(cfg: QuadTrapConfig, env_id: str = QUAD_TRAP_ID) -> TaskSpec:
+    """The RL info of the quadrotor task (paper §III-A) for a config."""
+    names = (("x", "m", "horizontal position"), ("v_x", "m/s", "horizontal velocity"),
+             ("z", "m", "height"), ("v_z", "m/s", "vertical velocity"),
+             ("psi", "rad", "pitch, wrapped to [−π, π); > 0 tilts the thrust towards +x"),
+             ("omega", "rad/s", "pitch rate"))
+    return TaskSpec(
+        env_id=env_id,
+        robot_type="quadrotor",
+        state_components=tuple(StateComponent(n, i, u, d) for i, (n, u, d) in enumerate(names)),
+        position_names=("x", "z"),
+        map_bounds=cfg.map_bounds,
+        obstacles=tuple(Box((cx, cz), (hw, hh)) for cx, cz, hw, hh in cfg.obstacles),
+        collision_margin=cfg.inflation,
+        collision_shape="box",
+        start=StartRegion(cfg.start_center, (cfg.start_half_extent, cfg.start_half_extent),
+                          others=tuple((n, 0.0, 0.0) for n in ("v_x", "v_z", "psi", "omega"))),
+        goal=Disc(cfg.goal_center, cfg.goal_radius),
+        goal_reward=cfg.goal_reward,
+        collision_reward=cfg.collision_reward,
+        trap=Box(cfg.trap_center, cfg.trap_half_extents),
+        trap_reward=cfg.trap_reward,
+        timeout_reward=cfg.timeout_penalty,
+        dt=cfg.dt,
+        max_episode_steps=cfg.max_episode_steps,
+        n_rays=cfg.n_rays,
+        ray_max_range=cfg.ray_max_range,
+        observation_size=len(names) + cfg.n_rays,
+        extra=(("m", cfg.mass), ("l", cfg.arm), ("I_yy", cfg.inertia), ("C_D_v", cfg.drag_v),
+               ("C_D_psi", cfg.drag_psi), ("g", cfg.gravity), ("thrust_min", cfg.thrust_min),
+               ("thrust_max", cfg.thrust_max), ("motor_time_constant", cfg.motor_time_constant),
+               ("ray_first_index", float(len(names))), ("ray_heading_index", 4.0),
+               ("ray_heading_sign", -1.0)),
+    )
+
+
+class QuadTrapCore(BatchCore[QuadTrapConfig]):
+    """The paper's 6D planar quadrotor, forward Euler, plus optional rotor lag and process noise.
+
+    State rows: x [m], v_x [m/s], z [m], v_z [m/s], ψ [rad], ω [rad/s], then the actual rotor
+    thrusts F1, F2 [N] (hidden; equal to the command when the lag is off).
+    """
+
+    state_names = ("x", "v_x", "z", "v_z", "psi", "omega")
+
+    def __init__(self, config: QuadTrapConfig) -> None:
+        super().__init__(config)
+        c = config
+        self.spec = quad_task_spec(c)
+        hover = 0.5 * c.mass * c.gravity  # [N] per rotor
+        self.hidden_defaults = (hover, hover)  # a start "level, at rest" means the rotors hold hover
+        (x_lo, x_hi), (z_lo, z_hi) = c.map_bounds
+        s, vb, wb = _POS_SLACK, c.speed_bound, c.rate_bound
+        low = [x_lo - s, -vb, z_lo - s, -vb, -math.pi, -wb] + [0.0] * c.n_rays
+        high = [x_hi + s, vb, z_hi + s, vb, math.pi, wb] + [c.ray_max_range] * c.n_rays
+        self.obs_low = np.asarray(low, dtype=np.float32).astype(np.float64)
+        self.obs_high = np.asarray(high, dtype=np.float32).astype(np.float64)
+        self.caster = RayCaster(self.spec.obstacles, c.map_bounds, c.ray_max_range)
+        self._ray_offsets = 2.0 * math.pi * np.arange(c.n_rays) / c.n_rays  # [rad], ray 0 along body x
+        # exact discretisation of dF/dt = (F_cmd − F)/τ over one step; 1 = no lag
+        self._lag_gain = 1.0 - math.exp(-c.dt / c.motor_time_constant) if c.motor_time_constant > 0 else 1.0
+        self.noise_enabled = c.accel_noise_std > 0.0 or c.angular_accel_noise_std > 0.0
+
+    def thrusts(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Commanded rotor thrusts [N] (F1, F2) of actions (N, 2) in [−1, 1], linear map."""
+        c = self.config
+        scale = 0.5 * (c.thrust_max - c.thrust_min)
+        return c.thrust_min + (actions[:, 0] + 1.0) * scale, c.thrust_min + (actions[:, 1] + 1.0) * scale
+
+    def draw_noise(self, rngs: Sequence[np.random.Generator]) -> np.ndarray | None:
+        if not self.noise_enabled:
+            return None
+        # one draw per copy from its own generator keeps batched == N single envs
+        return np.stack([rng.standard_normal(3) for rng in rngs], axis=1)  # (3, N)
+
+    def integrate(self, state: np.ndarray, actions: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
+        c = self.config
+        x, vx, z, vz, psi, om, f1_old, f2_old = state
+        f1, f2 = self.thrusts(actions)
+        if self._lag_gain != 1.0:
+            # the step uses the thrust reached at its end, so τ → 0 recovers the lag-free model
+            f1 = f1_old + self._lag_gain * (f1 - f1_old)
+            f2 = f2_old + self._lag_gain * (f2 - f2_old)
+        thrust = f1 + f2  # [N]
+        ax = (-c.drag_v * vx + thrust * np.sin(psi)) / c.mass  # [m/s²] paper eq., row 2
+        az = (-(c.mass * c.gravity + c.drag_v * vz) + thrust * np.cos(psi)) / c.mass  # row 4
+        aw = (-c.drag_psi * om + c.arm * f1 - c.arm * f2) / c.inertia  # [rad/s²] row 6
+        if noise is not None:
+            ax = ax + c.accel_noise_std * noise[0]
+            az = az + c.accel_noise_std * noise[1]
+            aw = aw + c.angular_accel_noise_std * noise[2]
+        out = np.empty_like(state)
+        out[0] = x + c.dt * vx
+        out[1] = vx + c.dt * ax
+        out[2] = z + c.dt * vz
+        out[3] = vz + c.dt * az
+        out[4] = wrap_angle(psi + c.dt * om)
+        out[5] = om + c.dt * aw
+        out[6] = f1
+        out[7] = f2
+        return out
+
+    def rays(self, state: np.ndarray) -> np.ndarray:
+        # body-fixed rangefinder: ray k at body angle 45°·k from the body x axis towards the
+        # thrust axis; in the world (x, z) plane that is the angle 45°·k − ψ
+        angles = self._ray_offsets[:, None] - state[4][None, :]  # (R, N) [rad]
+        return self.caster.cast_axis_first(state[0:3:2], np.cos(angles), np.sin(angles))
+
+
+class QuadTrapEnv(TaskEnv[QuadTrapConfig]):
+    """## Description
+
+    A planar quadrotor starts hovering-still above the floor in the right part of a 10 m × 10 m
+    vertical room and must reach a goal near the ceiling on the right. A large obstacle right
+    above the start (centre (3.75, 5), 3 m × 1.5 m) closes the direct climb, so the way to the goal
+    is an S-shaped detour: left under the big obstacle, up through the gap between it and the
+    obstacle at (−2, 5), right above it and under the obstacle at (1, 8.5), then up to the goal.
+    This is the paper's "quadrotor trap avoidance" task, with ROS replaced by numpy.
+
+    **The trap** (+100, terminal) is the box x ∈ [3.05, 4.45], z ∈ [0, 1] on the floor directly
+    below the start area (x ∈ [3.25, 4.25], z ∈ [1.5, 2.5]). Cutting the thrust lets gravity drop
+    the robot into it within about half a second, so a policy gradient without guidance is lured
+    by this nearby positive reward, while the goal's +1000 needs the long climb. Falling beside the
+    trap hits the floor (collision, −400); the trap is checked before the floor.
+
+    Dynamics: the paper's 6D planar model integrated with forward Euler (``dt`` = 0.05 s),
+    m = 1.25 kg, l = 0.3 m, I_yy = 0.125 kg m², C_D^v = 0.25, C_D^ψ = 0.02255, g = 9.81 m/s²:
+    ``v̇_x = (−C_D^v v_x + (F1 + F2) sin ψ)/m``, ``v̇_z = (−(m g + C_D^v v_z) + (F1 + F2) cos ψ)/m``,
+    ``ω̇ = (−C_D^ψ ω + l F1 − l F2)/I_yy``. Optional effects the OC model leaves out, off by default
+    so that one step is exactly one Euler step of that model: rotor lag ``motor_time_constant``
+    (first order, thrust state hidden from the observation) and Gaussian process noise on the
+    accelerations (``accel_noise_std``, ``angular_accel_noise_std``).
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``: rotor thrusts F1, F2 mapped linearly to [0, 12] N each. Hover
+    needs m g / 2 ≈ 6.13 N per rotor (action ≈ +0.02), so both climbing (thrust-to-weight ≈ 2) and
+    free fall are possible.
+
+    ## Observation Space
+
+    ``Box(low, high, (14,), float32)``:
+
+    | index | observation | min | max | unit |
+    |---|---|---|---|---|
+    | 0 | x | −6 | 6 | m |
+    | 1 | v_x | −145 | 145 | m/s |
+    | 2 | z | −1 | 11 | m |
+    | 3 | v_z | −145 | 145 | m/s |
+    | 4 | ψ (pitch, wrapped) | −π | π | rad |
+    | 5 | ω | −160 | 160 | rad/s |
+    | 6–13 | ray k at world angle 45°·k − ψ: distance to the first box, wall, floor, ceiling | 0 | 5 | m |
+
+    Speed and rate bounds are where drag balances the largest force and torque (not reachable in
+    the room); positions leave 1 m beyond the walls and are clipped there in the observation.
+
+    ## Rewards
+
+    On the new position: +1000 within 1 m of (4, 9), +100 in the trap, −400 on collision, 0 else;
+    optionally ``timeout_penalty`` (default 0) on the timeout step. Collision: the position lies in
+    an obstacle inflated by 0.55 m as a rectangle, or within 0.55 m of a wall, the floor or the
+    ceiling — ``TaskSpec.collides`` with ``collision_shape = "box"``, ``collision_margin = 0.55``.
+    The map is shrunk by the same margin as the obstacles are inflated because the margin is the
+    robot's footprint (0.3 m arm plus clearance): the body touches the floor when its centre is
+    0.55 m above it. Priority goal > trap > collision (``TaskSpec.classify``).
+
+    ## Starting State
+
+    Position uniform in (3.75, 2.0) ± 0.5 m per axis, level (ψ = 0), at rest, rotors at hover
+    thrust. ``reset(options={"state": ...})`` places the robot instead: a mapping of component
+    names (missing ones 0) or the 6 values (x, v_x, z, v_z, ψ, ω).
+
+    ## Episode End
+
+    Terminated on goal, trap or collision; truncated after 400 steps (20 s) by the registered
+    ``max_episode_steps`` (the env truncates itself at the same step; ``info["is_timeout"]`` is true
+    on it). ``info`` as for CarNav-v0: ``is_success``, ``is_collision``, ``is_trap``, ``is_timeout``,
+    ``reward_goal``, ``reward_collision``, ``reward_trap``, ``reward_timeout``.
+
+    ## Arguments
+
+    ``gymnasium.make("pgbaselines/QuadTrap-v0", config={"motor_time_constant": 0.05})``: ``config``
+    is a mapping of ``QuadTrapConfig`` fields (unknown keys raise ``ConfigError``) or a
+    ``QuadTrapConfig``; the time limit is ``config["max_episode_steps"]`` (see CarNav-v0).
+
+    ## Version History
+
+    * v0: initial version (numpy re-implementation of the paper's ROS task, with a trap placed as
+      described above).
+    """
+
+    config_class = QuadTrapConfig
+    core_class = QuadTrapCore
