@@ -1,0 +1,104 @@
+"""Env stepping speed: single gymnasium env vs the batched numpy VecEnv vs SB3's DummyVecEnv.
+
+``env_perf_table()`` is wired to ``pgbaselines perf envs``; importing this module does nothing.
+Speeds are env-steps per second of CPU time of this process (``time.process_time``), so another
+job on the machine does not count against us; each row is measured in short chunks and reports
+the best chunk (like ``timeit``, the least disturbed run) and the mean over all chunks. Actions
+are uniform random in [−1, 1]² from a seeded generator, with auto-resets as in training.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+BATCH_SIZES = (1, 16, 64)
+DUMMY_SIZE = 64
+_CHUNK_SECONDS = 0.02  # [s] CPU time per measured chunk
+
+
+def _measure(step: Callable[[int], None], env_steps_per_call: int, seconds: float) -> tuple[float, float]:
+    """(best, mean) env-steps/s of ``step(k)`` calls, over ``seconds`` of CPU time."""
+    step(0)  # warm-up, and the first call's cost does not count
+    t0 = time.process_time()
+    step(1)
+    calls_per_chunk = max(1, int(_CHUNK_SECONDS / max(time.process_time() - t0, 1e-6)))
+    best, total_calls, total_time, k = 0.0, 0, 0.0, 2
+    while total_time < seconds:
+        t0 = time.process_time()
+        for _ in range(calls_per_chunk):
+            step(k)
+            k += 1
+        dt = max(time.process_time() - t0, 1e-9)
+        best = max(best, calls_per_chunk * env_steps_per_call / dt)
+        total_calls += calls_per_chunk
+        total_time += dt
+    return best, total_calls * env_steps_per_call / total_time
+
+
+def _single_env_stepper(env_id: str) -> Callable[[int], None]:
+    from pgbaselines.envs import make_env
+
+    env = make_env(env_id)
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (1000, 2)).astype(np.float32)
+
+    def step(k: int) -> None:
+        _, _, terminated, truncated, _ = env.step(actions[k % 1000])
+        if terminated or truncated:
+            env.reset()
+
+    return step
+
+
+def _vec_stepper(env_id: str, n_envs: int, vectorize: str) -> Callable[[int], None]:
+    from pgbaselines.envs import make_vec
+
+    venv = make_vec(env_id, n_envs, seed=0, vectorize=vectorize)  # type: ignore[arg-type]
+    venv.reset()
+    actions = np.random.default_rng(0).uniform(-1, 1, (100, n_envs, 2)).astype(np.float32)
+
+    def step(k: int) -> None:
+        venv.step(actions[k % 100])
+
+    return step
+
+
+def env_perf_table(seconds_per_row: float = 1.0, env_ids: tuple[str, ...] | None = None) -> list[dict[str, Any]]:
+    """One row per (env, mode): ``env``, ``mode``, ``n_envs``, ``steps_per_s`` (best chunk),
+    ``steps_per_s_mean`` and ``speedup_vs_dummy64`` (best vs best of the DummyVecEnv row, N = 64).
+
+    Modes: ``single`` (``gymnasium.make`` env with its wrappers, reset on episode end),
+    ``batched`` at N = 1, 16, 64 (``BatchedVecEnv``) and ``dummy`` at N = 64 (SB3 ``DummyVecEnv``
+    of Monitor-wrapped single envs, the route SB3's ``make_vec_env`` takes).
+    """
+    from pgbaselines.envs import ENV_IDS
+
+    rows: list[dict[str, Any]] = []
+    for env_id in env_ids or ENV_IDS:
+        plan: list[tuple[str, int, Callable[[int], None]]] = [("single", 1, _single_env_stepper(env_id))]
+        plan += [("batched", n, _vec_stepper(env_id, n, "batched")) for n in BATCH_SIZES]
+        plan.append(("dummy", DUMMY_SIZE, _vec_stepper(env_id, DUMMY_SIZE, "dummy")))
+        env_rows = []
+        for mode, n, step in plan:
+            best, mean = _measure(step, n, seconds_per_row)
+            env_rows.append({"env": env_id, "mode": mode, "n_envs": n,
+                             "steps_per_s": round(best), "steps_per_s_mean": round(mean)})
+        dummy = next(r["steps_per_s"] for r in env_rows if r["mode"] == "dummy")
+        for r in env_rows:
+            r["speedup_vs_dummy64"] = round(r["steps_per_s"] / dummy, 2)
+        rows += env_rows
+    return rows
+
+
+def format_perf_table(rows: list[dict[str, Any]]) -> str:
+    """Plain-text table of ``env_perf_table`` rows."""
+    head = f"{'env':26s} {'mode':8s} {'N':>3s} {'steps/s best':>13s} {'steps/s mean':>13s} {'vs dummy64':>10s}"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(f"{r['env']:26s} {r['mode']:8s} {r['n_envs']:3d} {r['steps_per_s']:13,d} "
+                     f"{r['steps_per_s_mean']:13,d} {r['speedup_vs_dummy64']:9.1f}x")
+    return "\n".join(lines)
