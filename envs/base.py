@@ -9,7 +9,9 @@ apart, and every copy owns its own ``np.random.Generator`` — the batched env r
 envs seeded ``seed + i`` bit for bit.
 
 The reward is always ``TaskSpec.classify`` applied to the new position: the RL info handed to the
-OC baseline and the env's own reward rule are one piece of code.
+OC baseline and the env's own reward rule are one piece of code. For speed the method runs on a
+copy of the spec whose obstacle tuple is one vectorised ``geometry.BoxUnion`` (the same formulas
+without the Python loop over boxes; ``union_spec`` checks both agree when an env is built).
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -218,5 +219,6 @@ class CarNavEnv(TaskEnv[CarNavConfig]):
     * v0: initial version (numpy re-implementation of the paper's Gazebo task).
     """
 
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}  # 1/dt
     config_class = CarNavConfig
     core_class = CarNavCore

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -280,5 +281,6 @@ class QuadTrapEnv(TaskEnv[QuadTrapConfig]):
       described above).
     """
 
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}  # 1/dt
     config_class = QuadTrapConfig
     core_class = QuadTrapCore

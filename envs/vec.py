@@ -47,7 +47,6 @@ class BatchedVecEnv(VecEnv):
             raise ValueError("n_envs must be ≥ 1")
         self._proto = env_class(config, render_mode=render_mode)
         self.core = self._proto.core
-        self.spec = None  # like a VecEnv: no gymnasium EnvSpec for the batch itself
         self._rngs: list[np.random.Generator | None] = [None] * n_envs
         self._state = np.zeros((self.core.state_dim, n_envs))
         self._elapsed = np.zeros(n_envs, dtype=np.int64)
