@@ -163,9 +163,10 @@ def show_env_command(
 ) -> None:
     """Draw an env's map: obstacles, start, goal, trap and the lidar rays of a sample state."""
     from pgbaselines.config import check_env_id
-    from pgbaselines.maps import save_env_map
 
     check_env_id(env_id)
+    from pgbaselines.maps import save_env_map
+
     save_env_map(env_id, out, seed=seed)
     print(f"wrote {out}", file=sys.stderr)
 
