@@ -87,8 +87,10 @@ def learning_curves(run: RunData, env: str, out_dir: Path, colors: Mapping[str, 
     steps = _steps_per_iteration(run, env)
     for ax, (source, metric, label, ylim) in zip(axes.ravel(), CURVE_PANELS, strict=True):
         for name, trials in groups.items():
-            table = series(trials, metric, source)
-            if table.empty or table.notna().sum().sum() == 0:
+            # Iterations in which no seed's rollout ended an episode have no rate: left out, so
+            # the line joins the iterations that have one instead of breaking into fragments.
+            table = series(trials, metric, source).dropna(how="all")
+            if table.empty:
                 continue
             n = table.notna().sum(axis=1)
             mean = table.mean(axis=1, skipna=True)
@@ -259,7 +261,7 @@ def outcome_bars(
         return FigureResult("outcomes", env, title, skipped="no complete trials")
     rates = ["success_rate", "trap_rate", "collision_rate", "timeout_rate"] if has_trap else [
         "success_rate", "collision_rate", "timeout_rate"]
-    fig = new_figure(3.0 + 0.45 * len(rates) * len(cells), 4.0)
+    fig = new_figure(max(6.5, 2.0 + 0.45 * len(rates) * len(cells)), 4.3)
     ax = fig.subplots()
     width = 0.8 / len(cells)
     for i, cell in enumerate(cells):
@@ -279,9 +281,10 @@ def outcome_bars(
     ax.set_ylabel("rate over evaluation episodes")
     ax.set_title(f"{env}: final deterministic evaluation (mean, 95 % bootstrap CI)", fontsize=10)
     style_axes(ax)
-    fig.legend(loc="outside right upper", fontsize=8)
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=8)
     path = save_figure(fig, out_dir / f"outcomes_{env_slug(env)}.png")
     caption = "Bars: mean over seeds of the final evaluation's outcome rates; error bars: 95 % stratified-bootstrap CI."
     if paper_points:
-        caption += " White diamonds: the paper's reported values."
+        caption += " White diamonds: the paper's reported values, on the bar of the baseline they belong to."
     return FigureResult("outcomes", env, title, path.name, caption=caption)

@@ -93,6 +93,8 @@ def _policy_paths(trial: TrialData) -> tuple[list[Path2D], Any]:
 
 def _draw_paths(ax: Any, paths: list[Path2D], color: str, linestyle: str = "-") -> None:
     for p in paths:
+        ax.plot(p.points[0, 0], p.points[0, 1], marker="o", color="white", markeredgecolor=color, markersize=4,
+                linestyle="none", zorder=4)
         ax.plot(p.points[:, 0], p.points[:, 1], color=color, linewidth=1.3, alpha=0.85, linestyle=linestyle)
         marker, _ = OUTCOME_STYLE[p.outcome]
         ax.plot(p.points[-1, 0], p.points[-1, 1], marker=marker, color=color, markeredgecolor="black",
@@ -135,23 +137,34 @@ def trajectories(run: RunData, env: str, out_dir: Path, colors: Mapping[str, str
     panels = ([("oc vs vpi", pair)] if len(pair) == 2 else []) + [(n, [n]) for n in paths]
     ncols = min(3, len(panels))
     nrows = -(-len(panels) // ncols)
-    fig = new_figure(4.3 * ncols, 4.3 * nrows + 0.6)
+    fig = new_figure(max(7.0, 4.3 * ncols), 4.4 * nrows + 1.8)
     axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).ravel()
+    map_handles: dict[str, Any] = {}
     for ax, (label, names) in zip(axes, panels, strict=False):
         draw_env_map(spec, ax=ax)
+        for handle, text in zip(*ax.get_legend_handles_labels(), strict=True):
+            map_handles.setdefault(text, handle)
+        if ax.get_legend() is not None:  # one figure legend instead of one per panel
+            ax.get_legend().remove()
         for name in names:
             _draw_paths(ax, paths[name], colors[name], "--" if len(names) > 1 else "-")
-        counts = ", ".join(f"{n}: {sum(p.outcome == 'success' for p in paths[n])}/{len(paths[n])} goal" for n in names)
-        ax.set_title(f"{label}  ({counts})", fontsize=9)
+        goals = {n: f"{sum(p.outcome == 'success' for p in paths[n])}/{len(paths[n])}" for n in names}
+        if len(names) == 1:
+            ax.set_title(f"{label}: {goals[label]} reached the goal", fontsize=9)
+        else:
+            ax.set_title(f"{label} (goal: " + ", ".join(f"{n} {g}" for n, g in goals.items()) + ")", fontsize=9)
     for ax in axes[len(panels):]:
         ax.set_visible(False)
-    handles = [axes[0].plot([], [], marker=m, color="gray", markeredgecolor="black", linestyle="none", label=lbl)[0]
-               for m, lbl in OUTCOME_STYLE.values()]
+    handles = [axes[0].plot([], [], marker="o", color="white", markeredgecolor="black", markersize=4,
+                            linestyle="none", label="start")[0]]
+    handles += [axes[0].plot([], [], marker=m, color="gray", markeredgecolor="black", linestyle="none", label=lbl)[0]
+                for key, (m, lbl) in OUTCOME_STYLE.items() if key != "trap" or spec.trap is not None]
     handles += [axes[0].plot([], [], color=colors[n], linewidth=2, label=n)[0] for n in paths]
-    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8)
+    handles += list(map_handles.values())
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), max(3, 2 * ncols)), fontsize=8)
     axis_names = "x–y" if spec.robot_type == "car" else "x–z"
-    fig.suptitle(f"{env}: final deterministic policies ({axis_names}), "
-                 f"{TRAJECTORY_STARTS} fixed starts × up to {TRAJECTORY_TRIALS} seeds", fontsize=11)
+    fig.suptitle(f"{env}: final deterministic policies ({axis_names})\n"
+                 f"{TRAJECTORY_STARTS} fixed starts × up to {TRAJECTORY_TRIALS} seeds per baseline", fontsize=10)
     path = save_figure(fig, out_dir / f"trajectories_{env_slug(env)}.png")
     caption = (f"The final policies of each baseline's lowest {TRAJECTORY_TRIALS} seeds, rolled out deterministically "
                f"from the first {TRAJECTORY_STARTS} held-out evaluation seeds (the same starts for every baseline); "
@@ -161,14 +174,114 @@ def trajectories(run: RunData, env: str, out_dir: Path, colors: Mapping[str, str
     return FigureResult("trajectories", env, title, path.name, caption=caption)
 
 
+HEATMAP_CELLS = 160  # grid cells per map axis
+HEATMAP_HEADINGS = 16  # angle samples per cell; the cell shows the best one (the value of being there)
+
+
+def _oc_value(trial: TrialData) -> tuple[Any, dict[str, Any], Any] | str:
+    """V_oc of the trial's OC config from the OC cache, its build stats and the TaskSpec; or
+    the reason it is not available. Never solves: a cache miss is reported, not rebuilt."""
+    from pgbaselines.baselines import get_baseline_class
+    from pgbaselines.baselines.oc import build_value_function
+    from pgbaselines.baselines.oc import cache as oc_cache
+    from pgbaselines.baselines.oc.pipeline import prepare
+    from pgbaselines.envs import make_vec, task_spec_of
+    from pgbaselines.envs.config_tools import build_config
+
+    cfg = build_config(get_baseline_class("oc").Config, dict(trial.config.get("baseline_config") or {}),
+                       where="baseline.oc")
+    value_cfg = cfg.value_config()
+    venv = make_vec(trial.env_id, 1, seed=0, config=_env_config(trial))
+    try:
+        spec = task_spec_of(venv)
+    finally:
+        venv.close()
+    _, _, key = prepare(spec, value_cfg)
+    used = ((trial.result or {}).get("baseline_info") or {}).get("oc_cache_key")
+    if used and used != key:
+        return f"the trial used V_oc {used}, but its config now maps to {key} (OC pipeline changed since)"
+    root = oc_cache.cache_root(value_cfg.cache_dir)
+    if not value_cfg.use_cache or oc_cache.load_value(root, key) is None:
+        return f"V_oc {key} is not in the OC cache {root} (`pgbaselines oc-value {trial.env_id}` builds it)"
+    value, stats = build_value_function(spec, value_cfg)
+    if not stats.get("cache_hit", False):
+        return "the OC module rebuilt V_oc instead of loading it from the cache"
+    return value, stats, spec
+
+
+def _angle_names(value: Any, spec: Any) -> set[str]:
+    """OC-state components that are angles (sampled, not fixed, on the heatmap)."""
+    feats = value.features
+    if feats.mode == "oc_state":
+        return {n for n, a in zip(value.state_names, feats.angle_mask, strict=True) if a}
+    return {c.name for c in spec.state_components if c.index < len(feats.angle_mask) and feats.angle_mask[c.index]}
+
+
+def heatmap_grid(value: Any, spec: Any, cells: int = HEATMAP_CELLS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """V_oc on a cells × cells grid of positions: angles at their best of ``HEATMAP_HEADINGS``
+    samples, every other OC-state component (velocities, rates) at 0, i.e. at rest, level."""
+    names = tuple(value.state_names)
+    px, py = spec.position_names
+    (x_lo, x_hi), (y_lo, y_hi) = spec.map_bounds
+    xs = np.linspace(x_lo, x_hi, cells)
+    ys = np.linspace(y_lo, y_hi, cells)
+    gx, gy = np.meshgrid(xs, ys)
+    angles = _angle_names(value, spec)
+    samples = np.linspace(-np.pi, np.pi, HEATMAP_HEADINGS, endpoint=False)
+    best = np.full(gx.shape, -np.inf)
+    for a in samples if angles else [0.0]:
+        states = np.zeros((*gx.shape, len(names)))
+        states[..., names.index(px)] = gx
+        states[..., names.index(py)] = gy
+        for name in angles:
+            states[..., names.index(name)] = a
+        best = np.maximum(best, value.of_states(states, spec))
+    return xs, ys, best
+
+
 def value_heatmap(run: RunData, env: str, out_dir: Path) -> FigureResult:
-    """V_oc over the map plane (paper Fig. 4), from the OC module's cache with the run's oc config."""
+    """V_oc over the map plane (paper Fig. 4), loaded from the OC cache with the run's oc config."""
+    from matplotlib.patches import Circle, Rectangle
+
     title = "V_oc heatmap"
     trials = run.complete_trials(env, "oc")
     if not trials:
         return FigureResult("voc", env, title, skipped="the run has no complete oc trials on this env")
     try:
-        from pgbaselines.baselines.oc import build_value_function  # noqa: F401
+        found = _oc_value(trials[0])
     except ImportError as err:
         return FigureResult("voc", env, title, skipped=f"the OC module is not available ({err})")
-    return FigureResult("voc", env, title, skipped="not implemented yet")
+    if isinstance(found, str):
+        return FigureResult("voc", env, title, skipped=found)
+    value, stats, spec = found
+    xs, ys, grid = heatmap_grid(value, spec)
+    fig = new_figure(7.0, 6.0)
+    ax = fig.subplots()
+    image = ax.imshow(grid, origin="lower", extent=(xs[0], xs[-1], ys[0], ys[-1]), cmap="RdYlBu_r",
+                      interpolation="nearest", aspect="equal")
+    fig.colorbar(image, ax=ax, label="V_oc [reward]", shrink=0.85)
+    for box in spec.obstacles:
+        ax.add_patch(Rectangle(box.lower, 2 * box.half_extents[0], 2 * box.half_extents[1], facecolor="none",
+                               edgecolor="black", linewidth=1.2))
+    ax.add_patch(Circle(spec.goal.center, spec.goal.radius, facecolor="none", edgecolor="black", linestyle="--"))
+    if spec.trap is not None:
+        ax.add_patch(Rectangle(spec.trap.lower, 2 * spec.trap.half_extents[0], 2 * spec.trap.half_extents[1],
+                               facecolor="none", edgecolor="black", hatch="//"))
+    (sx, sy), (hx, hy) = spec.start.center, spec.start.half_extents
+    ax.add_patch(Rectangle((sx - hx, sy - hy), 2 * hx, 2 * hy, facecolor="none", edgecolor="white", linestyle=":"))
+    ax.set_xlabel(f"{spec.position_names[0]} [m]")
+    ax.set_ylabel(f"{spec.position_names[1]} [m]")
+    model = stats.get("model", "?")
+    ax.set_title(f"{env}: V_oc ({model} model), cache {stats.get('cache_key', '?')}", fontsize=10)
+    path = save_figure(fig, out_dir / f"voc_{env_slug(env)}.png")
+    others = [n for n in value.state_names if n not in spec.position_names]
+    angles = sorted(_angle_names(value, spec))
+    fixed = [n for n in others if n not in angles]
+    caption = (f"The fitted OC value function of the run's oc config (loaded from the OC cache), on a "
+               f"{HEATMAP_CELLS}² grid of positions; black outlines: obstacles, dashed: goal, hatched: trap, dotted: "
+               "start region.")
+    if angles:
+        caption += f" Each cell shows the best over {HEATMAP_HEADINGS} values of {', '.join(angles)}."
+    if fixed:
+        caption += f" {', '.join(fixed)} = 0."
+    return FigureResult("voc", env, title, path.name, caption=caption)

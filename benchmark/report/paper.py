@@ -175,10 +175,11 @@ def _check_best(cells: dict[tuple[str, str], CellSummary], reps: int, seed: int)
     ours = ", ".join(f"{n} {means[n]:.0f}" for n in ranking)
     missing = sorted({"vpi", "stein", "qprop"} - set(car))
     note = f" (the run has no complete {', '.join(missing)} trials)" if missing else ""
-    if ranking[0] != "oc":
+    rivals = [n for n in ranking if n != "oc" and means[n] >= means["oc"]]
+    if rivals:  # a tie is not "the highest"
         return ClaimCheck(**base, ours=ours, verdict="disagrees",
-                          sentence=f"Disagrees: {ranking[0]} has the highest mean final training return "
-                          f"({ours}){note}.")
+                          sentence=f"Disagrees: {', '.join(rivals)} reach(es) at least oc's mean final training "
+                          f"return ({ours}){note}.")
     pois = {n: probability_of_improvement(car["oc"].values[metric], c.values[metric], reps=reps, seed=seed)
             for n, c in car.items() if n != "oc"}
     poi_text = "; ".join(f"P(oc > {n}) = {e.value:.2f} [{e.low:.2f}, {e.high:.2f}]" for n, e in sorted(pois.items()))

@@ -194,3 +194,36 @@ def test_console_summary(run_dir: Path):
     print_summary(run_dir, Console(file=buffer, width=160))
     out = buffer.getvalue()
     assert "CarNav-v0" in out and "vpi" in out and "success" in out
+
+
+# ---- a run with the OC baseline, named "paper" ---------------------------------------------------------
+@pytest.fixture(scope="module")
+def oc_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """vpi and oc (a tiny V_oc: 24 solved starts, cached in a temp folder), one seed, on CarNav."""
+    cache = tmp_path_factory.mktemp("oc-cache")
+    doc = {
+        "name": "paper", "envs": [ENV], "baselines": ["vpi", "oc"], "seeds": [0], "iterations": 2,
+        "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 1}, "eval": {"every_iterations": 1, "episodes": 2},
+        "baseline": {"oc": {"n_starts": 24, "steps": 200, "cache_dir": str(cache), "n_workers": 1, "progress": False}},
+    }
+    folder = tmp_path_factory.mktemp("oc-run") / "paper"
+    summary = run_experiment(experiment_from_document(doc), folder, workers=1, command=["pgbaselines", "run", "paper"],
+                             console=Console(file=io.StringIO()))
+    assert not summary.failed, summary.failed
+    return folder, cache
+
+
+def test_oc_run_draws_the_value_heatmap_and_checks_the_paper(oc_run: tuple[Path, Path]):
+    folder, cache = oc_run
+    report = write_report(folder, reps=REPS)
+    text = report.read_text()
+    for name in ("voc_CarNav-v0.png", "trajectories_CarNav-v0.png", "outcomes_CarNav-v0.png"):
+        assert f"](figures/{name})" in text and (report.parent / "figures" / name).is_file()
+    assert "## The paper's numbers beside ours" in text
+    assert "PPO w/ OC baseline: success rate 0.87 | Table II | 0.87 | n/a | **cannot check**" in text  # no QuadTrap
+    assert "Cannot check: our run stops at iteration 2 < 300" in text
+    assert "P(X > vpi)" in text
+    # Without the cache entry the heatmap is skipped with the reason (the report never solves).
+    shutil.rmtree(cache)
+    text = write_report(folder, reps=REPS).read_text()
+    assert "Not drawn: V_oc" in text and "is not in the OC cache" in text
