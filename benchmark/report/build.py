@@ -19,7 +19,7 @@ from pgbaselines.report.analysis import CellSummary, aggregate_success, summariz
 from pgbaselines.report.figures import FigureResult, advantage_spread, gradient_variance, learning_curves, outcome_bars
 from pgbaselines.report.load import RunData, curves_frame, load_run, trials_frame
 from pgbaselines.report.markdown import render
-from pgbaselines.report.paper import check_claims, paper_points
+from pgbaselines.report.paper import PAPER_EXPERIMENT, check_claims, paper_points, paper_returns
 from pgbaselines.report.stats import DEFAULT_SEED, PUBLICATION_REPS
 from pgbaselines.report.style import palette
 from pgbaselines.store import atomic_write_text
@@ -63,10 +63,12 @@ def draw_figures(
 ) -> list[FigureResult]:
     """Every figure of every env, in report order (drawn or skipped with the reason)."""
     colors = palette(run.baselines)
-    points = paper_points() if run.name == "paper" else {}
+    points = paper_points() if run.name == PAPER_EXPERIMENT else {}
+    returns = paper_returns() if run.name == PAPER_EXPERIMENT else {}
     out = []
     for env in run.envs:
-        out.append(_safe(lambda env=env: learning_curves(run, env, fig_dir, colors), "curves", env, "Learning curves"))
+        out.append(_safe(lambda env=env: learning_curves(run, env, fig_dir, colors, returns.get(env)), "curves", env,
+                         "Learning curves"))
         out.append(_safe(
             lambda env=env: outcome_bars(cells, env, fig_dir, colors, _has_trap(run, env, trials), points.get(env)),
             "outcomes", env, "Final outcome rates"))

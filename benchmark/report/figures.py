@@ -76,8 +76,13 @@ CURVE_PANELS = (
 )
 
 
-def learning_curves(run: RunData, env: str, out_dir: Path, colors: Mapping[str, str]) -> FigureResult:
-    """Return and success rate vs PPO iteration, mean ± std over seeds, training and eval."""
+def learning_curves(
+    run: RunData, env: str, out_dir: Path, colors: Mapping[str, str],
+    return_references: list[tuple[float, str]] | None = None,
+) -> FigureResult:
+    """Return and success rate vs PPO iteration, mean ± std over seeds, training and eval;
+    ``return_references`` (value, label) are drawn as dashed lines on the training-return panel
+    (the paper's read-off returns, for the ``paper`` experiment)."""
     title = "Learning curves"
     groups = _by_baseline(run, env)
     if not groups:
@@ -100,6 +105,10 @@ def learning_curves(run: RunData, env: str, out_dir: Path, colors: Mapping[str, 
             _band(ax, x, mean.to_numpy(), std.to_numpy(), colors[name], f"{name} (n={len(trials)})")
             if marker:
                 ax.plot(x, mean.to_numpy(), linestyle="none", marker=marker, markersize=3, color=colors[name])
+        if metric == "rollout/episode_return":
+            for value, text in return_references or []:
+                ax.axhline(value, color="black", linestyle="--", linewidth=0.9, alpha=0.7)
+                ax.annotate(text, (0.01, value), xycoords=("axes fraction", "data"), fontsize=7, va="bottom")
         ax.set_title(label, fontsize=10)
         if ylim:
             ax.set_ylim(*ylim)

@@ -89,6 +89,15 @@ def paper_points(claims: tuple[ValueClaim, ...] = VALUE_CLAIMS) -> dict[str, dic
     return out
 
 
+def paper_returns(claims: tuple[ValueClaim, ...] = VALUE_CLAIMS) -> dict[str, list[tuple[float, str]]]:
+    """{env: [(return, label)]} of the paper's read-off training returns, for the learning curves."""
+    out: dict[str, list[tuple[float, str]]] = {}
+    for c in claims:
+        if not c.metric.endswith("_rate"):
+            out.setdefault(c.env, []).append((c.value, f"paper: {c.baseline} ≈ {c.value:.0f} ({c.source})"))
+    return out
+
+
 def _return_at(trials: list[TrialData], iteration: int) -> tuple[np.ndarray, int]:
     """Per-seed mean training return over the ``RETURN_WINDOW`` iterations ending at
     ``iteration`` (or at the last iteration when the run is shorter); also the iteration used."""
