@@ -36,7 +36,7 @@ def _mean(values: list[float]) -> float:
 
 
 def summary_rows(run_dir: Path) -> list[dict[str, Any]]:
-    """One row per env × baseline: trials, mean final eval rates and return, in first-seen order."""
+    """One row per env × baseline (sorted by env, then baseline): trials, mean final eval rates and return."""
     groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
     for result in _results(run_dir):
         groups[(str(result.get("env_id")), str(result.get("baseline")))].append(result)
