@@ -1,0 +1,144 @@
+"""``oc``: the optimal-control value function V_oc as the policy-gradient baseline (the paper).
+
+b(s_t) = V_oc(x_t), x_t = the OC-state components of the observation s_t (paper §III-D).
+
+- ``bootstrap = "critic"`` (paper eq. "gae actor critic"): A_t = G^λ_t − V_oc(x_t), with
+  G^λ_t = GAE(V^π)_t + V^π(s_t) the TD(λ) return of the critic (``rollout.returns``); the critic
+  keeps training on G^λ.
+- ``bootstrap = "oc"`` (the authors' public code): GAE(γ, λ) computed with V_oc as the value
+  everywhere, λ = ``gae_lambda`` (None = PPO's λ; the authors' main run used λ = 1).
+
+V_oc is built (or loaded from the cache) at ``setup`` and frozen during training. The config is
+flat: every key of ``OCConfig``, ``DatasetConfig`` and ``FitConfig`` (see ``config.py``), plus
+``cache_dir``, ``use_cache``, ``bootstrap``, ``gae_lambda`` and ``lazy`` (build at the first
+``advantages`` call instead of at ``setup``, so that a reloaded model whose V_oc comes from
+``load_state_dict`` never solves).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from typing import Any, Literal
+
+import numpy as np
+from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout
+from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, ValueConfig
+from pgbaselines.baselines.oc.fit import ValueFunction
+from pgbaselines.baselines.oc.pipeline import build, build_value_function, prepare
+from pgbaselines.baselines.registry import register_baseline
+from pgbaselines.envs.config_tools import ConfigError
+
+__all__ = ["OCBaselineConfig", "OptimalControlBaseline", "build_value_function"]
+
+_SECTIONS: tuple[tuple[str, type], ...] = (("oc", OCConfig), ("dataset", DatasetConfig), ("fit", FitConfig))
+_OWN: list[tuple[str, Any, Any]] = [
+    ("bootstrap", Literal["critic", "oc"], "critic"),
+    ("gae_lambda", float | None, None),
+    ("cache_dir", str | None, None),
+    ("use_cache", bool, True),
+    ("lazy", bool, False),
+]
+
+
+def _flat_fields() -> list[tuple[str, Any, Any]]:
+    out = []
+    for _, cls in _SECTIONS:
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            out.append((f.name, hints[f.name], dataclasses.field(default=f.default)))
+    return out + [(n, t, dataclasses.field(default=d)) for n, t, d in _OWN]
+
+
+def _post_init(self: Any) -> None:
+    self.value_config()  # validates every section (ConfigError with the key's name)
+    if self.gae_lambda is not None and not 0.0 <= self.gae_lambda <= 1.0:
+        raise ConfigError(f"gae_lambda: must be in [0, 1] or None, got {self.gae_lambda}")
+
+
+def _value_config(self: Any) -> ValueConfig:
+    sections = {
+        name: cls(**{f.name: getattr(self, f.name) for f in dataclasses.fields(cls)}) for name, cls in _SECTIONS
+    }
+    return ValueConfig(**sections, cache_dir=self.cache_dir, use_cache=self.use_cache)
+
+
+OCBaselineConfig = dataclasses.make_dataclass(
+    "OCBaselineConfig",
+    _flat_fields(),
+    frozen=True,
+    namespace={"__post_init__": _post_init, "value_config": _value_config,
+               "__doc__": "Flat config of the ``oc`` baseline: OCConfig + DatasetConfig + FitConfig keys "
+                          "(see pgbaselines.baselines.oc.config) + bootstrap, gae_lambda, cache_dir, "
+                          "use_cache, lazy."},
+)
+OCBaselineConfig.__module__ = __name__
+
+
+@register_baseline("oc")
+class OptimalControlBaseline(Baseline):
+    summary = "optimal-control value function V_oc (casadi/IPOPT MPC dataset + MLP) as baseline"
+    Config = OCBaselineConfig
+    requires_task_spec = True
+
+    def __init__(self, config: Any = None) -> None:
+        super().__init__(config)
+        self.value: ValueFunction | None = None
+        self.cache_key: str | None = None
+        self.stats: dict[str, Any] = {}
+        self._diag: dict[str, float] = {}
+
+    # ---- lifecycle ---------------------------------------------------------------------------
+    def setup(self, ctx: BaselineContext) -> None:
+        super().setup(ctx)  # ConfigError when the env has no TaskSpec
+        cfg = self.config.value_config()
+        _, _, key = prepare(ctx.task_spec, cfg)  # model selection and problem checks, no solving
+        if self.value is not None and self.cache_key == key:
+            return  # restored by load_state_dict
+        self.cache_key = key
+        self.value = None
+        if not self.config.lazy:
+            self._ensure_value()
+
+    def _ensure_value(self) -> ValueFunction:
+        if self.value is None:
+            assert self.ctx is not None, "setup() first"
+            b = build(self.ctx.task_spec, self.config.value_config())
+            self.value, self.stats, self.cache_key = b.value, b.stats, b.key
+        return self.value
+
+    def advantages(self, rollout: Rollout) -> np.ndarray:
+        vf = self._ensure_value()
+        v = vf(rollout.observations).astype(np.float32)  # b(s_t) = V_oc(x_t), (n_steps, n_envs)
+        if self.config.bootstrap == "critic":
+            adv = np.asarray(rollout.returns, dtype=np.float32) - v  # G^λ_t − V_oc(x_t)
+        else:
+            r = rollout if self.config.gae_lambda is None else dataclasses.replace(
+                rollout, gae_lambda=self.config.gae_lambda)
+            adv = r.gae(v, vf(rollout.last_observations).astype(np.float32))
+        self._diag = {"v_oc_mean": float(v.mean()), "v_oc_std": float(v.std())}
+        return adv.astype(np.float32)
+
+    def fit_after_update(self, rollout: Rollout) -> dict[str, float]:
+        return dict(self._diag)
+
+    # ---- persistence -------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        if self.value is None:
+            return {"cache_key": self.cache_key}
+        return {"cache_key": self.cache_key, "value": self.value.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        unknown = sorted(set(state) - {"cache_key", "value"})
+        if unknown:
+            raise ValueError(f"baseline 'oc': unexpected state keys {unknown}")
+        self.cache_key = state.get("cache_key")
+        if state.get("value") is not None:
+            self.value = ValueFunction.from_state_dict(state["value"])
+            if self.ctx is not None:
+                self.value._task = self.ctx.task_spec
+
+    def trial_info(self) -> dict[str, Any]:
+        keep = ("model", "dataset_size", "n_starts", "solve_success_rate", "fit_val_rmse", "fit_val_r2",
+                "cache_hit", "wall_time")
+        return {"oc_cache_key": self.cache_key, **{f"oc_{k}": self.stats[k] for k in keep if k in self.stats}}

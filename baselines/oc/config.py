@@ -1,0 +1,128 @@
+"""Frozen configs of the OC-baseline pipeline: problem/solver, dataset, fit, and their union.
+
+Defaults and why (measured on this 2-core machine with ``pgbaselines perf oc``):
+
+- ``horizon = 40`` OC steps of ``dt = 0.3 s`` = 12 s of motion. At CarNav's Dubins speed (1 m/s)
+  that is 12 m, enough to reach the goal from almost anywhere on the 10 m map; the quadrotor
+  climbs around QuadTrap's obstacles in 4–9 s. The OC step spans several env steps (CarNav 3,
+  QuadTrap 6), so the value's discount per OC step is γ^(dt/dt_env) and V_oc is on the RL's time
+  scale. The paper's authors used ≈ 800 starts × horizon 140 at the env step; horizon 60 at
+  dt 0.2 s gave the same reach but solved 1.8× (car) to 2.7× (quadrotor) slower per start.
+- ``integrator = "rk4"``: the paper's forward Euler is exact for the env's own step, but at the
+  coarser OC step RK4 converges more often (car: 82 % vs 75 % of random starts).
+- ``initial_guess = "path"``, ``warm_start = False``: the cold guess follows the geodesic grid
+  path to the goal; warm-starting from the previous solution of another (random) start was 3×
+  slower and converged less often (it keeps the previous start's homotopy class).
+- ``retries = 0``: retrying failed car starts from other guesses recovered 8 % more starts
+  but cost as much time as 200 extra starts.
+- ``n_starts = 500`` solved starts + ``terminal_samples = 1500``: with 2 workers the whole build
+  (solves + fit) stays under the 60 s target per env.
+- Q = diag(1, 1) [1/m²], R_i = 0.1 / (half range of u_i)² (a full-scale control costs as much
+  as 0.32 m of position error), W = diag(0.2, 0.2) [1/m²] (W < Q keeps the position cost convex).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from pgbaselines.envs.config_tools import ConfigError
+
+
+@dataclass(frozen=True)
+class OCConfig:
+    """The optimal-control problem (paper eq. "mpc for car") and its IPOPT solver."""
+
+    model: str = "auto"  # "auto" = simplest model passing the paper's two criteria
+    model_params: tuple[tuple[str, float], ...] = ()  # e.g. (("v", 1.2),) for the Dubins speed [m/s]
+    horizon: int = 40  # H, number of OC steps
+    dt: float = 0.3  # [s] OC step
+    integrator: Literal["euler", "rk4"] = "rk4"  # paper: forward Euler at the env step; see module doc
+    gamma: float = 0.998  # RL discount per *env* step (PPO's γ)
+    Q: tuple[float, float] = (1.0, 1.0)  # diag, [1/m²] position-error weight
+    R: tuple[float, ...] = ()  # diag control weight; () = 0.1 / (half range of u_i)²
+    W: tuple[float, float] = (0.2, 0.2)  # diag, [1/m²] trap repulsion (quadrotor), ignored without trap
+    goal_constraint: Literal["soft", "hard", "none"] = "soft"  # final position within the goal disc
+    goal_weight: float = 1000.0  # penalty per m² of terminal-set violation (soft goal)
+    goal_shrink: float = 0.8  # the terminal set is the goal disc shrunk by this factor
+    obstacle_power: int = 6  # even p of the superellipse keep-out constraint
+    safety_margin: float = 0.03  # [m] added to every keep-out region and to the map shrink
+    control_bounds: tuple[tuple[float, float], ...] = ()  # () = the model's defaults
+    state_bounds: tuple[tuple[str, float, float], ...] = ()  # (name, lo, hi) overrides
+    warm_start: bool = False  # initial guess = previous solution (within a chunk); see module doc
+    initial_guess: Literal["path", "rollout"] = "path"  # cold start: geodesic path | nominal rollout
+    retries: int = 0  # after a failed solve, retry from the other guesses (mirrored path, rollout)
+    max_iter: int = 150  # IPOPT
+    tol: float = 1e-4  # IPOPT tol
+    constr_viol_tol: float = 1e-4  # IPOPT constr_viol_tol
+    print_level: int = 0  # IPOPT print_level
+
+    def __post_init__(self) -> None:
+        if self.horizon <= 0:
+            raise ConfigError(f"horizon: must be a positive number of OC steps, got {self.horizon}")
+        if self.dt <= 0:
+            raise ConfigError(f"dt: must be positive [s], got {self.dt}")
+        if not 0.0 < self.gamma <= 1.0:
+            raise ConfigError(f"gamma: must be in (0, 1], got {self.gamma}")
+        if self.obstacle_power < 2 or self.obstacle_power % 2:
+            raise ConfigError(f"obstacle_power: must be an even integer ≥ 2, got {self.obstacle_power}")
+        if self.max_iter <= 0:
+            raise ConfigError(f"max_iter: must be positive, got {self.max_iter}")
+        if any(q < 0 for q in (*self.Q, *self.R, *self.W)):
+            raise ConfigError("Q, R, W: weights must be non-negative")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """Starts, solving and value labelling (paper §III-C, eq. "Bellman_backup")."""
+
+    n_starts: int = 500  # solved starts (terminal samples come on top)
+    seed: int = 0  # dataset seed (V_oc is a fixed prior, shared by all RL trial seeds)
+    keep_unconverged: bool = False  # keep solver failures / goal-missing / colliding trajectories
+    terminal_samples: int = 1500  # uniform states of the goal/collision/trap regions, V = r(x)
+    sample_bounds: tuple[tuple[str, float, float], ...] = ()  # (name, lo, hi) overrides
+    chunk_size: int = 12  # starts solved in sequence (warm starts chain inside a chunk only)
+    n_workers: int = field(default=2, repr=False)  # processes; not part of the cache key
+    progress: bool = field(default=True, repr=False)  # rich progress bar on a terminal
+
+    def __post_init__(self) -> None:
+        if self.n_starts <= 0:
+            raise ConfigError(f"n_starts: must be positive, got {self.n_starts}")
+        if self.n_workers <= 0:
+            raise ConfigError(f"n_workers: must be positive, got {self.n_workers}")
+        if self.terminal_samples < 0:
+            raise ConfigError(f"terminal_samples: must be ≥ 0, got {self.terminal_samples}")
+        if self.chunk_size <= 0:
+            raise ConfigError(f"chunk_size: must be positive, got {self.chunk_size}")
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """The V_oc regressor (a small MLP on normalised inputs and targets)."""
+
+    inputs: Literal["oc_state", "full_observation"] = "oc_state"  # paper text | authors' code
+    hidden: tuple[int, ...] = (64, 64, 64)
+    steps: int = 6000  # Adam steps (lr decays linearly to 10 %)
+    eval_every: int = 100  # steps between validation checks
+    patience: int = 10  # early stopping after this many checks without improvement
+    lr: float = 3e-3
+    batch_size: int = 256
+    val_fraction: float = 0.15  # split by trajectory, so validation states are unseen starts
+    fit_seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ConfigError(f"val_fraction: must be in (0, 1), got {self.val_fraction}")
+        if self.steps <= 0 or self.batch_size <= 0 or self.eval_every <= 0:
+            raise ConfigError("steps, batch_size, eval_every: must be positive")
+
+
+@dataclass(frozen=True)
+class ValueConfig:
+    """Everything that determines V_oc, plus where it is cached."""
+
+    oc: OCConfig = field(default_factory=OCConfig)
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    fit: FitConfig = field(default_factory=FitConfig)
+    cache_dir: str | None = field(default=None, repr=False)  # None: $PGBASELINES_CACHE or ~/.cache/...
+    use_cache: bool = field(default=True, repr=False)

@@ -1,0 +1,126 @@
+"""RL info → model → MPC problem → dataset → fitted V_oc, with the on-disk cache (paper §III)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from pgbaselines.baselines.oc import cache
+from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, ValueConfig
+from pgbaselines.baselines.oc.dataset import Dataset, build_dataset
+from pgbaselines.baselines.oc.fit import ValueFunction, fit_value_function, make_features
+from pgbaselines.baselines.oc.problem import ProblemSpec, problem_from_task
+from pgbaselines.baselines.oc.selection import ModelChoice, select_model
+from pgbaselines.envs.config_tools import ConfigError, build_config
+from pgbaselines.envs.task_spec import TaskSpec
+
+_SECTIONS = {"oc": OCConfig, "dataset": DatasetConfig, "fit": FitConfig}
+
+
+def value_config(values: Mapping[str, Any] | ValueConfig | None = None) -> ValueConfig:
+    """A ``ValueConfig`` from nested sections (``{"oc": {"horizon": 40}}``), dotted keys
+    (``"oc.horizon"``) or bare keys of any section (``"horizon"``; every key name is unique)."""
+    if isinstance(values, ValueConfig):
+        return values
+    nested: dict[str, Any] = {}
+    owners = {f.name: sec for sec, cls in _SECTIONS.items() for f in dataclasses.fields(cls)}
+    top = {f.name for f in dataclasses.fields(ValueConfig)}
+    for key, v in dict(values or {}).items():
+        if "." in key:
+            sec, sub = key.split(".", 1)
+            nested.setdefault(sec, {})
+            if not isinstance(nested[sec], dict):
+                raise ConfigError(f"{key}: {sec!r} is not a section")
+            nested[sec][sub] = v
+        elif key in top:
+            if isinstance(v, Mapping):
+                nested.setdefault(key, {}).update(v)
+            else:
+                nested[key] = v
+        elif key in owners:
+            nested.setdefault(owners[key], {})[key] = v
+        else:
+            valid = sorted(top - set(_SECTIONS)) + sorted(owners)
+            raise ConfigError(f"unknown OC key {key!r}; valid keys: {', '.join(valid)}")
+    return build_config(ValueConfig, nested)
+
+
+@dataclass
+class OCBuild:
+    """Everything a build produced (the CLI plots from it)."""
+
+    value: ValueFunction
+    stats: dict[str, Any]
+    choice: ModelChoice
+    problem: ProblemSpec
+    key: str
+    root: Any
+    _dataset: Dataset | None = None
+
+    @property
+    def dataset(self) -> Dataset:
+        if self._dataset is None:
+            self._dataset = cache.load_dataset(self.root, self.key)
+            if self._dataset is None:
+                raise FileNotFoundError(f"no cached dataset for key {self.key} in {self.root}")
+        return self._dataset
+
+
+def prepare(task: TaskSpec | None, cfg: ValueConfig) -> tuple[ModelChoice, ProblemSpec, str]:
+    """Validate and resolve everything that needs no solving: model, problem, cache key."""
+    if task is None:
+        raise ConfigError("the OC baseline needs the env's TaskSpec (RL info) and this env has none")
+    choice = select_model(task, cfg.oc.model, dict(cfg.oc.model_params))
+    spec = problem_from_task(choice, task, cfg.oc)
+    return choice, spec, cache.cache_key(task, cfg)
+
+
+def build(task: TaskSpec | None, config: Mapping[str, Any] | ValueConfig | None = None) -> OCBuild:
+    """Build V_oc for ``task`` or load it from the cache."""
+    t0 = time.perf_counter()
+    cfg = value_config(config)
+    choice, spec, key = prepare(task, cfg)
+    assert task is not None
+    root = cache.cache_root(cfg.cache_dir)
+    if cfg.use_cache:
+        hit = cache.load_value(root, key)
+        if hit is None:
+            with cache.build_lock(root, key):
+                hit = cache.load_value(root, key)  # built by another process meanwhile?
+                if hit is None:
+                    return _build_fresh(task, cfg, choice, spec, key, root, t0)
+        vf, stats = hit
+        vf._task = task
+        stats = dict(stats, cache_hit=True, wall_time=time.perf_counter() - t0)
+        return OCBuild(vf, stats, choice, spec, key, root)
+    return _build_fresh(task, cfg, choice, spec, key, root, t0)
+
+
+def _build_fresh(task: TaskSpec, cfg: ValueConfig, choice: ModelChoice, spec: ProblemSpec, key: str,
+                 root: Any, t0: float) -> OCBuild:
+    ds = build_dataset(task, spec, cfg.oc, cfg.dataset)
+    feats = make_features(task, choice.model.state_names, choice.model.angle_names, choice.obs_indices,
+                          cfg.fit.inputs)
+    vf, fit_stats = fit_value_function(ds, feats, task, choice.model.state_names, cfg.fit)
+    stats: dict[str, Any] = {
+        "env_id": task.env_id, "model": choice.model.name, "horizon": spec.horizon, "dt": spec.dt,
+        "gamma_step": spec.gamma_step, "Q": list(spec.Q), "R": list(spec.R), "W": list(spec.W),
+        "inputs": cfg.fit.inputs, **ds.stats, **fit_stats, "cache_key": key,
+    }
+    stats["build_time"] = time.perf_counter() - t0
+    if cfg.use_cache:
+        cache.save_entry(root, key, vf, stats, ds)
+    stats.update(cache_hit=False, wall_time=time.perf_counter() - t0)
+    return OCBuild(vf, stats, choice, spec, key, root, ds)
+
+
+def build_value_function(task_spec: TaskSpec | None, config: Mapping[str, Any] | ValueConfig | None = None
+                         ) -> tuple[ValueFunction, dict[str, Any]]:
+    """V_oc for ``task_spec`` (built or loaded) and its stats: dataset size, starts, solve success
+    rate, solve time median/p90 [s], infeasible counts, fit validation RMSE, wall time [s],
+    cache key, cache hit."""
+    b = build(task_spec, config)
+    return b.value, b.stats

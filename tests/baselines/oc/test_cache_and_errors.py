@@ -1,0 +1,87 @@
+"""Cache hits and keys; bad input gives one-line ConfigErrors; dataset independent of workers."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from pgbaselines.baselines import make_baseline
+from pgbaselines.baselines.base import BaselineContext
+from pgbaselines.baselines.oc.cache import cache_key, cache_root
+from pgbaselines.baselines.oc.config import OCConfig
+from pgbaselines.baselines.oc.dataset import build_dataset
+from pgbaselines.baselines.oc.pipeline import build, build_value_function, value_config
+from pgbaselines.baselines.oc.problem import problem_from_task
+from pgbaselines.baselines.oc.selection import select_model
+from pgbaselines.envs.config_tools import ConfigError
+
+MICRO = {"n_starts": 6, "terminal_samples": 50, "steps": 200, "n_workers": 1, "progress": False, "horizon": 25}
+
+
+def test_second_build_is_a_fast_cache_hit(car, tmp_path):
+    cfg = {**MICRO, "cache_dir": str(tmp_path)}
+    vf1, st1 = build_value_function(car, cfg)
+    assert st1["cache_hit"] is False and (tmp_path / st1["cache_key"] / "stats.json").exists()
+    t0 = time.perf_counter()
+    vf2, st2 = build_value_function(car, cfg)
+    assert time.perf_counter() - t0 < 1.0
+    assert st2["cache_hit"] is True and st2["cache_key"] == st1["cache_key"]
+    obs = np.random.default_rng(0).uniform(-3, 3, size=(5, car.observation_size))
+    np.testing.assert_allclose(vf1(obs), vf2(obs), rtol=1e-6)
+    for key in ("dataset_size", "n_starts", "solve_success_rate", "solve_time_median", "solve_time_p90",
+                "n_failed", "n_missed", "n_collision", "fit_val_rmse", "wall_time"):
+        assert key in st2
+
+
+def test_key_changes_with_config_and_task(car, quad):
+    base = value_config(MICRO)
+    k = cache_key(car, base)
+    assert cache_key(car, value_config({**MICRO, "horizon": 26})) != k
+    assert cache_key(car, value_config({**MICRO, "fit.steps": 201})) != k
+    assert cache_key(quad, base) != k
+    assert cache_key(car, value_config({**MICRO, "n_workers": 2, "cache_dir": "/x"})) == k  # no effect on data
+
+
+def test_cache_root_from_env(monkeypatch, tmp_path):
+    monkeypatch.setenv("PGBASELINES_CACHE", str(tmp_path))
+    assert cache_root() == tmp_path
+    assert cache_root("/a/b") .as_posix() == "/a/b"
+
+
+def test_dataset_is_independent_of_worker_count(car):
+    oc = OCConfig(horizon=25)
+    spec = problem_from_task(select_model(car), car, oc)
+    cfgs = [value_config({**MICRO, "n_starts": 6, "chunk_size": 2, "n_workers": w}).dataset for w in (1, 2)]
+    d1, d2 = (build_dataset(car, spec, oc, c) for c in cfgs)
+    np.testing.assert_array_equal(d1.labels, d2.labels)
+    np.testing.assert_allclose(d1.values, d2.values)
+    np.testing.assert_allclose(d1.states, d2.states)
+
+
+def _ctx(task):
+    return BaselineContext(observation_space=None, action_space=None, policy=None, task_spec=task,  # type: ignore
+                           gamma=0.99, gae_lambda=0.95, n_envs=1, n_steps=4, seed=0, device="cpu")
+
+
+def test_bad_input_one_line_errors(car, tmp_path):
+    def one_line(exc_info):
+        assert "\n" not in str(exc_info.value)
+        return str(exc_info.value)
+
+    b = make_baseline("oc", {**MICRO, "cache_dir": str(tmp_path)})
+    with pytest.raises(ConfigError, match="TaskSpec") as e:
+        b.setup(_ctx(None))
+    one_line(e)
+    with pytest.raises(ConfigError, match="unknown OC model 'nope'; valid") as e:
+        make_baseline("oc", {"model": "nope"}).setup(_ctx(car))
+    one_line(e)
+    with pytest.raises(ConfigError, match="horizon: must be a positive") as e:
+        make_baseline("oc", {"horizon": 0})
+    one_line(e)
+    with pytest.raises(ConfigError, match="unknown OC key 'horizn'"):
+        value_config({"horizn": 3})
+    # every start fails: a hard goal that no 2-step trajectory can reach
+    with pytest.raises(ConfigError, match="none of the 6 solved starts gave a usable trajectory") as e:
+        build(car, {**MICRO, "horizon": 2, "goal_constraint": "hard", "cache_dir": str(tmp_path)})
+    one_line(e)

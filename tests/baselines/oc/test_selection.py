@@ -1,0 +1,44 @@
+"""Model selection by the paper's two criteria, and clear one-line ConfigErrors."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+from pgbaselines.baselines.oc.selection import select_model
+from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.envs.task_spec import StateComponent
+
+
+def test_default_picks(car, quad):
+    assert select_model(car).model.name == "dubins3d"
+    choice = select_model(quad)
+    assert choice.model.name == "planar_quad6d"
+    assert choice.obs_indices == tuple(quad.index_of(n) for n in ("x", "v_x", "z", "v_z", "psi", "omega"))
+    assert choice.model.param("mass") == pytest.approx(1.25)  # from TaskSpec.extra
+    assert select_model(car, "ext_dubins5d").model.state_names == ("x", "y", "theta", "v", "omega")
+
+
+def test_criterion_1_refusal_names_components(car):
+    with pytest.raises(ConfigError, match=r"criterion 1 .*delta") as err:
+        select_model(car, "bicycle4d")
+    assert "\n" not in str(err.value)
+
+
+def test_criterion_2_refusal(quad):
+    with pytest.raises(ConfigError, match=r"criterion 2 .*x, z"):
+        select_model(quad, "rotation6d")
+
+
+def test_unknown_model_lists_valid(car):
+    with pytest.raises(ConfigError, match=r"unknown OC model 'dubins'.*dubins3d.*planar_quad6d"):
+        select_model(car, "dubins")
+    with pytest.raises(ConfigError, match="not a car model"):
+        select_model(car, "planar_quad6d")
+
+
+def test_no_candidate_passes(car):
+    comps = tuple(StateComponent(n, i, "") for i, n in enumerate(("x", "y", "speed")))
+    bare = dataclasses.replace(car, state_components=comps)
+    with pytest.raises(ConfigError, match="no OC model passes"):
+        select_model(bare)
