@@ -130,8 +130,12 @@ class BatchCore(ABC, Generic[C]):
         return len(self.state_names) + len(self.hidden_defaults)
 
     def positions(self, state: np.ndarray) -> np.ndarray:
-        i, j = (self.state_names.index(n) for n in self.spec.position_names)
-        return np.stack((state[i], state[j]), axis=-1)
+        """Positions (N, 2) [m] (a transposed copy of the two position rows)."""
+        rows = self.__dict__.get("_position_rows")
+        if rows is None:
+            rows = [self.state_names.index(n) for n in self.spec.position_names]
+            self.__dict__["_position_rows"] = rows
+        return state[rows].T
 
     def observe(self, state: np.ndarray) -> np.ndarray:
         """Observation (N, obs_dim) float32: the physical state then the rays, clipped to the

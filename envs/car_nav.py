@@ -121,7 +121,6 @@ class CarNavCore(BatchCore[CarNavConfig]):
         self.obs_low = np.asarray(low, dtype=np.float32).astype(np.float64)
         self.obs_high = np.asarray(high, dtype=np.float32).astype(np.float64)
         self.caster = RayCaster(self.spec.obstacles, config.map_bounds, config.ray_max_range)
-        self._ray_offsets = 2.0 * math.pi * np.arange(config.n_rays) / config.n_rays  # [rad], ray 0 ahead
 
     def integrate(self, state: np.ndarray, actions: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
         c = self.config
@@ -141,8 +140,8 @@ class CarNavCore(BatchCore[CarNavConfig]):
         return out
 
     def rays(self, state: np.ndarray) -> np.ndarray:
-        angles = self._ray_offsets[:, None] + state[2][None, :]  # (R, N) [rad], ray k at θ + 2πk/R
-        return self.caster.cast_axis_first(state[:2], np.cos(angles), np.sin(angles))
+        # centre-mounted lidar, ray k at θ + 2πk/R (ray 0 straight ahead)
+        return self.caster.cast_fan(state[:2], state[2], 1.0, self.config.n_rays)
 
 
 class CarNavEnv(TaskEnv[CarNavConfig]):

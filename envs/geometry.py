@@ -20,6 +20,7 @@ counts as touching the box on one side of the edge and missing on the other.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -126,6 +127,12 @@ def ray_map_distances(
     return np.minimum(exits, max_range).T
 
 
+@functools.cache
+def _fan(n_rays: int) -> tuple[np.ndarray, np.ndarray]:
+    offsets = 2.0 * np.pi * np.arange(n_rays) / n_rays
+    return np.cos(offsets)[:, None], np.sin(offsets)[:, None]
+
+
 @dataclass(frozen=True)
 class RayCaster:
     """Rangefinder against fixed boxes and map walls, with the box arrays built once.
@@ -154,6 +161,21 @@ class RayCaster:
 
     def cast_axis_first(self, origins: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
         inv = _safe_inverse(np.stack((cos, sin)))  # (2, R, N)
+        abs_inv = np.abs(inv)
+        dist = _box_hits(origins, inv, abs_inv, self._centers, self._halves)
+        np.minimum(dist, _map_exits(origins, inv, abs_inv, self._map_center, self._map_half), out=dist)
+        return np.minimum(dist, self.max_range, out=dist)
+
+    def cast_fan(self, origins: np.ndarray, heading: np.ndarray, sign: float, n_rays: int) -> np.ndarray:
+        """Readings (R, N) of ``n_rays`` rays at world angles ``sign · heading + 2πk / n_rays`` from
+        origins (2, N), headings (N,) [rad]. The directions come from rotating the fixed fan by
+        the heading (two trig calls per robot instead of two per ray)."""
+        ca, sa = _fan(n_rays)  # (R, 1) cos, sin of the fan offsets
+        c, s = np.cos(heading), sign * np.sin(heading)  # (N,)
+        d = np.empty((2, n_rays, heading.shape[0]))
+        np.subtract(ca * c, sa * s, out=d[0])  # cos(a + b) = cos a cos b − sin a sin b
+        np.add(ca * s, sa * c, out=d[1])  # sin(a + b) = sin a cos b + cos a sin b
+        inv = _safe_inverse(d)
         abs_inv = np.abs(inv)
         dist = _box_hits(origins, inv, abs_inv, self._centers, self._halves)
         np.minimum(dist, _map_exits(origins, inv, abs_inv, self._map_center, self._map_half), out=dist)

@@ -148,7 +148,6 @@ class QuadTrapCore(BatchCore[QuadTrapConfig]):
         self.obs_low = np.asarray(low, dtype=np.float32).astype(np.float64)
         self.obs_high = np.asarray(high, dtype=np.float32).astype(np.float64)
         self.caster = RayCaster(self.spec.obstacles, c.map_bounds, c.ray_max_range)
-        self._ray_offsets = 2.0 * math.pi * np.arange(c.n_rays) / c.n_rays  # [rad], ray 0 along body x
         # exact discretisation of dF/dt = (F_cmd − F)/τ over one step; 1 = no lag
         self._lag_gain = 1.0 - math.exp(-c.dt / c.motor_time_constant) if c.motor_time_constant > 0 else 1.0
         self.noise_enabled = c.accel_noise_std > 0.0 or c.angular_accel_noise_std > 0.0
@@ -156,8 +155,9 @@ class QuadTrapCore(BatchCore[QuadTrapConfig]):
     def thrusts(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Commanded rotor thrusts [N] (F1, F2) of actions (N, 2) in [−1, 1], linear map."""
         c = self.config
-        scale = 0.5 * (c.thrust_max - c.thrust_min)
-        return c.thrust_min + (actions[:, 0] + 1.0) * scale, c.thrust_min + (actions[:, 1] + 1.0) * scale
+        scale = 0.5 * (c.thrust_max - c.thrust_min)  # [N] per unit of action
+        mid = c.thrust_min + scale  # [N] at action 0
+        return actions[:, 0] * scale + mid, actions[:, 1] * scale + mid
 
     def draw_noise(self, rngs: Sequence[np.random.Generator]) -> np.ndarray | None:
         if not self.noise_enabled:
@@ -173,21 +173,24 @@ class QuadTrapCore(BatchCore[QuadTrapConfig]):
             # the step uses the thrust reached at its end, so τ → 0 recovers the lag-free model
             f1 = f1_old + self._lag_gain * (f1 - f1_old)
             f2 = f2_old + self._lag_gain * (f2 - f2_old)
-        thrust = f1 + f2  # [N]
-        ax = (-c.drag_v * vx + thrust * np.sin(psi)) / c.mass  # [m/s²] paper eq., row 2
-        az = (-(c.mass * c.gravity + c.drag_v * vz) + thrust * np.cos(psi)) / c.mass  # row 4
-        aw = (-c.drag_psi * om + c.arm * f1 - c.arm * f2) / c.inertia  # [rad/s²] row 6
+        # the paper's equation with its terms grouped: −C/m·v + (F1 + F2)/m·(sin ψ | cos ψ) (− g),
+        # −C_ψ/I·ω + l/I·(F1 − F2)
+        thrust_acc = (f1 + f2) / c.mass  # [m/s²] along the thrust axis
+        ax = thrust_acc * np.sin(psi) - (c.drag_v / c.mass) * vx  # [m/s²] row 2
+        az = thrust_acc * np.cos(psi) - (c.drag_v / c.mass) * vz - c.gravity  # row 4
+        aw = (c.arm / c.inertia) * (f1 - f2) - (c.drag_psi / c.inertia) * om  # [rad/s²] row 6
         if noise is not None:
-            ax = ax + c.accel_noise_std * noise[0]
-            az = az + c.accel_noise_std * noise[1]
-            aw = aw + c.angular_accel_noise_std * noise[2]
+            ax += c.accel_noise_std * noise[0]
+            az += c.accel_noise_std * noise[1]
+            aw += c.angular_accel_noise_std * noise[2]
         out = np.empty_like(state)
-        out[0] = x + c.dt * vx
-        out[1] = vx + c.dt * ax
-        out[2] = z + c.dt * vz
-        out[3] = vz + c.dt * az
-        out[4] = wrap_angle(psi + c.dt * om)
-        out[5] = om + c.dt * aw
+        dt = c.dt
+        np.add(x, dt * vx, out=out[0])  # forward Euler: every row from the old state
+        np.add(vx, dt * ax, out=out[1])
+        np.add(z, dt * vz, out=out[2])
+        np.add(vz, dt * az, out=out[3])
+        out[4] = wrap_angle(psi + dt * om)
+        np.add(om, dt * aw, out=out[5])
         out[6] = f1
         out[7] = f2
         return out
@@ -195,8 +198,7 @@ class QuadTrapCore(BatchCore[QuadTrapConfig]):
     def rays(self, state: np.ndarray) -> np.ndarray:
         # body-fixed rangefinder: ray k at body angle 45°·k from the body x axis towards the
         # thrust axis; in the world (x, z) plane that is the angle 45°·k − ψ
-        angles = self._ray_offsets[:, None] - state[4][None, :]  # (R, N) [rad]
-        return self.caster.cast_axis_first(state[0:3:2], np.cos(angles), np.sin(angles))
+        return self.caster.cast_fan(state[0:3:2], state[4], -1.0, self.config.n_rays)
 
 
 class QuadTrapEnv(TaskEnv[QuadTrapConfig]):

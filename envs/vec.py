@@ -110,13 +110,14 @@ class BatchedVecEnv(VecEnv):
         starts = core.sample_starts([self._rng(i) for i in idx.tolist()])
         both = core.observe(np.concatenate((self._state, starts), axis=1))
         obs = both[: self.num_envs]
+        terminal = obs[idx]  # a copy: the rows of obs are overwritten by the reset observations
         now = time.time()
-        for i in idx.tolist():
+        for j, i in enumerate(idx.tolist()):
             info = infos[i]
             info["TimeLimit.truncated"] = bool(res.truncated[i] and not res.terminated[i])
             info["episode"] = {"r": round(float(self._ep_return[i]), 6), "l": int(self._elapsed[i]),
                                "t": round(now - self.t_start, 6)}
-            info["terminal_observation"] = obs[i].copy()
+            info["terminal_observation"] = terminal[j]
             self.reset_infos[i] = {}
         obs[idx] = both[self.num_envs :]
         self._state[:, idx] = starts
