@@ -27,6 +27,7 @@ the valid choices.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import importlib.resources
 import json
@@ -280,8 +281,15 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         eval=dict(document.get("eval", {})),
         save_model=document.get("save_model", True),
         tensorboard=document.get("tensorboard", False),
-        raw=dict(document),
+        raw={},
     )
+    # The resolved document (defaults filled in) is what the run folder records and compares.
+    resolved = {
+        "name": exp.name, "description": exp.description, "envs": list(envs), "baselines": list(baselines),
+        "seeds": list(seeds), "iterations": iterations, "save_model": exp.save_model, "tensorboard": exp.tensorboard,
+        "ppo": exp.ppo, "ppo_overrides": exp.ppo_overrides, "baseline": exp.baseline, "env": exp.env, "eval": exp.eval,
+    }
+    exp = dataclasses.replace(exp, raw={k: v for k, v in resolved.items() if v != {}})
     # Build every sub-config once now so that a bad key fails before any trial starts.
     for env_id in envs:
         build_config(PPOConfig, {**exp.ppo, **exp.ppo_overrides.get(env_id, {})}, where="ppo")

@@ -80,7 +80,7 @@ class EpisodeOutcomeCallback(BaseCallback):
                 info = dict(info)
                 # A time-limit end is a timeout even when the env does not report it itself.
                 if info.get("TimeLimit.truncated", False):
-                    info.setdefault("is_timeout", True)
+                    info["is_timeout"] = True
                 self._ended.append(info)
         return True
 

@@ -58,8 +58,20 @@ def atomic_write_text(path: Path, text: str) -> None:
         raise
 
 
+def _nan_to_none(value: Any) -> Any:
+    """Strict JSON has no NaN: undefined numbers (e.g. a rate with no episode) become null."""
+    if isinstance(value, float) and value != value:
+        return None
+    if isinstance(value, dict):
+        return {k: _nan_to_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_nan_to_none(v) for v in value]
+    return value
+
+
 def atomic_write_json(path: Path, data: Any) -> None:
-    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True, default=_json_default) + "\n")
+    text = json.dumps(_nan_to_none(data), indent=2, sort_keys=True, default=_json_default, allow_nan=False)
+    atomic_write_text(path, text + "\n")
 
 
 def _json_default(value: Any) -> Any:
