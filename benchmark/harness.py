@@ -16,6 +16,7 @@ to stock ``PPO`` with the same seed (``tests/benchmark/test_harness.py``).
 
 from __future__ import annotations
 
+import contextvars
 import io
 import pathlib
 import time
@@ -37,6 +38,11 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 BASELINE_STATE_ENTRY = "baseline_state.pt"  # extra zip entry; SB3's loader ignores non-.pth names
+# The baseline state being loaded: SB3's ``load`` builds the model (and so runs the baseline's
+# ``setup``) before we can touch it, and a baseline restored first need not rebuild (OC: no solve).
+_STATE_BEING_LOADED: contextvars.ContextVar[dict[str, Any] | None] = contextvars.ContextVar(
+    "baseline_state_being_loaded", default=None
+)
 
 
 class IndexedRolloutBufferSamples(NamedTuple):
@@ -131,6 +137,9 @@ class BaselinePPO(PPO):
             self._baseline_instance = None
         else:
             self.baseline = make_baseline(self.baseline_name, self.baseline_config)
+        restored = _STATE_BEING_LOADED.get()
+        if restored is not None:
+            self.baseline.load_state_dict(restored)
         self.baseline.setup(
             BaselineContext(
                 observation_space=self.observation_space,
@@ -378,9 +387,13 @@ class BaselinePPO(PPO):
         path = pathlib.Path(path)
         if path.suffix != ".zip" and not path.exists():
             path = path.with_suffix(".zip")
-        model = super().load(path, env=env, device=device, **kwargs)
         with zipfile.ZipFile(path) as archive:
+            state = None
             if BASELINE_STATE_ENTRY in archive.namelist():
                 state = th.load(io.BytesIO(archive.read(BASELINE_STATE_ENTRY)), weights_only=False)
-                model.baseline.load_state_dict(state)
+        token = _STATE_BEING_LOADED.set(state)
+        try:
+            model = super().load(path, env=env, device=device, **kwargs)
+        finally:
+            _STATE_BEING_LOADED.reset(token)
         return model

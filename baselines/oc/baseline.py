@@ -94,7 +94,8 @@ class OptimalControlBaseline(Baseline):
         cfg = self.config.value_config()
         _, _, key = prepare(ctx.task_spec, cfg)  # model selection and problem checks, no solving
         if self.value is not None and self.cache_key == key:
-            return  # restored by load_state_dict
+            self.value._task = ctx.task_spec
+            return  # restored by load_state_dict (a reloaded model never solves)
         self.cache_key = key
         self.value = None
         if not self.config.lazy:
