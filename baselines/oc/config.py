@@ -46,6 +46,7 @@ class OCConfig:
     goal_weight: float = 1000.0  # penalty per m² of terminal-set violation (soft goal)
     goal_shrink: float = 0.8  # the terminal set is the goal disc shrunk by this factor
     obstacle_power: int = 6  # even p of the superellipse keep-out constraint
+    obstacle_checks: int = 0  # keep-out points per OC step (knot + segment points); 0 = auto, ≤ 0.3 m apart
     safety_margin: float = 0.03  # [m] added to every keep-out region and to the map shrink
     control_bounds: tuple[tuple[float, float], ...] = ()  # () = the model's defaults
     state_bounds: tuple[tuple[str, float, float], ...] = ()  # (name, lo, hi) overrides
@@ -66,6 +67,8 @@ class OCConfig:
             raise ConfigError(f"gamma: must be in (0, 1], got {self.gamma}")
         if self.obstacle_power < 2 or self.obstacle_power % 2:
             raise ConfigError(f"obstacle_power: must be an even integer ≥ 2, got {self.obstacle_power}")
+        if self.obstacle_checks < 0:
+            raise ConfigError(f"obstacle_checks: must be ≥ 1 (or 0 = auto), got {self.obstacle_checks}")
         if self.max_iter <= 0:
             raise ConfigError(f"max_iter: must be positive, got {self.max_iter}")
         if any(q < 0 for q in (*self.Q, *self.R, *self.W)):

@@ -13,8 +13,10 @@ Every other start is solved (``solve.OCSolver``); along the trajectory each stat
 
     V(x_m) = Σ_{i=m}^{e} γ^{i−m} r(x_i),      γ = γ_env^(dt/dt_env) per OC step,
 
-with r the task reward on the position (``TaskSpec.reward``) and e the first goal/collision/trap
-state (included; later states dropped), or H. A trajectory is *usable* when IPOPT converged and
+with r the task reward on the position (``TaskSpec.reward``/``classify``) and e the first
+goal/collision/trap state (included; later states dropped), or H. The path between knots is
+checked at the env's step (linear interpolation), so a corner cut between two knots counts as the
+collision the RL episode would have. A trajectory is *usable* when IPOPT converged and
 it ends in the goal (or the trap, a legal episode end); solver failures, trajectories that miss
 the goal within H and trajectories that collide are counted and kept only with
 ``keep_unconverged``.
@@ -75,14 +77,23 @@ def discounted_values(rewards: np.ndarray, gamma: float) -> np.ndarray:
     return out
 
 
-def label_trajectory(task: TaskSpec, positions: np.ndarray) -> tuple[str, int]:
-    """(label, e): the first terminal outcome along the trajectory and its index (or H, missed)."""
-    out = task.classify(positions)
+def label_trajectory(task: TaskSpec, positions: np.ndarray, substeps: int = 1) -> tuple[str, int, float]:
+    """(label, e, r_e): the first terminal outcome along the trajectory, the knot at (or right
+    after) it and its reward. Between knots the path is checked at ``substeps`` points per OC
+    step (linear interpolation at the env's step), as the RL episode would see it."""
+    p = np.asarray(positions, dtype=float)
+    n = max(1, int(substeps))
+    t = np.arange(1, n + 1) / n
+    dense = np.concatenate([p[:1], (p[:-1, None] + t[None, :, None] * (p[1:, None] - p[:-1, None])).reshape(-1, 2)])
+    out = task.classify(dense)
     hit = np.flatnonzero(out != OUTCOME_NONE)
     if hit.size == 0:
-        return MISSED, len(positions) - 1
-    e = int(hit[0])
-    return {OUTCOME_GOAL: GOAL, OUTCOME_TRAP: TRAP, OUTCOME_COLLISION: COLLISION}[int(out[e])], e
+        return MISSED, len(p) - 1, float(task.step_reward)
+    d = int(hit[0])
+    e = -(-d // n)  # the knot at or after dense point d
+    code = int(out[d])
+    label = {OUTCOME_GOAL: GOAL, OUTCOME_TRAP: TRAP, OUTCOME_COLLISION: COLLISION}[code]
+    return label, e, float(task.reward_of_outcome(np.array(code)))
 
 
 def sample_starts(
@@ -223,6 +234,7 @@ def build_dataset(task: TaskSpec, spec: ProblemSpec, oc: OCConfig, cfg: DatasetC
     ix, iy = spec.position_in_state
     n, H = spec.model.n_states, spec.horizon
     gamma = spec.gamma_step
+    substeps = max(1, round(spec.dt / task.dt))  # env steps per OC step
     states, values, traj, step = [], [], [], []
     labels, times, iters, trajs = [], [], [], []
     usable = {GOAL, TRAP}
@@ -238,14 +250,15 @@ def build_dataset(task: TaskSpec, spec: ProblemSpec, oc: OCConfig, cfg: DatasetC
     for k, res in enumerate(results):
         j = len(terminal) + k
         X = res["states"]
-        lab, e = label_trajectory(task, X[:, [ix, iy]])
+        lab, e, r_e = label_trajectory(task, X[:, [ix, iy]], substeps)
         lab = lab if res["success"] else FAILED
         labels.append(lab)
         times.append(res["time"])
         iters.append(res["iterations"])
         trajs.append(X)
         if lab in usable or cfg.keep_unconverged:
-            r = task.reward(X[: e + 1, [ix, iy]])
+            r = np.full(e + 1, float(task.step_reward))
+            r[e] = r_e  # the episode ends here (or runs out of horizon: step reward)
             states.append(X[: e + 1])
             values.append(discounted_values(r, gamma))
             traj.append(np.full(e + 1, j))

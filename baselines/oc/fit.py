@@ -111,7 +111,10 @@ class ValueFunction:
         z = (f - self.norm["x_mean"]) / self.norm["x_std"]
         with th.no_grad():
             y = self.net(th.as_tensor(z.reshape(-1, z.shape[-1]), dtype=th.float32)).numpy()[:, 0]
-        return (y * self.norm["y_std"] + self.norm["y_mean"]).reshape(f.shape[:-1]).astype(np.float64)
+        v = y * self.norm["y_std"] + self.norm["y_mean"]
+        if "y_min" in self.norm:  # no extrapolation beyond the dataset's returns (e.g. above +1000)
+            v = np.clip(v, self.norm["y_min"], self.norm["y_max"])
+        return v.reshape(f.shape[:-1]).astype(np.float64)
 
     def __call__(self, observations: np.ndarray) -> np.ndarray:
         return self.predict_features(self.features.from_observations(observations))
@@ -177,6 +180,7 @@ def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_na
     norm = {
         "x_mean": X[tr].mean(axis=0), "x_std": X[tr].std(axis=0) + 1e-6,
         "y_mean": np.array(y[tr].mean()), "y_std": np.array(y[tr].std() + 1e-6),
+        "y_min": np.array(y.min()), "y_max": np.array(y.max()),
     }
     Z = th.as_tensor((X - norm["x_mean"]) / norm["x_std"], dtype=th.float32)
     T = th.as_tensor((y - norm["y_mean"]) / norm["y_std"], dtype=th.float32)[:, None]

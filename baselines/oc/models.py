@@ -270,7 +270,8 @@ MODELS: dict[str, SystemModel] = {
             position_names=("x", "z"),
             rhs=_planar_quad6d,
             params=QUAD_DEFAULTS,
-            state_bounds=(("v_x", -3.0, 3.0), ("v_z", -3.0, 3.0), ("psi", -0.8, 0.8), ("omega", -4.0, 4.0)),
+            # |v| ≤ 2 m/s: with 2 keep-out checks per 0.3 s step the checks are ≤ 0.3 m apart
+            state_bounds=(("v_x", -2.0, 2.0), ("v_z", -2.0, 2.0), ("psi", -0.8, 0.8), ("omega", -4.0, 4.0)),
             sample_bounds=(("v_x", -0.5, 0.5), ("v_z", -0.5, 0.5), ("psi", -0.2, 0.2), ("omega", -0.3, 0.3)),
             nominal_control=(_HOVER, _HOVER),
             description="6D planar quadrotor (x, v_x, z, v_z, ψ, ω), u = (F1, F2)",

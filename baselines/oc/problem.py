@@ -4,7 +4,8 @@
                    + u_kᵀ R u_k  (+ ρ·s, soft terminal set)
     s.t.  x_{k+1} = F(x_k, u_k)            discrete model (forward Euler or RK4), k = 0..H−1
           x_0 = start                       (a parameter of the NLP: built once, solved many times)
-          p_k ∉ O_i (inflated), k = 1..H    superellipse keep-out, see below
+          p ∉ O_i (inflated) at each knot k = 1..H and at ``obstacle_checks − 1`` points of the
+          straight segment before it (fast robots move far between knots and cut corners)
           p_k in the map (shrunk), bounds on other states and on u
           |p_H − p*|² ≤ (shrink·r_goal)² + s,  s ≥ 0     (s ≡ 0 for a hard goal)
 
@@ -17,6 +18,7 @@ polynomial), with a_i = s·(h_i + margin) + safety and s the smallest scale cont
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,6 +79,7 @@ class ProblemSpec:
     W: tuple[float, float] = (0.0, 0.0)
     trap_center: tuple[float, float] | None = None  # p̂_trap
     obstacles: tuple[Superellipse, ...] = ()
+    obstacle_checks: int = 1  # keep-out points per step (segment points before each knot + the knot)
     position_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None
     state_bounds: tuple[tuple[float, float], ...] | None = None  # per OC component, ±inf allowed
     control_bounds: tuple[tuple[float, float], ...] | None = None
@@ -96,6 +99,23 @@ class ProblemSpec:
                 if i not in self.position_in_state:
                     ok &= (x[..., i] >= lo) & (x[..., i] <= hi)
         return ok
+
+
+CHECK_SPACING = 0.3  # [m] largest distance between keep-out checks with obstacle_checks = 0 (auto)
+
+
+def max_speed(model: SystemModel, state_bounds: dict[str, tuple[float, float]],
+              control_bounds: tuple[tuple[float, float], ...]) -> float:
+    """Largest speed [m/s] along one axis the model can reach, from its constant speed, speed
+    states or velocity controls (0 if unknown)."""
+    params = dict(model.params)
+    if "v" in params:
+        return abs(params["v"])
+    speeds = [max(abs(lo), abs(hi)) for n, (lo, hi) in state_bounds.items() if n in ("v", "v_x", "v_y", "v_z")]
+    speeds += [max(abs(lo), abs(hi)) for n, (lo, hi) in zip(model.control_names, control_bounds, strict=True)
+               if n in ("v", "v_x", "v_y", "v_z")]
+    finite = [s for s in speeds if np.isfinite(s)]
+    return max(finite) if finite else 0.0
 
 
 def default_R(model: SystemModel, bounds: tuple[tuple[float, float], ...]) -> tuple[float, ...]:
@@ -147,6 +167,8 @@ def problem_from_task(choice: ModelChoice, task: TaskSpec, cfg: OCConfig) -> Pro
         W=cfg.W if trap is not None else (0.0, 0.0),
         trap_center=trap,
         obstacles=obstacles,
+        obstacle_checks=cfg.obstacle_checks or max(1, math.ceil(max_speed(model, sb, cbounds) * cfg.dt / CHECK_SPACING
+                                                                  - 1e-9)),
         position_bounds=pos_bounds,
         state_bounds=tuple(sb.get(n, (-np.inf, np.inf)) for n in model.state_names),
         control_bounds=cbounds,

@@ -72,12 +72,14 @@ class OCSolver:
             g.append(xk1 - step(prev, U[:, k]))
             lbg += [0.0] * n
             ubg += [0.0] * n
-            for ob in spec.obstacles:
-                lev = sum(((xk1[i] - c) / a) ** ob.power for i, c, a in zip((ix, iy), ob.center, ob.semi_axes,
-                                                                             strict=True))
-                g.append((lev + 1e-9) ** (1.0 / ob.power))  # p-norm ≥ 1, scales like a distance
-                lbg.append(1.0)
-                ubg.append(np.inf)
+            nc = spec.obstacle_checks
+            for j in range(1, nc + 1):  # segment points before the knot, then the knot (j = nc)
+                q = [prev[i] + (j / nc) * (xk1[i] - prev[i]) for i in (ix, iy)]
+                for ob in spec.obstacles:
+                    lev = sum(((qi - c) / a) ** ob.power for qi, c, a in zip(q, ob.center, ob.semi_axes, strict=True))
+                    g.append((lev + 1e-9) ** (1.0 / ob.power))  # p-norm ≥ 1, scales like a distance
+                    lbg.append(1.0)
+                    ubg.append(np.inf)
             prev = xk1
         if soft or hard:
             eH = ca.vertcat(prev[ix], prev[iy]) - pstar

@@ -86,5 +86,8 @@ def test_discounted_values_and_cut():
 
 def test_label_cuts_at_first_terminal(car):
     path = np.array([[-4.0, -4.0], [0.0, 0.0], [3.5, 3.5]])  # passes through the obstacle at (0, 0)
-    assert label_trajectory(car, path) == ("collision", 1)
+    assert label_trajectory(car, path) == ("collision", 1, -400.0)
     assert label_trajectory(car, np.array([[-4.0, -4.0], [-3.9, -4.0]]))[0] == "missed"
+    # knots on both sides of the obstacle at (0, 0): only the sub-steps see the crossing
+    assert label_trajectory(car, np.array([[-1.0, 0.0], [1.0, 0.0]]), 1)[0] == "missed"
+    assert label_trajectory(car, np.array([[-1.0, 0.0], [1.0, 0.0], [1.2, 0.0]]), 4)[:2] == ("collision", 1)
