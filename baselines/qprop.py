@@ -1,0 +1,336 @@
+"""``qprop``: Q-Prop (Gu et al., ICLR 2017, "Q-Prop: Sample-efficient policy gradient with an
+off-policy critic").
+
+An off-policy critic Q_w(s, a) gives the first-order Taylor control variate around the old
+policy mean μ(s),
+
+    Ā(s, a) = ∇_a Q_w(s, a)|_{a=μ(s)} · (a − μ(s)),
+
+whose expectation under π is known analytically: E_a[∇_θ log π(a|s) Ā(s, a)] =
+∇_a Q_w(s, μ(s)) · ∇_θ μ_θ(s) = ∇_θ Q_w(s, μ_θ(s)). Hence
+
+    ∇J = E[ ∇_θ log π(a|s) (Â − η Ā) ] + E[ η ∇_θ Q_w(s, μ_θ(s)) ],                    (1)
+
+unbiased for η = 1 (``ones``) and a Q_w independent of the batch. The paper's adaptive
+variants pick η per sample from the sign of Â · Ā: ``conservative`` η = 1[Â Ā > 0] (default,
+the paper's best) and ``aggressive`` η = sign(Â Ā); an η that depends on the sampled action
+is no longer covered by (1), which the estimator checker quantifies.
+
+In the harness ``advantages`` returns Â − η Ā (Â = the critic's GAE advantage) and the actor
+loss is PPO's clipped surrogate minus c · mean(η Q_w(s, μ_θ(s))), Q_w frozen (gradient into θ
+through μ_θ only). ``analytic_scale = "std"`` (default) sets c = 1/(std_mb(Â − ηĀ) + 1e-8), the
+number SB3 divides the minibatch's advantages by: the surrogate carries the first term of (1)
+divided by it, so the analytic term must be divided by the same number or the η Ā subtracted
+there and the η ∇Q_w added back here no longer cancel (the estimator turns biased, by the
+factor std_mb). ``"one"`` (c = 1) is the paper's unnormalised form, right when PPO does not
+normalise advantages. When the harness does not normalise, ``"std"`` also uses c = 1.
+
+Critic: ``StateActionMLP`` 100×100 ReLU, action at the second layer, Adam 1e-3, minibatch 64,
+DDPG-style TD(0) (Lillicrap et al. 2016) on SB3's ``ReplayBuffer``, fed every env step by
+``ReplayFeedCallback`` with the unclipped policy action and the true next state::
+
+    y = reward_scale · r + γ (1 − done) Q′(s′, μ_θ(s′)),   Q′ ← τ Q_w + (1 − τ) Q′ per step,
+
+with time-limit ends (``TimeLimit.truncated``) not terminal. Q_w estimates reward_scale · Q^π,
+so Ā and the analytic term use Q_w / reward_scale (in the units of Â).
+
+Cost and defaults: the paper takes one critic step per environment sample (1024 per iteration
+at the paper's PPO settings); one step costs ≈ 1 ms on one core against ≈ 0.5 s for a whole
+``vpi`` iteration, so ``critic_steps = 256`` keeps ``qprop`` within 2× vpi
+(``pgbaselines.perf_baselines``). τ = 0.001, buffer 10⁶ and reward scale 0.1 are the DDPG
+settings Q-Prop's critic used. Observations are stored as the policy saw them (so with
+``VecNormalize`` old data keeps old statistics).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from pgbaselines.baselines._nets import (
+    action_gradient,
+    control_variate_stats,
+    derive_seed,
+    flat_tensor,
+    frozen_call,
+    gaussian_params,
+    harness_advantage_scale,
+    make_network,
+    soft_update,
+    unflatten,
+)
+from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout
+from pgbaselines.baselines.registry import register_baseline
+from pgbaselines.baselines.stein import check_gaussian_policy
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+
+EtaMode = Literal["ones", "conservative", "aggressive"]
+_REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+@dataclass(frozen=True)
+class QPropConfig:
+    """Knobs of Q-Prop (see the module docstring for the equations)."""
+
+    eta: EtaMode = "conservative"  # per-sample η: 1 | 1[ÂĀ > 0] | sign(ÂĀ)
+    analytic_scale: Literal["std", "one"] = "std"  # c = 1/std_mb(Â − ηĀ) (SB3 normalisation) | 1
+    critic_steps: int = 256  # TD gradient steps per iteration (paper: one per sample; cost ≤ 2× vpi)
+    critic_lr: float = 1e-3  # Adam learning rate of Q_w (paper)
+    critic_batch_size: int = 64  # TD minibatch (paper)
+    tau: float = 0.001  # soft target update (DDPG)
+    reward_scale: float = 0.1  # Q_w is trained on reward_scale · r (DDPG)
+    buffer_size: int = 1_000_000  # replay capacity in transitions (DDPG)
+    hidden_sizes: tuple[int, int] = (100, 100)  # Q_w's two ReLU layers (paper)
+
+    def __post_init__(self) -> None:
+        if self.critic_steps < 0:
+            raise ValueError(f"critic_steps must be >= 0, got {self.critic_steps}")
+        if self.critic_batch_size < 1 or self.buffer_size < 1:
+            raise ValueError("critic_batch_size and buffer_size must be >= 1")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+        if not self.critic_lr > 0 or not self.reward_scale > 0:
+            raise ValueError("critic_lr and reward_scale must be > 0")
+        if min(self.hidden_sizes) < 1:
+            raise ValueError(f"hidden_sizes must be positive, got {self.hidden_sizes}")
+
+
+# ---- the estimator's terms as pure functions (shared with the estimator checker) ---------------
+def taylor_control_variate(
+    q: th.nn.Module, obs: th.Tensor, actions: th.Tensor, mu: th.Tensor, reward_scale: float = 1.0
+) -> tuple[th.Tensor, th.Tensor]:
+    """(Ā, ∇_a Q) with Ā = ∇_a Q_w(s, μ)/reward_scale · (a − μ) per sample; no graph kept."""
+    _, grad = action_gradient(q, obs, mu.detach())
+    grad = grad / reward_scale
+    return (grad * (actions - mu.detach())).sum(dim=-1).detach(), grad.detach()
+
+
+def qprop_eta(adv: th.Tensor, cv: th.Tensor, mode: EtaMode) -> th.Tensor:
+    """η per sample: ``ones`` 1, ``conservative`` 1[Â·Ā > 0], ``aggressive`` sign(Â·Ā)."""
+    if mode == "ones":
+        return th.ones_like(adv)
+    product = adv * cv
+    if mode == "conservative":
+        return (product > 0).to(adv.dtype)
+    if mode == "aggressive":
+        return th.sign(product)
+    raise ValueError(f"unknown eta mode {mode!r}")
+
+
+def qprop_analytic_term(q: th.nn.Module, obs: th.Tensor, mu_theta: th.Tensor, reward_scale: float = 1.0) -> th.Tensor:
+    """Q_w(s, μ_θ(s))/reward_scale per sample with Q_w frozen; its θ-gradient is
+    ∇_a Q_w(s, μ_θ) · ∇_θ μ_θ(s), the analytic half of (1)."""
+    return frozen_call(q, obs, mu_theta) / reward_scale
+
+
+def td_targets(
+    q_target: th.nn.Module,
+    rewards: th.Tensor,
+    next_obs: th.Tensor,
+    next_mu: th.Tensor,
+    dones: th.Tensor,
+    gamma: float,
+    reward_scale: float,
+) -> th.Tensor:
+    """y = reward_scale · r + γ (1 − done) Q′(s′, μ_θ(s′)) (DDPG TD(0) target, no graph)."""
+    with th.no_grad():
+        return reward_scale * rewards + gamma * (1.0 - dones) * q_target(next_obs, next_mu)
+
+
+# ---- the critic ------------------------------------------------------------------------------------
+class QPropCritic:
+    """Q_w, its target network, optimiser and sampling RNG; TD fitting from an SB3
+    ``ReplayBuffer`` and the estimator's terms, independent of the harness."""
+
+    def __init__(
+        self, config: QPropConfig, obs_dim: int, act_dim: int, gamma: float, seed: int, device: th.device | str = "cpu"
+    ) -> None:
+        self.config, self.gamma, self.device = config, float(gamma), th.device(device)
+        self.q = make_network(obs_dim, act_dim, config.hidden_sizes, seed).to(self.device)
+        self.q_target = copy.deepcopy(self.q)
+        self.q_target.requires_grad_(False)
+        self.optimizer = th.optim.Adam(self.q.parameters(), lr=config.critic_lr)
+        self.rng = np.random.default_rng(seed)
+
+    def _sample(self, replay: ReplayBuffer, n: int) -> dict[str, th.Tensor]:
+        steps = self.rng.integers(0, replay.size(), size=n)
+        envs = self.rng.integers(0, replay.n_envs, size=n)
+        done = replay.dones[steps, envs]
+        if replay.handle_timeout_termination:
+            done = done * (1.0 - replay.timeouts[steps, envs])  # a time-limit end is not terminal
+        as_t = lambda x: th.as_tensor(np.asarray(x, dtype=np.float32), device=self.device).reshape(n, -1)  # noqa: E731
+        return {
+            "obs": as_t(replay.observations[steps, envs]),
+            "actions": as_t(replay.actions[steps, envs]),
+            "rewards": as_t(replay.rewards[steps, envs]).reshape(n),
+            "next_obs": as_t(replay.next_observations[steps, envs]),
+            "dones": as_t(done).reshape(n),
+        }
+
+    def fit(
+        self, replay: ReplayBuffer, mean_fn: Callable[[th.Tensor], th.Tensor], steps: int | None = None
+    ) -> dict[str, float]:
+        """``steps`` (default ``critic_steps``) TD(0) Adam steps on minibatches drawn uniformly
+        from ``replay``; ``mean_fn`` maps next observations to μ_θ(s′) (the policy is fixed
+        while the critic fits, so μ_θ(s′) is computed for all steps at once)."""
+        steps = self.config.critic_steps if steps is None else steps
+        b = self.config.critic_batch_size
+        if steps == 0 or replay.size() == 0:
+            return {"q_loss": float("nan"), "replay_size": float(replay.size() * replay.n_envs)}
+        data = self._sample(replay, steps * b)
+        with th.no_grad():
+            next_mu = mean_fn(data["next_obs"])
+        losses = th.empty(steps)
+        scale = self.config.reward_scale
+        for step in range(steps):
+            sl = slice(step * b, (step + 1) * b)
+            y = td_targets(self.q_target, data["rewards"][sl], data["next_obs"][sl], next_mu[sl],
+                           data["dones"][sl], self.gamma, scale)
+            loss = ((self.q(data["obs"][sl], data["actions"][sl]) - y) ** 2).mean()
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            soft_update(self.q_target, self.q, self.config.tau)
+            losses[step] = loss.detach()
+        return {"q_loss": float(losses.mean()), "replay_size": float(replay.size() * replay.n_envs)}
+
+    def control_variate(self, obs: th.Tensor, actions: th.Tensor, mu: th.Tensor) -> th.Tensor:
+        return taylor_control_variate(self.q, obs, actions, mu, self.config.reward_scale)[0]
+
+    def analytic_term(self, obs: th.Tensor, mu_theta: th.Tensor) -> th.Tensor:
+        return qprop_analytic_term(self.q, obs, mu_theta, self.config.reward_scale)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "q": self.q.state_dict(),
+            "q_target": self.q_target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.q.load_state_dict(state["q"])
+        self.q_target.load_state_dict(state["q_target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.rng.bit_generator.state = state["rng"]
+
+
+def replay_state(replay: ReplayBuffer) -> dict[str, Any]:
+    """The filled part of an SB3 ``ReplayBuffer`` (arrays copied) and its write position."""
+    n = replay.buffer_size if replay.full else replay.pos
+    state: dict[str, Any] = {name: getattr(replay, name)[:n].copy() for name in _REPLAY_ARRAYS}
+    state.update(pos=int(replay.pos), full=bool(replay.full), buffer_size=int(replay.buffer_size))
+    return state
+
+
+def load_replay_state(replay: ReplayBuffer, state: dict[str, Any]) -> None:
+    if state["buffer_size"] != replay.buffer_size:
+        raise ValueError(f"replay buffer capacity {replay.buffer_size} != saved {state['buffer_size']}")
+    for name in _REPLAY_ARRAYS:
+        saved = state[name]
+        getattr(replay, name)[: len(saved)] = saved
+    replay.pos, replay.full = state["pos"], state["full"]
+
+
+class ReplayFeedCallback(BaseCallback):
+    """Adds every env step of the on-policy rollouts to the replay buffer: the observation the
+    action was taken in, the *unclipped* policy sample (SB3's ``actions`` local, before
+    clipping), the raw reward (read before SB3 adds its time-out bootstrap), and the true next
+    state (``terminal_observation`` at an episode end; ``TimeLimit.truncated`` marks timeouts)."""
+
+    def __init__(self, replay: ReplayBuffer) -> None:
+        super().__init__()
+        self.replay = replay
+
+    def _on_step(self) -> bool:
+        obs = np.asarray(self.model._last_obs)
+        dones, infos = self.locals["dones"], self.locals["infos"]
+        next_obs = np.array(self.locals["new_obs"], copy=True)
+        for i, done in enumerate(dones):
+            if done and infos[i].get("terminal_observation") is not None:
+                next_obs[i] = infos[i]["terminal_observation"]
+        self.replay.add(obs, next_obs, np.asarray(self.locals["actions"]), self.locals["rewards"], dones, infos)
+        return True
+
+
+@register_baseline("qprop")
+class QPropBaseline(Baseline):
+    """Q-Prop in the PPO harness (see the module docstring)."""
+
+    summary = "Q-Prop (Gu et al. 2017): off-policy Q_w Taylor control variate, η ones|conservative|aggressive"
+    Config = QPropConfig
+    action_dependent = True
+    config: QPropConfig
+    _pending_state: dict[str, Any] | None = None  # a state loaded before setup
+
+    def setup(self, ctx: BaselineContext) -> None:
+        super().setup(ctx)
+        act_dim = check_gaussian_policy(self.name, ctx)
+        obs_dim = spaces.flatdim(ctx.observation_space)
+        self.replay = ReplayBuffer(
+            self.config.buffer_size, ctx.observation_space, ctx.action_space, ctx.device, n_envs=ctx.n_envs
+        )
+        self.critic = QPropCritic(self.config, obs_dim, act_dim, ctx.gamma, derive_seed(ctx.seed, "qprop"), ctx.device)
+        if self._pending_state is not None:
+            state, self._pending_state = self._pending_state, None
+            self.load_state_dict(state)
+        self._normalize = bool(getattr(ctx.model, "normalize_advantage", True))
+        self._eta: th.Tensor | None = None
+        self._advantages: np.ndarray | None = None
+
+    def callbacks(self) -> list[BaseCallback]:
+        return [ReplayFeedCallback(self.replay)]
+
+    def _policy_mean(self, obs: th.Tensor) -> th.Tensor:
+        assert self.ctx is not None
+        with th.no_grad():
+            return gaussian_params(self.ctx.policy.get_distribution(obs))[0]
+
+    def fit_before_update(self, rollout: Rollout) -> dict[str, float]:
+        assert self.ctx is not None
+        diagnostics = self.critic.fit(self.replay, self._policy_mean)
+        device = self.ctx.device
+        obs = flat_tensor(rollout.observations, device)
+        actions = flat_tensor(rollout.actions, device)
+        adv = flat_tensor(rollout.critic_advantages, device, feature_dims=0)
+        cv = self.critic.control_variate(obs, actions, self._policy_mean(obs))
+        eta = qprop_eta(adv, cv, self.config.eta)
+        corrected = adv - eta * cv
+        diagnostics["eta_mean"] = float(eta.mean())
+        diagnostics.update(control_variate_stats(adv, cv, corrected, "cv"))
+        self._eta = eta
+        self._advantages = unflatten(corrected, rollout.n_steps, rollout.n_envs)
+        return diagnostics
+
+    def advantages(self, rollout: Rollout) -> np.ndarray:
+        if self._advantages is None:
+            raise RuntimeError("qprop: advantages() called before fit_before_update()")
+        return self._advantages
+
+    def policy_loss(self, mb: Minibatch) -> th.Tensor:
+        assert self._eta is not None
+        idx = th.as_tensor(mb.indices, dtype=th.long, device=mb.observations.device)
+        mu_theta, _ = gaussian_params(mb.distribution)
+        scale = 1.0
+        if self.config.analytic_scale == "std":
+            scale = harness_advantage_scale(mb.raw_advantages, self._normalize)
+        analytic = (self._eta[idx] * self.critic.analytic_term(mb.observations, mu_theta)).mean()
+        return mb.clipped_surrogate - analytic / scale
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"critic": self.critic.state_dict(), "replay": replay_state(self.replay)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore Q_w, Q′, the optimiser, the sampling RNG and the replay buffer; before
+        ``setup`` (the harness's load order) the state is kept and applied in ``setup``."""
+        if getattr(self, "critic", None) is None:
+            self._pending_state = state
+            return
+        self.critic.load_state_dict(state["critic"])
+        load_replay_state(self.replay, state["replay"])

@@ -1,0 +1,324 @@
+"""``stein``: the Stein control variate φ(s, a) (Liu et al., ICLR 2018, "Action-dependent control
+variates for policy optimization via Stein's identity").
+
+For a Gaussian policy a = μ_θ(s) + σ_θ(s) ξ, ξ ~ N(0, I), Stein's identity
+E_a[∇_θ log π(a|s) φ(s, a)] = E_ξ[∇_a φ(s, a) · ∂a/∂θ] makes
+
+    ∇J = E[ ∇_θ log π(a|s) (Â − φ(s, a)) + ∇_a φ(s, a) · ∇_θ(μ_θ(s) + σ_θ(s) ξ) ]      (1)
+
+unbiased for any φ that does not depend on the batch, with Â the critic's GAE advantage.
+
+φ is a ``StateActionMLP`` (100×100 ReLU, action at the second layer), Adam 5e-4, fitted for
+``phi_steps`` full-batch steps per iteration with one of two objectives:
+
+- ``fitq``: mean (φ(s, a) − Â)², φ ≈ the advantage function;
+- ``minvar``: the batch variance of the per-sample estimate (1) with respect to the Gaussian's
+  parameters (μ, σ²) at each state. For N(μ, diag σ²) with ξ = (a − μ)/σ, in closed form::
+
+      ∂ log π/∂μ  = ξ/σ                 ∂a/∂μ  = 1
+      ∂ log π/∂σ² = (ξ² − 1)/(2σ²)      ∂a/∂σ² = ∂(μ + √σ² ξ)/∂σ² = ξ/(2σ)
+      g_μ  = ξ/σ · (Â − φ(s, a)) + ∇_a φ(s, ã)
+      g_σ² = (ξ² − 1)/(2σ²) · (Â − φ(s, a)) + ∇_a φ(s, ã) ⊙ ξ̃/(2σ)
+      L_minvar = Σ_j [Var_i(g_μ,ij) + Var_i(g_σ²,ij)]     (batch variances over samples i)
+
+  (element-wise per action dim j; ã = a, ξ̃ = ξ, or the extra sample ã = μ + σ ξ′). The
+  θ-gradient is J_θᵀ (g_μ, g_σ²) per sample; like the paper we minimise the variance of the
+  distribution-parameter part, which needs no per-sample θ-Jacobian. ∇_a φ enters the loss, so
+  the fit differentiates through it (double backward).
+
+Toggles from Tucker et al. 2018 ("The Mirage of Action-Dependent Baselines"):
+``unbiased`` fits φ after the policy update (``fit_after_update``) and corrects each batch with
+the φ fitted on the previous one (fitting on the batch it corrects makes φ depend on the
+sampled actions and (1) biased); ``extra_sample`` evaluates the ∇_a φ term at a fresh
+a′ ~ π(·|s) (fixed per iteration) instead of the batch action; ``state_only`` makes φ = φ(s),
+a state-dependent baseline (the ∇_a φ term vanishes).
+
+Loss forms (per minibatch; A = Â − φ(s, a) is what ``advantages`` returns):
+
+- ``clipped`` (default): PPO's clipped surrogate on A (normalised by the harness) minus the
+  reparameterised term mean φ(s, μ_θ(s) + σ_θ(s) ξ_old)/std_mb with φ frozen, ξ_old =
+  (a − μ_old)/σ_old from the unclipped buffer action and the pre-update policy. Its θ-gradient
+  is the second half of (1). std_mb = ``raw_advantages.std() + 1e-8`` is the std the harness
+  divides A by (SB3's per-minibatch normalisation): dividing the reparameterised term by the
+  same number keeps the two halves of (1) in proportion (mean subtraction is a constant
+  baseline and needs no counterpart).
+- ``reference``: the linear form of the authors' code (built on a KL-penalty PPO):
+  −mean(ratio · A_norm) − mean φ(s, μ_θ + σ_θ ξ_old)/std_mb + kl_coef · mean KL(π_old ‖ π_θ).
+
+Cost and defaults: the paper fitted φ for 500 steps. At the paper's PPO settings (1024 steps
+per iteration, 10 epochs, minibatch 64) one full-batch fitq step costs ≈ 1.7 ms on one core
+and the frozen φ term ≈ 0.6 ms per minibatch (forward + backward, 160 minibatches), against
+≈ 0.55 s for a whole ``vpi`` iteration: 500 steps would make an iteration ≈ 2.7× vpi.
+``phi_steps = 80`` keeps ``stein`` at ≈ 1.3–1.45× vpi (``pgbaselines.perf_baselines``); φ is
+warm-started across iterations, and on Pendulum Var(Â − φ)/Var(Â) settles near 0.35–0.45
+with 50–100 steps against 0.25–0.35 with 500. minvar steps cost ≈ 1.6× fitq steps (double
+backward), so ``objective = "minvar"`` at 80 steps exceeds the 1.5× budget; lower
+``phi_steps`` for it if the budget matters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from pgbaselines.baselines._nets import (
+    action_gradient,
+    control_variate_stats,
+    derive_seed,
+    flat_tensor,
+    frozen_call,
+    gaussian_kl,
+    gaussian_params,
+    harness_advantage_scale,
+    make_network,
+    standardized_noise,
+    unflatten,
+)
+from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout
+from pgbaselines.baselines.registry import register_baseline
+from pgbaselines.envs.config_tools import ConfigError
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+
+
+@dataclass(frozen=True)
+class SteinConfig:
+    """Knobs of the Stein control variate (see the module docstring for the equations)."""
+
+    objective: Literal["fitq", "minvar"] = "fitq"
+    phi_steps: int = 80  # full-batch Adam steps per iteration (paper: 500; 80 keeps cost ≤ 1.5× vpi)
+    phi_lr: float = 5e-4  # Adam learning rate of φ (paper)
+    hidden_sizes: tuple[int, int] = (100, 100)  # φ's two ReLU layers (paper)
+    normalize_targets: bool = True  # Pop-Art output scale from the batch's Â (sparse ±1000 rewards)
+    unbiased: bool = False  # fit after the update, correct with the previous φ (Tucker et al.)
+    extra_sample: bool = False  # ∇_a φ at a fresh a′ ~ π(·|s) instead of the batch action
+    state_only: bool = False  # φ(s): a state-dependent baseline
+    loss_form: Literal["clipped", "reference"] = "clipped"
+    kl_coef: float = 1.0  # KL(π_old ‖ π_θ) coefficient of the ``reference`` loss form
+
+    def __post_init__(self) -> None:
+        if self.phi_steps < 0:
+            raise ValueError(f"phi_steps must be >= 0, got {self.phi_steps}")
+        if not self.phi_lr > 0:
+            raise ValueError(f"phi_lr must be > 0, got {self.phi_lr}")
+        if self.kl_coef < 0:
+            raise ValueError(f"kl_coef must be >= 0, got {self.kl_coef}")
+        if min(self.hidden_sizes) < 1:
+            raise ValueError(f"hidden_sizes must be positive, got {self.hidden_sizes}")
+
+
+# ---- the estimator's terms as pure functions (shared with the estimator checker) ---------------
+def stein_reparam_term(phi: th.nn.Module, obs: th.Tensor, mu: th.Tensor, sigma: th.Tensor, xi: th.Tensor) -> th.Tensor:
+    """φ(s, μ_θ(s) + σ_θ(s) ξ) per sample with φ frozen. Its θ-gradient is
+    ∇_a φ(s, a) · ∇_θ(μ_θ + σ_θ ξ): the second term of (1); ξ is held fixed."""
+    return frozen_call(phi, obs, mu + sigma * xi)
+
+
+def stein_sample_gradients(
+    adv: th.Tensor,
+    phi_sa: th.Tensor,
+    grad_phi: th.Tensor,
+    xi: th.Tensor,
+    xi_grad: th.Tensor,
+    sigma: th.Tensor,
+) -> tuple[th.Tensor, th.Tensor]:
+    """Per-sample estimate (1) with respect to (μ, σ²) of a diagonal Gaussian, (N, d) each:
+    g_μ = ξ/σ (Â − φ) + ∇_a φ,  g_σ² = (ξ² − 1)/(2σ²) (Â − φ) + ∇_a φ ⊙ ξ̃/(2σ).
+    ``xi`` is the batch action's noise, ``xi_grad`` (ξ̃) the one ∇_a φ was evaluated at."""
+    residual = (adv - phi_sa).unsqueeze(-1)
+    g_mu = xi / sigma * residual + grad_phi
+    g_var = (xi**2 - 1.0) / (2.0 * sigma**2) * residual + grad_phi * xi_grad / (2.0 * sigma)
+    return g_mu, g_var
+
+
+def minvar_objective(g_mu: th.Tensor, g_var: th.Tensor) -> th.Tensor:
+    """Σ_j batch variance of g_μ,j and g_σ²,j (population variance over the samples)."""
+    return g_mu.var(dim=0, unbiased=False).sum() + g_var.var(dim=0, unbiased=False).sum()
+
+
+@dataclass
+class SteinBatch:
+    """One batch in flat order: s, a (unclipped), Â, the pre-update (μ, σ), ξ = (a − μ)/σ and
+    ξ̃, the noise of the ∇_a φ term (ξ, or a fresh ξ′ with ``extra_sample``)."""
+
+    obs: th.Tensor
+    actions: th.Tensor
+    adv: th.Tensor
+    mu: th.Tensor
+    sigma: th.Tensor
+    xi: th.Tensor
+    xi_grad: th.Tensor
+
+    @property
+    def actions_grad(self) -> th.Tensor:
+        """ã = μ + σ ξ̃, where ∇_a φ is evaluated."""
+        return self.mu + self.sigma * self.xi_grad
+
+
+class SteinControlVariate:
+    """φ, its Adam optimiser and the ξ′ generator: fitting and the estimator's terms on plain
+    tensors, independent of SB3 (the baseline and the estimator checker both drive it)."""
+
+    def __init__(self, config: SteinConfig, obs_dim: int, act_dim: int, seed: int, device: th.device | str = "cpu"):
+        self.config = config
+        self.device = th.device(device)
+        self.phi = make_network(obs_dim, 0 if config.state_only else act_dim, config.hidden_sizes, seed).to(self.device)
+        self.optimizer = th.optim.Adam(self.phi.parameters(), lr=config.phi_lr)
+        self.generator = th.Generator(device="cpu").manual_seed(seed + 1)
+
+    def make_batch(
+        self, obs: th.Tensor, actions: th.Tensor, adv: th.Tensor, mu: th.Tensor, sigma: th.Tensor
+    ) -> SteinBatch:
+        mu, sigma = mu.detach(), sigma.detach().expand_as(mu)
+        xi = standardized_noise(actions, mu, sigma)
+        if self.config.extra_sample:
+            xi_grad = th.randn(mu.shape, generator=self.generator).to(self.device)
+        else:
+            xi_grad = xi
+        return SteinBatch(obs, actions, adv.detach(), mu, sigma, xi, xi_grad)
+
+    def values(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        with th.no_grad():
+            return self.phi(obs, actions)
+
+    def objective(self, batch: SteinBatch, create_graph: bool = True) -> th.Tensor:
+        """The fitting loss (``fitq`` MSE or ``minvar`` variance) of the current φ on ``batch``."""
+        if self.config.objective == "fitq":
+            return ((self.phi(batch.obs, batch.actions) - batch.adv) ** 2).mean()
+        phi_sa = self.phi(batch.obs, batch.actions)
+        if self.config.state_only:
+            grad_phi = th.zeros_like(batch.mu)
+        elif self.config.extra_sample:
+            grad_phi = action_gradient(self.phi, batch.obs, batch.actions_grad, create_graph)[1]
+        else:
+            phi_sa, grad_phi = action_gradient(self.phi, batch.obs, batch.actions, create_graph)
+        g_mu, g_var = stein_sample_gradients(batch.adv, phi_sa, grad_phi, batch.xi, batch.xi_grad, batch.sigma)
+        return minvar_objective(g_mu, g_var)
+
+    def fit(self, batch: SteinBatch, steps: int | None = None) -> dict[str, float]:
+        """``steps`` (default ``phi_steps``) full-batch Adam steps on ``batch``."""
+        steps = self.config.phi_steps if steps is None else steps
+        if self.config.normalize_targets and batch.adv.numel() > 1:
+            self.phi.set_output_stats(float(batch.adv.mean()), float(batch.adv.std()))
+        loss_before = float("nan")
+        for step in range(steps):
+            loss = self.objective(batch)
+            if step == 0:
+                loss_before = float(loss.detach())
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+        loss_after = float(self.objective(batch, create_graph=False).detach())
+        return {"phi_loss_before": loss_before if steps else loss_after, "phi_loss_after": loss_after}
+
+    def corrected_advantage(self, batch: SteinBatch) -> tuple[th.Tensor, th.Tensor]:
+        """(Â − φ(s, a), φ(s, a)) with the current φ."""
+        phi_sa = self.values(batch.obs, batch.actions)
+        return batch.adv - phi_sa, phi_sa
+
+    def reparam_term(self, obs: th.Tensor, mu: th.Tensor, sigma: th.Tensor, xi: th.Tensor) -> th.Tensor:
+        """Per-sample frozen φ(s, μ_θ + σ_θ ξ); zeros for a state-only φ (no ∇_a φ term)."""
+        if self.config.state_only:
+            return th.zeros(mu.shape[0], device=mu.device)
+        return stein_reparam_term(self.phi, obs, mu, sigma.expand_as(mu), xi)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "phi": self.phi.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.phi.load_state_dict(state["phi"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+
+
+def check_gaussian_policy(name: str, ctx: BaselineContext) -> int:
+    """Action dimension of a Box action space with SB3's state-independent diagonal Gaussian
+    (not gSDE); a ``ConfigError`` otherwise."""
+    if not isinstance(ctx.action_space, spaces.Box):
+        raise ConfigError(f"baseline {name!r} needs a continuous (Box) action space, got {ctx.action_space}")
+    if not isinstance(ctx.policy.action_dist, DiagGaussianDistribution):
+        raise ConfigError(
+            f"baseline {name!r} needs SB3's diagonal Gaussian policy (use_sde=False), "
+            f"got {type(ctx.policy.action_dist).__name__}"
+        )
+    return int(np.prod(ctx.action_space.shape))
+
+
+@register_baseline("stein")
+class SteinBaseline(Baseline):
+    """The Stein control variate in the PPO harness (see the module docstring)."""
+
+    summary = "Stein control variate φ(s,a) (Liu et al. 2018), fitq|minvar, Tucker et al. toggles"
+    Config = SteinConfig
+    action_dependent = True
+    config: SteinConfig
+    _pending_state: dict[str, Any] | None = None  # a state loaded before setup
+
+    def setup(self, ctx: BaselineContext) -> None:
+        super().setup(ctx)
+        act_dim = check_gaussian_policy(self.name, ctx)
+        obs_dim = spaces.flatdim(ctx.observation_space)
+        self.cv = SteinControlVariate(self.config, obs_dim, act_dim, derive_seed(ctx.seed, "stein"), ctx.device)
+        if self._pending_state is not None:
+            self.cv.load_state_dict(self._pending_state)
+            self._pending_state = None
+        self._normalize = bool(getattr(ctx.model, "normalize_advantage", True))
+        self._batch: SteinBatch | None = None
+        self._advantages: np.ndarray | None = None
+
+    def _make_batch(self, rollout: Rollout) -> SteinBatch:
+        assert self.ctx is not None
+        device = self.ctx.device
+        obs = flat_tensor(rollout.observations, device)
+        actions = flat_tensor(rollout.actions, device)
+        adv = flat_tensor(rollout.critic_advantages, device, feature_dims=0)
+        with th.no_grad():
+            mu, sigma = gaussian_params(self.ctx.policy.get_distribution(obs))
+        return self.cv.make_batch(obs, actions, adv, mu, sigma)
+
+    def fit_before_update(self, rollout: Rollout) -> dict[str, float]:
+        batch = self._make_batch(rollout)
+        diagnostics = {} if self.config.unbiased else self.cv.fit(batch)
+        corrected, phi_sa = self.cv.corrected_advantage(batch)
+        diagnostics.update(control_variate_stats(batch.adv, phi_sa, corrected, "phi"))
+        self._batch = batch
+        self._advantages = unflatten(corrected, rollout.n_steps, rollout.n_envs)
+        return diagnostics
+
+    def advantages(self, rollout: Rollout) -> np.ndarray:
+        if self._advantages is None:
+            raise RuntimeError("stein: advantages() called before fit_before_update()")
+        return self._advantages
+
+    def policy_loss(self, mb: Minibatch) -> th.Tensor:
+        assert self._batch is not None
+        idx = th.as_tensor(mb.indices, dtype=th.long, device=mb.observations.device)
+        mu, sigma = gaussian_params(mb.distribution)
+        scale = harness_advantage_scale(mb.raw_advantages, self._normalize)
+        reparam = self.cv.reparam_term(mb.observations, mu, sigma, self._batch.xi_grad[idx]).mean() / scale
+        if self.config.loss_form == "clipped":
+            return mb.clipped_surrogate - reparam
+        kl = gaussian_kl(self._batch.mu[idx], self._batch.sigma[idx], mu, sigma.expand_as(mu)).mean()
+        return -(mb.ratio * mb.advantages).mean() - reparam + self.config.kl_coef * kl
+
+    def fit_after_update(self, rollout: Rollout) -> dict[str, float]:
+        if not self.config.unbiased or self._batch is None:
+            return {}
+        return self.cv.fit(self._batch)
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.cv.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore φ, its optimiser and the ξ′ generator; before ``setup`` (the harness's load
+        order) the state is kept and applied once the networks exist."""
+        if getattr(self, "cv", None) is None:
+            self._pending_state = state
+        else:
+            self.cv.load_state_dict(state)

@@ -1,0 +1,417 @@
+"""Estimator-correctness check: every baseline's gradient estimator against a closed-form ∇J.
+
+Problem (one step, so Â needs no bootstrapping): s ~ N(0, I₂), a ~ π_θ(·|s) = N(W s + b,
+diag σ²), θ = (W, b, log σ), reward r(s, a) = −‖a − K s‖² + c(s) with a large state-dependent
+part c(s) = 4 sin(2 s₀) + 2 s₁² + 3 s₀ − s₁ (so baselines matter). With E[s sᵀ] = I,
+
+    J(θ) = −‖W − K‖²_F − ‖b‖² − Σ_j σ_j² + E c(s)
+    ∇_W J = −2 (W − K),   ∇_b J = −2 b,   ∇_{log σ_j} J = −2 σ_j²,
+    V(s) = E[r | s] = −‖(W − K) s + b‖² − Σ_j σ_j² + c(s).
+
+Each variant's per-batch estimate is the θ-gradient of its surrogate at θ_old (ratio = 1, no
+clipping, no normalisation): mean_i[ratio_i · A_i] + its correction term. Stein and Q-Prop use
+the real ``SteinControlVariate`` / ``QPropCritic`` (their fitting, A = Â − φ or Â − ηĀ, and the
+reparameterised / analytic terms the harness puts into the actor loss), with Â = r − V̂(s)
+standing in for the critic's advantage. "Separate data" networks (and V̂, least squares on
+quadratic features) are fitted once on an independent sample and then frozen, so the batch
+estimates are i.i.d.; "same batch" networks restart from that fit and take
+``same_batch_steps`` more steps on the batch they then correct (the biased practice Tucker et
+al. 2018 point out).
+
+Per variant, over ``batches`` independent batches of ``batch_size``: the bias vector ḡ − ∇J;
+its norm with a 95 % bootstrap interval over batches (biased upwards near 0, so it is shown
+beside the 95 % radius that ‖ḡ − ∇J‖ stays within for an unbiased estimator of the same
+covariance, ḡ − ∇J ~ N(0, Σ/batches)); per-coordinate z_j = bias_j / SE_j with SE_j the
+batch-to-batch std / √batches, and the verdict *unbiased within the CI* when max_j |z_j| ≤ the
+Bonferroni 95 % critical value for the P coordinates; the variance tr Cov(ĝ) and the SNR
+‖ḡ‖² / tr Cov(ĝ), both also relative to no baseline.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import pathlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from statistics import NormalDist
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from pgbaselines.baselines.qprop import QPropConfig, QPropCritic, qprop_eta
+from pgbaselines.baselines.stein import SteinConfig, SteinControlVariate
+from pgbaselines.envs.config_tools import ConfigError
+from stable_baselines3.common.buffers import ReplayBuffer
+
+W0 = np.array([[0.3, -0.2], [0.1, 0.4]])
+B0 = np.array([0.2, -0.3])
+SIGMA0 = np.array([0.5, 0.7])
+K0 = np.array([[1.0, 0.5], [-0.5, 1.0]])
+
+
+def state_term(s: np.ndarray) -> np.ndarray:
+    """c(s) = 4 sin(2 s₀) + 2 s₁² + 3 s₀ − s₁."""
+    return 4 * np.sin(2 * s[:, 0]) + 2 * s[:, 1] ** 2 + 3 * s[:, 0] - s[:, 1]
+
+
+def reward(s: np.ndarray, a: np.ndarray) -> np.ndarray:
+    return -((a - s @ K0.T) ** 2).sum(axis=1) + state_term(s)
+
+
+def true_value(s: np.ndarray) -> np.ndarray:
+    return -((s @ (W0 - K0).T + B0) ** 2).sum(axis=1) - (SIGMA0**2).sum() + state_term(s)
+
+
+def true_gradient() -> np.ndarray:
+    """∇J in the order (W row-major, b, log σ)."""
+    return np.concatenate([(-2 * (W0 - K0)).ravel(), -2 * B0, -2 * SIGMA0**2])
+
+
+def _quadratic_features(s: np.ndarray) -> np.ndarray:
+    i, j = np.triu_indices(s.shape[1])
+    return np.column_stack([np.ones(len(s)), s, s[:, i] * s[:, j]])
+
+
+@dataclass
+class Draws:
+    """One batch: s, a, r, the old policy's (μ, σ), Â = r − V̂(s), as float32 tensors."""
+
+    s: th.Tensor
+    a: th.Tensor
+    r: th.Tensor
+    mu: th.Tensor
+    sigma: th.Tensor
+    adv: th.Tensor
+
+
+@dataclass
+class Policy:
+    """The policy at θ (with graph): μ_θ(s), σ_θ, ratio_i = π_θ(a_i|s_i)/π_old(a_i|s_i)."""
+
+    mu: th.Tensor
+    sigma: th.Tensor
+    ratio: th.Tensor
+
+
+Estimator = Callable[[Draws, Policy], th.Tensor]  # the surrogate whose θ-gradient is the estimate
+
+
+def _draw(rng: np.random.Generator, n: int, v_hat: Callable[[np.ndarray], np.ndarray]) -> Draws:
+    s = rng.standard_normal((n, 2))
+    mu = s @ W0.T + B0
+    a = mu + SIGMA0 * rng.standard_normal((n, 2))
+    r = reward(s, a)
+    t = lambda x: th.as_tensor(np.asarray(x, dtype=np.float32))  # noqa: E731
+    return Draws(t(s), t(a), t(r), t(mu), t(np.broadcast_to(SIGMA0, mu.shape)), t(r - v_hat(s)))
+
+
+def _gradient(estimator: Estimator, d: Draws) -> np.ndarray:
+    w = th.tensor(W0, dtype=th.float32, requires_grad=True)
+    b = th.tensor(B0, dtype=th.float32, requires_grad=True)
+    log_std = th.tensor(np.log(SIGMA0), dtype=th.float32, requires_grad=True)
+    mu = d.s @ w.T + b
+    sigma = log_std.exp().expand_as(mu)
+    log_prob = th.distributions.Normal(mu, sigma).log_prob(d.a).sum(-1)
+    ratio = th.exp(log_prob - log_prob.detach())
+    grads = th.autograd.grad(estimator(d, Policy(mu, sigma, ratio)), [w, b, log_std])
+    return th.cat([g.flatten() for g in grads]).double().numpy()
+
+
+# ---- the variants ------------------------------------------------------------------------------------
+UNBIASED_IN_THEORY: dict[str, bool] = {
+    "none": True, "V(s) true": True, "V(s) fitted": True,
+    "stein fitq unbiased": True, "stein fitq unbiased extra_sample": True, "stein minvar unbiased": True,
+    "stein state_only unbiased": True, "stein fitq same batch": False, "stein fitq same batch extra_sample": False,
+    # η = 1[Â·Ā > 0] or sign(Â·Ā) depends on the sampled action, which Q-Prop's identity does not cover
+    "qprop ones separate Q": True, "qprop conservative separate Q": False, "qprop aggressive separate Q": False,
+    "qprop ones same batch": False, "qprop conservative same batch": False, "qprop aggressive same batch": False,
+}  # fmt: skip
+VARIANT_NAMES: tuple[str, ...] = tuple(UNBIASED_IN_THEORY)
+ETA_MODES = ("ones", "conservative", "aggressive")
+
+
+@dataclass
+class Group:
+    """Variants sharing one fitted network. ``refit`` (the same-batch variants) runs once per
+    batch before the heads; each head maps (batch, policy) to its surrogate."""
+
+    heads: dict[str, Estimator]
+    refit: Callable[[Draws], None] | None = None
+
+
+def _state_head(b: Callable[[np.ndarray], np.ndarray]) -> Estimator:
+    def estimator(d: Draws, p: Policy) -> th.Tensor:
+        base = th.as_tensor(b(d.s.double().numpy()), dtype=th.float32)
+        return (p.ratio * (d.r - base)).mean()
+
+    return estimator
+
+
+def _stein_head(cv: SteinControlVariate) -> Estimator:
+    """mean(ratio · (Â − φ(s, a))) + mean φ(s, μ_θ + σ_θ ξ̃): the harness's terms, unclipped."""
+
+    def estimator(d: Draws, p: Policy) -> th.Tensor:
+        batch = cv.make_batch(d.s, d.a, d.adv, d.mu, d.sigma)
+        corrected, _ = cv.corrected_advantage(batch)
+        return (p.ratio * corrected).mean() + cv.reparam_term(d.s, p.mu, p.sigma, batch.xi_grad).mean()
+
+    return estimator
+
+
+def _qprop_head(critic: QPropCritic, mode: str) -> Estimator:
+    """mean(ratio · (Â − ηĀ)) + mean(η Q_w(s, μ_θ(s))): the harness's terms with c = 1, unclipped."""
+
+    def estimator(d: Draws, p: Policy) -> th.Tensor:
+        cv = critic.control_variate(d.s, d.a, d.mu)
+        eta = qprop_eta(d.adv, cv, mode)  # type: ignore[arg-type]
+        return (p.ratio * (d.adv - eta * cv)).mean() + (eta * critic.analytic_term(d.s, p.mu)).mean()
+
+    return estimator
+
+
+def _replay(d: Draws) -> ReplayBuffer:
+    """A one-step replay buffer holding ``d`` (each sample its own env; every episode ends, so the
+    TD target is reward_scale · r)."""
+    n = d.s.shape[0]
+    box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    replay = ReplayBuffer(n, box, box, "cpu", n_envs=n)
+    infos: list[dict[str, Any]] = [{} for _ in range(n)]
+    replay.add(d.s.numpy(), np.zeros((n, 2), np.float32), d.a.numpy(), d.r.numpy(), np.ones(n, np.float32), infos)
+    return replay
+
+
+def _policy_mean(obs: th.Tensor) -> th.Tensor:
+    return obs @ th.tensor(W0.T, dtype=th.float32) + th.tensor(B0, dtype=th.float32)
+
+
+class _Builder:
+    """Builds the groups, fitting each separate-data network once (same-batch groups restart
+    from a copy of it)."""
+
+    def __init__(self, fit: Draws, v_hat: Callable[[np.ndarray], np.ndarray], fit_steps: int, same_batch_steps: int):
+        self.fit, self.v_hat, self.fit_steps, self.same_batch_steps = fit, v_hat, fit_steps, same_batch_steps
+        self._fitq: SteinControlVariate | None = None
+        self._critic: QPropCritic | None = None
+
+    def stein(self, config: SteinConfig, seed: int = 1234) -> SteinControlVariate:
+        cv = SteinControlVariate(config, 2, 2, seed=seed)
+        f = self.fit
+        cv.fit(cv.make_batch(f.s, f.a, f.adv, f.mu, f.sigma), steps=self.fit_steps)
+        return cv
+
+    def fitq(self) -> SteinControlVariate:
+        if self._fitq is None:
+            self._fitq = self.stein(SteinConfig(objective="fitq"))
+        return self._fitq
+
+    def critic(self) -> QPropCritic:
+        if self._critic is None:
+            self._critic = QPropCritic(QPropConfig(), 2, 2, gamma=0.99, seed=4321)
+            self._critic.fit(_replay(self.fit), _policy_mean, steps=self.fit_steps)
+        return self._critic
+
+    @staticmethod
+    def _with_extra_sample(cv: SteinControlVariate, seed: int) -> SteinControlVariate:
+        """A second head on the same φ that draws a fresh a′ for the ∇_a φ term."""
+        extra = SteinControlVariate(dataclasses.replace(cv.config, extra_sample=True), 2, 2, seed=seed)
+        extra.phi = cv.phi
+        return extra
+
+    def groups(self) -> list[tuple[tuple[str, ...], Callable[[], Group]]]:
+        def state() -> Group:
+            return Group({"none": _state_head(lambda s: np.zeros(len(s))), "V(s) true": _state_head(true_value),
+                          "V(s) fitted": _state_head(self.v_hat)})
+
+        def stein_separate() -> Group:
+            cv = self.fitq()
+            return Group({"stein fitq unbiased": _stein_head(cv),
+                          "stein fitq unbiased extra_sample": _stein_head(self._with_extra_sample(cv, 99))})
+
+        def stein_same_batch() -> Group:
+            fitted = self.fitq()
+            cv = SteinControlVariate(fitted.config, 2, 2, seed=7)
+            start = copy.deepcopy((fitted.phi.state_dict(), fitted.optimizer.state_dict()))
+
+            def refit(d: Draws) -> None:  # restart from the separate fit: batches stay i.i.d.
+                cv.phi.load_state_dict(start[0])
+                cv.optimizer.load_state_dict(start[1])
+                cv.fit(cv.make_batch(d.s, d.a, d.adv, d.mu, d.sigma), steps=self.same_batch_steps)
+
+            return Group({"stein fitq same batch": _stein_head(cv),
+                          "stein fitq same batch extra_sample": _stein_head(self._with_extra_sample(cv, 98))}, refit)
+
+        def qprop_separate() -> Group:
+            return Group({f"qprop {m} separate Q": _qprop_head(self.critic(), m) for m in ETA_MODES})
+
+        def qprop_same_batch() -> Group:
+            critic = copy.deepcopy(self.critic())
+            start = copy.deepcopy({k: v for k, v in critic.state_dict().items() if k != "rng"})
+
+            def refit(d: Draws) -> None:
+                critic.q.load_state_dict(start["q"])
+                critic.q_target.load_state_dict(start["q_target"])
+                critic.optimizer.load_state_dict(start["optimizer"])
+                critic.fit(_replay(d), _policy_mean, steps=self.same_batch_steps)
+
+            return Group({f"qprop {m} same batch": _qprop_head(critic, m) for m in ETA_MODES}, refit)
+
+        return [
+            (("none", "V(s) true", "V(s) fitted"), state),
+            (("stein fitq unbiased", "stein fitq unbiased extra_sample"), stein_separate),
+            (("stein minvar unbiased",), lambda: Group({"stein minvar unbiased": _stein_head(
+                self.stein(SteinConfig(objective="minvar")))})),
+            (("stein state_only unbiased",), lambda: Group({"stein state_only unbiased": _stein_head(
+                self.stein(SteinConfig(state_only=True)))})),
+            (("stein fitq same batch", "stein fitq same batch extra_sample"), stein_same_batch),
+            (tuple(f"qprop {m} separate Q" for m in ETA_MODES), qprop_separate),
+            (tuple(f"qprop {m} same batch" for m in ETA_MODES), qprop_same_batch),
+        ]
+
+
+# ---- statistics --------------------------------------------------------------------------------------
+def summarize(name: str, unbiased_in_theory: bool, grads: np.ndarray, truth: np.ndarray, rng: np.random.Generator,
+              n_boot: int = 1000) -> dict[str, Any]:
+    n, p = grads.shape
+    mean = grads.mean(axis=0)
+    bias = mean - truth
+    se = grads.std(axis=0, ddof=1) / np.sqrt(n)
+    z = np.divide(bias, se, out=np.zeros_like(bias), where=se > 0)
+    z_crit = NormalDist().inv_cdf(1 - 0.05 / (2 * p))
+    boot = np.linalg.norm(grads[rng.integers(0, n, size=(n_boot, n))].mean(axis=1) - truth, axis=1)
+    # ‖ḡ − ∇J‖ of an unbiased estimator with this covariance: ḡ − ∇J ~ N(0, Σ/n).
+    cov = np.atleast_2d(np.cov(grads, rowvar=False)) / n
+    null = rng.multivariate_normal(np.zeros(p), cov, size=n_boot, method="eigh")
+    radius = float(np.percentile(np.linalg.norm(null, axis=1), 95))
+    variance = float(grads.var(axis=0, ddof=1).sum())
+    return {
+        "variant": name,
+        "unbiased_in_theory": unbiased_in_theory,
+        "bias_norm": float(np.linalg.norm(bias)),
+        "bias_ci_low": float(np.percentile(boot, 2.5)),
+        "bias_ci_high": float(np.percentile(boot, 97.5)),
+        "noise_radius": radius,
+        "relative_bias": float(np.linalg.norm(bias) / np.linalg.norm(truth)),
+        "max_abs_z": float(np.abs(z).max()),
+        "z_crit": float(z_crit),
+        "within_ci": bool(np.abs(z).max() <= z_crit),
+        "bias": bias.tolist(),
+        "z": z.tolist(),
+        "variance": variance,
+        "snr": float(mean @ mean / variance) if variance > 0 else float("nan"),
+    }
+
+
+def run_estimator_check(
+    batches: int = 400,
+    batch_size: int = 64,
+    seed: int = 0,
+    variants: Sequence[str] | None = None,
+    fit_samples: int = 4096,
+    fit_steps: int = 500,
+    same_batch_steps: int = 50,
+) -> tuple[list[dict[str, Any]], str]:
+    """Rows (one dict per variant) and the markdown report. ``fit_steps``: full-batch φ steps /
+    minibatch Q_w steps on the separate ``fit_samples`` draws; ``same_batch_steps``: the extra
+    steps of the "same batch" variants on each batch. ``none`` is always included (the
+    reference of the relative columns)."""
+    unknown = sorted(set(variants or ()) - set(VARIANT_NAMES))
+    if unknown:
+        raise ConfigError(f"unknown estimator-check variant {unknown[0]!r}; choose from {', '.join(VARIANT_NAMES)}")
+    for name, value, low in (("batches", batches, 2), ("batch_size", batch_size, 2), ("fit_samples", fit_samples, 2),
+                             ("fit_steps", fit_steps, 0), ("same_batch_steps", same_batch_steps, 0)):
+        if not isinstance(value, int) or value < low:
+            raise ConfigError(f"{name}: {value!r} is not valid; need an integer >= {low}")
+    wanted = set(VARIANT_NAMES if variants is None else variants) | {"none"}
+    rng = np.random.default_rng(seed)
+    with th.random.fork_rng(devices=[]):
+        th.manual_seed(seed)
+        fit_rng = np.random.default_rng([seed, 1])
+        v_data = _draw(fit_rng, fit_samples, lambda s: np.zeros(len(s)))
+        features = _quadratic_features(v_data.s.double().numpy())
+        coef, *_ = np.linalg.lstsq(features, v_data.r.double().numpy(), rcond=None)
+        v_hat = lambda s: _quadratic_features(s) @ coef  # noqa: E731
+        builder = _Builder(_draw(fit_rng, fit_samples, v_hat), v_hat, fit_steps, same_batch_steps)
+        groups = [build() for names, build in builder.groups() if wanted & set(names)]
+        names = [n for n in VARIANT_NAMES if n in wanted]
+        grads = {n: np.empty((batches, true_gradient().size)) for n in names}
+        for k in range(batches):
+            d = _draw(rng, batch_size, v_hat)
+            for group in groups:
+                if group.refit is not None:
+                    group.refit(d)
+                for name, estimator in group.heads.items():
+                    if name in wanted:
+                        grads[name][k] = _gradient(estimator, d)
+    truth = true_gradient()
+    rows = [summarize(n, UNBIASED_IN_THEORY[n], grads[n], truth, np.random.default_rng([seed, 2])) for n in names]
+    ref = rows[0]
+    for row in rows:
+        row["variance_rel"] = row["variance"] / ref["variance"]
+        row["snr_rel"] = row["snr"] / ref["snr"]
+    return rows, markdown_report(rows, batches, batch_size, seed)
+
+
+def markdown_report(rows: Sequence[dict[str, Any]], batches: int, batch_size: int, seed: int) -> str:
+    truth = ", ".join(f"{x:.2f}" for x in true_gradient())
+    lines = [
+        "# Estimator check: one-step linear-Gaussian problem with a closed-form gradient",
+        "",
+        f"{batches} batches of {batch_size} samples, seed {seed}; ∇J = ({truth}) for (W, b, log σ).",
+        "Verdict: max_j |z_j| against the Bonferroni 95 % critical value over the coordinates. The CI of",
+        "‖bias‖ is a bootstrap over batches (biased upwards near 0); compare it with the radius that",
+        "‖ḡ − ∇J‖ stays within 95 % of the time for an unbiased estimator of the same covariance.",
+        "",
+        "| variant | unbiased in theory | ‖bias‖ [95 % CI] | 95 % radius if unbiased | rel. bias "
+        "| max abs z (crit) | verdict | tr Var | Var / none | SNR / none |",
+        "|---|---|---|---:|---:|---|---|---:|---:|---:|",
+    ]
+    for r in rows:
+        verdict = "unbiased within CI" if r["within_ci"] else "**biased**"
+        lines.append(
+            f"| {r['variant']} | {'yes' if r['unbiased_in_theory'] else 'no'} "
+            f"| {r['bias_norm']:.3f} [{r['bias_ci_low']:.3f}, {r['bias_ci_high']:.3f}] | {r['noise_radius']:.3f} "
+            f"| {100 * r['relative_bias']:.1f} % | {r['max_abs_z']:.2f} ({r['z_crit']:.2f}) | {verdict} "
+            f"| {r['variance']:.3g} | {r['variance_rel']:.3f} | {r['snr_rel']:.2f} |"
+        )
+    biased = [r for r in rows if not r["within_ci"]]
+    lines.append("")
+    if biased:
+        lines.append("Variants with detectable bias: " + "; ".join(
+            f"{r['variant']} (‖bias‖ = {r['bias_norm']:.3f}, {100 * r['relative_bias']:.1f} % of ‖∇J‖)" for r in biased
+        ) + ".")
+    else:
+        lines.append("No variant shows detectable bias at this size.")
+    surprising = [r["variant"] for r in rows if r["unbiased_in_theory"] and not r["within_ci"]]
+    if surprising:
+        lines.append(f"Unexpected (unbiased in theory, flagged here): {', '.join(surprising)}.")
+    return "\n".join(lines) + "\n"
+
+
+def check_estimators(
+    batches: int = 400, batch_size: int = 64, seed: int = 0, out: str | os.PathLike[str] | None = None, **kwargs: Any
+) -> tuple[list[dict[str, Any]], str]:
+    """Run the check; write the markdown to ``out`` when given (checked before the run, written
+    atomically: a temporary file renamed into place). About 70 s on one core at the defaults."""
+    path = None if out is None else pathlib.Path(out)
+    if path is not None and not path.parent.is_dir():
+        raise ConfigError(f"out: folder {str(path.parent)!r} does not exist")
+    rows, markdown = run_estimator_check(batches=batches, batch_size=batch_size, seed=seed, **kwargs)
+    if path is not None:
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(markdown, encoding="utf-8")
+        tmp.replace(path)
+    return rows, markdown
+
+
+def check_estimators_command(
+    batches: int = 400, batch_size: int = 64, seed: int = 0, out: str | os.PathLike[str] | None = None
+) -> list[dict[str, Any]]:
+    """``pgbaselines check-estimators``: run the check and print the markdown report."""
+    rows, markdown = check_estimators(batches=batches, batch_size=batch_size, seed=seed, out=out)
+    print(markdown, end="")
+    if out is not None:
+        print(f"\nwritten to {out}")
+    return rows
