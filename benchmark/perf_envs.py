@@ -73,12 +73,18 @@ def env_perf_table(seconds_per_row: float = 1.0, env_ids: tuple[str, ...] | None
 
     Modes: ``single`` (``gymnasium.make`` env with its wrappers, reset on episode end),
     ``batched`` at N = 1, 16, 64 (``BatchedVecEnv``) and ``dummy`` at N = 64 (SB3 ``DummyVecEnv``
-    of Monitor-wrapped single envs, the route SB3's ``make_vec_env`` takes).
+    of Monitor-wrapped single envs, the route SB3's ``make_vec_env`` takes). HighwayNav-v0 has no
+    batched core: its rows come from ``pgbaselines.perf_highway.highway_perf_rows``.
     """
     from pgbaselines.envs import ENV_IDS
 
     rows: list[dict[str, Any]] = []
     for env_id in env_ids or ENV_IDS:
+        if env_id == "pgbaselines/HighwayNav-v0":  # no batched core: single, SubprocVecEnv ×2, dummy ×64
+            from pgbaselines.perf_highway import highway_perf_rows
+
+            rows += highway_perf_rows(seconds_per_row)
+            continue
         plan: list[tuple[str, int, Callable[[int], None]]] = [("single", 1, _single_env_stepper(env_id))]
         plan += [("batched", n, _vec_stepper(env_id, n, "batched")) for n in BATCH_SIZES]
         plan.append(("dummy", DUMMY_SIZE, _vec_stepper(env_id, DUMMY_SIZE, "dummy")))

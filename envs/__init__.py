@@ -11,11 +11,13 @@ import gymnasium as gym
 from .base import TaskEnv, coerce_config
 from .car_nav import CAR_NAV_ID, CarNavConfig, CarNavEnv, car_task_spec
 from .config_tools import ConfigError
+from .highway_nav import HIGHWAY_NAV_ID, HighwayNavConfig, HighwayNavEnv, highway_task_spec
 from .quad_trap import QUAD_TRAP_ID, QuadTrapConfig, QuadTrapEnv, quad_task_spec
 from .task_spec import TaskSpec
 
 __all__ = [
-    "ENV_IDS", "CarNavConfig", "CarNavEnv", "EnvEntry", "QuadTrapConfig", "QuadTrapEnv",
+    "ENV_IDS", "CarNavConfig", "CarNavEnv", "EnvEntry", "HighwayNavConfig", "HighwayNavEnv",
+    "QuadTrapConfig", "QuadTrapEnv",
     "env_summaries", "make_env", "make_vec", "register_envs", "task_spec_of",
 ]  # fmt: skip
 
@@ -44,6 +46,9 @@ _ENVS: dict[str, EnvEntry] = {
     QUAD_TRAP_ID: EnvEntry(QuadTrapEnv, QuadTrapConfig,
                            "planar quadrotor climbs around obstacles to a goal past a +100 floor trap; "
                            "8 rays; +1000 goal, −400 crash; 400 steps", quad_task_spec),
+    HIGHWAY_NAV_ID: EnvEntry(HighwayNavEnv, HighwayNavConfig,
+                             "highway-env's kinematic-bicycle car to a goal pad around a block and 2 pillars; "
+                             "8 rays; +1000 goal, −400 crash; 150 steps", highway_task_spec),
 }
 ENV_IDS: tuple[str, ...] = tuple(_ENVS)
 

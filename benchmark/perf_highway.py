@@ -1,0 +1,170 @@
+"""Stepping speed of HighwayNav-v0 (highway-env's car): its rows of ``pgbaselines perf envs``.
+
+``highway_perf_rows()`` measures env-steps/s with uniform random actions in [−1, 1]² and
+auto-resets, as in training, with the row keys of ``perf_envs.env_perf_table``:
+
+- ``single``: one ``make_env`` env (gymnasium wrappers included), CPU time of this process;
+- ``subproc`` ×2: SB3 ``SubprocVecEnv`` of 2 Monitor-wrapped envs, wall-clock time (the work is in
+  the child processes, so another job on the 2 cores counts against this row);
+- ``dummy`` ×64: SB3 ``DummyVecEnv`` of 64 Monitor-wrapped envs (what ``make_vec`` returns), CPU
+  time, the reference of the ``speedup_vs_dummy64`` column as in the numpy envs' rows;
+- ``parking-v0`` ``single``: highway-env's own parking env (built-in observation and reward,
+  pandas inside), for reference.
+
+Measured on the 2-core machine (highway-env 1.12.1, other engineers' jobs running, load ≈ 3;
+best chunk / mean over 2 s of each row, two runs):
+
+| row | env-steps/s best | mean |
+|---|---|---|
+| HighwayNav single | 6,600–7,400 | 4,000–4,700 |
+| HighwayNav SubprocVecEnv ×2 (wall clock) | 4,100–4,400 | 2,100–2,800 |
+| HighwayNav DummyVecEnv ×64 | 7,200–7,900 | 3,700–4,600 |
+| CarNav-v0 single (numpy, same harness) | 11,500–12,200 | 10,700–11,100 |
+| CarNav-v0 batched ×64 (numpy) | 376,000–383,000 | 317,000–348,000 |
+| highway-env parking-v0 single | 250–280 | 220–250 |
+
+The best/mean spread is mostly the scene, not noise: a chunk spent next to an obstacle runs
+highway-env's polygon test every sub-step, one in the open does not. So HighwayNav is ≈ 2.5×
+slower than CarNav as a single env (mean), ≈ 75× slower than CarNav's numpy batch of 64 per
+env-step, and ≈ 18× faster than highway-env's parking env. SubprocVecEnv ×2 gained nothing here:
+with both cores already busy, the pipe round trip per step and the contention eat the second
+process. In training it hardly matters: at the paper's PPO settings (1 env × 1024 steps,
+minibatch 64, 10 epochs) ``BaselinePPO`` + vpi runs ≈ 920 env-steps/s of CPU on HighwayNav and
+≈ 930 on CarNav — PPO's update dominates, the env is ≈ 20 % of a training run.
+
+Where the time goes (``profile_highway()``, cProfile of 10,000 single-env steps, cumulative):
+≈ 66 % in highway-env's ``Road.step`` (3 sub-steps per env step) — ≈ 42 % collision handling
+(``RoadObject._is_colliding``: the bounding-circle pre-check, one ``np.linalg.norm`` per object
+handed to the road, ≈ 5 %; near an object the separating-axis test
+``utils.are_polygons_intersecting`` ≈ 21 % and ``polygon()`` rebuilt for both parties ≈ 13 %) and
+≈ 23 % ``Vehicle.step``, of which ≈ 17 % is ``on_state_update``'s closest-lane lookup; ≈ 19 % our
+observation (numpy ray casting ≈ 15 %); ≈ 13 % the env's own step, the info dict and gymnasium's
+wrappers. Two choices keep it there: the env's broad phase (``HighwayNavConfig.broad_phase``)
+hands the road only the objects within reach of the car this step (≈ 1.6–1.9× faster, identical
+results — a test checks it), and the walls are cut into 10 m pieces so that the pre-check rejects
+all but the nearest pieces (four whole walls pass it everywhere and cost polygon tests every
+sub-step: ≈ 5× slower).
+"""
+
+from __future__ import annotations
+
+import cProfile
+import io
+import pstats
+import time
+from collections.abc import Callable
+from functools import partial
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+HIGHWAY_ID = "pgbaselines/HighwayNav-v0"
+_CHUNK_SECONDS = 0.05  # [s] per measured chunk
+
+
+def _monitored(env_id: str) -> gym.Env:
+    """A Monitor-wrapped env (module level, so SubprocVecEnv can pickle the factory)."""
+    from pgbaselines.envs import make_env
+    from stable_baselines3.common.monitor import Monitor
+
+    return Monitor(make_env(env_id))
+
+
+def _measure(step: Callable[[int], None], steps_per_call: int, seconds: float,
+             clock: Callable[[], float]) -> tuple[float, float]:
+    """(best chunk, mean) env-steps/s of repeated ``step(k)`` calls over ``seconds`` of ``clock``."""
+    step(0)  # warm-up
+    t0 = clock()
+    step(1)
+    calls = max(1, int(_CHUNK_SECONDS / max(clock() - t0, 1e-6)))
+    best, spent, n_calls, k = 0.0, 0.0, 0, 2
+    while spent < seconds:
+        t0 = clock()
+        for _ in range(calls):
+            step(k)
+            k += 1
+        dt = max(clock() - t0, 1e-9)
+        best = max(best, calls * steps_per_call / dt)
+        spent += dt
+        n_calls += calls
+    return best, n_calls * steps_per_call / spent
+
+
+def _single(env: gym.Env) -> Callable[[int], None]:
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (1000, 2)).astype(np.float32)
+
+    def step(k: int) -> None:
+        _, _, terminated, truncated, _ = env.step(actions[k % 1000])
+        if terminated or truncated:
+            env.reset()
+
+    return step
+
+
+def _vec(venv: Any) -> Callable[[int], None]:
+    venv.seed(0)
+    venv.reset()
+    actions = np.random.default_rng(0).uniform(-1, 1, (100, venv.num_envs, 2)).astype(np.float32)
+    return lambda k: venv.step(actions[k % 100])
+
+
+def highway_perf_rows(seconds_per_row: float = 1.0) -> list[dict[str, Any]]:
+    """Rows with the keys of ``perf_envs.env_perf_table``: ``env``, ``mode``, ``n_envs``,
+    ``steps_per_s`` (best chunk), ``steps_per_s_mean`` and ``speedup_vs_dummy64`` (against this
+    env's ``DummyVecEnv`` ×64 row). Modes: ``single``, ``subproc`` ×2 (wall clock), ``dummy`` ×64
+    and highway-env's ``parking-v0`` ``single``; see the module docstring."""
+    from pgbaselines.envs import make_env, make_vec
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    cpu, wall = time.process_time, time.perf_counter
+    plan: list[tuple[str, str, int, Callable[[], float], Callable[[], Any]]] = [
+        (HIGHWAY_ID, "single", 1, cpu, lambda: make_env(HIGHWAY_ID)),
+        (HIGHWAY_ID, "subproc", 2, wall, lambda: SubprocVecEnv([partial(_monitored, HIGHWAY_ID)] * 2)),
+        (HIGHWAY_ID, "dummy", 64, cpu, lambda: make_vec(HIGHWAY_ID, 64, seed=0)),
+        ("parking-v0", "single", 1, cpu, _parking),
+    ]
+    rows = []
+    for env_id, mode, n, clock, build in plan:
+        env = build()
+        try:
+            step = _single(env) if isinstance(env, gym.Env) else _vec(env)
+            best, mean = _measure(step, n, seconds_per_row, clock)
+        finally:
+            env.close()
+        rows.append({"env": env_id, "mode": mode, "n_envs": n, "steps_per_s": round(best),
+                     "steps_per_s_mean": round(mean)})
+    dummy = next(r["steps_per_s"] for r in rows if r["mode"] == "dummy")
+    for r in rows:
+        r["speedup_vs_dummy64"] = round(r["steps_per_s"] / dummy, 2)
+    return rows
+
+
+def _parking() -> gym.Env:
+    """highway-env's own parking env with its default (pandas-based) observation, for reference."""
+    import highway_env  # noqa: F401  (registers highway-env's ids)
+
+    return gym.make("parking-v0")
+
+
+def profile_highway(steps: int = 5000, top: int = 15) -> str:
+    """cProfile of ``steps`` single-env steps (random actions, auto-reset); the ``top`` entries by
+    internal time, as text."""
+    from pgbaselines.envs import make_env
+
+    step = _single(make_env(HIGHWAY_ID))
+    prof = cProfile.Profile()
+    prof.enable()
+    for k in range(steps):
+        step(k)
+    prof.disable()
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(top)
+    return out.getvalue()
+
+
+if __name__ == "__main__":  # SubprocVecEnv's children re-import this module safely
+    for row in highway_perf_rows():
+        print(row)
+    print(profile_highway())
