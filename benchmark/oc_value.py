@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import tempfile
 import time
@@ -194,7 +195,9 @@ def _print_stats(stats: dict[str, Any]) -> None:
 
 def oc_perf_table(env_ids: list[str]) -> list[dict[str, Any]]:
     """Per env, at the default OC config: full build with 2 workers (solves + fit), the dataset
-    stage with 1 vs 2 workers and with warm vs cold starts, and the cache-hit load time."""
+    stage with 1 vs 2 workers and with warm vs cold starts, and the cache-hit load time. Wall
+    times; the solvers' CPU time and the machine's load average beside them, since other jobs on
+    the 2 cores change the wall-clock speed-up."""
     from pgbaselines.baselines.oc.dataset import build_dataset
     from pgbaselines.baselines.oc.pipeline import build, prepare, value_config
 
@@ -220,16 +223,19 @@ def oc_perf_table(env_ids: list[str]) -> list[dict[str, Any]]:
                 timings[name] = (time.perf_counter() - t0, ds.stats)
             st = full.stats
             t2 = st["solve_wall_time"]
+            load = os.getloadavg()[0]
             rows.append({
                 "env": env_id, "starts": st["n_starts"], "horizon": st["horizon"], "dt [s]": st["dt"],
                 "build 2w [s]": t_full, "dataset 2w cold [s]": t2, "dataset 1w cold [s]": timings["1w_cold"][0],
                 "speed-up 2w/1w": timings["1w_cold"][0] / t2,
+                "solve CPU 2w/1w [s]": f"{st['solve_cpu_total']:.1f}/{timings['1w_cold'][1]['solve_cpu_total']:.1f}",
                 "dataset 2w warm [s]": timings["2w_warm"][0], "speed-up warm/cold": t2 / timings["2w_warm"][0],
                 "converged cold": st["solve_success_rate"],
                 "converged warm": timings["2w_warm"][1]["solve_success_rate"],
                 "solve p50 [ms]": 1e3 * st["solve_time_median"], "solve p90 [ms]": 1e3 * st["solve_time_p90"],
                 "fit [s]": st["fit_time"], "val RMSE": st["fit_val_rmse"], "val R²": st["fit_val_r2"],
                 "cache hit [s]": t_hit,
+                "load avg": load,  # other jobs on the machine share its 2 cores
             })
         finally:
             shutil.rmtree(tmp, ignore_errors=True)

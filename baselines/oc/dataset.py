@@ -165,6 +165,7 @@ def solve_chunk(chunk: np.ndarray, solver: OCSolver | None = None) -> list[dict[
     results: list[dict[str, Any]] = [{} for _ in chunk]
     for i in order:
         t, iters, attempts = 0.0, 0, 0
+        cpu0 = time.process_time()
         sol = None
         for variant in range(-1 if warm else 0, retries + 1):
             if variant == -1 and solver.last is None:
@@ -175,7 +176,7 @@ def solve_chunk(chunk: np.ndarray, solver: OCSolver | None = None) -> list[dict[
                 break
         assert sol is not None
         results[i] = dict(success=sol.success, status=sol.status, states=sol.states, time=t,
-                          iterations=iters, attempts=attempts)
+                          cpu=time.process_time() - cpu0, iterations=iters, attempts=attempts)
     return results
 
 
@@ -184,8 +185,13 @@ def _chunk_job(chunk: np.ndarray) -> list[dict[str, Any]]:
 
 
 def _pool_context() -> multiprocessing.context.BaseContext:
-    methods = multiprocessing.get_all_start_methods()
-    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+    """forkserver (no fork of a parent that may hold torch/Ray threads), with this module
+    preloaded in the server so that each worker starts without re-importing casadi/torch."""
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload([__name__])
+        return ctx
+    return multiprocessing.get_context("spawn")
 
 
 def solve_starts(
@@ -293,6 +299,7 @@ def build_dataset(task: TaskSpec, spec: ProblemSpec, oc: OCConfig, cfg: DatasetC
         "solve_time_median": float(np.median(st)),
         "solve_time_p90": float(np.percentile(st, 90)),
         "solve_time_total": float(np.sum(st)),
+        "solve_cpu_total": float(sum(r["cpu"] for r in results)),  # CPU time of the solving processes
         "solve_wall_time": solve_wall,
         "n_workers": cfg.n_workers,
     }

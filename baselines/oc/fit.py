@@ -74,7 +74,7 @@ def observations_from_states(task: TaskSpec, state_names: tuple[str, ...], state
         angles = heading[:, None] + 2.0 * math.pi * np.arange(task.n_rays) / task.n_rays
         caster = RayCaster(task.obstacles, task.map_bounds, task.ray_max_range)
         pos = obs[:, list(task.position_indices)]
-        first_ray = len(task.state_components)
+        first_ray = int(extra.get("ray_first_index", len(task.state_components)))
         obs[:, first_ray : first_ray + task.n_rays] = caster.cast(pos, angles)
     return obs
 
