@@ -326,25 +326,30 @@ def run_estimator_check(
             raise ConfigError(f"{name}: {value!r} is not valid; need an integer >= {low}")
     wanted = set(VARIANT_NAMES if variants is None else variants) | {"none"}
     rng = np.random.default_rng(seed)
-    with th.random.fork_rng(devices=[]):
-        th.manual_seed(seed)
-        fit_rng = np.random.default_rng([seed, 1])
-        v_data = _draw(fit_rng, fit_samples, lambda s: np.zeros(len(s)))
-        features = _quadratic_features(v_data.s.double().numpy())
-        coef, *_ = np.linalg.lstsq(features, v_data.r.double().numpy(), rcond=None)
-        v_hat = lambda s: _quadratic_features(s) @ coef  # noqa: E731
-        builder = _Builder(_draw(fit_rng, fit_samples, v_hat), v_hat, fit_steps, same_batch_steps)
-        groups = [build() for names, build in builder.groups() if wanted & set(names)]
-        names = [n for n in VARIANT_NAMES if n in wanted]
-        grads = {n: np.empty((batches, true_gradient().size)) for n in names}
-        for k in range(batches):
-            d = _draw(rng, batch_size, v_hat)
-            for group in groups:
-                if group.refit is not None:
-                    group.refit(d)
-                for name, estimator in group.heads.items():
-                    if name in wanted:
-                        grads[name][k] = _gradient(estimator, d)
+    threads = th.get_num_threads()
+    th.set_num_threads(1)  # tiny tensors: more threads only add overhead (7× slower with 2 here)
+    try:
+        with th.random.fork_rng(devices=[]):
+            th.manual_seed(seed)
+            fit_rng = np.random.default_rng([seed, 1])
+            v_data = _draw(fit_rng, fit_samples, lambda s: np.zeros(len(s)))
+            features = _quadratic_features(v_data.s.double().numpy())
+            coef, *_ = np.linalg.lstsq(features, v_data.r.double().numpy(), rcond=None)
+            v_hat = lambda s: _quadratic_features(s) @ coef  # noqa: E731
+            builder = _Builder(_draw(fit_rng, fit_samples, v_hat), v_hat, fit_steps, same_batch_steps)
+            groups = [build() for names, build in builder.groups() if wanted & set(names)]
+            names = [n for n in VARIANT_NAMES if n in wanted]
+            grads = {n: np.empty((batches, true_gradient().size)) for n in names}
+            for k in range(batches):
+                d = _draw(rng, batch_size, v_hat)
+                for group in groups:
+                    if group.refit is not None:
+                        group.refit(d)
+                    for name, estimator in group.heads.items():
+                        if name in wanted:
+                            grads[name][k] = _gradient(estimator, d)
+    finally:
+        th.set_num_threads(threads)
     truth = true_gradient()
     rows = [summarize(n, UNBIASED_IN_THEORY[n], grads[n], truth, np.random.default_rng([seed, 2])) for n in names]
     ref = rows[0]
@@ -394,7 +399,7 @@ def check_estimators(
     batches: int = 400, batch_size: int = 64, seed: int = 0, out: str | os.PathLike[str] | None = None, **kwargs: Any
 ) -> tuple[list[dict[str, Any]], str]:
     """Run the check; write the markdown to ``out`` when given (checked before the run, written
-    atomically: a temporary file renamed into place). About 70 s on one core at the defaults."""
+    atomically: a temporary file renamed into place). About 1 min on one core at the defaults."""
     path = None if out is None else pathlib.Path(out)
     if path is not None and not path.parent.is_dir():
         raise ConfigError(f"out: folder {str(path.parent)!r} does not exist")
