@@ -17,6 +17,10 @@ Lifecycle, in the order the harness calls it::
         fit_after_update(rollout)   fitting that must not see this batch's update (Stein `unbiased`)
     state_dict() / load_state_dict(state)   own networks, optimisers, replay buffer
 
+When a saved model is loaded, ``load_state_dict`` runs *before* ``setup`` (so that a baseline
+restored from the file need not rebuild what it saved, e.g. the OC value function); a baseline
+must therefore accept its state without a context and apply it in ``setup``.
+
 Every ``fit_*`` returns a dict of diagnostics (floats) that land in the per-iteration metrics
 under ``baseline/<key>``. A baseline never touches the critic or the policy optimiser.
 """
