@@ -33,7 +33,7 @@ from pgbaselines.baselines.oc.dataset import Dataset
 from pgbaselines.baselines.oc.fit import ValueFunction
 from pgbaselines.envs.task_spec import TaskSpec
 
-PIPELINE_VERSION = "oc-1"
+PIPELINE_VERSION = "oc-2"
 
 
 def cache_root(cache_dir: str | None = None) -> Path:

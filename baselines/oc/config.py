@@ -11,12 +11,17 @@ Defaults and why (measured on this 2-core machine with ``pgbaselines perf oc``):
 - ``integrator = "rk4"``: the paper's forward Euler is exact for the env's own step, but at the
   coarser OC step RK4 converges more often (car: 82 % vs 75 % of random starts).
 - ``initial_guess = "path"``, ``warm_start = False``: the cold guess follows the geodesic grid
-  path to the goal; warm-starting from the previous solution of another (random) start was 3×
-  slower and converged less often (it keeps the previous start's homotopy class).
+  path to the goal; warm-starting from the previous solution of another (random) start made the
+  dataset stage 1.7× (car) to 3.3× (quadrotor) slower at equal or +3 % convergence (the previous
+  start's trajectory is a worse guess than the path, even in nearest-neighbour order).
 - ``retries = 0``: retrying failed car starts from other guesses recovered 8 % more starts
   but cost as much time as 200 extra starts.
 - ``n_starts = 500`` solved starts + ``terminal_samples = 1500``: with 2 workers the whole build
-  (solves + fit) stays under the 60 s target per env.
+  (solves + fit) took 22 s (CarNav) and 15–24 s (QuadTrap), under the 60 s target per env;
+  a cache hit loads in < 0.01 s.
+- keep-out checks: ``obstacle_checks = 0`` puts them ≤ 0.3 m apart along each step (car 1, the
+  quadrotor at its 2 m/s bound 2); with knot-only checks 61 % of the quadrotor's trajectories
+  cut a collision corner between knots.
 - Q = diag(1, 1) [1/m²], R_i = 0.1 / (half range of u_i)² (a full-scale control costs as much
   as 0.32 m of position error), W = diag(0.2, 0.2) [1/m²] (W < Q keeps the position cost convex).
 """
