@@ -141,14 +141,25 @@ class Experiment:
     tensorboard: bool
     raw: Mapping[str, Any]  # the resolved TOML document, for the run folder
 
+    selection: Mapping[str, tuple[Any, ...]] = field(default_factory=dict)  # run only these (see load_experiment)
+
     def trials(self) -> list[TrialConfig]:
-        """The grid, env-major then baseline then seed (the same seeds for every baseline)."""
+        """The grid (restricted to ``selection``), seed-major: every env × baseline cell of seed k
+        comes before seed k + 1, so a grid stopped part-way has balanced cells. The same seeds
+        serve every baseline (paired comparison)."""
+        pick = {key: set(values) for key, values in self.selection.items()}
+        ppo = {
+            env_id: build_config(PPOConfig, {**self.ppo, **self.ppo_overrides.get(env_id, {})}, where="ppo")
+            for env_id in self.envs
+        }
+        ev = build_config(EvalConfig, self.eval, where="eval")
         out = []
-        for env_id in self.envs:
-            ppo = build_config(PPOConfig, {**self.ppo, **self.ppo_overrides.get(env_id, {})}, where="ppo")
-            ev = build_config(EvalConfig, self.eval, where="eval")
-            for name in self.baselines:
-                for seed in self.seeds:
+        for seed in self.seeds:
+            for env_id in self.envs:
+                for name in self.baselines:
+                    if any(value not in pick.get(key, {value}) for key, value in
+                           (("seeds", seed), ("envs", env_id), ("baselines", name))):
+                        continue
                     out.append(
                         TrialConfig(
                             experiment=self.name,
@@ -156,7 +167,7 @@ class Experiment:
                             baseline=name,
                             seed=seed,
                             iterations=self.iterations,
-                            ppo=ppo,
+                            ppo=ppo[env_id],
                             eval=ev,
                             env_config=dict(self.env.get(env_id, {})),
                             baseline_config=dict(self.baseline.get(name, {})),
@@ -330,15 +341,21 @@ def load_experiment(
     baselines: list[str] | None = None,
     seeds: list[int] | None = None,
 ) -> Experiment:
-    document = apply_overrides(load_document(source), assignments or [])
-    if envs:
-        document["envs"] = envs
-    if baselines:
-        document["baselines"] = baselines
-    if seeds:
-        document["seeds"] = seeds
-    # Drop per-name sections the selection no longer includes.
-    for section, keep in (("ppo_overrides", "envs"), ("env", "envs"), ("baseline", "baselines")):
-        if section in document and keep in document:
-            document[section] = {k: v for k, v in document[section].items() if k in document[keep]}
-    return experiment_from_document(document)
+    """Load an experiment; ``envs``/``baselines``/``seeds`` select a part of its grid to run (the
+    run folder still records, and resumes, the whole experiment). To change the grid itself use
+    ``--set envs=[...]`` etc."""
+    exp = experiment_from_document(apply_overrides(load_document(source), assignments or []))
+    selection: dict[str, tuple[Any, ...]] = {}
+    for key, chosen, flag in (("envs", envs, "--envs"), ("baselines", baselines, "--baselines"),
+                              ("seeds", seeds, "--seeds")):
+        if not chosen:
+            continue
+        grid = getattr(exp, key)
+        outside = [c for c in chosen if c not in grid]
+        if outside:
+            raise ConfigError(
+                f"{flag}: {outside[0]!r} is not in experiment {exp.name!r} ({key}: {', '.join(map(str, grid))}); "
+                f"use --set {key}=[...] to change the grid"
+            )
+        selection[key] = tuple(chosen)
+    return dataclasses.replace(exp, selection=selection)

@@ -89,6 +89,18 @@ class OptimalControlBaseline(Baseline):
         self._diag: dict[str, float] = {}
 
     # ---- lifecycle ---------------------------------------------------------------------------
+    @classmethod
+    def prepare(cls, config: Any, task_spec: Any, workers: int) -> dict[str, Any]:
+        """Build V_oc into the cache once, with the runner's workers, before the trials start
+        (trials then load it; ``n_workers`` is not part of the cache key, so nothing changes)."""
+        if not config.use_cache:
+            return {}
+        cfg = config.value_config()
+        cfg = dataclasses.replace(cfg, dataset=dataclasses.replace(cfg.dataset, n_workers=max(1, workers)))
+        b = build(task_spec, cfg)
+        return {"model": b.choice.model.name, "cache_key": b.key, "cache_hit": b.stats.get("cache_hit"),
+                "seconds": round(float(b.stats.get("wall_time", 0.0)), 1)}
+
     def setup(self, ctx: BaselineContext) -> None:
         super().setup(ctx)  # ConfigError when the env has no TaskSpec
         cfg = self.config.value_config()
