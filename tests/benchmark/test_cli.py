@@ -30,8 +30,10 @@ def test_list_table():
     [
         (["run", "no-such-experiment"], "neither a packaged experiment"),
         (["run", "quick", "--set", "ppo.n_step=3"], "unknown key 'ppo.n_step'"),
-        (["run", "quick", "--baselines", "vpi,nope"], "unknown baseline 'nope'"),
-        (["run", "quick", "--envs", "Nope-v0"], "unknown env 'Nope-v0'"),
+        (["run", "quick", "--baselines", "vpi,nope"], "--baselines: 'nope' is not in experiment 'quick'"),
+        (["run", "quick", "--envs", "Nope-v0"], "--envs: 'Nope-v0' is not in experiment 'quick'"),
+        (["run", "quick", "--set", "baselines=['nope']"], "unknown baseline 'nope'"),
+        (["run", "quick", "--set", "envs=['Nope-v0']"], "unknown env 'Nope-v0'"),
         (["run", "quick", "--seeds", "a,b"], "--seeds must be comma-separated integers"),
         (["run", "quick", "--backend", "slurm"], "unknown backend 'slurm'"),
         (["report", "/no/such/run"], "is not a run folder"),
