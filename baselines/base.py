@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import torch as th
 from gymnasium import spaces
+
 from pgbaselines.envs.task_spec import TaskSpec
 
 if TYPE_CHECKING:

@@ -53,6 +53,9 @@ from typing import Any, Literal
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+
 from pgbaselines.baselines._nets import (
     action_gradient,
     control_variate_stats,
@@ -68,8 +71,6 @@ from pgbaselines.baselines._nets import (
 from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout
 from pgbaselines.baselines.registry import register_baseline
 from pgbaselines.baselines.stein import check_gaussian_policy
-from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
 
 EtaMode = Literal["ones", "conservative", "aggressive"]
 _REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")

@@ -64,6 +64,8 @@ from typing import Any, Literal
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+
 from pgbaselines.baselines._nets import (
     action_gradient,
     control_variate_stats,
@@ -80,7 +82,6 @@ from pgbaselines.baselines._nets import (
 from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout
 from pgbaselines.baselines.registry import register_baseline
 from pgbaselines.envs.config_tools import ConfigError
-from stable_baselines3.common.distributions import DiagGaussianDistribution
 
 
 @dataclass(frozen=True)

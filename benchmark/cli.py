@@ -14,9 +14,10 @@ from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
 import typer
-from pgbaselines.envs.config_tools import ConfigError
 from rich.console import Console
 from rich.table import Table
+
+from pgbaselines.envs.config_tools import ConfigError
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,

@@ -241,6 +241,7 @@ def _validate_keys(document: Mapping[str, Any]) -> None:
 def check_env_id(env_id: str) -> None:
     """Our envs and any registered gymnasium id are valid; anything else is a ConfigError."""
     import gymnasium
+
     import pgbaselines.envs  # noqa: F401 - registers pgbaselines/* ids
 
     if env_id not in gymnasium.registry:

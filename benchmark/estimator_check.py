@@ -41,10 +41,11 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+
 from pgbaselines.baselines.qprop import QPropConfig, QPropCritic, qprop_eta
 from pgbaselines.baselines.stein import SteinConfig, SteinControlVariate
 from pgbaselines.envs.config_tools import ConfigError
-from stable_baselines3.common.buffers import ReplayBuffer
 
 W0 = np.array([[0.3, -0.2], [0.1, 0.4]])
 B0 = np.array([0.2, -0.3])

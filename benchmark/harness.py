@@ -27,15 +27,16 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
-from pgbaselines.envs.task_spec import TaskSpec
-from pgbaselines.metrics import EpisodeOutcomeCallback, advantage_spread, policy_gradient_variance
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.utils import explained_variance
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
+
+from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
+from pgbaselines.envs.task_spec import TaskSpec
+from pgbaselines.metrics import EpisodeOutcomeCallback, advantage_spread, policy_gradient_variance
 
 BASELINE_STATE_ENTRY = "baseline_state.pt"  # extra zip entry; SB3's loader ignores non-.pth names
 # The baseline state being loaded: SB3's ``load`` builds the model (and so runs the baseline's

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
 

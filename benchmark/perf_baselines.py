@@ -24,8 +24,9 @@ COST_TARGETS: dict[str, float] = {"stein": 1.5, "qprop": 2.0}
 
 
 def _build(env_id: str, baseline: str, kwargs: Mapping[str, Any], seed: int) -> Any:
-    from pgbaselines.harness import BaselinePPO
     from stable_baselines3.common.env_util import make_vec_env
+
+    from pgbaselines.harness import BaselinePPO
 
     env = make_vec_env(env_id, n_envs=1, seed=seed)
     return BaselinePPO(

@@ -22,11 +22,12 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+
 from pgbaselines.baselines import available_baselines
 from pgbaselines.envs import make_vec
 from pgbaselines.harness import BaselinePPO
-from stable_baselines3 import PPO
-from stable_baselines3.common.env_util import make_vec_env
 
 ENV_ID = "pgbaselines/CarNav-v0"
 SETTINGS = {
@@ -106,9 +107,10 @@ def baseline_rows(iterations: int = 2, repeats: int = 1) -> list[dict[str, Any]]
 
 def worker_rows() -> list[dict[str, Any]]:
     """Wall time of a 4-trial vpi grid with 1 and with 2 workers (fresh folders)."""
+    from rich.console import Console
+
     from pgbaselines.config import experiment_from_document
     from pgbaselines.runner import run_experiment
-    from rich.console import Console
 
     doc = {
         "name": "perf-workers",

@@ -65,8 +65,9 @@ _CHUNK_SECONDS = 0.05  # [s] per measured chunk
 
 def _monitored(env_id: str) -> gym.Env:
     """A Monitor-wrapped env (module level, so SubprocVecEnv can pickle the factory)."""
-    from pgbaselines.envs import make_env
     from stable_baselines3.common.monitor import Monitor
+
+    from pgbaselines.envs import make_env
 
     return Monitor(make_env(env_id))
 
@@ -115,8 +116,9 @@ def highway_perf_rows(seconds_per_row: float = 1.0) -> list[dict[str, Any]]:
     ``steps_per_s`` (best chunk), ``steps_per_s_mean`` and ``speedup_vs_dummy64`` (against this
     env's ``DummyVecEnv`` ×64 row). Modes: ``single``, ``subproc`` ×2 (wall clock), ``dummy`` ×64
     and highway-env's ``parking-v0`` ``single``; see the module docstring."""
-    from pgbaselines.envs import make_env, make_vec
     from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from pgbaselines.envs import make_env, make_vec
 
     cpu, wall = time.process_time, time.perf_counter
     plan: list[tuple[str, str, int, Callable[[], float], Callable[[], Any]]] = [

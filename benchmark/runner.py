@@ -20,12 +20,13 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
 from pgbaselines.baselines import Baseline
 from pgbaselines.config import Experiment, TrialConfig
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.store import RunStore, atomic_write_text
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 BACKENDS = ("local", "ray")
 

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import tomli_w
+
 from pgbaselines.config import Experiment, TrialConfig
 from pgbaselines.envs.config_tools import ConfigError
 

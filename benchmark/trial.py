@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+
 from pgbaselines.config import TrialConfig
 from pgbaselines.envs import make_vec
 from pgbaselines.harness import BaselinePPO

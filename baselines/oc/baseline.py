@@ -22,6 +22,7 @@ import typing
 from typing import Any, Literal
 
 import numpy as np
+
 from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout
 from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, ValueConfig
 from pgbaselines.baselines.oc.fit import ValueFunction

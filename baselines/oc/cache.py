@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from pgbaselines.baselines.oc.config import ValueConfig
 from pgbaselines.baselines.oc.dataset import Dataset
 from pgbaselines.baselines.oc.fit import ValueFunction

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from pgbaselines.baselines.oc.config import DatasetConfig, OCConfig
 from pgbaselines.baselines.oc.problem import ProblemSpec
 from pgbaselines.baselines.oc.solve import OCSolver

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
 from pgbaselines.baselines.oc.config import FitConfig
 from pgbaselines.baselines.oc.dataset import Dataset
 from pgbaselines.envs.task_spec import TaskSpec

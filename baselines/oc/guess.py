@@ -14,6 +14,7 @@ import heapq
 import math
 
 import numpy as np
+
 from pgbaselines.baselines.oc.problem import ProblemSpec
 
 _STEPS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]

@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from pgbaselines.baselines.oc.config import OCConfig
 from pgbaselines.baselines.oc.models import SystemModel
 from pgbaselines.baselines.oc.selection import ModelChoice

@@ -12,6 +12,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+
 from pgbaselines.baselines.oc.config import OCConfig
 from pgbaselines.baselines.oc.guess import GeodesicField, path_guess, rollout_guess
 from pgbaselines.baselines.oc.problem import ProblemSpec

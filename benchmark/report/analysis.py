@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+
 from pgbaselines.report.load import RATE_COLUMNS, RunData
 from pgbaselines.report.stats import (
     PUBLICATION_REPS,

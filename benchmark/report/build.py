@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
+
 from pgbaselines.report.analysis import CellSummary, aggregate_success, summarize, summary_frame
 from pgbaselines.report.figures import FigureResult, advantage_spread, gradient_variance, learning_curves, outcome_bars
 from pgbaselines.report.load import RunData, curves_frame, load_run, trials_frame

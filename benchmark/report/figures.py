@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from matplotlib.ticker import EngFormatter
+
 from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.load import RunData, TrialData, series
 from pgbaselines.report.style import new_figure, save_figure, style_axes

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from pgbaselines.report.figures import FigureResult
 from pgbaselines.report.load import RunData, TrialData
 from pgbaselines.report.style import OUTCOME_STYLE, new_figure, save_figure

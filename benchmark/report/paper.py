@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.load import RunData, TrialData, series
 from pgbaselines.report.stats import PUBLICATION_REPS, Estimate, column_estimates, probability_of_improvement

@@ -5,12 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
 from pgbaselines import BaselinePPO
 from pgbaselines.baselines import make_baseline
 from pgbaselines.baselines._nets import StateActionMLP
 from pgbaselines.baselines.qprop import qprop_analytic_term, qprop_eta, taylor_control_variate, td_targets
 from pgbaselines.envs.config_tools import ConfigError
-from stable_baselines3.common.env_util import make_vec_env
 
 TINY = dict(n_steps=32, batch_size=32, n_epochs=2, seed=5, device="cpu")
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
 from pgbaselines import BaselinePPO
 from pgbaselines.baselines import make_baseline
 from pgbaselines.baselines._nets import StateActionMLP, action_gradient, gaussian_kl, gaussian_score
@@ -16,7 +18,6 @@ from pgbaselines.baselines.stein import (
     stein_sample_gradients,
 )
 from pgbaselines.envs.config_tools import ConfigError
-from stable_baselines3.common.env_util import make_vec_env
 
 TINY = dict(n_steps=32, batch_size=32, n_epochs=2, seed=3, device="cpu")
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+
 from pgbaselines import estimator_check as ec
 from pgbaselines.envs.config_tools import ConfigError
 

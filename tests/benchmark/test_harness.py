@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+
 from pgbaselines import BaselinePPO
 from pgbaselines.baselines import Baseline, Minibatch, Rollout, compute_gae
 from pgbaselines.envs.config_tools import ConfigError
-from stable_baselines3 import PPO
-from stable_baselines3.common.env_util import make_vec_env
 
 TINY = dict(n_steps=32, batch_size=16, n_epochs=2, seed=7, device="cpu")
 

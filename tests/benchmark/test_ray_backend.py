@@ -6,10 +6,11 @@ import csv
 from pathlib import Path
 
 import pytest
+from rich.console import Console
+
 from pgbaselines.config import experiment_from_document
 from pgbaselines.runner import run_experiment
 from pgbaselines.trial import WALL_TIME_COLUMNS
-from rich.console import Console
 
 ray = pytest.importorskip("ray", reason="the `ray` extra is not installed (pip install -e '.[ray]')")
 

@@ -9,6 +9,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from rich.console import Console
+from rliable import metrics as rly_metrics
+
 from pgbaselines.config import experiment_from_document
 from pgbaselines.report import stats
 from pgbaselines.report.analysis import CellSummary
@@ -19,8 +22,6 @@ from pgbaselines.report.stats import Estimate
 from pgbaselines.report.style import BASELINE_COLORS, EXTRA_COLORS, palette
 from pgbaselines.report_summary import print_summary
 from pgbaselines.runner import run_experiment
-from rich.console import Console
-from rliable import metrics as rly_metrics
 
 REPS = 200  # bootstrap replicates in tests (publication: 50,000)
 ENV = "pgbaselines/CarNav-v0"

@@ -12,12 +12,13 @@ import time
 from pathlib import Path
 
 import pytest
+from rich.console import Console
+
 from pgbaselines.config import experiment_from_document
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.runner import run_experiment
 from pgbaselines.store import RunStore
 from pgbaselines.trial import WALL_TIME_COLUMNS
-from rich.console import Console
 
 QUIET = Console(stderr=True, quiet=True)
 DOC = {

@@ -7,6 +7,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+
 from pgbaselines.envs import make_env
 from pgbaselines.envs.car_nav import CAR_NAV_ID, CarNavConfig, CarNavEnv
 from pgbaselines.envs.config_tools import ConfigError

@@ -7,9 +7,13 @@ import warnings
 
 import gymnasium as gym
 import numpy as np
-import pgbaselines.envs as envs
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import pgbaselines.envs as envs
 from pgbaselines.envs.base import INFO_KEYS
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.highway_nav import (
@@ -20,9 +24,6 @@ from pgbaselines.envs.highway_nav import (
     HighwayNavEnv,
 )
 from pgbaselines.envs.task_spec import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
-from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv
 
 LOWER_ROUTE = ((-8.0, -11.5), (2.0, -11.5), (8.0, -4.0), (22.0, 0.0))  # [m] waypoints below the block
 UPPER_ROUTE = ((-8.0, 5.0), (0.0, 12.5), (6.0, 12.0), (22.0, 0.0))  # [m] above it

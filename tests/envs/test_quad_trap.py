@@ -7,6 +7,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+
 from pgbaselines.envs import make_env
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.quad_trap import QUAD_TRAP_ID, QuadTrapConfig, QuadTrapEnv

@@ -8,16 +8,17 @@ import warnings
 
 import gymnasium as gym
 import numpy as np
-import pgbaselines.envs as envs
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import pgbaselines.envs as envs
 from pgbaselines.envs import ENV_IDS, make_env, make_vec, task_spec_of
 from pgbaselines.envs.car_nav import CAR_NAV_ID
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.quad_trap import QUAD_TRAP_ID
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
-from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv
 
 OURS = (CAR_NAV_ID, QUAD_TRAP_ID)
 CAR_BOXES = ((0, 0), (3, -1), (2, 1), (-2, -2), (0, 4), (-3, 2))

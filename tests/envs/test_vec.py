@@ -6,13 +6,14 @@ from typing import Any
 
 import numpy as np
 import pytest
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
 from pgbaselines.envs import make_vec
 from pgbaselines.envs.car_nav import CAR_NAV_ID, CarNavEnv
 from pgbaselines.envs.quad_trap import QUAD_TRAP_ID, QuadTrapEnv
 from pgbaselines.envs.vec import BatchedVecEnv
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 NOISY_QUAD = {"max_episode_steps": 25, "motor_time_constant": 0.05, "accel_noise_std": 0.5,
               "angular_accel_noise_std": 2.0}

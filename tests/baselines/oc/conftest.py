@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from pgbaselines.envs.task_spec import Box, Disc, StartRegion, StateComponent, TaskSpec
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from pgbaselines.baselines import available_baselines, make_baseline
 from pgbaselines.baselines.base import BaselineContext, Rollout, compute_gae
 from pgbaselines.baselines.oc.fit import Features, ValueFunction

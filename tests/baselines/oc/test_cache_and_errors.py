@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+
 from pgbaselines.baselines import make_baseline
 from pgbaselines.baselines.base import BaselineContext
 from pgbaselines.baselines.oc.cache import cache_key, cache_root

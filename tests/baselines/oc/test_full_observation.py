@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from pgbaselines.baselines.oc.fit import observations_from_states
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from pgbaselines.baselines.oc.config import OCConfig
 from pgbaselines.baselines.oc.models import SystemModel
 from pgbaselines.baselines.oc.problem import ProblemSpec

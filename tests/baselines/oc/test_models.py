@@ -7,6 +7,7 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+
 from pgbaselines.baselines.oc.models import MODELS, get_model
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
+
 from pgbaselines.baselines.oc.selection import select_model
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.task_spec import StateComponent

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from pgbaselines.baselines.oc.dataset import discounted_values, label_trajectory
 from pgbaselines.baselines.oc.guess import GeodesicField
 from pgbaselines.baselines.oc.pipeline import build
