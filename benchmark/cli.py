@@ -237,6 +237,17 @@ def perf_harness(iterations: Annotated[int, typer.Option(help="PPO iterations pe
         _print_rows(title, rows)
 
 
+@perf_app.command("ray")
+@user_errors
+def perf_ray() -> None:
+    """Overhead of the Ray backend against the local process pool on this machine."""
+    from pgbaselines.perf_harness import ray_rows
+    from pgbaselines.ray_backend import _import_ray
+
+    _import_ray()
+    _print_rows("Ray backend against the local pool (same grid, same seeds)", ray_rows())
+
+
 @perf_app.command("oc")
 @user_errors
 def perf_oc(

@@ -105,14 +105,8 @@ def baseline_rows(iterations: int = 2, repeats: int = 1) -> list[dict[str, Any]]
     ]
 
 
-def worker_rows() -> list[dict[str, Any]]:
-    """Wall time of a 4-trial vpi grid with 1 and with 2 workers (fresh folders)."""
-    from rich.console import Console
-
-    from pgbaselines.config import experiment_from_document
-    from pgbaselines.runner import run_experiment
-
-    doc = {
+def _small_grid() -> dict[str, Any]:
+    return {
         "name": "perf-workers",
         "envs": [ENV_ID],
         "baselines": ["vpi"],
@@ -122,15 +116,45 @@ def worker_rows() -> list[dict[str, Any]]:
         "eval": {"every_iterations": 0, "episodes": 4},
         "save_model": False,
     }
-    walls = {}
-    quiet = Console(stderr=True, quiet=True)
-    for workers in (1, 2):
-        with tempfile.TemporaryDirectory() as tmp:
-            started = time.perf_counter()
-            run_experiment(experiment_from_document(doc), Path(tmp), workers=workers, console=quiet, command=["perf"])
-            walls[workers] = time.perf_counter() - started
-    return [{"grid": "4 vpi trials × 8 iterations × 512 steps", "workers 1 [s]": walls[1], "workers 2 [s]": walls[2],
-             "speed-up": walls[1] / walls[2]}]
+
+
+def _grid_wall_seconds(**run_kwargs: Any) -> float:
+    from rich.console import Console
+
+    from pgbaselines.config import experiment_from_document
+    from pgbaselines.runner import run_experiment
+
+    with tempfile.TemporaryDirectory() as tmp:
+        started = time.perf_counter()
+        run_experiment(experiment_from_document(_small_grid()), Path(tmp), console=Console(stderr=True, quiet=True),
+                       command=["perf"], **run_kwargs)
+        return time.perf_counter() - started
+
+
+GRID_LABEL = "4 vpi trials × 8 iterations × 512 steps on " + ENV_ID
+
+
+def worker_rows() -> list[dict[str, Any]]:
+    """Wall time of a 4-trial vpi grid with 1 and with 2 workers (fresh folders)."""
+    one, two = _grid_wall_seconds(workers=1), _grid_wall_seconds(workers=2)
+    return [{"grid": GRID_LABEL, "workers 1 [s]": one, "workers 2 [s]": two, "speed-up": one / two}]
+
+
+def ray_rows() -> list[dict[str, Any]]:
+    """The same grid on the local pool (2 workers) and on a local Ray instance (2 CPUs), with Ray's
+    start-up measured apart: the backend's overhead on one machine."""
+    from pgbaselines.ray_backend import ensure_ray
+
+    local = _grid_wall_seconds(workers=2)
+    started = time.perf_counter()
+    ray = ensure_ray(None, num_cpus=2)
+    startup = time.perf_counter() - started
+    try:
+        on_ray = _grid_wall_seconds(backend="ray")
+    finally:
+        ray.shutdown()
+    return [{"grid": GRID_LABEL, "local pool ×2 [s]": local, "ray ×2 [s]": on_ray, "ray start-up [s]": startup,
+             "ray / local": on_ray / local}]
 
 
 def harness_perf_tables(iterations: int = 3) -> list[tuple[str, list[dict[str, Any]]]]:
