@@ -27,7 +27,7 @@ perf_app = typer.Typer(no_args_is_help=True, help="Speed benchmarks (figures and
 app.add_typer(perf_app, name="perf")
 
 F = TypeVar("F", bound=Callable[..., Any])
-out_console = Console()
+out_console = Console(width=None if sys.stdout.isatty() else 200)
 DEFAULT_OC_ENVS = ("pgbaselines/CarNav-v0", "pgbaselines/QuadTrap-v0")
 
 

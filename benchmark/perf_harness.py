@@ -69,7 +69,7 @@ def _harness_factories(s: dict[str, int]) -> dict[str, Callable[[], Any]]:
     }
 
 
-def harness_rows(iterations: int = 3, repeats: int = 2) -> list[dict[str, Any]]:
+def harness_rows(iterations: int = 4, repeats: int = 3) -> list[dict[str, Any]]:
     th.set_num_threads(1)
     rows = []
     for label, s in SETTINGS.items():
@@ -111,8 +111,8 @@ def _small_grid() -> dict[str, Any]:
         "envs": [ENV_ID],
         "baselines": ["vpi"],
         "seeds": [0, 1, 2, 3],
-        "iterations": 8,
-        "ppo": {"n_steps": 512, "batch_size": 64, "n_epochs": 4},
+        "iterations": 20,
+        "ppo": {"n_steps": 1024, "batch_size": 64, "n_epochs": 10},
         "eval": {"every_iterations": 0, "episodes": 4},
         "save_model": False,
     }
@@ -131,7 +131,7 @@ def _grid_wall_seconds(**run_kwargs: Any) -> float:
         return time.perf_counter() - started
 
 
-GRID_LABEL = "4 vpi trials × 8 iterations × 512 steps on " + ENV_ID
+GRID_LABEL = "4 vpi trials × 20 iterations × 1024 steps (paper settings) on " + ENV_ID
 
 
 def worker_rows() -> list[dict[str, Any]]:
@@ -157,7 +157,7 @@ def ray_rows() -> list[dict[str, Any]]:
              "ray / local": on_ray / local}]
 
 
-def harness_perf_tables(iterations: int = 3) -> list[tuple[str, list[dict[str, Any]]]]:
+def harness_perf_tables(iterations: int = 4) -> list[tuple[str, list[dict[str, Any]]]]:
     return [
         ("BaselinePPO(vpi) vs stock SB3 PPO, env-steps/s on " + ENV_ID, harness_rows(iterations)),
         ("seconds per PPO iteration at the paper settings", baseline_rows()),

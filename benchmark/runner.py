@@ -115,7 +115,7 @@ class _Display:
     def finished(self, label: str, ok: bool, detail: str) -> None:
         self.running -= 1
         self.progress.update(self.task, advance=1, running=self.running)
-        if not self.live:
+        if not self.live and not self.console.quiet:
             print(f"{'done' if ok else 'FAILED'} {label}: {detail}", file=sys.stderr, flush=True)
 
 
