@@ -232,12 +232,24 @@ def replay_state(replay: ReplayBuffer) -> dict[str, Any]:
 
 
 def load_replay_state(replay: ReplayBuffer, state: dict[str, Any]) -> None:
-    if state["buffer_size"] != replay.buffer_size:
-        raise ValueError(f"replay buffer capacity {replay.buffer_size} != saved {state['buffer_size']}")
+    """Restore a saved replay buffer. With the same layout (capacity × n_envs) it is restored
+    exactly; a model loaded onto a different number of envs (e.g. an evaluation env) gets the
+    saved transitions regrouped into its own layout (uniform replay does not care about order;
+    transitions beyond the new capacity are dropped)."""
+    saved_envs = state[_REPLAY_ARRAYS[0]].shape[1] if state[_REPLAY_ARRAYS[0]].ndim > 1 else 1
+    if state["buffer_size"] == replay.buffer_size and saved_envs == replay.n_envs:
+        for name in _REPLAY_ARRAYS:
+            saved = state[name]
+            getattr(replay, name)[: len(saved)] = saved
+        replay.pos, replay.full = state["pos"], state["full"]
+        return
+    flat = {name: state[name].reshape(-1, *state[name].shape[2:]) for name in _REPLAY_ARRAYS}
+    rows = min(len(flat[_REPLAY_ARRAYS[0]]) // replay.n_envs, replay.buffer_size)
     for name in _REPLAY_ARRAYS:
-        saved = state[name]
-        getattr(replay, name)[: len(saved)] = saved
-    replay.pos, replay.full = state["pos"], state["full"]
+        target = getattr(replay, name)
+        target[:rows] = flat[name][: rows * replay.n_envs].reshape(rows, replay.n_envs, *target.shape[2:])
+    replay.full = rows == replay.buffer_size
+    replay.pos = 0 if replay.full else rows
 
 
 class ReplayFeedCallback(BaseCallback):

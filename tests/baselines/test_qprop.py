@@ -194,3 +194,20 @@ def test_policy_loss_adds_the_scaled_analytic_term(scale):
         term = (model.baseline.critic.q(obs, dist.distribution.mean) / 0.5).mean()
     c = 1 / (raw.std() + 1e-8) if scale == "std" else 1.0
     th.testing.assert_close(model.baseline.policy_loss(mb).detach(), -c * term)
+
+
+def test_model_loads_onto_a_different_number_of_envs(tmp_path):
+    """A Q-Prop model saved with 2 envs loads onto 3 (e.g. the report's evaluation env): the saved
+    transitions are regrouped into the new replay layout."""
+    from pgbaselines import BaselinePPO
+    from pgbaselines.envs import make_vec
+
+    model = BaselinePPO("MlpPolicy", make_vec("pgbaselines/CarNav-v0", 2, seed=0), baseline="qprop",
+                        n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.learn(64)
+    model.save(tmp_path / "q.zip")
+    loaded = BaselinePPO.load(tmp_path / "q.zip", env=make_vec("pgbaselines/CarNav-v0", 3, seed=0))
+    replay = loaded.baseline.replay
+    assert replay.n_envs == 3 and replay.size() == 64 // 3
+    saved = model.baseline.replay.observations[:32].reshape(-1, replay.observations.shape[-1])
+    np.testing.assert_array_equal(replay.observations[: 64 // 3].reshape(-1, saved.shape[-1]), saved[:63])
