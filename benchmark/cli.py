@@ -57,6 +57,7 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
     from pgbaselines.envs.config_tools import describe_fields
 
     envs = env_summaries()
+    oc_models = {env_id: _oc_model_choice(env_id) for env_id in envs}
     baselines = {
         name: {
             "summary": cls.summary,
@@ -66,13 +67,16 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
         for name, cls in available_baselines().items()
     }
     if as_json:
-        print(json.dumps({"envs": envs, "baselines": baselines}, indent=2, default=str))
+        print(json.dumps({"envs": envs, "oc_models": oc_models, "baselines": baselines}, indent=2, default=str))
         return
     table = Table(title="environments")
     table.add_column("id")
     table.add_column("summary")
+    table.add_column("OC model (paper §III-B selection)")
     for env_id, summary in envs.items():
-        table.add_row(env_id, summary)
+        choice = oc_models[env_id]
+        why = "; ".join(f"{c['model']}: {c['verdict']}" for c in choice["candidates"])
+        table.add_row(env_id, summary, f"{choice['chosen']} — {why}")
     out_console.print(table)
     table = Table(title="baselines")
     table.add_column("name")
@@ -82,6 +86,22 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
         fields = ", ".join(f"{f['name']}={f['default']!r}" for f in info["config"]) or "-"
         table.add_row(name, info["summary"], fields)
     out_console.print(table)
+
+
+def _oc_model_choice(env_id: str) -> dict[str, Any]:
+    """The OC model the selection rule picks for an env, and each candidate's verdict."""
+    from pgbaselines.baselines.oc.selection import select_model
+    from pgbaselines.envs import task_spec_of
+
+    spec = task_spec_of(env_id)
+    if spec is None:
+        return {"chosen": "-", "candidates": []}
+    try:
+        choice = select_model(spec)
+    except ConfigError as err:
+        return {"chosen": "none", "candidates": [{"model": "-", "verdict": str(err)}]}
+    candidates = [{"model": c.model, "verdict": c.reason(spec)} for c in choice.checks]
+    return {"chosen": f"{choice.model.name} (the simplest passing candidate)", "candidates": candidates}
 
 
 @app.command("run")

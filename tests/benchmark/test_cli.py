@@ -18,6 +18,11 @@ def test_list_json_names_envs_and_baselines_with_config_fields():
     data = json.loads(result.output)
     assert "pgbaselines/CarNav-v0" in data["envs"] and "pgbaselines/QuadTrap-v0" in data["envs"]
     assert "vpi" in data["baselines"] and data["baselines"]["vpi"]["summary"]
+    # The OC model-selection rule (paper §III-B) is shown per env, with each candidate's verdict.
+    assert data["oc_models"]["pgbaselines/CarNav-v0"]["chosen"].startswith("dubins3d")
+    assert data["oc_models"]["pgbaselines/QuadTrap-v0"]["chosen"].startswith("planar_quad6d")
+    verdicts = {c["model"]: c["verdict"] for c in data["oc_models"]["pgbaselines/CarNav-v0"]["candidates"]}
+    assert verdicts["bicycle4d"].startswith("criterion 1")
 
 
 def test_list_table():
