@@ -9,9 +9,7 @@ apart, and every copy owns its own ``np.random.Generator`` — the batched env r
 envs seeded ``seed + i`` bit for bit.
 
 The reward is always ``TaskSpec.classify`` applied to the new position: the RL info handed to the
-OC baseline and the env's own reward rule are one piece of code. For speed the method runs on a
-copy of the spec whose obstacle tuple is one vectorised ``geometry.BoxUnion`` (the same formulas
-without the Python loop over boxes; ``union_spec`` checks both agree when an env is built).
+OC baseline and the env's own reward rule are one piece of code.
 """
 
 from __future__ import annotations
@@ -26,7 +24,6 @@ import gymnasium as gym
 import numpy as np
 
 from .config_tools import ConfigError, build_config
-from .geometry import union_spec
 from .task_spec import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE, OUTCOME_TRAP, TaskSpec
 
 C = TypeVar("C")
@@ -217,14 +214,8 @@ class BatchCore(ABC, Generic[C]):
         return state[:, 0]
 
     def classify(self, positions: np.ndarray) -> np.ndarray:
-        """``TaskSpec.classify`` of the positions (N, 2), run on the spec with its obstacles
-        collapsed into one vectorised ``BoxUnion`` (the same formulas, one numpy call instead of
-        a Python loop over boxes; checked against the plain spec at construction)."""
-        fast = self.__dict__.get("_classify_spec")
-        if fast is None:
-            fast = union_spec(self.spec)
-            self.__dict__["_classify_spec"] = fast
-        return fast.classify(positions)
+        """``TaskSpec.classify`` of the positions (N, 2): the env's reward rule is the RL info's."""
+        return self.spec.classify(positions)
 
     def transition(self, state: np.ndarray, actions: np.ndarray, elapsed: np.ndarray,
                    noise: np.ndarray | None) -> StepResult:

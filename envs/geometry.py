@@ -19,13 +19,12 @@ counts as touching the box on one side of the edge and missing on the other.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .task_spec import Box, TaskSpec
+from .task_spec import Box
 
 # Replacement of an exactly-zero direction component: 1/1e-300 = 1e300 is finite, so the slab
 # products stay finite (no 0·inf = NaN) and far beyond any map size.
@@ -185,55 +184,3 @@ class RayCaster:
         o = np.ascontiguousarray(np.asarray(origins, dtype=np.float64).T)
         a = np.ascontiguousarray(np.asarray(angles, dtype=np.float64).T)  # (R, N)
         return self.cast_axis_first(o, np.cos(a), np.sin(a)).T
-
-
-@dataclass(frozen=True)
-class BoxUnion:
-    """Stands in for a tuple of boxes inside ``TaskSpec.classify``: ``distance`` is the minimum
-    and ``contains`` the "any" over the boxes, with ``Box``'s own formulas vectorised over K."""
-
-    centers: np.ndarray  # (K, 2) [m]
-    halves: np.ndarray  # (K, 2) [m]
-
-    @classmethod
-    def of(cls, boxes: tuple[Box, ...]) -> BoxUnion:
-        return cls(*boxes_to_arrays(boxes))
-
-    def inflated(self, margin: float) -> BoxUnion:
-        return BoxUnion(self.centers, self.halves + margin)
-
-    def _excess(self, points: np.ndarray) -> np.ndarray:
-        p = np.asarray(points, dtype=np.float64)
-        return np.abs(p[..., None, :] - self.centers) - self.halves  # (..., K, 2)
-
-    def distance(self, points: np.ndarray) -> np.ndarray:
-        d = np.maximum(self._excess(points), 0.0)
-        return np.sqrt(np.add.reduce(d * d, axis=-1)).min(axis=-1)  # = min_k Box.distance
-
-    def contains(self, points: np.ndarray) -> np.ndarray:
-        d = self._excess(points)
-        return ((d[..., 0] <= 0.0) & (d[..., 1] <= 0.0)).any(axis=-1)
-
-
-def union_spec(spec: TaskSpec) -> TaskSpec:
-    """``spec`` with its obstacles replaced by one ``BoxUnion``, for a fast ``classify``.
-
-    Raises if the two specs classify a probe set differently (random points over the map and
-    points right at every obstacle's collision boundary), so a change to ``Box`` or
-    ``TaskSpec.classify`` that the union does not follow is caught when an env is built."""
-    if not spec.obstacles:
-        return spec
-    fast = dataclasses.replace(spec, obstacles=(BoxUnion.of(spec.obstacles),))  # type: ignore[arg-type]
-    (x_lo, x_hi), (y_lo, y_hi) = spec.map_bounds
-    rng = np.random.default_rng(0)
-    probes = [rng.uniform((x_lo - 1, y_lo - 1), (x_hi + 1, y_hi + 1), (4000, 2))]
-    m = spec.collision_margin
-    for box in spec.obstacles:
-        for grow in (m - 1e-9, m, m + 1e-9):
-            h = np.asarray(box.half_extents) + grow
-            probes.append(np.asarray(box.center) + h * np.array([[1, 0], [0, 1], [-1, 0], [0, -1], [1, 1],
-                                                                  [0.7071, 0.7071], [-1, -1]]))
-    pts = np.concatenate(probes)
-    if not np.array_equal(fast.classify(pts), spec.classify(pts)):
-        raise AssertionError("BoxUnion classification differs from TaskSpec.classify")
-    return fast

@@ -12,6 +12,7 @@ quadrotor. All lengths in [m], angles in [rad], time in [s].
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -142,16 +143,30 @@ class TaskSpec:
         raise KeyError(f"unknown constant {name!r}; valid: {', '.join(k for k, _ in self.extra)}")
 
     # ---- the reward rule on positions ---------------------------------------------------------
+    @cached_property
+    def _obstacle_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Centres and half extents (K, 2) of the obstacles, so that ``collides`` is one numpy
+        expression over all boxes (envs call it every step)."""
+        centers = np.array([b.center for b in self.obstacles], dtype=np.float64).reshape(-1, 2)
+        halves = np.array([b.half_extents for b in self.obstacles], dtype=np.float64).reshape(-1, 2)
+        return centers, halves
+
     def collides(self, positions: np.ndarray) -> np.ndarray:
+        """Per position: outside the map shrunk by the margin, or within the margin of an obstacle
+        (``Box.distance(p) < margin`` for "round", ``Box.inflated(margin).contains(p)`` for "box",
+        evaluated for all K boxes at once with the same formulas)."""
         p = np.asarray(positions, dtype=np.float64)
         (x_lo, x_hi), (y_lo, y_hi) = self.map_bounds
         m = self.collision_margin
         hit = (p[..., 0] < x_lo + m) | (p[..., 0] > x_hi - m) | (p[..., 1] < y_lo + m) | (p[..., 1] > y_hi - m)
-        for box in self.obstacles:
+        if self.obstacles:
+            centers, halves = self._obstacle_arrays
             if self.collision_shape == "round":
-                hit |= box.distance(p) < m
+                excess = np.abs(p[..., None, :] - centers) - halves  # (..., K, 2) [m]
+                hit |= (np.linalg.norm(np.maximum(excess, 0.0), axis=-1) < m).any(axis=-1)
             else:
-                hit |= box.inflated(m).contains(p)
+                excess = np.abs(p[..., None, :] - centers) - (halves + m)
+                hit |= np.all(excess <= 0.0, axis=-1).any(axis=-1)
         return hit
 
     def classify(self, positions: np.ndarray) -> np.ndarray:

@@ -8,12 +8,10 @@ import numpy as np
 import pytest
 
 from pgbaselines.envs.geometry import (
-    BoxUnion,
     RayCaster,
     ray_box_distances,
     ray_directions,
     ray_map_distances,
-    union_spec,
 )
 from pgbaselines.envs.task_spec import Box
 
@@ -88,12 +86,22 @@ def test_matches_segment_reference_on_random_batches() -> None:
             assert got[n, r] == pytest.approx(want, abs=1e-9), (n, r)
 
 
-def test_box_union_classifies_like_the_box_loop() -> None:
+def test_vectorised_collides_equals_the_per_box_formulas() -> None:
+    """TaskSpec.collides evaluates all boxes at once; it must equal Box.distance / Box.inflated
+    applied box by box, including points exactly on every collision boundary."""
     from pgbaselines.envs import task_spec_of
 
     for env_id in ("pgbaselines/CarNav-v0", "pgbaselines/QuadTrap-v0"):
         spec = task_spec_of(env_id)
-        fast = union_spec(spec)
-        assert isinstance(fast.obstacles[0], BoxUnion)
-        pts = np.random.default_rng(1).uniform(-6, 11, (20000, 2))
-        assert np.array_equal(fast.classify(pts), spec.classify(pts))
+        m = spec.collision_margin
+        pts = [np.random.default_rng(1).uniform(-6, 11, (20000, 2))]
+        for box in spec.obstacles:
+            for grow in (m - 1e-9, m, m + 1e-9):
+                h = np.asarray(box.half_extents) + grow
+                pts.append(np.asarray(box.center) + h * np.array([[1, 0], [0, 1], [-1, 0], [0, -1], [1, 1]]))
+        p = np.concatenate(pts)
+        (x_lo, x_hi), (y_lo, y_hi) = spec.map_bounds
+        want = (p[:, 0] < x_lo + m) | (p[:, 0] > x_hi - m) | (p[:, 1] < y_lo + m) | (p[:, 1] > y_hi - m)
+        for box in spec.obstacles:
+            want |= box.distance(p) < m if spec.collision_shape == "round" else box.inflated(m).contains(p)
+        assert np.array_equal(spec.collides(p), want), env_id
