@@ -302,6 +302,13 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         "ppo": exp.ppo, "ppo_overrides": exp.ppo_overrides, "baseline": exp.baseline, "env": exp.env, "eval": exp.eval,
     }
     exp = dataclasses.replace(exp, raw={k: v for k, v in resolved.items() if v != {}})
+    if exp.tensorboard:
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError:
+            raise ConfigError(
+                "tensorboard = true needs the tensorboard package: pip install -c constraints.txt \".[tensorboard]\""
+            ) from None
     # Build every sub-config once now so that a bad key fails before any trial starts.
     for env_id in envs:
         build_config(PPOConfig, {**exp.ppo, **exp.ppo_overrides.get(env_id, {})}, where="ppo")

@@ -126,3 +126,16 @@ def test_kill_9_of_the_process_group_then_resume(tmp_path):
     assert all((out / "Pendulum-v1" / "vpi" / f"seed-{s}" / "result.json").exists() for s in (0, 1, 2))
     assert "already complete" in done.stderr
     del incomplete
+
+
+def test_tensorboard_option_logs_the_per_iteration_metrics(tmp_path):
+    pytest.importorskip("tensorboard", reason="the `tensorboard` extra is not installed")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    exp = experiment_from_document({**DOC, "seeds": [0], "tensorboard": True, "save_model": False})
+    run_experiment(exp, tmp_path, workers=1, console=QUIET)
+    (events,) = (tmp_path / "Pendulum-v1" / "vpi" / "seed-0" / "tensorboard").rglob("events.out.tfevents.*")
+    accumulator = EventAccumulator(str(events.parent))
+    accumulator.Reload()
+    tags = set(accumulator.Tags()["scalars"])
+    assert {"advantage/p95", "pg/variance", "train/policy_gradient_loss"} <= tags
