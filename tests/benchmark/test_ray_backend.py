@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import pytest
@@ -10,7 +9,6 @@ from rich.console import Console
 
 from pgbaselines.config import experiment_from_document
 from pgbaselines.runner import run_experiment
-from pgbaselines.trial import WALL_TIME_COLUMNS
 
 ray = pytest.importorskip("ray", reason="the `ray` extra is not installed (pip install -e '.[ray]')")
 
@@ -27,10 +25,6 @@ DOC = {
 }
 
 
-def _numbers(path: Path) -> list[dict[str, str]]:
-    with path.open() as fh:
-        return [{k: v for k, v in row.items() if k not in WALL_TIME_COLUMNS} for row in csv.DictReader(fh)]
-
 
 @pytest.fixture(scope="module")
 def local_ray():
@@ -39,14 +33,15 @@ def local_ray():
     ray.shutdown()
 
 
-def test_ray_matches_local_and_resumes(tmp_path, local_ray):
+def test_ray_matches_local_and_resumes(tmp_path, local_ray, csv_numbers):
     exp = experiment_from_document(DOC)
     run_experiment(exp, tmp_path / "local", workers=1, console=QUIET)
     summary = run_experiment(exp, tmp_path / "ray", backend="ray", console=QUIET)
     assert len(summary.completed) == 2 and not summary.failed
     for seed in (0, 1):
         rel = Path(f"Pendulum-v1/vpi/seed-{seed}")
-        assert _numbers(tmp_path / "local" / rel / "progress.csv") == _numbers(tmp_path / "ray" / rel / "progress.csv")
+        local, on_ray = tmp_path / "local" / rel / "progress.csv", tmp_path / "ray" / rel / "progress.csv"
+        assert csv_numbers(local) == csv_numbers(on_ray)
     # Interrupted on Ray (one trial lost) → resumes on the local backend, and vice versa.
     (tmp_path / "ray" / "Pendulum-v1/vpi/seed-1/result.json").unlink()
     summary = run_experiment(exp, tmp_path / "ray", workers=1, console=QUIET)

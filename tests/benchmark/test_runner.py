@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import signal
@@ -18,7 +17,6 @@ from pgbaselines.config import experiment_from_document
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.runner import run_experiment
 from pgbaselines.store import RunStore
-from pgbaselines.trial import WALL_TIME_COLUMNS
 
 QUIET = Console(stderr=True, quiet=True)
 DOC = {
@@ -32,19 +30,15 @@ DOC = {
 }
 
 
-def _numbers(path: Path) -> list[dict[str, str]]:
-    with path.open() as fh:
-        return [{k: v for k, v in row.items() if k not in WALL_TIME_COLUMNS} for row in csv.DictReader(fh)]
 
-
-def test_two_trial_grid_end_to_end(tmp_path):
+def test_two_trial_grid_end_to_end(tmp_path, csv_numbers):
     summary = run_experiment(experiment_from_document(DOC), tmp_path, workers=1, console=QUIET, command=["test"])
     assert (summary.total, summary.skipped, len(summary.completed), summary.failed) == (2, 0, 2, [])
     for seed in (0, 1):
         folder = tmp_path / "Pendulum-v1" / "vpi" / f"seed-{seed}"
         for name in ("config.json", "progress.csv", "eval.csv", "result.json", "model.zip"):
             assert (folder / name).is_file(), name
-        rows = _numbers(folder / "progress.csv")
+        rows = csv_numbers(folder / "progress.csv")
         assert [r["iteration"] for r in rows] == ["1", "2"]
         assert {"advantage/p5", "advantage/p95", "pg/variance", "rollout/episodes"} <= set(rows[0])
         result = json.loads((folder / "result.json").read_text())
@@ -55,7 +49,7 @@ def test_two_trial_grid_end_to_end(tmp_path):
     assert (tmp_path / "experiment.toml").read_text().startswith('name = "tiny"')
 
 
-def test_rerun_skips_complete_trials_and_redoes_half_written_ones(tmp_path):
+def test_rerun_skips_complete_trials_and_redoes_half_written_ones(tmp_path, csv_numbers):
     exp = experiment_from_document(DOC)
     run_experiment(exp, tmp_path, workers=1, console=QUIET)
     seed0 = tmp_path / "Pendulum-v1" / "vpi" / "seed-0"
@@ -63,31 +57,31 @@ def test_rerun_skips_complete_trials_and_redoes_half_written_ones(tmp_path):
     kept = (seed0 / "result.json").stat().st_mtime_ns
     # Simulate a crash half-way through seed 1: no result.json, a truncated progress.csv.
     (seed1 / "result.json").unlink()
-    before = _numbers(seed1 / "progress.csv")
+    before = csv_numbers(seed1 / "progress.csv")
     with (seed1 / "progress.csv").open("a") as fh:
         fh.write("3,garbage")
     summary = run_experiment(exp, tmp_path, workers=1, console=QUIET)
     assert summary.skipped == 1 and len(summary.completed) == 1
     assert (seed0 / "result.json").stat().st_mtime_ns == kept
-    assert _numbers(seed1 / "progress.csv") == before  # redone from scratch, same numbers
+    assert csv_numbers(seed1 / "progress.csv") == before  # redone from scratch, same numbers
 
 
-def test_same_config_gives_identical_progress_numbers(tmp_path):
+def test_same_config_gives_identical_progresscsv_numbers(tmp_path, csv_numbers):
     exp = experiment_from_document({**DOC, "seeds": [3]})
     run_experiment(exp, tmp_path / "a", workers=1, console=QUIET)
     run_experiment(exp, tmp_path / "b", workers=1, console=QUIET)
     rel = Path("Pendulum-v1/vpi/seed-3")
-    assert _numbers(tmp_path / "a" / rel / "progress.csv") == _numbers(tmp_path / "b" / rel / "progress.csv")
-    assert _numbers(tmp_path / "a" / rel / "eval.csv") == _numbers(tmp_path / "b" / rel / "eval.csv")
+    assert csv_numbers(tmp_path / "a" / rel / "progress.csv") == csv_numbers(tmp_path / "b" / rel / "progress.csv")
+    assert csv_numbers(tmp_path / "a" / rel / "eval.csv") == csv_numbers(tmp_path / "b" / rel / "eval.csv")
 
 
-def test_process_pool_matches_in_process(tmp_path):
+def test_process_pool_matches_in_process(tmp_path, csv_numbers):
     exp = experiment_from_document(DOC)
     run_experiment(exp, tmp_path / "one", workers=1, console=QUIET)
     run_experiment(exp, tmp_path / "two", workers=2, console=QUIET)
     for seed in (0, 1):
         rel = Path(f"Pendulum-v1/vpi/seed-{seed}/progress.csv")
-        assert _numbers(tmp_path / "one" / rel) == _numbers(tmp_path / "two" / rel)
+        assert csv_numbers(tmp_path / "one" / rel) == csv_numbers(tmp_path / "two" / rel)
 
 
 def test_folder_with_another_experiment_is_refused_unless_forced(tmp_path):
