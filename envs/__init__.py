@@ -11,7 +11,8 @@ import gymnasium as gym
 from .base import TaskEnv, coerce_config
 from .car_nav import CAR_NAV_ID, CarNavConfig, CarNavEnv, car_task_spec
 from .config_tools import ConfigError
-from .highway_nav import HIGHWAY_NAV_ID, HighwayNavConfig, HighwayNavEnv, highway_task_spec
+from .highway_nav import HighwayNavEnv
+from .highway_scene import HIGHWAY_NAV_ID, HighwayNavConfig, highway_task_spec
 from .quad_trap import QUAD_TRAP_ID, QuadTrapConfig, QuadTrapEnv, quad_task_spec
 from .task_spec import TaskSpec
 
