@@ -14,6 +14,9 @@ An experiment file looks like this (every key optional except ``name``)::
     gamma = 0.99
     [baseline.oc]                   # per-baseline config (the baseline's Config fields)
     horizon = 40
+    [baseline.oc-authors]           # an alias: list "oc-authors" in `baselines` to run oc again
+    use = "oc"                      # with another config, side by side
+    bootstrap = "oc"
     [env."pgbaselines/CarNav-v0"]   # env config (the env's Config fields)
     timeout_penalty = -400.0
     [eval]                          # EvalConfig fields
@@ -40,6 +43,9 @@ from typing import Any, Literal
 from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict
 
 PACKAGED_EXPERIMENTS = "pgbaselines.experiments"
+# In [baseline.<name>], ``use = "<registered name>"`` makes <name> an alias: the same baseline with
+# another config, run side by side (e.g. ``[baseline.oc-authors] use = "oc"; bootstrap = "oc"``).
+ALIAS_KEY = "use"
 
 
 @dataclass(frozen=True)
@@ -105,6 +111,16 @@ class TrialConfig:
     @property
     def total_timesteps(self) -> int:
         return self.iterations * self.ppo.n_steps * self.ppo.n_envs
+
+    @property
+    def baseline_class(self) -> str:
+        """The registered baseline behind ``baseline`` (an alias names it with ``use``)."""
+        return str(self.baseline_config.get(ALIAS_KEY, self.baseline))
+
+    @property
+    def baseline_kwargs(self) -> dict[str, Any]:
+        """The config handed to the registered baseline (without the alias key)."""
+        return {k: v for k, v in self.baseline_config.items() if k != ALIAS_KEY}
 
     def to_dict(self) -> dict[str, Any]:
         return config_to_dict(self)
@@ -252,9 +268,23 @@ def check_env_id(env_id: str) -> None:
         )
 
 
+def registered_baseline(name: str, section: Mapping[str, Any]) -> type:
+    """The registered class behind a baseline entry of an experiment (a name or an alias)."""
+    from pgbaselines.baselines import available_baselines, get_baseline_class
+
+    if ALIAS_KEY not in section:
+        return get_baseline_class(name)  # raises for an unknown name, listing the known ones
+    target = section[ALIAS_KEY]
+    if not isinstance(target, str) or target not in available_baselines():
+        raise ConfigError(
+            f"baseline.{name}.{ALIAS_KEY}: {target!r} is not a registered baseline; "
+            f"known baselines: {', '.join(available_baselines())}"
+        )
+    return get_baseline_class(target)
+
+
 def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     """Validate a TOML document into an ``Experiment`` (every referenced name must exist)."""
-    from pgbaselines.baselines import get_baseline_class
 
     _validate_keys(document)
     if "name" not in document:
@@ -264,7 +294,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         check_env_id(env_id)
     baselines = tuple(document.get("baselines", ["vpi"]))
     for name in baselines:
-        get_baseline_class(name)
+        registered_baseline(name, document.get("baseline", {}).get(name, {}))
     seeds = tuple(document.get("seeds", [0]))
     if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
         raise ConfigError(f"seeds must be a non-empty list of integers >= 0, got {list(seeds)}")
@@ -314,8 +344,9 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         build_config(PPOConfig, {**exp.ppo, **exp.ppo_overrides.get(env_id, {})}, where="ppo")
     build_config(EvalConfig, exp.eval, where="eval")
     for name in baselines:
-        cls = get_baseline_class(name)
-        build_config(cls.Config, exp.baseline.get(name, {}), where=f"baseline.{name}")
+        section = exp.baseline.get(name, {})
+        cls = registered_baseline(name, section)
+        build_config(cls.Config, {k: v for k, v in section.items() if k != ALIAS_KEY}, where=f"baseline.{name}")
     return exp
 
 

@@ -67,13 +67,13 @@ def prepare_shared(pending: list[TrialConfig], workers: int, console: Console) -
         if key in seen:
             continue
         seen.add(key)
-        cls = get_baseline_class(trial.baseline)
+        cls = get_baseline_class(trial.baseline_class)
         if cls.prepare.__func__ is Baseline.prepare.__func__:
             continue  # nothing to prepare
         env = make_env(trial.env_id, dict(trial.env_config) or None)
         spec = task_spec_of(env)
         env.close()
-        config = build_config(cls.Config, trial.baseline_config, where=f"baseline.{trial.baseline}")
+        config = build_config(cls.Config, trial.baseline_kwargs, where=f"baseline.{trial.baseline}")
         facts = cls.prepare(config, spec, workers)
         if facts:
             described = ", ".join(f"{k}={v}" for k, v in facts.items())

@@ -63,8 +63,8 @@ def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> Base
     return BaselinePPO(
         "MlpPolicy",
         env,
-        baseline=trial.baseline,
-        baseline_kwargs=dict(trial.baseline_config),
+        baseline=trial.baseline_class,
+        baseline_kwargs=trial.baseline_kwargs,
         measure_pg_variance=ppo.measure_pg_variance,
         n_steps=ppo.n_steps,
         batch_size=ppo.batch_size,

@@ -189,8 +189,8 @@ def _oc_value(trial: TrialData) -> tuple[Any, dict[str, Any], Any] | str:
     from pgbaselines.envs import make_vec, task_spec_of
     from pgbaselines.envs.config_tools import build_config
 
-    cfg = build_config(get_baseline_class("oc").Config, dict(trial.config.get("baseline_config") or {}),
-                       where="baseline.oc")
+    own = {k: v for k, v in dict(trial.config.get("baseline_config") or {}).items() if k != "use"}  # alias key
+    cfg = build_config(get_baseline_class("oc").Config, own, where="baseline.oc")
     value_cfg = cfg.value_config()
     venv = make_vec(trial.env_id, 1, seed=0, config=_env_config(trial))
     try:

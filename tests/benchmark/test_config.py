@@ -82,3 +82,16 @@ def test_paper_experiment_has_the_paper_settings():
 def test_missing_experiment_file_is_a_clear_error():
     with pytest.raises(ConfigError, match="neither a packaged experiment"):
         load_experiment("does/not/exist.toml")
+
+
+def test_alias_runs_a_registered_baseline_under_another_name_and_config():
+    doc = {**DOC, "baselines": ["vpi", "vpi-lam1"], "baseline": {"vpi-lam1": {"use": "vpi"}}}
+    trials = experiment_from_document(doc).trials()
+    alias = [t for t in trials if t.baseline == "vpi-lam1"]
+    assert alias and alias[0].baseline_class == "vpi" and alias[0].baseline_kwargs == {}
+    plain = next(t for t in trials if t.baseline == "vpi")
+    assert plain.baseline_class == "vpi" and plain.digest() != alias[0].digest()
+    with pytest.raises(ConfigError, match=r"baseline.x.use: 'nope' is not a registered baseline"):
+        experiment_from_document({**DOC, "baselines": ["x"], "baseline": {"x": {"use": "nope"}}})
+    with pytest.raises(ConfigError, match=r"unknown key 'baseline.x.bogus'"):
+        experiment_from_document({**DOC, "baselines": ["x"], "baseline": {"x": {"use": "vpi", "bogus": 1}}})

@@ -133,3 +133,12 @@ def test_tensorboard_option_logs_the_per_iteration_metrics(tmp_path):
     accumulator.Reload()
     tags = set(accumulator.Tags()["scalars"])
     assert {"advantage/p95", "pg/variance", "train/policy_gradient_loss"} <= tags
+
+
+def test_alias_baseline_runs_into_its_own_folder(tmp_path, csv_numbers):
+    doc = {**DOC, "seeds": [0], "baselines": ["vpi", "vpi-again"], "baseline": {"vpi-again": {"use": "vpi"}}}
+    summary = run_experiment(experiment_from_document(doc), tmp_path, workers=1, console=QUIET)
+    assert sorted(r["baseline"] for r in summary.completed) == ["vpi", "vpi-again"]
+    # The same registered baseline with the same config and seed gives the same numbers.
+    same = [csv_numbers(tmp_path / "Pendulum-v1" / name / "seed-0" / "progress.csv") for name in ("vpi", "vpi-again")]
+    assert same[0] == same[1]
