@@ -65,7 +65,7 @@ def _add_steps_axis(ax: object, steps_per_iteration: int | None) -> None:
     top = ax.secondary_xaxis("top", functions=(lambda it: it * k, lambda s: s / k))  # type: ignore[attr-defined]
     top.set_xlabel("env steps", fontsize=8)
     top.tick_params(labelsize=8)
-    top.xaxis.set_major_formatter(EngFormatter(places=0, sep=""))
+    top.xaxis.set_major_formatter(EngFormatter(places=1, sep=""))  # 1.5k, not a second "2k"
 
 
 # ---- learning curves ---------------------------------------------------------------------------
