@@ -20,29 +20,30 @@ DUMMY_SIZE = 64
 _CHUNK_SECONDS = 0.02  # [s] CPU time per measured chunk
 
 
-def _measure(step: Callable[[int], None], env_steps_per_call: int, seconds: float) -> tuple[float, float]:
-    """(best, mean) env-steps/s of ``step(k)`` calls, over ``seconds`` of CPU time."""
+def measure_steps(step: Callable[[int], None], env_steps_per_call: int, seconds: float,
+                  clock: Callable[[], float] = time.process_time,
+                  chunk_seconds: float = _CHUNK_SECONDS) -> tuple[float, float]:
+    """(best chunk, mean) env-steps/s of ``step(k)`` calls over ``seconds`` of ``clock`` (CPU time
+    by default; wall time for multi-process envs)."""
     step(0)  # warm-up, and the first call's cost does not count
-    t0 = time.process_time()
+    t0 = clock()
     step(1)
-    calls_per_chunk = max(1, int(_CHUNK_SECONDS / max(time.process_time() - t0, 1e-6)))
+    calls_per_chunk = max(1, int(chunk_seconds / max(clock() - t0, 1e-6)))
     best, total_calls, total_time, k = 0.0, 0, 0.0, 2
     while total_time < seconds:
-        t0 = time.process_time()
+        t0 = clock()
         for _ in range(calls_per_chunk):
             step(k)
             k += 1
-        dt = max(time.process_time() - t0, 1e-9)
+        dt = max(clock() - t0, 1e-9)
         best = max(best, calls_per_chunk * env_steps_per_call / dt)
         total_calls += calls_per_chunk
         total_time += dt
     return best, total_calls * env_steps_per_call / total_time
 
 
-def _single_env_stepper(env_id: str) -> Callable[[int], None]:
-    from pgbaselines.envs import make_env
-
-    env = make_env(env_id)
+def single_env_stepper(env: Any) -> Callable[[int], None]:
+    """``step(k)``: one step of a gymnasium env with seeded random actions, resetting at episode end."""
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (1000, 2)).astype(np.float32)
 
@@ -54,12 +55,10 @@ def _single_env_stepper(env_id: str) -> Callable[[int], None]:
     return step
 
 
-def _vec_stepper(env_id: str, n_envs: int, vectorize: str) -> Callable[[int], None]:
-    from pgbaselines.envs import make_vec
-
-    venv = make_vec(env_id, n_envs, seed=0, vectorize=vectorize)  # type: ignore[arg-type]
+def vec_env_stepper(venv: Any) -> Callable[[int], None]:
+    """``step(k)``: one step of every copy of an SB3 VecEnv with seeded random actions."""
     venv.reset()
-    actions = np.random.default_rng(0).uniform(-1, 1, (100, n_envs, 2)).astype(np.float32)
+    actions = np.random.default_rng(0).uniform(-1, 1, (100, venv.num_envs, 2)).astype(np.float32)
 
     def step(k: int) -> None:
         venv.step(actions[k % 100])
@@ -76,7 +75,7 @@ def env_perf_table(seconds_per_row: float = 1.0, env_ids: tuple[str, ...] | None
     of Monitor-wrapped single envs, the route SB3's ``make_vec_env`` takes). HighwayNav-v0 has no
     batched core: its rows come from ``pgbaselines.perf_highway.highway_perf_rows``.
     """
-    from pgbaselines.envs import ENV_IDS
+    from pgbaselines.envs import ENV_IDS, make_env, make_vec
 
     rows: list[dict[str, Any]] = []
     for env_id in env_ids or ENV_IDS:
@@ -85,12 +84,12 @@ def env_perf_table(seconds_per_row: float = 1.0, env_ids: tuple[str, ...] | None
 
             rows += highway_perf_rows(seconds_per_row)
             continue
-        plan: list[tuple[str, int, Callable[[int], None]]] = [("single", 1, _single_env_stepper(env_id))]
-        plan += [("batched", n, _vec_stepper(env_id, n, "batched")) for n in BATCH_SIZES]
-        plan.append(("dummy", DUMMY_SIZE, _vec_stepper(env_id, DUMMY_SIZE, "dummy")))
+        plan: list[tuple[str, int, Callable[[int], None]]] = [("single", 1, single_env_stepper(make_env(env_id)))]
+        plan += [("batched", n, vec_env_stepper(make_vec(env_id, n, seed=0))) for n in BATCH_SIZES]
+        plan.append(("dummy", DUMMY_SIZE, vec_env_stepper(make_vec(env_id, DUMMY_SIZE, seed=0, vectorize="dummy"))))
         env_rows = []
         for mode, n, step in plan:
-            best, mean = _measure(step, n, seconds_per_row)
+            best, mean = measure_steps(step, n, seconds_per_row)
             env_rows.append({"env": env_id, "mode": mode, "n_envs": n,
                              "steps_per_s": round(best), "steps_per_s_mean": round(mean)})
         dummy = next(r["steps_per_s"] for r in env_rows if r["mode"] == "dummy")

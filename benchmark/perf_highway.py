@@ -57,7 +57,8 @@ from functools import partial
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
+
+from pgbaselines.perf_envs import measure_steps, single_env_stepper, vec_env_stepper
 
 HIGHWAY_ID = "pgbaselines/HighwayNav-v0"
 _CHUNK_SECONDS = 0.05  # [s] per measured chunk
@@ -70,45 +71,6 @@ def _monitored(env_id: str) -> gym.Env:
     from pgbaselines.envs import make_env
 
     return Monitor(make_env(env_id))
-
-
-def _measure(step: Callable[[int], None], steps_per_call: int, seconds: float,
-             clock: Callable[[], float]) -> tuple[float, float]:
-    """(best chunk, mean) env-steps/s of repeated ``step(k)`` calls over ``seconds`` of ``clock``."""
-    step(0)  # warm-up
-    t0 = clock()
-    step(1)
-    calls = max(1, int(_CHUNK_SECONDS / max(clock() - t0, 1e-6)))
-    best, spent, n_calls, k = 0.0, 0.0, 0, 2
-    while spent < seconds:
-        t0 = clock()
-        for _ in range(calls):
-            step(k)
-            k += 1
-        dt = max(clock() - t0, 1e-9)
-        best = max(best, calls * steps_per_call / dt)
-        spent += dt
-        n_calls += calls
-    return best, n_calls * steps_per_call / spent
-
-
-def _single(env: gym.Env) -> Callable[[int], None]:
-    env.reset(seed=0)
-    actions = np.random.default_rng(0).uniform(-1, 1, (1000, 2)).astype(np.float32)
-
-    def step(k: int) -> None:
-        _, _, terminated, truncated, _ = env.step(actions[k % 1000])
-        if terminated or truncated:
-            env.reset()
-
-    return step
-
-
-def _vec(venv: Any) -> Callable[[int], None]:
-    venv.seed(0)
-    venv.reset()
-    actions = np.random.default_rng(0).uniform(-1, 1, (100, venv.num_envs, 2)).astype(np.float32)
-    return lambda k: venv.step(actions[k % 100])
 
 
 def highway_perf_rows(seconds_per_row: float = 1.0) -> list[dict[str, Any]]:
@@ -131,8 +93,12 @@ def highway_perf_rows(seconds_per_row: float = 1.0) -> list[dict[str, Any]]:
     for env_id, mode, n, clock, build in plan:
         env = build()
         try:
-            step = _single(env) if isinstance(env, gym.Env) else _vec(env)
-            best, mean = _measure(step, n, seconds_per_row, clock)
+            if isinstance(env, gym.Env):
+                step = single_env_stepper(env)
+            else:
+                env.seed(0)
+                step = vec_env_stepper(env)
+            best, mean = measure_steps(step, n, seconds_per_row, clock, chunk_seconds=_CHUNK_SECONDS)
         finally:
             env.close()
         rows.append({"env": env_id, "mode": mode, "n_envs": n, "steps_per_s": round(best),
@@ -155,7 +121,7 @@ def profile_highway(steps: int = 5000, top: int = 15) -> str:
     internal time, as text."""
     from pgbaselines.envs import make_env
 
-    step = _single(make_env(HIGHWAY_ID))
+    step = single_env_stepper(make_env(HIGHWAY_ID))
     prof = cProfile.Profile()
     prof.enable()
     for k in range(steps):
