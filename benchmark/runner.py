@@ -192,6 +192,7 @@ def run_experiment(
             else:
                 summary.failed.append((str(store.trial_dir(trial)), error or "unknown error"))
                 display.finished(_label(trial), False, error or "")
+            store.record_progress(time.perf_counter() - started, len(summary.completed) + len(summary.failed))
 
         if backend == "ray":
             from pgbaselines.ray_backend import run_on_ray

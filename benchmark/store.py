@@ -163,10 +163,18 @@ class RunStore:
         path = self.run_dir / "run.json"
         return json.loads(path.read_text()) if path.exists() else {}
 
+    def record_progress(self, wall_seconds: float, trials_done: int) -> None:
+        """After each finished trial: how far this invocation got, so that one interrupted
+        later (Ctrl-C, kill, a lost machine) still tells how long it ran."""
+        self._update_invocation({"wall_seconds_so_far": wall_seconds, "trials_done": trials_done})
+
     def finish_invocation(self, wall_seconds: float, trials_run: int) -> None:
+        self._update_invocation({"wall_seconds": wall_seconds, "trials_run": trials_run})
+
+    def _update_invocation(self, fields: dict[str, Any]) -> None:
         info = self.run_info()
         if info.get("invocations"):
-            info["invocations"][-1].update({"wall_seconds": wall_seconds, "trials_run": trials_run})
+            info["invocations"][-1].update(fields)
             atomic_write_json(self.run_dir / "run.json", info)
 
     # ---- trials ------------------------------------------------------------------------------

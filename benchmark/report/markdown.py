@@ -51,6 +51,37 @@ def _hours(seconds: float) -> str:
 
 
 # ---- header -------------------------------------------------------------------------------------
+def _invocation_seconds(invocation: dict[str, Any]) -> float | None:
+    """Wall time of one `run` invocation: its own if it finished, up to its last finished trial
+    if it was interrupted (see RunStore.record_progress), None if it left no timing."""
+    for key in ("wall_seconds", "wall_seconds_so_far"):
+        if key in invocation:
+            return float(invocation[key])
+    return None
+
+
+def _invocation_timing(invocation: dict[str, Any]) -> str:
+    seconds = _invocation_seconds(invocation)
+    if seconds is None:
+        return "interrupted, not timed"
+    if "wall_seconds" in invocation:
+        return f"ran {_hours(seconds)}, {invocation.get('trials_run', '?')} trial(s)"
+    return f"interrupted after {_hours(seconds)}, {invocation.get('trials_done', '?')} trial(s) finished"
+
+
+def _wall_time(invocations: list[dict[str, Any]]) -> str:
+    timed = [s for s in map(_invocation_seconds, invocations) if s is not None]
+    interrupted = sum("wall_seconds" not in i for i in invocations)
+    untimed = len(invocations) - len(timed)
+    text = f"{_hours(sum(timed))} over {len(invocations)} invocation(s)"
+    notes = []
+    if interrupted - untimed:
+        notes.append(f"{interrupted - untimed} interrupted, counted up to its last finished trial")
+    if untimed:
+        notes.append(f"{untimed} interrupted and not timed, not counted")
+    return text + (f" ({'; '.join(notes)})" if notes else "")
+
+
 def header_lines(run: RunData, trial_seconds: float) -> list[str]:
     lines = [f"# Report: `{run.name}`", ""]
     if run.partial:
@@ -71,9 +102,7 @@ def header_lines(run: RunData, trial_seconds: float) -> list[str]:
                          f"{budget['n_envs']} n_envs = {total:,} env steps per trial"])
     revisions = list(dict.fromkeys(str(i.get("git_revision", "unknown")) for i in invocations))
     rows.append(["git revision", ", ".join(f"`{r}`" for r in revisions) or "–"])
-    walls = [float(i["wall_seconds"]) for i in invocations if "wall_seconds" in i]
-    rows.append(["wall time", f"{_hours(sum(walls))} over {len(invocations)} invocation(s)"
-                 + ("" if len(walls) == len(invocations) else f" ({len(invocations) - len(walls)} unfinished)")])
+    rows.append(["wall time", _wall_time(invocations)])
     rows.append(["trial compute time", f"{_hours(trial_seconds)} summed over complete trials"])
     machine = invocations[-1].get("machine", {}) if invocations else {}
     if machine:
@@ -81,8 +110,8 @@ def header_lines(run: RunData, trial_seconds: float) -> list[str]:
     lines += _table(["", ""], rows)
     if invocations:
         lines += ["Command line(s):", "", "```"]
-        lines += [f"{shlex.join(map(str, i.get('command', [])))}    # started {i.get('started', '?')}"
-                  for i in invocations]
+        lines += [f"{shlex.join(map(str, i.get('command', [])))}    # started {i.get('started', '?')}, "
+                  + _invocation_timing(i) for i in invocations]
         lines += ["```", ""]
         packages = invocations[-1].get("packages", {})
         changed = sorted({k for i in invocations for k, v in i.get("packages", {}).items() if packages.get(k) != v})

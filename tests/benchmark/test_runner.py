@@ -105,20 +105,30 @@ def test_kill_9_of_the_process_group_then_resume(tmp_path):
     cmd.append("--no-report")
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = out / "Pendulum-v1" / "vpi" / "seed-0" / "result.json"
+    store = RunStore(out)
+
+    def progress_recorded() -> bool:
+        invocations = store.run_info().get("invocations", []) if (out / "run.json").exists() else []
+        return bool(invocations) and invocations[-1].get("trials_done", 0) >= 1
+
     deadline = time.time() + 120
-    while not first.exists() and time.time() < deadline:
+    while not (first.exists() and progress_recorded()) and time.time() < deadline:
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert first.exists()
+    # The killed invocation never finished, but it tells how far it got and how long it ran.
+    (killed,) = store.run_info()["invocations"]
+    assert "wall_seconds" not in killed and killed["trials_done"] >= 1 and killed["wall_seconds_so_far"] > 0
     kept = first.stat().st_mtime_ns
-    store = RunStore(out)
     incomplete = [f for f in store.trial_folders() if not (f / "result.json").exists()]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert first.stat().st_mtime_ns == kept
     assert all((out / "Pendulum-v1" / "vpi" / f"seed-{s}" / "result.json").exists() for s in (0, 1, 2))
     assert "already complete" in done.stderr
+    killed, resumed = store.run_info()["invocations"]
+    assert "wall_seconds" not in killed and resumed["trials_run"] <= 3 - killed["trials_done"]
     del incomplete
 
 
