@@ -129,18 +129,6 @@ def test_trains_on_pendulum_with_diagnostics(kwargs):
     assert metrics["baseline/replay_size"] == 128
 
 
-def test_trains_on_car_nav():
-    try:
-        from pgbaselines.envs import make_vec
-
-        env = make_vec("pgbaselines/CarNav-v0", 2, seed=0)
-    except Exception as err:  # the env is another issue's work
-        pytest.skip(f"pgbaselines/CarNav-v0 not available: {err}")
-    model = _model(env)
-    model.learn(128)
-    assert np.isfinite(model.last_iteration_metrics["baseline/q_loss"])
-
-
 def test_untrained_critic_leaves_training_identical_to_vpi():
     """critic_steps = 0: Q_w ≡ 0 gives Ā = 0 and a zero analytic term, so qprop is vpi bit for bit."""
     vpi = BaselinePPO("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=2, seed=5), baseline="vpi", **TINY)

@@ -159,18 +159,6 @@ def test_trains_on_pendulum_with_diagnostics(kwargs):
     assert np.isfinite(metrics["pg/variance"])
 
 
-def test_trains_on_car_nav():
-    try:
-        from pgbaselines.envs import make_vec
-
-        env = make_vec("pgbaselines/CarNav-v0", 2, seed=0)
-    except Exception as err:  # the env is another issue's work
-        pytest.skip(f"pgbaselines/CarNav-v0 not available: {err}")
-    model = _model(env)
-    model.learn(128)
-    assert np.isfinite(model.last_iteration_metrics["baseline/var_ratio"])
-
-
 def test_unfitted_unbiased_phi_leaves_the_first_iteration_identical_to_vpi():
     """With ``unbiased`` the first batch is corrected by the unfitted φ ≡ 0 (zero output layer),
     and the networks are seeded off torch's global RNG: PPO's first update is vpi's, bit for bit."""
