@@ -1,4 +1,5 @@
-"""``write_report(run_dir, out)``: a run folder → trials.csv, curves.csv, summary.csv, report.md, figures.
+"""``write_report(run_dir, out)``: a run folder → trials.csv, curves.csv, summary.csv, diagnostics.csv,
+report.md, figures.
 
 Deterministic by construction: rows are in grid order (env, baseline, seed as in the
 experiment), floats are written in Python's shortest round-trip form, intervals use a fixed
@@ -17,6 +18,7 @@ from pathlib import Path
 import pandas as pd
 
 from pgbaselines.report.analysis import CellSummary, aggregate_success, summarize, summary_frame
+from pgbaselines.report.diagnostics import diagnostics_frame
 from pgbaselines.report.figures import FigureResult, advantage_spread, gradient_variance, learning_curves, outcome_bars
 from pgbaselines.report.load import RunData, curves_frame, load_run, trials_frame
 from pgbaselines.report.markdown import render
@@ -105,11 +107,13 @@ def write_report(
     write_frame(curves_frame(run), out / "curves.csv")
     cells = summarize(run, trials, reps=reps, seed=seed)
     write_frame(summary_frame(cells), out / "summary.csv")
+    diagnostics = diagnostics_frame(run)
+    write_frame(diagnostics, out / "diagnostics.csv")
     aggregates = aggregate_success(run, trials, reps=reps, seed=seed)
     checks = check_claims(run, cells, reps=reps, seed=seed)
     figures = draw_figures(run, cells, trials, fig_dir, maps=maps)
     trial_seconds = float(trials["wall_seconds"].sum()) if len(trials) else math.nan
-    text = render(run, cells, aggregates, checks, figures, reps, seed, trial_seconds)
+    text = render(run, cells, aggregates, checks, figures, reps, seed, trial_seconds, diagnostics=diagnostics)
     path = out / "report.md"
     atomic_write_text(path, text)
     return path

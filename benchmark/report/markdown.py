@@ -11,7 +11,10 @@ import shlex
 from collections.abc import Mapping
 from typing import Any
 
+import pandas as pd
+
 from pgbaselines.report.analysis import POI_METRICS, REFERENCE, Aggregate, CellSummary
+from pgbaselines.report.diagnostics import DIAGNOSTIC_METRICS
 from pgbaselines.report.figures import FigureResult
 from pgbaselines.report.load import FINAL_WINDOW, SUCCESS_THRESHOLD, RunData
 from pgbaselines.report.paper import ClaimCheck
@@ -144,7 +147,8 @@ def completeness_lines(run: RunData) -> list[str]:
 
 
 # ---- per env ------------------------------------------------------------------------------------
-def env_lines(env: str, cells: list[CellSummary], figures: list[FigureResult]) -> list[str]:
+def env_lines(env: str, cells: list[CellSummary], figures: list[FigureResult],
+              diagnostics: pd.DataFrame | None = None) -> list[str]:
     cells = [c for c in cells if c.env == env]
     lines = [f"## `{env}`", "", "### Final policies (deterministic evaluation after the last iteration)", ""]
     header = ["baseline", "n"] + [label for _, label in TABLE_METRICS] + [f"reached {SUCCESS_THRESHOLD:.0%} success"]
@@ -161,6 +165,7 @@ def env_lines(env: str, cells: list[CellSummary], figures: list[FigureResult]) -
     lines += ["Interquartile mean (IQM) [95 % CI]:", ""]
     lines += _table(["baseline", "n"] + [label for _, label in TABLE_METRICS], iqm_rows)
     lines += poi_lines(cells)
+    lines += diagnostic_lines(env, diagnostics)
     for fig in figures:
         if fig.env != env:
             continue
@@ -184,6 +189,21 @@ def poi_lines(cells: list[CellSummary]) -> list[str]:
     lines += [f"P(X > {REFERENCE}) over pairs of seeds (0.5 = no difference) [95 % CI]:", ""]
     rows = [[f"**{c.baseline}**"] + [fmt_est(c.poi.get(k), "poi") for k in POI_METRICS] for c in others]
     return lines + _table(["baseline", "final success rate", "final return"], rows)
+
+
+def diagnostic_lines(env: str, diagnostics: pd.DataFrame | None) -> list[str]:
+    rows = diagnostics[diagnostics["env"] == env] if diagnostics is not None and len(diagnostics) else None
+    if rows is None or rows.empty:
+        return []
+    shown = [(column, label) for _, column, label in DIAGNOSTIC_METRICS if rows[column].notna().any()]
+    lines = ["### Baseline diagnostics", "",
+             "Raw advantage A = G^λ − b before PPO's normalisation, the share of it that is positive, V_oc on the "
+             "visited states (OC baselines) and the rollout return: per-iteration values averaged over the "
+             "first and the last tenth of the iterations, then over the seeds (`diagnostics.csv`).", ""]
+    table = [[f"**{r['baseline']}**", f"{r['window']} ({r['iterations']})"]
+             + [f"{r[c]:.2f}" if c == "advantage_frac_positive" else fmt(r[c], c)
+                for c, _ in shown] for _, r in rows.iterrows()]
+    return lines + _table(["baseline", "iterations", *[label for _, label in shown]], table)
 
 
 def aggregate_lines(aggregates: list[Aggregate], n_envs: int) -> list[str]:
@@ -221,7 +241,7 @@ def method_lines(reps: int, seed: int) -> list[str]:
         "rate is at least that; the median is over the seeds that reached it.",
         "- Only complete trials (result.json present, config digest of the experiment) enter any number or figure.",
         "- Files: `trials.csv` (one row per trial), `curves.csv` (every progress.csv / eval.csv series, long "
-        "format), `summary.csv` (the tables above).",
+        "format), `summary.csv` (the tables above), `diagnostics.csv` (the diagnostics tables).",
         "",
     ]
 
@@ -229,12 +249,12 @@ def method_lines(reps: int, seed: int) -> list[str]:
 def render(
     run: RunData, cells: list[CellSummary], aggregates: list[Aggregate], checks: list[ClaimCheck],
     figures: list[FigureResult], reps: int, seed: int, trial_seconds: float,
-    extra: Mapping[str, list[str]] | None = None,
+    extra: Mapping[str, list[str]] | None = None, diagnostics: pd.DataFrame | None = None,
 ) -> str:
     lines = header_lines(run, trial_seconds) + completeness_lines(run)
     lines += paper_lines(checks)
     for env in run.envs:
-        lines += env_lines(env, cells, figures)
+        lines += env_lines(env, cells, figures, diagnostics)
         lines += list((extra or {}).get(env, []))
     lines += aggregate_lines(aggregates, len(run.envs))
     lines += method_lines(reps, seed)

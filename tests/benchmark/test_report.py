@@ -16,6 +16,7 @@ from pgbaselines.config import experiment_from_document
 from pgbaselines.report import stats
 from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.build import write_report
+from pgbaselines.report.diagnostics import DIAGNOSTICS_COLUMNS
 from pgbaselines.report.load import RunData
 from pgbaselines.report.paper import QUAD, check_claims
 from pgbaselines.report.stats import Estimate
@@ -147,6 +148,21 @@ def test_csv_schemas(report: Path):
     assert list(summary.columns) == SUMMARY_COLUMNS
     assert summary[["n_trials", "n_planned"]].values.tolist() == [[2, 2]]
     assert summary["success_rate_ci_low"].iloc[0] <= summary["success_rate_mean"].iloc[0]
+    diagnostics = pd.read_csv(report.parent / "diagnostics.csv")
+    assert list(diagnostics.columns) == DIAGNOSTICS_COLUMNS
+    assert diagnostics[["baseline", "window", "iterations"]].values.tolist() == [["vpi", "first", "1–1"],
+                                                                                 ["vpi", "last", "2–2"]]
+    assert diagnostics["v_oc_mean"].isna().all()  # vpi logs no V_oc
+
+
+def test_diagnostics_are_window_means_then_seed_means(report: Path, run_dir: Path):
+    """Two iterations → each window is one iteration; the value is the mean of the two seeds' rows."""
+    diagnostics = pd.read_csv(report.parent / "diagnostics.csv").set_index("window")
+    for window, row in (("first", 0), ("last", -1)):
+        per_seed = [pd.read_csv(run_dir / "CarNav-v0" / "vpi" / f"seed-{s}" / "progress.csv")["advantage/std"].iloc[row]
+                    for s in (0, 1)]
+        assert diagnostics.loc[window, "advantage_std"] == pytest.approx(np.mean(per_seed), rel=1e-12)
+    assert "### Baseline diagnostics" in report.read_text()
 
 
 def test_report_contents(report: Path, run_dir: Path):
