@@ -3,11 +3,11 @@ report's "Baseline diagnostics" tables).
 
 For every env × baseline cell and two windows — the first and the last tenth of the iterations —
 the per-iteration values of a few progress.csv metrics are averaged over the window, then over
-the seeds. (The baseline's explained variance is left out: with returns ≈ 0 its denominator
-vanishes and window means reach −10⁶; curves.csv has it per iteration.) They explain a result
-rather than rank baselines: e.g. an OC advantage whose std
-equals the std of V_oc over the visited states is A ≈ −V_oc(s) (the returns are ≈ 0), so its
-spread says where the policy was, not which action was better.
+the seeds. They explain a result rather than rank baselines: an OC advantage whose std equals
+the std of V_oc over the visited states is A ≈ −V_oc(s) (the returns are ≈ 0), so its spread
+says where the policy was, not which action was better. The baseline's explained variance is
+left out: with returns ≈ 0 its denominator vanishes and window means reach −10⁶ (curves.csv
+has it per iteration).
 """
 
 from __future__ import annotations
