@@ -30,7 +30,8 @@ TABLE_METRICS = (
 def fmt(x: float, metric: str) -> str:
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "–"
-    return f"{x:.2f}" if metric.endswith("_rate") or metric.startswith("poi") else f"{x:.0f}"
+    text = f"{x:.2f}" if metric.endswith("_rate") or metric.startswith("poi") else f"{x:.0f}"
+    return text[1:] if text.startswith("-") and not text.strip("-0.") else text  # "-0" → "0"
 
 
 def fmt_est(e: Estimate | None, metric: str) -> str:

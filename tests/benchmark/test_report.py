@@ -259,3 +259,10 @@ def test_wall_time_counts_interrupted_invocations_up_to_their_last_trial():
     assert _invocation_timing(finished) == "ran 10.0 min, 4 trial(s)"
     assert _invocation_timing(interrupted) == "interrupted after 5.0 min, 2 trial(s) finished"
     assert _invocation_timing(untimed) == "interrupted, not timed"
+
+
+def test_numbers_that_round_to_zero_print_without_a_sign():
+    from pgbaselines.report.markdown import fmt
+
+    assert [fmt(-0.3, "final_return"), fmt(-0.004, "success_rate"), fmt(-0.6, "final_return")] == ["0", "0.00", "-1"]
+    assert fmt(-400.0, "final_return") == "-400" and fmt(-0.01, "trap_rate") == "-0.01"
