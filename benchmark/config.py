@@ -48,6 +48,11 @@ PACKAGED_EXPERIMENTS = "pgbaselines.experiments"
 ALIAS_KEY = "use"
 
 
+def without_alias(section: Mapping[str, Any]) -> dict[str, Any]:
+    """A [baseline.<name>] section as the registered baseline's config (the alias key removed)."""
+    return {k: v for k, v in section.items() if k != ALIAS_KEY}
+
+
 @dataclass(frozen=True)
 class PPOConfig:
     """PPO hyperparameters. Defaults: the paper code's settings (DESIGN.md §5 / issue 3)."""
@@ -120,7 +125,7 @@ class TrialConfig:
     @property
     def baseline_kwargs(self) -> dict[str, Any]:
         """The config handed to the registered baseline (without the alias key)."""
-        return {k: v for k, v in self.baseline_config.items() if k != ALIAS_KEY}
+        return without_alias(self.baseline_config)
 
     def to_dict(self) -> dict[str, Any]:
         return config_to_dict(self)
@@ -346,7 +351,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     for name in baselines:
         section = exp.baseline.get(name, {})
         cls = registered_baseline(name, section)
-        build_config(cls.Config, {k: v for k, v in section.items() if k != ALIAS_KEY}, where=f"baseline.{name}")
+        build_config(cls.Config, without_alias(section), where=f"baseline.{name}")
     return exp
 
 

@@ -85,7 +85,7 @@ def highway_perf_rows(seconds_per_row: float = 1.0) -> list[dict[str, Any]]:
     cpu, wall = time.process_time, time.perf_counter
     plan: list[tuple[str, str, int, Callable[[], float], Callable[[], Any]]] = [
         (HIGHWAY_ID, "single", 1, cpu, lambda: make_env(HIGHWAY_ID)),
-        (HIGHWAY_ID, "subproc", 2, wall, lambda: SubprocVecEnv([partial(_monitored, HIGHWAY_ID)] * 2)),
+        (HIGHWAY_ID, "subproc", 2, wall, lambda: _seeded(SubprocVecEnv([partial(_monitored, HIGHWAY_ID)] * 2))),
         (HIGHWAY_ID, "dummy", 64, cpu, lambda: make_vec(HIGHWAY_ID, 64, seed=0)),
         ("parking-v0", "single", 1, cpu, _parking),
     ]
@@ -93,11 +93,7 @@ def highway_perf_rows(seconds_per_row: float = 1.0) -> list[dict[str, Any]]:
     for env_id, mode, n, clock, build in plan:
         env = build()
         try:
-            if isinstance(env, gym.Env):
-                step = single_env_stepper(env)
-            else:
-                env.seed(0)
-                step = vec_env_stepper(env)
+            step = single_env_stepper(env) if isinstance(env, gym.Env) else vec_env_stepper(env)
             best, mean = measure_steps(step, n, seconds_per_row, clock, chunk_seconds=_CHUNK_SECONDS)
         finally:
             env.close()
@@ -107,6 +103,12 @@ def highway_perf_rows(seconds_per_row: float = 1.0) -> list[dict[str, Any]]:
     for r in rows:
         r["speedup_vs_dummy64"] = round(r["steps_per_s"] / dummy, 2)
     return rows
+
+
+def _seeded(venv: Any) -> Any:
+    """A VecEnv seeded like ``make_vec(..., seed=0)`` (SB3 applies it at the next reset)."""
+    venv.seed(0)
+    return venv
 
 
 def _parking() -> gym.Env:

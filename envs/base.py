@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 from .config_tools import ConfigError, build_config
-from .task_spec import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE, OUTCOME_TRAP, TaskSpec
+from .task_spec import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE, OUTCOME_TRAP, Disc, TaskSpec
 
 C = TypeVar("C")
 
@@ -52,6 +52,21 @@ def coerce_config(cls: type[C], config: Mapping[str, Any] | C | None) -> C:
     if isinstance(config, Mapping):
         return build_config(cls, config)
     raise ConfigError(f"config: expected a mapping or {cls.__name__}, got {type(config).__name__}")
+
+
+def common_task_spec_fields(cfg: Any) -> dict[str, Any]:
+    """The TaskSpec keywords every env config spells the same way: the goal disc, the reward
+    values, the timing and the lidar."""
+    return dict(
+        goal=Disc(cfg.goal_center, cfg.goal_radius),
+        goal_reward=cfg.goal_reward,
+        collision_reward=cfg.collision_reward,
+        timeout_reward=cfg.timeout_penalty,
+        dt=cfg.dt,
+        max_episode_steps=cfg.max_episode_steps,
+        n_rays=cfg.n_rays,
+        ray_max_range=cfg.ray_max_range,
+    )
 
 
 def start_region_problems(spec: TaskSpec) -> list[str]:

@@ -13,10 +13,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .base import BatchCore, TaskEnv, start_region_problems, wrap_angle
+from .base import BatchCore, TaskEnv, common_task_spec_fields, start_region_problems, wrap_angle
 from .config_tools import ConfigError
 from .geometry import RayCaster
-from .task_spec import Box, Disc, StartRegion, StateComponent, TaskSpec
+from .task_spec import Box, StartRegion, StateComponent, TaskSpec
 
 CAR_NAV_ID = "pgbaselines/CarNav-v0"
 _POS_SLACK = 1.0  # [m] observation bounds beyond the map: room for the overshoot of a collision step
@@ -84,14 +84,7 @@ def car_task_spec(cfg: CarNavConfig, env_id: str = CAR_NAV_ID) -> TaskSpec:
         collision_shape="round",
         start=StartRegion(cfg.start_center, (cfg.start_half_extent, cfg.start_half_extent),
                           others=(("theta", *cfg.start_theta), ("v", 0.0, 0.0), ("omega", 0.0, 0.0))),
-        goal=Disc(cfg.goal_center, cfg.goal_radius),
-        goal_reward=cfg.goal_reward,
-        collision_reward=cfg.collision_reward,
-        timeout_reward=cfg.timeout_penalty,
-        dt=cfg.dt,
-        max_episode_steps=cfg.max_episode_steps,
-        n_rays=cfg.n_rays,
-        ray_max_range=cfg.ray_max_range,
+        **common_task_spec_fields(cfg),
         observation_size=len(names) + cfg.n_rays,
         extra=(("v_min", cfg.v_min), ("v_max", cfg.v_max), ("omega_max", cfg.omega_max),
                ("accel_max", cfg.accel_max), ("alpha_max", cfg.alpha_max),

@@ -13,11 +13,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .base import start_region_problems
+from .base import common_task_spec_fields, start_region_problems
 from .config_tools import ConfigError
 from .task_spec import (
     Box,
-    Disc,
     StartRegion,
     StateComponent,
     TaskSpec,
@@ -166,14 +165,7 @@ def highway_task_spec(cfg: HighwayNavConfig, env_id: str = HIGHWAY_NAV_ID) -> Ta
         collision_shape="round",
         start=StartRegion(cfg.start_center, cfg.start_half_extents,
                           others=(("theta", *cfg.start_heading), ("v", *cfg.start_speed))),
-        goal=Disc(cfg.goal_center, cfg.goal_radius),
-        goal_reward=cfg.goal_reward,
-        collision_reward=cfg.collision_reward,
-        timeout_reward=cfg.timeout_penalty,
-        dt=cfg.dt,
-        max_episode_steps=cfg.max_episode_steps,
-        n_rays=cfg.n_rays,
-        ray_max_range=cfg.ray_max_range,
+        **common_task_spec_fields(cfg),
         observation_size=len(names) + cfg.n_rays,
         extra=(
             ("speed_min", cfg.speed_min), ("speed_max", cfg.speed_max), ("accel_max", cfg.accel_max),

@@ -14,10 +14,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .base import BatchCore, TaskEnv, start_region_problems, wrap_angle
+from .base import BatchCore, TaskEnv, common_task_spec_fields, start_region_problems, wrap_angle
 from .config_tools import ConfigError
 from .geometry import RayCaster
-from .task_spec import Box, Disc, StartRegion, StateComponent, TaskSpec
+from .task_spec import Box, StartRegion, StateComponent, TaskSpec
 
 QUAD_TRAP_ID = "pgbaselines/QuadTrap-v0"
 _POS_SLACK = 1.0  # [m] observation bounds beyond the map (positions are clipped there in the obs)
@@ -107,16 +107,9 @@ def quad_task_spec(cfg: QuadTrapConfig, env_id: str = QUAD_TRAP_ID) -> TaskSpec:
         collision_shape="box",
         start=StartRegion(cfg.start_center, (cfg.start_half_extent, cfg.start_half_extent),
                           others=tuple((n, 0.0, 0.0) for n in ("v_x", "v_z", "psi", "omega"))),
-        goal=Disc(cfg.goal_center, cfg.goal_radius),
-        goal_reward=cfg.goal_reward,
-        collision_reward=cfg.collision_reward,
+        **common_task_spec_fields(cfg),
         trap=Box(cfg.trap_center, cfg.trap_half_extents),
         trap_reward=cfg.trap_reward,
-        timeout_reward=cfg.timeout_penalty,
-        dt=cfg.dt,
-        max_episode_steps=cfg.max_episode_steps,
-        n_rays=cfg.n_rays,
-        ray_max_range=cfg.ray_max_range,
         observation_size=len(names) + cfg.n_rays,
         extra=(("m", cfg.mass), ("l", cfg.arm), ("I_yy", cfg.inertia), ("C_D_v", cfg.drag_v),
                ("C_D_psi", cfg.drag_psi), ("g", cfg.gravity), ("thrust_min", cfg.thrust_min),

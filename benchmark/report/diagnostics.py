@@ -39,6 +39,12 @@ def _window(frame: pd.DataFrame, window: str) -> pd.DataFrame:
     return frame.iloc[:n] if window == "first" else frame.iloc[-n:]
 
 
+def _window_mean(part: pd.DataFrame) -> float:
+    """Mean over the window's iterations per seed, then over the seeds (NaN if nothing logged)."""
+    per_seed = part.mean(axis=0, skipna=True).to_numpy(dtype=float)
+    return float(np.nanmean(per_seed)) if np.isfinite(per_seed).any() else math.nan
+
+
 def diagnostics_frame(run: RunData) -> pd.DataFrame:
     """One row per env × baseline × window with complete trials; a metric a baseline does not log
     (V_oc for anything but an OC baseline) is NaN."""
@@ -48,16 +54,15 @@ def diagnostics_frame(run: RunData) -> pd.DataFrame:
             trials = run.complete_trials(env, baseline)
             if not trials:
                 continue
-            for window in WINDOWS:
-                row: dict[str, object] = {"env": env, "baseline": baseline, "window": window, "n_trials": len(trials)}
-                for metric, column, _ in DIAGNOSTIC_METRICS:
-                    values = series(trials, metric)
+            cell = {w: {"env": env, "baseline": baseline, "window": w, "n_trials": len(trials)} for w in WINDOWS}
+            for metric, column, _ in DIAGNOSTIC_METRICS:
+                values = series(trials, metric)
+                for window, row in cell.items():
                     if values.empty:
                         row[column] = math.nan
                         continue
                     part = _window(values, window)
                     row["iterations"] = f"{int(part.index[0])}–{int(part.index[-1])}"
-                    per_seed = part.mean(axis=0, skipna=True).to_numpy(dtype=float)
-                    row[column] = float(np.nanmean(per_seed)) if np.isfinite(per_seed).any() else math.nan
-                rows.append(row)
+                    row[column] = _window_mean(part)
+            rows += cell.values()
     return pd.DataFrame(rows, columns=DIAGNOSTICS_COLUMNS)

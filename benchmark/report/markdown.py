@@ -75,12 +75,12 @@ def _invocation_timing(invocation: dict[str, Any]) -> str:
 
 def _wall_time(invocations: list[dict[str, Any]]) -> str:
     timed = [s for s in map(_invocation_seconds, invocations) if s is not None]
-    interrupted = sum("wall_seconds" not in i for i in invocations)
     untimed = len(invocations) - len(timed)
+    partly_timed = sum("wall_seconds" not in i for i in invocations) - untimed
     text = f"{_hours(sum(timed))} over {len(invocations)} invocation(s)"
     notes = []
-    if interrupted - untimed:
-        notes.append(f"{interrupted - untimed} interrupted, counted up to its last finished trial")
+    if partly_timed:
+        notes.append(f"{partly_timed} interrupted, counted up to its last finished trial")
     if untimed:
         notes.append(f"{untimed} interrupted and not timed, not counted")
     return text + (f" ({'; '.join(notes)})" if notes else "")
