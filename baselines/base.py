@@ -29,7 +29,8 @@ from __future__ import annotations
 
 import dataclasses
 from abc import ABC
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
@@ -95,6 +96,15 @@ def compute_gae(
     return advantages
 
 
+@dataclass(frozen=True)
+class TimeLimitEnd:
+    """An episode cut by the time limit: its true final observation and the env's reward of
+    that step (before SB3's bootstrap)."""
+
+    observation: np.ndarray
+    reward: float
+
+
 @dataclass
 class Rollout:
     """One filled rollout, arrays shaped (n_steps, n_envs, ...) as SB3 stores them.
@@ -103,9 +113,11 @@ class Rollout:
     ``returns`` are the TD(λ) returns G^λ = GAE(V^π) + V^π the critic is trained on, and
     ``critic_advantages`` the GAE advantages of the critic (the ``vpi`` advantage).
     ``last_observations`` / ``last_values`` / ``last_dones`` describe the state after the last
-    step (for bootstrapping). ``terminal_observations[(step, env)]`` holds the true final
-    observation of every episode that ended by time limit (SB3 bootstraps those rewards with
-    γ V^π(terminal) already, see SB3 PR #658).
+    step (for bootstrapping). ``rewards`` are SB3's: at a time-limit truncation SB3 has already
+    added γ V^π(terminal observation) to the reward (SB3 PR #658). ``truncations[(step, env)]``
+    holds, for every episode cut by the time limit, its true final observation and the env's own
+    reward of that step, so a baseline can bootstrap there with its own value or not at all
+    (``rewards_at_truncation``).
     """
 
     observations: np.ndarray
@@ -122,6 +134,7 @@ class Rollout:
     gamma: float
     gae_lambda: float
     buffer: RolloutBuffer | None = None
+    truncations: Mapping[tuple[int, int], TimeLimitEnd] = field(default_factory=dict)
 
     @property
     def n_steps(self) -> int:
@@ -131,11 +144,27 @@ class Rollout:
     def n_envs(self) -> int:
         return int(self.rewards.shape[1])
 
-    def gae(self, values: np.ndarray, last_values: np.ndarray) -> np.ndarray:
-        """GAE of this rollout with another value function (e.g. V_oc) in place of V^π."""
-        return compute_gae(
-            self.rewards, values, self.episode_starts, last_values, self.last_dones, self.gamma, self.gae_lambda
-        )
+    def gae(self, values: np.ndarray, last_values: np.ndarray, rewards: np.ndarray | None = None) -> np.ndarray:
+        """GAE of this rollout with another value function (e.g. V_oc) in place of V^π;
+        ``rewards`` replaces SB3's (e.g. ``rewards_at_truncation``)."""
+        r = self.rewards if rewards is None else rewards
+        return compute_gae(r, values, self.episode_starts, last_values, self.last_dones, self.gamma, self.gae_lambda)
+
+    def rewards_at_truncation(self, value: Callable[[np.ndarray], np.ndarray] | None) -> np.ndarray:
+        """SB3's rewards with its γ V^π bootstrap at time-limit truncations replaced:
+        by γ ``value``(final observation), or by nothing (``value=None``: the truncation is
+        terminal, as in the OC authors' code)."""
+        out = np.array(self.rewards, dtype=np.float32, copy=True)
+        if not self.truncations:
+            return out
+        keys = list(self.truncations)
+        extra = np.zeros(len(keys), dtype=np.float32)
+        if value is not None:
+            finals = np.stack([self.truncations[k].observation for k in keys])
+            extra = self.gamma * np.asarray(value(finals), dtype=np.float32).reshape(-1)
+        for (step, env), add in zip(keys, extra, strict=True):
+            out[step, env] = np.float32(self.truncations[(step, env)].reward) + add
+        return out
 
     @staticmethod
     def flatten(array: np.ndarray) -> np.ndarray:

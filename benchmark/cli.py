@@ -28,7 +28,7 @@ app.add_typer(perf_app, name="perf")
 
 F = TypeVar("F", bound=Callable[..., Any])
 out_console = Console(width=None if sys.stdout.isatty() else 200)
-DEFAULT_OC_ENVS = ("pgbaselines/CarNav-v0", "pgbaselines/QuadTrap-v0")
+DEFAULT_OC_ENVS = ("pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1")
 
 
 def user_errors(fn: F) -> F:
@@ -175,10 +175,43 @@ def report_command(
     _write_report(run_dir, out)
 
 
+@app.command("calibrate")
+@user_errors
+def calibrate_command(
+    plan: Annotated[str, typer.Argument(help="Packaged calibration plan (paper-tasks) or a TOML path.")] = "paper-tasks",
+    out: Annotated[Path, typer.Option(help="Folder for the probes and the control arm's runs.")] = Path(
+        "runs/calibration"),
+    workers: Annotated[int | None, typer.Option(help="Parallel trials (default: the machine's cores).")] = None,
+    only: Annotated[str | None, typer.Option(help="Comma-separated candidates to probe and train.")] = None,
+    probe_only: Annotated[bool, typer.Option("--probe-only", help="Probe the candidates, train nothing.")] = False,
+    report: Annotated[Path | None, typer.Option(help="Report folder (default OUT/report).")] = None,
+) -> None:
+    """Calibrate a task's open choices against the control arm (plain PPO): probe every candidate,
+    train the control arm on those meeting the precondition, pick by the plan's rule, report all."""
+    from pgbaselines.calibration import calibrate, load_plan, write_calibration_report
+    from pgbaselines.runner import default_workers
+    from pgbaselines.store import git_revision
+
+    n_workers = workers if workers is not None else default_workers()
+    if n_workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {n_workers}")
+    p = load_plan(plan)
+    names = [s.strip() for s in only.split(",") if s.strip()] if only else None
+    rows = calibrate(p, out, n_workers, names, train=not probe_only)
+    path = write_calibration_report(p, rows, report or out / "report", git_revision(),
+                                    " ".join(["pgbaselines", *sys.argv[1:]]))
+    for r in rows:
+        print(f"{r['candidate']:<24} random goal {r.get('random_goal', float('nan')):.3f} trap "
+              f"{r.get('random_trap', float('nan')):.3f} | {r['precondition']:<28} | seeds {r['seeds_done']} "
+              f"success {r.get('success_rate', float('nan')):.2f} trap {r.get('trap_rate', float('nan')):.2f}"
+              f"{'  <- picked' if r['picked'] else ''}", file=sys.stderr)
+    print(f"report: {path}", file=sys.stderr)
+
+
 @app.command("show-env")
 @user_errors
 def show_env_command(
-    env_id: Annotated[str, typer.Argument(help="Env id, e.g. pgbaselines/QuadTrap-v0.")],
+    env_id: Annotated[str, typer.Argument(help="Env id, e.g. pgbaselines/QuadTrap-v1.")],
     out: Annotated[Path, typer.Option(help="PNG file to write.")] = Path("env.png"),
     seed: Annotated[int, typer.Option(help="Seed of the sample state whose rays are drawn.")] = 0,
 ) -> None:
@@ -195,7 +228,7 @@ def show_env_command(
 @app.command("oc-value")
 @user_errors
 def oc_value_command(
-    env_id: Annotated[str, typer.Argument(help="Env id with a TaskSpec, e.g. pgbaselines/CarNav-v0.")],
+    env_id: Annotated[str, typer.Argument(help="Env id with a TaskSpec, e.g. pgbaselines/CarNav-v1.")],
     set_: Annotated[list[str] | None, typer.Option("--set", help="OC config override, e.g. horizon=40.")] = None,
     out: Annotated[Path, typer.Option(help="Folder for the heatmap and trajectory plots.")] = Path("oc-value"),
 ) -> None:

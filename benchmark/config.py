@@ -3,21 +3,21 @@
 An experiment file looks like this (every key optional except ``name``)::
 
     name = "quick"
-    envs = ["pgbaselines/CarNav-v0", "pgbaselines/QuadTrap-v0"]
+    envs = ["pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1"]
     baselines = ["vpi", "oc", "stein", "qprop"]
     seeds = [0, 1]
     iterations = 20                 # PPO iterations of n_steps × n_envs env steps each
 
     [ppo]                           # PPOConfig fields
     n_steps = 512
-    [ppo_overrides."pgbaselines/QuadTrap-v0"]   # per-env PPO overrides
+    [ppo_overrides."pgbaselines/QuadTrap-v1"]   # per-env PPO overrides
     gamma = 0.99
     [baseline.oc]                   # per-baseline config (the baseline's Config fields)
     horizon = 40
     [baseline.oc-authors]           # an alias: list "oc-authors" in `baselines` to run oc again
     use = "oc"                      # with another config, side by side
     bootstrap = "oc"
-    [env."pgbaselines/CarNav-v0"]   # env config (the env's Config fields)
+    [env."pgbaselines/CarNav-v1"]   # env config (the env's Config fields)
     timeout_penalty = -400.0
     [eval]                          # EvalConfig fields
     every_iterations = 5
@@ -72,6 +72,13 @@ class PPOConfig:
     target_kl: float | None = None
     net_arch: tuple[int, ...] = (64, 64)
     activation: Literal["tanh", "relu"] = "tanh"
+    # initial log σ of the Gaussian policy on actions in [−1, 1]; SB3's default 0 is σ = 1, the
+    # whole half range. The OC authors' PPO starts at σ = 0.25 of the half range (log 0.25)
+    log_std_init: float = 0.0
+    # running mean/std observation normalisation inside the policy, clipped to ±obs_clip (the
+    # authors' PPO); baselines still read raw observations (pgbaselines.obs_norm)
+    normalize_observations: bool = False
+    obs_clip: float = 5.0
     measure_pg_variance: bool = True
 
     def __post_init__(self) -> None:
@@ -80,6 +87,10 @@ class PPOConfig:
                 raise ConfigError(f"ppo.{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ConfigError("ppo.gamma must be in (0, 1] and ppo.gae_lambda in [0, 1]")
+        if not self.obs_clip > 0.0:
+            raise ConfigError(f"ppo.obs_clip must be > 0, got {self.obs_clip}")
+        if not -20.0 <= self.log_std_init <= 2.0:
+            raise ConfigError(f"ppo.log_std_init must be in [-20, 2] (σ = e^value), got {self.log_std_init}")
         if self.batch_size > self.n_steps * self.n_envs:
             raise ConfigError(
                 f"ppo.batch_size ({self.batch_size}) exceeds the rollout size n_steps × n_envs "
@@ -226,7 +237,7 @@ def _parse_value(text: str) -> Any:
 
 def apply_overrides(document: dict[str, Any], assignments: list[str]) -> dict[str, Any]:
     """Apply ``key.sub=value`` assignments. Quoted segments may contain dots:
-    ``env."pgbaselines/CarNav-v0".timeout_penalty=-400``."""
+    ``env."pgbaselines/CarNav-v1".timeout_penalty=-400``."""
     doc = copy.deepcopy(document)
     for assignment in assignments:
         if "=" not in assignment:
@@ -294,7 +305,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     _validate_keys(document)
     if "name" not in document:
         raise ConfigError("experiment needs a name (top-level key 'name')")
-    envs = tuple(document.get("envs", ["pgbaselines/CarNav-v0", "pgbaselines/QuadTrap-v0"]))
+    envs = tuple(document.get("envs", ["pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1"]))
     for env_id in envs:
         check_env_id(env_id)
     baselines = tuple(document.get("baselines", ["vpi"]))

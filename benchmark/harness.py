@@ -35,8 +35,10 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
+from pgbaselines.baselines.base import TimeLimitEnd
 from pgbaselines.envs.task_spec import TaskSpec
 from pgbaselines.metrics import EpisodeOutcomeCallback, advantage_spread, policy_gradient_variance
+from pgbaselines.obs_norm import update_observation_statistics
 
 BASELINE_STATE_ENTRY = "baseline_state.pt"  # extra zip entry; SB3's loader ignores non-.pth names
 # The baseline state being loaded: SB3's ``load`` builds the model (and so runs the baseline's
@@ -73,6 +75,28 @@ class BaselineRolloutBuffer(RolloutBuffer):
 
     def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> IndexedRolloutBufferSamples:  # type: ignore[override]
         return IndexedRolloutBufferSamples(*super()._get_samples(batch_inds, env), indices=batch_inds)
+
+
+class TimeLimitRecorder(BaseCallback):
+    """Records, per rollout, the episodes the time limit cut: their final observation and the
+    env's reward of that step, keyed (buffer step, env). SB3 adds γ V^π(final) to that reward
+    after the callbacks run (``collect_rollouts``), so ``on_step`` still sees the env's own."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ends: dict[tuple[int, int], TimeLimitEnd] = {}
+
+    def _on_rollout_start(self) -> None:
+        self.ends = {}
+
+    def _on_step(self) -> bool:
+        step = int(self.model.rollout_buffer.pos)
+        rewards = self.locals["rewards"]
+        for env, (done, info) in enumerate(zip(self.locals["dones"], self.locals["infos"], strict=True)):
+            final = info.get("terminal_observation")
+            if done and final is not None and info.get("TimeLimit.truncated", False):
+                self.ends[(step, env)] = TimeLimitEnd(np.array(final, copy=True), float(rewards[env]))
+        return True
 
 
 def _task_spec_of(env: VecEnv | None) -> TaskSpec | None:
@@ -157,6 +181,7 @@ class BaselinePPO(PPO):
             )
         )
         self._outcomes = EpisodeOutcomeCallback()
+        self._time_limits = TimeLimitRecorder()
         # The actor's parameters: everything the actor loss can reach (not the critic head).
         critic_prefixes = ("value_net.", "mlp_extractor.value_net.", "vf_features_extractor.")
         self._actor_params = [
@@ -169,7 +194,7 @@ class BaselinePPO(PPO):
             callback = CallbackList(callback)
         elif callback is not None and not isinstance(callback, BaseCallback):
             callback = ConvertCallback(callback)
-        extra: list[BaseCallback] = [self._outcomes, *self.baseline.callbacks()]
+        extra: list[BaseCallback] = [self._outcomes, self._time_limits, *self.baseline.callbacks()]
         merged = CallbackList(extra + ([callback] if callback is not None else []))
         return super()._init_callback(merged, progress_bar)
 
@@ -192,6 +217,7 @@ class BaselinePPO(PPO):
             gamma=self.gamma,
             gae_lambda=self.gae_lambda,
             buffer=buf,
+            truncations=dict(self._time_limits.ends),
         )
 
     def train(self) -> None:
@@ -332,6 +358,9 @@ class BaselinePPO(PPO):
         if self.clip_range_vf is not None:
             self.logger.record("train/clip_range_vf", clip_range_vf)
         # ---- end of SB3's loop ----
+        # Observation statistics move after the epochs, so the epochs' ratios start at 1 against
+        # the log-probabilities the rollout stored; the next rollout uses the new statistics.
+        update_observation_statistics(self.policy, self.rollout_buffer.observations)
 
         for key, value in self.baseline.fit_after_update(rollout).items():
             metrics[f"baseline/{key}"] = float(value)
@@ -366,6 +395,7 @@ class BaselinePPO(PPO):
             "baseline",
             "_baseline_instance",
             "_outcomes",
+            "_time_limits",
             "_actor_params",
             "iteration_listeners",
             "last_iteration_metrics",

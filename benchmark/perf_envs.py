@@ -72,14 +72,14 @@ def env_perf_table(seconds_per_row: float = 1.0, env_ids: tuple[str, ...] | None
 
     Modes: ``single`` (``gymnasium.make`` env with its wrappers, reset on episode end),
     ``batched`` at N = 1, 16, 64 (``BatchedVecEnv``) and ``dummy`` at N = 64 (SB3 ``DummyVecEnv``
-    of Monitor-wrapped single envs, the route SB3's ``make_vec_env`` takes). HighwayNav-v0 has no
+    of Monitor-wrapped single envs, the route SB3's ``make_vec_env`` takes). HighwayNav-v1 has no
     batched core: its rows come from ``pgbaselines.perf_highway.highway_perf_rows``.
     """
     from pgbaselines.envs import ENV_IDS, make_env, make_vec
 
     rows: list[dict[str, Any]] = []
     for env_id in env_ids or ENV_IDS:
-        if env_id == "pgbaselines/HighwayNav-v0":  # no batched core: single, SubprocVecEnv ×2, dummy ×64
+        if env_id == "pgbaselines/HighwayNav-v1":  # no batched core: single, SubprocVecEnv ×2, dummy ×64
             from pgbaselines.perf_highway import highway_perf_rows
 
             rows += highway_perf_rows(seconds_per_row)

@@ -29,7 +29,7 @@ from pgbaselines.baselines import available_baselines
 from pgbaselines.envs import make_vec
 from pgbaselines.harness import BaselinePPO
 
-ENV_ID = "pgbaselines/CarNav-v0"
+ENV_ID = "pgbaselines/CarNav-v1"
 SETTINGS = {
     "paper (1×1024, mb 64, 10 ep)": {"n_envs": 1, "n_steps": 1024, "batch_size": 64, "n_epochs": 10},
     "large-batch (16×256, mb 512, 5 ep)": {"n_envs": 16, "n_steps": 256, "batch_size": 512, "n_epochs": 5},

@@ -1,4 +1,4 @@
-"""Stepping speed of HighwayNav-v0 (highway-env's car): its rows of ``pgbaselines perf envs``.
+"""Stepping speed of HighwayNav-v1 (highway-env's car): its rows of ``pgbaselines perf envs``.
 
 ``highway_perf_rows()`` measures env-steps/s with uniform random actions in [−1, 1]² and
 auto-resets, as in training, with the row keys of ``perf_envs.env_perf_table``:
@@ -19,8 +19,8 @@ best chunk / mean over 2 s of each row, two runs):
 | HighwayNav single | 6,600–7,400 | 4,000–4,700 |
 | HighwayNav SubprocVecEnv ×2 (wall clock) | 4,100–4,400 | 2,100–2,800 |
 | HighwayNav DummyVecEnv ×64 | 7,200–7,900 | 3,700–4,600 |
-| CarNav-v0 single (numpy, same harness) | 11,500–12,200 | 10,700–11,100 |
-| CarNav-v0 batched ×64 (numpy) | 376,000–383,000 | 317,000–348,000 |
+| CarNav-v1 single (numpy, same harness) | 11,500–12,200 | 10,700–11,100 |
+| CarNav-v1 batched ×64 (numpy) | 376,000–383,000 | 317,000–348,000 |
 | highway-env parking-v0 single | 250–280 | 220–250 |
 
 The best/mean spread is mostly the scene, not noise: a chunk spent next to an obstacle runs
@@ -60,7 +60,7 @@ import gymnasium as gym
 
 from pgbaselines.perf_envs import measure_steps, single_env_stepper, vec_env_stepper
 
-HIGHWAY_ID = "pgbaselines/HighwayNav-v0"
+HIGHWAY_ID = "pgbaselines/HighwayNav-v1"
 _CHUNK_SECONDS = 0.05  # [s] per measured chunk
 
 

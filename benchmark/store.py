@@ -84,7 +84,7 @@ def _json_default(value: Any) -> Any:
 
 
 def env_slug(env_id: str) -> str:
-    """Folder name of an env id: ``pgbaselines/CarNav-v0`` → ``CarNav-v0``; other namespaces keep
+    """Folder name of an env id: ``pgbaselines/CarNav-v1`` → ``CarNav-v1``; other namespaces keep
     theirs with ``/`` replaced."""
     return env_id.removeprefix("pgbaselines/").replace("/", "__")
 

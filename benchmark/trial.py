@@ -20,6 +20,7 @@ from pgbaselines.config import TrialConfig
 from pgbaselines.envs import make_vec
 from pgbaselines.harness import BaselinePPO
 from pgbaselines.metrics import OUTCOME_KEYS
+from pgbaselines.obs_norm import NormalizedObservations
 from pgbaselines.store import CsvAppender, atomic_write_json
 
 WALL_TIME_COLUMNS = ("time/wall_seconds", "train/update_seconds")
@@ -60,6 +61,12 @@ def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> Base
     ppo = trial.ppo
     env = make_vec(trial.env_id, ppo.n_envs, seed=trial.seed, config=dict(trial.env_config) or None)
     activation = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU}[ppo.activation]
+    policy_kwargs: dict[str, Any] = {"net_arch": list(ppo.net_arch), "activation_fn": activation}
+    if ppo.log_std_init != 0.0:  # SB3's default; left out so the vpi == stock PPO check holds
+        policy_kwargs["log_std_init"] = ppo.log_std_init
+    if ppo.normalize_observations:
+        policy_kwargs["features_extractor_class"] = NormalizedObservations
+        policy_kwargs["features_extractor_kwargs"] = {"clip": ppo.obs_clip}
     return BaselinePPO(
         "MlpPolicy",
         env,
@@ -78,7 +85,7 @@ def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> Base
         max_grad_norm=ppo.max_grad_norm,
         normalize_advantage=ppo.normalize_advantage,
         target_kl=ppo.target_kl,
-        policy_kwargs={"net_arch": list(ppo.net_arch), "activation_fn": activation},
+        policy_kwargs=policy_kwargs,
         tensorboard_log=str(tensorboard_dir) if tensorboard_dir else None,
         seed=trial.seed,
         device="cpu",

@@ -1,4 +1,4 @@
-"""CarNav-v0: a differential-drive car (TurtleBot-like) navigating to a goal among box obstacles.
+"""CarNav-v1: a differential-drive car (TurtleBot-like) navigating to a goal among box obstacles.
 
 The paper's first task (§IV-A, DESIGN.md §4), simulated in numpy instead of Gazebo. The physics
 and the lidar live in ``CarNavCore`` (N copies at once); ``CarNavEnv`` is that core with N = 1,
@@ -18,7 +18,7 @@ from .config_tools import ConfigError
 from .geometry import RayCaster
 from .task_spec import Box, StartRegion, StateComponent, TaskSpec
 
-CAR_NAV_ID = "pgbaselines/CarNav-v0"
+CAR_NAV_ID = "pgbaselines/CarNav-v1"
 _POS_SLACK = 1.0  # [m] observation bounds beyond the map: room for the overshoot of a collision step
 
 
@@ -47,7 +47,9 @@ class CarNavConfig:
     dt: float = 0.1  # [s] control period (10 Hz, a TurtleBot's usual command rate)
     goal_reward: float = 1000.0
     collision_reward: float = -400.0
-    timeout_penalty: float = 0.0  # reward added on the timeout step (≤ 0); the authors' code used −400
+    # reward added on the timeout step (≤ 0). v1: −400 as in both DubinsCarEnv versions of the
+    # authors' code; with 0, standing still (0) beats exploring (risk −400) and PPO learns to wait
+    timeout_penalty: float = -400.0
     max_episode_steps: int = 300  # time limit [steps] = 30 s
 
     def __post_init__(self) -> None:
@@ -174,8 +176,8 @@ class CarNavEnv(TaskEnv[CarNavConfig]):
     ## Rewards
 
     On the new position after the step: +1000 inside the goal disc (centre (3.5, 3.5), radius 1 m),
-    −400 on collision, 0 elsewhere; optionally ``timeout_penalty`` (default 0; the authors' public
-    code used −400) on the timeout step. The reward is ``task_spec.classify`` of the position.
+    −400 on collision, 0 elsewhere; ``timeout_penalty`` (default −400, as the authors' public
+    code) on the timeout step. The reward is ``task_spec.classify`` of the position.
 
     Collision is exact geometry: the robot centre is closer than 0.3 m (``collision_radius``) to a
     box or to a wall — exactly ``TaskSpec.collides`` with ``collision_shape = "round"``. This is the
@@ -200,7 +202,7 @@ class CarNavEnv(TaskEnv[CarNavConfig]):
 
     ## Arguments
 
-    ``gymnasium.make("pgbaselines/CarNav-v0", config={"goal_radius": 0.5})``: ``config`` is a
+    ``gymnasium.make("pgbaselines/CarNav-v1", config={"goal_radius": 0.5})``: ``config`` is a
     mapping of ``CarNavConfig`` fields (unknown keys raise ``ConfigError`` naming the valid ones) or
     a ``CarNavConfig``. To change the time limit set ``config={"max_episode_steps": M}``; with plain
     ``gymnasium.make`` also pass ``max_episode_steps=M`` when M > 300 (``pgbaselines.envs.make_vec``
@@ -209,6 +211,7 @@ class CarNavEnv(TaskEnv[CarNavConfig]):
     ## Version History
 
     * v0: initial version (numpy re-implementation of the paper's Gazebo task).
+    * v1: the timeout step pays −400 (``timeout_penalty``), as the authors' code does.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}  # 1/dt

@@ -1,4 +1,4 @@
-"""HighwayNav-v0: highway-env's kinematic-bicycle car in a walled yard of static obstacles.
+"""HighwayNav-v1: highway-env's kinematic-bicycle car in a walled yard of static obstacles.
 
 The suite's third car task runs on a simulator nobody here wrote (DESIGN.md §4, issue 7): the
 vehicle, its dynamics, the road, the obstacles, the goal landmark and the collision test are all
@@ -102,7 +102,7 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
 
     +1000 when highway-env reports the pad touched (``landmark.hit``: the car's rotated rectangle
     intersects the pad), −400 when it reports a crash (``vehicle.crashed``: against an obstacle or
-    a wall — leaving the yard is a crash), 0 otherwise; optionally ``timeout_penalty`` (default 0)
+    a wall — leaving the yard is a crash), 0 otherwise; ``timeout_penalty`` (default −400)
     on the timeout step. A step that does both counts as the goal (``TaskSpec.classify``'s priority).
     ``info``: ``is_success``, ``is_collision``, ``is_trap`` (always false), ``is_timeout`` and the reward
     parts ``reward_goal``, ``reward_collision``, ``reward_trap``, ``reward_timeout``.
@@ -134,7 +134,7 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Arguments
 
-    ``gymnasium.make("pgbaselines/HighwayNav-v0", config={"speed_max": 8.0})``: ``config`` is a
+    ``gymnasium.make("pgbaselines/HighwayNav-v1", config={"speed_max": 8.0})``: ``config`` is a
     mapping of ``HighwayNavConfig`` fields (unknown keys raise ``ConfigError`` naming the valid ones)
     or a ``HighwayNavConfig``; with plain ``gymnasium.make`` also pass ``max_episode_steps=M`` when
     the config's M > 150. ``render_mode="rgb_array"`` gives a small top-down raster of the RL info
@@ -143,6 +143,7 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Version History
 
     * v0: initial version (highway-env 1.12.1 vehicle, road, objects and collision logic).
+    * v1: the timeout step pays −400 (``timeout_penalty``), as CarNav-v1.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 5}

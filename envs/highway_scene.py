@@ -1,4 +1,4 @@
-"""The HighwayNav-v0 scene: its config, its TaskSpec (the OC baseline's abstraction of it), the
+"""The HighwayNav-v1 scene: its config, its TaskSpec (the OC baseline's abstraction of it), the
 yard built from highway-env's own ``Road``, ``Obstacle`` and ``Landmark`` objects, and a small
 raster renderer. The env itself (stepping, observation, reward) is ``highway_nav.HighwayNavEnv``.
 """
@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from .highway_nav import HighwayNavEnv
 
 
-HIGHWAY_NAV_ID = "pgbaselines/HighwayNav-v0"
+HIGHWAY_NAV_ID = "pgbaselines/HighwayNav-v1"
 VEHICLE_LENGTH = 5.0  # [m] highway_env Vehicle.LENGTH (checked when highway-env is imported)
 VEHICLE_WIDTH = 2.0  # [m] highway_env Vehicle.WIDTH
 HALF_LENGTH = VEHICLE_LENGTH / 2.0  # [m] 2.5: centre to front bumper of highway-env's car
@@ -48,7 +48,7 @@ def highway() -> SimpleNamespace:
     from highway_env.vehicle.objects import Landmark, Obstacle
 
     if (Vehicle.LENGTH, Vehicle.WIDTH) != (VEHICLE_LENGTH, VEHICLE_WIDTH):
-        raise RuntimeError(f"highway-env's Vehicle is {Vehicle.LENGTH} m × {Vehicle.WIDTH} m; HighwayNav-v0 "
+        raise RuntimeError(f"highway-env's Vehicle is {Vehicle.LENGTH} m × {Vehicle.WIDTH} m; HighwayNav-v1 "
                            f"assumes {VEHICLE_LENGTH} m × {VEHICLE_WIDTH} m (highway-env 1.12)")
     return SimpleNamespace(LineType=LineType, StraightLane=StraightLane, Road=Road, RoadNetwork=RoadNetwork,
                            lmap=lmap, Vehicle=Vehicle, Landmark=Landmark, Obstacle=Obstacle)
@@ -87,7 +87,7 @@ class HighwayNavConfig:
     ray_max_range: float = 20.0  # [m] half the yard's width (40 m)
     goal_reward: float = 1000.0
     collision_reward: float = -400.0
-    timeout_penalty: float = 0.0  # reward added on the timeout step (≤ 0)
+    timeout_penalty: float = -400.0  # reward added on the timeout step (≤ 0); v1: −400 as CarNav-v1
     max_episode_steps: int = 150  # time limit [steps] = 30 s at 5 Hz
 
     @property

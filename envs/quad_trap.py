@@ -1,4 +1,4 @@
-"""QuadTrap-v0: a planar quadrotor that must climb around obstacles to a goal, past a trap.
+"""QuadTrap-v1: a planar quadrotor that must climb around obstacles to a goal, past a trap.
 
 The paper's second task (§IV-E, DESIGN.md §4), simulated in numpy instead of ROS. The physics
 and the rangefinder live in ``QuadTrapCore`` (N copies at once); ``QuadTrapEnv`` is that core
@@ -14,12 +14,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .base import BatchCore, TaskEnv, common_task_spec_fields, start_region_problems, wrap_angle
+from .base import BatchCore, StepResult, TaskEnv, common_task_spec_fields, start_region_problems, wrap_angle
 from .config_tools import ConfigError
 from .geometry import RayCaster
-from .task_spec import Box, StartRegion, StateComponent, TaskSpec
+from .task_spec import OUTCOME_COLLISION, Box, StartRegion, StateComponent, TaskSpec
 
-QUAD_TRAP_ID = "pgbaselines/QuadTrap-v0"
+QUAD_TRAP_ID = "pgbaselines/QuadTrap-v1"
 _POS_SLACK = 1.0  # [m] observation bounds beyond the map (positions are clipped there in the obs)
 
 
@@ -46,6 +46,10 @@ class QuadTrapConfig:
     gravity: float = 9.81  # g [m/s²]
     thrust_min: float = 0.0  # [N] per rotor at action −1
     thrust_max: float = 12.0  # [N] per rotor at action +1; hover mg/2 = 6.13 N sits near action 0
+    # v1: the authors' env ends an episode when the pitch leaves ±1.4 rad (a turned-over
+    # quadrotor); here that is a crash (collision outcome, ``collision_reward``). None = off
+    turnover_angle: float | None = 1.4  # [rad]
+    start_pitch_spread: float = 0.1  # [rad] start pitch uniform in ±this (the authors' env: ±0.1)
     dt: float = 0.05  # [s] control period (20 Hz)
     motor_time_constant: float = 0.0  # [s] first-order rotor lag; 0 = off (thrust = command)
     accel_noise_std: float = 0.0  # [m/s²] additive Gaussian noise on dv_x/dt and dv_z/dt; 0 = off
@@ -68,8 +72,14 @@ class QuadTrapConfig:
             problems.append("trap_half_extents must be > 0")
         if min(self.motor_time_constant, self.accel_noise_std, self.angular_accel_noise_std) < 0.0:
             problems.append("motor_time_constant and the noise levels must be ≥ 0")
-        if not self.thrust_min < 0.5 * self.mass * self.gravity < self.thrust_max:
-            problems.append("thrust_min < m·g/2 < thrust_max is needed (hover and falling reachable)")
+        if not 0.0 <= self.thrust_min < self.thrust_max:
+            problems.append("0 ≤ thrust_min < thrust_max is needed [N per rotor]")
+        elif not 0.5 * self.mass * self.gravity < self.thrust_max:
+            problems.append("thrust_max > m·g/2 is needed (the robot must be able to climb)")
+        if self.turnover_angle is not None and not 0.0 < self.turnover_angle < math.pi:
+            problems.append("turnover_angle must be in (0, π) rad or None (off)")
+        if not 0.0 <= self.start_pitch_spread < 0.5:
+            problems.append("start_pitch_spread must be in [0, 0.5) rad")
         if self.n_rays < 1 or self.max_episode_steps < 1:
             problems.append("n_rays and max_episode_steps must be ≥ 1")
         if self.timeout_penalty > 0.0:
@@ -106,7 +116,8 @@ def quad_task_spec(cfg: QuadTrapConfig, env_id: str = QUAD_TRAP_ID) -> TaskSpec:
         collision_margin=cfg.inflation,
         collision_shape="box",
         start=StartRegion(cfg.start_center, (cfg.start_half_extent, cfg.start_half_extent),
-                          others=tuple((n, 0.0, 0.0) for n in ("v_x", "v_z", "psi", "omega"))),
+                          others=(("v_x", 0.0, 0.0), ("v_z", 0.0, 0.0),
+                                  ("psi", -cfg.start_pitch_spread, cfg.start_pitch_spread), ("omega", 0.0, 0.0))),
         **common_task_spec_fields(cfg),
         trap=Box(cfg.trap_center, cfg.trap_half_extents),
         trap_reward=cfg.trap_reward,
@@ -132,8 +143,9 @@ class QuadTrapCore(BatchCore[QuadTrapConfig]):
         super().__init__(config)
         c = config
         self.spec = quad_task_spec(c)
-        hover = 0.5 * c.mass * c.gravity  # [N] per rotor
-        self.hidden_defaults = (hover, hover)  # a start "level, at rest" means the rotors hold hover
+        # a start "at rest" means the rotors hold hover, or the nearest thrust the range allows
+        hover = min(max(0.5 * c.mass * c.gravity, c.thrust_min), c.thrust_max)  # [N] per rotor
+        self.hidden_defaults = (hover, hover)
         (x_lo, x_hi), (z_lo, z_hi) = c.map_bounds
         s, vb, wb = _POS_SLACK, c.speed_bound, c.rate_bound
         low = [x_lo - s, -vb, z_lo - s, -vb, -math.pi, -wb] + [0.0] * c.n_rays
@@ -187,6 +199,21 @@ class QuadTrapCore(BatchCore[QuadTrapConfig]):
         out[6] = f1
         out[7] = f2
         return out
+
+    def transition(self, state: np.ndarray, actions: np.ndarray, elapsed: np.ndarray,
+                   noise: np.ndarray | None) -> StepResult:
+        res = super().transition(state, actions, elapsed, noise)
+        limit = self.config.turnover_angle
+        if limit is None:
+            return res
+        turned = (np.abs(res.state[4]) > limit) & ~res.terminated
+        if not turned.any():
+            return res
+        outcome = np.where(turned, OUTCOME_COLLISION, res.outcome)
+        terminated = res.terminated | turned
+        timeout = res.truncated & ~terminated
+        reward = self.spec.reward_of_outcome(outcome) + self.spec.timeout_reward * timeout
+        return StepResult(res.state, reward, terminated, res.truncated, outcome, timeout)
 
     def rays(self, state: np.ndarray) -> np.ndarray:
         # body-fixed rangefinder: ray k at body angle 45°·k from the body x axis towards the
@@ -261,14 +288,14 @@ class QuadTrapEnv(TaskEnv[QuadTrapConfig]):
 
     Terminated on goal, trap or collision; truncated after 400 steps (20 s) by the registered
     ``max_episode_steps`` (the env truncates itself at the same step; ``info["is_timeout"]`` is true
-    on it). ``info`` as for CarNav-v0: ``is_success``, ``is_collision``, ``is_trap``, ``is_timeout``,
+    on it). ``info`` as for CarNav-v1: ``is_success``, ``is_collision``, ``is_trap``, ``is_timeout``,
     ``reward_goal``, ``reward_collision``, ``reward_trap``, ``reward_timeout``.
 
     ## Arguments
 
-    ``gymnasium.make("pgbaselines/QuadTrap-v0", config={"motor_time_constant": 0.05})``: ``config``
+    ``gymnasium.make("pgbaselines/QuadTrap-v1", config={"motor_time_constant": 0.05})``: ``config``
     is a mapping of ``QuadTrapConfig`` fields (unknown keys raise ``ConfigError``) or a
-    ``QuadTrapConfig``; the time limit is ``config["max_episode_steps"]`` (see CarNav-v0).
+    ``QuadTrapConfig``; the time limit is ``config["max_episode_steps"]`` (see CarNav-v1).
 
     ## Version History
 

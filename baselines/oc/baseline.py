@@ -2,15 +2,23 @@
 
 b(s_t) = V_oc(x_t), x_t = the OC-state components of the observation s_t (paper §III-D).
 
-- ``bootstrap = "critic"`` (paper eq. "gae actor critic"): A_t = G^λ_t − V_oc(x_t), with
-  G^λ_t = GAE(V^π)_t + V^π(s_t) the TD(λ) return of the critic (``rollout.returns``); the critic
-  keeps training on G^λ.
-- ``bootstrap = "oc"`` (the authors' public code): GAE(γ, λ) computed with V_oc as the value
-  everywhere, λ = ``gae_lambda`` (None = PPO's λ; the authors' main run used λ = 1).
+- ``bootstrap = "oc"`` (default; the authors' public code, ``ppo1/pposgd_simple.py``: the loaded
+  V_oc *is* the value inside ``add_vtarg_and_adv``, frozen by ``vf_switch=no``): GAE(γ, λ)
+  computed with V_oc as the value everywhere, λ = ``gae_lambda`` (default 0.95, their
+  ``ppo_params.json``; None = PPO's λ). With λ < 1 the λ-return itself bootstraps on V_oc,
+  the only place a state baseline changes the expected update; λ = 1 makes V_oc a pure b(s).
+- ``bootstrap = "critic"`` (the paper text's eq. "gae actor critic"): A_t = G^λ_t − V_oc(x_t),
+  with G^λ_t = GAE(V^π)_t + V^π(s_t) the TD(λ) return of the critic (``rollout.returns``).
+
+At a time-limit truncation (``bootstrap = "oc"``) the λ-return either stops
+(``truncation = "terminal"``, default: the authors' env ends the episode with done = True and
+no bootstrap, and CarNav-v1's timeout pays −400 like a crash) or bootstraps on γ V_oc of the
+final state (``truncation = "v_oc"``); never on V^π. The critic V^π still trains (it serves
+the ``critic`` form and the diagnostics) but does not enter the ``oc`` advantage.
 
 V_oc is built (or loaded from the cache) at ``setup`` and frozen during training. The config is
 flat: every key of ``OCConfig``, ``DatasetConfig`` and ``FitConfig`` (see ``config.py``), plus
-``cache_dir``, ``use_cache``, ``bootstrap``, ``gae_lambda`` and ``lazy`` (build at the first
+``cache_dir``, ``use_cache``, ``bootstrap``, ``gae_lambda``, ``truncation`` and ``lazy`` (build at the first
 ``advantages`` call instead of at ``setup``, so that a reloaded model whose V_oc comes from
 ``load_state_dict`` never solves).
 """
@@ -34,8 +42,9 @@ __all__ = ["OCBaselineConfig", "OptimalControlBaseline", "build_value_function"]
 
 _SECTIONS: tuple[tuple[str, type], ...] = (("oc", OCConfig), ("dataset", DatasetConfig), ("fit", FitConfig))
 _OWN: list[tuple[str, Any, Any]] = [
-    ("bootstrap", Literal["critic", "oc"], "critic"),
-    ("gae_lambda", float | None, None),
+    ("bootstrap", Literal["oc", "critic"], "oc"),
+    ("gae_lambda", float | None, 0.95),
+    ("truncation", Literal["terminal", "v_oc"], "terminal"),
     ("cache_dir", str | None, None),
     ("use_cache", bool, True),
     ("lazy", bool, False),
@@ -70,8 +79,8 @@ OCBaselineConfig = dataclasses.make_dataclass(
     frozen=True,
     namespace={"__post_init__": _post_init, "value_config": _value_config,
                "__doc__": "Flat config of the ``oc`` baseline: OCConfig + DatasetConfig + FitConfig keys "
-                          "(see pgbaselines.baselines.oc.config) + bootstrap, gae_lambda, cache_dir, "
-                          "use_cache, lazy."},
+                          "(see pgbaselines.baselines.oc.config) + bootstrap, gae_lambda, truncation, "
+                          "cache_dir, use_cache, lazy."},
 )
 OCBaselineConfig.__module__ = __name__
 
@@ -129,7 +138,8 @@ class OptimalControlBaseline(Baseline):
         else:
             r = rollout if self.config.gae_lambda is None else dataclasses.replace(
                 rollout, gae_lambda=self.config.gae_lambda)
-            adv = r.gae(v, vf(rollout.last_observations).astype(np.float32))
+            rewards = r.rewards_at_truncation(vf if self.config.truncation == "v_oc" else None)
+            adv = r.gae(v, vf(rollout.last_observations).astype(np.float32), rewards=rewards)
         self._diag = {"v_oc_mean": float(v.mean()), "v_oc_std": float(v.std())}
         return adv.astype(np.float32)
 

@@ -5,8 +5,8 @@ Defaults and why (measured on this 2-core machine with ``pgbaselines perf oc``):
 - ``horizon = 40`` OC steps of ``dt = 0.3 s`` = 12 s of motion. At CarNav's Dubins speed (1 m/s)
   that is 12 m, enough to reach the goal from almost anywhere on the 10 m map; the quadrotor
   climbs around QuadTrap's obstacles in 4–9 s. The OC step spans several env steps (CarNav 3,
-  QuadTrap 6), so the value's discount per OC step is γ^(dt/dt_env) and V_oc is on the RL's time
-  scale. The paper's authors used ≈ 800 starts × horizon 140 at the env step; horizon 60 at
+  QuadTrap 6); the label discount is a rate per second (``label_gamma`` per env step, or the
+  authors' value-iteration discount by robot type), so V_oc is on the RL's time scale. The paper's authors used ≈ 800 starts × horizon 140 at the env step; horizon 60 at
   dt 0.2 s gave the same reach but solved 1.8× (car) to 2.7× (quadrotor) slower per start.
 - ``integrator = "rk4"``: the paper's forward Euler is exact for the env's own step, but at the
   coarser OC step RK4 converges more often (car: 82 % vs 75 % of random starts).
@@ -34,6 +34,28 @@ from typing import Literal
 from pgbaselines.envs.config_tools import ConfigError
 
 
+# The label discount per robot type when ``label_gamma`` is None: (γ, its time step [s]) of the
+# authors' value iteration — the car's γ = 0.93 per 0.6 s step (``value_iteration_car_3d.py``),
+# the quadrotor's 0.98 per 0.3 s (``value_iteration_6d_xubo_version_1.py``). Converted to a
+# step of Δt seconds as γ^(Δt / step): per 0.1 s CarNav step 0.93^(1/6) = 0.9880, per 0.05 s
+# QuadTrap step 0.98^(1/6) = 0.9966, per 0.2 s HighwayNav step 0.93^(1/3) = 0.9761. A goal
+# 10 s away is then worth 1000 · 0.93^(10/0.6) ≈ 298 on the car, where PPO's γ = 0.998 per
+# step (≈ 819) leaves V_oc nearly flat and its fit error larger than its variation.
+LABEL_DISCOUNT_BY_ROBOT: dict[str, tuple[float, float]] = {"car": (0.93, 0.6), "quadrotor": (0.98, 0.3)}
+
+
+def label_discount_per_second(robot_type: str, label_gamma: float | None, env_dt: float) -> float:
+    """The label discount as a rate per second: ``label_gamma`` per env step of ``env_dt``
+    seconds, or the robot type's default (``LABEL_DISCOUNT_BY_ROBOT``)."""
+    if label_gamma is not None:
+        return float(label_gamma) ** (1.0 / env_dt)
+    if robot_type not in LABEL_DISCOUNT_BY_ROBOT:
+        raise ConfigError(f"label_gamma: no default for robot type {robot_type!r} "
+                          f"(defaults exist for {', '.join(LABEL_DISCOUNT_BY_ROBOT)}); set label_gamma per env step")
+    gamma, step = LABEL_DISCOUNT_BY_ROBOT[robot_type]
+    return gamma ** (1.0 / step)
+
+
 @dataclass(frozen=True)
 class OCConfig:
     """The optimal-control problem (paper eq. "mpc for car") and its IPOPT solver."""
@@ -43,7 +65,9 @@ class OCConfig:
     horizon: int = 40  # H, number of OC steps
     dt: float = 0.3  # [s] OC step
     integrator: Literal["euler", "rk4"] = "rk4"  # paper: forward Euler at the env step; see module doc
-    gamma: float = 0.998  # RL discount per *env* step (PPO's γ)
+    # discount of the value labels (and of the MPC cost's γ^{k+1}) per *env* step; None = the
+    # robot type's default from the authors' value iteration (LABEL_DISCOUNT_BY_ROBOT)
+    label_gamma: float | None = None
     Q: tuple[float, float] = (1.0, 1.0)  # diag, [1/m²] position-error weight
     R: tuple[float, ...] = ()  # diag control weight; () = 0.1 / (half range of u_i)²
     W: tuple[float, float] = (0.2, 0.2)  # diag, [1/m²] trap repulsion (quadrotor), ignored without trap
@@ -68,8 +92,8 @@ class OCConfig:
             raise ConfigError(f"horizon: must be a positive number of OC steps, got {self.horizon}")
         if self.dt <= 0:
             raise ConfigError(f"dt: must be positive [s], got {self.dt}")
-        if not 0.0 < self.gamma <= 1.0:
-            raise ConfigError(f"gamma: must be in (0, 1], got {self.gamma}")
+        if self.label_gamma is not None and not 0.0 < self.label_gamma <= 1.0:
+            raise ConfigError(f"label_gamma: must be in (0, 1] (per env step) or None, got {self.label_gamma}")
         if self.obstacle_power < 2 or self.obstacle_power % 2:
             raise ConfigError(f"obstacle_power: must be an even integer ≥ 2, got {self.obstacle_power}")
         if self.obstacle_checks < 0:

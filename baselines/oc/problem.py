@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pgbaselines.baselines.oc.config import OCConfig
+from pgbaselines.baselines.oc.config import OCConfig, label_discount_per_second
 from pgbaselines.baselines.oc.models import SystemModel
 from pgbaselines.baselines.oc.selection import ModelChoice
 from pgbaselines.envs.config_tools import ConfigError
@@ -157,7 +157,8 @@ def problem_from_task(choice: ModelChoice, task: TaskSpec, cfg: OCConfig) -> Pro
         position_in_state=choice.position_in_state,
         horizon=cfg.horizon,
         dt=cfg.dt,
-        gamma_step=cfg.gamma ** (cfg.dt / task.dt),  # discount per OC step on the RL time scale
+        # discount per OC step of dt seconds (config.LABEL_DISCOUNT_BY_ROBOT)
+        gamma_step=label_discount_per_second(task.robot_type, cfg.label_gamma, task.dt) ** cfg.dt,
         integrator=cfg.integrator,
         Q=cfg.Q,
         R=R,

@@ -26,8 +26,8 @@ from pgbaselines.report.load import RunData, TrialData, series
 from pgbaselines.report.stats import PUBLICATION_REPS, Estimate, column_estimates, probability_of_improvement
 
 PAPER_EXPERIMENT = "paper"
-CAR = "pgbaselines/CarNav-v0"
-QUAD = "pgbaselines/QuadTrap-v0"
+CAR = "pgbaselines/CarNav-v1"
+QUAD = "pgbaselines/QuadTrap-v1"
 CAR_RETURN_ITERATION = 300  # "At 300 iterations the reward stabilizes around 800"
 RETURN_WINDOW = 10  # iterations averaged per seed around a curve read-off
 

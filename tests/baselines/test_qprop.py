@@ -190,11 +190,11 @@ def test_model_loads_onto_a_different_number_of_envs(tmp_path):
     from pgbaselines import BaselinePPO
     from pgbaselines.envs import make_vec
 
-    model = BaselinePPO("MlpPolicy", make_vec("pgbaselines/CarNav-v0", 2, seed=0), baseline="qprop",
+    model = BaselinePPO("MlpPolicy", make_vec("pgbaselines/CarNav-v1", 2, seed=0), baseline="qprop",
                         n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu")
     model.learn(64)
     model.save(tmp_path / "q.zip")
-    loaded = BaselinePPO.load(tmp_path / "q.zip", env=make_vec("pgbaselines/CarNav-v0", 3, seed=0))
+    loaded = BaselinePPO.load(tmp_path / "q.zip", env=make_vec("pgbaselines/CarNav-v1", 3, seed=0))
     replay = loaded.baseline.replay
     assert replay.n_envs == 3 and replay.size() == 64 // 3
     saved = model.baseline.replay.observations[:32].reshape(-1, replay.observations.shape[-1])

@@ -16,12 +16,12 @@ def test_list_json_names_envs_and_baselines_with_config_fields():
     result = runner.invoke(app, ["list", "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
-    assert "pgbaselines/CarNav-v0" in data["envs"] and "pgbaselines/QuadTrap-v0" in data["envs"]
+    assert "pgbaselines/CarNav-v1" in data["envs"] and "pgbaselines/QuadTrap-v1" in data["envs"]
     assert "vpi" in data["baselines"] and data["baselines"]["vpi"]["summary"]
     # The OC model-selection rule (paper §III-B) is shown per env, with each candidate's verdict.
-    assert data["oc_models"]["pgbaselines/CarNav-v0"]["chosen"].startswith("dubins3d")
-    assert data["oc_models"]["pgbaselines/QuadTrap-v0"]["chosen"].startswith("planar_quad6d")
-    verdicts = {c["model"]: c["verdict"] for c in data["oc_models"]["pgbaselines/CarNav-v0"]["candidates"]}
+    assert data["oc_models"]["pgbaselines/CarNav-v1"]["chosen"].startswith("dubins3d")
+    assert data["oc_models"]["pgbaselines/QuadTrap-v1"]["chosen"].startswith("planar_quad6d")
+    verdicts = {c["model"]: c["verdict"] for c in data["oc_models"]["pgbaselines/CarNav-v1"]["candidates"]}
     assert verdicts["bicycle4d"].startswith("criterion 1")
 
 

@@ -54,9 +54,9 @@ def test_bad_input_names_the_key_and_the_valid_choices(change, message):
 
 
 def test_set_overrides_use_toml_values_and_quoted_keys():
-    doc = apply_overrides(DOC, ["ppo.n_steps=128", 'env."pgbaselines/CarNav-v0".timeout_penalty=-400', "seeds=[3]"])
+    doc = apply_overrides(DOC, ["ppo.n_steps=128", 'env."pgbaselines/CarNav-v1".timeout_penalty=-400', "seeds=[3]"])
     assert doc["ppo"]["n_steps"] == 128 and doc["seeds"] == [3]
-    assert doc["env"]["pgbaselines/CarNav-v0"]["timeout_penalty"] == -400
+    assert doc["env"]["pgbaselines/CarNav-v1"]["timeout_penalty"] == -400
     assert DOC["ppo"]["n_steps"] == 64  # the input is not modified
     with pytest.raises(ConfigError, match="expected key=value"):
         apply_overrides(DOC, ["ppo.n_steps"])

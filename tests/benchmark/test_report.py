@@ -25,7 +25,7 @@ from pgbaselines.report_summary import print_summary
 from pgbaselines.runner import run_experiment
 
 REPS = 200  # bootstrap replicates in tests (publication: 50,000)
-ENV = "pgbaselines/CarNav-v0"
+ENV = "pgbaselines/CarNav-v1"
 
 TRIALS_COLUMNS = [
     "env", "baseline", "seed", "iterations", "timesteps", "success_rate", "trap_rate", "collision_rate",
@@ -159,7 +159,7 @@ def test_diagnostics_are_window_means_then_seed_means(report: Path, run_dir: Pat
     """Two iterations → each window is one iteration; the value is the mean of the two seeds' rows."""
     diagnostics = pd.read_csv(report.parent / "diagnostics.csv").set_index("window")
     for window, row in (("first", 0), ("last", -1)):
-        per_seed = [pd.read_csv(run_dir / "CarNav-v0" / "vpi" / f"seed-{s}" / "progress.csv")["advantage/std"].iloc[row]
+        per_seed = [pd.read_csv(run_dir / "CarNav-v1" / "vpi" / f"seed-{s}" / "progress.csv")["advantage/std"].iloc[row]
                     for s in (0, 1)]
         assert diagnostics.loc[window, "advantage_std"] == pytest.approx(np.mean(per_seed), rel=1e-12)
     assert "### Baseline diagnostics" in report.read_text()
@@ -172,13 +172,13 @@ def test_report_contents(report: Path, run_dir: Path):
     assert "PARTIAL" not in text
     for needle in ("pgbaselines run t", "git revision", "| seeds | 0, 1 |",
                    "2 iterations × 64 n_steps × 1 n_envs = 128 env steps per trial", "stable-baselines3",
-                   "| `pgbaselines/CarNav-v0` | 2/2 |", "95 % stratified-bootstrap CI", "200 replicates"):
+                   "| `pgbaselines/CarNav-v1` | 2/2 |", "95 % stratified-bootstrap CI", "200 replicates"):
         assert needle in text, needle
     links = [line.split("](")[1].rstrip(")") for line in text.splitlines() if line.startswith("![")]
     assert links, "no figure embedded"
     for link in links:
         assert not Path(link).is_absolute() and (report.parent / link).is_file()
-    assert "figures/curves_CarNav-v0.png" in links and "figures/advantage_CarNav-v0.png" in links
+    assert "figures/curves_CarNav-v1.png" in links and "figures/advantage_CarNav-v1.png" in links
     # Figures whose inputs are missing are named with the reason, never drawn.
     assert "### V_oc heatmap" in text and "Not drawn: the run has no complete oc trials" in text
     assert "Not computed: no baseline other than `vpi`" in text
@@ -195,11 +195,11 @@ def test_report_is_byte_identical_when_regenerated(report: Path, run_dir: Path, 
 def test_partial_run_is_reported_as_partial(run_dir: Path, tmp_path: Path):
     partial = tmp_path / "partial"
     shutil.copytree(run_dir, partial, ignore=shutil.ignore_patterns("report"))
-    (partial / "CarNav-v0" / "vpi" / "seed-1" / "result.json").unlink()
+    (partial / "CarNav-v1" / "vpi" / "seed-1" / "result.json").unlink()
     text = write_report(partial, reps=REPS).read_text()
     assert "**PARTIAL** — 1 of 2 planned trials are complete" in text
-    assert "| `pgbaselines/CarNav-v0` | 1/2 |" in text
-    assert "`CarNav-v0/vpi/seed-1`" in text  # the incomplete folder is named
+    assert "| `pgbaselines/CarNav-v1` | 1/2 |" in text
+    assert "`CarNav-v1/vpi/seed-1`" in text  # the incomplete folder is named
     trials = pd.read_csv(partial / "report" / "trials.csv")
     assert trials["seed"].tolist() == [0]
     summary = pd.read_csv(partial / "report" / "summary.csv")
@@ -210,7 +210,7 @@ def test_console_summary(run_dir: Path):
     buffer = io.StringIO()
     print_summary(run_dir, Console(file=buffer, width=160))
     out = buffer.getvalue()
-    assert "CarNav-v0" in out and "vpi" in out and "success" in out
+    assert "CarNav-v1" in out and "vpi" in out and "success" in out
 
 
 # ---- a run with the OC baseline, named "paper" ---------------------------------------------------------
@@ -234,7 +234,7 @@ def test_oc_run_draws_the_value_heatmap_and_checks_the_paper(oc_run: tuple[Path,
     folder, cache = oc_run
     report = write_report(folder, reps=REPS)
     text = report.read_text()
-    for name in ("voc_CarNav-v0.png", "trajectories_CarNav-v0.png", "outcomes_CarNav-v0.png"):
+    for name in ("voc_CarNav-v1.png", "trajectories_CarNav-v1.png", "outcomes_CarNav-v1.png"):
         assert f"](figures/{name})" in text and (report.parent / "figures" / name).is_file()
     assert "## The paper's numbers beside ours" in text
     assert "PPO w/ OC baseline: success rate 0.87 | Table II | 0.87 | n/a | **cannot check**" in text  # no QuadTrap

@@ -1,4 +1,4 @@
-"""CarNav-v0: rewards and terminations at hand-placed states, lidar values, dynamics, TaskSpec."""
+"""CarNav-v1: rewards and terminations at hand-placed states, lidar values, dynamics, TaskSpec."""
 
 from __future__ import annotations
 

@@ -91,7 +91,7 @@ def test_vectorised_collides_equals_the_per_box_formulas() -> None:
     applied box by box, including points exactly on every collision boundary."""
     from pgbaselines.envs import task_spec_of
 
-    for env_id in ("pgbaselines/CarNav-v0", "pgbaselines/QuadTrap-v0"):
+    for env_id in ("pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1"):
         spec = task_spec_of(env_id)
         m = spec.collision_margin
         pts = [np.random.default_rng(1).uniform(-6, 11, (20000, 2))]

@@ -1,4 +1,4 @@
-"""HighwayNav-v0: highway-env's car in the yard (envs/highway_nav.py). Fast: a few seconds."""
+"""HighwayNav-v1: highway-env's car in the yard (envs/highway_nav.py). Fast: a few seconds."""
 
 from __future__ import annotations
 

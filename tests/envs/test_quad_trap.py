@@ -1,4 +1,4 @@
-"""QuadTrap-v0: the paper's Euler step, the trap, the floor, rangefinder values, options, TaskSpec."""
+"""QuadTrap-v1: the paper's Euler step, the trap, the floor, rangefinder values, options, TaskSpec."""
 
 from __future__ import annotations
 

@@ -76,9 +76,9 @@ def env_spec(env_id: str) -> TaskSpec | None:
 @pytest.fixture(scope="session")
 def car() -> TaskSpec:
     """CarNav's own TaskSpec once the env exists, else the hand-made one."""
-    return env_spec("pgbaselines/CarNav-v0") or car_task()
+    return env_spec("pgbaselines/CarNav-v1") or car_task()
 
 
 @pytest.fixture(scope="session")
 def quad() -> TaskSpec:
-    return env_spec("pgbaselines/QuadTrap-v0") or quad_task()
+    return env_spec("pgbaselines/QuadTrap-v1") or quad_task()

@@ -1,0 +1,297 @@
+"""Calibration of a task's open choices against the control arm (plain PPO), never against OC.
+
+A plan (TOML, ``benchmark/experiments/calibration/``) names the experiment whose budget and PPO
+settings the control arm uses, the control baseline, its seeds, per env the paper's own figures
+for the control arm, and the candidates: env configs that differ only in choices the paper and
+the authors' code leave open. For every candidate:
+
+1. the random-policy probe (``random_probe``): outcome rates of the untrained policy;
+2. if the env's precondition holds (initial policy reaches the goal in ≥ ``min_random_goal`` of
+   the episodes, and the trap more often than the goal where ``random_trap_above_goal``), the
+   control arm is trained on every seed (a run folder per candidate, resumable);
+3. the rule: among the eligible candidates of an env (precondition met, every seed complete,
+   not an ablation) the one whose mean final evaluation is nearest the targets,
+   d = |success − target_success| + |trap − target_trap|; ties go to the first listed.
+
+Ablation candidates repeat a base candidate with other PPO settings, to measure each setting's
+effect on the control arm; they are reported, never picked. Every candidate appears in the
+report, passed or not, with its figures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+import json
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pgbaselines.config import ConfigError, experiment_from_document, load_document
+from pgbaselines.envs.config_tools import build_config
+from pgbaselines.store import atomic_write_json, atomic_write_text, write_csv
+
+PACKAGED_PLANS = "pgbaselines.experiments"
+PLAN_FOLDER = "calibration"
+
+
+@dataclass(frozen=True)
+class EnvTarget:
+    """The paper's figures for the control arm on one env, and the probe's precondition."""
+
+    id: str
+    target_success: float
+    target_trap: float = 0.0
+    min_random_goal: float = 0.0
+    random_trap_above_goal: bool = False
+    source: str = ""  # where the targets come from (paper table / text)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    name: str
+    env: str
+    config: Mapping[str, Any] = field(default_factory=dict)
+    ppo: Mapping[str, Any] = field(default_factory=dict)
+    ablation_of: str | None = None  # an ablation: this base candidate with other PPO settings
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class CalibrationPlan:
+    name: str
+    experiment: str
+    control: str = "vpi"
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    random_episodes: int = 1000
+    description: str = ""
+    envs: tuple[EnvTarget, ...] = ()
+    candidates: tuple[Candidate, ...] = ()
+
+    def target(self, env_id: str) -> EnvTarget:
+        return next(t for t in self.envs if t.id == env_id)
+
+    def candidate(self, name: str) -> Candidate:
+        return next(c for c in self.candidates if c.name == name)
+
+
+def packaged_plans() -> dict[str, Path]:
+    root = importlib.resources.files(PACKAGED_PLANS) / PLAN_FOLDER
+    return {Path(p.name).stem: Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
+
+
+def _strict(cls: type, data: Mapping[str, Any], where: str) -> Any:
+    try:
+        return build_config(cls, data)
+    except ConfigError as err:
+        raise ConfigError(f"{where}: {err}") from None
+
+
+def load_plan(source: str) -> CalibrationPlan:
+    """A packaged plan name or a TOML path → a validated plan (unknown keys are errors)."""
+    plans = packaged_plans()
+    path = plans.get(source, Path(source))
+    if not path.is_file():
+        raise ConfigError(f"calibration plan {source!r} is neither packaged ({', '.join(sorted(plans))}) "
+                          "nor an existing TOML file")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: invalid TOML: {err}") from None
+    doc = dict(doc)
+    envs = tuple(_strict(EnvTarget, e, f"{path}: [[env]]") for e in doc.pop("env", []))
+    cands = []
+    for c in doc.pop("candidate", []):
+        c = dict(c)
+        cands.append(_strict(Candidate, c, f"{path}: [[candidate]] {c.get('name', '?')!r}"))
+    doc["seeds"] = tuple(doc.get("seeds", (0, 1, 2, 3, 4)))
+    plan = _strict(CalibrationPlan, {**doc, "envs": envs, "candidates": tuple(cands)}, str(path))
+    names = [c.name for c in plan.candidates]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{path}: candidate names must be unique")
+    known = {t.id for t in plan.envs}
+    for c in plan.candidates:
+        if c.env not in known:
+            raise ConfigError(f"{path}: candidate {c.name!r}: env {c.env!r} has no [[env]] target ({', '.join(known)})")
+        if c.ablation_of is not None and c.ablation_of not in names:
+            raise ConfigError(f"{path}: candidate {c.name!r}: ablation_of {c.ablation_of!r} is not a candidate")
+        if not c.name.replace("-", "").replace("_", "").isalnum():
+            raise ConfigError(f"{path}: candidate {c.name!r}: use letters, digits, '-' and '_' only")
+    if len(plan.seeds) < 1 or plan.random_episodes < 1:
+        raise ConfigError(f"{path}: seeds and random_episodes must be non-empty / >= 1")
+    return plan
+
+
+def resolved(plan: CalibrationPlan, cand: Candidate) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(env config, PPO overrides) of a candidate; an ablation starts from its base's env config."""
+    base = plan.candidate(cand.ablation_of) if cand.ablation_of else None
+    env_cfg = {**(dict(base.config) if base else {}), **dict(cand.config)}
+    return env_cfg, dict(cand.ppo)
+
+
+def candidate_experiment(plan: CalibrationPlan, cand: Candidate) -> Any:
+    """The control arm's experiment for one candidate: the plan's experiment restricted to the
+    candidate's env, the control baseline and the plan's seeds, with the candidate's configs."""
+    doc = dict(load_document(plan.experiment))
+    env_cfg, ppo = resolved(plan, cand)
+    doc.update(name=f"{plan.name}-{cand.name}", envs=[cand.env], baselines=[plan.control], seeds=list(plan.seeds),
+               description=f"calibration {plan.name}: candidate {cand.name}")
+    doc["env"] = {**dict(doc.get("env", {})), cand.env: {**dict(doc.get("env", {}).get(cand.env, {})), **env_cfg}}
+    doc["ppo"] = {**dict(doc.get("ppo", {})), **ppo}
+    doc.pop("ppo_overrides", None)
+    return experiment_from_document(doc)
+
+
+def probe_candidate(plan: CalibrationPlan, cand: Candidate, folder: Path) -> dict[str, float]:
+    """The random-policy probe of a candidate, cached in ``folder/probe.json`` by its config."""
+    from pgbaselines.random_probe import probe_trial, random_policy_outcomes
+
+    exp = candidate_experiment(plan, cand)
+    trial = probe_trial(exp, cand.env, baseline=plan.control)
+    key = trial.digest()
+    path = folder / "probe.json"
+    if path.is_file():
+        try:
+            cached = json.loads(path.read_text())
+            if cached.get("digest") == key and cached.get("episodes") == plan.random_episodes:
+                return dict(cached["rates"])
+        except (json.JSONDecodeError, KeyError, TypeError):
+            pass  # damaged: recompute
+    rates = random_policy_outcomes(trial, plan.random_episodes)
+    atomic_write_json(path, {"digest": key, "episodes": plan.random_episodes, "rates": rates})
+    return rates
+
+
+def precondition(target: EnvTarget, rates: Mapping[str, float]) -> tuple[bool, str]:
+    if rates["goal"] < target.min_random_goal:
+        return False, f"random goal {rates['goal']:.3f} < {target.min_random_goal}"
+    if target.random_trap_above_goal and not rates["trap"] > rates["goal"]:
+        return False, f"random trap {rates['trap']:.3f} ≤ goal {rates['goal']:.3f}"
+    return True, "met"
+
+
+def _control_results(run_dir: Path, exp: Any) -> list[dict[str, Any]]:
+    from pgbaselines.store import RunStore
+
+    store = RunStore(run_dir)
+    out = []
+    for trial in exp.trials():
+        path = store.trial_dir(trial) / "result.json"
+        if store.is_complete(trial):
+            out.append(json.loads(path.read_text()))
+    return out
+
+
+def calibrate(plan: CalibrationPlan, out: Path, workers: int, only: list[str] | None = None,
+              train: bool = True) -> list[dict[str, Any]]:
+    """Probe every candidate (or ``only`` these), train the control arm on those meeting the
+    precondition (resuming), and return one row per candidate of the whole plan."""
+    from pgbaselines.runner import run_experiment
+
+    unknown = [n for n in only or [] if n not in {c.name for c in plan.candidates}]
+    if unknown:
+        raise ConfigError(f"--only: {unknown[0]!r} is not a candidate of {plan.name!r} "
+                          f"({', '.join(c.name for c in plan.candidates)})")
+    chosen = [c for c in plan.candidates if not only or c.name in only]
+    for cand in chosen:
+        folder = out / cand.name
+        folder.mkdir(parents=True, exist_ok=True)
+        rates = probe_candidate(plan, cand, folder)
+        ok, _ = precondition(plan.target(cand.env), rates)
+        if ok and train:
+            run_experiment(candidate_experiment(plan, cand), folder / "run", workers=workers,
+                           command=["pgbaselines", "calibrate", plan.name, "--only", cand.name])
+    return summarize(plan, out)
+
+
+def summarize(plan: CalibrationPlan, out: Path) -> list[dict[str, Any]]:
+    """One row per candidate: configs, probe, precondition, control-arm results, distance, pick."""
+    rows: list[dict[str, Any]] = []
+    for cand in plan.candidates:
+        target = plan.target(cand.env)
+        env_cfg, ppo = resolved(plan, cand)
+        row: dict[str, Any] = {"env": cand.env, "candidate": cand.name, "role": "ablation of " + cand.ablation_of
+                               if cand.ablation_of else "candidate", "env_config": json.dumps(env_cfg, sort_keys=True),
+                               "ppo": json.dumps(ppo, sort_keys=True), "note": cand.note}
+        probe_path = out / cand.name / "probe.json"
+        rates = json.loads(probe_path.read_text())["rates"] if probe_path.is_file() else None
+        if rates is None:
+            row.update(precondition="not probed")
+        else:
+            ok, why = precondition(target, rates)
+            row.update({f"random_{k}": rates[k] for k in ("goal", "trap", "collision", "timeout")}, precondition=why)
+        exp = candidate_experiment(plan, cand)
+        results = _control_results(out / cand.name / "run", exp) if (out / cand.name / "run").is_dir() else []
+        row["seeds_done"] = len(results)
+        if results:
+            for key in ("success_rate", "trap_rate", "collision_rate", "timeout_rate", "return"):
+                vals = np.array([float(r.get(key, math.nan)) for r in results])
+                row[key] = float(np.nanmean(vals))
+            row["distance"] = abs(row["success_rate"] - target.target_success) + abs(row["trap_rate"] - target.target_trap)
+        rows.append(row)
+    for target in plan.envs:
+        eligible = [r for r in rows if r["env"] == target.id and r["role"] == "candidate" and r["precondition"] == "met"
+                    and r["seeds_done"] == len(plan.seeds)]
+        if eligible:
+            best = min(eligible, key=lambda r: r["distance"])  # min keeps the first of equal distances
+            best["picked"] = True
+    for r in rows:
+        r.setdefault("picked", False)
+    return rows
+
+
+COLUMNS = ["env", "candidate", "role", "env_config", "ppo", "random_goal", "random_trap", "random_collision",
+           "random_timeout", "precondition", "seeds_done", "success_rate", "trap_rate", "collision_rate",
+           "timeout_rate", "return", "distance", "picked", "note"]
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "–" if math.isnan(v) else f"{v:.3f}"
+    if isinstance(v, bool):
+        return "**picked**" if v else ""
+    return "–" if v is None else str(v)
+
+
+def write_calibration_report(plan: CalibrationPlan, rows: list[dict[str, Any]], out: Path, revision: str,
+                             command: str) -> Path:
+    """``candidates.csv`` and ``calibration.md``: every candidate, its figures and the rule's pick."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(out / "candidates.csv", rows, COLUMNS)
+    lines = [f"# Calibration `{plan.name}`", "", plan.description.strip(), "",
+             f"Control arm: `{plan.control}` of experiment `{plan.experiment}` (its budget and PPO settings), "
+             f"seeds {', '.join(map(str, plan.seeds))}; random-policy probe over {plan.random_episodes} episodes "
+             "of the untrained policy (same network, log σ and observation normalisation).", "",
+             f"Made by `{command}` at revision `{revision}`.", "",
+             "**Rule.** Among the candidates of an env that meet the probe's precondition, have every seed "
+             "trained and are not ablations, pick the one whose mean final evaluation (deterministic policy) "
+             "minimises |success − target success| + |trap − target trap|; ties go to the first listed. "
+             "The OC baseline is never run here.", ""]
+    for target in plan.envs:
+        lines += [f"## {target.id}", "",
+                  f"Targets: success {target.target_success}, trap {target.target_trap} ({target.source}). "
+                  f"Precondition: random goal ≥ {target.min_random_goal}"
+                  + (", random trap > random goal." if target.random_trap_above_goal else "."), ""]
+        cols = ["candidate", "role", "env_config", "ppo", "random_goal", "random_trap", "random_collision",
+                "random_timeout", "precondition", "seeds_done", "success_rate", "trap_rate", "collision_rate",
+                "timeout_rate", "return", "distance", "picked"]
+        lines.append("| " + " | ".join(cols) + " |")
+        lines.append("|" + "---|" * len(cols))
+        for r in rows:
+            if r["env"] == target.id:
+                lines.append("| " + " | ".join(_fmt(r.get(c)).replace("|", "\\|") for c in cols) + " |")
+        notes = [f"- `{r['candidate']}`: {r['note']}" for r in rows if r["env"] == target.id and r["note"]]
+        lines += ["", *notes, ""]
+    path = out / "calibration.md"
+    atomic_write_text(path, "\n".join(lines) + "\n")
+    return path
+
+
+__all__ = ["CalibrationPlan", "Candidate", "EnvTarget", "calibrate", "load_plan", "summarize",
+           "write_calibration_report"]
+_ = dataclasses  # dataclasses.replace is used through the runner's configs

@@ -1,0 +1,48 @@
+"""Outcome rates of an experiment's *initial* policy: what PPO's exploration finds before learning.
+
+The probe builds the untrained ``BaselinePPO`` of a trial exactly as the runner would (same
+network, same initial log σ, same observation normalisation) and samples its stochastic actions
+for N episodes, one per env copy (seeds ``seed + j``). A task on which the initial policy never
+reaches the goal cannot be learned by any baseline that only reweights what exploration finds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+from pgbaselines.config import Experiment, TrialConfig
+from pgbaselines.envs.config_tools import ConfigError
+
+PROBE_SEED = 200_000  # episode seeds of the probe: PROBE_SEED + j, disjoint from training and evaluation
+OUTCOMES = ("goal", "trap", "collision", "timeout")
+
+
+def probe_trial(experiment: Experiment, env_id: str, env_config: Mapping[str, Any] | None = None,
+                baseline: str = "vpi") -> TrialConfig:
+    """The seed-0 trial of ``baseline`` on ``env_id`` in ``experiment``, with extra env config."""
+    base = dataclasses.replace(experiment, envs=(env_id,), baselines=(baseline,), seeds=(0,), selection={})
+    trial = base.trials()[0]
+    if env_config:
+        trial = dataclasses.replace(trial, env_config={**dict(trial.env_config), **dict(env_config)})
+    return trial
+
+
+def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_SEED) -> dict[str, float]:
+    """{goal, trap, collision, timeout, return, length} of the trial's untrained stochastic policy."""
+    if episodes < 1:
+        raise ConfigError(f"--random-episodes must be >= 1, got {episodes}")
+    import torch as th
+
+    from pgbaselines.trial import build_model, evaluate_policy_outcomes
+
+    th.set_num_threads(1)
+    model = build_model(dataclasses.replace(trial, tensorboard=False))
+    rates = evaluate_policy_outcomes(model, trial.env_id, episodes, seed, dict(trial.env_config), deterministic=False)
+    out = {name: rates[f"eval/{key}_rate"] for name, key in
+           (("goal", "success"), ("trap", "trap"), ("collision", "collision"), ("timeout", "timeout"))}
+    out["return"] = rates["eval/return"]
+    out["length"] = rates["eval/length"]
+    out["episodes"] = float(episodes)
+    return out
