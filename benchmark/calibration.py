@@ -223,7 +223,7 @@ def summarize(plan: CalibrationPlan, out: Path) -> list[dict[str, Any]]:
         if rates is None:
             row.update(precondition="not probed")
         else:
-            ok, why = precondition(target, rates)
+            _, why = precondition(target, rates)
             row.update({f"random_{k}": rates[k] for k in ("goal", "trap", "collision", "timeout")}, precondition=why)
         exp = candidate_experiment(plan, cand)
         results = _control_results(out / cand.name / "run", exp) if (out / cand.name / "run").is_dir() else []
@@ -232,7 +232,8 @@ def summarize(plan: CalibrationPlan, out: Path) -> list[dict[str, Any]]:
             for key in ("success_rate", "trap_rate", "collision_rate", "timeout_rate", "return"):
                 vals = np.array([float(r.get(key, math.nan)) for r in results])
                 row[key] = float(np.nanmean(vals))
-            row["distance"] = abs(row["success_rate"] - target.target_success) + abs(row["trap_rate"] - target.target_trap)
+            row["distance"] = (abs(row["success_rate"] - target.target_success)
+                               + abs(row["trap_rate"] - target.target_trap))
         rows.append(row)
     for target in plan.envs:
         eligible = [r for r in rows if r["env"] == target.id and r["role"] == "candidate" and r["precondition"] == "met"

@@ -178,7 +178,7 @@ def report_command(
 @app.command("calibrate")
 @user_errors
 def calibrate_command(
-    plan: Annotated[str, typer.Argument(help="Packaged calibration plan (paper-tasks) or a TOML path.")] = "paper-tasks",
+    plan: Annotated[str, typer.Argument(help="Packaged calibration plan or a TOML path.")] = "paper-tasks",
     out: Annotated[Path, typer.Option(help="Folder for the probes and the control arm's runs.")] = Path(
         "runs/calibration"),
     workers: Annotated[int | None, typer.Option(help="Parallel trials (default: the machine's cores).")] = None,
@@ -214,11 +214,30 @@ def show_env_command(
     env_id: Annotated[str, typer.Argument(help="Env id, e.g. pgbaselines/QuadTrap-v1.")],
     out: Annotated[Path, typer.Option(help="PNG file to write.")] = Path("env.png"),
     seed: Annotated[int, typer.Option(help="Seed of the sample state whose rays are drawn.")] = 0,
+    random_episodes: Annotated[int | None, typer.Option(
+        help="Instead of drawing: outcome rates of the experiment's untrained policy over N episodes.")] = None,
+    experiment: Annotated[str, typer.Option(help="Experiment whose initial policy --random-episodes runs.")] = "paper",
+    as_json: Annotated[bool, typer.Option("--json", help="With --random-episodes: print JSON.")] = False,
 ) -> None:
-    """Draw an env's map: obstacles, start, goal, trap and the lidar rays of a sample state."""
+    """Draw an env's map: obstacles, start, goal, trap and the lidar rays of a sample state; or,
+    with --random-episodes N, the outcome rates of an experiment's initial policy on it."""
     from pgbaselines.config import check_env_id
 
     check_env_id(env_id)
+    if random_episodes is not None:
+        from pgbaselines.config import load_experiment
+        from pgbaselines.random_probe import OUTCOMES, probe_trial, random_policy_outcomes
+
+        exp = load_experiment(experiment)
+        trial = probe_trial(exp, env_id)
+        rates = random_policy_outcomes(trial, random_episodes)
+        if as_json:
+            print(json.dumps({"env_id": env_id, "experiment": exp.name, **rates}))
+        else:
+            parts = ", ".join(f"{k} {rates[k]:.3f}" for k in OUTCOMES)
+            print(f"{env_id}, initial policy of {exp.name!r}, {random_episodes} episodes: {parts}; "
+                  f"return {rates['return']:.1f}, length {rates['length']:.1f}")
+        return
     from pgbaselines.maps import save_env_map
 
     save_env_map(env_id, out, seed=seed)
@@ -231,8 +250,10 @@ def oc_value_command(
     env_id: Annotated[str, typer.Argument(help="Env id with a TaskSpec, e.g. pgbaselines/CarNav-v1.")],
     set_: Annotated[list[str] | None, typer.Option("--set", help="OC config override, e.g. horizon=40.")] = None,
     out: Annotated[Path, typer.Option(help="Folder for the heatmap and trajectory plots.")] = Path("oc-value"),
+    as_json: Annotated[bool, typer.Option("--json", help="Print the stats (with acceptance) as JSON.")] = False,
 ) -> None:
-    """Build (or load from cache) V_oc for an env and draw its value heatmap (paper Fig. 4)."""
+    """Build (or load from cache) V_oc for an env, print its acceptance check and draw its value
+    heatmap (paper Fig. 4). Exits 1 when V_oc fails the acceptance check."""
     from pgbaselines.config import _parse_value, check_env_id
     from pgbaselines.oc_value import oc_value_command as build
 
@@ -243,7 +264,12 @@ def oc_value_command(
             raise ConfigError(f"--set {item!r}: expected key=value")
         key, value = item.split("=", 1)
         overrides[key.strip()] = _parse_value(value.strip())
-    build(env_id, overrides, out)
+    stats = build(env_id, overrides, out, as_json=as_json)
+    check = stats.get("acceptance") or {}
+    if not check.get("passed", False):
+        print(f"V_oc of {env_id} fails the acceptance check: {'; '.join(check.get('failing', ['not computed']))}",
+              file=sys.stderr)
+        raise typer.Exit(1)
 
 
 @app.command("check-estimators")

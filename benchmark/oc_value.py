@@ -157,7 +157,7 @@ def save_trajectories(b: Any, task: TaskSpec, path: Path, n: int = 40) -> Path:
     return path
 
 
-def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path) -> dict[str, Any]:
+def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path, as_json: bool = False) -> dict[str, Any]:
     """Build/load V_oc for ``env_id``, print its stats, write the heatmap and trajectory plots."""
     from pgbaselines.baselines.oc.pipeline import build
 
@@ -172,7 +172,10 @@ def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path) -> d
     traj = save_trajectories(b, task, out_dir / "mpc_trajectories.png", int(plot.get("n_trajectories", 40)))
     stats = dict(b.stats, heatmap=str(heat), trajectories=str(traj), slice=slice_)
     (out_dir / "stats.json").write_text(json.dumps(stats, indent=1, default=str))
-    _print_stats(stats)
+    if as_json:
+        print(json.dumps(stats, indent=1, default=str))
+    else:
+        _print_stats(stats)
     return stats
 
 
@@ -192,6 +195,18 @@ def _print_stats(stats: dict[str, Any]) -> None:
             v = stats[k]
             table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
     Console(stderr=True).print(table)
+    check = stats.get("acceptance") or {}
+    if check:
+        verdict = "passed" if check.get("passed") else "FAILED"
+        acc = Table(title=f"V_oc acceptance ({verdict})", show_header=False)
+        for k, v in check.items():
+            if k not in ("failing", "passed", "thresholds"):
+                acc.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+        for k, v in check.get("thresholds", {}).items():
+            acc.add_row(f"threshold {k}", str(v))
+        for why in check.get("failing", []):
+            acc.add_row("failing", why)
+        Console(stderr=True).print(acc)
 
 
 def oc_perf_table(env_ids: list[str]) -> list[dict[str, Any]]:

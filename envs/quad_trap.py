@@ -32,20 +32,28 @@ class QuadTrapConfig:
         (-2.0, 5.0, 0.75, 0.75), (1.0, 8.5, 0.75, 0.5), (3.75, 5.0, 1.5, 0.75), (0.0, 1.0, 0.25, 1.0),
     )  # [m] (centre x, centre z, half width, half height)  # fmt: skip
     inflation: float = 0.55  # [m] collision margin around obstacles, walls, ground and ceiling
-    start_center: tuple[float, float] = (3.75, 2.0)  # [m]
-    start_half_extent: float = 0.5  # [m] start uniform in centre ± this per axis; level, at rest
+    # v1 (calibrated, see the class doc): under the gap left of the big obstacle, 0.1 m right of
+    # the pillar's margin; the authors' (3.75, 2.0) ± 0.5 under the big obstacle lets no initial
+    # policy reach the goal
+    start_center: tuple[float, float] = (1.2, 2.0)  # [m]
+    start_half_extent: float = 0.3  # [m] start uniform in centre ± this per axis; at rest
     goal_center: tuple[float, float] = (4.0, 9.0)  # [m]
     goal_radius: float = 1.0  # [m]
-    trap_center: tuple[float, float] = (3.75, 0.5)  # [m] on the floor right below the start area
-    trap_half_extents: tuple[float, float] = (0.7, 0.5)  # [m] x ∈ [3.05, 4.45], z ∈ [0, 1]
+    # [m] v1 (calibrated): the space under the big obstacle right of the start, from the floor
+    # to 0.45 m under the obstacle's margin: x ∈ [2.25, 4.45], z ∈ [0.25, 3.25]
+    trap_center: tuple[float, float] = (3.35, 1.75)
+    trap_half_extents: tuple[float, float] = (1.1, 1.5)
     mass: float = 1.25  # m [kg]
     arm: float = 0.3  # l [m]
     inertia: float = 0.125  # I_yy [kg m²]
     drag_v: float = 0.25  # C_D^v [kg/s]
     drag_psi: float = 0.02255  # C_D^ψ [kg m²/s]
     gravity: float = 9.81  # g [m/s²]
-    thrust_min: float = 0.0  # [N] per rotor at action −1
-    thrust_max: float = 12.0  # [N] per rotor at action +1; hover mg/2 = 6.13 N sits near action 0
+    # [N] per rotor at action −1 / +1. v1: the appendix's MPC range [5, 11] (calibrated among the
+    # authors' three: env [7, 10], value iteration [7, 12]); the only one whose minimum (10 N in
+    # all < m g = 12.26 N) lets the level robot fall. Hover m g / 2 = 6.13 N is action −0.62
+    thrust_min: float = 5.0
+    thrust_max: float = 11.0
     # v1: the authors' env ends an episode when the pitch leaves ±1.4 rad (a turned-over
     # quadrotor); here that is a crash (collision outcome, ``collision_reward``). None = off
     turnover_angle: float | None = 1.4  # [rad]
@@ -224,18 +232,23 @@ class QuadTrapCore(BatchCore[QuadTrapConfig]):
 class QuadTrapEnv(TaskEnv[QuadTrapConfig]):
     """## Description
 
-    A planar quadrotor starts hovering-still above the floor in the right part of a 10 m × 10 m
-    vertical room and must reach a goal near the ceiling on the right. A large obstacle right
-    above the start (centre (3.75, 5), 3 m × 1.5 m) closes the direct climb, so the way to the goal
-    is an S-shaped detour: left under the big obstacle, up through the gap between it and the
-    obstacle at (−2, 5), right above it and under the obstacle at (1, 8.5), then up to the goal.
-    This is the paper's "quadrotor trap avoidance" task, with ROS replaced by numpy.
+    A planar quadrotor starts at rest above the floor, right of the pillar at x = 0, under the gap
+    between the large obstacle (centre (3.75, 5), 3 m × 1.5 m) and the one at (−2, 5), and must
+    reach a goal near the ceiling on the right (the authors' map). The way to the goal climbs
+    through the gap, turns right above the big obstacle and under the obstacle at (1, 8.5), then
+    rises to the goal. This is the paper's "quadrotor trap avoidance" task, with ROS replaced by
+    numpy.
 
-    **The trap** (+100, terminal) is the box x ∈ [3.05, 4.45], z ∈ [0, 1] on the floor directly
-    below the start area (x ∈ [3.25, 4.25], z ∈ [1.5, 2.5]). Cutting the thrust lets gravity drop
-    the robot into it within about half a second, so a policy gradient without guidance is lured
-    by this nearby positive reward, while the goal's +1000 needs the long climb. Falling beside the
-    trap hits the floor (collision, −400); the trap is checked before the floor.
+    **The trap** (+100, terminal) is the space under the big obstacle right of the start, from
+    the floor to 0.45 m under the obstacle's margin, x ∈ [2.25, 4.45], z ∈ [0.25, 3.25]: a robot
+    that tilts right, or sinks while it drifts right, is in it within about a second, so a policy gradient without guidance is lured by this nearby
+    positive reward, while the goal's +1000 needs the climb. The trap is checked before collisions.
+
+    The open choices — thrust range, start offset, trap — were calibrated against plain PPO (the
+    control arm) at the paper budget by ``pgbaselines calibrate paper-tasks`` (every candidate
+    and the rule are in ``reports/calibration/``): the authors' start under the big obstacle lets
+    no initial policy reach the goal under any of their three thrust ranges, and a trap on the
+    floor is never found by an initial policy that climbs.
 
     Dynamics: the paper's 6D planar model integrated with forward Euler (``dt`` = 0.05 s),
     m = 1.25 kg, l = 0.3 m, I_yy = 0.125 kg m², C_D^v = 0.25, C_D^ψ = 0.02255, g = 9.81 m/s²:
@@ -247,9 +260,9 @@ class QuadTrapEnv(TaskEnv[QuadTrapConfig]):
 
     ## Action Space
 
-    ``Box(-1, 1, (2,), float32)``: rotor thrusts F1, F2 mapped linearly to [0, 12] N each. Hover
-    needs m g / 2 ≈ 6.13 N per rotor (action ≈ +0.02), so both climbing (thrust-to-weight ≈ 2) and
-    free fall are possible.
+    ``Box(-1, 1, (2,), float32)``: rotor thrusts F1, F2 mapped linearly to [5, 11] N each (the
+    appendix's MPC range). Hover needs m g / 2 ≈ 6.13 N per rotor (action ≈ −0.62); action 0
+    (16 N in all) climbs, the minimum (10 N) sinks at 1.8 m/s².
 
     ## Observation Space
 
@@ -280,13 +293,15 @@ class QuadTrapEnv(TaskEnv[QuadTrapConfig]):
 
     ## Starting State
 
-    Position uniform in (3.75, 2.0) ± 0.5 m per axis, level (ψ = 0), at rest, rotors at hover
-    thrust. ``reset(options={"state": ...})`` places the robot instead: a mapping of component
+    Position uniform in (1.2, 2.0) ± 0.3 m per axis, pitch uniform in ±0.1 rad (the authors'
+    spread), at rest, rotors at hover thrust. ``reset(options={"state": ...})`` places the robot
+    instead: a mapping of component
     names (missing ones 0) or the 6 values (x, v_x, z, v_z, ψ, ω).
 
     ## Episode End
 
-    Terminated on goal, trap or collision; truncated after 400 steps (20 s) by the registered
+    Terminated on goal, trap or collision, and on turnover (|ψ| > ``turnover_angle`` = 1.4 rad,
+    the authors' limit; counted and paid as a collision); truncated after 400 steps (20 s) by the registered
     ``max_episode_steps`` (the env truncates itself at the same step; ``info["is_timeout"]`` is true
     on it). ``info`` as for CarNav-v1: ``is_success``, ``is_collision``, ``is_trap``, ``is_timeout``,
     ``reward_goal``, ``reward_collision``, ``reward_trap``, ``reward_timeout``.
@@ -299,8 +314,10 @@ class QuadTrapEnv(TaskEnv[QuadTrapConfig]):
 
     ## Version History
 
-    * v0: initial version (numpy re-implementation of the paper's ROS task, with a trap placed as
-      described above).
+    * v0: initial version (numpy re-implementation of the paper's ROS task; thrust [0, 12] N, start
+      (3.75, 2) ± 0.5, trap on the floor under it).
+    * v1: the authors' env elements (turnover crash, start pitch ± 0.1 rad) and the calibrated
+      open choices: thrust [5, 11] N, start (1.2, 2.0) ± 0.3, trap under the big obstacle right of it.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}  # 1/dt

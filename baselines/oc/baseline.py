@@ -18,7 +18,8 @@ the ``critic`` form and the diagnostics) but does not enter the ``oc`` advantage
 
 V_oc is built (or loaded from the cache) at ``setup`` and frozen during training. The config is
 flat: every key of ``OCConfig``, ``DatasetConfig`` and ``FitConfig`` (see ``config.py``), plus
-``cache_dir``, ``use_cache``, ``bootstrap``, ``gae_lambda``, ``truncation`` and ``lazy`` (build at the first
+``cache_dir``, ``use_cache``, ``bootstrap``, ``gae_lambda``, ``truncation``, ``require_acceptance``
+(default true: refuse a V_oc failing its acceptance check) and ``lazy`` (build at the first
 ``advantages`` call instead of at ``setup``, so that a reloaded model whose V_oc comes from
 ``load_state_dict`` never solves).
 """
@@ -45,6 +46,7 @@ _OWN: list[tuple[str, Any, Any]] = [
     ("bootstrap", Literal["oc", "critic"], "oc"),
     ("gae_lambda", float | None, 0.95),
     ("truncation", Literal["terminal", "v_oc"], "terminal"),
+    ("require_acceptance", bool, True),
     ("cache_dir", str | None, None),
     ("use_cache", bool, True),
     ("lazy", bool, False),
@@ -80,9 +82,19 @@ OCBaselineConfig = dataclasses.make_dataclass(
     namespace={"__post_init__": _post_init, "value_config": _value_config,
                "__doc__": "Flat config of the ``oc`` baseline: OCConfig + DatasetConfig + FitConfig keys "
                           "(see pgbaselines.baselines.oc.config) + bootstrap, gae_lambda, truncation, "
-                          "cache_dir, use_cache, lazy."},
+                          "require_acceptance, cache_dir, use_cache, lazy."},
 )
 OCBaselineConfig.__module__ = __name__
+
+
+def _check_acceptance(config: Any, task_spec: Any, stats: dict[str, Any]) -> None:
+    """Refuse a V_oc that fails its acceptance check (``acceptance.py``) unless the config says
+    ``require_acceptance = false``."""
+    check = stats.get("acceptance") or {}
+    if config.require_acceptance and not check.get("passed", False):
+        failing = "; ".join(check.get("failing", ["no acceptance check in the cache entry"]))
+        raise ConfigError(f"V_oc of {task_spec.env_id} fails its acceptance check ({failing}); fix the OC config "
+                          "or set baseline.oc.require_acceptance = false to run on it anyway")
 
 
 @register_baseline("oc")
@@ -108,6 +120,7 @@ class OptimalControlBaseline(Baseline):
         cfg = config.value_config()
         cfg = dataclasses.replace(cfg, dataset=dataclasses.replace(cfg.dataset, n_workers=max(1, workers)))
         b = build(task_spec, cfg)
+        _check_acceptance(config, task_spec, b.stats)
         return {"model": b.choice.model.name, "cache_key": b.key, "cache_hit": b.stats.get("cache_hit"),
                 "seconds": round(float(b.stats.get("wall_time", 0.0)), 1)}
 
@@ -127,6 +140,7 @@ class OptimalControlBaseline(Baseline):
         if self.value is None:
             assert self.ctx is not None, "setup() first"
             b = build(self.ctx.task_spec, self.config.value_config())
+            _check_acceptance(self.config, self.ctx.task_spec, b.stats)
             self.value, self.stats, self.cache_key = b.value, b.stats, b.key
         return self.value
 
@@ -165,4 +179,7 @@ class OptimalControlBaseline(Baseline):
     def trial_info(self) -> dict[str, Any]:
         keep = ("model", "dataset_size", "n_starts", "solve_success_rate", "fit_val_rmse", "fit_val_r2",
                 "cache_hit", "wall_time")
-        return {"oc_cache_key": self.cache_key, **{f"oc_{k}": self.stats[k] for k in keep if k in self.stats}}
+        check = self.stats.get("acceptance") or {}
+        figures = ("passed", "start_error_ratio", "progress_rank_corr", "v_start", "v_trap", "v_trap_approach")
+        return {"oc_cache_key": self.cache_key, **{f"oc_{k}": self.stats[k] for k in keep if k in self.stats},
+                **{f"oc_acceptance_{k}": check[k] for k in figures if k in check}}

@@ -34,7 +34,7 @@ from pgbaselines.baselines.oc.dataset import Dataset
 from pgbaselines.baselines.oc.fit import ValueFunction
 from pgbaselines.envs.task_spec import TaskSpec
 
-PIPELINE_VERSION = "oc-2"
+PIPELINE_VERSION = "oc-3"  # oc-3: the acceptance check is part of every entry
 
 
 def cache_root(cache_dir: str | None = None) -> Path:

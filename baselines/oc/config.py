@@ -6,8 +6,9 @@ Defaults and why (measured on this 2-core machine with ``pgbaselines perf oc``):
   that is 12 m, enough to reach the goal from almost anywhere on the 10 m map; the quadrotor
   climbs around QuadTrap's obstacles in 4–9 s. The OC step spans several env steps (CarNav 3,
   QuadTrap 6); the label discount is a rate per second (``label_gamma`` per env step, or the
-  authors' value-iteration discount by robot type), so V_oc is on the RL's time scale. The paper's authors used ≈ 800 starts × horizon 140 at the env step; horizon 60 at
-  dt 0.2 s gave the same reach but solved 1.8× (car) to 2.7× (quadrotor) slower per start.
+  authors' value-iteration discount by robot type), so V_oc is on the RL's time scale.
+  The paper's authors used ≈ 800 starts × horizon 140 at the env step; horizon 60 at dt 0.2 s
+  gave the same reach but solved 1.8× (car) to 2.7× (quadrotor) slower per start.
 - ``integrator = "rk4"``: the paper's forward Euler is exact for the env's own step, but at the
   coarser OC step RK4 converges more often (car: 82 % vs 75 % of random starts).
 - ``initial_guess = "path"``, ``warm_start = False``: the cold guess follows the geodesic grid
@@ -16,8 +17,8 @@ Defaults and why (measured on this 2-core machine with ``pgbaselines perf oc``):
   start's trajectory is a worse guess than the path, even in nearest-neighbour order).
 - ``retries = 0``: retrying failed car starts from other guesses recovered 8 % more starts
   but cost as much time as 200 extra starts.
-- ``n_starts = 500`` solved starts + ``terminal_samples = 1500``: with 2 workers the whole build
-  (solves + fit) took 22 s (CarNav) and 15–24 s (QuadTrap), under the 60 s target per env;
+- ``n_starts = 500`` solved starts, no terminal-region samples (``terminal_samples``): with 2
+  workers the whole build (solves + fit + acceptance check) takes well under a minute per env;
   a cache hit loads in < 0.01 s.
 - keep-out checks: ``obstacle_checks = 0`` puts them ≤ 0.3 m apart along each step (car 1, the
   quadrotor at its 2 m/s bound 2); with knot-only checks 61 % of the quadrotor's trajectories
@@ -32,7 +33,6 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from pgbaselines.envs.config_tools import ConfigError
-
 
 # The label discount per robot type when ``label_gamma`` is None: (γ, its time step [s]) of the
 # authors' value iteration — the car's γ = 0.93 per 0.6 s step (``value_iteration_car_3d.py``),
@@ -111,9 +111,14 @@ class DatasetConfig:
     n_starts: int = 500  # solved starts (terminal samples come on top)
     seed: int = 0  # dataset seed (V_oc is a fixed prior, shared by all RL trial seeds)
     keep_unconverged: bool = False  # keep solver failures / goal-missing / colliding trajectories
-    terminal_samples: int = 1500  # uniform states of the goal/collision/trap regions, V = r(x)
+    # uniform states of the goal/collision/trap regions labelled V = r(x). Default 0: V_oc is only
+    # ever evaluated at non-terminal states, and a −400 sample 0.1 m from a start labelled ≈ 800
+    # makes the MLP smear the jump over the start region (QuadTrap-v1: fit val RMSE 137 with 1500
+    # samples, 11 without; start-region error ratio 3.19 → 0.12, see acceptance.py)
+    terminal_samples: int = 0
     sample_bounds: tuple[tuple[str, float, float], ...] = ()  # (name, lo, hi) overrides
     chunk_size: int = 12  # starts solved in sequence (warm starts chain inside a chunk only)
+    acceptance_paths: int = 24  # extra held-out solves from the start region for the acceptance check
     n_workers: int = field(default=2, repr=False)  # processes; not part of the cache key
     progress: bool = field(default=True, repr=False)  # rich progress bar on a terminal
 
@@ -124,6 +129,8 @@ class DatasetConfig:
             raise ConfigError(f"n_workers: must be positive, got {self.n_workers}")
         if self.terminal_samples < 0:
             raise ConfigError(f"terminal_samples: must be ≥ 0, got {self.terminal_samples}")
+        if self.acceptance_paths <= 0:
+            raise ConfigError(f"acceptance_paths: must be positive, got {self.acceptance_paths}")
         if self.chunk_size <= 0:
             raise ConfigError(f"chunk_size: must be positive, got {self.chunk_size}")
 

@@ -160,6 +160,17 @@ def _mlp(n_in: int, hidden: tuple[int, ...]) -> Any:
     return th.nn.Sequential(*layers)
 
 
+def validation_mask(ds: Dataset, cfg: FitConfig) -> np.ndarray:
+    """The held-out states of the fit (whole trajectories, so validation starts are unseen)."""
+    rng = np.random.default_rng(cfg.fit_seed)
+    ids = np.unique(ds.traj)
+    val_ids = rng.choice(ids, size=max(1, round(cfg.val_fraction * len(ids))), replace=False)
+    val = np.isin(ds.traj, val_ids)
+    if val.all() or not val.any():
+        val = rng.random(len(ds.values)) < cfg.val_fraction
+    return val
+
+
 def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_names: tuple[str, ...],
                        cfg: FitConfig) -> tuple[ValueFunction, dict[str, float]]:
     """Train the MLP on D; returns V_oc and fit stats (validation RMSE [reward units], R², ...)."""
@@ -171,12 +182,7 @@ def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_na
     else:
         X = features.from_observations(observations_from_states(task, state_names, ds.states))
     y = ds.values.astype(np.float64)
-    rng = np.random.default_rng(cfg.fit_seed)
-    ids = np.unique(ds.traj)
-    val_ids = rng.choice(ids, size=max(1, round(cfg.val_fraction * len(ids))), replace=False)
-    val = np.isin(ds.traj, val_ids)
-    if val.all() or not val.any():
-        val = rng.random(len(y)) < cfg.val_fraction
+    val = validation_mask(ds, cfg)
     tr = ~val
     norm = {
         "x_mean": X[tr].mean(axis=0), "x_std": X[tr].std(axis=0) + 1e-6,

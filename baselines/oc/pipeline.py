@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from pgbaselines.baselines.oc import cache
+from pgbaselines.baselines.oc.acceptance import acceptance, start_paths
 from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, ValueConfig
 from pgbaselines.baselines.oc.dataset import Dataset, build_dataset
 from pgbaselines.baselines.oc.fit import ValueFunction, fit_value_function, make_features
@@ -105,10 +106,12 @@ def _build_fresh(task: TaskSpec, cfg: ValueConfig, choice: ModelChoice, spec: Pr
     feats = make_features(task, choice.model.state_names, choice.model.angle_names, choice.obs_indices,
                           cfg.fit.inputs)
     vf, fit_stats = fit_value_function(ds, feats, task, choice.model.state_names, cfg.fit)
+    paths = start_paths(task, spec, cfg.oc, cfg.dataset, choice.model.state_names)
+    check = acceptance(vf, task, choice.model.state_names, paths, cfg.dataset.acceptance_paths)
     stats: dict[str, Any] = {
         "env_id": task.env_id, "model": choice.model.name, "horizon": spec.horizon, "dt": spec.dt,
         "gamma_step": spec.gamma_step, "Q": list(spec.Q), "R": list(spec.R), "W": list(spec.W),
-        "inputs": cfg.fit.inputs, **ds.stats, **fit_stats, "cache_key": key,
+        "inputs": cfg.fit.inputs, **ds.stats, **fit_stats, "cache_key": key, "acceptance": check,
     }
     stats["build_time"] = time.perf_counter() - t0
     if cfg.use_cache:

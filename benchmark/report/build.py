@@ -1,4 +1,5 @@
 """``write_report(run_dir, out)``: a run folder → trials.csv, curves.csv, summary.csv, diagnostics.csv,
+task_checks.csv (initial-policy outcome rates, V_oc acceptance),
 report.md, figures.
 
 Deterministic by construction: rows are in grid order (env, baseline, seed as in the
@@ -25,6 +26,7 @@ from pgbaselines.report.markdown import render
 from pgbaselines.report.paper import PAPER_EXPERIMENT, check_claims, paper_points, paper_returns
 from pgbaselines.report.stats import DEFAULT_SEED, PUBLICATION_REPS
 from pgbaselines.report.style import palette
+from pgbaselines.report.task_checks import acceptance_rows, probe_rows, task_check_lines, task_checks_frame
 from pgbaselines.store import atomic_write_text
 
 FIGURES_DIR = "figures"
@@ -113,7 +115,11 @@ def write_report(
     checks = check_claims(run, cells, reps=reps, seed=seed)
     figures = draw_figures(run, cells, trials, fig_dir, maps=maps)
     trial_seconds = float(trials["wall_seconds"].sum()) if len(trials) else math.nan
-    text = render(run, cells, aggregates, checks, figures, reps, seed, trial_seconds, diagnostics=diagnostics)
+    probes = probe_rows(run) if maps else []  # builds the untrained models, like the map figures
+    accepted = acceptance_rows(run)
+    write_frame(task_checks_frame(probes, accepted), out / "task_checks.csv")
+    text = render(run, cells, aggregates, checks, figures, reps, seed, trial_seconds,
+                  extra=task_check_lines(run, probes, accepted), diagnostics=diagnostics)
     path = out / "report.md"
     atomic_write_text(path, text)
     return path

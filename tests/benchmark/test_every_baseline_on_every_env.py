@@ -18,9 +18,9 @@ from pgbaselines.runner import run_experiment
 
 BUILT_IN = sorted(available_baselines())  # collected before any test registers a plug-in
 # A V_oc from a handful of short MPC solves, kept even where a 10-step horizon misses the goal:
-# enough to exercise the pipeline, not to guide.
+# enough to exercise the pipeline, not to guide (so it may fail its acceptance check and run anyway).
 TINY_OC = {"n_starts": 6, "terminal_samples": 60, "horizon": 10, "keep_unconverged": True, "steps": 60,
-           "n_workers": 1, "progress": False}
+           "n_workers": 1, "progress": False, "acceptance_paths": 2, "require_acceptance": False}
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)

@@ -221,7 +221,8 @@ def oc_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     doc = {
         "name": "paper", "envs": [ENV], "baselines": ["vpi", "oc"], "seeds": [0], "iterations": 2,
         "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 1}, "eval": {"every_iterations": 1, "episodes": 2},
-        "baseline": {"oc": {"n_starts": 24, "steps": 200, "cache_dir": str(cache), "n_workers": 1, "progress": False}},
+        "baseline": {"oc": {"n_starts": 24, "steps": 200, "cache_dir": str(cache), "n_workers": 1, "progress": False,
+                            "acceptance_paths": 4, "require_acceptance": False}},
     }
     folder = tmp_path_factory.mktemp("oc-run") / "paper"
     summary = run_experiment(experiment_from_document(doc), folder, workers=1, command=["pgbaselines", "run", "paper"],

@@ -78,12 +78,12 @@ def test_acceleration_limits_and_unicycle_step() -> None:
     assert -math.pi <= obs[2] < math.pi  # heading wrapped
 
 
-def test_timeout_is_the_truncating_step_and_penalty_is_optional() -> None:
-    env = placed({"x": 0.0, "y": -3.0}, max_episode_steps=5, timeout_penalty=-400.0)
+def test_timeout_is_the_truncating_step_and_pays_the_penalty() -> None:
+    env = placed({"x": 0.0, "y": -3.0}, max_episode_steps=5, timeout_penalty=0.0)
     for k in range(5):
         _, r, terminated, truncated, info = env.step(STOP)
         assert truncated == info["is_timeout"] == (k == 4)
-    assert (r, terminated, info["reward_timeout"]) == (-400.0, False, -400.0)
+    assert (r, terminated, info["reward_timeout"]) == (0.0, False, 0.0)
     # default config: the env's count agrees with the registered TimeLimit (300 steps)
     env = make_env(CAR_NAV_ID)
     env.reset(seed=1, options={"state": {"x": 0.0, "y": -3.0}})
@@ -93,7 +93,8 @@ def test_timeout_is_the_truncating_step_and_penalty_is_optional() -> None:
         _, r, terminated, truncated, info = env.step(STOP)
         if terminated or truncated:
             break
-    assert (steps, truncated, info["is_timeout"], r) == (300, True, True, 0.0)
+    # v1: the authors' −400 on the timeout step
+    assert (steps, truncated, info["is_timeout"], r, info["reward_timeout"]) == (300, True, True, -400.0, -400.0)
 
 
 def test_starts_are_free_and_in_the_documented_region() -> None:
@@ -115,7 +116,7 @@ def test_task_spec_describes_the_observation() -> None:
     assert (spec.collision_margin, spec.collision_shape, spec.dt, spec.max_episode_steps) == (0.3, "round", 0.1, 300)
     assert len(spec.obstacles) == 6 and all(b.half_extents == (0.35, 0.35) for b in spec.obstacles)
     assert (spec.goal.center, spec.goal.radius) == ((3.5, 3.5), 1.0)
-    assert (spec.goal_reward, spec.collision_reward, spec.timeout_reward) == (1000, -400, 0)
+    assert (spec.goal_reward, spec.collision_reward, spec.timeout_reward) == (1000, -400, -400)
     assert (spec.constant("v_min"), spec.constant("v_max"), spec.constant("omega_max")) == (-0.8, 2.0, 2.0)
 
 

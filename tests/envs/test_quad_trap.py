@@ -13,11 +13,15 @@ from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.quad_trap import QUAD_TRAP_ID, QuadTrapConfig, QuadTrapEnv
 
 M, L, I_YY, CDV, CDPSI, G, DT = 1.25, 0.3, 0.125, 0.25, 0.02255, 9.81, 0.05
-CUT = np.array([-1.0, -1.0], dtype=np.float32)  # both rotors at 0 N
+CUT = np.array([-1.0, -1.0], dtype=np.float32)  # both rotors at thrust_min
+# The physics tests run on v0's geometry and thrust range (0–12 N, trap under the start), which
+# put hover at action ≈ 0 and let the level robot drop; the v1 defaults have tests of their own.
+V0 = {"thrust_min": 0.0, "thrust_max": 12.0, "trap_center": (3.75, 0.5), "trap_half_extents": (0.7, 0.5),
+      "start_center": (3.75, 2.0), "start_half_extent": 0.5}
 
 
 def placed(state: dict[str, float], **config: float) -> gym.Env:
-    env = make_env(QUAD_TRAP_ID, config or None)
+    env = make_env(QUAD_TRAP_ID, {**V0, **config})
     env.reset(seed=0, options={"state": state})
     return env
 
@@ -86,24 +90,51 @@ def test_reward_at_placed_states(state: dict[str, float], reward: float, flag: s
     assert (r, terminated, info[flag]) == (reward, True, True)
 
 
-def test_every_start_falls_into_the_trap_and_hover_holds() -> None:
-    """The trap design: from anywhere in the start region, cutting the thrust ends in the trap;
-    hovering ends nowhere (timeout)."""
-    env = make_env(QUAD_TRAP_ID, {"max_episode_steps": 60})
-    spec = env.unwrapped.task_spec
-    hover = 2 * (0.5 * M * G) / 12.0 - 1.0
-    for seed in range(20):
-        obs, _ = env.reset(seed=seed)
-        assert spec.classify(obs[[0, 2]].astype(np.float64)) == 0
-        r, info, _ = run(env, CUT)
-        assert info["is_trap"] and r == 100.0
-    env.reset(seed=0)
+def test_v1_defaults_thrust_range_gravity_and_hover() -> None:
+    """v1: thrust [5, 11] N per rotor (the appendix's MPC range): the level robot at minimum
+    thrust (10 N < m g) falls, hover (action −0.62) holds until the timeout's −400."""
+    cfg = QuadTrapConfig()
+    assert (cfg.thrust_min, cfg.thrust_max, cfg.turnover_angle, cfg.start_pitch_spread) == (5.0, 11.0, 1.4, 0.1)
+    env = make_env(QUAD_TRAP_ID, {"max_episode_steps": 40})
+    env.reset(seed=0, options={"state": {"x": 1.2, "z": 2.0}})
+    f1, f2 = env.unwrapped.core.thrusts(np.array([[-1.0, 1.0]]))
+    assert (float(f1[0]), float(f2[0])) == (5.0, 11.0)
+    z0 = env.unwrapped.state[2]
+    for _ in range(5):
+        env.step(CUT)
+    assert env.unwrapped.state[3] < -0.3 and env.unwrapped.state[2] < z0  # falling
+    hover = (0.5 * M * G - 8.0) / 3.0  # action of m g / 2 per rotor on [5, 11] N
+    env.reset(seed=0, options={"state": {"x": 1.2, "z": 2.0}})
     r, info, steps = run(env, np.array([hover, hover], dtype=np.float32))
-    assert (info["is_timeout"], steps, r) == (True, 60, 0.0)
+    assert (info["is_timeout"], steps, r) == (True, 40, 0.0)  # the authors' quadrotor timeout pays nothing
+
+
+@pytest.mark.parametrize("start", [(1.2, 2.0), (0.9, 1.7), (1.5, 2.3), (0.9, 2.3), (1.5, 1.7)])
+def test_v1_trap_is_reached_by_a_tilt_and_gravity_from_every_start_corner(start: tuple[float, float]) -> None:
+    """Tilt right for 0.15 s, stop the rotation, cut the thrust: the robot sinks and drifts into
+    the trap in about a second (the lure of paper §IV-B)."""
+    env = make_env(QUAD_TRAP_ID)
+    env.reset(seed=0, options={"state": {"x": start[0], "z": start[1]}})
+    plan = [np.array([1.0, -1.0])] * 3 + [np.array([-1.0, 1.0])] * 3 + [CUT] * 60
+    for k, a in enumerate(plan):
+        _, r, terminated, truncated, info = env.step(a.astype(np.float32))
+        if terminated or truncated:
+            break
+    assert (r, info["is_trap"]) == (100.0, True) and k < 30
+
+
+def test_turnover_is_a_crash_and_start_pitch_spreads() -> None:
+    env = placed({"x": -3.0, "z": 7.0, "psi": 1.35, "omega": 3.0})
+    _, r, terminated, _, info = env.step(np.zeros(2, dtype=np.float32))
+    assert (r, terminated, info["is_collision"]) == (-400.0, True, True)  # ψ = 1.35 + 0.05·3 > 1.4
+    off = placed({"x": -3.0, "z": 7.0, "psi": 1.35, "omega": 3.0}, turnover_angle=None)
+    assert off.step(np.zeros(2, dtype=np.float32))[1:3] == (0.0, False)
+    pitches = np.array([QuadTrapEnv().reset(seed=s)[0][4] for s in range(200)])
+    assert np.all(np.abs(pitches) <= 0.1 + 1e-6) and pitches.std() > 0.04  # uniform ± 0.1 rad
 
 
 def test_rangefinder_against_hand_computed_distances() -> None:
-    env = make_env(QUAD_TRAP_ID)
+    env = make_env(QUAD_TRAP_ID, V0)
     obs, _ = env.reset(options={"state": {"x": 3.75, "z": 1.9}})
     d1, d5 = 1.25 * math.sqrt(2.0), 1.9 * math.sqrt(2.0)
     # +x wall, diagonal to the wall, big obstacle above, nothing in range, pillar, floor diagonally,
@@ -130,7 +161,7 @@ def test_motor_lag_and_noise_options() -> None:
 
 
 def test_task_spec_describes_the_observation() -> None:
-    env = QuadTrapEnv()
+    env = QuadTrapEnv(V0)
     spec = env.task_spec
     assert spec.robot_type == "quadrotor" and spec.position_names == ("x", "z")
     assert spec.state_names == ("x", "v_x", "z", "v_z", "psi", "omega")
@@ -145,9 +176,14 @@ def test_task_spec_describes_the_observation() -> None:
 
 def test_config_validation() -> None:
     with pytest.raises(ConfigError, match="start region overlaps the trap"):
-        QuadTrapConfig(start_center=(3.75, 1.2))
-    with pytest.raises(ConfigError, match="hover"):
-        QuadTrapConfig(thrust_max=5.0)
+        QuadTrapConfig(**{**V0, "start_center": (3.75, 1.2)})
+    with pytest.raises(ConfigError, match="climb"):
+        QuadTrapConfig(thrust_min=0.0, thrust_max=5.0)
+    with pytest.raises(ConfigError, match="thrust_min < thrust_max"):
+        QuadTrapConfig(thrust_min=9.0, thrust_max=8.0)
+    with pytest.raises(ConfigError, match="turnover_angle"):
+        QuadTrapConfig(turnover_angle=0.0)
+    QuadTrapConfig(thrust_min=7.0, thrust_max=10.0)  # the authors' env range is allowed
     with pytest.raises(ConfigError, match=r"unknown key 'motor_lag'; valid keys: .*motor_time_constant"):
         make_env(QUAD_TRAP_ID, {"motor_lag": 0.1})
     with pytest.raises(ValueError, match="outside the observation bounds"):

@@ -40,7 +40,7 @@ def car_reward(x: float, y: float) -> float:
 def quad_reward(x: float, z: float) -> float:
     if math.hypot(x - 4.0, z - 9.0) <= 1.0:
         return 1000.0
-    if 3.05 <= x <= 4.45 and 0.0 <= z <= 1.0:
+    if 2.25 <= x <= 4.45 and 0.25 <= z <= 3.25:  # v1: under the big obstacle, right of the start
         return 100.0
     if not (-4.45 <= x <= 4.45 and 0.55 <= z <= 9.45):
         return -400.0
@@ -101,7 +101,11 @@ def test_task_spec_matches_design_and_the_env_reward(env_id: str, reference, box
             assert spec.collides(np.array([x, y]))
         _, r, terminated, _, _ = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
         p = env.unwrapped.state[[i, j]]
-        assert r == spec.reward(p) and terminated == (spec.classify(p) != 0)
+        # QuadTrap-v1 also ends a free step on turnover (|ψ| > 1.4 rad), as a crash
+        limit = getattr(env.unwrapped.config, "turnover_angle", None)
+        turned = limit is not None and abs(env.unwrapped.state[4]) > limit and spec.classify(p) == 0
+        assert r == (spec.collision_reward if turned else spec.reward(p))
+        assert terminated == (turned or spec.classify(p) != 0)
         seen.add(r)
     assert len(seen) >= 3
 

@@ -73,7 +73,7 @@ def test_seeding_reset_options_and_our_dummy_route() -> None:
     for venv in (a, b):
         venv.seed(5)
         assert np.array_equal(venv.reset(), first)  # seed() applies at the next reset
-        venv.set_options({"state": {"x": 3.75, "z": 1.4}})
+        venv.set_options({"state": {"x": 3.5, "z": 3.3}})  # 5 cm above the trap's top face
     assert np.array_equal(a.reset(), b.reset())
     cut = -np.ones((3, 2), dtype=np.float32)
     trapped = 0
@@ -81,7 +81,7 @@ def test_seeding_reset_options_and_our_dummy_route() -> None:
         step = a.step(cut)
         assert_same_step(step, b.step(cut))
         trapped += sum(i["is_trap"] for i in step[3])
-    assert trapped == 3  # all three dropped from the placed state into the trap
+    assert trapped == 3  # all three sank from the placed state into the trap
 
 
 def test_episode_info_like_monitor() -> None:

@@ -44,8 +44,44 @@ def test_registered():
     assert available_baselines()["oc"].requires_task_spec
 
 
+def test_default_is_the_authors_form():
+    cfg = make_baseline("oc", {}).config
+    assert (cfg.bootstrap, cfg.gae_lambda, cfg.truncation, cfg.require_acceptance) == ("oc", 0.95, "terminal", True)
+
+
+def _with_truncation(r: Rollout, v_pi_final: float = 55.0) -> tuple[Rollout, np.ndarray, float]:
+    """Env 0's episode is cut by the time limit at step 2 (the next step starts a new one); SB3
+    has added γ V^π(final) to that reward."""
+    starts = r.episode_starts.copy()
+    starts[3, 0] = 1.0
+    final = np.full(13, 0.5, dtype=np.float32)
+    env_reward = -400.0
+    rewards = r.rewards.copy()
+    rewards[2, 0] = env_reward + r.gamma * v_pi_final
+    from pgbaselines.baselines.base import TimeLimitEnd
+
+    out = Rollout(**{**r.__dict__, "rewards": rewards, "episode_starts": starts,
+                     "truncations": {(2, 0): TimeLimitEnd(final, env_reward)}})
+    return out, final, env_reward
+
+
+@pytest.mark.parametrize("truncation", ["terminal", "v_oc"])
+def test_truncation_never_bootstraps_on_v_pi(truncation):
+    r, final, env_reward = _with_truncation(_rollout())
+    b, vf = _loaded({"truncation": truncation}), _value_function()
+    v, vl = vf(r.observations).astype(np.float32), vf(r.last_observations).astype(np.float32)
+    rewards = r.rewards.copy()
+    # by hand: the env's −400, plus γ V_oc(final) only for "v_oc"; SB3's γ V^π(final) is gone
+    rewards[2, 0] = env_reward + (r.gamma * float(vf(final[None])[0]) if truncation == "v_oc" else 0.0)
+    expected = compute_gae(rewards, v, r.episode_starts, vl, r.last_dones, r.gamma, 0.95)
+    np.testing.assert_allclose(b.advantages(r), expected, rtol=1e-5, atol=1e-3)
+    # and the V^π bootstrap would have changed the answer (the test can fail)
+    with_v_pi = compute_gae(r.rewards, v, r.episode_starts, vl, r.last_dones, r.gamma, 0.95)
+    assert not np.allclose(with_v_pi, expected, atol=1.0)
+
+
 def test_critic_bootstrap_is_returns_minus_v_oc():
-    b, r = _loaded({}), _rollout()
+    b, r = _loaded({"bootstrap": "critic"}), _rollout()
     v = _value_function()(r.observations)
     adv = b.advantages(r)
     assert adv.dtype == np.float32 and adv.shape == (5, 2)

@@ -86,3 +86,16 @@ def test_bad_input_one_line_errors(car, tmp_path):
     with pytest.raises(ConfigError, match="none of the 6 solved starts gave a usable trajectory") as e:
         build(car, {**MICRO, "horizon": 2, "goal_constraint": "hard", "cache_dir": str(tmp_path)})
     one_line(e)
+
+
+def test_a_failing_v_oc_is_refused_unless_the_config_allows_it(car, tmp_path):
+    from pgbaselines.baselines.oc.baseline import OptimalControlBaseline
+
+    # 6 starts of a 5-step horizon cannot reach the goal from the start region: figure 1 fails
+    tiny = {**MICRO, "horizon": 5, "keep_unconverged": True, "acceptance_paths": 2, "cache_dir": str(tmp_path)}
+    refuse = make_baseline("oc", tiny).config
+    with pytest.raises(ConfigError, match=r"fails its acceptance check .*require_acceptance = false"):
+        OptimalControlBaseline.prepare(refuse, car, 1)
+    allow = make_baseline("oc", {**tiny, "require_acceptance": False}).config
+    facts = OptimalControlBaseline.prepare(allow, car, 1)
+    assert facts["cache_hit"] is True  # the same V_oc, now accepted by the config

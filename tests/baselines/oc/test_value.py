@@ -9,7 +9,8 @@ from pgbaselines.baselines.oc.dataset import discounted_values, label_trajectory
 from pgbaselines.baselines.oc.guess import GeodesicField
 from pgbaselines.baselines.oc.pipeline import build
 
-TINY = {"n_starts": 48, "terminal_samples": 800, "steps": 2500, "n_workers": 1, "progress": False}
+TINY = {"n_starts": 48, "terminal_samples": 800, "steps": 2500, "n_workers": 1, "progress": False,
+        "acceptance_paths": 6}
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +53,7 @@ def test_car_value_rises_toward_goal_and_is_low_at_obstacles(car, car_build):
     for box in car.obstacles:
         inside |= box.distance(pts) < car.collision_margin
     print("inside/free", v[inside].mean(), v[free].mean())
-    assert v[inside].mean() < v[free].mean() - 300.0
+    assert v[inside].mean() < 0.0 < v[free].mean()  # the −400 samples pull V_oc below "nothing happens"
     d_obst = np.min([box.distance(pts) for box in car.obstacles], axis=0)
     band = free & (d_obst < car.collision_margin + 0.3) & (gd > 2) & (gd < 7)
     clear = free & (d_obst > car.collision_margin + 1.0) & (gd > 2) & (gd < 7)

@@ -1,0 +1,80 @@
+"""Per env, what the task gives a baseline to work with: the initial policy's outcome rates
+(the random-policy probe) and the acceptance figures of every V_oc the run's OC trials used."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pandas as pd
+
+from pgbaselines.report.load import RunData
+
+PROBE_EPISODES = 1000
+_ACCEPTANCE = ("passed", "start_error_ratio", "progress_rank_corr", "v_start", "v_trap", "v_trap_approach")
+
+
+def probe_rows(run: RunData, episodes: int = PROBE_EPISODES) -> list[dict[str, Any]]:
+    """The untrained policy of the run's experiment on each env (first baseline's network)."""
+    from pgbaselines.config import experiment_from_document
+    from pgbaselines.random_probe import OUTCOMES, probe_trial, random_policy_outcomes
+
+    exp = experiment_from_document(run.document)
+    rows = []
+    for env in run.envs:
+        rates = random_policy_outcomes(probe_trial(exp, env, baseline="vpi"), episodes)
+        rows.append({"env": env, "episodes": episodes, **{k: rates[k] for k in OUTCOMES}, "return": rates["return"]})
+    return rows
+
+
+def acceptance_rows(run: RunData) -> list[dict[str, Any]]:
+    """One row per (env, baseline, V_oc cache key) among the complete trials that report one."""
+    seen: dict[tuple[str, str, str], dict[str, Any]] = {}
+    for t in run.complete_trials():
+        info = (t.result or {}).get("baseline_info") or {}
+        if "oc_acceptance_passed" not in info:
+            continue
+        key = (t.env_id, t.baseline, str(info.get("oc_cache_key")))
+        seen.setdefault(key, {"env": t.env_id, "baseline": t.baseline, "cache_key": key[2],
+                              **{k: info.get(f"oc_acceptance_{k}", math.nan) for k in _ACCEPTANCE}})
+    return list(seen.values())
+
+
+def _f(v: Any) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "**no**"
+    if isinstance(v, float):
+        return "–" if math.isnan(v) else f"{v:.3g}"
+    return str(v)
+
+
+def task_check_lines(run: RunData, probes: list[dict[str, Any]],
+                     accepted: list[dict[str, Any]]) -> dict[str, list[str]]:
+    """Markdown lines per env, for ``render(extra=…)``."""
+    out: dict[str, list[str]] = {}
+    for env in run.envs:
+        lines: list[str] = []
+        for p in (p for p in probes if p["env"] == env):
+            lines += ["### What exploration finds: the initial policy", "",
+                      f"The untrained policy of this experiment (same network, initial log σ and observation "
+                      f"normalisation), stochastic, over {p['episodes']} episodes: goal {p['goal']:.3f}, "
+                      f"trap {p['trap']:.3f}, collision {p['collision']:.3f}, timeout {p['timeout']:.3f} "
+                      f"(mean return {p['return']:.1f}).", ""]
+        rows = [a for a in accepted if a["env"] == env]
+        if rows:
+            lines += ["### V_oc acceptance", "",
+                      "Computed when V_oc was built, on held-out MPC paths from the start region: fit error at the "
+                      "start over the label spread along the paths (≤ 0.5), rank correlation of V_oc with progress "
+                      "(≥ 0.7), V_oc at the trap and just outside it against the start.", "",
+                      "| baseline | cache key | passed | start error ratio | progress rank corr | V start | "
+                      "V trap | V trap approach |", "|---|---|---|---|---|---|---|---|"]
+            lines += [f"| {a['baseline']} | `{a['cache_key']}` | " + " | ".join(_f(a[k]) for k in _ACCEPTANCE) + " |"
+                      for a in rows]
+            lines.append("")
+        out[env] = lines
+    return out
+
+
+def task_checks_frame(probes: list[dict[str, Any]], accepted: list[dict[str, Any]]) -> pd.DataFrame:
+    rows = [{"kind": "random_policy", **p} for p in probes] + [{"kind": "v_oc_acceptance", **a} for a in accepted]
+    return pd.DataFrame(rows)

@@ -1,0 +1,122 @@
+"""Calibration plans, the random-policy probe and the pick rule, end to end at a tiny budget."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from pgbaselines.calibration import EnvTarget, calibrate, load_plan, precondition, write_calibration_report
+from pgbaselines.cli import app
+from pgbaselines.envs.config_tools import ConfigError
+
+QUAD = "pgbaselines/QuadTrap-v1"
+TINY_EXPERIMENT = """
+name = "tiny"
+envs = ["pgbaselines/QuadTrap-v1"]
+baselines = ["vpi"]
+seeds = [0]
+iterations = 1
+save_model = false
+[ppo]
+n_steps = 64
+batch_size = 32
+n_epochs = 1
+log_std_init = -1.3862943611198906
+normalize_observations = true
+[eval]
+every_iterations = 1
+episodes = 4
+"""
+
+
+def _plan(tmp_path: Path, body: str, targets: str | None = None) -> Path:
+    (tmp_path / "tiny.toml").write_text(TINY_EXPERIMENT)
+    targets = targets or f'[[env]]\nid = "{QUAD}"\ntarget_success = 0.13\ntarget_trap = 0.65\n'
+    path = tmp_path / "plan.toml"
+    path.write_text(f'name = "t"\nexperiment = "{tmp_path / "tiny.toml"}"\nseeds = [0, 1]\nrandom_episodes = 30\n'
+                    + targets + body)
+    return path
+
+
+CANDIDATES = f"""
+[[candidate]]
+name = "thrust-5-11"
+env = "{QUAD}"
+[[candidate]]
+name = "thrust-7-10"
+env = "{QUAD}"
+config = {{ thrust_min = 7.0, thrust_max = 10.0 }}
+[[candidate]]
+name = "sigma-1"
+env = "{QUAD}"
+ablation_of = "thrust-7-10"
+ppo = {{ log_std_init = 0.0 }}
+"""
+
+
+def test_packaged_plan_loads_and_names_every_open_choice():
+    plan = load_plan("paper-tasks")
+    assert plan.control == "vpi" and plan.experiment == "paper" and len(plan.seeds) >= 5
+    quad = [c for c in plan.candidates if c.env == QUAD]
+    assert {c.config["thrust_min"] for c in quad} == {5.0, 7.0}  # all three of the authors' ranges
+    assert {(c.config["thrust_min"], c.config["thrust_max"]) for c in quad} == {(7.0, 10.0), (7.0, 12.0), (5.0, 11.0)}
+    assert any(c.ablation_of for c in plan.candidates)
+
+
+@pytest.mark.parametrize(("body", "message"), [
+    ('[[candidate]]\nname = "a"\nenv = "pgbaselines/QuadTrap-v1"\ncolour = 1\n', "unknown key 'colour'"),
+    ('[[candidate]]\nname = "a"\nenv = "pgbaselines/CarNav-v1"\n', "has no \\[\\[env\\]\\] target"),
+    ('[[candidate]]\nname = "a/b"\nenv = "pgbaselines/QuadTrap-v1"\n', "letters, digits"),
+    ('[[candidate]]\nname = "a"\nenv = "pgbaselines/QuadTrap-v1"\n' * 2, "unique"),
+    ('[[candidate]]\nname = "a"\nenv = "pgbaselines/QuadTrap-v1"\nablation_of = "z"\n', "ablation_of 'z'"),
+])
+def test_bad_plans_are_one_line_errors(tmp_path, body, message):
+    with pytest.raises(ConfigError, match=message):
+        load_plan(str(_plan(tmp_path, body)))
+
+
+@pytest.mark.parametrize(("rates", "ok", "why"), [
+    ({"goal": 0.01, "trap": 0.02}, True, "met"),
+    ({"goal": 0.004, "trap": 0.02}, False, "random goal 0.004 < 0.005"),
+    ({"goal": 0.01, "trap": 0.01}, False, "random trap 0.010 ≤ goal 0.010"),
+])
+def test_precondition(rates, ok, why):
+    target = EnvTarget(QUAD, 0.13, 0.65, min_random_goal=0.005, random_trap_above_goal=True)
+    assert precondition(target, rates) == (ok, why)
+
+
+def test_calibration_end_to_end_picks_by_the_rule_and_lists_every_candidate(tmp_path):
+    plan = load_plan(str(_plan(tmp_path, CANDIDATES)))
+    rows = calibrate(plan, tmp_path / "cal", workers=1)
+    by = {r["candidate"]: r for r in rows}
+    assert set(by) == {"thrust-5-11", "thrust-7-10", "sigma-1"}
+    for r in rows:
+        assert r["precondition"] == "met" and r["seeds_done"] == 2
+        assert math.isclose(sum(r[f"random_{k}"] for k in ("goal", "trap", "collision", "timeout")), 1.0)
+        assert r["distance"] == pytest.approx(abs(r["success_rate"] - 0.13) + abs(r["trap_rate"] - 0.65))
+    assert json.loads(by["sigma-1"]["env_config"]) == {"thrust_max": 10.0, "thrust_min": 7.0}  # from its base
+    picked = [r for r in rows if r["picked"]]
+    eligible = [by["thrust-5-11"], by["thrust-7-10"]]
+    assert picked == [min(eligible, key=lambda r: r["distance"])] and not by["sigma-1"]["picked"]
+    again = calibrate(plan, tmp_path / "cal", workers=1)  # resumes: nothing retrained, same rows
+    assert again == rows
+    md = write_calibration_report(plan, rows, tmp_path / "report", "rev", "pgbaselines calibrate t")
+    text = md.read_text()
+    assert all(f"| {name} |" in text for name in by) and "**picked**" in text and "**Rule.**" in text
+    assert (tmp_path / "report" / "candidates.csv").read_text().count("\n") == 4
+
+
+def test_show_env_random_episodes_json():
+    result = CliRunner().invoke(app, ["show-env", QUAD, "--random-episodes", "40", "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    assert data["experiment"] == "paper" and data["episodes"] == 40.0
+    assert math.isclose(sum(data[k] for k in ("goal", "trap", "collision", "timeout")), 1.0)
+    again = json.loads(CliRunner().invoke(app, ["show-env", QUAD, "--random-episodes", "40", "--json"]).output)
+    assert again == data  # seeded
+    bad = CliRunner().invoke(app, ["show-env", QUAD, "--random-episodes", "0"])
+    assert bad.exit_code == 2 and "--random-episodes must be >= 1" in bad.output
