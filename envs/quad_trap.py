@@ -241,8 +241,9 @@ class QuadTrapEnv(TaskEnv[QuadTrapConfig]):
 
     **The trap** (+100, terminal) is the space under the big obstacle right of the start, from
     the floor to 0.45 m under the obstacle's margin, x ∈ [2.25, 4.45], z ∈ [0.25, 3.25]: a robot
-    that tilts right, or sinks while it drifts right, is in it within about a second, so a policy gradient without guidance is lured by this nearby
-    positive reward, while the goal's +1000 needs the climb. The trap is checked before collisions.
+    that tilts right, or sinks while it drifts right, is in it within about a second, so a policy
+    gradient without guidance is lured by this nearby positive reward, while the goal's +1000
+    needs the climb. The trap is checked before collisions.
 
     The open choices — thrust range, start offset, trap — were calibrated against plain PPO (the
     control arm) at the paper budget by ``pgbaselines calibrate paper-tasks`` (every candidate

@@ -120,7 +120,8 @@ def test_v1_trap_is_reached_by_a_tilt_and_gravity_from_every_start_corner(start:
         _, r, terminated, truncated, info = env.step(a.astype(np.float32))
         if terminated or truncated:
             break
-    assert (r, info["is_trap"]) == (100.0, True) and k < 30
+    steps = k + 1
+    assert (r, info["is_trap"]) == (100.0, True) and steps <= 30
 
 
 def test_turnover_is_a_crash_and_start_pitch_spreads() -> None:
