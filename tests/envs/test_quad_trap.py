@@ -116,11 +116,12 @@ def test_v1_trap_is_reached_by_a_tilt_and_gravity_from_every_start_corner(start:
     env = make_env(QUAD_TRAP_ID)
     env.reset(seed=0, options={"state": {"x": start[0], "z": start[1]}})
     plan = [np.array([1.0, -1.0])] * 3 + [np.array([-1.0, 1.0])] * 3 + [CUT] * 60
-    for k, a in enumerate(plan):
+    steps = 0
+    for a in plan:
         _, r, terminated, truncated, info = env.step(a.astype(np.float32))
+        steps += 1
         if terminated or truncated:
             break
-    steps = k + 1
     assert (r, info["is_trap"]) == (100.0, True) and steps <= 30
 
 
