@@ -150,6 +150,8 @@ def run_command(
 
 
 def _write_report(run_dir: Path, out: Path | None) -> None:
+    from pgbaselines.store import RunLock
+
     try:
         from pgbaselines.report.build import write_report
     except ImportError:
@@ -157,7 +159,8 @@ def _write_report(run_dir: Path, out: Path | None) -> None:
 
         print_summary(run_dir, out_console)
         return
-    path = write_report(run_dir, out)
+    with RunLock(run_dir, ["pgbaselines", *sys.argv[1:]]):  # no run writes the folder meanwhile
+        path = write_report(run_dir, out)
     print(f"report: {path}", file=sys.stderr)
 
 

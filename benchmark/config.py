@@ -291,6 +291,9 @@ def registered_baseline(name: str, section: Mapping[str, Any]) -> type:
     if ALIAS_KEY not in section:
         return get_baseline_class(name)  # raises for an unknown name, listing the known ones
     target = section[ALIAS_KEY]
+    if name in available_baselines() and target != name:
+        raise ConfigError(f"baseline.{name}.{ALIAS_KEY}: {name!r} is a registered baseline and cannot be an alias "
+                          f"of {target!r}; give the alias its own name, e.g. '{target}-{name}'")
     if not isinstance(target, str) or target not in available_baselines():
         raise ConfigError(
             f"baseline.{name}.{ALIAS_KEY}: {target!r} is not a registered baseline; "
@@ -299,17 +302,42 @@ def registered_baseline(name: str, section: Mapping[str, Any]) -> type:
     return get_baseline_class(target)
 
 
+# Experiment names and baseline aliases become folder names: one path component of these
+# characters, not starting with a dot (no "..", no "/", no absolute paths, no hidden folders).
+_NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_.+")
+
+
+def check_name(name: Any, key: str) -> str:
+    """A name that is safe as one folder name, else ``ConfigError`` naming ``key``."""
+    if not isinstance(name, str) or not name or name[0] == "." or not set(name) <= _NAME_CHARS or len(name) > 100:
+        raise ConfigError(f"{key}: {name!r} is not a valid name; use 1–100 letters, digits, '-', '_', '.', '+' "
+                          "(not starting with '.')")
+    return name
+
+
+def _names(value: Any, key: str) -> tuple[str, ...]:
+    """A non-empty list of distinct strings (each one trial folder level)."""
+    if not isinstance(value, list | tuple) or not value or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"{key} must be a non-empty list of strings, got {value!r}")
+    if len(set(value)) != len(value):
+        dup = next(v for v in value if list(value).count(v) > 1)
+        raise ConfigError(f"{key}: {dup!r} is listed twice; each must appear once")
+    return tuple(value)
+
+
 def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     """Validate a TOML document into an ``Experiment`` (every referenced name must exist)."""
 
     _validate_keys(document)
     if "name" not in document:
         raise ConfigError("experiment needs a name (top-level key 'name')")
-    envs = tuple(document.get("envs", ["pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1"]))
+    check_name(document["name"], "name")
+    envs = _names(document.get("envs", ["pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1"]), "envs")
     for env_id in envs:
         check_env_id(env_id)
-    baselines = tuple(document.get("baselines", ["vpi"]))
+    baselines = _names(document.get("baselines", ["vpi"]), "baselines")
     for name in baselines:
+        check_name(name, "baselines")
         registered_baseline(name, document.get("baseline", {}).get(name, {}))
     seeds = tuple(document.get("seeds", [0]))
     if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):

@@ -26,7 +26,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from pgbaselines.baselines import Baseline
 from pgbaselines.config import Experiment, TrialConfig
 from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.store import RunStore, atomic_write_text
+from pgbaselines.store import RunLock, RunStore, atomic_write_text
 
 BACKENDS = ("local", "ray")
 
@@ -175,6 +175,12 @@ def run_experiment(
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     console = console or Console(stderr=True)
+    with RunLock(run_dir, command or sys.argv):
+        return _run_locked(experiment, run_dir, workers, backend, address, force, command, console)
+
+
+def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: str, address: str | None,
+                force: bool, command: list[str] | None, console: Console) -> RunSummary:
     store = RunStore(run_dir)
     store.prepare(experiment, command or sys.argv, force=force)
     trials = experiment.trials()

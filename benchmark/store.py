@@ -44,6 +44,12 @@ TRACKED_PACKAGES = (
 )
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     """Write via a temporary file in the same folder and ``os.replace`` (never half a file)."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -53,6 +59,7 @@ def atomic_write_text(path: Path, text: str) -> None:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a plain open() would honour the umask
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -234,3 +241,45 @@ def write_csv(path: Path, rows: Iterable[Mapping[str, Any]], fields: list[str]) 
     for row in rows:
         writer.writerow(dict(row))
     atomic_write_text(path, buffer.getvalue())
+
+
+LOCK_NAME = ".lock"  # held (flock, through filelock) for as long as a command writes the folder
+HOLDER_NAME = ".lock.json"  # who holds it: pid, host, start time, command
+
+
+class RunLock:
+    """One writer per run folder. The lock is an OS file lock, so a killed holder (even by
+    ``kill -9``) releases it at once and the next command takes it over; the holder file is then
+    stale and simply rewritten. A second writer gets a ``ConfigError`` naming the holder."""
+
+    def __init__(self, run_dir: Path, command: list[str] | None = None) -> None:
+        from filelock import FileLock
+
+        self.run_dir = Path(run_dir)
+        self.command = command or sys.argv
+        self._lock = FileLock(str(self.run_dir / LOCK_NAME), timeout=0)
+
+    def holder(self) -> str:
+        try:
+            h = json.loads((self.run_dir / HOLDER_NAME).read_text())
+            return f"pid {h['pid']} on {h['host']} since {h['started']} ({' '.join(map(str, h['command']))})"
+        except (OSError, ValueError, KeyError, TypeError):
+            return "another process (no readable holder file)"
+
+    def __enter__(self) -> RunLock:
+        from filelock import Timeout
+
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self._lock.acquire()
+        except Timeout:
+            raise ConfigError(f"{self.run_dir} is in use by {self.holder()}; wait for it to finish "
+                              "or use another --out") from None
+        atomic_write_json(self.run_dir / HOLDER_NAME, {"pid": os.getpid(), "host": platform.node(),
+                                                       "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                                       "command": list(self.command)})
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        (self.run_dir / HOLDER_NAME).unlink(missing_ok=True)
+        self._lock.release()

@@ -104,8 +104,13 @@ def _resample(path: np.ndarray, ds: float, n: int) -> np.ndarray:
 
 
 def _turn_rate_limit(spec: ProblemSpec) -> float:
-    """Largest turn rate [rad/s] of the model: its ω control or ω state bound, else 2 rad/s."""
+    """Largest turn rate [rad/s] of the model: its ω control or ω state bound (a curvature model:
+    κ_max · v_max), else 2 rad/s."""
     model = spec.model
+    if "kappa" in model.control_names and "v" in model.control_names and spec.control_bounds is not None:
+        k_lo, k_hi = spec.control_bounds[model.control_names.index("kappa")]
+        v_lo, v_hi = spec.control_bounds[model.control_names.index("v")]
+        return float(min(-k_lo, k_hi) * max(abs(v_lo), abs(v_hi)))
     if "omega" in model.control_names and spec.control_bounds is not None:
         lo, hi = spec.control_bounds[model.control_names.index("omega")]
         return float(min(-lo, hi))
@@ -185,6 +190,9 @@ def path_guess(
             X[1:, names.index("omega")] = rate
     if "v" in model.control_names:
         U[:, model.control_names.index("v")] = speed
+        if "kappa" in model.control_names and "theta" in names:  # curvature = turn rate / speed
+            rate = np.diff(X[:, names.index("theta")]) / dt
+            U[:, model.control_names.index("kappa")] = np.where(speed > 1e-6, rate / np.maximum(speed, 1e-6), 0.0)
     return X[1:], U
 
 

@@ -155,6 +155,14 @@ def _dubins3d(ops: Any, x: Sequence[Any], u: Sequence[Any], p: Mapping[str, floa
     return [v * ops.cos(th), v * ops.sin(th), om]
 
 
+def _kinematic_car3d(ops: Any, x: Sequence[Any], u: Sequence[Any], p: Mapping[str, float]) -> list[Any]:
+    # ẋ = v cos θ, ẏ = v sin θ, θ̇ = v κ: speed v [m/s] (reverse allowed) and curvature κ [1/m]
+    # as controls, so the turn rate scales with the speed as a steered car's does.
+    _, _, th = x
+    v, kappa = u
+    return [v * ops.cos(th), v * ops.sin(th), v * kappa]
+
+
 def _ext_dubins5d(ops: Any, x: Sequence[Any], u: Sequence[Any], p: Mapping[str, float]) -> list[Any]:
     # ẋ = v cos θ, ẏ = v sin θ, θ̇ = ω, v̇ = a [m/s²], ω̇ = α [rad/s²].
     _, _, th, v, om = x
@@ -233,6 +241,19 @@ MODELS: dict[str, SystemModel] = {
             angle_names=("theta",),
             sample_bounds=(("theta", -math.pi, math.pi),),
             description="3D Dubins car (x, y, θ), u = ω, constant speed v",
+        ),
+        SystemModel(
+            name="kinematic_car3d",
+            robot_types=("car",),
+            state_names=("x", "y", "theta"),
+            control_names=("v", "kappa"),
+            control_bounds=((-0.8, 2.0), (-1.0, 1.0)),  # [m/s], [1/m]; specialised from the TaskSpec
+            position_names=("x", "y"),
+            rhs=_kinematic_car3d,
+            angle_names=("theta",),
+            sample_bounds=(("theta", -math.pi, math.pi),),
+            nominal_control=(0.0, 0.0),
+            description="3D kinematic car (x, y, θ), u = (v, κ): speed and curvature, reverse allowed",
         ),
         SystemModel(
             name="ext_dubins5d",

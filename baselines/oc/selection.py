@@ -24,7 +24,7 @@ from pgbaselines.envs.task_spec import TaskSpec
 
 # Paper Table I, per robot type, in the table's order.
 CANDIDATES: dict[str, tuple[str, ...]] = {
-    "car": ("dubins3d", "ext_dubins5d", "bicycle4d"),
+    "car": ("dubins3d", "kinematic_car3d", "ext_dubins5d", "bicycle4d"),
     "quadrotor": ("planar_quad6d", "rotation6d", "pointmass3d"),
 }
 
@@ -131,6 +131,16 @@ def _specialise_car(model: SystemModel, task: TaskSpec) -> SystemModel:
             model = model.with_params(v=0.5 * v_max)
         if w_max is not None:
             model = dataclasses.replace(model, control_bounds=((-w_max, w_max),))
+    elif model.name == "kinematic_car3d":
+        kappa = extra.get("turn_rate_per_speed")  # [rad/m] = the tightest curvature
+        if kappa is None and w_max is not None and v_max:
+            kappa = w_max / v_max
+        cb = list(model.control_bounds)
+        if v_min is not None and v_max is not None:
+            cb[0] = (v_min, v_max)
+        if kappa is not None:
+            cb[1] = (-kappa, kappa)
+        model = dataclasses.replace(model, control_bounds=tuple(cb))
     elif model.name == "ext_dubins5d":
         bounds = dict((n, (lo, hi)) for n, lo, hi in model.state_bounds)
         if v_min is not None and v_max is not None:

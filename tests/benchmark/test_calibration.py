@@ -61,7 +61,7 @@ ppo = {{ log_std_init = 0.0 }}
 def test_packaged_plan_loads_and_names_every_open_choice():
     plan = load_plan("paper-tasks")
     assert plan.control == "vpi" and plan.experiment == "paper" and len(plan.seeds) >= 5
-    quad = [c for c in plan.candidates if c.env == QUAD]
+    quad = [c for c in plan.candidates if c.env == QUAD and c.ablation_of is None]
     assert {c.config["thrust_min"] for c in quad} == {5.0, 7.0}  # all three of the authors' ranges
     assert {(c.config["thrust_min"], c.config["thrust_max"]) for c in quad} == {(7.0, 10.0), (7.0, 12.0), (5.0, 11.0)}
     assert any(c.ablation_of for c in plan.candidates)

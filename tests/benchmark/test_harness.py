@@ -146,3 +146,62 @@ def test_baseline_needing_task_spec_fails_clearly_on_plain_gym_env():
 def test_unknown_baseline_name_lists_known_ones():
     with pytest.raises(ConfigError, match=r"known baselines: .*vpi"):
         BaselinePPO("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=1), baseline="nope", device="cpu")
+
+
+class _Spy(Baseline):
+    """The critic's advantage, keeping the rollouts it saw."""
+
+    name = "spy"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rollouts: list[tuple[Rollout, np.ndarray]] = []
+
+    def advantages(self, rollout: Rollout) -> np.ndarray:
+        self.rollouts.append((rollout, np.array(rollout.rewards, copy=True)))
+        return rollout.critic_advantages
+
+
+def test_time_limit_ends_carry_the_env_reward_before_sb3s_bootstrap():
+    from pgbaselines.envs import make_vec
+
+    spy = _Spy()
+    env = make_vec("pgbaselines/CarNav-v1", 2, seed=3, config={"max_episode_steps": 7})
+    model = BaselinePPO("MlpPolicy", env, baseline=spy, n_steps=20, batch_size=20, n_epochs=1, seed=3, device="cpu",
+                        policy_kwargs={"log_std_init": -3.0})  # small σ: the car creeps, episodes time out
+    model.learn(40)
+    ends = [(r, rewards, k, e) for r, rewards in spy.rollouts for k, e in r.truncations.items()]
+    assert len(ends) >= 4
+    for rollout, rewards, (step, env_i), end in ends:
+        assert end.reward == -400.0  # CarNav-v1's timeout step, as the env paid it
+        with th.no_grad():
+            v_pi = model.gamma * float(model.policy.predict_values(model.policy.obs_to_tensor(end.observation)[0]))
+        # SB3 added γ V^π(final) (with the policy of that rollout, so only approximately now)
+        assert rewards[step, env_i] != end.reward
+        assert abs(rewards[step, env_i] - end.reward - v_pi) < 50.0
+        assert rollout.rewards_at_truncation(None)[step, env_i] == -400.0
+        assert rollout.rewards_at_truncation(lambda o: np.full(len(o), 10.0))[step, env_i] == pytest.approx(
+            -400.0 + model.gamma * 10.0)
+
+
+def test_observation_normalisation_and_initial_sigma():
+    from pgbaselines.envs import make_vec
+    from pgbaselines.obs_norm import NormalizedObservations
+
+    env = make_vec("pgbaselines/QuadTrap-v1", 2, seed=0)
+    model = BaselinePPO("MlpPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu",
+                        policy_kwargs={"features_extractor_class": NormalizedObservations,
+                                       "features_extractor_kwargs": {"clip": 5.0}, "log_std_init": np.log(0.25)})
+    assert th.allclose(th.exp(model.policy.log_std), th.full((2,), 0.25))
+    ext = model.policy.features_extractor
+    model.learn(32)  # one rollout of 32 × 2 observations, then the update
+    obs = model.rollout_buffer.observations.reshape(-1, ext.mean.shape[0])
+    # Chan's update from the prior (mean 0, var 1, count 1e-4): the batch statistics, to ~1e-5
+    np.testing.assert_allclose(ext.mean.numpy(), obs.mean(axis=0), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(ext.var.numpy(), obs.var(axis=0), rtol=1e-3, atol=1e-4)
+    x = th.as_tensor(obs[:3])
+    want = th.clamp((x - ext.mean.float()) / th.sqrt(ext.var.float() + 1e-8), -5, 5)
+    assert th.allclose(ext(x), want)
+    # the statistics travel with the policy's state
+    assert {"features_extractor.mean", "features_extractor.var", "features_extractor.count"} <= set(
+        model.policy.state_dict())

@@ -1,0 +1,106 @@
+"""One writer per run folder, names that cannot escape it, file modes (the run store's safety)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from pgbaselines.cli import app
+from pgbaselines.config import experiment_from_document
+from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.runner import run_experiment
+from pgbaselines.store import HOLDER_NAME, RunLock, atomic_write_text
+
+TINY = {"name": "lock", "envs": ["pgbaselines/CarNav-v1"], "baselines": ["vpi"], "seeds": [0], "iterations": 1,
+        "ppo": {"n_steps": 32, "batch_size": 32, "n_epochs": 1}, "eval": {"every_iterations": 1, "episodes": 1},
+        "save_model": False}
+
+
+def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
+    run_dir = tmp_path / "run"
+    with RunLock(run_dir, ["pgbaselines", "run", "first"]):
+        with pytest.raises(ConfigError, match=rf"in use by pid {os.getpid()} on .* \(pgbaselines run first\)"):
+            run_experiment(experiment_from_document(TINY), run_dir, workers=1)
+        (tmp_path / "run" / "experiment.toml").write_text('name = "lock"\n')
+        result = CliRunner().invoke(app, ["report", str(run_dir)])
+        assert result.exit_code == 2 and "is in use by pid" in result.output
+        assert "Traceback" not in result.output
+    assert not (run_dir / HOLDER_NAME).exists()  # released: the holder file goes with the lock
+
+
+def test_a_lock_of_a_killed_run_is_taken_over(tmp_path):
+    run_dir = tmp_path / "run"
+    code = ("import sys, time; from pathlib import Path; from pgbaselines.store import RunLock\n"
+            f"lock = RunLock(Path({str(run_dir)!r}), ['holder']); lock.__enter__(); print('held', flush=True); "
+            "time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        with pytest.raises(ConfigError, match=rf"in use by pid {proc.pid} "):
+            RunLock(run_dir).__enter__()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        proc.kill()
+    assert (run_dir / HOLDER_NAME).exists()  # stale holder file of the killed process
+    with RunLock(run_dir, ["next"]) as lock:  # the OS released its lock: taken over at once
+        assert "next" in lock.holder() and str(os.getpid()) in lock.holder()
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"baselines": ["vpi", "vpi"]}, "'vpi' is listed twice"),
+    ({"envs": ["pgbaselines/CarNav-v1", "pgbaselines/CarNav-v1"]}, "listed twice"),
+    ({"baselines": ["../../victim"], "baseline": {"../../victim": {"use": "vpi"}}}, "is not a valid name"),
+    ({"baselines": ["/tmp/abs"], "baseline": {"/tmp/abs": {"use": "vpi"}}}, "is not a valid name"),
+    ({"baselines": ["a/b"], "baseline": {"a/b": {"use": "vpi"}}}, "is not a valid name"),
+    ({"baselines": [".hidden"], "baseline": {".hidden": {"use": "vpi"}}}, "is not a valid name"),
+    ({"name": "/etc/pgb"}, "name: '/etc/pgb' is not a valid name"),
+    ({"name": ".."}, "is not a valid name"),
+    ({"baselines": [["vpi"]]}, "must be a non-empty list of strings"),
+    ({"baselines": []}, "must be a non-empty list of strings"),
+    ({"baselines": ["vpi"], "baseline": {"vpi": {"use": "stein"}}}, "cannot be an alias of 'stein'"),
+])
+def test_names_that_would_escape_or_collide_are_config_errors(change, message):
+    with pytest.raises(ConfigError, match=message):
+        experiment_from_document({**TINY, **change})
+
+
+def test_atomic_writes_honour_the_umask(tmp_path):
+    old = os.umask(0o027)
+    try:
+        atomic_write_text(tmp_path / "a.txt", "x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o640
+
+
+def test_two_runs_at_once_on_one_folder_leave_it_consistent(tmp_path):
+    """Two `pgbaselines run` processes started together: one runs, the other exits 2 at once."""
+    toml = tmp_path / "lock.toml"
+    toml.write_text('name = "lock"\nenvs = ["pgbaselines/CarNav-v1"]\nbaselines = ["vpi"]\nseeds = [0, 1]\n'
+                    'iterations = 2\nsave_model = false\n[ppo]\nn_steps = 64\nbatch_size = 64\nn_epochs = 1\n'
+                    '[eval]\nevery_iterations = 2\nepisodes = 1\n')
+    cmd = [sys.executable, "-m", "pgbaselines", "run", str(toml), "--out", str(tmp_path / "run"), "--workers", "1",
+           "--no-report"]
+    first = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.05)
+    second = subprocess.run(cmd, stderr=subprocess.PIPE, text=True, timeout=300)
+    out_first = first.communicate(timeout=300)[1]
+    codes = sorted([first.returncode, second.returncode])
+    if codes == [0, 0]:  # the first finished before the second started: then it ran nothing new
+        assert "0 trial(s) run, 2 already complete" in second.stderr + out_first
+    else:
+        assert codes == [0, 2]
+        loser = second.stderr if second.returncode == 2 else out_first
+        assert "is in use by pid" in loser and "Traceback" not in loser
+    for progress in Path(tmp_path / "run").glob("*/*/seed-*/progress.csv"):
+        lines = progress.read_text().splitlines()
+        assert lines[0].startswith("iteration") and len(lines) == 3 and sum(ln.startswith("iteration")
+                                                                         for ln in lines) == 1
