@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextvars
 import io
+import json
 import pathlib
 import time
 import zipfile
@@ -40,6 +41,10 @@ from pgbaselines.envs.task_spec import TaskSpec
 from pgbaselines.metrics import EpisodeOutcomeCallback, advantage_spread, policy_gradient_variance
 from pgbaselines.obs_norm import update_observation_statistics
 
+# numpy arrays inside a baseline's state (OC's value weights, Q-Prop's replay): their reconstruct
+# function, the array type and dtypes; nothing that can call arbitrary code
+_NUMPY_SAFE_GLOBALS = [np._core.multiarray._reconstruct, np.ndarray, np.dtype,
+                       *{type(np.dtype(c)) for c in "?bBhHiIlLqQefdgFDGUSV"}]
 BASELINE_STATE_ENTRY = "baseline_state.pt"  # extra zip entry; SB3's loader ignores non-.pth names
 # The baseline state being loaded: SB3's ``load`` builds the model (and so runs the baseline's
 # ``setup``) before we can touch it, and a baseline restored first need not rebuild (OC: no solve).
@@ -414,6 +419,29 @@ class BaselinePPO(PPO):
             archive.writestr(BASELINE_STATE_ENTRY, buffer.getvalue())
 
     @classmethod
+    def load_without_pickles(cls, path: str | pathlib.Path, env: VecEnv, policy_kwargs: dict[str, Any],
+                             clip_range: float) -> BaselinePPO:
+        """Load a saved model for inference without unpickling anything it holds: every
+        serialized field of SB3's ``data`` is replaced from what the caller knows (the env's
+        spaces and TaskSpec, the trial's policy kwargs and clip range), weights load with
+        ``weights_only=True``. A file with any other serialized field is refused (ValueError)."""
+        with zipfile.ZipFile(pathlib.Path(path)) as archive:
+            data = json.loads(archive.read("data"))
+        known = {
+            "policy_class": cls.policy_aliases["MlpPolicy"], "policy_kwargs": policy_kwargs,
+            "observation_space": env.observation_space, "action_space": env.action_space,
+            "task_spec": _task_spec_of(env), "rollout_buffer_class": BaselineRolloutBuffer,
+            "clip_range": clip_range, "lr_schedule": None, "_last_obs": None, "_last_episode_starts": None,
+            "ep_info_buffer": None, "ep_success_buffer": None,
+        }
+        serialized = sorted(k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v)
+        unknown = [k for k in serialized if k not in known]
+        if unknown:
+            raise ValueError(f"{path}: serialized field(s) {', '.join(unknown)} would need unpickling; not loaded")
+        model = cls.load(path, env=env, device="cpu", custom_objects={k: known[k] for k in serialized})
+        return model
+
+    @classmethod
     def load(cls, path: str | pathlib.Path, env: Any = None, device: str = "auto", **kwargs: Any) -> BaselinePPO:  # type: ignore[override]
         path = pathlib.Path(path)
         if path.suffix != ".zip" and not path.exists():
@@ -421,7 +449,9 @@ class BaselinePPO(PPO):
         with zipfile.ZipFile(path) as archive:
             state = None
             if BASELINE_STATE_ENTRY in archive.namelist():
-                state = th.load(io.BytesIO(archive.read(BASELINE_STATE_ENTRY)), weights_only=False)
+                # tensors, plain containers and numpy arrays only: nothing executable
+                with th.serialization.safe_globals(_NUMPY_SAFE_GLOBALS):
+                    state = th.load(io.BytesIO(archive.read(BASELINE_STATE_ENTRY)), weights_only=True)
         token = _STATE_BEING_LOADED.set(state)
         try:
             model = super().load(path, env=env, device=device, **kwargs)

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from pgbaselines.config import TrialConfig
+from pgbaselines.config import PPOConfig, TrialConfig
 from pgbaselines.envs import make_vec
 from pgbaselines.harness import BaselinePPO
 from pgbaselines.metrics import OUTCOME_KEYS
@@ -57,9 +57,8 @@ def evaluate_policy_outcomes(
     return out
 
 
-def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> BaselinePPO:
-    ppo = trial.ppo
-    env = make_vec(trial.env_id, ppo.n_envs, seed=trial.seed, config=dict(trial.env_config) or None)
+def policy_kwargs_of(ppo: PPOConfig) -> dict[str, Any]:
+    """SB3 ``policy_kwargs`` of a PPO config (also what a saved model is rebuilt with)."""
     activation = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU}[ppo.activation]
     policy_kwargs: dict[str, Any] = {"net_arch": list(ppo.net_arch), "activation_fn": activation}
     if ppo.log_std_init != 0.0:  # SB3's default; left out so the vpi == stock PPO check holds
@@ -67,6 +66,18 @@ def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> Base
     if ppo.normalize_observations:
         policy_kwargs["features_extractor_class"] = NormalizedObservations
         policy_kwargs["features_extractor_kwargs"] = {"clip": ppo.obs_clip}
+    return policy_kwargs
+
+
+def load_trial_model(trial: TrialConfig, path: Path, env: Any) -> BaselinePPO:
+    """A trial's saved model, rebuilt from its config without unpickling anything in the file."""
+    return BaselinePPO.load_without_pickles(path, env, policy_kwargs_of(trial.ppo), trial.ppo.clip_range)
+
+
+def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> BaselinePPO:
+    ppo = trial.ppo
+    env = make_vec(trial.env_id, ppo.n_envs, seed=trial.seed, config=dict(trial.env_config) or None)
+    policy_kwargs = policy_kwargs_of(ppo)
     return BaselinePPO(
         "MlpPolicy",
         env,

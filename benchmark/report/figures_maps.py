@@ -77,8 +77,9 @@ def rollout_paths(model: Any, venv: Any, position_indices: tuple[int, int], max_
 
 def _policy_paths(trial: TrialData) -> tuple[list[Path2D], Any]:
     """Paths of one trial's final policy from the fixed starts; also the env's TaskSpec."""
-    from pgbaselines import BaselinePPO
+    from pgbaselines.config import TrialConfig
     from pgbaselines.envs import make_vec, task_spec_of
+    from pgbaselines.trial import load_trial_model
 
     offset = int((trial.config.get("eval") or {}).get("seed_offset", DEFAULT_SEED_OFFSET))
     venv = make_vec(trial.env_id, TRAJECTORY_STARTS, seed=offset, config=_env_config(trial))
@@ -86,7 +87,7 @@ def _policy_paths(trial: TrialData) -> tuple[list[Path2D], Any]:
         spec = task_spec_of(venv)
         if spec is None:
             raise LookupError(f"{trial.env_id} has no TaskSpec")
-        model = BaselinePPO.load(trial.folder / "model.zip", env=venv, device="cpu")
+        model = load_trial_model(TrialConfig.from_dict(trial.config), trial.folder / "model.zip", venv)
         return rollout_paths(model, venv, spec.position_indices), spec
     finally:
         venv.close()

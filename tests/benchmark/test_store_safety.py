@@ -94,13 +94,98 @@ def test_two_runs_at_once_on_one_folder_leave_it_consistent(tmp_path):
     second = subprocess.run(cmd, stderr=subprocess.PIPE, text=True, timeout=300)
     out_first = first.communicate(timeout=300)[1]
     codes = sorted([first.returncode, second.returncode])
+    seen = f"first {first.returncode}: {out_first[-600:]!r}\nsecond {second.returncode}: {second.stderr[-600:]!r}"
     if codes == [0, 0]:  # the first finished before the second started: then it ran nothing new
-        assert "0 trial(s) run, 2 already complete" in second.stderr + out_first
+        assert "0 trial(s) run, 2 already complete" in second.stderr + out_first, seen
     else:
-        assert codes == [0, 2]
+        assert codes == [0, 2], seen
         loser = second.stderr if second.returncode == 2 else out_first
-        assert "is in use by pid" in loser and "Traceback" not in loser
+        assert "is in use by pid" in loser and "Traceback" not in loser, seen
     for progress in Path(tmp_path / "run").glob("*/*/seed-*/progress.csv"):
         lines = progress.read_text().splitlines()
         assert lines[0].startswith("iteration") and len(lines) == 3 and sum(ln.startswith("iteration")
                                                                          for ln in lines) == 1
+
+
+class _Boom:
+    """Unpickling this creates a marker file: proof that a loader ran code from the file."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def _saved_model(tmp_path: Path):
+    from pgbaselines.config import EvalConfig, PPOConfig, TrialConfig
+    from pgbaselines.trial import build_model
+
+    ppo = PPOConfig(n_steps=32, batch_size=32, n_epochs=1, normalize_observations=True, log_std_init=-1.0)
+    trial = TrialConfig("t", "pgbaselines/CarNav-v1", "vpi", 0, 1, ppo, EvalConfig())
+    model = build_model(trial)
+    model.learn(32)
+    model.save(tmp_path / "model.zip")
+    return trial, model
+
+
+def _rewrite_zip(path: Path, entry: str, edit) -> None:
+    import zipfile
+
+    with zipfile.ZipFile(path) as src:
+        items = {n: src.read(n) for n in src.namelist()}
+    items[entry] = edit(items.get(entry))
+    with zipfile.ZipFile(path, "w") as dst:
+        for name, blob in items.items():
+            dst.writestr(name, blob)
+
+
+def test_a_doctored_model_file_runs_no_code_when_loaded(tmp_path):
+    import base64
+    import io
+    import json as _json
+    import pickle
+
+    import torch as th
+
+    from pgbaselines.envs import make_vec
+    from pgbaselines.trial import load_trial_model
+
+    trial, model = _saved_model(tmp_path)
+    marker = tmp_path / "ran"
+    evil = base64.b64encode(pickle.dumps(_Boom(marker))).decode()
+
+    def doctor_data(blob):
+        data = _json.loads(blob)
+        data["policy_kwargs"][":serialized:"] = evil  # a field the loader replaces: never unpickled
+        return _json.dumps(data).encode()
+
+    _rewrite_zip(tmp_path / "model.zip", "data", doctor_data)
+    env = make_vec(trial.env_id, 1, seed=0)
+    loaded = load_trial_model(trial, tmp_path / "model.zip", env)
+    assert not marker.exists()
+    for name, tensor in model.policy.state_dict().items():
+        assert th.equal(tensor, loaded.policy.state_dict()[name]), name
+
+    def add_unknown(blob):
+        data = _json.loads(blob)
+        data["surprise"] = {":type:": "x", ":serialized:": evil}
+        return _json.dumps(data).encode()
+
+    _rewrite_zip(tmp_path / "model.zip", "data", add_unknown)
+    with pytest.raises(ValueError, match="surprise would need unpickling"):
+        load_trial_model(trial, tmp_path / "model.zip", env)
+    assert not marker.exists()
+
+    def drop_unknown(blob):
+        data = _json.loads(blob)
+        del data["surprise"]
+        return _json.dumps(data).encode()
+
+    _rewrite_zip(tmp_path / "model.zip", "data", drop_unknown)
+    buffer = io.BytesIO()
+    pickle.dump(_Boom(marker), buffer)  # a baseline state that is a bare pickle, not weights
+    _rewrite_zip(tmp_path / "model.zip", "baseline_state.pt", lambda _: buffer.getvalue())
+    with pytest.warns(UserWarning, match="pickle protocol"), pytest.raises(pickle.UnpicklingError):
+        load_trial_model(trial, tmp_path / "model.zip", env)
+    assert not marker.exists()
