@@ -135,6 +135,70 @@ def machine_facts() -> dict[str, Any]:
     }
 
 
+def expected_eval_rows(iterations: int, every: int) -> int:
+    """Evaluations a finished trial has: every ``every`` iterations and after the last one."""
+    points = {it for it in range(1, iterations + 1) if every > 0 and it % every == 0} | {iterations}
+    return len(points)
+
+
+def _csv_problem(path: Path, rows: int, name: str) -> str | None:
+    try:
+        with path.open(newline="") as fh:
+            lines = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        return f"{name} unreadable ({type(err).__name__})"
+    if not lines or not lines[0] or lines[0][0] != "iteration":
+        return f"{name} has no header"
+    body = lines[1:]
+    if any(r and r[0] == "iteration" for r in body):
+        return f"{name} has a second header (two writers?)"
+    if len(body) != rows or any(len(r) != len(lines[0]) for r in body):
+        return f"{name} has {len(body)} complete rows of {rows}"
+    try:
+        its = [int(r[0]) for r in body]
+    except ValueError:
+        return f"{name} has a non-integer iteration"
+    if its != sorted(set(its)):
+        return f"{name} iterations are not increasing"
+    return None
+
+
+def trial_problem(folder: Path, digest: str | None = None) -> str | None:
+    """Why the trial folder is not a complete, consistent trial — or None when it is.
+
+    Complete means: ``config.json`` and ``result.json`` parse; both carry the same digest (and
+    ``digest`` when given); ``progress.csv`` has one header and exactly the result's iterations,
+    ``eval.csv`` the evaluations the config schedules."""
+    try:
+        config = json.loads((folder / "config.json").read_text())
+    except FileNotFoundError:
+        return "no config.json"
+    except (OSError, ValueError) as err:
+        return f"config.json unreadable ({type(err).__name__})"
+    try:
+        result = json.loads((folder / "result.json").read_text())
+    except FileNotFoundError:
+        return "no result.json"
+    except (OSError, ValueError) as err:
+        return f"result.json unreadable ({type(err).__name__})"
+    if not isinstance(config, dict) or not isinstance(result, dict) or not isinstance(config.get("trial"), dict):
+        return "config.json or result.json is not an object"
+    if digest is not None and config.get("digest") != digest:
+        return "config digest differs from the experiment's"
+    if result.get("digest") != config.get("digest"):
+        return "result.json belongs to another config"
+    trial = config["trial"]
+    try:
+        iterations = int(trial["iterations"])
+        every = int(trial["eval"]["every_iterations"])
+    except (KeyError, TypeError, ValueError):
+        return "config.json lacks iterations / eval.every_iterations"
+    if result.get("iterations") != iterations:
+        return f"result.json reports {result.get('iterations')} iterations of {iterations}"
+    return (_csv_problem(folder / "progress.csv", iterations, "progress.csv")
+            or _csv_problem(folder / "eval.csv", expected_eval_rows(iterations, every), "eval.csv"))
+
+
 class RunStore:
     """A run folder for one experiment."""
 
@@ -189,17 +253,25 @@ class RunStore:
         return trial_dir(self.run_dir, trial)
 
     def is_complete(self, trial: TrialConfig) -> bool:
-        folder = self.trial_dir(trial)
-        result, config = folder / "result.json", folder / "config.json"
-        if not (result.exists() and config.exists()):
-            return False
-        return json.loads(config.read_text()).get("digest") == trial.digest()
+        return trial_problem(self.trial_dir(trial), trial.digest()) is None
 
     def begin_trial(self, trial: TrialConfig) -> Path:
-        """A fresh folder for the trial (a half-written one is removed first)."""
+        """A fresh folder for the trial. A half-written one (no result.json) is removed; one that
+        claimed to be complete but fails ``trial_problem`` is moved aside to ``RUN_DIR/damaged/``
+        (kept for inspection, outside the trial layout) with a note of why."""
         folder = self.trial_dir(trial)
+        if folder.is_symlink():
+            raise ConfigError(f"{folder} is a symbolic link; a trial folder must be a plain folder")
         if folder.exists():
-            shutil.rmtree(folder)
+            why = trial_problem(folder, trial.digest())
+            if (folder / "result.json").exists():
+                aside = self.run_dir / "damaged" / folder.relative_to(self.run_dir).parent / (
+                    f"{folder.name}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}")
+                aside.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(folder, aside)
+                atomic_write_text(aside / "WHY.txt", f"moved aside by a resume: {why}\n")
+            else:
+                shutil.rmtree(folder)
         folder.mkdir(parents=True)
         atomic_write_json(folder / "config.json", {"digest": trial.digest(), "trial": trial.to_dict()})
         return folder

@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pgbaselines.store import trial_problem
+
 OUTCOMES = ("success", "trap", "collision", "timeout")
 RATE_COLUMNS = tuple(f"{o}_rate" for o in OUTCOMES)
 FINAL_WINDOW = 10  # iterations averaged for the "final training return" (rollout returns are noisy)
@@ -44,7 +46,8 @@ class TrialData:
     folder: Path
     config: dict[str, Any]
     result: dict[str, Any] | None
-    status: str  # "complete" | "incomplete" | "stale" (config of another experiment)
+    status: str  # "complete" | "incomplete" | "damaged" (claims complete, fails the check) | "stale"
+    problem: str = ""  # why a damaged trial is not complete (store.trial_problem)
     progress: pd.DataFrame = field(default_factory=pd.DataFrame)
     evals: pd.DataFrame = field(default_factory=pd.DataFrame)
 
@@ -156,13 +159,16 @@ def load_run(run_dir: Path) -> RunData:
         cfg = stored["trial"]
         key = (cfg["env_id"], cfg["baseline"], int(cfg["seed"]))
         result = _read_json(folder / "result.json")
-        if result is None:
+        problem = trial_problem(folder)  # the runner's own test of completeness
+        if not (folder / "result.json").exists():
             status = "incomplete"
+        elif problem is not None:
+            status, result = "damaged", None
         elif planned and (key not in planned or planned[key]["digest"] != stored.get("digest")):
             status = "stale"
         else:
             status = "complete"
-        trial = TrialData(*key, folder=folder, config=cfg, result=result, status=status)
+        trial = TrialData(*key, folder=folder, config=cfg, result=result, status=status, problem=problem or "")
         if trial.complete:
             trial.progress = _read_frame(folder / "progress.csv")
             trial.evals = _read_frame(folder / "eval.csv")

@@ -136,9 +136,13 @@ def completeness_lines(run: RunData) -> list[str]:
     lines += _table(["env", *list(run.baselines)], rows)
     incomplete = [t for t in run.trials if t.status == "incomplete"]
     stale = [t for t in run.trials if t.status == "stale"]
+    damaged = [t for t in run.trials if t.status == "damaged"]
     if incomplete:
         lines += ["Folders without result.json (running or failed; excluded): "
                   + ", ".join(f"`{t.folder.relative_to(run.run_dir)}`" for t in incomplete) + ".", ""]
+    if damaged:
+        lines += ["Damaged folders (a result.json that fails the store's check; excluded, rerun on resume): "
+                  + ", ".join(f"`{t.folder.relative_to(run.run_dir)}` ({t.problem})" for t in damaged) + ".", ""]
     if stale:
         lines += ["Folders holding another config than the experiment's (excluded): "
                   + ", ".join(f"`{t.folder.relative_to(run.run_dir)}`" for t in stale) + ".", ""]

@@ -189,3 +189,69 @@ def test_a_doctored_model_file_runs_no_code_when_loaded(tmp_path):
     with pytest.warns(UserWarning, match="pickle protocol"), pytest.raises(pickle.UnpicklingError):
         load_trial_model(trial, tmp_path / "model.zip", env)
     assert not marker.exists()
+
+
+def _truncate(path: Path) -> None:
+    path.write_text(path.read_text()[: len(path.read_text()) // 2])
+
+
+def _drop_last_row(path: Path) -> None:
+    path.write_text("\n".join(path.read_text().splitlines()[:-1]) + "\n")
+
+
+def _second_header(path: Path) -> None:
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join([lines[0], lines[1], lines[0], *lines[1:]]) + "\n")
+
+
+def _other_digest(path: Path) -> None:
+    path.write_text(path.read_text().replace('"digest": "', '"digest": "0'))
+
+
+DAMAGE = [
+    ("result.json", _truncate, "result.json unreadable"),
+    ("result.json", lambda p: p.write_text("[1, 2]"), "is not an object"),
+    ("result.json", _other_digest, "belongs to another config"),
+    ("config.json", _truncate, "config.json unreadable"),
+    ("progress.csv", _drop_last_row, "progress.csv has 1 complete rows of 2"),
+    ("progress.csv", _truncate, "progress.csv"),
+    ("progress.csv", _second_header, "second header"),
+    ("progress.csv", lambda p: p.write_bytes(b"\xff\xfe\x00"), "progress.csv unreadable"),
+    ("eval.csv", lambda p: p.unlink(), "eval.csv unreadable"),
+    ("eval.csv", _drop_last_row, "eval.csv has"),
+]
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("done") / "run"
+    doc = {**TINY, "seeds": [0, 1], "iterations": 2, "eval": {"every_iterations": 2, "episodes": 1}}
+    run_experiment(experiment_from_document(doc), run_dir, workers=1)
+    return run_dir
+
+
+@pytest.mark.parametrize(("name", "damage", "why"), DAMAGE)
+def test_damaged_trials_are_named_and_rerun_and_the_damage_kept_aside(finished_run, tmp_path, name, damage, why):
+    import shutil
+
+    from pgbaselines.report.load import load_run
+    from pgbaselines.store import trial_problem
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(finished_run, run_dir)
+    folder = run_dir / "CarNav-v1" / "vpi" / "seed-1"
+    assert trial_problem(folder) is None
+    damage(folder / name)
+    problem = trial_problem(folder)
+    assert problem is not None and why in problem
+    run = load_run(run_dir)
+    status = {t.seed: t.status for t in run.trials}
+    assert status == {0: "complete", 1: "damaged"} or (name == "config.json" and status == {0: "complete"})
+    doc = {**TINY, "seeds": [0, 1], "iterations": 2, "eval": {"every_iterations": 2, "episodes": 1}}
+    summary = run_experiment(experiment_from_document(doc), run_dir, workers=1)
+    assert (len(summary.completed), summary.skipped) == (1, 1)  # exactly the damaged one again
+    assert trial_problem(folder) is None
+    if name != "config.json":  # moved aside (it claimed completeness), with the reason
+        (aside,) = (run_dir / "damaged" / "CarNav-v1" / "vpi").iterdir()
+        assert why in (aside / "WHY.txt").read_text()
+    assert [t.status for t in load_run(run_dir).trials] == ["complete", "complete"]
