@@ -185,6 +185,10 @@ class Experiment:
             for env_id in self.envs
         }
         ev = build_config(EvalConfig, self.eval, where="eval")
+        # every key resolved, defaults included, so the digest and config.json hold the values
+        # that make the numbers (a changed default is a changed trial)
+        env_cfg = {env_id: resolved_env_config(env_id, self.env.get(env_id, {})) for env_id in self.envs}
+        base_cfg = {name: resolved_baseline_config(name, self.baseline.get(name, {})) for name in self.baselines}
         out = []
         for seed in self.seeds:
             for env_id in self.envs:
@@ -201,8 +205,8 @@ class Experiment:
                             iterations=self.iterations,
                             ppo=ppo[env_id],
                             eval=ev,
-                            env_config=dict(self.env.get(env_id, {})),
-                            baseline_config=dict(self.baseline.get(name, {})),
+                            env_config=env_cfg[env_id],
+                            baseline_config=base_cfg[name],
                             save_model=self.save_model,
                             tensorboard=self.tensorboard,
                         )
@@ -282,6 +286,28 @@ def check_env_id(env_id: str) -> None:
             f"unknown env {env_id!r}; pgbaselines envs: {', '.join(ours) or '(none)'} "
             "(any registered gymnasium id also works)"
         )
+
+
+def resolved_env_config(env_id: str, given: Mapping[str, Any]) -> dict[str, Any]:
+    """Every key of a suite env's config (defaults filled in); other gymnasium ids take none."""
+    from pgbaselines.envs import env_config_class
+
+    cls = env_config_class(env_id)
+    if cls is None:
+        if given:
+            raise ConfigError(f"[env.{env_id!r}]: only the pgbaselines envs take a config")
+        return {}
+    return config_to_dict(build_config(cls, given, where=f"env.{env_id}"))
+
+
+def resolved_baseline_config(name: str, section: Mapping[str, Any]) -> dict[str, Any]:
+    """Every key of a baseline's config (defaults filled in), plus the alias key if any."""
+    cls = registered_baseline(name, section)
+    config_cls = getattr(cls, "Config", None)
+    if config_cls is None or not dataclasses.is_dataclass(config_cls):
+        return dict(section)
+    full = config_to_dict(build_config(config_cls, without_alias(section), where=f"baseline.{name}"))
+    return {**({ALIAS_KEY: section[ALIAS_KEY]} if ALIAS_KEY in section else {}), **full}
 
 
 def registered_baseline(name: str, section: Mapping[str, Any]) -> type:

@@ -273,7 +273,9 @@ class RunStore:
             else:
                 shutil.rmtree(folder)
         folder.mkdir(parents=True)
-        atomic_write_json(folder / "config.json", {"digest": trial.digest(), "trial": trial.to_dict()})
+        # the resolved config (digested) and the package versions that ran it (recorded only)
+        atomic_write_json(folder / "config.json", {"digest": trial.digest(), "trial": trial.to_dict(),
+                                                   "packages": package_versions()})
         return folder
 
     def trial_folders(self) -> list[Path]:

@@ -19,7 +19,7 @@ from .task_spec import TaskSpec
 __all__ = [
     "ENV_IDS", "CarNavConfig", "CarNavEnv", "EnvEntry", "HighwayNavConfig", "HighwayNavEnv",
     "QuadTrapConfig", "QuadTrapEnv",
-    "env_summaries", "make_env", "make_vec", "register_envs", "task_spec_of",
+    "env_config_class", "env_summaries", "make_env", "make_vec", "register_envs", "task_spec_of",
 ]  # fmt: skip
 
 
@@ -143,6 +143,12 @@ def task_spec_of(env_id_or_env: Any) -> TaskSpec | None:
             return None
         return spec if isinstance(spec, TaskSpec) else None
     return None
+
+
+def env_config_class(env_id: str) -> type | None:
+    """The config dataclass of a suite env (None for other gymnasium ids, which take none)."""
+    entry = _ENVS.get(env_id)
+    return entry.config_class if entry is not None else None
 
 
 def env_summaries() -> dict[str, str]:

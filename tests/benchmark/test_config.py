@@ -95,3 +95,32 @@ def test_alias_runs_a_registered_baseline_under_another_name_and_config():
         experiment_from_document({**DOC, "baselines": ["x"], "baseline": {"x": {"use": "nope"}}})
     with pytest.raises(ConfigError, match=r"unknown key 'baseline.x.bogus'"):
         experiment_from_document({**DOC, "baselines": ["x"], "baseline": {"x": {"use": "vpi", "bogus": 1}}})
+
+
+def test_trial_configs_are_resolved_so_the_digest_covers_defaults():
+    from pgbaselines.config import experiment_from_document
+    from pgbaselines.envs import CarNavConfig
+
+    base = {"name": "r", "envs": ["pgbaselines/CarNav-v1"], "baselines": ["oc"], "seeds": [0]}
+    plain = experiment_from_document(base).trials()[0]
+    # every env and baseline key is in the trial, defaults included
+    assert plain.env_config["timeout_penalty"] == CarNavConfig().timeout_penalty == -400.0
+    assert plain.baseline_config["gae_lambda"] == 0.95 and plain.baseline_config["bootstrap"] == "oc"
+    # naming a default changes nothing; changing it changes the digest (a changed default reruns)
+    same = experiment_from_document({**base, "env": {"pgbaselines/CarNav-v1": {"timeout_penalty": -400.0}},
+                                     "baseline": {"oc": {"gae_lambda": 0.95}}}).trials()[0]
+    assert same.digest() == plain.digest()
+    other = experiment_from_document({**base, "env": {"pgbaselines/CarNav-v1": {"timeout_penalty": 0.0}}}).trials()[0]
+    assert other.digest() != plain.digest()
+
+
+@pytest.mark.parametrize(("section", "message"), [
+    ({"env": {"pgbaselines/CarNav-v1": {"no_such_key": 1}}}, "unknown key 'env.pgbaselines/CarNav-v1.no_such_key'"),
+    ({"baseline": {"oc": {"gae_lambda": 7.0}}}, "gae_lambda"),
+])
+def test_env_and_baseline_configs_fail_before_any_trial(section, message):
+    from pgbaselines.config import experiment_from_document
+
+    with pytest.raises(ConfigError, match=message):  # at load or expansion, before the runner starts
+        experiment_from_document({"name": "r", "envs": ["pgbaselines/CarNav-v1"], "baselines": ["oc"],
+                                  **section}).trials()
