@@ -44,6 +44,10 @@ def user_errors(fn: F) -> F:
         except FileNotFoundError as err:
             print(f"error: no such file or folder: {err.filename or err}", file=sys.stderr)
             raise typer.Exit(2) from None
+        except (NotADirectoryError, FileExistsError, IsADirectoryError, PermissionError) as err:
+            # a path given on the command line that cannot be a folder or be written
+            print(f"error: cannot use {err.filename or err}: {err.strerror or err}", file=sys.stderr)
+            raise typer.Exit(2) from None
 
     return wrapper  # type: ignore[return-value]
 
@@ -123,14 +127,19 @@ def run_command(
     from pgbaselines.config import load_experiment
     from pgbaselines.runner import run_experiment
 
-    def split(text: str | None) -> list[str] | None:
-        return [s.strip() for s in text.split(",") if s.strip()] if text else None
+    def split(text: str | None, flag: str = "") -> list[str] | None:
+        if text is None:
+            return None
+        items = [s.strip() for s in text.split(",") if s.strip()]
+        if not items:
+            raise ConfigError(f"{flag}: {text!r} names nothing; give comma-separated values or leave the flag out")
+        return items
 
     try:
-        seed_list = [int(s) for s in split(seeds) or []] or None
+        seed_list = [int(s) for s in split(seeds, "--seeds") or []] or None
     except ValueError:
         raise ConfigError(f"--seeds must be comma-separated integers, got {seeds!r}") from None
-    exp = load_experiment(experiment, set_ or [], split(envs), split(baselines), seed_list)
+    exp = load_experiment(experiment, set_ or [], split(envs, "--envs"), split(baselines, "--baselines"), seed_list)
     run_dir = out or Path("runs") / exp.name
     summary = run_experiment(
         exp, run_dir, workers=workers, backend=backend, address=address, force=force,

@@ -87,6 +87,17 @@ class PPOConfig:
                 raise ConfigError(f"ppo.{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ConfigError("ppo.gamma must be in (0, 1] and ppo.gae_lambda in [0, 1]")
+        positive = {"learning_rate": self.learning_rate, "clip_range": self.clip_range,
+                    "max_grad_norm": self.max_grad_norm}
+        for name, value in positive.items():
+            if not value > 0.0:
+                raise ConfigError(f"ppo.{name} must be > 0, got {value}")
+        if self.ent_coef < 0.0 or self.vf_coef < 0.0:
+            raise ConfigError(f"ppo.ent_coef and ppo.vf_coef must be >= 0, got {self.ent_coef}, {self.vf_coef}")
+        if self.target_kl is not None and not self.target_kl > 0.0:
+            raise ConfigError(f"ppo.target_kl must be > 0 or absent, got {self.target_kl}")
+        if not self.net_arch or any(w < 1 for w in self.net_arch):
+            raise ConfigError(f"ppo.net_arch must be a non-empty list of layer widths >= 1, got {list(self.net_arch)}")
         if not self.obs_clip > 0.0:
             raise ConfigError(f"ppo.obs_clip must be > 0, got {self.obs_clip}")
         if not -20.0 <= self.log_std_init <= 2.0:
@@ -106,6 +117,14 @@ class EvalConfig:
     episodes: int = 20
     seed_offset: int = 100_000  # evaluation seeds: trial seed + offset + episode index
     deterministic: bool = True
+
+    def __post_init__(self) -> None:
+        if self.every_iterations < 0:
+            raise ConfigError(f"eval.every_iterations must be >= 0 (0 = only at the end), got {self.every_iterations}")
+        if self.episodes < 1:
+            raise ConfigError(f"eval.episodes must be >= 1, got {self.episodes}")
+        if not 0 <= self.seed_offset < 2**31:
+            raise ConfigError(f"eval.seed_offset must be in [0, 2^31), got {self.seed_offset}")
 
 
 @dataclass(frozen=True)
@@ -272,6 +291,10 @@ def _validate_keys(document: Mapping[str, Any]) -> None:
         expected = _TOP_KEYS[key]
         if not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
             raise ConfigError(f"experiment key {key!r} must be a {expected.__name__}, got {value!r}")
+    for key in ("ppo_overrides", "env", "baseline"):  # tables of tables
+        for sub, value in document.get(key, {}).items():
+            if not isinstance(value, dict):
+                raise ConfigError(f"[{key}.{sub!r}] must be a table of keys, got {value!r}")
 
 
 def check_env_id(env_id: str) -> None:
@@ -366,12 +389,12 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         check_name(name, "baselines")
         registered_baseline(name, document.get("baseline", {}).get(name, {}))
     seeds = tuple(document.get("seeds", [0]))
-    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
-        raise ConfigError(f"seeds must be a non-empty list of integers >= 0, got {list(seeds)}")
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s < 2**31 for s in seeds):
+        raise ConfigError(f"seeds must be a non-empty list of integers in [0, 2^31), got {list(seeds)}")
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
     iterations = document.get("iterations", 10)
-    if iterations <= 0:
+    if not isinstance(iterations, int) or isinstance(iterations, bool) or iterations <= 0:
         raise ConfigError(f"iterations must be > 0, got {iterations}")
     for section, valid in (("ppo_overrides", envs), ("env", envs), ("baseline", baselines)):
         for key in document.get(section, {}):
@@ -439,7 +462,7 @@ def load_document(source: str) -> dict[str, Any]:
             )
     try:
         return tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"{path}: invalid TOML: {err}") from None
 
 

@@ -171,10 +171,11 @@ def run_experiment(
     """Run every missing trial of ``experiment`` into ``run_dir``."""
     if backend not in BACKENDS:
         raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    workers = workers or default_workers()
+    workers = default_workers() if workers is None else workers
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     console = console or Console(stderr=True)
+    experiment.trials()  # resolves and validates every trial config before anything is written
     with RunLock(run_dir, command or sys.argv):
         return _run_locked(experiment, run_dir, workers, backend, address, force, command, console)
 

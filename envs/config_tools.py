@@ -8,6 +8,7 @@ key and the valid choices, so that a typo in an experiment file never runs silen
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from collections.abc import Mapping
@@ -54,6 +55,8 @@ def _check_value(name: str, value: Any, annotation: Any) -> Any:
     if annotation is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{name}: expected a number, got {value!r}")
+        if not math.isfinite(float(value)):  # NaN and ±inf are never a setting
+            raise ConfigError(f"{name}: expected a finite number, got {value!r}")
         return float(value)
     if annotation is int:
         if isinstance(value, bool) or not isinstance(value, int):

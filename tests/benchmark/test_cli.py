@@ -43,6 +43,28 @@ def test_list_table():
         (["run", "quick", "--backend", "slurm"], "unknown backend 'slurm'"),
         (["report", "/no/such/run"], "is not a run folder"),
         (["show-env", "Nope-v0"], "unknown env 'Nope-v0'"),
+        (["run", "quick", "--workers", "0"], "--workers must be >= 1"),
+        (["run", "quick", "--seeds", ","], "--seeds"),
+        (["run", "quick", "--envs", ","], "--envs: ',' names nothing"),
+        (["run", "quick", "--set", "ppo.clip_range=-0.2"], "ppo.clip_range must be > 0"),
+        (["run", "quick", "--set", "ppo.target_kl=-1"], "ppo.target_kl must be > 0"),
+        (["run", "quick", "--set", "ppo.net_arch=[0]"], "ppo.net_arch must be a non-empty list"),
+        (["run", "quick", "--set", "ppo.learning_rate=nan"], "expected a finite number"),
+        (["run", "quick", "--set", "ppo.learning_rate=-1e-3"], "ppo.learning_rate must be > 0"),
+        (["run", "quick", "--set", "ppo.log_std_init=inf"], "expected a finite number"),
+        (["run", "quick", "--set", "eval.every_iterations=-1"], "eval.every_iterations must be >= 0"),
+        (["run", "quick", "--set", "eval.episodes=0"], "eval.episodes must be >= 1"),
+        (["run", "quick", "--set", "seeds=[4294967296]"], "seeds must be a non-empty list of integers"),
+        (["run", "quick", "--set", "iterations=true"], "iterations"),
+        (["run", "quick", "--set", "baseline.vpi=3"], "must be a table of keys"),
+        (["run", "quick", "--set", "baselines=[['vpi']]"], "baselines must be a non-empty list of strings"),
+        (["run", "quick", "--set", "baselines=['vpi','vpi']"], "'vpi' is listed twice"),
+        (["run", "quick", "--set", "baselines=['../x']", "--set", "baseline.'../x'.use='vpi'"], "not a valid name"),
+        (["run", "quick", "--set", "name='/abs/where'"], "name: '/abs/where' is not a valid name"),
+        (["run", "quick", "--set", "env.'pgbaselines/CarNav-v1'.nope=1"], "unknown key"),
+        (["run", "quick", "--set", "baseline.oc.require_acceptance=3"], "expected true or false"),
+        (["show-env", "pgbaselines/CarNav-v1", "--random-episodes", "0"], "--random-episodes must be >= 1"),
+        (["calibrate", "no-such-plan"], "neither packaged"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_code_2(args, message, tmp_path):
@@ -53,3 +75,20 @@ def test_bad_input_is_one_line_and_exit_code_2(args, message, tmp_path):
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], result.stderr
     assert not (tmp_path / "run").exists()  # nothing half-written
+
+
+def test_paths_that_cannot_be_folders_are_one_line_errors(tmp_path):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    binary = tmp_path / "bin.toml"
+    binary.write_bytes(b"\xff\xfe\x00\x01")
+    for args, message in [
+        (["run", "quick", "--out", str(a_file)], "cannot use"),
+        (["run", "quick", "--out", str(a_file / "under")], "cannot use"),
+        (["run", str(binary), "--out", str(tmp_path / "r")], "invalid TOML"),
+        (["report", str(a_file)], "is not a run folder"),
+    ]:
+        result = runner.invoke(app, args)
+        lines = [line for line in result.stderr.splitlines() if line.strip()]
+        assert result.exit_code == 2 and len(lines) == 1 and message in lines[0], (args, result.stderr)
+    assert a_file.read_text() == "x"
