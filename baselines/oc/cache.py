@@ -6,7 +6,7 @@ progress bar, cache location — are ``repr=False``) and ``PIPELINE_VERSION`` (b
 the pipeline's code changes its output). One folder per key under the cache root
 (``cache_dir`` config, else ``$PGBASELINES_CACHE``, else ``~/.cache/pgbaselines/oc``)::
 
-    <root>/<key>/value.npz  value.json  stats.json  dataset.npz
+    <root>/<key>/value.npz  value.json  stats.json  dataset.npz  entry.json (key, key text, sha256s)
 
 An entry is written into a private temporary folder and moved into place with one
 ``os.replace`` (atomic: readers see a whole entry or none); builders of the same key serialise
@@ -23,6 +23,7 @@ import json
 import os
 import shutil
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -46,10 +47,28 @@ def cache_root(cache_dir: str | None = None) -> Path:
     return Path("~/.cache/pgbaselines/oc").expanduser()
 
 
+def _versions() -> str:
+    """The numeric libraries whose versions can change a build's numbers."""
+    from importlib import metadata
+
+    out = []
+    for name in ("casadi", "torch", "numpy"):
+        try:
+            out.append(f"{name}=={metadata.version(name)}")
+        except metadata.PackageNotFoundError:
+            out.append(f"{name}==absent")
+    return " ".join(out)
+
+
+def key_text(task: TaskSpec, cfg: ValueConfig) -> str:
+    """Everything an entry depends on, as text: pipeline version, library versions, TaskSpec
+    and the OC/dataset/fit configs. Stored in each entry and compared on load."""
+    return "\n".join([PIPELINE_VERSION, _versions(), repr(task), repr(cfg.oc), repr(cfg.dataset), repr(cfg.fit)])
+
+
 def cache_key(task: TaskSpec, cfg: ValueConfig) -> str:
-    """Hex key of (TaskSpec, OC config, dataset config, fit config, pipeline version)."""
-    text = "\n".join([PIPELINE_VERSION, repr(task), repr(cfg.oc), repr(cfg.dataset), repr(cfg.fit)])
-    return hashlib.sha256(text.encode()).hexdigest()[:20]
+    """Hex key of ``key_text``."""
+    return hashlib.sha256(key_text(task, cfg).encode()).hexdigest()[:20]
 
 
 @contextlib.contextmanager
@@ -72,9 +91,19 @@ def _json_default(v: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(v).__name__}")
 
 
-def save_entry(root: Path, key: str, vf: ValueFunction, stats: dict[str, Any], dataset: Dataset) -> Path:
-    """Write one entry atomically; returns its folder. If another process won the race, its
-    (identical) entry is kept."""
+ENTRY_FILES = ("value.npz", "value.json", "stats.json", "dataset.npz")
+MANIFEST = "entry.json"  # the key, its text and the sha256 of every file
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def save_entry(root: Path, key: str, vf: ValueFunction, stats: dict[str, Any], dataset: Dataset,
+               text: str = "") -> Path:
+    """Write one entry atomically; returns its folder. A complete, valid entry already there
+    (another process won the race) is kept; a damaged one is replaced. Call under
+    ``build_lock``."""
     root.mkdir(parents=True, exist_ok=True)
     final = root / key
     tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=root))
@@ -86,6 +115,15 @@ def save_entry(root: Path, key: str, vf: ValueFunction, stats: dict[str, Any], d
         (tmp / "value.json").write_text(json.dumps(state))
         np.savez_compressed(tmp / "dataset.npz", **dataset.arrays())
         (tmp / "stats.json").write_text(json.dumps(stats, default=_json_default, indent=1))
+        manifest = {"key": key, "key_text": text, "files": {n: _sha256(tmp / n) for n in ENTRY_FILES}}
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1))
+        for p in tmp.iterdir():
+            p.chmod(0o644)  # mkdtemp's 0700 would hide the entry from other users of a shared cache
+        tmp.chmod(0o755)
+        if final.exists() and entry_problem(root, key, text) is not None:
+            broken = root / f".broken.{key}.{os.getpid()}"
+            os.replace(final, broken)  # the damaged entry goes; under build_lock nobody reads it now
+            shutil.rmtree(broken, ignore_errors=True)
         try:
             os.replace(tmp, final)
         except OSError:  # a complete entry is already there
@@ -96,8 +134,43 @@ def save_entry(root: Path, key: str, vf: ValueFunction, stats: dict[str, Any], d
     return final
 
 
-def load_value(root: Path, key: str) -> tuple[ValueFunction, dict[str, Any]] | None:
-    """(V_oc, stats) of a complete entry, or None."""
+def entry_problem(root: Path, key: str, text: str | None = None) -> str | None:
+    """Why ``root/key`` is not a valid entry for ``text`` (None: it is): manifest missing or
+    unreadable, another key or key text, a file missing or with another sha256."""
+    folder = root / key
+    if not folder.is_dir():
+        return "no entry"
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text())
+        files = manifest["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return f"{MANIFEST} missing or unreadable"
+    if manifest.get("key") != key:
+        return f"it holds key {manifest.get('key')!r}"
+    if text is not None and manifest.get("key_text") != text:
+        return "it was built for another TaskSpec, config or library versions"
+    for name in ENTRY_FILES:
+        try:
+            if _sha256(folder / name) != files.get(name):
+                return f"{name} differs from its checksum"
+        except OSError:
+            return f"{name} missing"
+    return None
+
+
+def _notice(key: str, why: str) -> None:
+    import sys
+
+    print(f"OC cache: entry {key} is not usable ({why}); rebuilding it", file=sys.stderr)
+
+
+def load_value(root: Path, key: str, text: str | None = None) -> tuple[ValueFunction, dict[str, Any]] | None:
+    """(V_oc, stats) of a verified entry, or None (no entry, or a damaged one: a notice says why)."""
+    why = entry_problem(root, key, text)
+    if why is not None:
+        if why != "no entry":
+            _notice(key, why)
+        return None
     folder = root / key
     try:
         stats = json.loads((folder / "stats.json").read_text())
@@ -106,17 +179,20 @@ def load_value(root: Path, key: str) -> tuple[ValueFunction, dict[str, Any]] | N
             n_w = sum(1 for k in z.files if k.startswith("w"))
             meta["weights"] = [z[f"w{i}"] for i in range(n_w)]
             meta["norm"] = {k[5:]: z[k] for k in z.files if k.startswith("norm_")}
-    except (FileNotFoundError, NotADirectoryError, KeyError, ValueError):
+        return ValueFunction.from_state_dict(meta), stats
+    except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile, EOFError) as err:
+        _notice(key, f"{type(err).__name__}")
         return None
-    return ValueFunction.from_state_dict(meta), stats
 
 
 def load_dataset(root: Path, key: str) -> Dataset | None:
-    path = root / key / "dataset.npz"
-    if not path.exists():
+    """The dataset of a verified entry, or None."""
+    if entry_problem(root, key) is not None:
         return None
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
-    stats_path = root / key / "stats.json"
-    stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
-    return Dataset(**arrays, stats=stats)
+    try:
+        with np.load(root / key / "dataset.npz", allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        stats = json.loads((root / key / "stats.json").read_text())
+        return Dataset(**arrays, stats=stats)
+    except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile, EOFError):
+        return None

@@ -86,11 +86,12 @@ def build(task: TaskSpec | None, config: Mapping[str, Any] | ValueConfig | None 
     choice, spec, key = prepare(task, cfg)
     assert task is not None
     root = cache.cache_root(cfg.cache_dir)
+    text = cache.key_text(task, cfg)
     if cfg.use_cache:
-        hit = cache.load_value(root, key)
+        hit = cache.load_value(root, key, text)
         if hit is None:
             with cache.build_lock(root, key):
-                hit = cache.load_value(root, key)  # built by another process meanwhile?
+                hit = cache.load_value(root, key, text)  # built by another process meanwhile?
                 if hit is None:
                     return _build_fresh(task, cfg, choice, spec, key, root, t0)
         vf, stats = hit
@@ -115,7 +116,7 @@ def _build_fresh(task: TaskSpec, cfg: ValueConfig, choice: ModelChoice, spec: Pr
     }
     stats["build_time"] = time.perf_counter() - t0
     if cfg.use_cache:
-        cache.save_entry(root, key, vf, stats, ds)
+        cache.save_entry(root, key, vf, stats, ds, cache.key_text(task, cfg))
     stats.update(cache_hit=False, wall_time=time.perf_counter() - t0)
     return OCBuild(vf, stats, choice, spec, key, root, ds)
 

@@ -99,3 +99,36 @@ def test_a_failing_v_oc_is_refused_unless_the_config_allows_it(car, tmp_path):
     allow = make_baseline("oc", {**tiny, "require_acceptance": False}).config
     facts = OptimalControlBaseline.prepare(allow, car, 1)
     assert facts["cache_hit"] is True  # the same V_oc, now accepted by the config
+
+
+@pytest.mark.parametrize(("name", "damage"), [
+    ("stats.json", lambda p: p.write_text("{")),
+    ("value.npz", lambda p: p.write_bytes(p.read_bytes()[:40])),
+    ("dataset.npz", lambda p: p.write_bytes(b"")),
+    ("value.json", lambda p: p.unlink()),
+    ("entry.json", lambda p: p.write_text('{"key": "someone-else", "files": {}}')),
+])
+def test_a_damaged_or_foreign_entry_is_rebuilt_in_place(car, tmp_path, capsys, name, damage):
+    from pgbaselines.baselines.oc.cache import entry_problem, key_text
+
+    cfg = {**MICRO, "acceptance_paths": 2, "cache_dir": str(tmp_path)}
+    _, st1 = build_value_function(car, cfg)
+    key = st1["cache_key"]
+    damage(tmp_path / key / name)
+    text = key_text(car, value_config(cfg))
+    assert entry_problem(tmp_path, key, text) is not None
+    _, st2 = build_value_function(car, cfg)
+    assert st2["cache_hit"] is False and st2["cache_key"] == key
+    assert "OC cache: entry" in capsys.readouterr().err  # one-line notice
+    assert entry_problem(tmp_path, key, text) is None  # the broken entry was replaced
+    _, st3 = build_value_function(car, cfg)
+    assert st3["cache_hit"] is True
+
+
+def test_the_key_covers_library_versions(car, monkeypatch):
+    import pgbaselines.baselines.oc.cache as cache
+
+    cfg = value_config(MICRO)
+    before = cache_key(car, cfg)
+    monkeypatch.setattr(cache, "_versions", lambda: "casadi==0 torch==0 numpy==0")
+    assert cache_key(car, cfg) != before
