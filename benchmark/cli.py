@@ -179,7 +179,7 @@ def report_command(
     run_dir: Annotated[Path, typer.Argument(help="A run folder written by `pgbaselines run`.")],
     out: Annotated[Path | None, typer.Option(help="Report folder (default RUN_DIR/report).")] = None,
 ) -> None:
-    """Write trials.csv, curves.csv, summary.csv, report.md and figures for a run folder."""
+    """Write trials.csv, curves.csv.gz, summary.csv, report.md and figures for a run folder."""
     if not (run_dir / "experiment.toml").is_file():
         raise ConfigError(
             f"{run_dir} is not a run folder (no experiment.toml); give a folder written by `pgbaselines run`"

@@ -1,4 +1,4 @@
-"""``write_report(run_dir, out)``: a run folder → trials.csv, curves.csv, summary.csv, diagnostics.csv,
+"""``write_report(run_dir, out)``: a run folder → trials.csv, curves.csv.gz, summary.csv, diagnostics.csv,
 task_checks.csv (initial-policy outcome rates, V_oc acceptance),
 report.md, figures.
 
@@ -11,6 +11,7 @@ same run folder therefore rewrites identical bytes.
 
 from __future__ import annotations
 
+import gzip
 import io
 import math
 from collections.abc import Callable
@@ -27,16 +28,21 @@ from pgbaselines.report.paper import PAPER_EXPERIMENT, check_claims, paper_point
 from pgbaselines.report.stats import DEFAULT_SEED, PUBLICATION_REPS
 from pgbaselines.report.style import palette
 from pgbaselines.report.task_checks import acceptance_rows, probe_rows, task_check_lines, task_checks_frame
-from pgbaselines.store import atomic_write_text
+from pgbaselines.store import atomic_write_bytes, atomic_write_text
 
 FIGURES_DIR = "figures"
 
 
 def write_frame(frame: pd.DataFrame, path: Path) -> None:
-    """CSV with "\\n" line ends, empty cells for missing values, round-trip floats; atomic."""
+    """CSV with "\\n" line ends, empty cells for missing values, round-trip floats; atomic. A
+    ``.gz`` path is gzip-compressed with no timestamp (same bytes on regeneration); pandas
+    reads it directly (``pd.read_csv("curves.csv.gz")``)."""
     buffer = io.StringIO()
     frame.to_csv(buffer, index=False, lineterminator="\n", na_rep="")
-    atomic_write_text(path, buffer.getvalue())
+    if path.suffix == ".gz":
+        atomic_write_bytes(path, gzip.compress(buffer.getvalue().encode(), compresslevel=9, mtime=0))
+    else:
+        atomic_write_text(path, buffer.getvalue())
 
 
 def _has_trap(run: RunData, env: str, trials: pd.DataFrame) -> bool:
@@ -106,7 +112,9 @@ def write_report(
 
     trials = trials_frame(run)
     write_frame(trials.astype({"steps_to_80pct_success": "Int64"}) if len(trials) else trials, out / "trials.csv")
-    write_frame(curves_frame(run), out / "curves.csv")
+    # every series of every trial: the largest file by far, so committed compressed
+    (out / "curves.csv").unlink(missing_ok=True)
+    write_frame(curves_frame(run), out / "curves.csv.gz")
     cells = summarize(run, trials, reps=reps, seed=seed)
     write_frame(summary_frame(cells), out / "summary.csv")
     diagnostics = diagnostics_frame(run)

@@ -6,7 +6,7 @@ the per-iteration values of a few progress.csv metrics are averaged over the win
 the seeds. They explain a result rather than rank baselines: an OC advantage whose std equals
 the std of V_oc over the visited states is A ≈ −V_oc(s) (the returns are ≈ 0), so its spread
 says where the policy was, not which action was better. The baseline's explained variance is
-left out: with returns ≈ 0 its denominator vanishes and window means reach −10⁶ (curves.csv
+left out: with returns ≈ 0 its denominator vanishes and window means reach −10⁶ (curves.csv.gz
 has it per iteration).
 """
 

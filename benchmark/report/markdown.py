@@ -244,9 +244,11 @@ def method_lines(reps: int, seed: int) -> list[str]:
         "its independent stratified bootstrap interval.",
         f"- Steps to {SUCCESS_THRESHOLD:.0%} success: env steps of the first periodic evaluation whose success "
         "rate is at least that; the median is over the seeds that reached it.",
-        "- Only complete trials (result.json present, config digest of the experiment) enter any number or figure.",
-        "- Files: `trials.csv` (one row per trial), `curves.csv` (every progress.csv / eval.csv series, long "
-        "format), `summary.csv` (the tables above), `diagnostics.csv` (the diagnostics tables).",
+        "- Only complete trials (result.json, progress.csv and eval.csv consistent with the config digest of the "
+        "experiment) enter any number or figure.",
+        "- Files: `trials.csv` (one row per trial), `curves.csv.gz` (gzip CSV; every progress.csv / eval.csv "
+        "series, long format), `summary.csv` (the tables above), `diagnostics.csv` (the diagnostics tables), "
+        "`task_checks.csv` (initial-policy rates, V_oc acceptance).",
         "",
     ]
 

@@ -138,7 +138,7 @@ def test_csv_schemas(report: Path):
     keys = list(zip(trials["env"], trials["baseline"], trials["seed"], strict=True))
     assert keys == [(ENV, "vpi", 0), (ENV, "vpi", 1)]
     assert (trials["iterations"] == 2).all() and (trials["timesteps"] == 128).all()
-    curves = pd.read_csv(report.parent / "curves.csv")
+    curves = pd.read_csv(report.parent / "curves.csv.gz")
     assert list(curves.columns) == CURVES_COLUMNS
     metrics = set(curves["metric"])
     assert {"advantage/p5", "advantage/p95", "pg/variance", "eval/success_rate", "eval/return"} <= metrics
