@@ -112,3 +112,22 @@ def test_car_env_kinematics_match_dubins_positions():
     # the env's v, ω are true states; positions still move like a unicycle at (v, θ)
     step = np.hypot(*(env.state[:2] - x0[:2]))
     assert 0.5 * env.task_spec.dt * x0[3] < step < 2.0 * env.task_spec.dt * x0[3]
+
+
+def test_kinematic_car_jacobians_by_hand_and_limits_from_the_highway_task():
+    from pgbaselines.baselines.oc.selection import select_model
+    from pgbaselines.envs import task_spec_of
+
+    model = get_model("kinematic_car3d")
+    x, u = np.array([1.0, 2.0, 0.3]), np.array([1.5, -0.2])  # θ [rad]; v [m/s], κ [1/m]
+    A, B, f = _jac(model, x, u)
+    v, k, th = u[0], u[1], x[2]
+    np.testing.assert_allclose(f, [v * math.cos(th), v * math.sin(th), v * k])
+    np.testing.assert_allclose(A, [[0, 0, -v * math.sin(th)], [0, 0, v * math.cos(th)], [0, 0, 0]], atol=1e-12)
+    np.testing.assert_allclose(B, [[math.cos(th), 0], [math.sin(th), 0], [k, v]], atol=1e-12)
+    spec = task_spec_of("pgbaselines/HighwayNav-v1")
+    chosen = select_model(spec, "kinematic_car3d").model
+    speed, curvature = chosen.control_bounds
+    assert speed == (spec.constant("speed_min"), spec.constant("speed_max"))
+    assert curvature == pytest.approx((-spec.constant("turn_rate_per_speed"), spec.constant("turn_rate_per_speed")))
+    assert select_model(spec).model.name == "dubins3d"  # the rule's simplest model is unchanged
