@@ -216,11 +216,24 @@ class RunStore:
         toml_path = self.run_dir / "experiment.toml"
         new_toml = tomli_w.dumps(dict(experiment.raw))
         if toml_path.exists():
-            if toml_path.read_text() != new_toml and not force:
+            try:
+                same = toml_path.read_text() == new_toml
+            except (OSError, UnicodeDecodeError):
+                same = False  # unreadable: treated as another experiment
+            if not same and not force:
                 raise ConfigError(
                     f"{self.run_dir} holds a different experiment ({toml_path}); "
                     "choose another --out or pass --force to reuse it"
                 )
+            if same and force:
+                raise ConfigError(f"--force: {self.run_dir} holds this very experiment; rerun without --force "
+                                  "to resume it")
+            if force:
+                done = [str(p.relative_to(self.run_dir)) for p in self.trial_folders()
+                        if (p / "result.json").exists()]
+                print(f"--force: {len(done)} finished trial folder(s) of the other experiment will be moved to "
+                      f"{self.run_dir / 'damaged'} when their cells rerun" + (f": {', '.join(done)}" if done else ""),
+                      file=sys.stderr)
         atomic_write_text(toml_path, new_toml)
         run_info = self.run_info()
         run_info.setdefault("invocations", []).append(
@@ -236,8 +249,19 @@ class RunStore:
         atomic_write_json(self.run_dir / "run.json", run_info)
 
     def run_info(self) -> dict[str, Any]:
+        """The invocation log; a damaged one is kept aside as ``run.json.damaged`` and restarted."""
         path = self.run_dir / "run.json"
-        return json.loads(path.read_text()) if path.exists() else {}
+        if not path.exists():
+            return {}
+        try:
+            info = json.loads(path.read_text())
+            if isinstance(info, dict) and isinstance(info.get("invocations", []), list):
+                return info
+        except (OSError, ValueError):
+            pass
+        os.replace(path, path.with_name("run.json.damaged"))
+        print(f"{path} was unreadable; kept as run.json.damaged, a new invocation log starts", file=sys.stderr)
+        return {}
 
     def record_progress(self, wall_seconds: float, trials_done: int) -> None:
         """After each finished trial: how far this invocation got, so that one interrupted

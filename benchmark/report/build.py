@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.report.analysis import CellSummary, aggregate_success, summarize, summary_frame
 from pgbaselines.report.diagnostics import diagnostics_frame
 from pgbaselines.report.figures import FigureResult, advantage_spread, gradient_variance, learning_curves, outcome_bars
@@ -106,9 +107,13 @@ def write_report(
     out = Path(out) if out is not None else run_dir / "report"
     run = load_run(run_dir)
     fig_dir = out / FIGURES_DIR
+    for folder in (out, fig_dir):  # old PNGs are deleted below: never through a link elsewhere
+        if folder.is_symlink():
+            raise ConfigError(f"{folder} is a symbolic link; the report writes only into plain folders")
     fig_dir.mkdir(parents=True, exist_ok=True)
     for old in sorted(fig_dir.glob("*.png")):
-        old.unlink()
+        if old.is_file() and not old.is_symlink():
+            old.unlink()
 
     trials = trials_frame(run)
     write_frame(trials.astype({"steps_to_80pct_success": "Int64"}) if len(trials) else trials, out / "trials.csv")

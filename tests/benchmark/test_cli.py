@@ -30,6 +30,10 @@ def test_list_table():
     assert result.exit_code == 0 and "vpi" in result.output and "CarNav" in result.output
 
 
+def _snapshot(root) -> dict[str, bytes]:
+    return {str(p): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -70,7 +74,10 @@ def test_list_table():
 def test_bad_input_is_one_line_and_exit_code_2(args, message, tmp_path):
     if args[0] == "run":
         args = [*args, "--out", str(tmp_path / "run")]
+    (tmp_path / "bystander.txt").write_text("must survive")
+    before = _snapshot(tmp_path)
     result = runner.invoke(app, args)
+    assert _snapshot(tmp_path) == before  # nothing written or removed anywhere
     assert result.exit_code == 2, result.output
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], result.stderr

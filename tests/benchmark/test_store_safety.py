@@ -255,3 +255,31 @@ def test_damaged_trials_are_named_and_rerun_and_the_damage_kept_aside(finished_r
         (aside,) = (run_dir / "damaged" / "CarNav-v1" / "vpi").iterdir()
         assert why in (aside / "WHY.txt").read_text()
     assert [t.status for t in load_run(run_dir).trials] == ["complete", "complete"]
+
+
+def test_report_never_deletes_through_a_symlink(finished_run, tmp_path):
+    import shutil
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(finished_run, run_dir)
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "keep.png").write_bytes(b"png")
+    (run_dir / "report").mkdir(exist_ok=True)
+    (run_dir / "report" / "figures").symlink_to(victim)
+    result = CliRunner().invoke(app, ["report", str(run_dir)])
+    assert result.exit_code == 2 and "symbolic link" in result.output
+    assert (victim / "keep.png").read_bytes() == b"png"
+
+
+def test_damaged_run_json_is_kept_aside_and_force_is_only_for_another_experiment(finished_run, tmp_path):
+    import shutil
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(finished_run, run_dir)
+    (run_dir / "run.json").write_text("{broken")
+    doc = {**TINY, "seeds": [0, 1], "iterations": 2, "eval": {"every_iterations": 2, "episodes": 1}}
+    summary = run_experiment(experiment_from_document(doc), run_dir, workers=1)
+    assert summary.skipped == 2 and (run_dir / "run.json.damaged").read_text() == "{broken"
+    with pytest.raises(ConfigError, match="holds this very experiment"):
+        run_experiment(experiment_from_document(doc), run_dir, workers=1, force=True)
