@@ -376,6 +376,10 @@ class RunLock:
         try:
             self._lock.acquire()
         except Timeout:
+            for _ in range(20):  # the holder writes its file right after taking the lock
+                if (self.run_dir / HOLDER_NAME).exists():
+                    break
+                time.sleep(0.05)
             raise ConfigError(f"{self.run_dir} is in use by {self.holder()}; wait for it to finish "
                               "or use another --out") from None
         atomic_write_json(self.run_dir / HOLDER_NAME, {"pid": os.getpid(), "host": platform.node(),

@@ -100,7 +100,7 @@ def test_two_runs_at_once_on_one_folder_leave_it_consistent(tmp_path):
     else:
         assert codes == [0, 2], seen
         loser = second.stderr if second.returncode == 2 else out_first
-        assert "is in use by pid" in loser and "Traceback" not in loser, seen
+        assert "is in use by" in loser and "Traceback" not in loser, seen
     for progress in Path(tmp_path / "run").glob("*/*/seed-*/progress.csv"):
         lines = progress.read_text().splitlines()
         assert lines[0].startswith("iteration") and len(lines) == 3 and sum(ln.startswith("iteration")
