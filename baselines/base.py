@@ -208,6 +208,9 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
     summary: ClassVar[str] = ""
     Config: ClassVar[type] = NoConfig
     requires_task_spec: ClassVar[bool] = False
+    # True for baselines that need a continuous (Box) action space; the runner checks it before
+    # any trial starts
+    requires_continuous_actions: ClassVar[bool] = False
     # True for baselines whose advantage depends on the action (Stein, Q-Prop): the
     # estimator-correctness harness then checks them with their own correction term.
     action_dependent: ClassVar[bool] = False

@@ -278,6 +278,7 @@ class QPropBaseline(Baseline):
     """Q-Prop in the PPO harness (see the module docstring)."""
 
     summary = "Q-Prop (Gu et al. 2017): off-policy Q_w Taylor control variate, η ones|conservative|aggressive"
+    requires_continuous_actions = True
     Config = QPropConfig
     action_dependent = True
     config: QPropConfig

@@ -256,6 +256,7 @@ class SteinBaseline(Baseline):
     """The Stein control variate in the PPO harness (see the module docstring)."""
 
     summary = "Stein control variate φ(s,a) (Liu et al. 2018), fitq|minvar, Tucker et al. toggles"
+    requires_continuous_actions = True
     Config = SteinConfig
     action_dependent = True
     config: SteinConfig

@@ -80,6 +80,33 @@ def prepare_shared(pending: list[TrialConfig], workers: int, console: Console) -
             console.print(f"prepared {trial.baseline} for {trial.env_id}: {described}")
 
 
+def check_requirements(trials: list[TrialConfig]) -> None:
+    """What each baseline needs from its env (continuous actions, a TaskSpec), checked once per
+    (env, env config, baseline) before anything is written or run."""
+    import gymnasium as gym
+
+    from pgbaselines.baselines import get_baseline_class
+    from pgbaselines.envs import make_env, task_spec_of
+
+    envs: dict[str, tuple[Any, Any]] = {}
+    for trial in trials:
+        cls = get_baseline_class(trial.baseline_class)
+        if not (cls.requires_continuous_actions or cls.requires_task_spec):
+            continue
+        key = json.dumps([trial.env_id, trial.env_config], sort_keys=True, default=str)
+        if key not in envs:
+            env = make_env(trial.env_id, dict(trial.env_config) or None)
+            envs[key] = (env.action_space, task_spec_of(env))
+            env.close()
+        actions, spec = envs[key]
+        if cls.requires_continuous_actions and not isinstance(actions, gym.spaces.Box):
+            raise ConfigError(f"baseline {trial.baseline!r} needs a continuous (Box) action space; "
+                              f"{trial.env_id} has {actions}")
+        if cls.requires_task_spec and spec is None:
+            raise ConfigError(f"baseline {trial.baseline!r} needs the env's TaskSpec (RL info); "
+                              f"{trial.env_id} has none")
+
+
 def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
@@ -175,7 +202,7 @@ def run_experiment(
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     console = console or Console(stderr=True)
-    experiment.trials()  # resolves and validates every trial config before anything is written
+    check_requirements(experiment.trials())  # every trial config resolved and checked before anything is written
     with RunLock(run_dir, command or sys.argv):
         return _run_locked(experiment, run_dir, workers, backend, address, force, command, console)
 
