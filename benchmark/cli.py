@@ -246,7 +246,7 @@ def show_env_command(
         if as_json:
             print(json.dumps({"env_id": env_id, "experiment": exp.name, **rates}))
         else:
-            parts = ", ".join(f"{k} {rates[k]:.3f}" for k in OUTCOMES)
+            parts = ", ".join(f"{k} {rates[k]:.3f}" for k in (*OUTCOMES, "other"))
             print(f"{env_id}, initial policy of {exp.name!r}, {random_episodes} episodes: {parts}; "
                   f"return {rates['return']:.1f}, length {rates['length']:.1f}")
         return

@@ -18,6 +18,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, FancyBboxPatch, Rectangle
 
+from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
 
 _OBSTACLE = "#505050"
@@ -102,7 +103,7 @@ def save_env_map(env_id: str, path: str | Path, seed: int = 0) -> Path:
     env: Any = make_env(env_id)
     spec = task_spec_of(env)
     if spec is None:
-        raise ValueError(f"{env_id} has no TaskSpec to draw")
+        raise ConfigError(f"{env_id} has no TaskSpec (RL info) to draw; the suite's envs have one")
     obs, _ = env.reset(seed=seed)
     env.close()
     fig = Figure(figsize=(9.0, 6.0), dpi=110)

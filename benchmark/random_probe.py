@@ -42,6 +42,8 @@ def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_
     rates = evaluate_policy_outcomes(model, trial.env_id, episodes, seed, dict(trial.env_config), deterministic=False)
     out = {name: rates[f"eval/{key}_rate"] for name, key in
            (("goal", "success"), ("trap", "trap"), ("collision", "collision"), ("timeout", "timeout"))}
+    # episodes that ended in none of these (another env's own termination)
+    out["other"] = max(0.0, 1.0 - sum(out[k] for k in OUTCOMES))
     out["return"] = rates["eval/return"]
     out["length"] = rates["eval/length"]
     out["episodes"] = float(episodes)

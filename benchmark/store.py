@@ -289,8 +289,9 @@ class RunStore:
         claimed to be complete but fails ``trial_problem`` is moved aside to ``RUN_DIR/damaged/``
         (kept for inspection, outside the trial layout) with a note of why."""
         folder = self.trial_dir(trial)
-        if folder.is_symlink():
-            raise ConfigError(f"{folder} is a symbolic link; a trial folder must be a plain folder")
+        for level in (folder.parent.parent, folder.parent, folder):
+            if level.is_symlink():
+                raise ConfigError(f"{level} is a symbolic link; a run folder's trial folders must be plain folders")
         if folder.exists():
             why = trial_problem(folder, trial.digest())
             if (folder / "result.json").exists():

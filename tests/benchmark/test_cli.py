@@ -69,6 +69,7 @@ def _snapshot(root) -> dict[str, bytes]:
         (["run", "quick", "--set", "baseline.oc.require_acceptance=3"], "expected true or false"),
         (["show-env", "pgbaselines/CarNav-v1", "--random-episodes", "0"], "--random-episodes must be >= 1"),
         (["calibrate", "no-such-plan"], "neither packaged"),
+        (["show-env", "CartPole-v1"], "has no TaskSpec (RL info) to draw"),
         (["run", "quick", "--set", "envs=['CartPole-v1']", "--set", "baselines=['stein']"],
          "needs a continuous (Box) action space"),
         (["run", "quick", "--set", "envs=['CartPole-v1']", "--set", "baselines=['oc']"], "needs the env's TaskSpec"),
