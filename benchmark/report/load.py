@@ -148,7 +148,12 @@ def load_run(run_dir: Path) -> RunData:
     """Read ``run_dir`` (written by ``pgbaselines run``); raises FileNotFoundError without
     ``experiment.toml``."""
     run_dir = Path(run_dir)
-    document = tomllib.loads((run_dir / "experiment.toml").read_text())
+    try:
+        document = tomllib.loads((run_dir / "experiment.toml").read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        from pgbaselines.envs.config_tools import ConfigError
+
+        raise ConfigError(f"{run_dir / 'experiment.toml'} is damaged ({err}); the run folder cannot be read") from None
     run_info = _read_json(run_dir / "run.json") or {}
     envs, baselines, seeds, planned, note = _planned_grid(document)
     trials = []

@@ -93,11 +93,15 @@ def test_paths_that_cannot_be_folders_are_one_line_errors(tmp_path):
     a_file.write_text("x")
     binary = tmp_path / "bin.toml"
     binary.write_bytes(b"\xff\xfe\x00\x01")
+    damaged_run = tmp_path / "damaged_run"
+    damaged_run.mkdir()
+    (damaged_run / "experiment.toml").write_bytes(b"\xff\xfe")
     for args, message in [
         (["run", "quick", "--out", str(a_file)], "cannot use"),
         (["run", "quick", "--out", str(a_file / "under")], "cannot use"),
         (["run", str(binary), "--out", str(tmp_path / "r")], "invalid TOML"),
         (["report", str(a_file)], "is not a run folder"),
+        (["report", str(damaged_run)], "experiment.toml is damaged"),
     ]:
         result = runner.invoke(app, args)
         lines = [line for line in result.stderr.splitlines() if line.strip()]
