@@ -246,5 +246,7 @@ def test_packaged_highway_experiment_and_its_oc_problem() -> None:
     cfg = make_baseline("oc", dict(oc.baseline_config)).config.value_config()
     choice, problem, _ = prepare(envs.task_spec_of(HIGHWAY_NAV_ID), cfg)
     spec = envs.task_spec_of(HIGHWAY_NAV_ID)
-    turn = spec.constant("turn_rate_per_speed") * choice.model.param("v")  # [rad/s] full steering at v
-    assert choice.model.name == "dubins3d" and problem.control_bounds[0][1] == pytest.approx(turn, abs=1e-3)
+    # the speed-and-curvature car: reverse to full speed, full steering at any speed
+    assert choice.model.name == "kinematic_car3d"
+    assert problem.control_bounds[0] == (spec.constant("speed_min"), spec.constant("speed_max"))
+    assert problem.control_bounds[1][1] == pytest.approx(spec.constant("turn_rate_per_speed"))
