@@ -43,13 +43,13 @@ class EnvEntry:
 _ENVS: dict[str, EnvEntry] = {
     CAR_NAV_ID: EnvEntry(CarNavEnv, CarNavConfig,
                          "differential-drive car to a goal among 6 boxes; 8-ray lidar; "
-                         "+1000 goal, −400 crash; 300 steps", car_task_spec),
+                         "+1000 goal, −400 crash or timeout; 300 steps", car_task_spec),
     QUAD_TRAP_ID: EnvEntry(QuadTrapEnv, QuadTrapConfig,
-                           "planar quadrotor climbs around obstacles to a goal past a +100 floor trap; "
-                           "8 rays; +1000 goal, −400 crash; 400 steps", quad_task_spec),
+                           "planar quadrotor climbs through a gap to a goal past a +100 trap beside the start; "
+                           "8 rays; +1000 goal, −400 crash or turnover; 400 steps", quad_task_spec),
     HIGHWAY_NAV_ID: EnvEntry(HighwayNavEnv, HighwayNavConfig,
                              "highway-env's kinematic-bicycle car to a goal pad around a block and 2 pillars; "
-                             "8 rays; +1000 goal, −400 crash; 150 steps", highway_task_spec),
+                             "8 rays; +1000 goal, −400 crash or timeout; 150 steps", highway_task_spec),
 }
 ENV_IDS: tuple[str, ...] = tuple(_ENVS)
 
