@@ -20,7 +20,6 @@ report, passed or not, with its figures.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.resources
 import json
 import math
@@ -295,4 +294,3 @@ def write_calibration_report(plan: CalibrationPlan, rows: list[dict[str, Any]], 
 
 __all__ = ["CalibrationPlan", "Candidate", "EnvTarget", "calibrate", "load_plan", "summarize",
            "write_calibration_report"]
-_ = dataclasses  # dataclasses.replace is used through the runner's configs
