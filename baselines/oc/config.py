@@ -81,7 +81,7 @@ class OCConfig:
     state_bounds: tuple[tuple[str, float, float], ...] = ()  # (name, lo, hi) overrides
     warm_start: bool = False  # initial guess = previous solution (within a chunk); see module doc
     initial_guess: Literal["path", "rollout"] = "path"  # cold start: geodesic path | nominal rollout
-    retries: int = 0  # after a failed solve, retry from the other guesses (mirrored path, rollout)
+    retries: int = 0  # after a failed solve, retry from the other guesses (mirrored path, rollout, reversing)
     max_iter: int = 150  # IPOPT
     tol: float = 1e-4  # IPOPT tol
     constr_viol_tol: float = 1e-4  # IPOPT constr_viol_tol

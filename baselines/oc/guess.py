@@ -10,6 +10,7 @@ speed, with headings/velocities from finite differences; the dynamics then only 
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 
@@ -194,6 +195,29 @@ def path_guess(
             rate = np.diff(X[:, names.index("theta")]) / dt
             U[:, model.control_names.index("kappa")] = np.where(speed > 1e-6, rate / np.maximum(speed, 1e-6), 0.0)
     return X[1:], U
+
+
+def reverse_guess(spec: ProblemSpec, field: GeodesicField, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Back up straight at the lowest speed for a quarter of the horizon, then follow the
+    geodesic path from there (a car facing a wall it cannot turn away from). None for models
+    without a reversing speed control."""
+    model = spec.model
+    if "v" not in model.control_names or "theta" not in model.state_names or spec.control_bounds is None:
+        return None
+    v_lo = spec.control_bounds[model.control_names.index("v")][0]
+    if not v_lo < 0.0:
+        return None
+    k = max(1, spec.horizon // 4)
+    names = model.state_names
+    ix, iy, it = spec.position_in_state[0], spec.position_in_state[1], names.index("theta")
+    back = np.repeat(np.asarray(x0, dtype=float)[None], k, axis=0)
+    steps = np.arange(1, k + 1) * (0.5 * v_lo * spec.dt)  # [m] at half the reverse speed
+    back[:, ix] += steps * math.cos(float(x0[it]))
+    back[:, iy] += steps * math.sin(float(x0[it]))
+    rest_x, rest_u = path_guess(dataclasses.replace(spec, horizon=spec.horizon - k), field, back[-1])
+    u_back = np.broadcast_to(model.nominal(), (k, model.n_controls)).copy()
+    u_back[:, model.control_names.index("v")] = 0.5 * v_lo
+    return np.vstack([back, rest_x]), np.vstack([u_back, rest_u])
 
 
 def rollout_guess(spec: ProblemSpec, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pgbaselines.baselines.oc.config import OCConfig
-from pgbaselines.baselines.oc.guess import GeodesicField, path_guess, rollout_guess
+from pgbaselines.baselines.oc.guess import GeodesicField, path_guess, reverse_guess, rollout_guess
 from pgbaselines.baselines.oc.problem import ProblemSpec
 
 
@@ -129,10 +129,12 @@ class OCSolver:
         spec = self.spec
         if self._field is None and self.cfg.initial_guess == "path" and spec.position_bounds is not None:
             self._field = GeodesicField(spec)
+        guess = None
         if self._field is not None and variant < 2:
-            xs, us = path_guess(spec, self._field, x0, flip=variant == 1)
-        else:
-            xs, us = rollout_guess(spec, x0)
+            guess = path_guess(spec, self._field, x0, flip=variant == 1)
+        elif self._field is not None and variant == 3:
+            guess = reverse_guess(spec, self._field, x0)  # None for models that cannot reverse
+        xs, us = guess if guess is not None else rollout_guess(spec, x0)
         w = np.concatenate([xs.reshape(-1), us.reshape(-1), np.zeros(self._ns)])
         return np.clip(w, self._lbx, self._ubx)
 
@@ -144,7 +146,8 @@ class OCSolver:
     def solve(self, x0: np.ndarray, guess: int | None = None) -> Solution:
         """Solve from start ``x0``. ``guess``: −1 = warm start from the previous converged
         solution, 0 = geodesic path, 1 = mirrored path (first turn the other way), 2 = nominal
-        rollout; None = warm if the config's ``warm_start`` and there is a previous solution."""
+        rollout, 3 = back up first, then the path (speed-controlled cars; else the rollout);
+        None = warm if the config's ``warm_start`` and there is a previous solution."""
         x0 = np.asarray(x0, dtype=float).reshape(-1)
         if guess is None:
             guess = -1 if (self.cfg.warm_start and self._last is not None) else 0
