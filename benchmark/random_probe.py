@@ -9,8 +9,6 @@ reaches the goal cannot be learned by any baseline that only reweights what expl
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
-from typing import Any
 
 from pgbaselines.config import Experiment, TrialConfig
 from pgbaselines.envs.config_tools import ConfigError
@@ -19,14 +17,10 @@ PROBE_SEED = 200_000  # episode seeds of the probe: PROBE_SEED + j, disjoint fro
 OUTCOMES = ("goal", "trap", "collision", "timeout")
 
 
-def probe_trial(experiment: Experiment, env_id: str, env_config: Mapping[str, Any] | None = None,
-                baseline: str = "vpi") -> TrialConfig:
-    """The seed-0 trial of ``baseline`` on ``env_id`` in ``experiment``, with extra env config."""
+def probe_trial(experiment: Experiment, env_id: str, baseline: str = "vpi") -> TrialConfig:
+    """The seed-0 trial of ``baseline`` on ``env_id`` in ``experiment``."""
     base = dataclasses.replace(experiment, envs=(env_id,), baselines=(baseline,), seeds=(0,), selection={})
-    trial = base.trials()[0]
-    if env_config:
-        trial = dataclasses.replace(trial, env_config={**dict(trial.env_config), **dict(env_config)})
-    return trial
+    return base.trials()[0]
 
 
 def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_SEED) -> dict[str, float]:

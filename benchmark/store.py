@@ -168,24 +168,28 @@ def _csv_problem(path: Path, rows: int, name: str) -> str | None:
     return None
 
 
+def _read_json_file(path: Path) -> tuple[Any, str | None]:
+    """(parsed JSON, None) or (None, why it cannot be read)."""
+    try:
+        return json.loads(path.read_text()), None
+    except FileNotFoundError:
+        return None, f"no {path.name}"
+    except (OSError, ValueError) as err:
+        return None, f"{path.name} unreadable ({type(err).__name__})"
+
+
 def trial_problem(folder: Path, digest: str | None = None) -> str | None:
     """Why the trial folder is not a complete, consistent trial — or None when it is.
 
     Complete means: ``config.json`` and ``result.json`` parse; both carry the same digest (and
     ``digest`` when given); ``progress.csv`` has one header and exactly the result's iterations,
     ``eval.csv`` the evaluations the config schedules."""
-    try:
-        config = json.loads((folder / "config.json").read_text())
-    except FileNotFoundError:
-        return "no config.json"
-    except (OSError, ValueError) as err:
-        return f"config.json unreadable ({type(err).__name__})"
-    try:
-        result = json.loads((folder / "result.json").read_text())
-    except FileNotFoundError:
-        return "no result.json"
-    except (OSError, ValueError) as err:
-        return f"result.json unreadable ({type(err).__name__})"
+    config, problem = _read_json_file(folder / "config.json")
+    if problem is not None:
+        return problem
+    result, problem = _read_json_file(folder / "result.json")
+    if problem is not None:
+        return problem
     if not isinstance(config, dict) or not isinstance(result, dict) or not isinstance(config.get("trial"), dict):
         return "config.json or result.json is not an object"
     if digest is not None and config.get("digest") != digest:
