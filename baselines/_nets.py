@@ -10,7 +10,7 @@
   function in closed form, KL) and the batch statistics every baseline reports.
 
 Everything here is a pure function of its tensor arguments so that the estimator checker
-(``pgbaselines.estimator_check``) runs the same code as the baselines.
+(``pgbaselines.tools.estimator_check``) runs the same code as the baselines.
 """
 
 from __future__ import annotations

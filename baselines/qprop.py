@@ -38,7 +38,7 @@ Cost and defaults: the paper takes one critic step per environment sample (1024 
 at the paper's PPO settings); one step costs ≈ 1 ms on one core against ≈ 0.6 s for a whole
 ``vpi`` iteration, so 1024 steps would make an iteration ≈ 2.8× vpi. ``critic_steps = 256``
 (256 × 64 sampled transitions per 1024 new ones) measured 1.4–1.65× vpi on Pendulum and
-CarNav (``pgbaselines.perf_baselines``), leaving room for slower machines. τ = 0.001, buffer
+CarNav (``pgbaselines.tools.perf_baselines``), leaving room for slower machines. τ = 0.001, buffer
 10⁶ and reward scale 0.1 are the DDPG settings Q-Prop's critic used. Observations are stored
 as the policy saw them (so with ``VecNormalize`` old data keeps old statistics).
 """

@@ -49,7 +49,7 @@ Cost and defaults: the paper fitted φ for 500 steps. At the paper's PPO setting
 per iteration, 10 epochs, minibatch 64) one full-batch fitq step costs ≈ 1.7 ms on one core
 and the frozen φ term ≈ 0.6 ms per minibatch (forward + backward, 160 minibatches), against
 ≈ 0.55 s for a whole ``vpi`` iteration: 500 steps would make an iteration ≈ 2.7× vpi.
-``phi_steps = 80`` keeps ``stein`` at ≈ 1.3–1.45× vpi (``pgbaselines.perf_baselines``); φ is
+``phi_steps = 80`` keeps ``stein`` at ≈ 1.3–1.45× vpi (``pgbaselines.tools.perf_baselines``); φ is
 warm-started across iterations, and on Pendulum Var(Â − φ)/Var(Â) settles near 0.35–0.45
 with 50–100 steps against 0.25–0.35 with 500. minvar steps cost ≈ 1.6× fitq steps (double
 backward), so ``objective = "minvar"`` at 80 steps exceeds the 1.5× budget; lower

@@ -13,7 +13,7 @@ __all__ = ["BaselinePPO", "__version__"]
 
 def __getattr__(name: str) -> Any:
     if name == "BaselinePPO":
-        from pgbaselines.harness import BaselinePPO
+        from pgbaselines.harness.ppo import BaselinePPO
 
         return BaselinePPO
     raise AttributeError(f"module 'pgbaselines' has no attribute {name!r}")

@@ -124,8 +124,8 @@ def run_command(
     report: Annotated[bool, typer.Option(help="Write the report of the run folder at the end.")] = True,
 ) -> None:
     """Run (or resume) an experiment grid: env × baseline × seed trials."""
-    from pgbaselines.config import load_experiment
-    from pgbaselines.runner import run_experiment
+    from pgbaselines.run.config import load_experiment
+    from pgbaselines.run.runner import run_experiment
 
     def split(text: str | None, flag: str = "") -> list[str] | None:
         if text is None:
@@ -159,12 +159,12 @@ def run_command(
 
 
 def _write_report(run_dir: Path, out: Path | None) -> None:
-    from pgbaselines.store import RunLock
+    from pgbaselines.run.store import RunLock
 
     try:
         from pgbaselines.report.build import write_report
     except ImportError:
-        from pgbaselines.report_summary import print_summary
+        from pgbaselines.report.summary import print_summary
 
         print_summary(run_dir, out_console)
         return
@@ -200,9 +200,9 @@ def calibrate_command(
 ) -> None:
     """Calibrate a task's open choices against the control arm (plain PPO): probe every candidate,
     train the control arm on those meeting the precondition, pick by the plan's rule, report all."""
-    from pgbaselines.calibration import calibrate, load_plan, write_calibration_report
-    from pgbaselines.runner import default_workers
-    from pgbaselines.store import git_revision
+    from pgbaselines.run.runner import default_workers
+    from pgbaselines.run.store import git_revision
+    from pgbaselines.tools.calibration import calibrate, load_plan, write_calibration_report
 
     n_workers = workers if workers is not None else default_workers()
     if n_workers < 1:
@@ -233,12 +233,12 @@ def show_env_command(
 ) -> None:
     """Draw an env's map: obstacles, start, goal, trap and the lidar rays of a sample state; or,
     with --random-episodes N, the outcome rates of an experiment's initial policy on it."""
-    from pgbaselines.config import check_env_id
+    from pgbaselines.run.config import check_env_id
 
     check_env_id(env_id)
     if random_episodes is not None:
-        from pgbaselines.config import load_experiment
-        from pgbaselines.random_probe import OUTCOMES, probe_trial, random_policy_outcomes
+        from pgbaselines.run.config import load_experiment
+        from pgbaselines.run.probe import OUTCOMES, probe_trial, random_policy_outcomes
 
         exp = load_experiment(experiment)
         trial = probe_trial(exp, env_id)
@@ -250,7 +250,7 @@ def show_env_command(
             print(f"{env_id}, initial policy of {exp.name!r}, {random_episodes} episodes: {parts}; "
                   f"return {rates['return']:.1f}, length {rates['length']:.1f}")
         return
-    from pgbaselines.maps import save_env_map
+    from pgbaselines.envs.maps import save_env_map
 
     save_env_map(env_id, out, seed=seed)
     print(f"wrote {out}", file=sys.stderr)
@@ -266,8 +266,8 @@ def oc_value_command(
 ) -> None:
     """Build (or load from cache) V_oc for an env, print its acceptance check and draw its value
     heatmap (paper Fig. 4). Exits 1 when V_oc fails the acceptance check."""
-    from pgbaselines.config import _parse_value, check_env_id
-    from pgbaselines.oc_value import oc_value_command as build
+    from pgbaselines.baselines.oc.value_map import oc_value_command as build
+    from pgbaselines.run.config import _parse_value, check_env_id
 
     check_env_id(env_id)
     overrides = {}
@@ -293,7 +293,7 @@ def check_estimators_command(
     out: Annotated[Path | None, typer.Option(help="Also write the markdown table here.")] = None,
 ) -> None:
     """Bias and variance of each baseline's gradient estimator on an analytic problem."""
-    from pgbaselines.estimator_check import check_estimators_command as check
+    from pgbaselines.tools.estimator_check import check_estimators_command as check
 
     check(batches=batches, batch_size=batch_size, seed=seed, out=out)
 
@@ -313,7 +313,7 @@ def _print_rows(title: str, rows: list[dict[str, Any]]) -> None:
 @user_errors
 def perf_envs(seconds: Annotated[float, typer.Option(help="Seconds per measured row.")] = 1.0) -> None:
     """Env-steps/s: single env, batched env at N=1/16/64, SB3 DummyVecEnv (one process, side by side)."""
-    from pgbaselines.perf_envs import env_perf_table
+    from pgbaselines.tools.perf_envs import env_perf_table
 
     _print_rows("env steps per second", env_perf_table(seconds_per_row=seconds))
 
@@ -322,7 +322,7 @@ def perf_envs(seconds: Annotated[float, typer.Option(help="Seconds per measured 
 @user_errors
 def perf_harness(iterations: Annotated[int, typer.Option(help="PPO iterations per measured row.")] = 3) -> None:
     """BaselinePPO(vpi) against stock SB3 PPO; per-iteration cost of each baseline; worker speed-up."""
-    from pgbaselines.perf_harness import harness_perf_tables
+    from pgbaselines.tools.perf_harness import harness_perf_tables
 
     for title, rows in harness_perf_tables(iterations=iterations):
         _print_rows(title, rows)
@@ -332,8 +332,8 @@ def perf_harness(iterations: Annotated[int, typer.Option(help="PPO iterations pe
 @user_errors
 def perf_ray() -> None:
     """Overhead of the Ray backend against the local process pool on this machine."""
-    from pgbaselines.perf_harness import ray_rows
-    from pgbaselines.ray_backend import _import_ray
+    from pgbaselines.run.ray_backend import _import_ray
+    from pgbaselines.tools.perf_harness import ray_rows
 
     _import_ray()
     _print_rows("Ray backend against the local pool (same grid, same seeds)", ray_rows())
@@ -345,7 +345,7 @@ def perf_oc(
     envs: Annotated[str, typer.Option(help="Comma-separated env ids.")] = ",".join(DEFAULT_OC_ENVS),
 ) -> None:
     """OC dataset build time: 1 vs 2 workers, warm vs cold starts, cache hit."""
-    from pgbaselines.oc_value import oc_perf_table
+    from pgbaselines.baselines.oc.value_map import oc_perf_table
 
     _print_rows("OC value-function build", oc_perf_table([e.strip() for e in envs.split(",") if e.strip()]))
 

@@ -8,7 +8,7 @@ normalised action onto ``Vehicle.act``, reads ``vehicle.crashed`` / ``landmark.h
 reward, and computes the observation itself with numpy — highway-env's built-in observations go
 through pandas data frames and cost milliseconds per step (DESIGN.md §7: its parking scene steps
 200–340 times per second), while this env steps 4,000–7,000 times per second (see
-``pgbaselines.perf_highway`` for the measurements and the profile).
+``pgbaselines.tools.perf_highway`` for the measurements and the profile).
 
 The ``TaskSpec`` is an abstraction of highway-env's geometry for the OC baseline (see the
 environment docstring, "RL info"); ``tests/envs/test_highway_nav.py`` checks that it agrees with
@@ -87,7 +87,7 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
     inner faces; the pad does not block them. Not highway-env's ``LidarObservation`` /
     ``KinematicObservation``: those go through pandas data frames, and highway-env's parking env
     built on them steps ≈ 250 times/s here against ≈ 4,000–7,000 for this env
-    (``pgbaselines.perf_highway``).
+    (``pgbaselines.tools.perf_highway``).
 
     Exposed state: x, y, θ, v — exactly the state of highway-env's kinematic ``Vehicle``. The
     steering angle is an input, not a state (δ acts instantaneously), and the turn rate

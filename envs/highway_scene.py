@@ -222,7 +222,7 @@ def build_road(cfg: HighwayNavConfig) -> tuple[Road, list[Obstacle], Landmark]:
 def render_raster(env: HighwayNavEnv, px_per_m: float = 10.0) -> np.ndarray:
     """A small top-down raster (H, W, 3) uint8: the RL info's regions (goal disc green, TaskSpec
     collision zone pink), obstacles grey, the pad's square yellow, the car's highway-env rectangle
-    red and its rays blue. For quick looks only (``pgbaselines.maps`` draws the documented figure)."""
+    red and its rays blue. For quick looks only (``pgbaselines.envs.maps`` draws the documented figure)."""
     spec = env.task_spec
     (x_lo, x_hi), (y_lo, y_hi) = spec.map_bounds
     xs = x_lo + (np.arange(int((x_hi - x_lo) * px_per_m)) + 0.5) / px_per_m  # [m] pixel centres

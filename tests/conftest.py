@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from pgbaselines.trial import WALL_TIME_COLUMNS
+from pgbaselines.run.trial import WALL_TIME_COLUMNS
 
 torch.set_num_threads(1)
 

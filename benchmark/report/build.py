@@ -29,7 +29,7 @@ from pgbaselines.report.paper import PAPER_EXPERIMENT, check_claims, paper_point
 from pgbaselines.report.stats import DEFAULT_SEED, PUBLICATION_REPS
 from pgbaselines.report.style import palette
 from pgbaselines.report.task_checks import acceptance_rows, probe_rows, task_check_lines, task_checks_frame
-from pgbaselines.store import atomic_write_bytes, atomic_write_text
+from pgbaselines.run.store import atomic_write_bytes, atomic_write_text
 
 FIGURES_DIR = "figures"
 

@@ -19,7 +19,7 @@ from matplotlib.ticker import EngFormatter
 from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.load import RunData, TrialData, series
 from pgbaselines.report.style import new_figure, save_figure, style_axes
-from pgbaselines.store import env_slug
+from pgbaselines.run.store import env_slug
 
 ADVANTAGE_BLOCK = 10  # iterations averaged per point of the advantage-spread plot (paper Fig. 5)
 OUTCOME_LABELS = {"success_rate": "success", "trap_rate": "trap", "collision_rate": "collision",
@@ -252,7 +252,8 @@ def gradient_variance(run: RunData, env: str, out_dir: Path, colors: Mapping[str
     path = save_figure(fig, out_dir / f"pg_variance_{env_slug(env)}.png")
     return FigureResult(
         "pg_variance", env, title, path.name,
-        caption="Variance of the actor-loss gradient across the first epoch's minibatches (pgbaselines.metrics); "
+        caption="Variance of the actor-loss gradient across the first epoch's minibatches "
+        "(pgbaselines.harness.metrics); "
         "compare baselines at equal batch size only.",
     )
 

@@ -2,7 +2,7 @@
 V_oc heatmap (paper Fig. 4).
 
 These need more than the CSVs — the saved models, the env, its ``TaskSpec``, the map drawing
-(``pgbaselines.maps.draw_env_map``) and, for the heatmap, the OC module — so each checks its
+(``pgbaselines.envs.maps.draw_env_map``) and, for the heatmap, the OC module — so each checks its
 inputs and returns a skipped ``FigureResult`` naming what is missing instead of drawing anything
 approximate.
 
@@ -24,7 +24,7 @@ import numpy as np
 from pgbaselines.report.figures import FigureResult
 from pgbaselines.report.load import RunData, TrialData
 from pgbaselines.report.style import OUTCOME_STYLE, new_figure, save_figure
-from pgbaselines.store import env_slug
+from pgbaselines.run.store import env_slug
 
 TRAJECTORY_TRIALS = 3  # seeds per baseline whose final policy is drawn
 TRAJECTORY_STARTS = 3  # start states (env seeds) per policy
@@ -77,9 +77,9 @@ def rollout_paths(model: Any, venv: Any, position_indices: tuple[int, int], max_
 
 def _policy_paths(trial: TrialData) -> tuple[list[Path2D], Any]:
     """Paths of one trial's final policy from the fixed starts; also the env's TaskSpec."""
-    from pgbaselines.config import TrialConfig
     from pgbaselines.envs import make_vec, task_spec_of
-    from pgbaselines.trial import load_trial_model
+    from pgbaselines.run.config import TrialConfig
+    from pgbaselines.run.trial import load_trial_model
 
     offset = int((trial.config.get("eval") or {}).get("seed_offset", DEFAULT_SEED_OFFSET))
     venv = make_vec(trial.env_id, TRAJECTORY_STARTS, seed=offset, config=_env_config(trial))
@@ -108,7 +108,7 @@ def trajectories(run: RunData, env: str, out_dir: Path, colors: Mapping[str, str
     then one panel per baseline."""
     title = "Trajectories of the final policies"
     try:
-        from pgbaselines.maps import draw_env_map
+        from pgbaselines.envs.maps import draw_env_map
     except ImportError as err:
         return FigureResult("trajectories", env, title, skipped=f"the map drawing is not available ({err})")
     try:

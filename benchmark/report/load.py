@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pgbaselines.store import trial_problem
+from pgbaselines.run.store import trial_problem
 
 OUTCOMES = ("success", "trap", "collision", "timeout")
 RATE_COLUMNS = tuple(f"{o}_rate" for o in OUTCOMES)
@@ -126,8 +126,8 @@ def _read_frame(path: Path) -> pd.DataFrame:
 
 def _planned_grid(document: dict[str, Any]) -> tuple[tuple[str, ...], tuple[str, ...], tuple[int, ...],
                                                      dict[tuple[str, str, int], dict[str, Any]], str]:
-    from pgbaselines.config import experiment_from_document
     from pgbaselines.envs.config_tools import ConfigError
+    from pgbaselines.run.config import experiment_from_document
 
     try:
         exp = experiment_from_document(document)

@@ -16,8 +16,8 @@ _ACCEPTANCE = ("passed", "start_error_ratio", "progress_rank_corr", "v_start", "
 
 def probe_rows(run: RunData, episodes: int = PROBE_EPISODES) -> list[dict[str, Any]]:
     """The untrained policy of the run's experiment on each env (first baseline's network)."""
-    from pgbaselines.config import experiment_from_document
-    from pgbaselines.random_probe import OUTCOMES, probe_trial, random_policy_outcomes
+    from pgbaselines.run.config import experiment_from_document
+    from pgbaselines.run.probe import OUTCOMES, probe_trial, random_policy_outcomes
 
     exp = experiment_from_document(run.document)
     rows = []

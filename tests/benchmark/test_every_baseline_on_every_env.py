@@ -12,9 +12,9 @@ import pytest
 from rich.console import Console
 
 from pgbaselines.baselines import available_baselines
-from pgbaselines.config import experiment_from_document
 from pgbaselines.envs import ENV_IDS
-from pgbaselines.runner import run_experiment
+from pgbaselines.run.config import experiment_from_document
+from pgbaselines.run.runner import run_experiment
 
 BUILT_IN = sorted(available_baselines())  # collected before any test registers a plug-in
 # A V_oc from a handful of short MPC solves, kept even where a 10-step horizon misses the goal:

@@ -210,9 +210,9 @@ def test_oc_selection_picks_dubins() -> None:
 
 
 def test_perf_rows_and_env_map(tmp_path) -> None:
-    from pgbaselines.maps import save_env_map
-    from pgbaselines.perf_envs import format_perf_table
-    from pgbaselines.perf_highway import highway_perf_rows
+    from pgbaselines.envs.maps import save_env_map
+    from pgbaselines.tools.perf_envs import format_perf_table
+    from pgbaselines.tools.perf_highway import highway_perf_rows
 
     rows = highway_perf_rows(seconds_per_row=0.01)
     assert [(r["env"], r["mode"], r["n_envs"]) for r in rows] == [
@@ -235,7 +235,7 @@ def test_importing_the_envs_does_not_import_highway_env() -> None:
 def test_packaged_highway_experiment_and_its_oc_problem() -> None:
     from pgbaselines.baselines import make_baseline
     from pgbaselines.baselines.oc.pipeline import prepare
-    from pgbaselines.config import load_experiment
+    from pgbaselines.run.config import load_experiment
 
     exp = load_experiment("highway")
     assert exp.envs == (HIGHWAY_NAV_ID,) and set(exp.baselines) == {"vpi", "oc", "stein", "qprop"}

@@ -141,8 +141,8 @@ def test_task_spec_of_every_form_and_summaries() -> None:
 
 
 def test_env_map_png_and_perf_table(tmp_path) -> None:
-    from pgbaselines.maps import save_env_map
-    from pgbaselines.perf_envs import env_perf_table, format_perf_table
+    from pgbaselines.envs.maps import save_env_map
+    from pgbaselines.tools.perf_envs import env_perf_table, format_perf_table
 
     for env_id in OURS:
         out = save_env_map(env_id, tmp_path / f"{env_id.split('/')[1]}.png", seed=3)

@@ -38,8 +38,8 @@ from torch.nn import functional as F
 from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
 from pgbaselines.baselines.base import TimeLimitEnd
 from pgbaselines.envs.task_spec import TaskSpec
-from pgbaselines.metrics import EpisodeOutcomeCallback, advantage_spread, policy_gradient_variance
-from pgbaselines.obs_norm import update_observation_statistics
+from pgbaselines.harness.metrics import EpisodeOutcomeCallback, advantage_spread, policy_gradient_variance
+from pgbaselines.harness.obs_norm import update_observation_statistics
 
 # numpy arrays inside a baseline's state (OC's value weights, Q-Prop's replay): their reconstruct
 # function, the array type and dtypes; nothing that can call arbitrary code

@@ -58,7 +58,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from pgbaselines.perf_envs import measure_steps, single_env_stepper, vec_env_stepper
+from pgbaselines.tools.perf_timing import measure_steps, single_env_stepper, vec_env_stepper
 
 HIGHWAY_ID = "pgbaselines/HighwayNav-v1"
 _CHUNK_SECONDS = 0.05  # [s] per measured chunk

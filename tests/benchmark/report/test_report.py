@@ -12,7 +12,6 @@ import pytest
 from rich.console import Console
 from rliable import metrics as rly_metrics
 
-from pgbaselines.config import experiment_from_document
 from pgbaselines.report import stats
 from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.build import write_report
@@ -21,8 +20,9 @@ from pgbaselines.report.load import RunData
 from pgbaselines.report.paper import QUAD, check_claims
 from pgbaselines.report.stats import Estimate
 from pgbaselines.report.style import BASELINE_COLORS, EXTRA_COLORS, palette
-from pgbaselines.report_summary import print_summary
-from pgbaselines.runner import run_experiment
+from pgbaselines.report.summary import print_summary
+from pgbaselines.run.config import experiment_from_document
+from pgbaselines.run.runner import run_experiment
 
 REPS = 200  # bootstrap replicates in tests (publication: 50,000)
 ENV = "pgbaselines/CarNav-v1"

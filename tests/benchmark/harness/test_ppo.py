@@ -114,7 +114,7 @@ def test_baseline_hooks_are_called_and_shift_the_advantage():
 
 
 def test_policy_gradient_variance_matches_definition():
-    from pgbaselines.metrics import policy_gradient_variance
+    from pgbaselines.harness.metrics import policy_gradient_variance
 
     grads = [th.tensor([1.0, 0.0]), th.tensor([3.0, 2.0]), th.tensor([2.0, 1.0])]
     out = policy_gradient_variance(grads)
@@ -186,7 +186,7 @@ def test_time_limit_ends_carry_the_env_reward_before_sb3s_bootstrap():
 
 def test_observation_normalisation_and_initial_sigma():
     from pgbaselines.envs import make_vec
-    from pgbaselines.obs_norm import NormalizedObservations
+    from pgbaselines.harness.obs_norm import NormalizedObservations
 
     env = make_vec("pgbaselines/QuadTrap-v1", 2, seed=0)
     model = BaselinePPO("MlpPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu",

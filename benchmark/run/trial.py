@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from pgbaselines.config import PPOConfig, TrialConfig
 from pgbaselines.envs import make_vec
-from pgbaselines.harness import BaselinePPO
-from pgbaselines.metrics import OUTCOME_KEYS
-from pgbaselines.obs_norm import NormalizedObservations
-from pgbaselines.store import CsvAppender, atomic_write_json
+from pgbaselines.harness.metrics import OUTCOME_KEYS
+from pgbaselines.harness.obs_norm import NormalizedObservations
+from pgbaselines.harness.ppo import BaselinePPO
+from pgbaselines.run.config import PPOConfig, TrialConfig
+from pgbaselines.run.store import CsvAppender, atomic_write_json
 
 WALL_TIME_COLUMNS = ("time/wall_seconds", "train/update_seconds")
 

@@ -13,10 +13,10 @@ import pytest
 from typer.testing import CliRunner
 
 from pgbaselines.cli import app
-from pgbaselines.config import experiment_from_document
 from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.runner import run_experiment
-from pgbaselines.store import HOLDER_NAME, RunLock, atomic_write_text
+from pgbaselines.run.config import experiment_from_document
+from pgbaselines.run.runner import run_experiment
+from pgbaselines.run.store import HOLDER_NAME, RunLock, atomic_write_text
 
 TINY = {"name": "lock", "envs": ["pgbaselines/CarNav-v1"], "baselines": ["vpi"], "seeds": [0], "iterations": 1,
         "ppo": {"n_steps": 32, "batch_size": 32, "n_epochs": 1}, "eval": {"every_iterations": 1, "episodes": 1},
@@ -37,7 +37,7 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
 
 def test_a_lock_of_a_killed_run_is_taken_over(tmp_path):
     run_dir = tmp_path / "run"
-    code = ("import sys, time; from pathlib import Path; from pgbaselines.store import RunLock\n"
+    code = ("import sys, time; from pathlib import Path; from pgbaselines.run.store import RunLock\n"
             f"lock = RunLock(Path({str(run_dir)!r}), ['holder']); lock.__enter__(); print('held', flush=True); "
             "time.sleep(60)")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
@@ -118,8 +118,8 @@ class _Boom:
 
 
 def _saved_model(tmp_path: Path):
-    from pgbaselines.config import EvalConfig, PPOConfig, TrialConfig
-    from pgbaselines.trial import build_model
+    from pgbaselines.run.config import EvalConfig, PPOConfig, TrialConfig
+    from pgbaselines.run.trial import build_model
 
     ppo = PPOConfig(n_steps=32, batch_size=32, n_epochs=1, normalize_observations=True, log_std_init=-1.0)
     trial = TrialConfig("t", "pgbaselines/CarNav-v1", "vpi", 0, 1, ppo, EvalConfig())
@@ -149,7 +149,7 @@ def test_a_doctored_model_file_runs_no_code_when_loaded(tmp_path):
     import torch as th
 
     from pgbaselines.envs import make_vec
-    from pgbaselines.trial import load_trial_model
+    from pgbaselines.run.trial import load_trial_model
 
     trial, model = _saved_model(tmp_path)
     marker = tmp_path / "ran"
@@ -235,7 +235,7 @@ def test_damaged_trials_are_named_and_rerun_and_the_damage_kept_aside(finished_r
     import shutil
 
     from pgbaselines.report.load import load_run
-    from pgbaselines.store import trial_problem
+    from pgbaselines.run.store import trial_problem
 
     run_dir = tmp_path / "run"
     shutil.copytree(finished_run, run_dir)

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import pytest
 
-from pgbaselines.config import (
+from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.run.config import (
     TrialConfig,
     apply_overrides,
     experiment_from_document,
     load_experiment,
     packaged_experiments,
 )
-from pgbaselines.envs.config_tools import ConfigError
 
 DOC = {
     "name": "t",
@@ -98,8 +98,8 @@ def test_alias_runs_a_registered_baseline_under_another_name_and_config():
 
 
 def test_trial_configs_are_resolved_so_the_digest_covers_defaults():
-    from pgbaselines.config import experiment_from_document
     from pgbaselines.envs import CarNavConfig
+    from pgbaselines.run.config import experiment_from_document
 
     base = {"name": "r", "envs": ["pgbaselines/CarNav-v1"], "baselines": ["oc"], "seeds": [0]}
     plain = experiment_from_document(base).trials()[0]
@@ -119,7 +119,7 @@ def test_trial_configs_are_resolved_so_the_digest_covers_defaults():
     ({"baseline": {"oc": {"gae_lambda": 7.0}}}, "gae_lambda"),
 ])
 def test_env_and_baseline_configs_fail_before_any_trial(section, message):
-    from pgbaselines.config import experiment_from_document
+    from pgbaselines.run.config import experiment_from_document
 
     with pytest.raises(ConfigError, match=message):  # at load or expansion, before the runner starts
         experiment_from_document({"name": "r", "envs": ["pgbaselines/CarNav-v1"], "baselines": ["oc"],

@@ -1,6 +1,6 @@
 """Run trials as Ray tasks: one task per (env, baseline, seed), one CPU each, retried on failure.
 
-Every task runs the same ``runner.execute_trial`` as the local pool and writes into the same
+Every task runs the same ``execute.execute_trial`` as the local pool and writes into the same
 store layout, so ``report`` and resume work unchanged. The run folder must be reachable at the
 same path from every node (a shared or cluster file system) when ``address`` points at a
 multi-node cluster; on one machine any folder works.
@@ -14,8 +14,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pgbaselines.config import TrialConfig
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.run.config import TrialConfig
+from pgbaselines.run.execute import execute_trial
 
 MAX_RETRIES = 2  # a worker that dies (node loss, OOM kill) is retried; the trial restarts from scratch
 
@@ -52,7 +53,6 @@ def run_on_ray(
     num_cpus: int | None = None,
 ) -> None:
     ray = ensure_ray(address, num_cpus)
-    from pgbaselines.runner import execute_trial
 
     remote = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(execute_trial)
     refs = {}

@@ -12,7 +12,6 @@ import json
 import os
 import sys
 import time
-import traceback
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -24,9 +23,10 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from pgbaselines.baselines import Baseline
-from pgbaselines.config import Experiment, TrialConfig
 from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.store import RunLock, RunStore, atomic_write_text
+from pgbaselines.run.config import Experiment, TrialConfig
+from pgbaselines.run.execute import execute_trial
+from pgbaselines.run.store import RunLock, RunStore
 
 BACKENDS = ("local", "ray")
 
@@ -39,20 +39,6 @@ class RunSummary:
     completed: list[dict[str, Any]] = field(default_factory=list)
     failed: list[tuple[str, str]] = field(default_factory=list)  # (trial folder, error line)
     wall_seconds: float = 0.0
-
-
-def execute_trial(trial_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
-    """Run one trial from scratch in its folder (the unit of work of every backend)."""
-    from pgbaselines.trial import run_trial
-
-    trial = TrialConfig.from_dict(trial_dict)
-    store = RunStore(Path(run_dir))
-    folder = store.begin_trial(trial)
-    try:
-        return run_trial(trial, folder)
-    except Exception:
-        atomic_write_text(folder / "error.txt", traceback.format_exc())
-        raise
 
 
 def prepare_shared(pending: list[TrialConfig], workers: int, console: Console) -> None:
@@ -229,7 +215,7 @@ def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: st
             store.record_progress(time.perf_counter() - started, len(summary.completed) + len(summary.failed))
 
         if backend == "ray":
-            from pgbaselines.ray_backend import run_on_ray
+            from pgbaselines.run.ray_backend import run_on_ray
 
             run_on_ray(pending, run_dir, address=address, on_start=display.started, on_done=on_done)
         else:

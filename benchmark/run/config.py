@@ -76,7 +76,7 @@ class PPOConfig:
     # whole half range. The OC authors' PPO starts at σ = 0.25 of the half range (log 0.25)
     log_std_init: float = 0.0
     # running mean/std observation normalisation inside the policy, clipped to ±obs_clip (the
-    # authors' PPO); baselines still read raw observations (pgbaselines.obs_norm)
+    # authors' PPO); baselines still read raw observations (pgbaselines.harness.obs_norm)
     normalize_observations: bool = False
     obs_clip: float = 5.0
     measure_pg_variance: bool = True

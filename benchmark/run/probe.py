@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from pgbaselines.config import Experiment, TrialConfig
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.run.config import Experiment, TrialConfig
 
 PROBE_SEED = 200_000  # episode seeds of the probe: PROBE_SEED + j, disjoint from training and evaluation
 OUTCOMES = ("goal", "trap", "collision", "timeout")
@@ -29,7 +29,7 @@ def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_
         raise ConfigError(f"--random-episodes must be >= 1, got {episodes}")
     import torch as th
 
-    from pgbaselines.trial import build_model, evaluate_policy_outcomes
+    from pgbaselines.run.trial import build_model, evaluate_policy_outcomes
 
     th.set_num_threads(1)
     model = build_model(dataclasses.replace(trial, tensorboard=False))

@@ -8,8 +8,8 @@ import pytest
 
 pytest.importorskip("pgbaselines.envs.car_nav")
 
+from pgbaselines.baselines.oc.value_map import oc_value_command
 from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.oc_value import oc_value_command
 
 
 def test_oc_value_command_writes_plots(tmp_path):

@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from pgbaselines.config import experiment_from_document
 from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.runner import run_experiment
-from pgbaselines.store import RunStore
+from pgbaselines.run.config import experiment_from_document
+from pgbaselines.run.runner import run_experiment
+from pgbaselines.run.store import RunStore
 
 QUIET = Console(stderr=True, quiet=True)
 DOC = {

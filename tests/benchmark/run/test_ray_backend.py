@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from pgbaselines.config import experiment_from_document
-from pgbaselines.runner import run_experiment
+from pgbaselines.run.config import experiment_from_document
+from pgbaselines.run.runner import run_experiment
 
 ray = pytest.importorskip("ray", reason="the `ray` extra is not installed (pip install -e '.[ray]')")
 

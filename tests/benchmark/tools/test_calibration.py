@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from pgbaselines.calibration import EnvTarget, calibrate, load_plan, precondition, write_calibration_report
 from pgbaselines.cli import app
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.tools.calibration import EnvTarget, calibrate, load_plan, precondition, write_calibration_report
 
 QUAD = "pgbaselines/QuadTrap-v1"
 TINY_EXPERIMENT = """

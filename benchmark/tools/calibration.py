@@ -31,9 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from pgbaselines.config import ConfigError, experiment_from_document, load_document
 from pgbaselines.envs.config_tools import build_config
-from pgbaselines.store import atomic_write_json, atomic_write_text, write_csv
+from pgbaselines.run.config import ConfigError, experiment_from_document, load_document
+from pgbaselines.run.store import atomic_write_json, atomic_write_text, write_csv
 
 PACKAGED_PLANS = "pgbaselines.experiments"
 PLAN_FOLDER = "calibration"
@@ -148,7 +148,7 @@ def candidate_experiment(plan: CalibrationPlan, cand: Candidate) -> Any:
 
 def probe_candidate(plan: CalibrationPlan, cand: Candidate, folder: Path) -> dict[str, float]:
     """The random-policy probe of a candidate, cached in ``folder/probe.json`` by its config."""
-    from pgbaselines.random_probe import probe_trial, random_policy_outcomes
+    from pgbaselines.run.probe import probe_trial, random_policy_outcomes
 
     exp = candidate_experiment(plan, cand)
     trial = probe_trial(exp, cand.env, baseline=plan.control)
@@ -175,7 +175,7 @@ def precondition(target: EnvTarget, rates: Mapping[str, float]) -> tuple[bool, s
 
 
 def _control_results(run_dir: Path, exp: Any) -> list[dict[str, Any]]:
-    from pgbaselines.store import RunStore
+    from pgbaselines.run.store import RunStore
 
     store = RunStore(run_dir)
     out = []
@@ -190,7 +190,7 @@ def calibrate(plan: CalibrationPlan, out: Path, workers: int, only: list[str] | 
               train: bool = True) -> list[dict[str, Any]]:
     """Probe every candidate (or ``only`` these), train the control arm on those meeting the
     precondition (resuming), and return one row per candidate of the whole plan."""
-    from pgbaselines.runner import run_experiment
+    from pgbaselines.run.runner import run_experiment
 
     unknown = [n for n in only or [] if n not in {c.name for c in plan.candidates}]
     if unknown:

@@ -35,8 +35,8 @@ from typing import Any
 
 import tomli_w
 
-from pgbaselines.config import Experiment, TrialConfig
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.run.config import Experiment, TrialConfig
 
 TRACKED_PACKAGES = (
     "pgbaselines", "stable-baselines3", "torch", "gymnasium", "numpy", "casadi", "highway-env",

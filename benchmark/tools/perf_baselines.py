@@ -26,7 +26,7 @@ COST_TARGETS: dict[str, float] = {"stein": 1.5, "qprop": 2.0}
 def _build(env_id: str, baseline: str, kwargs: Mapping[str, Any], seed: int) -> Any:
     from stable_baselines3.common.env_util import make_vec_env
 
-    from pgbaselines.harness import BaselinePPO
+    from pgbaselines.harness.ppo import BaselinePPO
 
     env = make_vec_env(env_id, n_envs=1, seed=seed)
     return BaselinePPO(

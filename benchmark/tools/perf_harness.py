@@ -27,7 +27,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from pgbaselines.baselines import available_baselines
 from pgbaselines.envs import make_vec
-from pgbaselines.harness import BaselinePPO
+from pgbaselines.harness.ppo import BaselinePPO
 
 ENV_ID = "pgbaselines/CarNav-v1"
 SETTINGS = {
@@ -121,8 +121,8 @@ def _small_grid() -> dict[str, Any]:
 def _grid_wall_seconds(**run_kwargs: Any) -> float:
     from rich.console import Console
 
-    from pgbaselines.config import experiment_from_document
-    from pgbaselines.runner import run_experiment
+    from pgbaselines.run.config import experiment_from_document
+    from pgbaselines.run.runner import run_experiment
 
     with tempfile.TemporaryDirectory() as tmp:
         started = time.perf_counter()
@@ -143,7 +143,7 @@ def worker_rows() -> list[dict[str, Any]]:
 def ray_rows() -> list[dict[str, Any]]:
     """The same grid on the local pool (2 workers) and on a local Ray instance (2 CPUs), with Ray's
     start-up measured apart: the backend's overhead on one machine."""
-    from pgbaselines.ray_backend import ensure_ray
+    from pgbaselines.run.ray_backend import ensure_ray
 
     local = _grid_wall_seconds(workers=2)
     started = time.perf_counter()
