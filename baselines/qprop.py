@@ -46,9 +46,9 @@ as the policy saw them (so with ``VecNormalize`` old data keeps old statistics).
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch as th
@@ -56,6 +56,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 
+from pgbaselines.baselines._action_dependent import ActionDependentBaseline
 from pgbaselines.baselines._nets import (
     action_gradient,
     control_variate_stats,
@@ -68,12 +69,19 @@ from pgbaselines.baselines._nets import (
     soft_update,
     unflatten,
 )
-from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout
+from pgbaselines.baselines._replay import ReplayFeedCallback, load_replay_state, replay_state
+from pgbaselines.baselines.base import BaselineContext, Minibatch, Rollout
+from pgbaselines.baselines.estimators import (
+    Estimator,
+    EstimatorBatch,
+    EstimatorGroup,
+    EstimatorSetting,
+    EstimatorVariants,
+    PolicyAtTheta,
+)
 from pgbaselines.baselines.registry import register_baseline
-from pgbaselines.baselines.stein import check_gaussian_policy
 
 EtaMode = Literal["ones", "conservative", "aggressive"]
-_REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
 
 @dataclass(frozen=True)
@@ -223,81 +231,27 @@ class QPropCritic:
         self.rng.bit_generator.state = state["rng"]
 
 
-def replay_state(replay: ReplayBuffer) -> dict[str, Any]:
-    """The filled part of an SB3 ``ReplayBuffer`` (arrays copied) and its write position."""
-    n = replay.buffer_size if replay.full else replay.pos
-    state: dict[str, Any] = {name: getattr(replay, name)[:n].copy() for name in _REPLAY_ARRAYS}
-    state.update(pos=int(replay.pos), full=bool(replay.full), buffer_size=int(replay.buffer_size))
-    return state
-
-
-def load_replay_state(replay: ReplayBuffer, state: dict[str, Any]) -> None:
-    """Restore a saved replay buffer. With the same layout (capacity × n_envs) it is restored
-    exactly; a model loaded onto a different number of envs (e.g. an evaluation env) gets the
-    saved transitions regrouped into its own layout (uniform replay does not care about order;
-    transitions beyond the new capacity are dropped)."""
-    saved_envs = state[_REPLAY_ARRAYS[0]].shape[1] if state[_REPLAY_ARRAYS[0]].ndim > 1 else 1
-    if state["buffer_size"] == replay.buffer_size and saved_envs == replay.n_envs:
-        for name in _REPLAY_ARRAYS:
-            saved = state[name]
-            getattr(replay, name)[: len(saved)] = saved
-        replay.pos, replay.full = state["pos"], state["full"]
-        return
-    flat = {name: state[name].reshape(-1, *state[name].shape[2:]) for name in _REPLAY_ARRAYS}
-    rows = min(len(flat[_REPLAY_ARRAYS[0]]) // replay.n_envs, replay.buffer_size)
-    for name in _REPLAY_ARRAYS:
-        target = getattr(replay, name)
-        target[:rows] = flat[name][: rows * replay.n_envs].reshape(rows, replay.n_envs, *target.shape[2:])
-    replay.full = rows == replay.buffer_size
-    replay.pos = 0 if replay.full else rows
-
-
-class ReplayFeedCallback(BaseCallback):
-    """Adds every env step of the on-policy rollouts to the replay buffer: the observation the
-    action was taken in, the *unclipped* policy sample (SB3's ``actions`` local, before
-    clipping), the raw reward (read before SB3 adds its time-out bootstrap), and the true next
-    state (``terminal_observation`` at an episode end; ``TimeLimit.truncated`` marks timeouts)."""
-
-    def __init__(self, replay: ReplayBuffer) -> None:
-        super().__init__()
-        self.replay = replay
-
-    def _on_step(self) -> bool:
-        obs = np.asarray(self.model._last_obs)
-        dones, infos = self.locals["dones"], self.locals["infos"]
-        next_obs = np.array(self.locals["new_obs"], copy=True)
-        for i, done in enumerate(dones):
-            if done and infos[i].get("terminal_observation") is not None:
-                next_obs[i] = infos[i]["terminal_observation"]
-        self.replay.add(obs, next_obs, np.asarray(self.locals["actions"]), self.locals["rewards"], dones, infos)
-        return True
-
-
 @register_baseline("qprop")
-class QPropBaseline(Baseline):
+class QPropBaseline(ActionDependentBaseline):
     """Q-Prop in the PPO harness (see the module docstring)."""
 
     summary = "Q-Prop (Gu et al. 2017): off-policy Q_w Taylor control variate, η ones|conservative|aggressive"
-    requires_continuous_actions = True
     Config = QPropConfig
-    action_dependent = True
     config: QPropConfig
-    _pending_state: dict[str, Any] | None = None  # a state loaded before setup
+    diagnostics: ClassVar[Mapping[str, str]] = {
+        "q_loss": "Q_w TD loss",
+        "eta_mean": "η mean",  # the share of samples whose control variate is used (conservative)
+        "corr_adv_cv": "corr(Â, Ā)",
+        "var_ratio": "Var(A)/Var(Â)",  # < 1: the control variate reduced the advantage's variance
+    }
 
-    def setup(self, ctx: BaselineContext) -> None:
-        super().setup(ctx)
-        act_dim = check_gaussian_policy(self.name, ctx)
-        obs_dim = spaces.flatdim(ctx.observation_space)
+    def build(self, ctx: BaselineContext) -> None:
         self.replay = ReplayBuffer(
             self.config.buffer_size, ctx.observation_space, ctx.action_space, ctx.device, n_envs=ctx.n_envs
         )
-        self.critic = QPropCritic(self.config, obs_dim, act_dim, ctx.gamma, derive_seed(ctx.seed, "qprop"), ctx.device)
-        if self._pending_state is not None:
-            state, self._pending_state = self._pending_state, None
-            self.load_state_dict(state)
-        self._normalize = bool(getattr(ctx.model, "normalize_advantage", True))
+        self.critic = QPropCritic(self.config, self.obs_dim, self.act_dim, ctx.gamma, derive_seed(ctx.seed, "qprop"),
+                                  ctx.device)
         self._eta: th.Tensor | None = None
-        self._advantages: np.ndarray | None = None
 
     def callbacks(self) -> list[BaseCallback]:
         return [ReplayFeedCallback(self.replay)]
@@ -307,7 +261,7 @@ class QPropBaseline(Baseline):
         with th.no_grad():
             return gaussian_params(self.ctx.policy.get_distribution(obs))[0]
 
-    def fit_before_update(self, rollout: Rollout) -> dict[str, float]:
+    def corrected_advantages(self, rollout: Rollout) -> tuple[np.ndarray, dict[str, float]]:
         assert self.ctx is not None
         diagnostics = self.critic.fit(self.replay, self._policy_mean)
         device = self.ctx.device
@@ -320,32 +274,80 @@ class QPropBaseline(Baseline):
         diagnostics["eta_mean"] = float(eta.mean())
         diagnostics.update(control_variate_stats(adv, cv, corrected, "cv"))
         self._eta = eta
-        self._advantages = unflatten(corrected, rollout.n_steps, rollout.n_envs)
-        return diagnostics
-
-    def advantages(self, rollout: Rollout) -> np.ndarray:
-        if self._advantages is None:
-            raise RuntimeError("qprop: advantages() called before fit_before_update()")
-        return self._advantages
+        return unflatten(corrected, rollout.n_steps, rollout.n_envs), diagnostics
 
     def policy_loss(self, mb: Minibatch) -> th.Tensor:
-        assert self._eta is not None
+        assert self._eta is not None and self.ctx is not None
         idx = th.as_tensor(mb.indices, dtype=th.long, device=mb.observations.device)
         mu_theta, _ = gaussian_params(mb.distribution)
         scale = 1.0
         if self.config.analytic_scale == "std":
-            scale = harness_advantage_scale(mb.raw_advantages, self._normalize)
+            scale = harness_advantage_scale(mb.raw_advantages, self.ctx.normalize_advantage)
         analytic = (self._eta[idx] * self.critic.analytic_term(mb.observations, mu_theta)).mean()
         return mb.clipped_surrogate - analytic / scale
 
     def state_dict(self) -> dict[str, Any]:
         return {"critic": self.critic.state_dict(), "replay": replay_state(self.replay)}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore Q_w, Q′, the optimiser, the sampling RNG and the replay buffer; before
-        ``setup`` (the harness's load order) the state is kept and applied in ``setup``."""
-        if getattr(self, "critic", None) is None:
-            self._pending_state = state
-            return
+    def restore(self, state: dict[str, Any]) -> None:
+        """Q_w, Q′, the optimiser, the sampling RNG and the replay buffer."""
         self.critic.load_state_dict(state["critic"])
         load_replay_state(self.replay, state["replay"])
+
+    @classmethod
+    def estimator_variants(cls, setting: EstimatorSetting) -> list[EstimatorVariants]:
+        """Q_w fitted on separate data with each η (only η = 1 is unbiased: an η chosen from the
+        sampled action is outside (1)), and Q_w refitted on each batch it corrects."""
+        fitted: list[QPropCritic] = []
+
+        def critic() -> QPropCritic:
+            if not fitted:
+                fitted.append(QPropCritic(QPropConfig(), setting.obs_dim, setting.act_dim, setting.gamma, seed=4321))
+                fitted[0].fit(_one_step_replay(setting.fit), setting.policy_mean, steps=setting.fit_steps)
+            return fitted[0]
+
+        def same_batch() -> EstimatorGroup:
+            q = copy.deepcopy(critic())
+            start = copy.deepcopy({k: v for k, v in q.state_dict().items() if k != "rng"})
+
+            def refit(d: EstimatorBatch) -> None:  # restart from the separate fit: batches stay i.i.d.
+                q.q.load_state_dict(start["q"])
+                q.q_target.load_state_dict(start["q_target"])
+                q.optimizer.load_state_dict(start["optimizer"])
+                q.fit(_one_step_replay(d), setting.policy_mean, steps=setting.same_batch_steps)
+
+            return EstimatorGroup({f"qprop {m} same batch": _estimator(q, m) for m in ETA_MODES}, refit)
+
+        return [
+            EstimatorVariants({f"qprop {m} separate Q": m == "ones" for m in ETA_MODES},
+                              lambda: EstimatorGroup({f"qprop {m} separate Q": _estimator(critic(), m)
+                                                      for m in ETA_MODES})),
+            EstimatorVariants({f"qprop {m} same batch": False for m in ETA_MODES}, same_batch),
+        ]
+
+
+ETA_MODES: tuple[EtaMode, ...] = ("ones", "conservative", "aggressive")
+
+
+def _estimator(critic: QPropCritic, mode: EtaMode) -> Estimator:
+    """mean(ratio · (Â − ηĀ)) + mean(η Q_w(s, μ_θ(s))): the harness's terms with c = 1, unclipped."""
+
+    def estimator(d: EstimatorBatch, p: PolicyAtTheta) -> th.Tensor:
+        cv = critic.control_variate(d.s, d.a, d.mu)
+        eta = qprop_eta(d.adv, cv, mode)
+        return (p.ratio * (d.adv - eta * cv)).mean() + (eta * critic.analytic_term(d.s, p.mu)).mean()
+
+    return estimator
+
+
+def _one_step_replay(d: EstimatorBatch) -> ReplayBuffer:
+    """A replay buffer of one-step episodes holding ``d`` (each sample its own env; every episode
+    ends, so the TD target is reward_scale · r)."""
+    n, obs_dim = d.s.shape
+    act_dim = d.a.shape[1]
+    replay = ReplayBuffer(n, spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32),
+                          spaces.Box(-np.inf, np.inf, (act_dim,), np.float32), "cpu", n_envs=n)
+    infos: list[dict[str, Any]] = [{} for _ in range(n)]
+    replay.add(d.s.numpy(), np.zeros((n, obs_dim), np.float32), d.a.numpy(), d.r.numpy(), np.ones(n, np.float32),
+               infos)
+    return replay

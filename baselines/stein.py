@@ -58,14 +58,16 @@ backward), so ``objective = "minvar"`` at 80 steps exceeds the 1.5× budget; low
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
-from stable_baselines3.common.distributions import DiagGaussianDistribution
 
+from pgbaselines.baselines._action_dependent import ActionDependentBaseline
 from pgbaselines.baselines._nets import (
     action_gradient,
     control_variate_stats,
@@ -79,16 +81,23 @@ from pgbaselines.baselines._nets import (
     standardized_noise,
     unflatten,
 )
-from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout
+from pgbaselines.baselines.base import BaselineContext, Minibatch, Rollout
+from pgbaselines.baselines.estimators import (
+    Estimator,
+    EstimatorBatch,
+    EstimatorGroup,
+    EstimatorSetting,
+    EstimatorVariants,
+    PolicyAtTheta,
+)
 from pgbaselines.baselines.registry import register_baseline
-from pgbaselines.envs.config_tools import ConfigError
 
 
 @dataclass(frozen=True)
 class SteinConfig:
     """Knobs of the Stein control variate (see the module docstring for the equations)."""
 
-    objective: Literal["fitq", "minvar"] = "fitq"
+    objective: Literal["fitq", "minvar"] = "fitq"  # fit φ to Â (MSE) or minimise the estimator's variance
     phi_steps: int = 80  # full-batch Adam steps per iteration (paper: 500; 80 keeps cost ≤ 1.5× vpi)
     phi_lr: float = 5e-4  # Adam learning rate of φ (paper)
     hidden_sizes: tuple[int, int] = (100, 100)  # φ's two ReLU layers (paper)
@@ -96,7 +105,7 @@ class SteinConfig:
     unbiased: bool = False  # fit after the update, correct with the previous φ (Tucker et al.)
     extra_sample: bool = False  # ∇_a φ at a fresh a′ ~ π(·|s) instead of the batch action
     state_only: bool = False  # φ(s): a state-dependent baseline
-    loss_form: Literal["clipped", "reference"] = "clipped"
+    loss_form: Literal["clipped", "reference"] = "clipped"  # PPO's clipped surrogate or the authors' KL form
     kl_coef: float = 1.0  # KL(π_old ‖ π_θ) coefficient of the ``reference`` loss form
 
     def __post_init__(self) -> None:
@@ -238,41 +247,23 @@ class SteinControlVariate:
         self.generator.set_state(state["generator"])
 
 
-def check_gaussian_policy(name: str, ctx: BaselineContext) -> int:
-    """Action dimension of a Box action space with SB3's state-independent diagonal Gaussian
-    (not gSDE); a ``ConfigError`` otherwise."""
-    if not isinstance(ctx.action_space, spaces.Box):
-        raise ConfigError(f"baseline {name!r} needs a continuous (Box) action space, got {ctx.action_space}")
-    if not isinstance(ctx.policy.action_dist, DiagGaussianDistribution):
-        raise ConfigError(
-            f"baseline {name!r} needs SB3's diagonal Gaussian policy (use_sde=False), "
-            f"got {type(ctx.policy.action_dist).__name__}"
-        )
-    return int(np.prod(ctx.action_space.shape))
-
-
 @register_baseline("stein")
-class SteinBaseline(Baseline):
+class SteinBaseline(ActionDependentBaseline):
     """The Stein control variate in the PPO harness (see the module docstring)."""
 
     summary = "Stein control variate φ(s,a) (Liu et al. 2018), fitq|minvar, Tucker et al. toggles"
-    requires_continuous_actions = True
     Config = SteinConfig
-    action_dependent = True
     config: SteinConfig
-    _pending_state: dict[str, Any] | None = None  # a state loaded before setup
+    diagnostics: ClassVar[Mapping[str, str]] = {
+        "phi_loss_after": "φ loss",  # the fitting objective after this iteration's steps
+        "corr_adv_phi": "corr(Â, φ)",
+        "var_ratio": "Var(A)/Var(Â)",  # < 1: the control variate reduced the advantage's variance
+    }
 
-    def setup(self, ctx: BaselineContext) -> None:
-        super().setup(ctx)
-        act_dim = check_gaussian_policy(self.name, ctx)
-        obs_dim = spaces.flatdim(ctx.observation_space)
-        self.cv = SteinControlVariate(self.config, obs_dim, act_dim, derive_seed(ctx.seed, "stein"), ctx.device)
-        if self._pending_state is not None:
-            self.cv.load_state_dict(self._pending_state)
-            self._pending_state = None
-        self._normalize = bool(getattr(ctx.model, "normalize_advantage", True))
+    def build(self, ctx: BaselineContext) -> None:
+        self.cv = SteinControlVariate(self.config, self.obs_dim, self.act_dim, derive_seed(ctx.seed, "stein"),
+                                      ctx.device)
         self._batch: SteinBatch | None = None
-        self._advantages: np.ndarray | None = None
 
     def _make_batch(self, rollout: Rollout) -> SteinBatch:
         assert self.ctx is not None
@@ -284,25 +275,19 @@ class SteinBaseline(Baseline):
             mu, sigma = gaussian_params(self.ctx.policy.get_distribution(obs))
         return self.cv.make_batch(obs, actions, adv, mu, sigma)
 
-    def fit_before_update(self, rollout: Rollout) -> dict[str, float]:
+    def corrected_advantages(self, rollout: Rollout) -> tuple[np.ndarray, dict[str, float]]:
         batch = self._make_batch(rollout)
         diagnostics = {} if self.config.unbiased else self.cv.fit(batch)
         corrected, phi_sa = self.cv.corrected_advantage(batch)
         diagnostics.update(control_variate_stats(batch.adv, phi_sa, corrected, "phi"))
         self._batch = batch
-        self._advantages = unflatten(corrected, rollout.n_steps, rollout.n_envs)
-        return diagnostics
-
-    def advantages(self, rollout: Rollout) -> np.ndarray:
-        if self._advantages is None:
-            raise RuntimeError("stein: advantages() called before fit_before_update()")
-        return self._advantages
+        return unflatten(corrected, rollout.n_steps, rollout.n_envs), diagnostics
 
     def policy_loss(self, mb: Minibatch) -> th.Tensor:
-        assert self._batch is not None
+        assert self._batch is not None and self.ctx is not None
         idx = th.as_tensor(mb.indices, dtype=th.long, device=mb.observations.device)
         mu, sigma = gaussian_params(mb.distribution)
-        scale = harness_advantage_scale(mb.raw_advantages, self._normalize)
+        scale = harness_advantage_scale(mb.raw_advantages, self.ctx.normalize_advantage)
         reparam = self.cv.reparam_term(mb.observations, mu, sigma, self._batch.xi_grad[idx]).mean() / scale
         if self.config.loss_form == "clipped":
             return mb.clipped_surrogate - reparam
@@ -317,10 +302,68 @@ class SteinBaseline(Baseline):
     def state_dict(self) -> dict[str, Any]:
         return self.cv.state_dict()
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore φ, its optimiser and the ξ′ generator; before ``setup`` (the harness's load
-        order) the state is kept and applied once the networks exist."""
-        if getattr(self, "cv", None) is None:
-            self._pending_state = state
-        else:
-            self.cv.load_state_dict(state)
+    def restore(self, state: dict[str, Any]) -> None:
+        """φ, its optimiser and the ξ′ generator."""
+        self.cv.load_state_dict(state)
+
+    @classmethod
+    def estimator_variants(cls, setting: EstimatorSetting) -> list[EstimatorVariants]:
+        """φ fitted on separate data (fitq, with and without the extra sample; minvar; state-only),
+        all unbiased by (1), and fitq refitted on each batch it corrects (biased, Tucker et al.)."""
+        f = setting.fit
+
+        def fitted(config: SteinConfig, seed: int = 1234) -> SteinControlVariate:
+            cv = SteinControlVariate(config, setting.obs_dim, setting.act_dim, seed=seed)
+            cv.fit(cv.make_batch(f.s, f.a, f.adv, f.mu, f.sigma), steps=setting.fit_steps)
+            return cv
+
+        fitq_cache: list[SteinControlVariate] = []
+
+        def fitq() -> SteinControlVariate:
+            if not fitq_cache:
+                fitq_cache.append(fitted(SteinConfig(objective="fitq")))
+            return fitq_cache[0]
+
+        def with_extra_sample(cv: SteinControlVariate, seed: int) -> SteinControlVariate:
+            """A second head on the same φ that draws a fresh a′ for the ∇_a φ term."""
+            extra = SteinControlVariate(dataclasses.replace(cv.config, extra_sample=True), setting.obs_dim,
+                                        setting.act_dim, seed=seed)
+            extra.phi = cv.phi
+            return extra
+
+        def same_batch() -> EstimatorGroup:
+            start_from = fitq()
+            cv = SteinControlVariate(start_from.config, setting.obs_dim, setting.act_dim, seed=7)
+            start = copy.deepcopy((start_from.phi.state_dict(), start_from.optimizer.state_dict()))
+
+            def refit(d: EstimatorBatch) -> None:  # restart from the separate fit: batches stay i.i.d.
+                cv.phi.load_state_dict(start[0])
+                cv.optimizer.load_state_dict(start[1])
+                cv.fit(cv.make_batch(d.s, d.a, d.adv, d.mu, d.sigma), steps=setting.same_batch_steps)
+
+            return EstimatorGroup({"stein fitq same batch": _estimator(cv),
+                                   "stein fitq same batch extra_sample": _estimator(with_extra_sample(cv, 98))}, refit)
+
+        return [
+            EstimatorVariants({"stein fitq unbiased": True, "stein fitq unbiased extra_sample": True},
+                              lambda: EstimatorGroup({"stein fitq unbiased": _estimator(fitq()),
+                                                      "stein fitq unbiased extra_sample":
+                                                          _estimator(with_extra_sample(fitq(), 99))})),
+            EstimatorVariants({"stein minvar unbiased": True}, lambda: EstimatorGroup(
+                {"stein minvar unbiased": _estimator(fitted(SteinConfig(objective="minvar")))})),
+            EstimatorVariants({"stein state_only unbiased": True}, lambda: EstimatorGroup(
+                {"stein state_only unbiased": _estimator(fitted(SteinConfig(state_only=True)))})),
+            EstimatorVariants({"stein fitq same batch": False, "stein fitq same batch extra_sample": False},
+                              same_batch),
+        ]
+
+
+def _estimator(cv: SteinControlVariate) -> Estimator:
+    """mean(ratio · (Â − φ(s, a))) + mean φ(s, μ_θ + σ_θ ξ̃): the harness's terms, unclipped."""
+
+    def estimator(d: EstimatorBatch, p: PolicyAtTheta) -> th.Tensor:
+        batch = cv.make_batch(d.s, d.a, d.adv, d.mu, d.sigma)
+        corrected, _ = cv.corrected_advantage(batch)
+        return (p.ratio * corrected).mean() + cv.reparam_term(d.s, p.mu, p.sigma, batch.xi_grad).mean()
+
+    return estimator

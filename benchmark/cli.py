@@ -10,6 +10,7 @@ import functools
 import json
 import sys
 from collections.abc import Callable
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
@@ -28,7 +29,7 @@ app.add_typer(perf_app, name="perf")
 
 F = TypeVar("F", bound=Callable[..., Any])
 out_console = Console(width=None if sys.stdout.isatty() else 200)
-DEFAULT_OC_ENVS = ("pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1")
+COMMAND_GROUP = "pgbaselines.commands"
 
 
 def user_errors(fn: F) -> F:
@@ -55,57 +56,59 @@ def user_errors(fn: F) -> F:
 @app.command("list")
 @user_errors
 def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False) -> None:
-    """List the registered environments and baselines (with their config fields)."""
+    """List the registered environments and baselines (each config key with its type, default and meaning)."""
     from pgbaselines.baselines import available_baselines
-    from pgbaselines.envs import env_summaries
-    from pgbaselines.envs.config_tools import describe_fields
+    from pgbaselines.envs import env_config_class, env_summaries, task_spec_of
 
     envs = env_summaries()
-    oc_models = {env_id: _oc_model_choice(env_id) for env_id in envs}
+    classes = available_baselines()
+    notes: dict[str, dict[str, str]] = {env_id: {} for env_id in envs}
+    for env_id in envs:
+        spec = task_spec_of(env_id)
+        for cls in classes.values():
+            notes[env_id].update(cls.env_notes(spec))
     baselines = {
         name: {
             "summary": cls.summary,
             "requires_task_spec": cls.requires_task_spec,
-            "config": [{"name": n, "type": t, "default": d} for n, t, d in describe_fields(cls.Config)],
+            "config": _fields(cls.Config),
         }
-        for name, cls in available_baselines().items()
+        for name, cls in classes.items()
     }
+    env_configs = {env_id: _fields(cfg) for env_id in envs if (cfg := env_config_class(env_id)) is not None}
     if as_json:
-        print(json.dumps({"envs": envs, "oc_models": oc_models, "baselines": baselines}, indent=2, default=str))
+        print(json.dumps({"envs": envs, "env_notes": notes, "env_config": env_configs, "baselines": baselines},
+                         indent=2, default=str))
         return
+    columns = sorted({title for n in notes.values() for title in n})
     table = Table(title="environments")
-    table.add_column("id")
-    table.add_column("summary")
-    table.add_column("OC model (paper §III-B selection)")
+    for title in ("id", "summary", *columns):
+        table.add_column(title)
     for env_id, summary in envs.items():
-        choice = oc_models[env_id]
-        why = "; ".join(f"{c['model']}: {c['verdict']}" for c in choice["candidates"])
-        table.add_row(env_id, summary, f"{choice['chosen']} — {why}")
+        table.add_row(env_id, summary, *(notes[env_id].get(c, "-") for c in columns))
     out_console.print(table)
     table = Table(title="baselines")
     table.add_column("name")
     table.add_column("summary")
-    table.add_column("config (defaults)")
     for name, info in baselines.items():
-        fields = ", ".join(f"{f['name']}={f['default']!r}" for f in info["config"]) or "-"
-        table.add_row(name, info["summary"], fields)
+        table.add_row(name, info["summary"])
     out_console.print(table)
+    for title, fields in [*((f"baseline {n}", i["config"]) for n, i in baselines.items()),
+                          *((f"env {e}", f) for e, f in env_configs.items())]:
+        if not fields:
+            continue
+        table = Table(title=f"{title}: config keys")
+        for column in ("key", "type", "default", "meaning"):
+            table.add_column(column)
+        for f in fields:
+            table.add_row(f["name"], f["type"], repr(f["default"]), f["doc"] or "")
+        out_console.print(table)
 
 
-def _oc_model_choice(env_id: str) -> dict[str, Any]:
-    """The OC model the selection rule picks for an env, and each candidate's verdict."""
-    from pgbaselines.baselines.oc.selection import select_model
-    from pgbaselines.envs import task_spec_of
+def _fields(config_class: type) -> list[dict[str, Any]]:
+    from pgbaselines.envs.config_tools import describe_fields
 
-    spec = task_spec_of(env_id)
-    if spec is None:
-        return {"chosen": "-", "candidates": []}
-    try:
-        choice = select_model(spec)
-    except ConfigError as err:
-        return {"chosen": "none", "candidates": [{"model": "-", "verdict": str(err)}]}
-    candidates = [{"model": c.model, "verdict": c.reason(spec)} for c in choice.checks]
-    return {"chosen": f"{choice.model.name} (the simplest passing candidate)", "candidates": candidates}
+    return [{"name": n, "type": t, "default": d, "doc": doc} for n, t, d, doc in describe_fields(config_class)]
 
 
 @app.command("run")
@@ -233,7 +236,7 @@ def show_env_command(
 ) -> None:
     """Draw an env's map: obstacles, start, goal, trap and the lidar rays of a sample state; or,
     with --random-episodes N, the outcome rates of an experiment's initial policy on it."""
-    from pgbaselines.run.config import check_env_id
+    from pgbaselines.envs import check_env_id
 
     check_env_id(env_id)
     if random_episodes is not None:
@@ -254,34 +257,6 @@ def show_env_command(
 
     save_env_map(env_id, out, seed=seed)
     print(f"wrote {out}", file=sys.stderr)
-
-
-@app.command("oc-value")
-@user_errors
-def oc_value_command(
-    env_id: Annotated[str, typer.Argument(help="Env id with a TaskSpec, e.g. pgbaselines/CarNav-v1.")],
-    set_: Annotated[list[str] | None, typer.Option("--set", help="OC config override, e.g. horizon=40.")] = None,
-    out: Annotated[Path, typer.Option(help="Folder for the heatmap and trajectory plots.")] = Path("oc-value"),
-    as_json: Annotated[bool, typer.Option("--json", help="Print the stats (with acceptance) as JSON.")] = False,
-) -> None:
-    """Build (or load from cache) V_oc for an env, print its acceptance check and draw its value
-    heatmap (paper Fig. 4). Exits 1 when V_oc fails the acceptance check."""
-    from pgbaselines.baselines.oc.value_map import oc_value_command as build
-    from pgbaselines.run.config import _parse_value, check_env_id
-
-    check_env_id(env_id)
-    overrides = {}
-    for item in set_ or []:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected key=value")
-        key, value = item.split("=", 1)
-        overrides[key.strip()] = _parse_value(value.strip())
-    stats = build(env_id, overrides, out, as_json=as_json)
-    check = stats.get("acceptance") or {}
-    if not check.get("passed", False):
-        print(f"V_oc of {env_id} fails the acceptance check: {'; '.join(check.get('failing', ['not computed']))}",
-              file=sys.stderr)
-        raise typer.Exit(1)
 
 
 @app.command("check-estimators")
@@ -339,15 +314,22 @@ def perf_ray() -> None:
     _print_rows("Ray backend against the local pool (same grid, same seeds)", ray_rows())
 
 
-@perf_app.command("oc")
-@user_errors
-def perf_oc(
-    envs: Annotated[str, typer.Option(help="Comma-separated env ids.")] = ",".join(DEFAULT_OC_ENVS),
-) -> None:
-    """OC dataset build time: 1 vs 2 workers, warm vs cold starts, cache hit."""
-    from pgbaselines.baselines.oc.value_map import oc_perf_table
+def add_plugin_commands() -> None:
+    """Commands that packages contribute through the entry-point group ``pgbaselines.commands``
+    (e.g. the OC baseline's ``oc-value``): ``name`` becomes ``pgbaselines name``, ``group.name``
+    a subcommand of that group (``perf.oc`` → ``pgbaselines perf oc``). Loading one imports only
+    its module, so the command line stays fast; user errors get the one-line treatment."""
+    groups = {"perf": perf_app}
+    known = {c.name for c in app.registered_commands}
+    for ep in sorted(entry_points(group=COMMAND_GROUP), key=lambda e: e.name):
+        group, _, name = ep.name.rpartition(".")
+        target = groups.get(group) if group else app
+        if target is None or (target is app and name in known):
+            continue  # an unknown group, or a name the suite already uses
+        target.command(name)(user_errors(ep.load()))
 
-    _print_rows("OC value-function build", oc_perf_table([e.strip() for e in envs.split(",") if e.strip()]))
+
+add_plugin_commands()
 
 
 def main() -> None:

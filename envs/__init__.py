@@ -19,7 +19,7 @@ from .task_spec import TaskSpec
 __all__ = [
     "ENV_IDS", "CarNavConfig", "CarNavEnv", "EnvEntry", "HighwayNavConfig", "HighwayNavEnv",
     "QuadTrapConfig", "QuadTrapEnv",
-    "env_config_class", "env_summaries", "make_env", "make_vec", "register_envs", "task_spec_of",
+    "check_env_id", "env_config_class", "env_summaries", "make_env", "make_vec", "register_envs", "task_spec_of",
 ]  # fmt: skip
 
 
@@ -157,3 +157,15 @@ def env_summaries() -> dict[str, str]:
 
 
 register_envs()
+
+
+def check_env_id(env_id: str) -> None:
+    """Our envs and any registered gymnasium id are valid; anything else is a ConfigError."""
+    import gymnasium
+
+    if env_id not in gymnasium.registry:
+        ours = sorted(k for k in gymnasium.registry if k.startswith("pgbaselines/"))
+        raise ConfigError(
+            f"unknown env {env_id!r}; pgbaselines envs: {', '.join(ours) or '(none)'} "
+            "(any registered gymnasium id also works)"
+        )

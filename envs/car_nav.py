@@ -27,7 +27,7 @@ class CarNavConfig:
     """Every number of the car task (DESIGN.md §4); build with ``build_config`` (strict keys)."""
 
     map_bounds: tuple[tuple[float, float], tuple[float, float]] = ((-5.0, 5.0), (-5.0, 5.0))  # [m]
-    obstacle_centers: tuple[tuple[float, float], ...] = (
+    obstacle_centers: tuple[tuple[float, float], ...] = (  # [m] centres of the square obstacles
         (0.0, 0.0), (3.0, -1.0), (2.0, 1.0), (-2.0, -2.0), (0.0, 4.0), (-3.0, 2.0),
     )  # [m] six 0.7 m square boxes  # fmt: skip
     obstacle_half_size: float = 0.35  # [m] half the 0.7 m side
@@ -37,7 +37,7 @@ class CarNavConfig:
     goal_center: tuple[float, float] = (3.5, 3.5)  # [m]
     goal_radius: float = 1.0  # [m]
     collision_radius: float = 0.3  # [m] footprint radius; also the paper's "lidar < 0.3 m" threshold
-    n_rays: int = 8
+    n_rays: int = 8  # lidar rays, evenly spaced, ray 0 along the heading
     ray_max_range: float = 5.0  # [m] a short-range lidar: half the map width
     v_min: float = -0.8  # [m/s] commanded speed at action −1
     v_max: float = 2.0  # [m/s] commanded speed at action +1
@@ -45,11 +45,11 @@ class CarNavConfig:
     accel_max: float = 2.0  # [m/s²] |dv/dt| limit: 0 → 2 m/s takes 1 s
     alpha_max: float = 4.0  # [rad/s²] |dω/dt| limit: 0 → 2 rad/s takes 0.5 s
     dt: float = 0.1  # [s] control period (10 Hz, a TurtleBot's usual command rate)
-    goal_reward: float = 1000.0
-    collision_reward: float = -400.0
+    goal_reward: float = 1000.0  # reward of reaching the goal (ends the episode)
+    collision_reward: float = -400.0  # reward of a collision (ends the episode)
     # reward added on the timeout step (≤ 0). v1: −400 as in both DubinsCarEnv versions of the
     # authors' code; with 0, standing still (0) beats exploring (risk −400) and PPO learns to wait
-    timeout_penalty: float = -400.0
+    timeout_penalty: float = -400.0  # reward added on the timeout step (≤ 0)
     max_episode_steps: int = 300  # time limit [steps] = 30 s
 
     def __post_init__(self) -> None:

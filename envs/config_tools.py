@@ -109,13 +109,61 @@ def config_to_dict(config: Any) -> dict[str, Any]:
     return convert(config)
 
 
-def describe_fields(cls: type) -> list[tuple[str, str, Any]]:
-    """(name, type, default) of each field, for ``pgbaselines list``."""
+def describe_fields(cls: type) -> list[tuple[str, str, Any, str]]:
+    """(name, type, default, meaning) of each field, for ``pgbaselines list``. The meaning is the
+    field's ``metadata["doc"]`` or else the comment that ends the field's line in the class body
+    (how the suite's configs document their keys); "" when there is neither."""
     hints = typing.get_type_hints(cls)
+    comments = _field_comments(cls)
     rows = []
     for f in dataclasses.fields(cls):
         default = f.default if f.default is not dataclasses.MISSING else (
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None
         )
-        rows.append((f.name, getattr(hints[f.name], "__name__", str(hints[f.name])), default))
+        doc = str(f.metadata.get("doc", "")) or comments.get(f.name, "")
+        rows.append((f.name, getattr(hints[f.name], "__name__", str(hints[f.name])), default, doc))
     return rows
+
+
+def _field_comments(cls: type) -> dict[str, str]:
+    """Trailing ``# comment`` of each ``name: type = default`` line in the class body (several
+    classes, e.g. a config made of sections, are searched in MRO order)."""
+    import inspect
+    import io
+    import tokenize
+
+    out: dict[str, str] = {}
+    for klass in reversed(getattr(cls, "__config_sources__", None) or cls.__mro__):
+        try:
+            source = inspect.getsource(klass)
+        except (OSError, TypeError):
+            continue
+        line_name: dict[int, str] = {}
+        for token in tokenize.generate_tokens(io.StringIO(source).readline):
+            if token.type == tokenize.NAME and token.start[1] == 4 and token.start[0] not in line_name:
+                line_name[token.start[0]] = token.string
+            elif token.type == tokenize.COMMENT and token.start[0] in line_name:
+                out[line_name[token.start[0]]] = token.string.lstrip("# ").strip()
+    return out
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: TOML syntax (numbers, booleans, lists, quoted strings) or a bare string."""
+    import tomllib
+
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_assignments(assignments: list[str]) -> dict[str, Any]:
+    """Flat ``key=value`` assignments (``--set`` of a single config) as a dict."""
+    out = {}
+    for item in assignments:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value")
+        key, value = item.split("=", 1)
+        out[key.strip()] = parse_value(value.strip())
+    return out
+

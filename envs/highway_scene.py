@@ -64,7 +64,7 @@ class HighwayNavConfig:
     """
 
     map_bounds: tuple[tuple[float, float], tuple[float, float]] = ((-30.0, 30.0), (-20.0, 20.0))  # [m]
-    obstacles: tuple[tuple[float, float, float, float], ...] = (
+    obstacles: tuple[tuple[float, float, float, float], ...] = (  # [m] (x, y, half length, half width)
         (0.0, 0.0, 2.5, 7.0), (-12.0, 11.0, 2.0, 2.0), (12.0, -11.0, 2.0, 2.0),
     )  # (centre x, centre y, half length along x, half width along y) [m], axis-aligned  # fmt: skip
     wall_thickness: float = 2.0  # [m] walls are Obstacles outside map_bounds, inner face on the bound
@@ -83,10 +83,10 @@ class HighwayNavConfig:
     policy_frequency: int = 5  # [Hz] env steps per second (dt = 0.2 s), as highway-env's parking env
     simulation_frequency: int = 15  # [Hz] highway-env integration steps per second (3 per env step)
     collision_margin: float = HALF_LENGTH  # [m] TaskSpec footprint radius, in [HALF_WIDTH, HALF_DIAGONAL]
-    n_rays: int = 8
+    n_rays: int = 8  # lidar rays, evenly spaced, ray 0 ahead
     ray_max_range: float = 20.0  # [m] half the yard's width (40 m)
-    goal_reward: float = 1000.0
-    collision_reward: float = -400.0
+    goal_reward: float = 1000.0  # reward of reaching the goal pad (ends the episode)
+    collision_reward: float = -400.0  # reward of a collision (ends the episode)
     timeout_penalty: float = -400.0  # reward added on the timeout step (≤ 0); v1: −400 as CarNav-v1
     max_episode_steps: int = 150  # time limit [steps] = 30 s at 5 Hz
 

@@ -36,36 +36,42 @@ def _ray_angles(spec: TaskSpec, observation: np.ndarray) -> np.ndarray:
     return sign * heading + 2.0 * math.pi * np.arange(spec.n_rays) / spec.n_rays
 
 
-def draw_env_map(task_spec: TaskSpec, observation: np.ndarray | None = None, ax: Axes | None = None) -> Axes:
+def draw_env_map(task_spec: TaskSpec, observation: np.ndarray | None = None, ax: Axes | None = None,
+                 overlay: bool = False) -> Axes:
     """Draw the map of ``task_spec`` on ``ax`` (a new figure if None) and return the axes.
 
     With an ``observation`` (the env's observation vector) also draws the robot's position, its
     collision footprint and its rays up to the measured distances (dots mark the ray ends).
+    ``overlay=True`` draws the regions as outlines only (obstacles stay filled), to lie on top
+    of a picture such as the V_oc heatmap.
     """
     if ax is None:
         ax = Figure(figsize=(9.0, 6.0), dpi=100).add_subplot()
     spec = task_spec
     (x_lo, x_hi), (y_lo, y_hi) = spec.map_bounds
     m = spec.collision_margin
+    zone_fill = "none" if overlay else _ZONE
     # wall band (collision zone along the edges), then the free interior on top of it
-    ax.add_patch(Rectangle((x_lo, y_lo), x_hi - x_lo, y_hi - y_lo, facecolor=_ZONE, edgecolor="black", lw=2))
+    ax.add_patch(Rectangle((x_lo, y_lo), x_hi - x_lo, y_hi - y_lo, facecolor=zone_fill, edgecolor="black", lw=2))
     ax.add_patch(Rectangle((x_lo + m, y_lo + m), x_hi - x_lo - 2 * m, y_hi - y_lo - 2 * m,
-                           facecolor="white", edgecolor="none"))
+                           facecolor="none" if overlay else "white", edgecolor="#d07070" if overlay else "none",
+                           ls="--", lw=0.8))
     for box in spec.obstacles:
         (bx, by), (hx, hy) = box.lower, box.half_extents
         if spec.collision_shape == "round":  # the disc footprint's zone: a rounded rectangle
             zone = FancyBboxPatch((bx, by), 2 * hx, 2 * hy, boxstyle=f"round,pad={m}",
-                                  facecolor=_ZONE, edgecolor="#d07070", lw=0.8)
+                                  facecolor=zone_fill, edgecolor="#d07070", lw=0.8)
         else:
-            zone = Rectangle((bx - m, by - m), 2 * (hx + m), 2 * (hy + m), facecolor=_ZONE, edgecolor="#d07070", lw=0.8)
+            zone = Rectangle((bx - m, by - m), 2 * (hx + m), 2 * (hy + m), facecolor=zone_fill, edgecolor="#d07070",
+                             lw=0.8)
         ax.add_patch(zone)
         ax.add_patch(Rectangle((bx, by), 2 * hx, 2 * hy, facecolor=_OBSTACLE, edgecolor="black", lw=0.8))
     if spec.trap is not None:
         (tx, ty), (hx, hy) = spec.trap.lower, spec.trap.half_extents
-        ax.add_patch(Rectangle((tx, ty), 2 * hx, 2 * hy, facecolor=_TRAP, alpha=0.75, edgecolor="#a05a00",
-                               hatch="//", label=f"trap ({spec.trap_reward:+g})"))
-    ax.add_patch(Circle(spec.goal.center, spec.goal.radius, facecolor=_GOAL, alpha=0.45, edgecolor=_GOAL, lw=1.5,
-                        label=f"goal ({spec.goal_reward:+g})"))
+        ax.add_patch(Rectangle((tx, ty), 2 * hx, 2 * hy, facecolor="none" if overlay else _TRAP, alpha=0.75,
+                               edgecolor="#a05a00", hatch="//", label=f"trap ({spec.trap_reward:+g})"))
+    ax.add_patch(Circle(spec.goal.center, spec.goal.radius, facecolor="none" if overlay else _GOAL, alpha=0.45,
+                        edgecolor=_GOAL, lw=2.0 if overlay else 1.5, label=f"goal ({spec.goal_reward:+g})"))
     (sx, sy), (hx, hy) = spec.start.center, spec.start.half_extents
     ax.add_patch(Rectangle((sx - hx, sy - hy), 2 * hx, 2 * hy, facecolor="none", edgecolor=_START, ls="--", lw=1.5,
                            label="start region"))

@@ -28,7 +28,7 @@ class QuadTrapConfig:
     """Every number of the quadrotor task (DESIGN.md §4); build with ``build_config``."""
 
     map_bounds: tuple[tuple[float, float], tuple[float, float]] = ((-5.0, 5.0), (0.0, 10.0))  # [m] x, z
-    obstacles: tuple[tuple[float, float, float, float], ...] = (
+    obstacles: tuple[tuple[float, float, float, float], ...] = (  # [m] (x, z, half width, half height)
         (-2.0, 5.0, 0.75, 0.75), (1.0, 8.5, 0.75, 0.5), (3.75, 5.0, 1.5, 0.75), (0.0, 1.0, 0.25, 1.0),
     )  # [m] (centre x, centre z, half width, half height)  # fmt: skip
     inflation: float = 0.55  # [m] collision margin around obstacles, walls, ground and ceiling
@@ -41,8 +41,8 @@ class QuadTrapConfig:
     goal_radius: float = 1.0  # [m]
     # [m] v1 (calibrated): the space under the big obstacle right of the start, from the floor
     # to 0.45 m under the obstacle's margin: x ∈ [2.25, 4.45], z ∈ [0.25, 3.25]
-    trap_center: tuple[float, float] = (3.35, 1.75)
-    trap_half_extents: tuple[float, float] = (1.1, 1.5)
+    trap_center: tuple[float, float] = (3.35, 1.75)  # [m] centre of the trap region (x, z)
+    trap_half_extents: tuple[float, float] = (1.1, 1.5)  # [m] its half width and half height
     mass: float = 1.25  # m [kg]
     arm: float = 0.3  # l [m]
     inertia: float = 0.125  # I_yy [kg m²]
@@ -52,8 +52,8 @@ class QuadTrapConfig:
     # [N] per rotor at action −1 / +1. v1: the appendix's MPC range [5, 11] (calibrated among the
     # authors' three: env [7, 10], value iteration [7, 12]); the only one whose minimum (10 N in
     # all < m g = 12.26 N) lets the level robot fall. Hover m g / 2 = 6.13 N is action −0.62
-    thrust_min: float = 5.0
-    thrust_max: float = 11.0
+    thrust_min: float = 5.0  # [N] rotor thrust at action −1
+    thrust_max: float = 11.0  # [N] rotor thrust at action +1
     # v1: the authors' env ends an episode when the pitch leaves ±1.4 rad (a turned-over
     # quadrotor); here that is a crash (collision outcome, ``collision_reward``). None = off
     turnover_angle: float | None = 1.4  # [rad]
@@ -62,11 +62,11 @@ class QuadTrapConfig:
     motor_time_constant: float = 0.0  # [s] first-order rotor lag; 0 = off (thrust = command)
     accel_noise_std: float = 0.0  # [m/s²] additive Gaussian noise on dv_x/dt and dv_z/dt; 0 = off
     angular_accel_noise_std: float = 0.0  # [rad/s²] additive Gaussian noise on dω/dt; 0 = off
-    n_rays: int = 8
+    n_rays: int = 8  # lidar rays, evenly spaced, ray 0 along the body's x axis
     ray_max_range: float = 5.0  # [m] half the map height
-    goal_reward: float = 1000.0
-    collision_reward: float = -400.0
-    trap_reward: float = 100.0
+    goal_reward: float = 1000.0  # reward of reaching the goal (ends the episode)
+    collision_reward: float = -400.0  # reward of a collision or turnover (ends the episode)
+    trap_reward: float = 100.0  # reward of entering the trap (ends the episode)
     timeout_penalty: float = 0.0  # reward added on the timeout step (≤ 0)
     max_episode_steps: int = 400  # time limit [steps] = 20 s
 

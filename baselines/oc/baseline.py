@@ -27,64 +27,49 @@ flat: every key of ``OCConfig``, ``DatasetConfig`` and ``FitConfig`` (see ``conf
 from __future__ import annotations
 
 import dataclasses
-import typing
-from typing import Any, Literal
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
 from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout
+from pgbaselines.baselines.figures import BaselineFigure, FigureRequest
 from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, ValueConfig
 from pgbaselines.baselines.oc.fit import ValueFunction
 from pgbaselines.baselines.oc.pipeline import build, build_value_function, prepare
 from pgbaselines.baselines.registry import register_baseline
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.envs.task_spec import TaskSpec
 
 __all__ = ["OCBaselineConfig", "OptimalControlBaseline", "build_value_function"]
 
-_SECTIONS: tuple[tuple[str, type], ...] = (("oc", OCConfig), ("dataset", DatasetConfig), ("fit", FitConfig))
-_OWN: list[tuple[str, Any, Any]] = [
-    ("bootstrap", Literal["oc", "critic"], "oc"),
-    ("gae_lambda", float | None, 0.95),
-    ("truncation", Literal["terminal", "v_oc"], "terminal"),
-    ("require_acceptance", bool, True),
-    ("cache_dir", str | None, None),
-    ("use_cache", bool, True),
-    ("lazy", bool, False),
-]
+_SECTIONS: tuple[type, ...] = (OCConfig, DatasetConfig, FitConfig)
 
 
-def _flat_fields() -> list[tuple[str, Any, Any]]:
-    out = []
-    for _, cls in _SECTIONS:
-        hints = typing.get_type_hints(cls)
-        for f in dataclasses.fields(cls):
-            out.append((f.name, hints[f.name], dataclasses.field(default=f.default)))
-    return out + [(n, t, dataclasses.field(default=d)) for n, t, d in _OWN]
+@dataclass(frozen=True)
+class OCBaselineConfig(FitConfig, DatasetConfig, OCConfig):
+    """Config of the ``oc`` baseline: every key of ``OCConfig`` (the MPC problem),
+    ``DatasetConfig`` (the starts and labels) and ``FitConfig`` (the MLP), flat, plus these."""
 
+    bootstrap: Literal["oc", "critic"] = "oc"  # "oc": V_oc inside GAE (authors' code); "critic": G^λ(V^π) − V_oc
+    gae_lambda: float | None = 0.95  # λ of the "oc" form (authors' ppo_params.json); None = PPO's λ
+    truncation: Literal["terminal", "v_oc"] = "terminal"  # at a time-limit end: stop the λ-return, or bootstrap γ V_oc
+    require_acceptance: bool = True  # refuse a V_oc that fails its acceptance check
+    cache_dir: str | None = None  # OC cache folder (default: the user cache folder)
+    use_cache: bool = True  # load/store V_oc in the OC cache
+    lazy: bool = False  # build V_oc at the first advantages() call instead of at setup
 
-def _post_init(self: Any) -> None:
-    self.value_config()  # validates every section (ConfigError with the key's name)
-    if self.gae_lambda is not None and not 0.0 <= self.gae_lambda <= 1.0:
-        raise ConfigError(f"gae_lambda: must be in [0, 1] or None, got {self.gae_lambda}")
+    def __post_init__(self) -> None:
+        self.value_config()  # validates every section (ConfigError with the key's name)
+        if self.gae_lambda is not None and not 0.0 <= self.gae_lambda <= 1.0:
+            raise ConfigError(f"gae_lambda: must be in [0, 1] or None, got {self.gae_lambda}")
 
-
-def _value_config(self: Any) -> ValueConfig:
-    sections = {
-        name: cls(**{f.name: getattr(self, f.name) for f in dataclasses.fields(cls)}) for name, cls in _SECTIONS
-    }
-    return ValueConfig(**sections, cache_dir=self.cache_dir, use_cache=self.use_cache)
-
-
-OCBaselineConfig = dataclasses.make_dataclass(
-    "OCBaselineConfig",
-    _flat_fields(),
-    frozen=True,
-    namespace={"__post_init__": _post_init, "value_config": _value_config,
-               "__doc__": "Flat config of the ``oc`` baseline: OCConfig + DatasetConfig + FitConfig keys "
-                          "(see pgbaselines.baselines.oc.config) + bootstrap, gae_lambda, truncation, "
-                          "require_acceptance, cache_dir, use_cache, lazy."},
-)
-OCBaselineConfig.__module__ = __name__
+    def value_config(self) -> ValueConfig:
+        """The V_oc pipeline's config: the three sections and the cache settings."""
+        oc, dataset, fit = (cls(**{f.name: getattr(self, f.name) for f in dataclasses.fields(cls)})
+                            for cls in _SECTIONS)
+        return ValueConfig(oc=oc, dataset=dataset, fit=fit, cache_dir=self.cache_dir, use_cache=self.use_cache)
 
 
 def _check_acceptance(config: Any, task_spec: Any, stats: dict[str, Any]) -> None:
@@ -101,7 +86,9 @@ def _check_acceptance(config: Any, task_spec: Any, stats: dict[str, Any]) -> Non
 class OptimalControlBaseline(Baseline):
     summary = "optimal-control value function V_oc (casadi/IPOPT MPC dataset + MLP) as baseline"
     Config = OCBaselineConfig
+    config: OCBaselineConfig
     requires_task_spec = True
+    diagnostics: ClassVar[Mapping[str, str]] = {"v_oc_mean": "V_oc mean", "v_oc_std": "V_oc std"}
 
     def __init__(self, config: Any = None) -> None:
         super().__init__(config)
@@ -124,12 +111,32 @@ class OptimalControlBaseline(Baseline):
         return {"model": b.choice.model.name, "cache_key": b.key, "cache_hit": b.stats.get("cache_hit"),
                 "seconds": round(float(b.stats.get("wall_time", 0.0)), 1)}
 
-    def setup(self, ctx: BaselineContext) -> None:
-        super().setup(ctx)  # ConfigError when the env has no TaskSpec
+    @classmethod
+    def env_notes(cls, task_spec: TaskSpec | None) -> dict[str, str]:
+        """The OC model the selection rule (paper §III-B) picks, and each candidate's verdict."""
+        from pgbaselines.baselines.oc.selection import select_model
+
+        title = "OC model (paper §III-B selection)"
+        if task_spec is None:
+            return {title: "- (no TaskSpec)"}
+        try:
+            choice = select_model(task_spec)
+        except ConfigError as err:
+            return {title: f"none — {err}"}
+        why = "; ".join(f"{c.model}: {c.reason(task_spec)}" for c in choice.checks)
+        return {title: f"{choice.model.name} (the simplest passing candidate) — {why}"}
+
+    @classmethod
+    def report_figures(cls, request: FigureRequest) -> list[BaselineFigure]:
+        from pgbaselines.baselines.oc.value_map import report_heatmap
+
+        return [report_heatmap(request)]
+
+    def build(self, ctx: BaselineContext) -> None:
         cfg = self.config.value_config()
         _, _, key = prepare(ctx.task_spec, cfg)  # model selection and problem checks, no solving
         if self.value is not None and self.cache_key == key:
-            self.value._task = ctx.task_spec
+            self.value.attach_task(ctx.task_spec)
             return  # restored by load_state_dict (a reloaded model never solves)
         self.cache_key = key
         self.value = None
@@ -167,14 +174,16 @@ class OptimalControlBaseline(Baseline):
         return {"cache_key": self.cache_key, "value": self.value.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restored at once, also before ``setup``: V_oc needs no context (``build`` then
+        finds it and does not solve)."""
         unknown = sorted(set(state) - {"cache_key", "value"})
         if unknown:
             raise ValueError(f"baseline 'oc': unexpected state keys {unknown}")
         self.cache_key = state.get("cache_key")
         if state.get("value") is not None:
             self.value = ValueFunction.from_state_dict(state["value"])
-            if self.ctx is not None:
-                self.value._task = self.ctx.task_spec
+            if self.ctx is not None and self.ctx.task_spec is not None:
+                self.value.attach_task(self.ctx.task_spec)
 
     def trial_info(self) -> dict[str, Any]:
         keep = ("model", "dataset_size", "n_starts", "solve_success_rate", "fit_val_rmse", "fit_val_r2",

@@ -67,7 +67,7 @@ class OCConfig:
     integrator: Literal["euler", "rk4"] = "rk4"  # paper: forward Euler at the env step; see module doc
     # discount of the value labels (and of the MPC cost's γ^{k+1}) per *env* step; None = the
     # robot type's default from the authors' value iteration (LABEL_DISCOUNT_BY_ROBOT)
-    label_gamma: float | None = None
+    label_gamma: float | None = None  # label discount per env step; None = the robot type's default
     Q: tuple[float, float] = (1.0, 1.0)  # diag, [1/m²] position-error weight
     R: tuple[float, ...] = ()  # diag control weight; () = 0.1 / (half range of u_i)²
     W: tuple[float, float] = (0.2, 0.2)  # diag, [1/m²] trap repulsion (quadrotor), ignored without trap
@@ -115,7 +115,7 @@ class DatasetConfig:
     # ever evaluated at non-terminal states, and a −400 sample 0.1 m from a start labelled ≈ 800
     # makes the MLP smear the jump over the start region (QuadTrap-v1: fit val RMSE 137 with 1500
     # samples, 11 without; start-region error ratio 3.19 → 0.12, see acceptance.py)
-    terminal_samples: int = 0
+    terminal_samples: int = 0  # extra terminal-region states labelled V = r(x)
     sample_bounds: tuple[tuple[str, float, float], ...] = ()  # (name, lo, hi) overrides
     chunk_size: int = 12  # starts solved in sequence (warm starts chain inside a chunk only)
     acceptance_paths: int = 24  # extra held-out solves from the start region for the acceptance check
@@ -140,14 +140,14 @@ class FitConfig:
     """The V_oc regressor (a small MLP on normalised inputs and targets)."""
 
     inputs: Literal["oc_state", "full_observation"] = "oc_state"  # paper text | authors' code
-    hidden: tuple[int, ...] = (64, 64, 64)
+    hidden: tuple[int, ...] = (64, 64, 64)  # widths of the MLP's hidden layers
     steps: int = 6000  # Adam steps (lr decays linearly to 10 %)
     eval_every: int = 100  # steps between validation checks
     patience: int = 10  # early stopping after this many checks without improvement
-    lr: float = 3e-3
-    batch_size: int = 256
+    lr: float = 3e-3  # Adam learning rate at the start
+    batch_size: int = 256  # minibatch size of the fit
     val_fraction: float = 0.15  # split by trajectory, so validation states are unseen starts
-    fit_seed: int = 0
+    fit_seed: int = 0  # seed of the initial weights, the split and the minibatches
 
     def __post_init__(self) -> None:
         if not 0.0 < self.val_fraction < 1.0:

@@ -120,6 +120,10 @@ class ValueFunction:
     def __call__(self, observations: np.ndarray) -> np.ndarray:
         return self.predict_features(self.features.from_observations(observations))
 
+    def attach_task(self, task: TaskSpec) -> None:
+        """The TaskSpec that ``of_states`` uses to rebuild full observations from OC states."""
+        self._task = task
+
     def of_states(self, states: np.ndarray, task: TaskSpec | None = None) -> np.ndarray:
         """V_oc at OC states (..., n) (heatmaps, tests)."""
         x = np.asarray(states, dtype=np.float64)
@@ -238,5 +242,5 @@ def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_na
         stats[f"fit_{name}_r2"] = float(1.0 - np.mean(err**2) / var) if var > 0 else float("nan")
     stats.update(fit_steps=steps, fit_time=time.perf_counter() - t0, fit_n_train=int(tr.sum()),
                  fit_n_val=int(val.sum()))
-    vf._task = task
+    vf.attach_task(task)
     return vf, stats

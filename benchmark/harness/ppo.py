@@ -182,7 +182,7 @@ class BaselinePPO(PPO):
                 n_steps=self.n_steps,
                 seed=self.seed,
                 device=self.device,
-                model=self,
+                normalize_advantage=bool(self.normalize_advantage),
             )
         )
         self._outcomes = EpisodeOutcomeCallback()

@@ -21,7 +21,7 @@ import pandas as pd
 
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.report.analysis import CellSummary, aggregate_success, summarize, summary_frame
-from pgbaselines.report.diagnostics import diagnostics_frame
+from pgbaselines.report.diagnostics import diagnostics_frame, own_diagnostics
 from pgbaselines.report.figures import FigureResult, advantage_spread, gradient_variance, learning_curves, outcome_bars
 from pgbaselines.report.load import RunData, curves_frame, load_run, trials_frame
 from pgbaselines.report.markdown import render
@@ -89,9 +89,9 @@ def draw_figures(
         out.append(_safe(lambda env=env: gradient_variance(run, env, fig_dir, colors), "pg_variance", env,
                          "Policy-gradient variance"))
         if maps:
-            from pgbaselines.report.figures_maps import trajectories, value_heatmap
+            from pgbaselines.report.figures_maps import baseline_figures, trajectories
 
-            out.append(_safe(lambda env=env: value_heatmap(run, env, fig_dir), "voc", env, "V_oc heatmap"))
+            out += baseline_figures(run, env, fig_dir)
             out.append(_safe(lambda env=env: trajectories(run, env, fig_dir, colors), "trajectories", env,
                              "Trajectories of the final policies"))
     return out
@@ -122,7 +122,8 @@ def write_report(
     write_frame(curves_frame(run), out / "curves.csv.gz")
     cells = summarize(run, trials, reps=reps, seed=seed)
     write_frame(summary_frame(cells), out / "summary.csv")
-    diagnostics = diagnostics_frame(run)
+    own = own_diagnostics(run)
+    diagnostics = diagnostics_frame(run, own)
     write_frame(diagnostics, out / "diagnostics.csv")
     aggregates = aggregate_success(run, trials, reps=reps, seed=seed)
     checks = check_claims(run, cells, reps=reps, seed=seed)
@@ -132,7 +133,8 @@ def write_report(
     accepted = acceptance_rows(run)
     write_frame(task_checks_frame(probes, accepted), out / "task_checks.csv")
     text = render(run, cells, aggregates, checks, figures, reps, seed, trial_seconds,
-                  extra=task_check_lines(run, probes, accepted), diagnostics=diagnostics)
+                  extra=task_check_lines(run, probes, accepted), diagnostics=diagnostics,
+                  own_diagnostics=own)
     path = out / "report.md"
     atomic_write_text(path, text)
     return path

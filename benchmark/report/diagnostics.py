@@ -2,17 +2,20 @@
 report's "Baseline diagnostics" tables).
 
 For every env × baseline cell and two windows — the first and the last tenth of the iterations —
-the per-iteration values of a few progress.csv metrics are averaged over the window, then over
-the seeds. They explain a result rather than rank baselines: an OC advantage whose std equals
-the std of V_oc over the visited states is A ≈ −V_oc(s) (the returns are ≈ 0), so its spread
-says where the policy was, not which action was better. The baseline's explained variance is
-left out: with returns ≈ 0 its denominator vanishes and window means reach −10⁶ (curves.csv.gz
-has it per iteration).
+the per-iteration values of progress.csv metrics are averaged over the window, then over the
+seeds: the ones every baseline logs (the raw advantage and the rollout return) and the ones a
+baseline declares as its own (``Baseline.diagnostics``: Stein's φ loss, Q-Prop's η, OC's V_oc,
+a plug-in's own keys). They explain a result rather than rank baselines: an OC advantage whose
+std equals the std of V_oc over the visited states is A ≈ −V_oc(s) (the returns are ≈ 0), so
+its spread says where the policy was, not which action was better. The baseline's explained
+variance is left out: with returns ≈ 0 its denominator vanishes and window means reach −10⁶
+(curves.csv.gz has it per iteration).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 import pandas as pd
@@ -21,17 +24,29 @@ from pgbaselines.report.load import RunData, series
 
 WINDOW_FRACTION = 0.1  # each window is this share of the iterations (at least one)
 WINDOWS = ("first", "last")
-# (progress.csv metric, column of diagnostics.csv, table header)
+# (progress.csv metric, column of diagnostics.csv, table header), logged for every baseline
 DIAGNOSTIC_METRICS = (
     ("advantage/mean", "advantage_mean", "A mean"),
     ("advantage/std", "advantage_std", "A std"),
     ("advantage/frac_positive", "advantage_frac_positive", "A > 0"),
-    ("baseline/v_oc_mean", "v_oc_mean", "V_oc mean"),
-    ("baseline/v_oc_std", "v_oc_std", "V_oc std"),
     ("rollout/episode_return", "rollout_return", "rollout return"),
 )
-DIAGNOSTICS_COLUMNS = ["env", "baseline", "window", "iterations", "n_trials",
-                       *[column for _, column, _ in DIAGNOSTIC_METRICS]]
+BASE_COLUMNS = ["env", "baseline", "window", "iterations", "n_trials"]
+
+
+def own_diagnostics(run: RunData) -> dict[str, Mapping[str, str]]:
+    """Per grid baseline, the diagnostics its class declares (key → header); a baseline whose
+    class is no longer installed declares none."""
+    from pgbaselines.baselines import available_baselines
+
+    classes = available_baselines()
+    out: dict[str, Mapping[str, str]] = {}
+    for name in run.baselines:
+        config = next((c for (_, b, _), c in run.planned.items() if b == name), {})
+        registered = str((config.get("baseline_config") or {}).get("use", name))
+        cls = classes.get(registered)
+        out[name] = dict(cls.diagnostics) if cls is not None else {}
+    return out
 
 
 def _window(frame: pd.DataFrame, window: str) -> pd.DataFrame:
@@ -45,9 +60,13 @@ def _window_mean(part: pd.DataFrame) -> float:
     return float(np.nanmean(per_seed)) if np.isfinite(per_seed).any() else math.nan
 
 
-def diagnostics_frame(run: RunData) -> pd.DataFrame:
-    """One row per env × baseline × window with complete trials; a metric a baseline does not log
-    (V_oc for anything but an OC baseline) is NaN."""
+def diagnostics_frame(run: RunData, own: Mapping[str, Mapping[str, str]] | None = None) -> pd.DataFrame:
+    """One row per env × baseline × window with complete trials: the common metrics, then one
+    column per declared key of any baseline (``baseline/<key>`` in progress.csv; NaN for the
+    baselines that do not declare it)."""
+    own = own_diagnostics(run) if own is None else own
+    own_keys = list(dict.fromkeys(k for keys in own.values() for k in keys))
+    metrics = [(m, c) for m, c, _ in DIAGNOSTIC_METRICS] + [(f"baseline/{k}", k) for k in own_keys]
     rows = []
     for env in run.envs:
         for baseline in run.baselines:
@@ -55,8 +74,9 @@ def diagnostics_frame(run: RunData) -> pd.DataFrame:
             if not trials:
                 continue
             cell = {w: {"env": env, "baseline": baseline, "window": w, "n_trials": len(trials)} for w in WINDOWS}
-            for metric, column, _ in DIAGNOSTIC_METRICS:
-                values = series(trials, metric)
+            for metric, column in metrics:
+                declared = column not in own_keys or column in own.get(baseline, {})
+                values = series(trials, metric) if declared else pd.DataFrame()
                 for window, row in cell.items():
                     if values.empty:
                         row[column] = math.nan
@@ -65,4 +85,4 @@ def diagnostics_frame(run: RunData) -> pd.DataFrame:
                     row["iterations"] = f"{int(part.index[0])}–{int(part.index[-1])}"
                     row[column] = _window_mean(part)
             rows += cell.values()
-    return pd.DataFrame(rows, columns=DIAGNOSTICS_COLUMNS)
+    return pd.DataFrame(rows, columns=[*BASE_COLUMNS, *(c for _, c in metrics)])

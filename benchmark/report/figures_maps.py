@@ -1,10 +1,10 @@
-"""Figures drawn on the env's map: trajectories of the final policies (paper Figs. 2, 8) and the
-V_oc heatmap (paper Fig. 4).
+"""Figures that need more than the CSVs: trajectories of the final policies on the env's map
+(paper Figs. 2, 8), and each baseline's own figures (``Baseline.report_figures``, e.g. the OC
+baseline's V_oc heatmap, paper Fig. 4).
 
-These need more than the CSVs — the saved models, the env, its ``TaskSpec``, the map drawing
-(``pgbaselines.envs.maps.draw_env_map``) and, for the heatmap, the OC module — so each checks its
-inputs and returns a skipped ``FigureResult`` naming what is missing instead of drawing anything
-approximate.
+These need the saved models, the env, its ``TaskSpec`` and the map drawing
+(``pgbaselines.envs.maps.draw_env_map``), so each checks its inputs and returns a skipped
+``FigureResult`` naming what is missing instead of drawing anything approximate.
 
 Trajectories: every baseline's final policy (``model.zip`` of its lowest ``TRAJECTORY_TRIALS``
 seeds) is rolled out deterministically from the same ``TRAJECTORY_STARTS`` env seeds (the first
@@ -176,114 +176,41 @@ def trajectories(run: RunData, env: str, out_dir: Path, colors: Mapping[str, str
     return FigureResult("trajectories", env, title, path.name, caption=caption)
 
 
-HEATMAP_CELLS = 160  # grid cells per map axis
-HEATMAP_HEADINGS = 16  # angle samples per cell; the cell shows the best one (the value of being there)
-
-
-def _oc_value(trial: TrialData) -> tuple[Any, dict[str, Any], Any] | str:
-    """V_oc of the trial's OC config from the OC cache, its build stats and the TaskSpec; or
-    the reason it is not available. Never solves: a cache miss is reported, not rebuilt."""
-    from pgbaselines.baselines import get_baseline_class
-    from pgbaselines.baselines.oc import build_value_function
-    from pgbaselines.baselines.oc import cache as oc_cache
-    from pgbaselines.baselines.oc.pipeline import prepare
-    from pgbaselines.envs import make_vec, task_spec_of
+def baseline_figures(run: RunData, env: str, out_dir: Path) -> list[FigureResult]:
+    """Each grid baseline's own figures on ``env`` (``Baseline.report_figures``, e.g. the OC
+    baseline's V_oc heatmap), in grid order; a file two baselines both draw (the same V_oc) is
+    shown once. A baseline that fails to draw gives a skipped figure naming the error."""
+    from pgbaselines.baselines import available_baselines
+    from pgbaselines.baselines.figures import FigureRequest
+    from pgbaselines.envs import env_config_class
     from pgbaselines.envs.config_tools import build_config
 
-    own = {k: v for k, v in dict(trial.config.get("baseline_config") or {}).items() if k != "use"}  # alias key
-    cfg = build_config(get_baseline_class("oc").Config, own, where="baseline.oc")
-    value_cfg = cfg.value_config()
-    venv = make_vec(trial.env_id, 1, seed=0, config=_env_config(trial))
-    try:
-        spec = task_spec_of(venv)
-    finally:
-        venv.close()
-    _, _, key = prepare(spec, value_cfg)
-    used = ((trial.result or {}).get("baseline_info") or {}).get("oc_cache_key")
-    if used and used != key:
-        return f"the trial used V_oc {used}, but its config now maps to {key} (OC pipeline changed since)"
-    root = oc_cache.cache_root(value_cfg.cache_dir)
-    if not value_cfg.use_cache or oc_cache.load_value(root, key) is None:
-        return f"V_oc {key} is not in the OC cache {root} (`pgbaselines oc-value {trial.env_id}` builds it)"
-    value, stats = build_value_function(spec, value_cfg)
-    if not stats.get("cache_hit", False):
-        return "the OC module rebuilt V_oc instead of loading it from the cache"
-    return value, stats, spec
-
-
-def _angle_names(value: Any, spec: Any) -> set[str]:
-    """OC-state components that are angles (sampled, not fixed, on the heatmap)."""
-    feats = value.features
-    if feats.mode == "oc_state":
-        return {n for n, a in zip(value.state_names, feats.angle_mask, strict=True) if a}
-    return {c.name for c in spec.state_components if c.index < len(feats.angle_mask) and feats.angle_mask[c.index]}
-
-
-def heatmap_grid(value: Any, spec: Any, cells: int = HEATMAP_CELLS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """V_oc on a cells × cells grid of positions: angles at their best of ``HEATMAP_HEADINGS``
-    samples, every other OC-state component (velocities, rates) at 0, i.e. at rest, level."""
-    names = tuple(value.state_names)
-    px, py = spec.position_names
-    (x_lo, x_hi), (y_lo, y_hi) = spec.map_bounds
-    xs = np.linspace(x_lo, x_hi, cells)
-    ys = np.linspace(y_lo, y_hi, cells)
-    gx, gy = np.meshgrid(xs, ys)
-    angles = _angle_names(value, spec)
-    samples = np.linspace(-np.pi, np.pi, HEATMAP_HEADINGS, endpoint=False)
-    best = np.full(gx.shape, -np.inf)
-    for a in samples if angles else [0.0]:
-        states = np.zeros((*gx.shape, len(names)))
-        states[..., names.index(px)] = gx
-        states[..., names.index(py)] = gy
-        for name in angles:
-            states[..., names.index(name)] = a
-        best = np.maximum(best, value.of_states(states, spec))
-    return xs, ys, best
-
-
-def value_heatmap(run: RunData, env: str, out_dir: Path) -> FigureResult:
-    """V_oc over the map plane (paper Fig. 4), loaded from the OC cache with the run's oc config."""
-    from matplotlib.patches import Circle, Rectangle
-
-    title = "V_oc heatmap"
-    trials = run.complete_trials(env, "oc")
-    if not trials:
-        return FigureResult("voc", env, title, skipped="the run has no complete oc trials on this env")
-    try:
-        found = _oc_value(trials[0])
-    except ImportError as err:
-        return FigureResult("voc", env, title, skipped=f"the OC module is not available ({err})")
-    if isinstance(found, str):
-        return FigureResult("voc", env, title, skipped=found)
-    value, stats, spec = found
-    xs, ys, grid = heatmap_grid(value, spec)
-    fig = new_figure(7.0, 6.0)
-    ax = fig.subplots()
-    image = ax.imshow(grid, origin="lower", extent=(xs[0], xs[-1], ys[0], ys[-1]), cmap="RdYlBu_r",
-                      interpolation="nearest", aspect="equal")
-    fig.colorbar(image, ax=ax, label="V_oc [reward]", shrink=0.85)
-    for box in spec.obstacles:
-        ax.add_patch(Rectangle(box.lower, 2 * box.half_extents[0], 2 * box.half_extents[1], facecolor="none",
-                               edgecolor="black", linewidth=1.2))
-    ax.add_patch(Circle(spec.goal.center, spec.goal.radius, facecolor="none", edgecolor="black", linestyle="--"))
-    if spec.trap is not None:
-        ax.add_patch(Rectangle(spec.trap.lower, 2 * spec.trap.half_extents[0], 2 * spec.trap.half_extents[1],
-                               facecolor="none", edgecolor="black", hatch="//"))
-    (sx, sy), (hx, hy) = spec.start.center, spec.start.half_extents
-    ax.add_patch(Rectangle((sx - hx, sy - hy), 2 * hx, 2 * hy, facecolor="none", edgecolor="white", linestyle=":"))
-    ax.set_xlabel(f"{spec.position_names[0]} [m]")
-    ax.set_ylabel(f"{spec.position_names[1]} [m]")
-    model = stats.get("model", "?")
-    ax.set_title(f"{env}: V_oc ({model} model), cache {stats.get('cache_key', '?')}", fontsize=10)
-    path = save_figure(fig, out_dir / f"voc_{env_slug(env)}.png")
-    others = [n for n in value.state_names if n not in spec.position_names]
-    angles = sorted(_angle_names(value, spec))
-    fixed = [n for n in others if n not in angles]
-    caption = (f"The fitted OC value function of the run's oc config (loaded from the OC cache), on a "
-               f"{HEATMAP_CELLS}² grid of positions; black outlines: obstacles, dashed: goal, hatched: trap, dotted: "
-               "start region.")
-    if angles:
-        caption += f" Each cell shows the best over {HEATMAP_HEADINGS} values of {', '.join(angles)}."
-    if fixed:
-        caption += f" {', '.join(fixed)} = 0."
-    return FigureResult("voc", env, title, path.name, caption=caption)
+    classes = available_baselines()
+    out: list[FigureResult] = []
+    seen: set[str] = set()
+    for name in run.baselines:
+        trials = run.complete_trials(env, name)
+        if not trials:
+            continue
+        config = dict(trials[0].config.get("baseline_config") or {})
+        cls = classes.get(str(config.pop("use", name)))
+        if cls is None:
+            continue
+        try:
+            env_cls = env_config_class(env)
+            request = FigureRequest(
+                env_id=env, grid_name=name, config=build_config(cls.Config, config, where=f"baseline.{name}"),
+                env_config=None if env_cls is None else build_config(env_cls, _env_config(trials[0]) or {}),
+                trial_infos=tuple(dict((t.result or {}).get("baseline_info") or {}) for t in trials),
+                out_dir=out_dir, file_slug=env_slug(env))
+            drawn = cls.report_figures(request)
+        except Exception as err:
+            out.append(FigureResult(f"{name}-figures", env, f"Figures of {name}",
+                                    skipped=f"drawing failed: {type(err).__name__}: {err}"))
+            continue
+        for fig in drawn:
+            if fig.file is not None and fig.file in seen:
+                continue
+            seen.add(fig.file or "")
+            out.append(FigureResult(fig.key, env, fig.title, fig.file, caption=fig.caption, skipped=fig.skipped or ""))
+    return out

@@ -34,6 +34,11 @@ def fmt(x: float, metric: str) -> str:
     return text[1:] if text.startswith("-") and not text.strip("-0.") else text  # "-0" → "0"
 
 
+def _fmt_g(x: float) -> str:
+    """Three significant digits (a baseline's own diagnostics have any scale)."""
+    return "–" if x is None or not math.isfinite(x) else f"{x:.3g}"
+
+
 def fmt_est(e: Estimate | None, metric: str) -> str:
     if e is None or math.isnan(e.value):
         return "–"
@@ -153,7 +158,7 @@ def completeness_lines(run: RunData) -> list[str]:
 
 # ---- per env ------------------------------------------------------------------------------------
 def env_lines(env: str, cells: list[CellSummary], figures: list[FigureResult],
-              diagnostics: pd.DataFrame | None = None) -> list[str]:
+              diagnostics: pd.DataFrame | None = None, own: Mapping[str, Mapping[str, str]] | None = None) -> list[str]:
     cells = [c for c in cells if c.env == env]
     lines = [f"## `{env}`", "", "### Final policies (deterministic evaluation after the last iteration)", ""]
     header = ["baseline", "n"] + [label for _, label in TABLE_METRICS] + [f"reached {SUCCESS_THRESHOLD:.0%} success"]
@@ -170,7 +175,7 @@ def env_lines(env: str, cells: list[CellSummary], figures: list[FigureResult],
     lines += ["Interquartile mean (IQM) [95 % CI]:", ""]
     lines += _table(["baseline", "n"] + [label for _, label in TABLE_METRICS], iqm_rows)
     lines += poi_lines(cells)
-    lines += diagnostic_lines(env, diagnostics)
+    lines += diagnostic_lines(env, diagnostics, own)
     for fig in figures:
         if fig.env != env:
             continue
@@ -196,19 +201,30 @@ def poi_lines(cells: list[CellSummary]) -> list[str]:
     return lines + _table(["baseline", "final success rate", "final return"], rows)
 
 
-def diagnostic_lines(env: str, diagnostics: pd.DataFrame | None) -> list[str]:
+def diagnostic_lines(env: str, diagnostics: pd.DataFrame | None,
+                     own: Mapping[str, Mapping[str, str]] | None = None) -> list[str]:
     rows = diagnostics[diagnostics["env"] == env] if diagnostics is not None and len(diagnostics) else None
     if rows is None or rows.empty:
         return []
     shown = [(column, label) for _, column, label in DIAGNOSTIC_METRICS if rows[column].notna().any()]
     lines = ["### Baseline diagnostics", "",
-             "Raw advantage A = G^λ − b before PPO's normalisation, the share of it that is positive, V_oc on the "
-             "visited states (OC baselines) and the rollout return: per-iteration values averaged over the "
-             "first and the last tenth of the iterations, then over the seeds (`diagnostics.csv`).", ""]
+             "Raw advantage A = G^λ − b before PPO's normalisation, the share of it that is positive and the rollout "
+             "return, then each baseline's own diagnostics: per-iteration values averaged over the first and the "
+             "last tenth of the iterations, then over the seeds (`diagnostics.csv`).", ""]
     table = [[f"**{r['baseline']}**", f"{r['window']} ({r['iterations']})"]
              + [f"{r[c]:.2f}" if c == "advantage_frac_positive" else fmt(r[c], c)
                 for c, _ in shown] for _, r in rows.iterrows()]
-    return lines + _table(["baseline", "iterations", *[label for _, label in shown]], table)
+    lines += _table(["baseline", "iterations", *[label for _, label in shown]], table)
+    for baseline, keys in (own or {}).items():
+        mine = rows[rows["baseline"] == baseline]
+        keys = {k: label for k, label in keys.items() if k in mine and mine[k].notna().any()}
+        if mine.empty or not keys:
+            continue
+        lines += [f"Own diagnostics of **{baseline}**:", ""]
+        lines += _table(["iterations", *keys.values()],
+                        [[f"{r['window']} ({r['iterations']})", *(_fmt_g(r[k]) for k in keys)]
+                         for _, r in mine.iterrows()])
+    return lines
 
 
 def aggregate_lines(aggregates: list[Aggregate], n_envs: int) -> list[str]:
@@ -257,11 +273,12 @@ def render(
     run: RunData, cells: list[CellSummary], aggregates: list[Aggregate], checks: list[ClaimCheck],
     figures: list[FigureResult], reps: int, seed: int, trial_seconds: float,
     extra: Mapping[str, list[str]] | None = None, diagnostics: pd.DataFrame | None = None,
+    own_diagnostics: Mapping[str, Mapping[str, str]] | None = None,
 ) -> str:
     lines = header_lines(run, trial_seconds) + completeness_lines(run)
     lines += paper_lines(checks)
     for env in run.envs:
-        lines += env_lines(env, cells, figures, diagnostics)
+        lines += env_lines(env, cells, figures, diagnostics, own_diagnostics)
         lines += list((extra or {}).get(env, []))
     lines += aggregate_lines(aggregates, len(run.envs))
     lines += method_lines(reps, seed)

@@ -40,7 +40,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict
+from pgbaselines.envs import check_env_id
+from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict, parse_value
 
 PACKAGED_EXPERIMENTS = "pgbaselines.experiments"
 # In [baseline.<name>], ``use = "<registered name>"`` makes <name> an alias: the same baseline with
@@ -58,28 +59,28 @@ class PPOConfig:
     """PPO hyperparameters. Defaults: the paper code's settings (DESIGN.md §5 / issue 3)."""
 
     n_steps: int = 1024  # env steps per env per iteration
-    n_envs: int = 1
-    batch_size: int = 64
-    n_epochs: int = 10
-    learning_rate: float = 3e-4
-    gamma: float = 0.998
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    normalize_advantage: bool = True
-    target_kl: float | None = None
-    net_arch: tuple[int, ...] = (64, 64)
-    activation: Literal["tanh", "relu"] = "tanh"
+    n_envs: int = 1  # env copies stepped together (rollout = n_steps × n_envs)
+    batch_size: int = 64  # minibatch size of the PPO epochs
+    n_epochs: int = 10  # passes over each rollout
+    learning_rate: float = 3e-4  # Adam learning rate of policy and critic
+    gamma: float = 0.998  # discount per env step
+    gae_lambda: float = 0.95  # GAE λ of the critic's advantage
+    clip_range: float = 0.2  # PPO's ratio clip ε
+    ent_coef: float = 0.0  # entropy bonus coefficient
+    vf_coef: float = 0.5  # critic loss coefficient
+    max_grad_norm: float = 0.5  # gradient-norm clip
+    normalize_advantage: bool = True  # standardise each minibatch's advantages (SB3)
+    target_kl: float | None = None  # stop an iteration's epochs early past 1.5 × this KL; None = never
+    net_arch: tuple[int, ...] = (64, 64)  # hidden widths of the policy and critic MLPs
+    activation: Literal["tanh", "relu"] = "tanh"  # hidden-layer activation
     # initial log σ of the Gaussian policy on actions in [−1, 1]; SB3's default 0 is σ = 1, the
     # whole half range. The OC authors' PPO starts at σ = 0.25 of the half range (log 0.25)
-    log_std_init: float = 0.0
+    log_std_init: float = 0.0  # initial log σ of the Gaussian policy on actions in [−1, 1]
     # running mean/std observation normalisation inside the policy, clipped to ±obs_clip (the
     # authors' PPO); baselines still read raw observations (pgbaselines.harness.obs_norm)
-    normalize_observations: bool = False
-    obs_clip: float = 5.0
-    measure_pg_variance: bool = True
+    normalize_observations: bool = False  # normalise the policy's observations by running mean/std
+    obs_clip: float = 5.0  # clip of the normalised observations
+    measure_pg_variance: bool = True  # record the policy-gradient variance of the first epoch
 
     def __post_init__(self) -> None:
         for name in ("n_steps", "n_envs", "batch_size", "n_epochs"):
@@ -114,9 +115,9 @@ class EvalConfig:
     """Periodic evaluation of the deterministic policy on held-out seeds."""
 
     every_iterations: int = 10  # also after the last iteration; 0 = only at the end
-    episodes: int = 20
+    episodes: int = 20  # evaluation episodes (one per env copy)
     seed_offset: int = 100_000  # evaluation seeds: trial seed + offset + episode index
-    deterministic: bool = True
+    deterministic: bool = True  # evaluate the policy's mean action
 
     def __post_init__(self) -> None:
         if self.every_iterations < 0:
@@ -250,14 +251,6 @@ _TOP_KEYS = {
 }
 
 
-def _parse_value(text: str) -> Any:
-    """A ``--set`` value: TOML syntax (numbers, booleans, lists, quoted strings) or a bare string."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
 def apply_overrides(document: dict[str, Any], assignments: list[str]) -> dict[str, Any]:
     """Apply ``key.sub=value`` assignments. Quoted segments may contain dots:
     ``env."pgbaselines/CarNav-v1".timeout_penalty=-400``."""
@@ -280,7 +273,7 @@ def apply_overrides(document: dict[str, Any], assignments: list[str]) -> dict[st
             target = target.setdefault(part, {})
             if not isinstance(target, dict):
                 raise ConfigError(f"--set {assignment!r}: {part!r} is not a table")
-        target[parts[-1]] = _parse_value(value.strip())
+        target[parts[-1]] = parse_value(value.strip())
     return doc
 
 
@@ -295,20 +288,6 @@ def _validate_keys(document: Mapping[str, Any]) -> None:
         for sub, value in document.get(key, {}).items():
             if not isinstance(value, dict):
                 raise ConfigError(f"[{key}.{sub!r}] must be a table of keys, got {value!r}")
-
-
-def check_env_id(env_id: str) -> None:
-    """Our envs and any registered gymnasium id are valid; anything else is a ConfigError."""
-    import gymnasium
-
-    import pgbaselines.envs  # noqa: F401 - registers pgbaselines/* ids
-
-    if env_id not in gymnasium.registry:
-        ours = sorted(k for k in gymnasium.registry if k.startswith("pgbaselines/"))
-        raise ConfigError(
-            f"unknown env {env_id!r}; pgbaselines envs: {', '.join(ours) or '(none)'} "
-            "(any registered gymnasium id also works)"
-        )
 
 
 def resolved_env_config(env_id: str, given: Mapping[str, Any]) -> dict[str, Any]:

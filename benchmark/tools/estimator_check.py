@@ -9,12 +9,14 @@ part c(s) = 4 sin(2 s₀) + 2 s₁² + 3 s₀ − s₁ (so baselines matter). Wi
     V(s) = E[r | s] = −‖(W − K) s + b‖² − Σ_j σ_j² + c(s).
 
 Each variant's per-batch estimate is the θ-gradient of its surrogate at θ_old (ratio = 1, no
-clipping, no normalisation): mean_i[ratio_i · A_i] + its correction term. Stein and Q-Prop use
-the real ``SteinControlVariate`` / ``QPropCritic`` (their fitting, A = Â − φ or Â − ηĀ, and the
-reparameterised / analytic terms the harness puts into the actor loss), with Â = r − V̂(s)
-standing in for the critic's advantage. "Separate data" networks (and V̂, least squares on
-quadratic features) are fitted once on an independent sample and then frozen, so the batch
-estimates are i.i.d.; "same batch" networks restart from that fit and take
+clipping, no normalisation): mean_i[ratio_i · A_i] + its correction term. The state baselines
+(none, the true V, a fitted V̂) are the check's own; every registered baseline adds its variants
+through ``Baseline.estimator_variants`` (Stein and Q-Prop: their real ``SteinControlVariate`` /
+``QPropCritic``, fitting, A = Â − φ or Â − ηĀ, and the reparameterised / analytic terms the harness
+puts into the actor loss), with Â = r − V̂(s) standing in for the critic's advantage.
+"Separate data" networks (and V̂, least squares on quadratic features) are fitted once on an
+independent sample and then frozen, so the batch estimates are i.i.d.; "same batch" networks
+restart from that fit and take
 ``same_batch_steps`` more steps on the batch they then correct (the biased practice Tucker et
 al. 2018 point out).
 
@@ -29,23 +31,26 @@ Bonferroni 95 % critical value for the P coordinates; the variance tr Cov(ĝ) an
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 import os
 import pathlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
-from stable_baselines3.common.buffers import ReplayBuffer
 
-from pgbaselines.baselines.qprop import QPropConfig, QPropCritic, qprop_eta
-from pgbaselines.baselines.stein import SteinConfig, SteinControlVariate
+from pgbaselines.baselines import available_baselines
+from pgbaselines.baselines.estimators import (
+    Estimator,
+    EstimatorBatch,
+    EstimatorGroup,
+    EstimatorSetting,
+    EstimatorVariants,
+    PolicyAtTheta,
+)
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.run.store import atomic_write_text
 
 W0 = np.array([[0.3, -0.2], [0.1, 0.4]])
 B0 = np.array([0.2, -0.3])
@@ -76,28 +81,8 @@ def _quadratic_features(s: np.ndarray) -> np.ndarray:
     return np.column_stack([np.ones(len(s)), s, s[:, i] * s[:, j]])
 
 
-@dataclass
-class Draws:
-    """One batch: s, a, r, the old policy's (μ, σ), Â = r − V̂(s), as float32 tensors."""
-
-    s: th.Tensor
-    a: th.Tensor
-    r: th.Tensor
-    mu: th.Tensor
-    sigma: th.Tensor
-    adv: th.Tensor
-
-
-@dataclass
-class Policy:
-    """The policy at θ (with graph): μ_θ(s), σ_θ, ratio_i = π_θ(a_i|s_i)/π_old(a_i|s_i)."""
-
-    mu: th.Tensor
-    sigma: th.Tensor
-    ratio: th.Tensor
-
-
-Estimator = Callable[[Draws, Policy], th.Tensor]  # the surrogate whose θ-gradient is the estimate
+Draws = EstimatorBatch  # one batch: s, a, r, the old policy's (μ, σ), Â = r − V̂(s)
+Policy = PolicyAtTheta
 
 
 def _draw(rng: np.random.Generator, n: int, v_hat: Callable[[np.ndarray], np.ndarray]) -> Draws:
@@ -122,25 +107,7 @@ def _gradient(estimator: Estimator, d: Draws) -> np.ndarray:
 
 
 # ---- the variants ------------------------------------------------------------------------------------
-UNBIASED_IN_THEORY: dict[str, bool] = {
-    "none": True, "V(s) true": True, "V(s) fitted": True,
-    "stein fitq unbiased": True, "stein fitq unbiased extra_sample": True, "stein minvar unbiased": True,
-    "stein state_only unbiased": True, "stein fitq same batch": False, "stein fitq same batch extra_sample": False,
-    # η = 1[Â·Ā > 0] or sign(Â·Ā) depends on the sampled action, which Q-Prop's identity does not cover
-    "qprop ones separate Q": True, "qprop conservative separate Q": False, "qprop aggressive separate Q": False,
-    "qprop ones same batch": False, "qprop conservative same batch": False, "qprop aggressive same batch": False,
-}  # fmt: skip
-VARIANT_NAMES: tuple[str, ...] = tuple(UNBIASED_IN_THEORY)
-ETA_MODES = ("ones", "conservative", "aggressive")
-
-
-@dataclass
-class Group:
-    """Variants sharing one fitted network. ``refit`` (the same-batch variants) runs once per
-    batch before the heads; each head maps (batch, policy) to its surrogate."""
-
-    heads: dict[str, Estimator]
-    refit: Callable[[Draws], None] | None = None
+STATE_VARIANTS = {"none": True, "V(s) true": True, "V(s) fitted": True}  # the check's own; unbiased in theory
 
 
 def _state_head(b: Callable[[np.ndarray], np.ndarray]) -> Estimator:
@@ -151,125 +118,26 @@ def _state_head(b: Callable[[np.ndarray], np.ndarray]) -> Estimator:
     return estimator
 
 
-def _stein_head(cv: SteinControlVariate) -> Estimator:
-    """mean(ratio · (Â − φ(s, a))) + mean φ(s, μ_θ + σ_θ ξ̃): the harness's terms, unclipped."""
-
-    def estimator(d: Draws, p: Policy) -> th.Tensor:
-        batch = cv.make_batch(d.s, d.a, d.adv, d.mu, d.sigma)
-        corrected, _ = cv.corrected_advantage(batch)
-        return (p.ratio * corrected).mean() + cv.reparam_term(d.s, p.mu, p.sigma, batch.xi_grad).mean()
-
-    return estimator
-
-
-def _qprop_head(critic: QPropCritic, mode: str) -> Estimator:
-    """mean(ratio · (Â − ηĀ)) + mean(η Q_w(s, μ_θ(s))): the harness's terms with c = 1, unclipped."""
-
-    def estimator(d: Draws, p: Policy) -> th.Tensor:
-        cv = critic.control_variate(d.s, d.a, d.mu)
-        eta = qprop_eta(d.adv, cv, mode)  # type: ignore[arg-type]
-        return (p.ratio * (d.adv - eta * cv)).mean() + (eta * critic.analytic_term(d.s, p.mu)).mean()
-
-    return estimator
-
-
-def _replay(d: Draws) -> ReplayBuffer:
-    """A one-step replay buffer holding ``d`` (each sample its own env; every episode ends, so the
-    TD target is reward_scale · r)."""
-    n = d.s.shape[0]
-    box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
-    replay = ReplayBuffer(n, box, box, "cpu", n_envs=n)
-    infos: list[dict[str, Any]] = [{} for _ in range(n)]
-    replay.add(d.s.numpy(), np.zeros((n, 2), np.float32), d.a.numpy(), d.r.numpy(), np.ones(n, np.float32), infos)
-    return replay
-
-
 def _policy_mean(obs: th.Tensor) -> th.Tensor:
     return obs @ th.tensor(W0.T, dtype=th.float32) + th.tensor(B0, dtype=th.float32)
 
 
-class _Builder:
-    """Builds the groups, fitting each separate-data network once (same-batch groups restart
-    from a copy of it)."""
+def baseline_variants(setting: EstimatorSetting) -> list[EstimatorVariants]:
+    """Every registered baseline's variants, in registry order."""
+    out: list[EstimatorVariants] = []
+    for cls in available_baselines().values():
+        out += cls.estimator_variants(setting)
+    return out
 
-    def __init__(self, fit: Draws, v_hat: Callable[[np.ndarray], np.ndarray], fit_steps: int, same_batch_steps: int):
-        self.fit, self.v_hat, self.fit_steps, self.same_batch_steps = fit, v_hat, fit_steps, same_batch_steps
-        self._fitq: SteinControlVariate | None = None
-        self._critic: QPropCritic | None = None
 
-    def stein(self, config: SteinConfig, seed: int = 1234) -> SteinControlVariate:
-        cv = SteinControlVariate(config, 2, 2, seed=seed)
-        f = self.fit
-        cv.fit(cv.make_batch(f.s, f.a, f.adv, f.mu, f.sigma), steps=self.fit_steps)
-        return cv
-
-    def fitq(self) -> SteinControlVariate:
-        if self._fitq is None:
-            self._fitq = self.stein(SteinConfig(objective="fitq"))
-        return self._fitq
-
-    def critic(self) -> QPropCritic:
-        if self._critic is None:
-            self._critic = QPropCritic(QPropConfig(), 2, 2, gamma=0.99, seed=4321)
-            self._critic.fit(_replay(self.fit), _policy_mean, steps=self.fit_steps)
-        return self._critic
-
-    @staticmethod
-    def _with_extra_sample(cv: SteinControlVariate, seed: int) -> SteinControlVariate:
-        """A second head on the same φ that draws a fresh a′ for the ∇_a φ term."""
-        extra = SteinControlVariate(dataclasses.replace(cv.config, extra_sample=True), 2, 2, seed=seed)
-        extra.phi = cv.phi
-        return extra
-
-    def groups(self) -> list[tuple[tuple[str, ...], Callable[[], Group]]]:
-        def state() -> Group:
-            return Group({"none": _state_head(lambda s: np.zeros(len(s))), "V(s) true": _state_head(true_value),
-                          "V(s) fitted": _state_head(self.v_hat)})
-
-        def stein_separate() -> Group:
-            cv = self.fitq()
-            return Group({"stein fitq unbiased": _stein_head(cv),
-                          "stein fitq unbiased extra_sample": _stein_head(self._with_extra_sample(cv, 99))})
-
-        def stein_same_batch() -> Group:
-            fitted = self.fitq()
-            cv = SteinControlVariate(fitted.config, 2, 2, seed=7)
-            start = copy.deepcopy((fitted.phi.state_dict(), fitted.optimizer.state_dict()))
-
-            def refit(d: Draws) -> None:  # restart from the separate fit: batches stay i.i.d.
-                cv.phi.load_state_dict(start[0])
-                cv.optimizer.load_state_dict(start[1])
-                cv.fit(cv.make_batch(d.s, d.a, d.adv, d.mu, d.sigma), steps=self.same_batch_steps)
-
-            return Group({"stein fitq same batch": _stein_head(cv),
-                          "stein fitq same batch extra_sample": _stein_head(self._with_extra_sample(cv, 98))}, refit)
-
-        def qprop_separate() -> Group:
-            return Group({f"qprop {m} separate Q": _qprop_head(self.critic(), m) for m in ETA_MODES})
-
-        def qprop_same_batch() -> Group:
-            critic = copy.deepcopy(self.critic())
-            start = copy.deepcopy({k: v for k, v in critic.state_dict().items() if k != "rng"})
-
-            def refit(d: Draws) -> None:
-                critic.q.load_state_dict(start["q"])
-                critic.q_target.load_state_dict(start["q_target"])
-                critic.optimizer.load_state_dict(start["optimizer"])
-                critic.fit(_replay(d), _policy_mean, steps=self.same_batch_steps)
-
-            return Group({f"qprop {m} same batch": _qprop_head(critic, m) for m in ETA_MODES}, refit)
-
-        return [
-            (("none", "V(s) true", "V(s) fitted"), state),
-            (("stein fitq unbiased", "stein fitq unbiased extra_sample"), stein_separate),
-            (("stein minvar unbiased",), lambda: Group({"stein minvar unbiased": _stein_head(
-                self.stein(SteinConfig(objective="minvar")))})),
-            (("stein state_only unbiased",), lambda: Group({"stein state_only unbiased": _stein_head(
-                self.stein(SteinConfig(state_only=True)))})),
-            (("stein fitq same batch", "stein fitq same batch extra_sample"), stein_same_batch),
-            (tuple(f"qprop {m} separate Q" for m in ETA_MODES), qprop_separate),
-            (tuple(f"qprop {m} same batch" for m in ETA_MODES), qprop_same_batch),
-        ]
+def variant_names() -> dict[str, bool]:
+    """Every variant the check knows, with its textbook verdict (unbiased in theory or not)."""
+    dummy = _draw(np.random.default_rng(0), 2, lambda s: np.zeros(len(s)))
+    setting = EstimatorSetting(dummy, _policy_mean, 2, 2, 0.99, 0, 0)
+    names = dict(STATE_VARIANTS)
+    for variants in baseline_variants(setting):
+        names.update(variants.unbiased_in_theory)
+    return names
 
 
 # ---- statistics --------------------------------------------------------------------------------------
@@ -318,14 +186,15 @@ def run_estimator_check(
     minibatch Q_w steps on the separate ``fit_samples`` draws; ``same_batch_steps``: the extra
     steps of the "same batch" variants on each batch. ``none`` is always included (the
     reference of the relative columns)."""
-    unknown = sorted(set(variants or ()) - set(VARIANT_NAMES))
+    known = variant_names()
+    unknown = sorted(set(variants or ()) - set(known))
     if unknown:
-        raise ConfigError(f"unknown estimator-check variant {unknown[0]!r}; choose from {', '.join(VARIANT_NAMES)}")
+        raise ConfigError(f"unknown estimator-check variant {unknown[0]!r}; choose from {', '.join(known)}")
     for name, value, low in (("batches", batches, 2), ("batch_size", batch_size, 2), ("fit_samples", fit_samples, 2),
                              ("fit_steps", fit_steps, 0), ("same_batch_steps", same_batch_steps, 0)):
         if not isinstance(value, int) or value < low:
             raise ConfigError(f"{name}: {value!r} is not valid; need an integer >= {low}")
-    wanted = set(VARIANT_NAMES if variants is None else variants) | {"none"}
+    wanted = set(known if variants is None else variants) | {"none"}
     rng = np.random.default_rng(seed)
     threads = th.get_num_threads()
     th.set_num_threads(1)  # tiny tensors: more threads only add overhead (7× slower with 2 here)
@@ -337,9 +206,12 @@ def run_estimator_check(
             features = _quadratic_features(v_data.s.double().numpy())
             coef, *_ = np.linalg.lstsq(features, v_data.r.double().numpy(), rcond=None)
             v_hat = lambda s: _quadratic_features(s) @ coef  # noqa: E731
-            builder = _Builder(_draw(fit_rng, fit_samples, v_hat), v_hat, fit_steps, same_batch_steps)
-            groups = [build() for names, build in builder.groups() if wanted & set(names)]
-            names = [n for n in VARIANT_NAMES if n in wanted]
+            setting = EstimatorSetting(_draw(fit_rng, fit_samples, v_hat), _policy_mean, 2, 2, 0.99, fit_steps,
+                                       same_batch_steps)
+            state = EstimatorGroup({"none": _state_head(lambda s: np.zeros(len(s))),
+                                    "V(s) true": _state_head(true_value), "V(s) fitted": _state_head(v_hat)})
+            groups = [state] + [v.build() for v in baseline_variants(setting) if wanted & set(v.unbiased_in_theory)]
+            names = [n for n in known if n in wanted]
             grads = {n: np.empty((batches, true_gradient().size)) for n in names}
             for k in range(batches):
                 d = _draw(rng, batch_size, v_hat)
@@ -352,7 +224,7 @@ def run_estimator_check(
     finally:
         th.set_num_threads(threads)
     truth = true_gradient()
-    rows = [summarize(n, UNBIASED_IN_THEORY[n], grads[n], truth, np.random.default_rng([seed, 2])) for n in names]
+    rows = [summarize(n, known[n], grads[n], truth, np.random.default_rng([seed, 2])) for n in names]
     ref = rows[0]
     for row in rows:
         row["variance_rel"] = row["variance"] / ref["variance"]
@@ -406,9 +278,7 @@ def check_estimators(
         raise ConfigError(f"out: folder {str(path.parent)!r} does not exist")
     rows, markdown = run_estimator_check(batches=batches, batch_size=batch_size, seed=seed, **kwargs)
     if path is not None:
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(markdown, encoding="utf-8")
-        tmp.replace(path)
+        atomic_write_text(path, markdown)
     return rows, markdown
 
 

@@ -18,11 +18,17 @@ def test_list_json_names_envs_and_baselines_with_config_fields():
     data = json.loads(result.output)
     assert "pgbaselines/CarNav-v1" in data["envs"] and "pgbaselines/QuadTrap-v1" in data["envs"]
     assert "vpi" in data["baselines"] and data["baselines"]["vpi"]["summary"]
-    # The OC model-selection rule (paper §III-B) is shown per env, with each candidate's verdict.
-    assert data["oc_models"]["pgbaselines/CarNav-v1"]["chosen"].startswith("dubins3d")
-    assert data["oc_models"]["pgbaselines/QuadTrap-v1"]["chosen"].startswith("planar_quad6d")
-    verdicts = {c["model"]: c["verdict"] for c in data["oc_models"]["pgbaselines/CarNav-v1"]["candidates"]}
-    assert verdicts["bicycle4d"].startswith("criterion 1")
+    # Baselines add per-env notes: the OC model-selection rule (paper §III-B), with each candidate's verdict.
+    car, quad = (data["env_notes"][e]["OC model (paper §III-B selection)"]
+                 for e in ("pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1"))
+    assert car.startswith("dubins3d") and quad.startswith("planar_quad6d")
+    assert "bicycle4d: criterion 1" in car
+    # Every config key comes with its meaning (the stein keys, the oc keys of its three sections, PPO-free envs).
+    stein = {f["name"]: f["doc"] for f in data["baselines"]["stein"]["config"]}
+    assert stein["phi_lr"] == "Adam learning rate of φ (paper)"
+    oc = {f["name"]: f["doc"] for f in data["baselines"]["oc"]["config"]}
+    assert all(oc.values()), [k for k, v in oc.items() if not v]
+    assert all(f["doc"] for f in data["env_config"]["pgbaselines/CarNav-v1"])
 
 
 def test_list_table():

@@ -15,7 +15,7 @@ from rliable import metrics as rly_metrics
 from pgbaselines.report import stats
 from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.build import write_report
-from pgbaselines.report.diagnostics import DIAGNOSTICS_COLUMNS
+from pgbaselines.report.diagnostics import BASE_COLUMNS, DIAGNOSTIC_METRICS
 from pgbaselines.report.load import RunData
 from pgbaselines.report.paper import QUAD, check_claims
 from pgbaselines.report.stats import Estimate
@@ -149,10 +149,10 @@ def test_csv_schemas(report: Path):
     assert summary[["n_trials", "n_planned"]].values.tolist() == [[2, 2]]
     assert summary["success_rate_ci_low"].iloc[0] <= summary["success_rate_mean"].iloc[0]
     diagnostics = pd.read_csv(report.parent / "diagnostics.csv")
-    assert list(diagnostics.columns) == DIAGNOSTICS_COLUMNS
+    # vpi declares no diagnostics of its own: the common columns only
+    assert list(diagnostics.columns) == [*BASE_COLUMNS, *(column for _, column, _ in DIAGNOSTIC_METRICS)]
     assert diagnostics[["baseline", "window", "iterations"]].values.tolist() == [["vpi", "first", "1–1"],
                                                                                  ["vpi", "last", "2–2"]]
-    assert diagnostics["v_oc_mean"].isna().all()  # vpi logs no V_oc
 
 
 def test_diagnostics_are_window_means_then_seed_means(report: Path, run_dir: Path):
@@ -179,8 +179,9 @@ def test_report_contents(report: Path, run_dir: Path):
     for link in links:
         assert not Path(link).is_absolute() and (report.parent / link).is_file()
     assert "figures/curves_CarNav-v1.png" in links and "figures/advantage_CarNav-v1.png" in links
+    # Only the grid's baselines add figures of their own: no OC baseline here, so no V_oc heatmap.
+    assert "V_oc heatmap" not in text
     # Figures whose inputs are missing are named with the reason, never drawn.
-    assert "### V_oc heatmap" in text and "Not drawn: the run has no complete oc trials" in text
     assert "Not computed: no baseline other than `vpi`" in text
 
 
@@ -235,12 +236,18 @@ def test_oc_run_draws_the_value_heatmap_and_checks_the_paper(oc_run: tuple[Path,
     folder, cache = oc_run
     report = write_report(folder, reps=REPS)
     text = report.read_text()
-    for name in ("voc_CarNav-v1.png", "trajectories_CarNav-v1.png", "outcomes_CarNav-v1.png"):
+    (voc,) = [p.name for p in (report.parent / "figures").glob("voc_CarNav-v1_*.png")]  # named by its V_oc
+    for name in (voc, "trajectories_CarNav-v1.png", "outcomes_CarNav-v1.png"):
         assert f"](figures/{name})" in text and (report.parent / "figures" / name).is_file()
+    assert "at the best of 16 values per cell" in text  # the heatmap's slice is stated
     assert "## The paper's numbers beside ours" in text
     assert "PPO w/ OC baseline: success rate 0.87 | Table II | 0.87 | n/a | **cannot check**" in text  # no QuadTrap
     assert "Cannot check: our run stops at iteration 2 < 300" in text
     assert "P(X > vpi)" in text
+    # The OC baseline's own diagnostics (declared by its class) get their columns and table.
+    diagnostics = pd.read_csv(report.parent / "diagnostics.csv").set_index("baseline")
+    assert diagnostics.loc["oc", "v_oc_mean"].notna().all() and diagnostics.loc["vpi", "v_oc_mean"].isna().all()
+    assert "Own diagnostics of **oc**" in text and "| V_oc mean | V_oc std |" in text
     # Without the cache entry the heatmap is skipped with the reason (the report never solves).
     shutil.rmtree(cache)
     text = write_report(folder, reps=REPS).read_text()

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch as th
 
-from pgbaselines import estimator_check as ec
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.tools import estimator_check as ec
 
 UNBIASED = [
     "V(s) true",

@@ -1,0 +1,54 @@
+"""What the action-dependent control variates (``stein``, ``qprop``) share in the harness: a
+diagonal-Gaussian policy over a Box action space, and an advantage computed once per iteration
+in ``fit_before_update`` (where their networks are fitted) and handed out by ``advantages``."""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+
+from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout
+from pgbaselines.envs.config_tools import ConfigError
+
+
+def check_gaussian_policy(name: str, ctx: BaselineContext) -> int:
+    """Action dimension of a Box action space with SB3's state-independent diagonal Gaussian
+    (not gSDE); a ``ConfigError`` otherwise."""
+    if not isinstance(ctx.action_space, spaces.Box):
+        raise ConfigError(f"baseline {name!r} needs a continuous (Box) action space, got {ctx.action_space}")
+    if not isinstance(ctx.policy.action_dist, DiagGaussianDistribution):
+        raise ConfigError(
+            f"baseline {name!r} needs SB3's diagonal Gaussian policy (use_sde=False), "
+            f"got {type(ctx.policy.action_dist).__name__}"
+        )
+    return int(np.prod(ctx.action_space.shape))
+
+
+class ActionDependentBaseline(Baseline):
+    """A control variate φ(s, a) on a Gaussian policy: ``build`` gets the dimensions, and the
+    corrected advantage of each iteration comes from ``corrected_advantages``."""
+
+    requires_continuous_actions = True
+
+    def setup(self, ctx: BaselineContext) -> None:
+        self.obs_dim = spaces.flatdim(ctx.observation_space)
+        self.act_dim = check_gaussian_policy(self.name, ctx)
+        self._advantages: np.ndarray | None = None
+        super().setup(ctx)
+
+    @abstractmethod
+    def corrected_advantages(self, rollout: Rollout) -> tuple[np.ndarray, dict[str, float]]:
+        """Fit on the fresh batch as the method says and return (advantages (n_steps, n_envs),
+        diagnostics)."""
+
+    def fit_before_update(self, rollout: Rollout) -> dict[str, float]:
+        self._advantages, diagnostics = self.corrected_advantages(rollout)
+        return diagnostics
+
+    def advantages(self, rollout: Rollout) -> np.ndarray:
+        if self._advantages is None:
+            raise RuntimeError(f"{self.name}: advantages() called before fit_before_update()")
+        return self._advantages

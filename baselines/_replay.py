@@ -1,0 +1,62 @@
+"""Q-Prop's replay plumbing on SB3's ``ReplayBuffer``: the callback that feeds it from the
+on-policy rollouts, and its state for saving and resuming (plain arrays, nothing pickled)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+
+_REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def replay_state(replay: ReplayBuffer) -> dict[str, Any]:
+    """The filled part of an SB3 ``ReplayBuffer`` (arrays copied) and its write position."""
+    n = replay.buffer_size if replay.full else replay.pos
+    state: dict[str, Any] = {name: getattr(replay, name)[:n].copy() for name in _REPLAY_ARRAYS}
+    state.update(pos=int(replay.pos), full=bool(replay.full), buffer_size=int(replay.buffer_size))
+    return state
+
+
+def load_replay_state(replay: ReplayBuffer, state: dict[str, Any]) -> None:
+    """Restore a saved replay buffer. With the same layout (capacity × n_envs) it is restored
+    exactly; a model loaded onto a different number of envs (e.g. an evaluation env) gets the
+    saved transitions regrouped into its own layout (uniform replay does not care about order;
+    transitions beyond the new capacity are dropped)."""
+    saved_envs = state[_REPLAY_ARRAYS[0]].shape[1] if state[_REPLAY_ARRAYS[0]].ndim > 1 else 1
+    if state["buffer_size"] == replay.buffer_size and saved_envs == replay.n_envs:
+        for name in _REPLAY_ARRAYS:
+            saved = state[name]
+            getattr(replay, name)[: len(saved)] = saved
+        replay.pos, replay.full = state["pos"], state["full"]
+        return
+    flat = {name: state[name].reshape(-1, *state[name].shape[2:]) for name in _REPLAY_ARRAYS}
+    rows = min(len(flat[_REPLAY_ARRAYS[0]]) // replay.n_envs, replay.buffer_size)
+    for name in _REPLAY_ARRAYS:
+        target = getattr(replay, name)
+        target[:rows] = flat[name][: rows * replay.n_envs].reshape(rows, replay.n_envs, *target.shape[2:])
+    replay.full = rows == replay.buffer_size
+    replay.pos = 0 if replay.full else rows
+
+
+class ReplayFeedCallback(BaseCallback):
+    """Adds every env step of the on-policy rollouts to the replay buffer: the observation the
+    action was taken in, the *unclipped* policy sample (SB3's ``actions`` local, before
+    clipping), the raw reward (read before SB3 adds its time-out bootstrap), and the true next
+    state (``terminal_observation`` at an episode end; ``TimeLimit.truncated`` marks timeouts)."""
+
+    def __init__(self, replay: ReplayBuffer) -> None:
+        super().__init__()
+        self.replay = replay
+
+    def _on_step(self) -> bool:
+        obs = np.asarray(self.model._last_obs)
+        dones, infos = self.locals["dones"], self.locals["infos"]
+        next_obs = np.array(self.locals["new_obs"], copy=True)
+        for i, done in enumerate(dones):
+            if done and infos[i].get("terminal_observation") is not None:
+                next_obs[i] = infos[i]["terminal_observation"]
+        self.replay.add(obs, next_obs, np.asarray(self.locals["actions"]), self.locals["rewards"], dones, infos)
+        return True

@@ -1,0 +1,151 @@
+"""What the harness hands a baseline: the filled rollout (``Rollout``), each PPO minibatch
+(``Minibatch``) and GAE computed exactly as stable-baselines3 computes it (``compute_gae``).
+
+Arrays are shaped (n_steps, n_envs, ...) as SB3's ``RolloutBuffer`` stores them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch as th
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.buffers import RolloutBuffer
+    from stable_baselines3.common.distributions import Distribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+
+def compute_gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    episode_starts: np.ndarray,
+    last_values: np.ndarray,
+    last_dones: np.ndarray,
+    gamma: float,
+    gae_lambda: float,
+) -> np.ndarray:
+    """GAE(γ, λ) advantages for arrays shaped (n_steps, n_envs), exactly as SB3's
+    ``RolloutBuffer.compute_returns_and_advantage`` computes them (same order of operations, so
+    with the critic's values it reproduces SB3's advantages bit for bit in float32)."""
+    n_steps = rewards.shape[0]
+    advantages = np.zeros_like(rewards, dtype=np.float32)
+    last_gae_lam = 0
+    for step in reversed(range(n_steps)):
+        if step == n_steps - 1:
+            next_non_terminal = 1.0 - last_dones.astype(np.float32)
+            next_values = last_values
+        else:
+            next_non_terminal = 1.0 - episode_starts[step + 1]
+            next_values = values[step + 1]
+        delta = rewards[step] + gamma * next_values * next_non_terminal - values[step]
+        last_gae_lam = delta + gamma * gae_lambda * next_non_terminal * last_gae_lam
+        advantages[step] = last_gae_lam
+    return advantages
+
+
+@dataclass(frozen=True)
+class TimeLimitEnd:
+    """An episode cut by the time limit: its true final observation and the env's reward of
+    that step (before SB3's bootstrap)."""
+
+    observation: np.ndarray
+    reward: float
+
+
+@dataclass
+class Rollout:
+    """One filled rollout, arrays shaped (n_steps, n_envs, ...) as SB3 stores them.
+
+    ``actions`` are the unclipped actions sampled from the policy (what SB3 stores);
+    ``returns`` are the TD(λ) returns G^λ = GAE(V^π) + V^π the critic is trained on, and
+    ``critic_advantages`` the GAE advantages of the critic (the ``vpi`` advantage).
+    ``last_observations`` / ``last_values`` / ``last_dones`` describe the state after the last
+    step (for bootstrapping). ``rewards`` are SB3's: at a time-limit truncation SB3 has already
+    added γ V^π(terminal observation) to the reward (SB3 PR #658). ``truncations[(step, env)]``
+    holds, for every episode cut by the time limit, its true final observation and the env's own
+    reward of that step, so a baseline can bootstrap there with its own value or not at all
+    (``rewards_at_truncation``).
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    episode_starts: np.ndarray
+    values: np.ndarray
+    log_probs: np.ndarray
+    returns: np.ndarray
+    critic_advantages: np.ndarray
+    last_observations: np.ndarray
+    last_values: np.ndarray
+    last_dones: np.ndarray
+    gamma: float
+    gae_lambda: float
+    buffer: RolloutBuffer | None = None
+    truncations: Mapping[tuple[int, int], TimeLimitEnd] = field(default_factory=dict)
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.rewards.shape[0])
+
+    @property
+    def n_envs(self) -> int:
+        return int(self.rewards.shape[1])
+
+    def gae(self, values: np.ndarray, last_values: np.ndarray, rewards: np.ndarray | None = None) -> np.ndarray:
+        """GAE of this rollout with another value function (e.g. V_oc) in place of V^π;
+        ``rewards`` replaces SB3's (e.g. ``rewards_at_truncation``)."""
+        r = self.rewards if rewards is None else rewards
+        return compute_gae(r, values, self.episode_starts, last_values, self.last_dones, self.gamma, self.gae_lambda)
+
+    def rewards_at_truncation(self, value: Callable[[np.ndarray], np.ndarray] | None) -> np.ndarray:
+        """SB3's rewards with its γ V^π bootstrap at time-limit truncations replaced:
+        by γ ``value``(final observation), or by nothing (``value=None``: the truncation is
+        terminal, as in the OC authors' code)."""
+        out = np.array(self.rewards, dtype=np.float32, copy=True)
+        if not self.truncations:
+            return out
+        keys = list(self.truncations)
+        extra = np.zeros(len(keys), dtype=np.float32)
+        if value is not None:
+            finals = np.stack([self.truncations[k].observation for k in keys])
+            extra = self.gamma * np.asarray(value(finals), dtype=np.float32).reshape(-1)
+        for (step, env), add in zip(keys, extra, strict=True):
+            out[step, env] = np.float32(self.truncations[(step, env)].reward) + add
+        return out
+
+    @staticmethod
+    def flatten(array: np.ndarray) -> np.ndarray:
+        """(n_steps, n_envs, ...) → (n_envs * n_steps, ...) in the order of the buffer's samples
+        (SB3's ``swap_and_flatten``), so that ``Minibatch.indices`` index the result."""
+        a = np.asarray(array)
+        return a.swapaxes(0, 1).reshape(a.shape[0] * a.shape[1], *a.shape[2:])
+
+
+@dataclass
+class Minibatch:
+    """One PPO minibatch as the harness has evaluated it under the current policy.
+
+    ``indices`` index the flattened rollout (``Rollout.flatten``), so a baseline can look up
+    per-sample quantities it computed at ``advantages`` time (Stein's ξ, Q-Prop's η).
+    ``advantages`` are the minibatch advantages after PPO's normalisation (if enabled),
+    ``raw_advantages`` before it. ``clipped_surrogate`` is SB3's loss
+    −mean(min(r·A, clip(r)·A)), computed with exactly SB3's operations.
+    """
+
+    observations: th.Tensor
+    actions: th.Tensor
+    old_log_prob: th.Tensor
+    raw_advantages: th.Tensor
+    advantages: th.Tensor
+    indices: np.ndarray
+    log_prob: th.Tensor
+    ratio: th.Tensor
+    distribution: Distribution
+    clip_range: float
+    clipped_surrogate: th.Tensor
+    policy: ActorCriticPolicy
+    epoch: int

@@ -1,0 +1,211 @@
+"""The OC baseline's command-line tools, entry points of the group ``pgbaselines.commands``
+(``pyproject.toml``): ``pgbaselines oc-value`` (build or load V_oc, print its stats and
+acceptance check, draw its heatmap and a sample of the MPC paths) and ``pgbaselines perf oc``
+(time the V_oc build).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+
+from pgbaselines.baselines.oc.value_map import parse_slice, save_value_heatmap
+from pgbaselines.envs.config_tools import ConfigError, parse_assignments
+from pgbaselines.envs.task_spec import TaskSpec
+
+DEFAULT_OC_ENVS = ("pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1")
+# plot-only keys among the --set overrides (not part of the V_oc config)
+_PLOT_KEYS = ("slice", "n_trajectories", "resolution")
+_LABEL_STYLE = {"goal": ("#2e8b57", "-"), "trap": ("#f29b1d", "-"), "collision": ("crimson", "-"),
+                "missed": ("#777777", ":"), "failed": ("crimson", "--")}
+
+
+def _task(env_id: str) -> TaskSpec:
+    from pgbaselines.envs import task_spec_of
+
+    task = task_spec_of(env_id)
+    if task is None:
+        raise ConfigError(f"env {env_id!r} has no TaskSpec (RL info); the OC baseline needs one")
+    return task
+
+
+def oc_value(
+    env_id: Annotated[str, typer.Argument(help="Env id with a TaskSpec, e.g. pgbaselines/CarNav-v1.")],
+    set_: Annotated[list[str] | None, typer.Option("--set", help="OC config override, e.g. horizon=40; plot keys: "
+                                                   "slice=theta=0.8, n_trajectories, resolution.")] = None,
+    out: Annotated[Path, typer.Option(help="Folder for the heatmap and trajectory plots.")] = Path("oc-value"),
+    as_json: Annotated[bool, typer.Option("--json", help="Print the stats (with acceptance) as JSON.")] = False,
+) -> None:
+    """Build (or load from cache) V_oc for an env, print its acceptance check and draw its value
+    heatmap (paper Fig. 4). Exits 1 when V_oc fails the acceptance check."""
+    from pgbaselines.envs import check_env_id
+
+    check_env_id(env_id)
+    stats = oc_value_command(env_id, parse_assignments(set_ or []), out, as_json=as_json)
+    check = stats.get("acceptance") or {}
+    if not check.get("passed", False):
+        print(f"V_oc of {env_id} fails the acceptance check: {'; '.join(check.get('failing', ['not computed']))}",
+              file=sys.stderr)
+        raise typer.Exit(1)
+
+
+def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path, as_json: bool = False) -> dict[str, Any]:
+    """Build/load V_oc for ``env_id``, print its stats, write ``value_heatmap.png``,
+    ``mpc_trajectories.png`` and ``stats.json`` into ``out_dir``."""
+    from pgbaselines.baselines.oc.pipeline import build
+
+    task = _task(env_id)
+    overrides = dict(overrides)
+    plot = {k: overrides.pop(k) for k in _PLOT_KEYS if k in overrides}
+    b = build(task, overrides)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    slice_ = parse_slice(plot.get("slice"))
+    heat = out_dir / "value_heatmap.png"
+    caption = save_value_heatmap(b.value, task, heat, f"V_oc {task.env_id} ({b.choice.model.name} model)", slice_,
+                                 int(plot.get("resolution", 121)))
+    traj = save_trajectories(b, task, out_dir / "mpc_trajectories.png", int(plot.get("n_trajectories", 40)))
+    stats = dict(b.stats, heatmap=str(heat), trajectories=str(traj), slice=slice_, slice_caption=caption)
+    (out_dir / "stats.json").write_text(json.dumps(stats, indent=1, default=str))
+    if as_json:
+        print(json.dumps(stats, indent=1, default=str))
+    else:
+        _print_stats(stats)
+    return stats
+
+
+def save_trajectories(b: Any, task: TaskSpec, path: Path, n: int = 40) -> Path:
+    """A sample of the dataset's MPC trajectories, coloured by outcome."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from pgbaselines.envs.maps import draw_env_map
+
+    ds = b.dataset
+    solved = np.flatnonzero(ds.labels != "terminal")
+    pick = np.random.default_rng(0).choice(solved, size=min(n, len(solved)), replace=False)
+    ix, iy = b.choice.position_in_state
+    fig = Figure(figsize=(7.0, 6.0), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    draw_env_map(task, ax=ax, overlay=True)
+    seen = set()
+    for j in pick:
+        lab = str(ds.labels[j])
+        color, ls = _LABEL_STYLE.get(lab, ("black", "-"))
+        X = ds.trajectories[j]
+        ax.plot(X[:, ix], X[:, iy], ls, color=color, lw=1.0, alpha=0.8, label=None if lab in seen else lab)
+        ax.plot(X[0, ix], X[0, iy], "o", color=color, ms=3)
+        seen.add(lab)
+    st = b.stats
+    ax.set_title(f"MPC trajectories {task.env_id}: {len(pick)} of {st['n_starts']} "
+                 f"(converged {st['solve_success_rate']:.0%}, H={st['horizon']}, dt={st['dt']} s)", fontsize=9)
+    ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
+    fig.tight_layout()
+    fig.savefig(path)
+    return path
+
+
+_SHOWN = ("env_id", "model", "cache_key", "cache_hit", "wall_time", "n_starts", "horizon", "dt",
+          "n_terminal_samples", "dataset_size", "solve_success_rate", "goal_reach_rate", "n_failed", "n_missed",
+          "n_collision", "n_redrawn", "solve_time_median", "solve_time_p90", "fit_val_rmse", "fit_val_r2",
+          "heatmap", "trajectories")
+
+
+def _print_stats(stats: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="OC value function", show_header=False)
+    for k in _SHOWN:
+        if k in stats:
+            v = stats[k]
+            table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+    Console(stderr=True).print(table)
+    check = stats.get("acceptance") or {}
+    if check:
+        verdict = "passed" if check.get("passed") else "FAILED"
+        acc = Table(title=f"V_oc acceptance ({verdict})", show_header=False)
+        for k, v in check.items():
+            if k not in ("failing", "passed", "thresholds"):
+                acc.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+        for k, v in check.get("thresholds", {}).items():
+            acc.add_row(f"threshold {k}", str(v))
+        for why in check.get("failing", []):
+            acc.add_row("failing", why)
+        Console(stderr=True).print(acc)
+
+
+def oc_perf_table(env_ids: list[str]) -> list[dict[str, Any]]:
+    """Per env, at the default OC config: full build with 2 workers (solves + fit), the dataset
+    stage with 1 vs 2 workers and with warm vs cold starts, and the cache-hit load time. Wall
+    times; the solvers' CPU time and the machine's load average beside them, since other jobs on
+    the 2 cores change the wall-clock speed-up."""
+    from pgbaselines.baselines.oc.dataset import build_dataset
+    from pgbaselines.baselines.oc.pipeline import build, prepare, value_config
+
+    rows = []
+    for env_id in env_ids:
+        task = _task(env_id)
+        tmp = Path(tempfile.mkdtemp(prefix="oc-perf-"))
+        try:
+            base = {"cache_dir": str(tmp), "progress": False}
+            t0 = time.perf_counter()
+            full = build(task, {**base, "n_workers": 2})
+            t_full = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            hit = build(task, {**base, "n_workers": 2})
+            t_hit = time.perf_counter() - t0
+            assert hit.stats["cache_hit"]
+            timings = {}
+            for name, over in (("1w_cold", {"n_workers": 1}), ("2w_warm", {"n_workers": 2, "warm_start": True})):
+                cfg = value_config({**base, **over})
+                _, spec, _ = prepare(task, cfg)
+                t0 = time.perf_counter()
+                ds = build_dataset(task, spec, cfg.oc, cfg.dataset)
+                timings[name] = (time.perf_counter() - t0, ds.stats)
+            st = full.stats
+            t2 = st["solve_wall_time"]
+            load = os.getloadavg()[0]
+            rows.append({
+                "env": env_id, "starts": st["n_starts"], "horizon": st["horizon"], "dt [s]": st["dt"],
+                "build 2w [s]": t_full, "dataset 2w cold [s]": t2, "dataset 1w cold [s]": timings["1w_cold"][0],
+                "speed-up 2w/1w": timings["1w_cold"][0] / t2,
+                "solve CPU 2w/1w [s]": f"{st['solve_cpu_total']:.1f}/{timings['1w_cold'][1]['solve_cpu_total']:.1f}",
+                "dataset 2w warm [s]": timings["2w_warm"][0], "speed-up warm/cold": t2 / timings["2w_warm"][0],
+                "converged cold": st["solve_success_rate"],
+                "converged warm": timings["2w_warm"][1]["solve_success_rate"],
+                "solve p50 [ms]": 1e3 * st["solve_time_median"], "solve p90 [ms]": 1e3 * st["solve_time_p90"],
+                "fit [s]": st["fit_time"], "val RMSE": st["fit_val_rmse"], "val R²": st["fit_val_r2"],
+                "cache hit [s]": t_hit,
+                "load avg": load,  # other jobs on the machine share its 2 cores
+            })
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return rows
+
+
+def perf_oc(
+    envs: Annotated[str, typer.Option(help="Comma-separated env ids.")] = ",".join(DEFAULT_OC_ENVS),
+) -> list[dict[str, Any]]:
+    """OC dataset build time: 1 vs 2 workers, warm vs cold starts, cache hit."""
+    from rich.console import Console
+    from rich.table import Table
+
+    rows = oc_perf_table([e.strip() for e in envs.split(",") if e.strip()])
+    table = Table(title="OC value-function build")
+    for key in rows[0] if rows else []:
+        table.add_column(str(key))
+    for row in rows:
+        table.add_row(*(f"{v:,.3g}" if isinstance(v, float) else str(v) for v in row.values()))
+    Console().print(table)
+    return rows
