@@ -77,7 +77,10 @@ def get_baseline_class(name: str) -> type[Baseline]:
     return known[name]
 
 
-def make_baseline(name: str, config: Mapping[str, Any] | None = None) -> Baseline:
-    """Instantiate a registered baseline with its config built strictly from ``config``."""
+def make_baseline(name: str, config: Mapping[str, Any] | Any = None) -> Baseline:
+    """Instantiate a registered baseline with ``config``: its ``Config`` instance, or a mapping
+    its config is built from strictly (unknown keys are errors)."""
     cls = get_baseline_class(name)
+    if isinstance(config, cls.Config):
+        return cls(config)
     return cls(build_config(cls.Config, config or {}, where=f"baseline.{name}"))

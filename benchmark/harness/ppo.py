@@ -23,21 +23,20 @@ import pathlib
 import time
 import zipfile
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.utils import explained_variance
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
-from pgbaselines.baselines.base import TimeLimitEnd
 from pgbaselines.envs.task_spec import TaskSpec
+from pgbaselines.harness.buffer import BaselineRolloutBuffer, TimeLimitRecorder, task_spec_of_vec_env
 from pgbaselines.harness.metrics import EpisodeOutcomeCallback, advantage_spread, policy_gradient_variance
 from pgbaselines.harness.obs_norm import update_observation_statistics
 
@@ -45,73 +44,15 @@ from pgbaselines.harness.obs_norm import update_observation_statistics
 # function, the array type and dtypes; nothing that can call arbitrary code
 _NUMPY_SAFE_GLOBALS = [np._core.multiarray._reconstruct, np.ndarray, np.dtype,
                        *{type(np.dtype(c)) for c in "?bBhHiIlLqQefdgFDGUSV"}]
+# progress.csv names of SB3's logged means (the rest keep SB3's names)
+RENAMED = {"train/policy_gradient_loss": "train/policy_loss",
+           "train/explained_variance": "train/critic_explained_variance"}
 BASELINE_STATE_ENTRY = "baseline_state.pt"  # extra zip entry; SB3's loader ignores non-.pth names
 # The baseline state being loaded: SB3's ``load`` builds the model (and so runs the baseline's
 # ``setup``) before we can touch it, and a baseline restored first need not rebuild (OC: no solve).
 _STATE_BEING_LOADED: contextvars.ContextVar[dict[str, Any] | None] = contextvars.ContextVar(
     "baseline_state_being_loaded", default=None
 )
-
-
-class IndexedRolloutBufferSamples(NamedTuple):
-    """SB3's ``RolloutBufferSamples`` plus the flat sample indices of the minibatch."""
-
-    observations: th.Tensor
-    actions: th.Tensor
-    old_values: th.Tensor
-    old_log_prob: th.Tensor
-    advantages: th.Tensor
-    returns: th.Tensor
-    indices: np.ndarray
-
-
-class BaselineRolloutBuffer(RolloutBuffer):
-    """SB3's rollout buffer that also keeps what a baseline needs to redo GAE with its own
-    values (the bootstrap values and dones after the last step) and tags minibatches with
-    their indices into the flattened buffer."""
-
-    last_values: np.ndarray
-    last_dones: np.ndarray
-
-    def compute_returns_and_advantage(self, last_values: th.Tensor, dones: np.ndarray) -> None:
-        super().compute_returns_and_advantage(last_values, dones)
-        self.last_values = last_values.clone().cpu().numpy().flatten()
-        self.last_dones = np.asarray(dones).copy()
-
-    def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> IndexedRolloutBufferSamples:  # type: ignore[override]
-        return IndexedRolloutBufferSamples(*super()._get_samples(batch_inds, env), indices=batch_inds)
-
-
-class TimeLimitRecorder(BaseCallback):
-    """Records, per rollout, the episodes the time limit cut: their final observation and the
-    env's reward of that step, keyed (buffer step, env). SB3 adds γ V^π(final) to that reward
-    after the callbacks run (``collect_rollouts``), so ``on_step`` still sees the env's own."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.ends: dict[tuple[int, int], TimeLimitEnd] = {}
-
-    def _on_rollout_start(self) -> None:
-        self.ends = {}
-
-    def _on_step(self) -> bool:
-        step = int(self.model.rollout_buffer.pos)
-        rewards = self.locals["rewards"]
-        for env, (done, info) in enumerate(zip(self.locals["dones"], self.locals["infos"], strict=True)):
-            final = info.get("terminal_observation")
-            if done and final is not None and info.get("TimeLimit.truncated", False):
-                self.ends[(step, env)] = TimeLimitEnd(np.array(final, copy=True), float(rewards[env]))
-        return True
-
-
-def _task_spec_of(env: VecEnv | None) -> TaskSpec | None:
-    if env is None:
-        return None
-    try:
-        spec = env.get_attr("task_spec", [0])[0]
-    except AttributeError:
-        return None
-    return spec if isinstance(spec, TaskSpec) else None
 
 
 class BaselinePPO(PPO):
@@ -161,7 +102,7 @@ class BaselinePPO(PPO):
     def _setup_model(self) -> None:
         super()._setup_model()
         if self.task_spec is None:
-            self.task_spec = _task_spec_of(self.env)
+            self.task_spec = task_spec_of_vec_env(self.env)
         if self._baseline_instance is not None:
             self.baseline = self._baseline_instance
             self._baseline_instance = None
@@ -225,13 +166,9 @@ class BaselinePPO(PPO):
             truncations=dict(self._time_limits.ends),
         )
 
-    def train(self) -> None:
-        """SB3's ``PPO.train`` with the advantage and the actor loss delegated to the baseline."""
-        started = time.perf_counter()
-        metrics: dict[str, float] = {}
-        rollout = self._rollout_view()
-        for key, value in self.baseline.fit_before_update(rollout).items():
-            metrics[f"baseline/{key}"] = float(value)
+    def _baseline_advantages(self, rollout: Rollout) -> dict[str, float]:
+        """The baseline fits on the fresh rollout and its advantages replace the buffer's."""
+        metrics = {f"baseline/{k}": float(v) for k, v in self.baseline.fit_before_update(rollout).items()}
         advantages_raw = np.asarray(self.baseline.advantages(rollout), dtype=np.float32)
         if advantages_raw.shape != self.rollout_buffer.advantages.shape:
             raise ValueError(
@@ -246,6 +183,13 @@ class BaselinePPO(PPO):
         metrics["baseline/explained_variance"] = float(
             explained_variance(effective_baseline, self.rollout_buffer.returns.flatten())
         )
+        return metrics
+
+    def train(self) -> None:
+        """SB3's ``PPO.train`` with the advantage and the actor loss delegated to the baseline."""
+        started = time.perf_counter()
+        rollout = self._rollout_view()
+        metrics = self._baseline_advantages(rollout)
 
         # ---- SB3's PPO.train from here, unchanged except where marked ----
         self.policy.set_training_mode(True)
@@ -348,16 +292,20 @@ class BaselinePPO(PPO):
                 break
 
         explained_var = explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten())
-
-        self.logger.record("train/entropy_loss", np.mean(entropy_losses))
-        self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
-        self.logger.record("train/value_loss", np.mean(value_losses))
-        self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
-        self.logger.record("train/clip_fraction", np.mean(clip_fractions))
-        self.logger.record("train/loss", loss.item())
-        self.logger.record("train/explained_variance", explained_var)
+        # marked: SB3's logged means, computed once; they also go into the iteration's metrics
+        logged = {
+            "train/entropy_loss": float(np.mean(entropy_losses)),
+            "train/policy_gradient_loss": float(np.mean(pg_losses)),
+            "train/value_loss": float(np.mean(value_losses)),
+            "train/approx_kl": float(np.mean(approx_kl_divs)),
+            "train/clip_fraction": float(np.mean(clip_fractions)),
+            "train/loss": loss.item(),
+            "train/explained_variance": float(explained_var),
+        }
         if hasattr(self.policy, "log_std"):
-            self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
+            logged["train/std"] = th.exp(self.policy.log_std).mean().item()
+        for key, value in logged.items():
+            self.logger.record(key, value)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/clip_range", clip_range)
         if self.clip_range_vf is not None:
@@ -366,24 +314,11 @@ class BaselinePPO(PPO):
         # Observation statistics move after the epochs, so the epochs' ratios start at 1 against
         # the log-probabilities the rollout stored; the next rollout uses the new statistics.
         update_observation_statistics(self.policy, self.rollout_buffer.observations)
-
-        for key, value in self.baseline.fit_after_update(rollout).items():
-            metrics[f"baseline/{key}"] = float(value)
+        metrics.update({f"baseline/{k}": float(v) for k, v in self.baseline.fit_after_update(rollout).items()})
         metrics.update(policy_gradient_variance(first_epoch_gradients))
-        metrics.update(
-            {
-                "train/entropy_loss": float(np.mean(entropy_losses)),
-                "train/policy_loss": float(np.mean(pg_losses)),
-                "train/value_loss": float(np.mean(value_losses)),
-                "train/approx_kl": float(np.mean(approx_kl_divs)),
-                "train/clip_fraction": float(np.mean(clip_fractions)),
-                "train/critic_explained_variance": float(explained_var),
-                "train/n_updates": float(self._n_updates),
-                "train/update_seconds": time.perf_counter() - started,
-            }
-        )
-        if hasattr(self.policy, "log_std"):
-            metrics["train/std"] = float(th.exp(self.policy.log_std).mean().item())
+        metrics.update({RENAMED.get(k, k): v for k, v in logged.items() if k != "train/loss"})
+        metrics["train/n_updates"] = float(self._n_updates)
+        metrics["train/update_seconds"] = time.perf_counter() - started
         metrics.update(self._outcomes.pop_iteration())
         metrics["time/total_timesteps"] = float(self.num_timesteps)
         for key, value in metrics.items():
@@ -430,7 +365,7 @@ class BaselinePPO(PPO):
         known = {
             "policy_class": cls.policy_aliases["MlpPolicy"], "policy_kwargs": policy_kwargs,
             "observation_space": env.observation_space, "action_space": env.action_space,
-            "task_spec": _task_spec_of(env), "rollout_buffer_class": BaselineRolloutBuffer,
+            "task_spec": task_spec_of_vec_env(env), "rollout_buffer_class": BaselineRolloutBuffer,
             "clip_range": clip_range, "lr_schedule": None, "_last_obs": None, "_last_episode_starts": None,
             "ep_info_buffer": None, "ep_success_buffer": None,
         }

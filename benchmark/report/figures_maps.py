@@ -182,8 +182,7 @@ def baseline_figures(run: RunData, env: str, out_dir: Path) -> list[FigureResult
     shown once. A baseline that fails to draw gives a skipped figure naming the error."""
     from pgbaselines.baselines import available_baselines
     from pgbaselines.baselines.figures import FigureRequest
-    from pgbaselines.envs import env_config_class
-    from pgbaselines.envs.config_tools import build_config
+    from pgbaselines.run.config import TrialConfig
 
     classes = available_baselines()
     out: list[FigureResult] = []
@@ -192,15 +191,13 @@ def baseline_figures(run: RunData, env: str, out_dir: Path) -> list[FigureResult
         trials = run.complete_trials(env, name)
         if not trials:
             continue
-        config = dict(trials[0].config.get("baseline_config") or {})
-        cls = classes.get(str(config.pop("use", name)))
-        if cls is None:
-            continue
         try:
-            env_cls = env_config_class(env)
+            trial = TrialConfig.from_dict(trials[0].config)
+            cls = classes.get(trial.baseline_class)
+            if cls is None:
+                continue
             request = FigureRequest(
-                env_id=env, grid_name=name, config=build_config(cls.Config, config, where=f"baseline.{name}"),
-                env_config=None if env_cls is None else build_config(env_cls, _env_config(trials[0]) or {}),
+                env_id=env, grid_name=name, config=trial.baseline_config, env_config=trial.env_config,
                 trial_infos=tuple(dict((t.result or {}).get("baseline_info") or {}) for t in trials),
                 out_dir=out_dir, file_slug=env_slug(env))
             drawn = cls.report_figures(request)

@@ -31,147 +31,29 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import hashlib
 import importlib.resources
-import json
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from pgbaselines.envs import check_env_id
-from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict, parse_value
+from pgbaselines.envs.config_tools import ConfigError, build_config, parse_value
+from pgbaselines.run.trial_config import (
+    ALIAS_KEY,
+    EvalConfig,
+    PPOConfig,
+    TrialConfig,
+    registered_baseline,
+    typed_baseline_config,
+    typed_env_config,
+)
+
+__all__ = ["ALIAS_KEY", "EvalConfig", "Experiment", "PPOConfig", "TrialConfig", "apply_overrides", "check_env_id",
+           "check_name", "experiment_from_document", "load_document", "load_experiment", "packaged_experiments"]
 
 PACKAGED_EXPERIMENTS = "pgbaselines.experiments"
-# In [baseline.<name>], ``use = "<registered name>"`` makes <name> an alias: the same baseline with
-# another config, run side by side (e.g. ``[baseline.oc-authors] use = "oc"; bootstrap = "oc"``).
-ALIAS_KEY = "use"
-
-
-def without_alias(section: Mapping[str, Any]) -> dict[str, Any]:
-    """A [baseline.<name>] section as the registered baseline's config (the alias key removed)."""
-    return {k: v for k, v in section.items() if k != ALIAS_KEY}
-
-
-@dataclass(frozen=True)
-class PPOConfig:
-    """PPO hyperparameters. Defaults: the paper code's settings (DESIGN.md §5 / issue 3)."""
-
-    n_steps: int = 1024  # env steps per env per iteration
-    n_envs: int = 1  # env copies stepped together (rollout = n_steps × n_envs)
-    batch_size: int = 64  # minibatch size of the PPO epochs
-    n_epochs: int = 10  # passes over each rollout
-    learning_rate: float = 3e-4  # Adam learning rate of policy and critic
-    gamma: float = 0.998  # discount per env step
-    gae_lambda: float = 0.95  # GAE λ of the critic's advantage
-    clip_range: float = 0.2  # PPO's ratio clip ε
-    ent_coef: float = 0.0  # entropy bonus coefficient
-    vf_coef: float = 0.5  # critic loss coefficient
-    max_grad_norm: float = 0.5  # gradient-norm clip
-    normalize_advantage: bool = True  # standardise each minibatch's advantages (SB3)
-    target_kl: float | None = None  # stop an iteration's epochs early past 1.5 × this KL; None = never
-    net_arch: tuple[int, ...] = (64, 64)  # hidden widths of the policy and critic MLPs
-    activation: Literal["tanh", "relu"] = "tanh"  # hidden-layer activation
-    # initial log σ of the Gaussian policy on actions in [−1, 1]; SB3's default 0 is σ = 1, the
-    # whole half range. The OC authors' PPO starts at σ = 0.25 of the half range (log 0.25)
-    log_std_init: float = 0.0  # initial log σ of the Gaussian policy on actions in [−1, 1]
-    # running mean/std observation normalisation inside the policy, clipped to ±obs_clip (the
-    # authors' PPO); baselines still read raw observations (pgbaselines.harness.obs_norm)
-    normalize_observations: bool = False  # normalise the policy's observations by running mean/std
-    obs_clip: float = 5.0  # clip of the normalised observations
-    measure_pg_variance: bool = True  # record the policy-gradient variance of the first epoch
-
-    def __post_init__(self) -> None:
-        for name in ("n_steps", "n_envs", "batch_size", "n_epochs"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"ppo.{name} must be > 0, got {getattr(self, name)}")
-        if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
-            raise ConfigError("ppo.gamma must be in (0, 1] and ppo.gae_lambda in [0, 1]")
-        positive = {"learning_rate": self.learning_rate, "clip_range": self.clip_range,
-                    "max_grad_norm": self.max_grad_norm}
-        for name, value in positive.items():
-            if not value > 0.0:
-                raise ConfigError(f"ppo.{name} must be > 0, got {value}")
-        if self.ent_coef < 0.0 or self.vf_coef < 0.0:
-            raise ConfigError(f"ppo.ent_coef and ppo.vf_coef must be >= 0, got {self.ent_coef}, {self.vf_coef}")
-        if self.target_kl is not None and not self.target_kl > 0.0:
-            raise ConfigError(f"ppo.target_kl must be > 0 or absent, got {self.target_kl}")
-        if not self.net_arch or any(w < 1 for w in self.net_arch):
-            raise ConfigError(f"ppo.net_arch must be a non-empty list of layer widths >= 1, got {list(self.net_arch)}")
-        if not self.obs_clip > 0.0:
-            raise ConfigError(f"ppo.obs_clip must be > 0, got {self.obs_clip}")
-        if not -20.0 <= self.log_std_init <= 2.0:
-            raise ConfigError(f"ppo.log_std_init must be in [-20, 2] (σ = e^value), got {self.log_std_init}")
-        if self.batch_size > self.n_steps * self.n_envs:
-            raise ConfigError(
-                f"ppo.batch_size ({self.batch_size}) exceeds the rollout size n_steps × n_envs "
-                f"({self.n_steps * self.n_envs})"
-            )
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    """Periodic evaluation of the deterministic policy on held-out seeds."""
-
-    every_iterations: int = 10  # also after the last iteration; 0 = only at the end
-    episodes: int = 20  # evaluation episodes (one per env copy)
-    seed_offset: int = 100_000  # evaluation seeds: trial seed + offset + episode index
-    deterministic: bool = True  # evaluate the policy's mean action
-
-    def __post_init__(self) -> None:
-        if self.every_iterations < 0:
-            raise ConfigError(f"eval.every_iterations must be >= 0 (0 = only at the end), got {self.every_iterations}")
-        if self.episodes < 1:
-            raise ConfigError(f"eval.episodes must be >= 1, got {self.episodes}")
-        if not 0 <= self.seed_offset < 2**31:
-            raise ConfigError(f"eval.seed_offset must be in [0, 2^31), got {self.seed_offset}")
-
-
-@dataclass(frozen=True)
-class TrialConfig:
-    """Everything one (env, baseline, seed) trial depends on."""
-
-    experiment: str
-    env_id: str
-    baseline: str
-    seed: int
-    iterations: int
-    ppo: PPOConfig
-    eval: EvalConfig
-    env_config: Mapping[str, Any] = field(default_factory=dict)
-    baseline_config: Mapping[str, Any] = field(default_factory=dict)
-    save_model: bool = True
-    tensorboard: bool = False
-
-    @property
-    def total_timesteps(self) -> int:
-        return self.iterations * self.ppo.n_steps * self.ppo.n_envs
-
-    @property
-    def baseline_class(self) -> str:
-        """The registered baseline behind ``baseline`` (an alias names it with ``use``)."""
-        return str(self.baseline_config.get(ALIAS_KEY, self.baseline))
-
-    @property
-    def baseline_kwargs(self) -> dict[str, Any]:
-        """The config handed to the registered baseline (without the alias key)."""
-        return without_alias(self.baseline_config)
-
-    def to_dict(self) -> dict[str, Any]:
-        return config_to_dict(self)
-
-    def digest(self) -> str:
-        """Stable hash of the resolved config; a trial folder is only reused for the same one."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, default=str)
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> TrialConfig:
-        data = dict(data)
-        data["ppo"] = build_config(PPOConfig, data.get("ppo", {}), where="ppo")
-        data["eval"] = build_config(EvalConfig, data.get("eval", {}), where="eval")
-        return cls(**data)
 
 
 @dataclass(frozen=True)
@@ -205,10 +87,12 @@ class Experiment:
             for env_id in self.envs
         }
         ev = build_config(EvalConfig, self.eval, where="eval")
-        # every key resolved, defaults included, so the digest and config.json hold the values
-        # that make the numbers (a changed default is a changed trial)
-        env_cfg = {env_id: resolved_env_config(env_id, self.env.get(env_id, {})) for env_id in self.envs}
-        base_cfg = {name: resolved_baseline_config(name, self.baseline.get(name, {})) for name in self.baselines}
+        # every key resolved once into the typed configs (defaults included: the digest and
+        # config.json hold the values that make the numbers; a changed default is a changed trial)
+        env_cfg = {env_id: typed_env_config(env_id, self.env.get(env_id, {})) for env_id in self.envs}
+        classes = {name: registered_baseline(name, self.baseline.get(name, {})).name for name in self.baselines}
+        base_cfg = {name: typed_baseline_config(name, classes[name], self.baseline.get(name, {}))
+                    for name in self.baselines}
         out = []
         for seed in self.seeds:
             for env_id in self.envs:
@@ -227,6 +111,7 @@ class Experiment:
                             eval=ev,
                             env_config=env_cfg[env_id],
                             baseline_config=base_cfg[name],
+                            baseline_class=classes[name],
                             save_model=self.save_model,
                             tensorboard=self.tensorboard,
                         )
@@ -288,46 +173,6 @@ def _validate_keys(document: Mapping[str, Any]) -> None:
         for sub, value in document.get(key, {}).items():
             if not isinstance(value, dict):
                 raise ConfigError(f"[{key}.{sub!r}] must be a table of keys, got {value!r}")
-
-
-def resolved_env_config(env_id: str, given: Mapping[str, Any]) -> dict[str, Any]:
-    """Every key of a suite env's config (defaults filled in); other gymnasium ids take none."""
-    from pgbaselines.envs import env_config_class
-
-    cls = env_config_class(env_id)
-    if cls is None:
-        if given:
-            raise ConfigError(f"[env.{env_id!r}]: only the pgbaselines envs take a config")
-        return {}
-    return config_to_dict(build_config(cls, given, where=f"env.{env_id}"))
-
-
-def resolved_baseline_config(name: str, section: Mapping[str, Any]) -> dict[str, Any]:
-    """Every key of a baseline's config (defaults filled in), plus the alias key if any."""
-    cls = registered_baseline(name, section)
-    config_cls = getattr(cls, "Config", None)
-    if config_cls is None or not dataclasses.is_dataclass(config_cls):
-        return dict(section)
-    full = config_to_dict(build_config(config_cls, without_alias(section), where=f"baseline.{name}"))
-    return {**({ALIAS_KEY: section[ALIAS_KEY]} if ALIAS_KEY in section else {}), **full}
-
-
-def registered_baseline(name: str, section: Mapping[str, Any]) -> type:
-    """The registered class behind a baseline entry of an experiment (a name or an alias)."""
-    from pgbaselines.baselines import available_baselines, get_baseline_class
-
-    if ALIAS_KEY not in section:
-        return get_baseline_class(name)  # raises for an unknown name, listing the known ones
-    target = section[ALIAS_KEY]
-    if name in available_baselines() and target != name:
-        raise ConfigError(f"baseline.{name}.{ALIAS_KEY}: {name!r} is a registered baseline and cannot be an alias "
-                          f"of {target!r}; give the alias its own name, e.g. '{target}-{name}'")
-    if not isinstance(target, str) or target not in available_baselines():
-        raise ConfigError(
-            f"baseline.{name}.{ALIAS_KEY}: {target!r} is not a registered baseline; "
-            f"known baselines: {', '.join(available_baselines())}"
-        )
-    return get_baseline_class(target)
 
 
 # Experiment names and baseline aliases become folder names: one path component of these
@@ -417,8 +262,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     build_config(EvalConfig, exp.eval, where="eval")
     for name in baselines:
         section = exp.baseline.get(name, {})
-        cls = registered_baseline(name, section)
-        build_config(cls.Config, without_alias(section), where=f"baseline.{name}")
+        typed_baseline_config(name, registered_baseline(name, section).name, section)
     return exp
 
 

@@ -33,7 +33,7 @@ def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_
 
     th.set_num_threads(1)
     model = build_model(dataclasses.replace(trial, tensorboard=False))
-    rates = evaluate_policy_outcomes(model, trial.env_id, episodes, seed, dict(trial.env_config), deterministic=False)
+    rates = evaluate_policy_outcomes(model, trial.env_id, episodes, seed, trial.env_config, deterministic=False)
     out = {name: rates[f"eval/{key}_rate"] for name, key in
            (("goal", "success"), ("trap", "trap"), ("collision", "collision"), ("timeout", "timeout"))}
     # episodes that ended in none of these (another env's own termination)

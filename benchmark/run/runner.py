@@ -45,22 +45,21 @@ def prepare_shared(pending: list[TrialConfig], workers: int, console: Console) -
     """Run each baseline's ``prepare`` once per distinct (env, env config, baseline config)."""
     from pgbaselines.baselines import get_baseline_class
     from pgbaselines.envs import make_env, task_spec_of
-    from pgbaselines.envs.config_tools import build_config
 
     seen: set[str] = set()
     for trial in pending:
-        key = json.dumps([trial.env_id, trial.env_config, trial.baseline, trial.baseline_config], sort_keys=True)
+        d = trial.to_dict()
+        key = json.dumps([trial.env_id, d["env_config"], trial.baseline_class, d["baseline_config"]], sort_keys=True)
         if key in seen:
             continue
         seen.add(key)
         cls = get_baseline_class(trial.baseline_class)
         if cls.prepare.__func__ is Baseline.prepare.__func__:
             continue  # nothing to prepare
-        env = make_env(trial.env_id, dict(trial.env_config) or None)
+        env = make_env(trial.env_id, trial.env_config)
         spec = task_spec_of(env)
         env.close()
-        config = build_config(cls.Config, trial.baseline_kwargs, where=f"baseline.{trial.baseline}")
-        facts = cls.prepare(config, spec, workers)
+        facts = cls.prepare(trial.baseline_config, spec, workers)
         if facts:
             described = ", ".join(f"{k}={v}" for k, v in facts.items())
             console.print(f"prepared {trial.baseline} for {trial.env_id}: {described}")
@@ -79,9 +78,9 @@ def check_requirements(trials: list[TrialConfig]) -> None:
         cls = get_baseline_class(trial.baseline_class)
         if not (cls.requires_continuous_actions or cls.requires_task_spec):
             continue
-        key = json.dumps([trial.env_id, trial.env_config], sort_keys=True, default=str)
+        key = json.dumps([trial.env_id, trial.to_dict()["env_config"]], sort_keys=True, default=str)
         if key not in envs:
-            env = make_env(trial.env_id, dict(trial.env_config) or None)
+            env = make_env(trial.env_id, trial.env_config)
             envs[key] = (env.action_space, task_spec_of(env))
             env.close()
         actions, spec = envs[key]

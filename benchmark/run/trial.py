@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from pgbaselines.baselines import make_baseline
 from pgbaselines.envs import make_vec
 from pgbaselines.harness.metrics import OUTCOME_KEYS
 from pgbaselines.harness.obs_norm import NormalizedObservations
@@ -27,11 +28,11 @@ WALL_TIME_COLUMNS = ("time/wall_seconds", "train/update_seconds")
 
 
 def evaluate_policy_outcomes(
-    model: BaselinePPO, env_id: str, episodes: int, seed: int, env_config: dict[str, Any], deterministic: bool = True
+    model: BaselinePPO, env_id: str, episodes: int, seed: int, env_config: Any, deterministic: bool = True
 ) -> dict[str, float]:
     """Run ``episodes`` episodes (one per env copy, seeds ``seed + j``) with the policy and
     return outcome rates and the mean return. Uses no training RNG (deterministic actions)."""
-    env = make_vec(env_id, episodes, seed=seed, config=env_config or None)
+    env = make_vec(env_id, episodes, seed=seed, config=env_config)
     obs = env.reset()
     finished = np.zeros(episodes, dtype=bool)
     returns = np.zeros(episodes)
@@ -76,13 +77,12 @@ def load_trial_model(trial: TrialConfig, path: Path, env: Any) -> BaselinePPO:
 
 def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> BaselinePPO:
     ppo = trial.ppo
-    env = make_vec(trial.env_id, ppo.n_envs, seed=trial.seed, config=dict(trial.env_config) or None)
+    env = make_vec(trial.env_id, ppo.n_envs, seed=trial.seed, config=trial.env_config)
     policy_kwargs = policy_kwargs_of(ppo)
     return BaselinePPO(
         "MlpPolicy",
         env,
-        baseline=trial.baseline_class,
-        baseline_kwargs=trial.baseline_kwargs,
+        baseline=make_baseline(trial.baseline_class, trial.baseline_config),
         measure_pg_variance=ppo.measure_pg_variance,
         n_steps=ppo.n_steps,
         batch_size=ppo.batch_size,
@@ -126,7 +126,7 @@ def run_trial(trial: TrialConfig, folder: Path) -> dict[str, Any]:
         if it == trial.iterations or (every > 0 and it % every == 0):
             result = evaluate_policy_outcomes(
                 model, trial.env_id, trial.eval.episodes, trial.seed + trial.eval.seed_offset,
-                dict(trial.env_config), trial.eval.deterministic,
+                trial.env_config, trial.eval.deterministic,
             )
             evals.append({"iteration": it, "timesteps": model.num_timesteps, **result})
             state["last_eval"] = result

@@ -241,9 +241,9 @@ def test_packaged_highway_experiment_and_its_oc_problem() -> None:
     assert exp.envs == (HIGHWAY_NAV_ID,) and set(exp.baselines) == {"vpi", "oc", "stein", "qprop"}
     trials = exp.trials()
     for t in trials:
-        make_baseline(t.baseline, dict(t.baseline_config))  # every baseline config validates
+        make_baseline(t.baseline_class, t.baseline_config)  # every baseline config validates
     oc = next(t for t in trials if t.baseline == "oc")
-    cfg = make_baseline("oc", dict(oc.baseline_config)).config.value_config()
+    cfg = oc.baseline_config.value_config()
     choice, problem, _ = prepare(envs.task_spec_of(HIGHWAY_NAV_ID), cfg)
     spec = envs.task_spec_of(HIGHWAY_NAV_ID)
     # the speed-and-curvature car: reverse to full speed, full steering at any speed

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from pgbaselines.baselines import NoConfig
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.run.config import (
     TrialConfig,
@@ -88,7 +89,8 @@ def test_alias_runs_a_registered_baseline_under_another_name_and_config():
     doc = {**DOC, "baselines": ["vpi", "vpi-lam1"], "baseline": {"vpi-lam1": {"use": "vpi"}}}
     trials = experiment_from_document(doc).trials()
     alias = [t for t in trials if t.baseline == "vpi-lam1"]
-    assert alias and alias[0].baseline_class == "vpi" and alias[0].baseline_kwargs == {}
+    assert alias and alias[0].baseline_class == "vpi" and alias[0].baseline_config == NoConfig()
+    assert alias[0].to_dict()["baseline_config"] == {"use": "vpi"}  # config.json keeps the alias
     plain = next(t for t in trials if t.baseline == "vpi")
     assert plain.baseline_class == "vpi" and plain.digest() != alias[0].digest()
     with pytest.raises(ConfigError, match=r"baseline.x.use: 'nope' is not a registered baseline"):
@@ -103,9 +105,14 @@ def test_trial_configs_are_resolved_so_the_digest_covers_defaults():
 
     base = {"name": "r", "envs": ["pgbaselines/CarNav-v1"], "baselines": ["oc"], "seeds": [0]}
     plain = experiment_from_document(base).trials()[0]
-    # every env and baseline key is in the trial, defaults included
-    assert plain.env_config["timeout_penalty"] == CarNavConfig().timeout_penalty == -400.0
-    assert plain.baseline_config["gae_lambda"] == 0.95 and plain.baseline_config["bootstrap"] == "oc"
+    # every env and baseline key is in the trial, typed, defaults included
+    assert isinstance(plain.env_config, CarNavConfig) and plain.env_config.timeout_penalty == -400.0
+    assert plain.baseline_config.gae_lambda == 0.95 and plain.baseline_config.bootstrap == "oc"
+    stored = plain.to_dict()
+    assert stored["env_config"]["timeout_penalty"] == -400.0 and stored["baseline_config"]["gae_lambda"] == 0.95
+    # the stored form parses back to the same typed trial (the one resolution runner, store and report share)
+    back = TrialConfig.from_dict(stored)
+    assert back == plain and back.digest() == plain.digest()
     # naming a default changes nothing; changing it changes the digest (a changed default reruns)
     same = experiment_from_document({**base, "env": {"pgbaselines/CarNav-v1": {"timeout_penalty": -400.0}},
                                      "baseline": {"oc": {"gae_lambda": 0.95}}}).trials()[0]

@@ -1,0 +1,210 @@
+"""What one trial depends on: ``PPOConfig``, ``EvalConfig`` and ``TrialConfig``, whose env and
+baseline configs are resolved once into the env's and the baseline's typed ``Config``.
+
+A trial is a pure function of its ``TrialConfig`` (which includes the seed). ``to_dict`` is
+what ``config.json`` and the digest hold: every key resolved, defaults included, so a changed
+default is a changed trial; ``from_dict`` parses it back (the one resolution of a stored
+config, shared by the runner's workers, the store and the report).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict
+
+# In [baseline.<name>], ``use = "<registered name>"`` makes <name> an alias: the same baseline with
+# another config, run side by side (e.g. ``[baseline.oc-authors] use = "oc"; bootstrap = "oc"``).
+ALIAS_KEY = "use"
+
+
+def without_alias(section: Mapping[str, Any]) -> dict[str, Any]:
+    """A [baseline.<name>] section as the registered baseline's config (the alias key removed)."""
+    return {k: v for k, v in section.items() if k != ALIAS_KEY}
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters. Defaults: the paper code's settings (DESIGN.md §5 / issue 3)."""
+
+    n_steps: int = 1024  # env steps per env per iteration
+    n_envs: int = 1  # env copies stepped together (rollout = n_steps × n_envs)
+    batch_size: int = 64  # minibatch size of the PPO epochs
+    n_epochs: int = 10  # passes over each rollout
+    learning_rate: float = 3e-4  # Adam learning rate of policy and critic
+    gamma: float = 0.998  # discount per env step
+    gae_lambda: float = 0.95  # GAE λ of the critic's advantage
+    clip_range: float = 0.2  # PPO's ratio clip ε
+    ent_coef: float = 0.0  # entropy bonus coefficient
+    vf_coef: float = 0.5  # critic loss coefficient
+    max_grad_norm: float = 0.5  # gradient-norm clip
+    normalize_advantage: bool = True  # standardise each minibatch's advantages (SB3)
+    target_kl: float | None = None  # stop an iteration's epochs early past 1.5 × this KL; None = never
+    net_arch: tuple[int, ...] = (64, 64)  # hidden widths of the policy and critic MLPs
+    activation: Literal["tanh", "relu"] = "tanh"  # hidden-layer activation
+    # initial log σ of the Gaussian policy on actions in [−1, 1]; SB3's default 0 is σ = 1, the
+    # whole half range. The OC authors' PPO starts at σ = 0.25 of the half range (log 0.25)
+    log_std_init: float = 0.0  # initial log σ of the Gaussian policy on actions in [−1, 1]
+    # running mean/std observation normalisation inside the policy, clipped to ±obs_clip (the
+    # authors' PPO); baselines still read raw observations (pgbaselines.harness.obs_norm)
+    normalize_observations: bool = False  # normalise the policy's observations by running mean/std
+    obs_clip: float = 5.0  # clip of the normalised observations
+    measure_pg_variance: bool = True  # record the policy-gradient variance of the first epoch
+
+    def __post_init__(self) -> None:
+        for name in ("n_steps", "n_envs", "batch_size", "n_epochs"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"ppo.{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
+            raise ConfigError("ppo.gamma must be in (0, 1] and ppo.gae_lambda in [0, 1]")
+        positive = {"learning_rate": self.learning_rate, "clip_range": self.clip_range,
+                    "max_grad_norm": self.max_grad_norm}
+        for name, value in positive.items():
+            if not value > 0.0:
+                raise ConfigError(f"ppo.{name} must be > 0, got {value}")
+        if self.ent_coef < 0.0 or self.vf_coef < 0.0:
+            raise ConfigError(f"ppo.ent_coef and ppo.vf_coef must be >= 0, got {self.ent_coef}, {self.vf_coef}")
+        if self.target_kl is not None and not self.target_kl > 0.0:
+            raise ConfigError(f"ppo.target_kl must be > 0 or absent, got {self.target_kl}")
+        if not self.net_arch or any(w < 1 for w in self.net_arch):
+            raise ConfigError(f"ppo.net_arch must be a non-empty list of layer widths >= 1, got {list(self.net_arch)}")
+        if not self.obs_clip > 0.0:
+            raise ConfigError(f"ppo.obs_clip must be > 0, got {self.obs_clip}")
+        if not -20.0 <= self.log_std_init <= 2.0:
+            raise ConfigError(f"ppo.log_std_init must be in [-20, 2] (σ = e^value), got {self.log_std_init}")
+        if self.batch_size > self.n_steps * self.n_envs:
+            raise ConfigError(
+                f"ppo.batch_size ({self.batch_size}) exceeds the rollout size n_steps × n_envs "
+                f"({self.n_steps * self.n_envs})"
+            )
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Periodic evaluation of the deterministic policy on held-out seeds."""
+
+    every_iterations: int = 10  # also after the last iteration; 0 = only at the end
+    episodes: int = 20  # evaluation episodes (one per env copy)
+    seed_offset: int = 100_000  # evaluation seeds: trial seed + offset + episode index
+    deterministic: bool = True  # evaluate the policy's mean action
+
+    def __post_init__(self) -> None:
+        if self.every_iterations < 0:
+            raise ConfigError(f"eval.every_iterations must be >= 0 (0 = only at the end), got {self.every_iterations}")
+        if self.episodes < 1:
+            raise ConfigError(f"eval.episodes must be >= 1, got {self.episodes}")
+        if not 0 <= self.seed_offset < 2**31:
+            raise ConfigError(f"eval.seed_offset must be in [0, 2^31), got {self.seed_offset}")
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    """Everything one (env, baseline, seed) trial depends on.
+
+    ``baseline`` is the grid's name (an alias or a registered name), ``baseline_class`` the
+    registered baseline behind it; ``env_config`` and ``baseline_config`` are their typed
+    ``Config`` instances (None: the defaults, or no config for a gymnasium id without one).
+    """
+
+    experiment: str
+    env_id: str
+    baseline: str
+    seed: int
+    iterations: int
+    ppo: PPOConfig
+    eval: EvalConfig
+    env_config: Any = None
+    baseline_config: Any = None
+    baseline_class: str = ""
+    save_model: bool = True
+    tensorboard: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.baseline_class:
+            object.__setattr__(self, "baseline_class", self.baseline)
+        if isinstance(self.env_config, Mapping) or self.env_config is None:
+            object.__setattr__(self, "env_config", typed_env_config(self.env_id, self.env_config or {}))
+        if isinstance(self.baseline_config, Mapping) or self.baseline_config is None:
+            object.__setattr__(self, "baseline_config",
+                               typed_baseline_config(self.baseline, self.baseline_class, self.baseline_config or {}))
+
+    @property
+    def total_timesteps(self) -> int:
+        return self.iterations * self.ppo.n_steps * self.ppo.n_envs
+
+    @property
+    def is_alias(self) -> bool:
+        return self.baseline_class != self.baseline
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            if f.name == "baseline_class":
+                continue
+            value = getattr(self, f.name)
+            if f.name == "env_config":
+                value = {} if value is None else config_to_dict(value)
+            elif f.name == "baseline_config":
+                value = {**({ALIAS_KEY: self.baseline_class} if self.is_alias else {}), **config_to_dict(value)}
+            else:
+                value = config_to_dict(value)
+            out[f.name] = value
+        return out
+
+    def digest(self) -> str:
+        """Stable hash of the resolved config; a trial folder is only reused for the same one."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrialConfig:
+        data = dict(data)
+        data["ppo"] = build_config(PPOConfig, data.get("ppo", {}), where="ppo")
+        data["eval"] = build_config(EvalConfig, data.get("eval", {}), where="eval")
+        section = dict(data.get("baseline_config") or {})
+        data["baseline_class"] = str(section.pop(ALIAS_KEY, data["baseline"]))
+        data["baseline_config"] = section
+        return cls(**data)
+
+
+def typed_env_config(env_id: str, given: Mapping[str, Any]) -> Any:
+    """A suite env's typed config (defaults filled in); None for other gymnasium ids, which take none."""
+    from pgbaselines.envs import env_config_class
+
+    config_class = env_config_class(env_id)
+    if config_class is None:
+        if given:
+            raise ConfigError(f"[env.{env_id!r}]: only the pgbaselines envs take a config")
+        return None
+    return build_config(config_class, given, where=f"env.{env_id}")
+
+
+def typed_baseline_config(name: str, registered: str, given: Mapping[str, Any]) -> Any:
+    """The registered baseline's typed config built strictly from ``given`` (alias key removed)."""
+    from pgbaselines.baselines import get_baseline_class
+
+    config_class = get_baseline_class(registered).Config
+    return build_config(config_class, without_alias(given), where=f"baseline.{name}")
+
+
+def registered_baseline(name: str, section: Mapping[str, Any]) -> type:
+    """The registered class behind a baseline entry of an experiment (a name or an alias)."""
+    from pgbaselines.baselines import available_baselines, get_baseline_class
+
+    if ALIAS_KEY not in section:
+        return get_baseline_class(name)  # raises for an unknown name, listing the known ones
+    target = section[ALIAS_KEY]
+    if name in available_baselines() and target != name:
+        raise ConfigError(f"baseline.{name}.{ALIAS_KEY}: {name!r} is a registered baseline and cannot be an alias "
+                          f"of {target!r}; give the alias its own name, e.g. '{target}-{name}'")
+    if not isinstance(target, str) or target not in available_baselines():
+        raise ConfigError(
+            f"baseline.{name}.{ALIAS_KEY}: {target!r} is not a registered baseline; "
+            f"known baselines: {', '.join(available_baselines())}"
+        )
+    return get_baseline_class(target)
