@@ -1,0 +1,127 @@
+"""A baseline nobody here wrote reaches every part of the suite through the ``Baseline`` hooks
+alone: its own diagnostics and figure in the report, its per-env notes in ``pgbaselines list``,
+its variants in the estimator check, and a command of its package on the command line."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+from rich.console import Console
+from typer.testing import CliRunner
+
+from pgbaselines.baselines import Baseline
+from pgbaselines.baselines import registry as registry_module
+from pgbaselines.baselines.estimators import EstimatorGroup, EstimatorVariants
+from pgbaselines.baselines.figures import BaselineFigure
+
+
+@dataclass(frozen=True)
+class ShrinkConfig:
+    factor: float = 0.5  # share of the critic's advantage that is kept
+
+
+class ShrinkAdvantage(Baseline):
+    summary = "test plug-in: shrinks the critic's advantage"
+    Config = ShrinkConfig
+    diagnostics: ClassVar[dict[str, str]] = {"kept_std": "kept A std"}
+
+    def advantages(self, rollout: Any) -> np.ndarray:
+        self._kept = rollout.critic_advantages * self.config.factor
+        return self._kept
+
+    def fit_after_update(self, rollout: Any) -> dict[str, float]:
+        return {"kept_std": float(np.std(self._kept))}
+
+    @classmethod
+    def env_notes(cls, task_spec: Any) -> dict[str, str]:
+        return {"shrink note": f"{0 if task_spec is None else task_spec.n_rays} rays"}
+
+    @classmethod
+    def report_figures(cls, request: Any) -> list[BaselineFigure]:
+        (request.out_dir / f"shrink_{request.file_slug}.png").write_bytes(b"\x89PNG not really")
+        return [BaselineFigure("shrink", "Shrink factor", f"shrink_{request.file_slug}.png",
+                               caption=f"factor {request.config.factor} of {len(request.trial_infos)} trial(s)")]
+
+    @classmethod
+    def estimator_variants(cls, setting: Any) -> list[EstimatorVariants]:
+        def build() -> EstimatorGroup:
+            return EstimatorGroup({"shrink half": lambda d, p: (p.ratio * d.adv * 0.5).mean()})
+
+        return [EstimatorVariants({"shrink half": False}, build)]
+
+
+@pytest.fixture
+def plugin(monkeypatch: pytest.MonkeyPatch) -> type[Baseline]:
+    monkeypatch.setattr(registry_module, "_REGISTRY", dict(registry_module._REGISTRY))
+    registry_module.available_baselines()
+    return registry_module.register_baseline("shrink")(ShrinkAdvantage)
+
+
+def test_report_shows_a_plugins_own_diagnostics_and_figure(plugin: type[Baseline], tmp_path: Path):
+    from pgbaselines.report.build import write_report
+    from pgbaselines.run.config import experiment_from_document
+    from pgbaselines.run.runner import run_experiment
+
+    doc = {"name": "plug", "envs": ["pgbaselines/CarNav-v1"], "baselines": ["vpi", "shrink"], "seeds": [0],
+           "iterations": 2, "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 1},
+           "eval": {"every_iterations": 1, "episodes": 2}, "baseline": {"shrink": {"factor": 0.25}}}
+    folder = tmp_path / "run"
+    summary = run_experiment(experiment_from_document(doc), folder, workers=1, command=["test"],
+                             console=Console(file=io.StringIO()))
+    assert not summary.failed, summary.failed
+    text = write_report(folder, reps=50).read_text()
+    assert "Own diagnostics of **shrink**:" in text and "| kept A std |" in text
+    assert "](figures/shrink_CarNav-v1.png)" in text and "factor 0.25 of 1 trial(s)" in text
+    import pandas as pd
+
+    diagnostics = pd.read_csv(folder / "report" / "diagnostics.csv").set_index("baseline")
+    assert diagnostics.loc["shrink", "kept_std"].notna().all() and diagnostics.loc["vpi", "kept_std"].isna().all()
+
+
+def test_list_and_estimator_check_ask_the_plugin(plugin: type[Baseline]):
+    from pgbaselines.cli import app
+    from pgbaselines.tools.estimator_check import run_estimator_check, variant_names
+
+    data = json.loads(CliRunner().invoke(app, ["list", "--json"]).output)
+    assert data["env_notes"]["pgbaselines/CarNav-v1"]["shrink note"] == "8 rays"
+    assert {f["name"]: f["doc"] for f in data["baselines"]["shrink"]["config"]} == {
+        "factor": "share of the critic's advantage that is kept"}
+    assert variant_names()["shrink half"] is False
+    rows, _ = run_estimator_check(batches=40, batch_size=16, variants=["shrink half"], fit_samples=64, fit_steps=0,
+                                  same_batch_steps=0)
+    by_name = {r["variant"]: r for r in rows}
+    # A halved advantage halves the gradient: biased by half of ∇J, which the check sees.
+    assert not by_name["shrink half"]["within_ci"] and by_name["shrink half"]["relative_bias"] > 0.3
+
+
+def test_a_package_adds_a_command_through_the_entry_point_group(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    import typer
+
+    from pgbaselines import cli
+
+    module = tmp_path / "ext_commands_pkg.py"
+    module.write_text(
+        "from pgbaselines.envs.config_tools import ConfigError\n"
+        "def hello(name: str) -> None:\n"
+        "    if name == 'bad':\n"
+        "        raise ConfigError('name: bad is not allowed; any other name is')\n"
+        "    print(f'hello {name}')\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    entry = importlib.metadata.EntryPoint(name="hello", value="ext_commands_pkg:hello", group=cli.COMMAND_GROUP)
+    monkeypatch.setattr(cli, "entry_points", lambda group: [entry] if group == cli.COMMAND_GROUP else [])
+    app = typer.Typer()
+    monkeypatch.setattr(cli, "app", app)
+    app.command("list")(lambda: None)
+    cli.add_plugin_commands()
+    runner = CliRunner()
+    assert runner.invoke(app, ["hello", "world"]).output == "hello world\n"
+    bad = runner.invoke(app, ["hello", "bad"])
+    assert bad.exit_code == 2 and "error: name: bad is not allowed" in bad.output
