@@ -1,0 +1,105 @@
+"""The layout rules of the package, checked on the source: imports flow envs → baselines →
+benchmark only (envs import neither, baselines never import the suite), no import circle
+between modules (counting imports inside functions and under TYPE_CHECKING), the suite imports
+no specific baseline's module, and no module exceeds 400 lines."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = {"benchmark": "pgbaselines", "baselines": "pgbaselines.baselines", "envs": "pgbaselines.envs"}
+MAX_LINES = 400
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for folder, prefix in PACKAGES.items():
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            parts = list(path.relative_to(ROOT / folder).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            out[".".join([prefix, *parts])] = path
+    return out
+
+
+MODULES = _modules()
+
+
+def _layer(module: str) -> str:
+    if module.startswith("pgbaselines.envs"):
+        return "envs"
+    if module.startswith("pgbaselines.baselines"):
+        return "baselines"
+    return "benchmark"
+
+
+def _imports(module: str, path: Path) -> set[str]:
+    """The pgbaselines modules ``module`` imports anywhere in its body (absolute and relative)."""
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        names: list[str] = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                base = f"{anchor}.{base}" if base else anchor
+            names = [base] + [f"{base}.{a.name}" for a in node.names]
+        for name in names:
+            while name and name not in MODULES:
+                name = name.rpartition(".")[0]
+            if name and name != module:
+                found.add(name)
+    return found
+
+
+GRAPH = {m: _imports(m, p) for m, p in MODULES.items()}
+
+
+def test_imports_flow_envs_to_baselines_to_benchmark():
+    allowed = {"envs": {"envs"}, "baselines": {"envs", "baselines"}, "benchmark": {"envs", "baselines", "benchmark"}}
+    wrong = [(m, d) for m, deps in GRAPH.items() for d in deps if _layer(d) not in allowed[_layer(m)]]
+    assert not wrong, wrong
+
+
+def test_the_suite_imports_no_specific_baseline():
+    interface = {"pgbaselines.baselines", "pgbaselines.baselines.base", "pgbaselines.baselines.batch",
+                 "pgbaselines.baselines.registry", "pgbaselines.baselines.figures", "pgbaselines.baselines.estimators"}
+    wrong = [(m, d) for m, deps in GRAPH.items() if _layer(m) == "benchmark"
+             for d in deps if _layer(d) == "baselines" and d not in interface]
+    assert not wrong, wrong
+
+
+def test_no_import_circle():
+    # a package importing its own submodules (re-exports in __init__) is not a circle of modules
+    edges = {m: {d for d in deps if not m.startswith(d + ".") and not d.startswith(m + ".")}
+             for m, deps in GRAPH.items()}
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> None:
+        state[m] = 1
+        stack.append(m)
+        for d in sorted(edges[m]):
+            if state.get(d) == 1:
+                pytest.fail("import circle: " + " → ".join([*stack[stack.index(d):], d]))
+            if d not in state:
+                visit(d)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(edges):
+        if m not in state:
+            visit(m)
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_module_size(module: str):
+    lines = len(MODULES[module].read_text(encoding="utf-8").splitlines())
+    assert lines <= MAX_LINES, f"{MODULES[module].relative_to(ROOT)}: {lines} lines > {MAX_LINES}"
