@@ -34,12 +34,15 @@ from pgbaselines.run.store import atomic_write_bytes, atomic_write_text
 FIGURES_DIR = "figures"
 
 
-def write_frame(frame: pd.DataFrame, path: Path) -> None:
-    """CSV with "\\n" line ends, empty cells for missing values, round-trip floats; atomic. A
-    ``.gz`` path is gzip-compressed with no timestamp (same bytes on regeneration); pandas
-    reads it directly (``pd.read_csv("curves.csv.gz")``)."""
+CURVES_FLOAT_FORMAT = "%.7g"
+
+
+def write_frame(frame: pd.DataFrame, path: Path, float_format: str | None = None) -> None:
+    """CSV with "\\n" line ends, empty cells for missing values, round-trip floats (or
+    ``float_format``); atomic. A ``.gz`` path is gzip-compressed with no timestamp (same bytes on
+    regeneration); pandas reads it directly (``pd.read_csv("curves.csv.gz")``)."""
     buffer = io.StringIO()
-    frame.to_csv(buffer, index=False, lineterminator="\n", na_rep="")
+    frame.to_csv(buffer, index=False, lineterminator="\n", na_rep="", float_format=float_format)
     if path.suffix == ".gz":
         atomic_write_bytes(path, gzip.compress(buffer.getvalue().encode(), compresslevel=9, mtime=0))
     else:
@@ -117,9 +120,10 @@ def write_report(
 
     trials = trials_frame(run)
     write_frame(trials.astype({"steps_to_80pct_success": "Int64"}) if len(trials) else trials, out / "trials.csv")
-    # every series of every trial: the largest file by far, so committed compressed
+    # every series of every trial: the largest file by far, so compressed, at 7 significant digits
+    # (the metrics are float32 sums and means); the run folder's CSVs keep every digit
     (out / "curves.csv").unlink(missing_ok=True)
-    write_frame(curves_frame(run), out / "curves.csv.gz")
+    write_frame(curves_frame(run), out / "curves.csv.gz", float_format=CURVES_FLOAT_FORMAT)
     cells = summarize(run, trials, reps=reps, seed=seed)
     write_frame(summary_frame(cells), out / "summary.csv")
     own = own_diagnostics(run)
