@@ -14,6 +14,7 @@ OC baseline and the env's own reward rule are one piece of code.
 
 from __future__ import annotations
 
+import functools
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
@@ -24,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from .config_tools import ConfigError, build_config
+from .geometry import RayCaster
 from .task_spec import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE, OUTCOME_TRAP, Disc, TaskSpec
 
 C = TypeVar("C")
@@ -128,9 +130,17 @@ class BatchCore(ABC, Generic[C]):
     def integrate(self, state: np.ndarray, actions: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
         """Next state (state_dim, N) after one control period under actions (N, 2) in [−1, 1]."""
 
-    @abstractmethod
+    @functools.cached_property
+    def caster(self) -> RayCaster:
+        """The range sensor against the TaskSpec's obstacles and walls (built once)."""
+        return RayCaster(self.spec.obstacles, self.spec.map_bounds, self.spec.ray_max_range)
+
     def rays(self, state: np.ndarray) -> np.ndarray:
-        """Sensor readings [m] (n_rays, N) (axis-first, see ``geometry``)."""
+        """Sensor readings [m] (n_rays, N) (axis-first, see ``geometry``): the fan of
+        ``TaskSpec.ray_angles`` from the positions, cast with ``RayCaster.cast_fan``."""
+        spec = self.spec
+        heading = state[spec.ray_heading_index]  # the physical state rows are in observation order
+        return self.caster.cast_fan(state[self._position_row_list()], heading, spec.ray_heading_sign, spec.n_rays)
 
     def draw_noise(self, rngs: Sequence[np.random.Generator]) -> np.ndarray | None:
         """Process noise for one step, one draw per copy from its own generator (None = off)."""
@@ -141,13 +151,17 @@ class BatchCore(ABC, Generic[C]):
     def state_dim(self) -> int:
         return len(self.state_names) + len(self.hidden_defaults)
 
-    def positions(self, state: np.ndarray) -> np.ndarray:
-        """Positions (N, 2) [m] (a transposed copy of the two position rows)."""
+    def _position_row_list(self) -> list[int]:
+        """State rows of the two position components, looked up once."""
         rows = self.__dict__.get("_position_rows")
         if rows is None:
             rows = [self.state_names.index(n) for n in self.spec.position_names]
             self.__dict__["_position_rows"] = rows
-        return state[rows].T
+        return rows
+
+    def positions(self, state: np.ndarray) -> np.ndarray:
+        """Positions (N, 2) [m] (a transposed copy of the two position rows)."""
+        return state[self._position_row_list()].T
 
     def observe(self, state: np.ndarray) -> np.ndarray:
         """Observation (N, obs_dim) float32: the physical state then the rays, clipped to the
@@ -289,7 +303,7 @@ def render_rgb(core: BatchCore[Any], state: np.ndarray | None, px_per_m: float =
         col = state[:, None] if state.ndim == 1 else state[:, :1]
         p = core.positions(col)[0]
         d = core.rays(col)[:, 0]
-        angles = ray_angles(spec, col[:, 0])
+        angles = spec.ray_angles(col[:, 0])
         for k in range(spec.n_rays):
             t = np.linspace(0.0, d[k], 50)
             pts = p + t[:, None] * np.array([math.cos(angles[k]), math.sin(angles[k])])
@@ -298,14 +312,6 @@ def render_rgb(core: BatchCore[Any], state: np.ndarray | None, px_per_m: float =
             (np.cos(np.linspace(0, 2 * math.pi, 60)), np.sin(np.linspace(0, 2 * math.pi, 60))), axis=-1)
         _paint(img, ring, (xs, ys, px_per_m), (220, 30, 30))
     return img
-
-
-def ray_angles(spec: TaskSpec, state_or_obs: np.ndarray) -> np.ndarray:
-    """World angles [rad] of the rays for one state or observation vector, from the TaskSpec's
-    ray convention: angle_k = sign · heading + 2πk / n_rays."""
-    heading = float(state_or_obs[int(spec.constant("ray_heading_index"))])
-    sign = spec.constant("ray_heading_sign")
-    return sign * heading + 2.0 * math.pi * np.arange(spec.n_rays) / spec.n_rays
 
 
 def _paint(img: np.ndarray, pts: np.ndarray, grid: tuple[np.ndarray, np.ndarray, float],

@@ -15,7 +15,6 @@ import numpy as np
 
 from .base import BatchCore, TaskEnv, common_task_spec_fields, start_region_problems, wrap_angle
 from .config_tools import ConfigError
-from .geometry import RayCaster
 from .task_spec import Box, StartRegion, StateComponent, TaskSpec
 
 CAR_NAV_ID = "pgbaselines/CarNav-v1"
@@ -89,8 +88,8 @@ def car_task_spec(cfg: CarNavConfig, env_id: str = CAR_NAV_ID) -> TaskSpec:
         **common_task_spec_fields(cfg),
         observation_size=len(names) + cfg.n_rays,
         extra=(("v_min", cfg.v_min), ("v_max", cfg.v_max), ("omega_max", cfg.omega_max),
-               ("accel_max", cfg.accel_max), ("alpha_max", cfg.alpha_max),
-               ("ray_first_index", float(len(names))), ("ray_heading_index", 2.0), ("ray_heading_sign", 1.0)),
+               ("accel_max", cfg.accel_max), ("alpha_max", cfg.alpha_max)),
+        ray_heading_index=2,  # centre-mounted lidar, ray k at θ + 2πk/R (ray 0 straight ahead)
     )
 
 
@@ -115,7 +114,6 @@ class CarNavCore(BatchCore[CarNavConfig]):
         # float32-representable bounds, so clipping in float64 then casting stays inside the Box
         self.obs_low = np.asarray(low, dtype=np.float32).astype(np.float64)
         self.obs_high = np.asarray(high, dtype=np.float32).astype(np.float64)
-        self.caster = RayCaster(self.spec.obstacles, config.map_bounds, config.ray_max_range)
 
     def integrate(self, state: np.ndarray, actions: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
         c = self.config
@@ -133,10 +131,6 @@ class CarNavCore(BatchCore[CarNavConfig]):
         np.add(y, step * np.sin(theta), out=out[1])
         out[2] = wrap_angle(theta + w_new * c.dt)
         return out
-
-    def rays(self, state: np.ndarray) -> np.ndarray:
-        # centre-mounted lidar, ray k at θ + 2πk/R (ray 0 straight ahead)
-        return self.caster.cast_fan(state[:2], state[2], 1.0, self.config.n_rays)
 
 
 class CarNavEnv(TaskEnv[CarNavConfig]):

@@ -20,15 +20,45 @@ counts as touching the box on one side of the edge and missing on the other.
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
-from .task_spec import Box
+
+class BoxLike(Protocol):
+    """An axis-aligned rectangle as the ray caster reads it (``task_spec.Box`` is one). A protocol,
+    so that this module imports nothing of the suite and ``task_spec`` can build on it."""
+
+    @property
+    def center(self) -> tuple[float, float]: ...  # [m]
+
+    @property
+    def half_extents(self) -> tuple[float, float]: ...  # [m]
+
 
 # Replacement of an exactly-zero direction component: 1/1e-300 = 1e300 is finite, so the slab
 # products stay finite (no 0·inf = NaN) and far beyond any map size.
 _TINY = 1e-300
+
+
+@functools.cache
+def fan_offsets(n_rays: int) -> np.ndarray:
+    """Angles [rad] (n_rays,) of a fan of ``n_rays`` evenly spaced rays relative to the heading the
+    fan turns with: ray k at 2πk / n_rays, ray 0 straight ahead (read-only, built once per size).
+
+    The one definition of the fan: ``TaskSpec.ray_angles`` adds it to the heading and
+    ``RayCaster.cast_fan`` rotates its cosines and sines."""
+    offsets = 2.0 * np.pi * np.arange(n_rays) / n_rays
+    offsets.flags.writeable = False
+    return offsets
+
+
+def fan_angles(heading: np.ndarray, sign: float, n_rays: int) -> np.ndarray:
+    """World angles [rad] (..., n_rays) of the fan at headings (...) [rad]: ``sign · heading +
+    fan_offsets(n_rays)`` (``sign`` −1 for a fan that turns against the heading angle)."""
+    return sign * np.asarray(heading, dtype=np.float64)[..., None] + fan_offsets(n_rays)
 
 
 def ray_directions(angles: np.ndarray) -> np.ndarray:
@@ -44,7 +74,7 @@ def _safe_inverse(d: np.ndarray) -> np.ndarray:
     return 1.0 / d
 
 
-def boxes_to_arrays(boxes: tuple[Box, ...]) -> tuple[np.ndarray, np.ndarray]:
+def boxes_to_arrays(boxes: Sequence[BoxLike]) -> tuple[np.ndarray, np.ndarray]:
     """Centres (K, 2) and half extents (K, 2) [m] of a tuple of boxes."""
     if not boxes:
         return np.zeros((0, 2)), np.zeros((0, 2))
@@ -100,7 +130,7 @@ def _axis_first(origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray
 
 
 def ray_box_distances(
-    origins: np.ndarray, directions: np.ndarray, boxes: tuple[Box, ...], max_range: float
+    origins: np.ndarray, directions: np.ndarray, boxes: Sequence[BoxLike], max_range: float
 ) -> np.ndarray:
     """Distance [m] (N, R) from each origin (N, 2) along each unit direction (N, R, 2) to the
     nearest of ``boxes``, clipped to ``max_range``; 0 when the origin is inside a box."""
@@ -128,7 +158,8 @@ def ray_map_distances(
 
 @functools.cache
 def _fan(n_rays: int) -> tuple[np.ndarray, np.ndarray]:
-    offsets = 2.0 * np.pi * np.arange(n_rays) / n_rays
+    """Cosines and sines (R, 1) of ``fan_offsets(n_rays)``, computed once per fan size."""
+    offsets = fan_offsets(n_rays)
     return np.cos(offsets)[:, None], np.sin(offsets)[:, None]
 
 
@@ -142,7 +173,7 @@ class RayCaster:
     direction components (R, N) each, result (R, N).
     """
 
-    boxes: tuple[Box, ...]
+    boxes: tuple[BoxLike, ...]
     map_bounds: tuple[tuple[float, float], tuple[float, float]]
     max_range: float  # [m]
     _centers: np.ndarray = field(init=False, repr=False, compare=False)
@@ -166,9 +197,9 @@ class RayCaster:
         return np.minimum(dist, self.max_range, out=dist)
 
     def cast_fan(self, origins: np.ndarray, heading: np.ndarray, sign: float, n_rays: int) -> np.ndarray:
-        """Readings (R, N) of ``n_rays`` rays at world angles ``sign · heading + 2πk / n_rays`` from
-        origins (2, N), headings (N,) [rad]. The directions come from rotating the fixed fan by
-        the heading (two trig calls per robot instead of two per ray)."""
+        """Readings (R, N) of ``n_rays`` rays at world angles ``fan_angles(heading, sign, n_rays)``
+        from origins (2, N), headings (N,) [rad]. The directions come from rotating the fixed fan
+        by the heading (two trig calls per robot instead of two per ray)."""
         ca, sa = _fan(n_rays)  # (R, 1) cos, sin of the fan offsets
         c, s = np.cos(heading), sign * np.sin(heading)  # (N,)
         d = np.empty((2, n_rays, heading.shape[0]))

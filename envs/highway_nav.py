@@ -170,7 +170,6 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
         self._obj_reach = ((np.array([o.diagonal for o in self.scene_objects]) + 2.0 * HALF_DIAGONAL) / 2.0
                            + v_reach * (c.dt + 1.0 / c.simulation_frequency) + 1.0)  # (K,) [m]
         self.caster = RayCaster(self._spec.obstacles, c.map_bounds, c.ray_max_range)
-        self._ray_offsets = 2.0 * math.pi * np.arange(c.n_rays) / c.n_rays  # [rad], ray 0 ahead
         (x_lo, x_hi), (y_lo, y_hi) = c.map_bounds
         dv = c.accel_max / c.simulation_frequency  # [m/s] largest soft-limit overshoot of the speed
         low = [x_lo - _POS_SLACK, y_lo - _POS_SLACK, -math.pi, c.speed_min - dv] + [0.0] * c.n_rays
@@ -208,7 +207,7 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
     # -- sensing ------------------------------------------------------------------------------------
     def rays(self, state: np.ndarray) -> np.ndarray:
         """Ray readings [m] (n_rays,) of a state (x, y, θ, …)."""
-        angles = state[2] + self._ray_offsets
+        angles = self._spec.ray_angles(state)
         return self.caster.cast(np.asarray(state[:2], dtype=np.float64)[None], angles[None])[0]
 
     def _observe(self) -> np.ndarray:

@@ -173,8 +173,8 @@ def highway_task_spec(cfg: HighwayNavConfig, env_id: str = HIGHWAY_NAV_ID) -> Ta
             ("vehicle_width", VEHICLE_WIDTH),
             # |dθ/dt| ≤ this · |v| [rad/m]: highway-env's θ̇ = v sin β / (L/2), tan β = tan δ / 2
             ("turn_rate_per_speed", math.sin(math.atan(0.5 * math.tan(cfg.steering_max))) / HALF_LENGTH),
-            ("ray_first_index", float(len(names))), ("ray_heading_index", 2.0), ("ray_heading_sign", 1.0),
         ),
+        ray_heading_index=2,  # rays from the car centre, ray k at θ + 2πk/R (ray 0 straight ahead)
     )  # fmt: skip
 
 
@@ -236,8 +236,7 @@ def render_raster(env: HighwayNavEnv, px_per_m: float = 10.0) -> np.ndarray:
     img[np.all(np.abs(grid - np.asarray(spec.goal.center)) <= pad, axis=-1)] = (240, 200, 40)
     if env.vehicle is not None:
         s = env.state
-        for k, d in enumerate(env.rays(s)):
-            a = s[2] + 2.0 * math.pi * k / spec.n_rays
+        for a, d in zip(spec.ray_angles(s).tolist(), env.rays(s).tolist(), strict=True):
             pts = s[:2] + np.linspace(0.0, d, 80)[:, None] * np.array([math.cos(a), math.sin(a)])
             cols = np.clip(((pts[:, 0] - x_lo) * px_per_m).astype(int), 0, len(xs) - 1)
             rows = np.clip(((y_hi - pts[:, 1]) * px_per_m).astype(int), 0, len(ys) - 1)

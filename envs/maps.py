@@ -8,7 +8,6 @@ the OC baseline use.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
@@ -27,13 +26,6 @@ _GOAL = "#3aa655"
 _TRAP = "#f29b1d"
 _START = "#2a6fdb"
 _RAY = "#7b3fc4"
-
-
-def _ray_angles(spec: TaskSpec, observation: np.ndarray) -> np.ndarray:
-    """World angles [rad] of the rays from the TaskSpec's convention (see ``envs.base``)."""
-    heading = float(observation[int(spec.constant("ray_heading_index"))])
-    sign = spec.constant("ray_heading_sign")
-    return sign * heading + 2.0 * math.pi * np.arange(spec.n_rays) / spec.n_rays
 
 
 def draw_env_map(task_spec: TaskSpec, observation: np.ndarray | None = None, ax: Axes | None = None) -> Axes:
@@ -74,9 +66,8 @@ def draw_env_map(task_spec: TaskSpec, observation: np.ndarray | None = None, ax:
         obs = np.asarray(observation, dtype=np.float64)
         i, j = spec.position_indices
         p = np.array([obs[i], obs[j]])
-        first = int(spec.constant("ray_first_index"))
-        dist = obs[first : first + spec.n_rays]
-        angles = _ray_angles(spec, obs)
+        dist = spec.ray_readings(obs)
+        angles = spec.ray_angles(obs)
         ends = p + dist[:, None] * np.stack((np.cos(angles), np.sin(angles)), axis=-1)
         for k, end in enumerate(ends):
             ax.plot([p[0], end[0]], [p[1], end[1]], color=_RAY, lw=1.2 if k else 2.2, label="rays" if k == 0 else None)

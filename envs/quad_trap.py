@@ -16,7 +16,6 @@ import numpy as np
 
 from .base import BatchCore, StepResult, TaskEnv, common_task_spec_fields, start_region_problems, wrap_angle
 from .config_tools import ConfigError
-from .geometry import RayCaster
 from .task_spec import OUTCOME_COLLISION, Box, StartRegion, StateComponent, TaskSpec
 
 QUAD_TRAP_ID = "pgbaselines/QuadTrap-v1"
@@ -132,9 +131,11 @@ def quad_task_spec(cfg: QuadTrapConfig, env_id: str = QUAD_TRAP_ID) -> TaskSpec:
         observation_size=len(names) + cfg.n_rays,
         extra=(("m", cfg.mass), ("l", cfg.arm), ("I_yy", cfg.inertia), ("C_D_v", cfg.drag_v),
                ("C_D_psi", cfg.drag_psi), ("g", cfg.gravity), ("thrust_min", cfg.thrust_min),
-               ("thrust_max", cfg.thrust_max), ("motor_time_constant", cfg.motor_time_constant),
-               ("ray_first_index", float(len(names))), ("ray_heading_index", 4.0),
-               ("ray_heading_sign", -1.0)),
+               ("thrust_max", cfg.thrust_max), ("motor_time_constant", cfg.motor_time_constant)),
+        # body-fixed rangefinder: ray k at body angle 45°·k from the body x axis towards the
+        # thrust axis; in the world (x, z) plane that is the angle 45°·k − ψ
+        ray_heading_index=4,
+        ray_heading_sign=-1,
     )
 
 
@@ -160,7 +161,6 @@ class QuadTrapCore(BatchCore[QuadTrapConfig]):
         high = [x_hi + s, vb, z_hi + s, vb, math.pi, wb] + [c.ray_max_range] * c.n_rays
         self.obs_low = np.asarray(low, dtype=np.float32).astype(np.float64)
         self.obs_high = np.asarray(high, dtype=np.float32).astype(np.float64)
-        self.caster = RayCaster(self.spec.obstacles, c.map_bounds, c.ray_max_range)
         # exact discretisation of dF/dt = (F_cmd − F)/τ over one step; 1 = no lag
         self._lag_gain = 1.0 - math.exp(-c.dt / c.motor_time_constant) if c.motor_time_constant > 0 else 1.0
         self.noise_enabled = c.accel_noise_std > 0.0 or c.angular_accel_noise_std > 0.0
@@ -222,11 +222,6 @@ class QuadTrapCore(BatchCore[QuadTrapConfig]):
         timeout = res.truncated & ~terminated
         reward = self.spec.reward_of_outcome(outcome) + self.spec.timeout_reward * timeout
         return StepResult(res.state, reward, terminated, res.truncated, outcome, timeout)
-
-    def rays(self, state: np.ndarray) -> np.ndarray:
-        # body-fixed rangefinder: ray k at body angle 45°·k from the body x axis towards the
-        # thrust axis; in the world (x, z) plane that is the angle 45°·k − ψ
-        return self.caster.cast_fan(state[0:3:2], state[4], -1.0, self.config.n_rays)
 
 
 class QuadTrapEnv(TaskEnv[QuadTrapConfig]):

@@ -17,6 +17,8 @@ from typing import Literal
 
 import numpy as np
 
+from .geometry import fan_angles
+
 RobotType = Literal["car", "quadrotor"]
 Outcome = Literal["none", "goal", "collision", "trap"]
 # Integer codes used by vectorised classification (see ``TaskSpec.classify``).
@@ -116,10 +118,37 @@ class TaskSpec:
     step_reward: float = 0.0  # reward in the intermediate area I
     dt: float = 0.1  # [s] control period of one env step
     max_episode_steps: int = 300
+    # The range sensor: ``n_rays`` rays from the robot's position, read as distances [m] clipped to
+    # ``ray_max_range``. Ray k points at the world angle (from the first position axis towards the
+    # second) sign · heading + 2πk / n_rays [rad] (``ray_angles``), heading = observation
+    # component ``ray_heading_index``.
     n_rays: int = 8
     ray_max_range: float = 5.0  # [m]
+    ray_heading_index: int | None = None  # observation index of the heading [rad]; None: not declared
+    ray_heading_sign: Literal[1, -1] = 1  # +1: the fan turns with the heading; −1: against it
+    ray_first_index: int | None = None  # observation index of ray 0; None: right after the state components
     observation_size: int = 0
     extra: tuple[tuple[str, float], ...] = field(default=())  # env-specific constants (name, value)
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.n_rays < 0 or not self.ray_max_range > 0.0:
+            problems.append("need n_rays ≥ 0 and ray_max_range > 0")
+        if self.ray_heading_sign not in (1, -1):
+            problems.append(f"ray_heading_sign must be 1 or -1, got {self.ray_heading_sign!r}")
+        if self.ray_heading_index is not None:
+            heading = [c for c in self.state_components if c.index == self.ray_heading_index]
+            if not heading or heading[0].unit != "rad":
+                problems.append(f"ray_heading_index {self.ray_heading_index} is not the index of an angle [rad] "
+                                "among the state components")
+        first = self.first_ray_index
+        if first < 0 or any(first <= c.index < first + self.n_rays for c in self.state_components):
+            problems.append(f"the rays (from index {first}) overlap the state components")
+        elif self.observation_size and first + self.n_rays > self.observation_size:
+            problems.append(f"the rays (indices {first}…{first + self.n_rays - 1}) do not fit in the "
+                            f"observation of size {self.observation_size}")
+        if problems:
+            raise ValueError(f"TaskSpec {self.env_id}: {problems[0]}")
 
     # ---- derived look-ups -------------------------------------------------------------------
     @property
@@ -135,6 +164,26 @@ class TaskSpec:
     @property
     def position_indices(self) -> tuple[int, int]:
         return (self.index_of(self.position_names[0]), self.index_of(self.position_names[1]))
+
+    @property
+    def first_ray_index(self) -> int:
+        """Observation index of ray 0's reading (``ray_first_index``, by default right after the
+        state components: the envs observe the physical state, then the rays)."""
+        return len(self.state_components) if self.ray_first_index is None else self.ray_first_index
+
+    def ray_angles(self, observations: np.ndarray) -> np.ndarray:
+        """World angles [rad] (..., n_rays) of the rays at observations (..., ≥ heading index + 1):
+        ``sign · heading + 2πk / n_rays`` (``geometry.fan_angles``, the fan the envs' ray caster
+        uses). A state vector in observation order works too (only the heading is read)."""
+        if self.ray_heading_index is None:
+            raise ValueError(f"{self.env_id}'s TaskSpec declares no ray convention (ray_heading_index)")
+        heading = np.asarray(observations, dtype=np.float64)[..., self.ray_heading_index]
+        return fan_angles(heading, self.ray_heading_sign, self.n_rays)
+
+    def ray_readings(self, observations: np.ndarray) -> np.ndarray:
+        """The ray distances [m] (..., n_rays) of observations (..., observation_size)."""
+        first = self.first_ray_index
+        return np.asarray(observations)[..., first : first + self.n_rays]
 
     def constant(self, name: str) -> float:
         for key, value in self.extra:

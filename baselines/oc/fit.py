@@ -7,7 +7,7 @@ made *by trajectory*, so validation states come from unseen starts). Inputs (``F
   TaskSpec indices; periodic components (θ) enter as (sin, cos).
 - ``"full_observation"`` (the authors' public code): the whole RL observation, with the lidar /
   rangefinder rays recomputed at x by ``pgbaselines.envs.geometry`` (the envs' own ray caster,
-  ray k at angle sign·heading + 2πk/n, constants from ``TaskSpec.extra``); RL components that the
+  ray k at ``TaskSpec.ray_angles``: sign·heading + 2πk/n); RL components that the
   OC state lacks (the car's v, ω) are 0.
 
 ``ValueFunction`` is plain numpy in and out and carries its weights and normalisers, so a saved
@@ -65,18 +65,15 @@ def observations_from_states(task: TaskSpec, state_names: tuple[str, ...], state
         if c.name in state_names:
             obs[:, c.index] = x[:, state_names.index(c.name)]
     if task.n_rays:
-        extra = dict(task.extra)
-        if "ray_heading_index" not in extra:
+        if task.ray_heading_index is None:
             raise NotImplementedError(
-                f"inputs = 'full_observation' needs the ray convention (ray_heading_index, ray_heading_sign) "
-                f"in {task.env_id}'s TaskSpec.extra"
+                f"inputs = 'full_observation' needs the ray convention (TaskSpec.ray_heading_index) "
+                f"in {task.env_id}'s TaskSpec"
             )
-        heading = obs[:, int(extra["ray_heading_index"])] * extra.get("ray_heading_sign", 1.0)
-        angles = heading[:, None] + 2.0 * math.pi * np.arange(task.n_rays) / task.n_rays
         caster = RayCaster(task.obstacles, task.map_bounds, task.ray_max_range)
         pos = obs[:, list(task.position_indices)]
-        first_ray = int(extra.get("ray_first_index", len(task.state_components)))
-        obs[:, first_ray : first_ray + task.n_rays] = caster.cast(pos, angles)
+        first_ray = task.first_ray_index
+        obs[:, first_ray : first_ray + task.n_rays] = caster.cast(pos, task.ray_angles(obs))
     return obs
 
 

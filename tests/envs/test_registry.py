@@ -94,7 +94,7 @@ def test_task_spec_matches_design_and_the_env_reward(env_id: str, reference, box
     seen = set()
     for k in range(300):
         x, y = rng.uniform((box[0][0] + 0.4, box[1][0] + 0.4), (box[0][1] - 0.4, box[1][1] - 0.4))
-        heading = spec.state_names[int(spec.constant("ray_heading_index"))]
+        heading = spec.state_names[spec.ray_heading_index]
         state = {spec.position_names[0]: x, spec.position_names[1]: y, heading: rng.uniform(-math.pi, math.pi)}
         obs, _ = env.reset(seed=k, options={"state": state})
         if obs[-spec.n_rays :].min() < spec.collision_margin:

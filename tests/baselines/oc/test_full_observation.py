@@ -24,7 +24,7 @@ def test_rays_match_env(module, cls, state):
 def test_full_observation_build(car, tmp_path):
     from pgbaselines.baselines.oc.pipeline import build
 
-    if "ray_heading_index" not in dict(car.extra):
+    if car.ray_heading_index is None:
         pytest.skip("hand-made TaskSpec has no ray convention")
     b = build(car, {"inputs": "full_observation", "n_starts": 6, "terminal_samples": 50, "steps": 200,
                     "n_workers": 1, "horizon": 25, "cache_dir": str(tmp_path)})
