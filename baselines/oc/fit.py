@@ -102,6 +102,12 @@ class ValueFunction:
         self.net.eval()
         self._task: TaskSpec | None = None
 
+    def attach_task(self, task: TaskSpec) -> None:
+        """Remember the TaskSpec that ``of_states`` rebuilds full observations with (the rays at
+        an OC state depend on its obstacles and ray convention). A V_oc fitted or loaded for a task
+        is attached to it; the TaskSpec is not part of ``state_dict``."""
+        self._task = task
+
     def predict_features(self, feats: np.ndarray) -> np.ndarray:
         import torch as th
 
@@ -235,5 +241,5 @@ def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_na
         stats[f"fit_{name}_r2"] = float(1.0 - np.mean(err**2) / var) if var > 0 else float("nan")
     stats.update(fit_steps=steps, fit_time=time.perf_counter() - t0, fit_n_train=int(tr.sum()),
                  fit_n_val=int(val.sum()))
-    vf._task = task
+    vf.attach_task(task)
     return vf, stats

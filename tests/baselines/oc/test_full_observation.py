@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pgbaselines.baselines.oc.fit import observations_from_states
+from pgbaselines.baselines.oc.fit import ValueFunction, observations_from_states
 
 
 @pytest.mark.parametrize("module, cls, state", [
@@ -30,3 +30,9 @@ def test_full_observation_build(car, tmp_path):
                     "n_workers": 1, "horizon": 25, "cache_dir": str(tmp_path)})
     obs = observations_from_states(car, ("x", "y", "theta"), np.array([[0.0, -3.0, 1.0], [3.0, 3.0, 0.0]]))
     np.testing.assert_allclose(b.value(obs), b.value.of_states(np.array([[0.0, -3.0, 1.0], [3.0, 3.0, 0.0]])))
+    # a reloaded V_oc carries no TaskSpec: of_states needs one passed or attached
+    reloaded = ValueFunction.from_state_dict(b.value.state_dict())
+    with pytest.raises(ValueError, match="pass the TaskSpec"):
+        reloaded.of_states(np.array([[0.0, -3.0, 1.0]]))
+    reloaded.attach_task(car)
+    np.testing.assert_allclose(reloaded.of_states(np.array([[0.0, -3.0, 1.0]])), b.value(obs[:1]))
