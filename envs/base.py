@@ -26,6 +26,7 @@ import numpy as np
 
 from .config_tools import ConfigError, build_config
 from .geometry import RayCaster
+from .raster import ROBOT, Raster, circle
 from .task_spec import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE, OUTCOME_TRAP, Disc, TaskSpec
 
 C = TypeVar("C")
@@ -287,40 +288,17 @@ def step_infos(spec: TaskSpec, outcome: np.ndarray, timeout: np.ndarray,
 
 
 def render_rgb(core: BatchCore[Any], state: np.ndarray | None, px_per_m: float = 40.0) -> np.ndarray:
-    """A small top-down raster (H, W, 3) uint8 of the task and one copy's robot and rays; for
-    quick looks only (benchmark.maps draws the documented figure)."""
+    """A small top-down raster (H, W, 3) uint8 of the task (``raster.Raster.background``) and one
+    copy's rays and footprint circle; for quick looks only (``envs.maps`` draws the documented figure)."""
     spec = core.spec
-    (x_lo, x_hi), (y_lo, y_hi) = spec.map_bounds
-    w, h = int((x_hi - x_lo) * px_per_m), int((y_hi - y_lo) * px_per_m)
-    xs = x_lo + (np.arange(w) + 0.5) / px_per_m
-    ys = y_hi - (np.arange(h) + 0.5) / px_per_m  # image rows go downwards
-    grid = np.stack(np.meshgrid(xs, ys), axis=-1)
-    palette = np.array([[255, 255, 255], [120, 220, 120], [255, 205, 205], [255, 200, 90]], dtype=np.uint8)
-    img = palette[spec.classify(grid)]
-    for box in spec.obstacles:
-        img[box.contains(grid)] = (90, 90, 90)
+    raster = Raster(spec.map_bounds, px_per_m)
+    img = raster.background(spec)
     if state is not None:
         col = state[:, None] if state.ndim == 1 else state[:, :1]
         p = core.positions(col)[0]
-        d = core.rays(col)[:, 0]
-        angles = spec.ray_angles(col[:, 0])
-        for k in range(spec.n_rays):
-            t = np.linspace(0.0, d[k], 50)
-            pts = p + t[:, None] * np.array([math.cos(angles[k]), math.sin(angles[k])])
-            _paint(img, pts, (xs, ys, px_per_m), (40, 90, 220))
-        ring = p + spec.collision_margin * np.stack(
-            (np.cos(np.linspace(0, 2 * math.pi, 60)), np.sin(np.linspace(0, 2 * math.pi, 60))), axis=-1)
-        _paint(img, ring, (xs, ys, px_per_m), (220, 30, 30))
+        raster.paint_rays(img, p, spec.ray_angles(col[:, 0]), core.rays(col)[:, 0])
+        raster.paint(img, ROBOT, polyline=circle(p, spec.collision_margin))
     return img
-
-
-def _paint(img: np.ndarray, pts: np.ndarray, grid: tuple[np.ndarray, np.ndarray, float],
-           color: tuple[int, int, int]) -> None:
-    xs, ys, ppm = grid
-    cols = np.floor((pts[:, 0] - xs[0]) * ppm + 0.5).astype(int)
-    rows = np.floor((ys[0] - pts[:, 1]) * ppm + 0.5).astype(int)
-    ok = (cols >= 0) & (cols < img.shape[1]) & (rows >= 0) & (rows < img.shape[0])
-    img[rows[ok], cols[ok]] = color
 
 
 class TaskEnv(gym.Env[np.ndarray, np.ndarray], Generic[C]):

@@ -30,12 +30,14 @@ from .geometry import RayCaster
 from .highway_scene import (
     _POS_SLACK,
     HALF_DIAGONAL,
+    HALF_LENGTH,
+    HALF_WIDTH,
     HighwayNavConfig,
     build_road,
     highway,
     highway_task_spec,
-    render_raster,
 )
+from .raster import ROBOT, Raster
 from .task_spec import (
     OUTCOME_COLLISION,
     OUTCOME_GOAL,
@@ -46,6 +48,8 @@ from .task_spec import (
 if TYPE_CHECKING:
     from highway_env.vehicle.kinematics import Vehicle
     from highway_env.vehicle.objects import RoadObject
+
+_PAD = (240, 200, 40)  # raster colour of the goal Landmark's square
 
 
 class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -280,6 +284,18 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._observe(), reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """A small top-down raster (H, W, 3) uint8 at 10 px/m (600 × 400 for the 60 m × 40 m yard):
+        the RL info's regions and obstacles (``raster.Raster.background``), the pad's square
+        yellow, the rays, and the car's highway-env rectangle red (not the TaskSpec's disc)."""
         if self.render_mode != "rgb_array":
             return None
-        return render_raster(self)
+        spec = self._spec
+        raster = Raster(spec.map_bounds, px_per_m=10.0)
+        img = raster.background(spec)
+        pad = np.all(np.abs(raster.grid - np.asarray(spec.goal.center)) <= self._config.goal_half_size, axis=-1)
+        raster.paint(img, _PAD, mask=pad)
+        if self.vehicle is not None:
+            s = self.state
+            raster.paint_rays(img, s[:2], spec.ray_angles(s), self.rays(s))
+            raster.paint(img, ROBOT, mask=raster.rotated_box(s[:2], float(s[2]), HALF_LENGTH, HALF_WIDTH))
+        return img

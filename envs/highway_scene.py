@@ -1,6 +1,7 @@
-"""The HighwayNav-v1 scene: its config, its TaskSpec (the OC baseline's abstraction of it), the
-yard built from highway-env's own ``Road``, ``Obstacle`` and ``Landmark`` objects, and a small
-raster renderer. The env itself (stepping, observation, reward) is ``highway_nav.HighwayNavEnv``.
+"""The HighwayNav-v1 scene: its config, its TaskSpec (the OC baseline's abstraction of it) and
+the yard built from highway-env's own ``Road``, ``Obstacle`` and ``Landmark`` objects. The env
+itself (stepping, observation, reward, rendering) is ``highway_nav.HighwayNavEnv``, which imports
+this module (never the other way round).
 """
 
 from __future__ import annotations
@@ -25,8 +26,6 @@ from .task_spec import (
 if TYPE_CHECKING:
     from highway_env.road.road import Road
     from highway_env.vehicle.objects import Landmark, Obstacle, RoadObject
-
-    from .highway_nav import HighwayNavEnv
 
 
 HIGHWAY_NAV_ID = "pgbaselines/HighwayNav-v1"
@@ -217,32 +216,3 @@ def build_road(cfg: HighwayNavConfig) -> tuple[Road, list[Obstacle], Landmark]:
     goal = _sized(hw.Landmark(road, list(cfg.goal_center)), 2.0 * cfg.goal_half_size, 2.0 * cfg.goal_half_size)
     road.objects.extend([*obstacles, goal])
     return road, obstacles, goal
-
-
-def render_raster(env: HighwayNavEnv, px_per_m: float = 10.0) -> np.ndarray:
-    """A small top-down raster (H, W, 3) uint8: the RL info's regions (goal disc green, TaskSpec
-    collision zone pink), obstacles grey, the pad's square yellow, the car's highway-env rectangle
-    red and its rays blue. For quick looks only (``pgbaselines.envs.maps`` draws the documented figure)."""
-    spec = env.task_spec
-    (x_lo, x_hi), (y_lo, y_hi) = spec.map_bounds
-    xs = x_lo + (np.arange(int((x_hi - x_lo) * px_per_m)) + 0.5) / px_per_m  # [m] pixel centres
-    ys = y_hi - (np.arange(int((y_hi - y_lo) * px_per_m)) + 0.5) / px_per_m  # image rows go down
-    grid = np.stack(np.meshgrid(xs, ys), axis=-1)
-    palette = np.array([[255, 255, 255], [120, 220, 120], [255, 205, 205], [255, 200, 90]], dtype=np.uint8)
-    img = palette[spec.classify(grid)]
-    for box in spec.obstacles:
-        img[box.contains(grid)] = (90, 90, 90)
-    pad = env.config.goal_half_size
-    img[np.all(np.abs(grid - np.asarray(spec.goal.center)) <= pad, axis=-1)] = (240, 200, 40)
-    if env.vehicle is not None:
-        s = env.state
-        for a, d in zip(spec.ray_angles(s).tolist(), env.rays(s).tolist(), strict=True):
-            pts = s[:2] + np.linspace(0.0, d, 80)[:, None] * np.array([math.cos(a), math.sin(a)])
-            cols = np.clip(((pts[:, 0] - x_lo) * px_per_m).astype(int), 0, len(xs) - 1)
-            rows = np.clip(((y_hi - pts[:, 1]) * px_per_m).astype(int), 0, len(ys) - 1)
-            img[rows, cols] = (40, 90, 220)
-        rel = grid - s[:2]
-        c, sn = math.cos(s[2]), math.sin(s[2])
-        along, across = rel[..., 0] * c + rel[..., 1] * sn, -rel[..., 0] * sn + rel[..., 1] * c
-        img[(np.abs(along) <= HALF_LENGTH) & (np.abs(across) <= HALF_WIDTH)] = (220, 30, 30)
-    return img
