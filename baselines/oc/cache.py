@@ -9,7 +9,8 @@ the pipeline's code changes its output). One folder per key under the cache root
     <root>/<key>/value.npz  value.json  stats.json  dataset.npz  entry.json (key, key text, sha256s)
 
 An entry is written into a private temporary folder and moved into place with one
-``os.replace`` (atomic: readers see a whole entry or none); builders of the same key serialise
+``os.replace`` (``envs.atomic_io.atomic_folder``: readers see a whole entry or none, files
+fsync'ed with the umask's mode, as the run store writes); builders of the same key serialise
 on ``<root>/<key>.lock`` so that parallel trials solve once. Only numpy arrays and JSON are
 stored (no pickles).
 """
@@ -19,12 +20,12 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import hashlib
+import io
 import json
 import os
 import shutil
-import tempfile
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,7 @@ import numpy as np
 from pgbaselines.baselines.oc.config import ValueConfig
 from pgbaselines.baselines.oc.dataset import Dataset
 from pgbaselines.baselines.oc.fit import ValueFunction
+from pgbaselines.envs.atomic_io import atomic_folder, atomic_write_bytes, atomic_write_text
 from pgbaselines.envs.task_spec import TaskSpec
 
 PIPELINE_VERSION = "oc-3"  # oc-3: the acceptance check is part of every entry
@@ -99,38 +101,33 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _npz(save: Callable[..., None], arrays: dict[str, np.ndarray]) -> bytes:
+    """The bytes of an .npz archive written by ``save`` (``np.savez`` or ``np.savez_compressed``)."""
+    buffer = io.BytesIO()
+    save(buffer, **arrays)
+    return buffer.getvalue()
+
+
 def save_entry(root: Path, key: str, vf: ValueFunction, stats: dict[str, Any], dataset: Dataset,
                text: str = "") -> Path:
     """Write one entry atomically; returns its folder. A complete, valid entry already there
     (another process won the race) is kept; a damaged one is replaced. Call under
     ``build_lock``."""
-    root.mkdir(parents=True, exist_ok=True)
     final = root / key
-    tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=root))
-    try:
+    with atomic_folder(final) as tmp:
         state = vf.state_dict()
         arrays = {f"w{i}": w for i, w in enumerate(state.pop("weights"))}
         arrays.update({f"norm_{k}": v for k, v in state.pop("norm").items()})
-        np.savez(tmp / "value.npz", **arrays)
-        (tmp / "value.json").write_text(json.dumps(state))
-        np.savez_compressed(tmp / "dataset.npz", **dataset.arrays())
-        (tmp / "stats.json").write_text(json.dumps(stats, default=_json_default, indent=1))
+        atomic_write_bytes(tmp / "value.npz", _npz(np.savez, arrays))
+        atomic_write_text(tmp / "value.json", json.dumps(state))
+        atomic_write_bytes(tmp / "dataset.npz", _npz(np.savez_compressed, dataset.arrays()))
+        atomic_write_text(tmp / "stats.json", json.dumps(stats, default=_json_default, indent=1))
         manifest = {"key": key, "key_text": text, "files": {n: _sha256(tmp / n) for n in ENTRY_FILES}}
-        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1))
-        for p in tmp.iterdir():
-            p.chmod(0o644)  # mkdtemp's 0700 would hide the entry from other users of a shared cache
-        tmp.chmod(0o755)
+        atomic_write_text(tmp / MANIFEST, json.dumps(manifest, indent=1))
         if final.exists() and entry_problem(root, key, text) is not None:
             broken = root / f".broken.{key}.{os.getpid()}"
             os.replace(final, broken)  # the damaged entry goes; under build_lock nobody reads it now
             shutil.rmtree(broken, ignore_errors=True)
-        try:
-            os.replace(tmp, final)
-        except OSError:  # a complete entry is already there
-            shutil.rmtree(tmp, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return final
 
 

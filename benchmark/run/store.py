@@ -26,7 +26,6 @@ import platform
 import shutil
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Iterable, Mapping
 from importlib import metadata
@@ -35,6 +34,9 @@ from typing import Any
 
 import tomli_w
 
+# the suite's one atomic write (fsync'ed, umask mode); atomic_write_bytes is re-exported for the report
+from pgbaselines.envs.atomic_io import atomic_write_bytes as atomic_write_bytes
+from pgbaselines.envs.atomic_io import atomic_write_text
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.run.config import Experiment, TrialConfig
 
@@ -42,33 +44,6 @@ TRACKED_PACKAGES = (
     "pgbaselines", "stable-baselines3", "torch", "gymnasium", "numpy", "casadi", "highway-env",
     "pandas", "rliable", "matplotlib", "ray",
 )
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write via a temporary file in the same folder and ``os.replace`` (never half a file)."""
-    atomic_write_bytes(path, text.encode())
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """``atomic_write_text`` for bytes."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a plain open() would honour the umask
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _nan_to_none(value: Any) -> Any:

@@ -1,0 +1,44 @@
+"""The one atomic write (envs/atomic_io.py) of the run store and the OC cache."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from pgbaselines.envs.atomic_io import atomic_folder, atomic_write_bytes, atomic_write_text
+
+
+@pytest.fixture
+def umask_027():
+    old = os.umask(0o027)
+    try:
+        yield
+    finally:
+        os.umask(old)
+
+
+def test_files_and_folders_get_the_umask_mode_and_leave_no_temporary(tmp_path, umask_027) -> None:
+    atomic_write_text(tmp_path / "sub" / "a.txt", "x")
+    atomic_write_bytes(tmp_path / "sub" / "a.txt", b"y")  # replaces
+    assert (tmp_path / "sub" / "a.txt").read_bytes() == b"y"
+    assert (tmp_path / "sub" / "a.txt").stat().st_mode & 0o777 == 0o640
+    with atomic_folder(tmp_path / "entry") as tmp:
+        atomic_write_text(tmp / "f.json", "{}")
+        assert not (tmp_path / "entry").exists()  # nothing is visible before the block ends
+    assert (tmp_path / "entry").stat().st_mode & 0o777 == 0o750
+    assert (tmp_path / "entry" / "f.json").stat().st_mode & 0o777 == 0o640
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["entry", "sub"]
+    assert os.listdir(tmp_path / "sub") == ["a.txt"]
+
+
+def test_a_finished_folder_is_kept_and_a_failed_one_leaves_nothing(tmp_path) -> None:
+    with atomic_folder(tmp_path / "entry") as tmp:
+        atomic_write_text(tmp / "first", "1")
+    with atomic_folder(tmp_path / "entry") as tmp:  # another writer came second
+        atomic_write_text(tmp / "second", "2")
+    assert os.listdir(tmp_path / "entry") == ["first"]
+    with pytest.raises(RuntimeError), atomic_folder(tmp_path / "other") as tmp:
+        atomic_write_text(tmp / "half", "…")
+        raise RuntimeError("killed half-way")
+    assert sorted(os.listdir(tmp_path)) == ["entry"]
