@@ -26,18 +26,16 @@ import numpy as np
 
 from .config_tools import ConfigError, build_config
 from .geometry import RayCaster
+from .outcomes import EPISODE_OUTCOMES, OUTCOME_NONE
 from .raster import ROBOT, Raster, circle
-from .task_spec import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE, OUTCOME_TRAP, Disc, TaskSpec
+from .task_spec import Disc, TaskSpec
 
 C = TypeVar("C")
 
-INFO_KEYS = (
-    "is_success", "is_collision", "is_trap", "is_timeout",
-    "reward_goal", "reward_collision", "reward_trap", "reward_timeout",
-)  # fmt: skip
-
-
-_INFO_TEMPLATE: dict[str, Any] = dict.fromkeys(INFO_KEYS[:4], False) | dict.fromkeys(INFO_KEYS[4:], 0.0)
+# Every step's info: the outcome flags, then the reward parts (``outcomes.Outcome`` names them).
+_INFO_TEMPLATE: dict[str, Any] = (dict.fromkeys((o.info_key for o in EPISODE_OUTCOMES), False)
+                                  | dict.fromkeys((o.reward_key for o in EPISODE_OUTCOMES), 0.0))
+INFO_KEYS = tuple(_INFO_TEMPLATE)
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -275,15 +273,11 @@ def step_infos(spec: TaskSpec, outcome: np.ndarray, timeout: np.ndarray,
     template: dict[str, Any] = {**_INFO_TEMPLATE, **base} if base else _INFO_TEMPLATE
     infos = [template.copy() for _ in range(outcome.shape[0])]
     for i in np.flatnonzero((outcome != OUTCOME_NONE) | timeout).tolist():
-        o, t = int(outcome[i]), bool(timeout[i])
-        infos[i].update(
-            is_success=o == OUTCOME_GOAL, is_collision=o == OUTCOME_COLLISION, is_trap=o == OUTCOME_TRAP,
-            is_timeout=t,
-            reward_goal=float(spec.goal_reward) if o == OUTCOME_GOAL else 0.0,
-            reward_collision=float(spec.collision_reward) if o == OUTCOME_COLLISION else 0.0,
-            reward_trap=float(spec.trap_reward) if o == OUTCOME_TRAP else 0.0,
-            reward_timeout=float(spec.timeout_reward) if t else 0.0,
-        )
+        code, info = int(outcome[i]), infos[i]
+        for o in EPISODE_OUTCOMES:
+            hit = bool(timeout[i]) if o.code is None else code == o.code
+            info[o.info_key] = hit
+            info[o.reward_key] = spec.reward_of(o) if hit else 0.0
     return infos
 
 

@@ -37,13 +37,9 @@ from .highway_scene import (
     highway,
     highway_task_spec,
 )
+from .outcomes import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE
 from .raster import ROBOT, Raster
-from .task_spec import (
-    OUTCOME_COLLISION,
-    OUTCOME_GOAL,
-    OUTCOME_NONE,
-    TaskSpec,
-)
+from .task_spec import TaskSpec
 
 if TYPE_CHECKING:
     from highway_env.vehicle.kinematics import Vehicle

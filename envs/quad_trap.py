@@ -16,7 +16,8 @@ import numpy as np
 
 from .base import BatchCore, StepResult, TaskEnv, common_task_spec_fields, start_region_problems, wrap_angle
 from .config_tools import ConfigError
-from .task_spec import OUTCOME_COLLISION, Box, StartRegion, StateComponent, TaskSpec
+from .outcomes import OUTCOME_COLLISION
+from .task_spec import Box, StartRegion, StateComponent, TaskSpec
 
 QUAD_TRAP_ID = "pgbaselines/QuadTrap-v1"
 _POS_SLACK = 1.0  # [m] observation bounds beyond the map (positions are clipped there in the obs)

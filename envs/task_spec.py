@@ -18,12 +18,19 @@ from typing import Literal
 import numpy as np
 
 from .geometry import fan_angles
+from .outcomes import (
+    COLLISION,
+    OUTCOME_COLLISION,
+    OUTCOME_GOAL,
+    OUTCOME_NONE,
+    OUTCOME_TRAP,
+    SUCCESS,
+    TIMEOUT,
+    TRAP,
+    Outcome,
+)
 
 RobotType = Literal["car", "quadrotor"]
-Outcome = Literal["none", "goal", "collision", "trap"]
-# Integer codes used by vectorised classification (see ``TaskSpec.classify``).
-OUTCOME_NONE, OUTCOME_GOAL, OUTCOME_COLLISION, OUTCOME_TRAP = 0, 1, 2, 3
-OUTCOME_NAMES: tuple[Outcome, ...] = ("none", "goal", "collision", "trap")
 
 
 @dataclass(frozen=True)
@@ -228,6 +235,12 @@ class TaskSpec:
             out[self.trap.contains(p)] = OUTCOME_TRAP
         out[self.goal.contains(p)] = OUTCOME_GOAL
         return out
+
+    def reward_of(self, outcome: Outcome) -> float:
+        """The reward [reward units] paid on the step that ends an episode with ``outcome``."""
+        rewards = {SUCCESS: self.goal_reward, TRAP: self.trap_reward, COLLISION: self.collision_reward,
+                   TIMEOUT: self.timeout_reward}
+        return float(rewards[outcome])
 
     def reward_of_outcome(self, outcome: np.ndarray) -> np.ndarray:
         table = np.array([self.step_reward, self.goal_reward, self.collision_reward, self.trap_reward])

@@ -3,8 +3,9 @@
 Definitions (all per PPO iteration = one rollout of ``n_steps × n_envs`` env steps):
 
 - **outcome rates**: fractions of the episodes that *ended* during the rollout whose final
-  ``info`` says ``is_success`` / ``is_trap`` / ``is_collision`` / ``is_timeout`` (NaN when no
-  episode ended); ``episodes`` counts them; return and length come from SB3's ``Monitor``
+  ``info`` says ``is_success`` / ``is_trap`` / ``is_collision`` / ``is_timeout`` (or was cut by
+  the time limit), counted by ``pgbaselines.envs.outcomes.outcome_rates`` (NaN when no episode
+  ended); ``episodes`` counts them; return and length come from SB3's ``Monitor``
   ``info["episode"]``.
 - **advantage spread** (paper Fig. 5): statistics of the raw advantages A_t the policy is
   updated with, *before* PPO's per-minibatch normalisation: mean, std, p5, p25, p50, p75, p95
@@ -25,7 +26,8 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-OUTCOME_KEYS = ("is_success", "is_trap", "is_collision", "is_timeout")
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, outcome_rates
+
 _PERCENTILES = (5, 25, 50, 75, 95)
 
 
@@ -53,13 +55,10 @@ def policy_gradient_variance(gradients: list[th.Tensor]) -> dict[str, float]:
 
 def summarize_outcomes(infos: list[dict[str, Any]]) -> dict[str, float]:
     """Outcome rates, mean return and length of the final infos of ended episodes."""
-    n = len(infos)
-    out: dict[str, float] = {"rollout/episodes": float(n)}
-    for key in OUTCOME_KEYS:
-        name = key.removeprefix("is_")
-        out[f"rollout/outcome_{name}_rate"] = (
-            float(np.mean([bool(info.get(key, False)) for info in infos])) if n else float("nan")
-        )
+    out: dict[str, float] = {"rollout/episodes": float(len(infos))}
+    rates = outcome_rates(infos)
+    for o in EPISODE_OUTCOMES:
+        out[f"rollout/outcome_{o.rate_column}"] = rates[o.name]
     returns = [info["episode"]["r"] for info in infos if "episode" in info]
     lengths = [info["episode"]["l"] for info in infos if "episode" in info]
     out["rollout/episode_return"] = float(np.mean(returns)) if returns else float("nan")
@@ -77,11 +76,7 @@ class EpisodeOutcomeCallback(BaseCallback):
     def _on_step(self) -> bool:
         for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
             if done:
-                info = dict(info)
-                # A time-limit end is a timeout even when the env does not report it itself.
-                if info.get("TimeLimit.truncated", False):
-                    info["is_timeout"] = True
-                self._ended.append(info)
+                self._ended.append(dict(info))  # a shallow copy, kept until the iteration's summary
         return True
 
     def pop_iteration(self) -> dict[str, float]:

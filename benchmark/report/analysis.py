@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pgbaselines.envs.outcomes import SUCCESS
 from pgbaselines.report.load import RATE_COLUMNS, RunData
 from pgbaselines.report.stats import (
     PUBLICATION_REPS,
@@ -27,7 +28,7 @@ from pgbaselines.report.stats import (
 
 REFERENCE = "vpi"  # plain PPO: V^π as the baseline
 SUMMARY_METRICS = (*RATE_COLUMNS, "final_return", "final_training_return")
-POI_METRICS = {"success": "success_rate", "return": "final_return"}
+POI_METRICS = {"success": SUCCESS.rate_column, "return": "final_return"}
 
 SUMMARY_COLUMNS = [
     "env", "baseline", "n_trials", "n_planned",
@@ -121,7 +122,7 @@ def aggregate_success(
         columns = []
         for env in run.envs:
             rows = trials[(trials["env"] == env) & (trials["baseline"] == name)].sort_values("seed")
-            columns.append(rows["success_rate"].to_numpy(dtype=np.float64))
+            columns.append(rows[SUCCESS.rate_column].to_numpy(dtype=np.float64))
         lengths = {len(c) for c in columns}
         if len(lengths) != 1 or 0 in lengths:
             continue

@@ -21,10 +21,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, SUCCESS
 from pgbaselines.run.store import trial_problem
 
-OUTCOMES = ("success", "trap", "collision", "timeout")
-RATE_COLUMNS = tuple(f"{o}_rate" for o in OUTCOMES)
+OUTCOMES = tuple(o.name for o in EPISODE_OUTCOMES)  # success, trap, collision, timeout
+RATE_COLUMNS = tuple(o.rate_column for o in EPISODE_OUTCOMES)
 FINAL_WINDOW = 10  # iterations averaged for the "final training return" (rollout returns are noisy)
 SUCCESS_THRESHOLD = 0.8  # "steps to 80 % success": first eval at or above this success rate
 
@@ -205,9 +206,10 @@ def _float(value: Any) -> float:
 
 def steps_to_success(evals: pd.DataFrame, threshold: float = SUCCESS_THRESHOLD) -> float:
     """Env steps of the first evaluation whose success rate is ≥ ``threshold`` (NaN if never)."""
-    if evals.empty or "eval/success_rate" not in evals or "timesteps" not in evals:
+    column = f"eval/{SUCCESS.rate_column}"
+    if evals.empty or column not in evals or "timesteps" not in evals:
         return math.nan
-    hit = evals.loc[evals["eval/success_rate"] >= threshold, "timesteps"]
+    hit = evals.loc[evals[column] >= threshold, "timesteps"]
     return float(hit.iloc[0]) if len(hit) else math.nan
 
 

@@ -8,6 +8,7 @@ from typing import Any
 
 import pandas as pd
 
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
 from pgbaselines.report.load import RunData
 
 PROBE_EPISODES = 1000
@@ -57,9 +58,9 @@ def task_check_lines(run: RunData, probes: list[dict[str, Any]],
         for p in (p for p in probes if p["env"] == env):
             lines += ["### What exploration finds: the initial policy", "",
                       f"The untrained policy of this experiment (same network, initial log σ and observation "
-                      f"normalisation), stochastic, over {p['episodes']} episodes: goal {p['goal']:.3f}, "
-                      f"trap {p['trap']:.3f}, collision {p['collision']:.3f}, timeout {p['timeout']:.3f} "
-                      f"(mean return {p['return']:.1f}).", ""]
+                      f"normalisation), stochastic, over {p['episodes']} episodes: "
+                      + ", ".join(f"{o.label} {p[o.label]:.3f}" for o in EPISODE_OUTCOMES)
+                      + f" (mean return {p['return']:.1f}).", ""]
         rows = [a for a in accepted if a["env"] == env]
         if rows:
             lines += ["### V_oc acceptance", "",

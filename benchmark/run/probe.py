@@ -11,10 +11,11 @@ from __future__ import annotations
 import dataclasses
 
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
 from pgbaselines.run.config import Experiment, TrialConfig
 
 PROBE_SEED = 200_000  # episode seeds of the probe: PROBE_SEED + j, disjoint from training and evaluation
-OUTCOMES = ("goal", "trap", "collision", "timeout")
+OUTCOMES = tuple(o.label for o in EPISODE_OUTCOMES)  # the probe's keys: goal, trap, collision, timeout
 
 
 def probe_trial(experiment: Experiment, env_id: str, baseline: str = "vpi") -> TrialConfig:
@@ -34,8 +35,7 @@ def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_
     th.set_num_threads(1)
     model = build_model(dataclasses.replace(trial, tensorboard=False))
     rates = evaluate_policy_outcomes(model, trial.env_id, episodes, seed, dict(trial.env_config), deterministic=False)
-    out = {name: rates[f"eval/{key}_rate"] for name, key in
-           (("goal", "success"), ("trap", "trap"), ("collision", "collision"), ("timeout", "timeout"))}
+    out = {o.label: rates[f"eval/{o.rate_column}"] for o in EPISODE_OUTCOMES}
     # episodes that ended in none of these (another env's own termination)
     out["other"] = max(0.0, 1.0 - sum(out[k] for k in OUTCOMES))
     out["return"] = rates["eval/return"]

@@ -17,7 +17,7 @@ import numpy as np
 import torch as th
 
 from pgbaselines.envs import make_vec
-from pgbaselines.harness.metrics import OUTCOME_KEYS
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, outcome_rates
 from pgbaselines.harness.obs_norm import NormalizedObservations
 from pgbaselines.harness.ppo import BaselinePPO
 from pgbaselines.run.config import PPOConfig, TrialConfig
@@ -36,7 +36,7 @@ def evaluate_policy_outcomes(
     finished = np.zeros(episodes, dtype=bool)
     returns = np.zeros(episodes)
     lengths = np.zeros(episodes)
-    outcomes = {key: np.zeros(episodes, dtype=bool) for key in OUTCOME_KEYS}
+    final_infos: list[dict[str, Any]] = [{} for _ in range(episodes)]
     while not finished.all():
         action, _ = model.predict(obs, deterministic=deterministic)
         obs, rewards, dones, infos = env.step(action)
@@ -44,14 +44,11 @@ def evaluate_policy_outcomes(
         returns[active] += rewards[active]
         lengths[active] += 1
         for i in np.flatnonzero(active & dones):
-            info = infos[i]
-            for key in OUTCOME_KEYS:
-                outcomes[key][i] = bool(info.get(key, False))
-            if info.get("TimeLimit.truncated", False):
-                outcomes["is_timeout"][i] = True
+            final_infos[i] = infos[i]
             finished[i] = True
     env.close()
-    out = {f"eval/{k.removeprefix('is_')}_rate": float(v.mean()) for k, v in outcomes.items()}
+    rates = outcome_rates(final_infos)
+    out = {f"eval/{o.rate_column}": rates[o.name] for o in EPISODE_OUTCOMES}
     out["eval/return"] = float(returns.mean())
     out["eval/length"] = float(lengths.mean())
     return out
