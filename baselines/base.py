@@ -114,7 +114,8 @@ class Rollout:
     ``critic_advantages`` the GAE advantages of the critic (the ``vpi`` advantage).
     ``last_observations`` / ``last_values`` / ``last_dones`` describe the state after the last
     step (for bootstrapping). ``rewards`` are SB3's: at a time-limit truncation SB3 has already
-    added γ V^π(terminal observation) to the reward (SB3 PR #658). ``truncations[(step, env)]``
+    added γ V^π(terminal observation) to the reward (``OnPolicyAlgorithm.collect_rollouts`` does
+    so whenever ``info["TimeLimit.truncated"]`` is set). ``truncations[(step, env)]``
     holds, for every episode cut by the time limit, its true final observation and the env's own
     reward of that step, so a baseline can bootstrap there with its own value or not at all
     (``rewards_at_truncation``).

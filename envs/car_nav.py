@@ -1,6 +1,6 @@
 """CarNav-v1: a differential-drive car (TurtleBot-like) navigating to a goal among box obstacles.
 
-The paper's first task (§IV-A, DESIGN.md §4), simulated in numpy instead of Gazebo. The physics
+The paper's first task (paper §IV-A), simulated in numpy instead of Gazebo. The physics
 and the lidar live in ``CarNavCore`` (N copies at once); ``CarNavEnv`` is that core with N = 1,
 and ``pgbaselines.envs.vec.BatchedVecEnv`` runs it with N copies.
 """
@@ -23,7 +23,8 @@ _POS_SLACK = 1.0  # [m] observation bounds beyond the map: room for the overshoo
 
 @dataclass(frozen=True)
 class CarNavConfig:
-    """Every number of the car task (DESIGN.md §4); build with ``build_config`` (strict keys)."""
+    """Every number of the car task (units and sources in the field comments, the differences from
+    the paper in ``CarNavEnv``'s docstring); build with ``build_config`` (strict keys)."""
 
     map_bounds: tuple[tuple[float, float], tuple[float, float]] = ((-5.0, 5.0), (-5.0, 5.0))  # [m]
     obstacle_centers: tuple[tuple[float, float], ...] = (

@@ -1,6 +1,6 @@
 """QuadTrap-v1: a planar quadrotor that must climb around obstacles to a goal, past a trap.
 
-The paper's second task (§IV-E, DESIGN.md §4), simulated in numpy instead of ROS. The physics
+The paper's second task (paper §IV-E), simulated in numpy instead of ROS. The physics
 and the rangefinder live in ``QuadTrapCore`` (N copies at once); ``QuadTrapEnv`` is that core
 with N = 1, and ``pgbaselines.envs.vec.BatchedVecEnv`` runs it with N copies.
 """
@@ -25,7 +25,8 @@ _POS_SLACK = 1.0  # [m] observation bounds beyond the map (positions are clipped
 
 @dataclass(frozen=True)
 class QuadTrapConfig:
-    """Every number of the quadrotor task (DESIGN.md §4); build with ``build_config``."""
+    """Every number of the quadrotor task (units and sources in the field comments, the calibrated
+    choices in ``QuadTrapEnv``'s docstring); build with ``build_config``."""
 
     map_bounds: tuple[tuple[float, float], tuple[float, float]] = ((-5.0, 5.0), (0.0, 10.0))  # [m] x, z
     obstacles: tuple[tuple[float, float, float, float], ...] = (

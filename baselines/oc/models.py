@@ -215,7 +215,8 @@ def _rotation6d(ops: Any, x: Sequence[Any], u: Sequence[Any], p: Mapping[str, fl
     ]
 
 
-# Quadrotor constants of DESIGN §4 (QuadTrap-v1): m [kg], l [m], I_yy [kg m²], drags, g [m/s²].
+# Quadrotor constants of QuadTrap-v1 (the paper's planar model, the defaults of envs/quad_trap.py's
+# QuadTrapConfig): m [kg], l [m], I_yy [kg m²], drags, g [m/s²].
 QUAD_DEFAULTS: tuple[tuple[str, float], ...] = (
     ("mass", 1.25),
     ("gravity", 9.81),

@@ -1,7 +1,8 @@
 """A console summary of a run folder: mean final rates per env × baseline (rich table).
 
 This is the CLI's fallback when the report package cannot be imported (e.g. rliable, arch or
-matplotlib broken in an environment — see DESIGN.md §7), so it depends on nothing but the run
+matplotlib broken in an environment — rliable's arch < 8 fails under pandas 3, hence the pandas
+pin in pyproject.toml), so it depends on nothing but the run
 store and rich: plain means over the complete trials, no confidence intervals.
 """
 

@@ -55,7 +55,7 @@ def without_alias(section: Mapping[str, Any]) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyperparameters. Defaults: the paper code's settings (DESIGN.md §5 / issue 3)."""
+    """PPO hyperparameters. Defaults: the settings of the paper authors' public PPO code."""
 
     n_steps: int = 1024  # env steps per env per iteration
     n_envs: int = 1

@@ -7,7 +7,7 @@ which every model runs one PPO iteration in turn (interleaved, so a change of ma
 all baselines alike) and reports per baseline the median wall time per iteration (rollout +
 update), the median process CPU time (less sensitive to other processes on a shared machine),
 the median update part alone (``train/update_seconds``) and both ratios to ``vpi``.
-Targets (issue 5): stein ≤ 1.5×, qprop ≤ 2×.
+Targets (``COST_TARGETS``, reported per row): stein ≤ 1.5×, qprop ≤ 2× the time of ``vpi``.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The public entry points (make_vec, task_spec_of, …), env checkers, determinism, and the
-TaskSpec against an independent reading of DESIGN.md §4 and against the env's own reward."""
+TaskSpec against an independent reading of the envs' docstrings (Rewards) and against the env's own reward."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ QUAD_BOXES = ((-2, 5, 0.75, 0.75), (1, 8.5, 0.75, 0.5), (3.75, 5, 1.5, 0.75), (0
 
 
 def car_reward(x: float, y: float) -> float:
-    """DESIGN.md §4 read independently: goal disc, then 0.3 m from a wall or a 0.7 m box."""
+    """CarNav-v1's reward rule read independently: goal disc, then 0.3 m from a wall or a 0.7 m box."""
     if math.hypot(x - 3.5, y - 3.5) <= 1.0:
         return 1000.0
     if not (-4.7 <= x <= 4.7 and -4.7 <= y <= 4.7):

@@ -1,4 +1,5 @@
-"""TaskSpecs for the OC tests: the envs' own, or hand-made ones following DESIGN §4."""
+"""TaskSpecs for the OC tests: the envs' own, or hand-made ones with the tasks' numbers (CarNav-v1;
+QuadTrap as in its v0: start (3.75, 2) ± 0.5 m, trap on the floor; see ``QuadTrapEnv``'s Version History)."""
 
 from __future__ import annotations
 
