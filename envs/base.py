@@ -55,6 +55,34 @@ def coerce_config(cls: type[C], config: Mapping[str, Any] | C | None) -> C:
     raise ConfigError(f"config: expected a mapping or {cls.__name__}, got {type(config).__name__}")
 
 
+def components_to_state(names: Sequence[str], values: Mapping[str, float]) -> np.ndarray:
+    """Physical state (len(names),) float64 from named components (missing ones are 0)."""
+    unknown = sorted(set(values) - set(names))
+    if unknown:
+        raise ValueError(f"unknown state component {unknown[0]!r}; valid: {', '.join(names)}")
+    return np.array([float(values.get(n, 0.0)) for n in names], dtype=np.float64)
+
+
+def physical_state_from_option(value: Any, names: Sequence[str], low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Physical state (k,) from ``reset(options={"state": value})`` of any suite env: a mapping of
+    component names (missing ones 0) or a sequence of all k components in observation order. The
+    angles (``theta``, ``psi``) are wrapped; the state must lie in the observation bounds
+    ``low``/``high`` (k,)."""
+    if isinstance(value, Mapping):
+        state = components_to_state(names, value)
+    else:
+        state = np.array(value, dtype=np.float64).reshape(-1)
+        if state.shape[0] != len(names):
+            raise ValueError(f"state needs {len(names)} values ({', '.join(names)})")
+    for name in ("theta", "psi"):
+        if name in names:
+            i = list(names).index(name)
+            state[i] = wrap_angle(state[i])
+    if np.any(state < low) or np.any(state > high):
+        raise ValueError(f"state {state.tolist()} outside the observation bounds")
+    return state
+
+
 def common_task_spec_fields(cfg: Any) -> dict[str, Any]:
     """The TaskSpec keywords every env config spells the same way: the goal disc, the reward
     values, the timing and the lidar."""
@@ -174,32 +202,14 @@ class BatchCore(ABC, Generic[C]):
 
     def state_from_components(self, values: Mapping[str, float]) -> np.ndarray:
         """Full state (state_dim,) from named physical components (missing ones are 0)."""
-        unknown = sorted(set(values) - set(self.state_names))
-        if unknown:
-            raise ValueError(f"unknown state component {unknown[0]!r}; valid: {', '.join(self.state_names)}")
-        phys = [float(values.get(n, 0.0)) for n in self.state_names]
-        return np.array(phys + list(self.hidden_defaults), dtype=np.float64)
+        return np.concatenate((components_to_state(self.state_names, values), self.hidden_defaults))
 
     def state_from_option(self, value: Any) -> np.ndarray:
-        """State from ``reset(options={"state": value})``: a mapping of component names or a
-        sequence of all physical components in observation order. Must lie in the declared
-        observation bounds (angles are wrapped)."""
-        if isinstance(value, Mapping):
-            state = self.state_from_components(value)
-        else:
-            arr = np.asarray(value, dtype=np.float64).reshape(-1)
-            if arr.shape[0] != len(self.state_names):
-                names = ", ".join(self.state_names)
-                raise ValueError(f"state needs {len(self.state_names)} values ({names})")
-            state = self.state_from_components(dict(zip(self.state_names, arr.tolist(), strict=True)))
+        """Full state from ``reset(options={"state": value})`` (``physical_state_from_option``),
+        the hidden rows at their start values."""
         k = len(self.state_names)
-        for name in ("theta", "psi"):
-            if name in self.state_names:
-                i = self.state_names.index(name)
-                state[i] = wrap_angle(state[i])
-        if np.any(state[:k] < self.obs_low[:k]) or np.any(state[:k] > self.obs_high[:k]):
-            raise ValueError(f"state {state[:k].tolist()} outside the observation bounds")
-        return state
+        phys = physical_state_from_option(value, self.state_names, self.obs_low[:k], self.obs_high[:k])
+        return np.concatenate((phys, self.hidden_defaults))
 
     def _start_sampler(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(low, range, state rows, template state) of the start distribution, built once.

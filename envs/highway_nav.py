@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from .base import coerce_config, step_infos, wrap_angle
+from .base import coerce_config, physical_state_from_option, step_infos, wrap_angle
 from .config_tools import ConfigError
 from .geometry import RayCaster
 from .highway_scene import (
@@ -216,28 +216,12 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
         return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
 
     # -- gymnasium API --------------------------------------------------------------------------
-    def _state_from_option(self, value: Any) -> np.ndarray:
-        names = self.state_names
-        if isinstance(value, Mapping):
-            unknown = sorted(set(value) - set(names))
-            if unknown:
-                raise ValueError(f"unknown state component {unknown[0]!r}; valid: {', '.join(names)}")
-            s = np.array([float(value.get(n, 0.0)) for n in names])
-        else:
-            s = np.asarray(value, dtype=np.float64).reshape(-1)
-            if s.shape[0] != len(names):
-                raise ValueError(f"state needs {len(names)} values ({', '.join(names)})")
-        s[2] = wrap_angle(s[2])
-        if np.any(s < self._obs_low[:4]) or np.any(s > self._obs_high[:4]):
-            raise ValueError(f"state {s.tolist()} outside the observation bounds")
-        return s
-
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         c = self._config
         if options and "state" in options:
-            s = self._state_from_option(options["state"])
+            s = physical_state_from_option(options["state"], self.state_names, self._obs_low[:4], self._obs_high[:4])
         else:  # one rng.uniform call over (x, y, θ, v), as the numpy envs sample their starts
             (cx, cy), (hx, hy) = c.start_center, c.start_half_extents
             low = np.array([cx - hx, cy - hy, c.start_heading[0], c.start_speed[0]])
