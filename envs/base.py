@@ -28,7 +28,7 @@ from .config_tools import ConfigError, build_config
 from .geometry import RayCaster
 from .outcomes import EPISODE_OUTCOMES, OUTCOME_NONE
 from .raster import ROBOT, Raster, circle
-from .task_spec import Disc, TaskSpec
+from .task_spec import Disc, StateComponent, TaskSpec
 
 C = TypeVar("C")
 
@@ -83,10 +83,14 @@ def physical_state_from_option(value: Any, names: Sequence[str], low: np.ndarray
     return state
 
 
-def common_task_spec_fields(cfg: Any) -> dict[str, Any]:
-    """The TaskSpec keywords every env config spells the same way: the goal disc, the reward
-    values, the timing and the lidar."""
+def common_task_spec_fields(cfg: Any, components: Sequence[tuple[str, str, str]]) -> dict[str, Any]:
+    """The TaskSpec keywords every env config spells the same way: the physical state components
+    ``(name, unit, description)`` in observation order (the rays follow them), the map, the goal
+    disc, the reward values, the timing and the rays."""
     return dict(
+        state_components=tuple(StateComponent(n, i, u, d) for i, (n, u, d) in enumerate(components)),
+        map_bounds=cfg.map_bounds,
+        observation_size=len(components) + cfg.n_rays,
         goal=Disc(cfg.goal_center, cfg.goal_radius),
         goal_reward=cfg.goal_reward,
         collision_reward=cfg.collision_reward,
@@ -96,6 +100,17 @@ def common_task_spec_fields(cfg: Any) -> dict[str, Any]:
         n_rays=cfg.n_rays,
         ray_max_range=cfg.ray_max_range,
     )
+
+
+def common_config_problems(cfg: Any) -> list[str]:
+    """What is wrong with the fields every env config has (the rays, the time limit, the timeout
+    penalty); the configs' ``__post_init__`` add their own checks."""
+    problems = []
+    if cfg.n_rays < 1 or cfg.max_episode_steps < 1:
+        problems.append("n_rays and max_episode_steps must be ≥ 1")
+    if cfg.timeout_penalty > 0.0:
+        problems.append("timeout_penalty is the reward added on timeout: use a value ≤ 0, e.g. -400")
+    return problems
 
 
 def start_region_problems(spec: TaskSpec) -> list[str]:

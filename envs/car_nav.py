@@ -13,9 +13,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .base import BatchCore, TaskEnv, common_task_spec_fields, start_region_problems, wrap_angle
+from .base import BatchCore, TaskEnv, common_config_problems, common_task_spec_fields, start_region_problems, wrap_angle
 from .config_tools import ConfigError
-from .task_spec import Box, StartRegion, StateComponent, TaskSpec
+from .task_spec import Box, StartRegion, TaskSpec
 
 CAR_NAV_ID = "pgbaselines/CarNav-v1"
 _POS_SLACK = 1.0  # [m] observation bounds beyond the map: room for the overshoot of a collision step
@@ -60,10 +60,7 @@ class CarNavConfig:
                      "ray_max_range", "obstacle_half_size", "start_half_extent"):
             if getattr(self, name) <= 0.0:
                 problems.append(f"{name} must be > 0")
-        if self.n_rays < 1 or self.max_episode_steps < 1:
-            problems.append("n_rays and max_episode_steps must be ≥ 1")
-        if self.timeout_penalty > 0.0:
-            problems.append("timeout_penalty is the reward added on timeout: use a value ≤ 0, e.g. -400")
+        problems += common_config_problems(self)
         if not problems:
             problems = start_region_problems(car_task_spec(self))
         if problems:
@@ -78,16 +75,13 @@ def car_task_spec(cfg: CarNavConfig, env_id: str = CAR_NAV_ID) -> TaskSpec:
     return TaskSpec(
         env_id=env_id,
         robot_type="car",
-        state_components=tuple(StateComponent(n, i, u, d) for i, (n, u, d) in enumerate(names)),
         position_names=("x", "y"),
-        map_bounds=cfg.map_bounds,
         obstacles=tuple(Box(c, (h, h)) for c in cfg.obstacle_centers),
         collision_margin=cfg.collision_radius,
         collision_shape="round",
         start=StartRegion(cfg.start_center, (cfg.start_half_extent, cfg.start_half_extent),
                           others=(("theta", *cfg.start_theta), ("v", 0.0, 0.0), ("omega", 0.0, 0.0))),
-        **common_task_spec_fields(cfg),
-        observation_size=len(names) + cfg.n_rays,
+        **common_task_spec_fields(cfg, names),
         extra=(("v_min", cfg.v_min), ("v_max", cfg.v_max), ("omega_max", cfg.omega_max),
                ("accel_max", cfg.accel_max), ("alpha_max", cfg.alpha_max)),
         ray_heading_index=2,  # centre-mounted lidar, ray k at θ + 2πk/R (ray 0 straight ahead)

@@ -14,12 +14,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .base import common_task_spec_fields, start_region_problems
+from .base import common_config_problems, common_task_spec_fields, start_region_problems
 from .config_tools import ConfigError
 from .task_spec import (
     Box,
     StartRegion,
-    StateComponent,
     TaskSpec,
 )
 
@@ -116,10 +115,7 @@ class HighwayNavConfig:
         if (self.policy_frequency < 1 or self.simulation_frequency < self.policy_frequency
                 or self.simulation_frequency % self.policy_frequency):
             problems.append("simulation_frequency must be a positive multiple of policy_frequency")
-        if self.n_rays < 1 or self.max_episode_steps < 1:
-            problems.append("n_rays and max_episode_steps must be ≥ 1")
-        if self.timeout_penalty > 0.0:
-            problems.append("timeout_penalty is the reward added on timeout: use a value ≤ 0, e.g. -400")
+        problems += common_config_problems(self)
         if not HALF_WIDTH <= self.collision_margin <= HALF_DIAGONAL:
             problems.append(f"collision_margin must lie in [{HALF_WIDTH}, {HALF_DIAGONAL:.3f}] m (car footprint)")
         if any(h <= 0.0 for *_, hx, hy in self.obstacles for h in (hx, hy)):
@@ -156,16 +152,13 @@ def highway_task_spec(cfg: HighwayNavConfig, env_id: str = HIGHWAY_NAV_ID) -> Ta
     return TaskSpec(
         env_id=env_id,
         robot_type="car",
-        state_components=tuple(StateComponent(n, i, u, d) for i, (n, u, d) in enumerate(names)),
         position_names=("x", "y"),
-        map_bounds=cfg.map_bounds,
         obstacles=tuple(Box((cx, cy), (hx, hy)) for cx, cy, hx, hy in cfg.obstacles),
         collision_margin=cfg.collision_margin,
         collision_shape="round",
         start=StartRegion(cfg.start_center, cfg.start_half_extents,
                           others=(("theta", *cfg.start_heading), ("v", *cfg.start_speed))),
-        **common_task_spec_fields(cfg),
-        observation_size=len(names) + cfg.n_rays,
+        **common_task_spec_fields(cfg, names),
         extra=(
             ("speed_min", cfg.speed_min), ("speed_max", cfg.speed_max), ("accel_max", cfg.accel_max),
             ("steering_max", cfg.steering_max), ("vehicle_length", VEHICLE_LENGTH),

@@ -14,10 +14,18 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .base import BatchCore, StepResult, TaskEnv, common_task_spec_fields, start_region_problems, wrap_angle
+from .base import (
+    BatchCore,
+    StepResult,
+    TaskEnv,
+    common_config_problems,
+    common_task_spec_fields,
+    start_region_problems,
+    wrap_angle,
+)
 from .config_tools import ConfigError
 from .outcomes import OUTCOME_COLLISION
-from .task_spec import Box, StartRegion, StateComponent, TaskSpec
+from .task_spec import Box, StartRegion, TaskSpec
 
 QUAD_TRAP_ID = "pgbaselines/QuadTrap-v1"
 _POS_SLACK = 1.0  # [m] observation bounds beyond the map (positions are clipped there in the obs)
@@ -89,10 +97,7 @@ class QuadTrapConfig:
             problems.append("turnover_angle must be in (0, π) rad or None (off)")
         if not 0.0 <= self.start_pitch_spread < 0.5:
             problems.append("start_pitch_spread must be in [0, 0.5) rad")
-        if self.n_rays < 1 or self.max_episode_steps < 1:
-            problems.append("n_rays and max_episode_steps must be ≥ 1")
-        if self.timeout_penalty > 0.0:
-            problems.append("timeout_penalty is the reward added on timeout: use a value ≤ 0, e.g. -400")
+        problems += common_config_problems(self)
         if not problems:
             problems = start_region_problems(quad_task_spec(self))
         if problems:
@@ -118,19 +123,16 @@ def quad_task_spec(cfg: QuadTrapConfig, env_id: str = QUAD_TRAP_ID) -> TaskSpec:
     return TaskSpec(
         env_id=env_id,
         robot_type="quadrotor",
-        state_components=tuple(StateComponent(n, i, u, d) for i, (n, u, d) in enumerate(names)),
         position_names=("x", "z"),
-        map_bounds=cfg.map_bounds,
         obstacles=tuple(Box((cx, cz), (hw, hh)) for cx, cz, hw, hh in cfg.obstacles),
         collision_margin=cfg.inflation,
         collision_shape="box",
         start=StartRegion(cfg.start_center, (cfg.start_half_extent, cfg.start_half_extent),
                           others=(("v_x", 0.0, 0.0), ("v_z", 0.0, 0.0),
                                   ("psi", -cfg.start_pitch_spread, cfg.start_pitch_spread), ("omega", 0.0, 0.0))),
-        **common_task_spec_fields(cfg),
+        **common_task_spec_fields(cfg, names),
         trap=Box(cfg.trap_center, cfg.trap_half_extents),
         trap_reward=cfg.trap_reward,
-        observation_size=len(names) + cfg.n_rays,
         extra=(("m", cfg.mass), ("l", cfg.arm), ("I_yy", cfg.inertia), ("C_D_v", cfg.drag_v),
                ("C_D_psi", cfg.drag_psi), ("g", cfg.gravity), ("thrust_min", cfg.thrust_min),
                ("thrust_max", cfg.thrust_max), ("motor_time_constant", cfg.motor_time_constant)),
