@@ -6,19 +6,10 @@ import math
 
 import numpy as np
 
+from pgbaselines.envs import outcomes as oc
 from pgbaselines.envs import task_spec_of
 from pgbaselines.envs.base import INFO_KEYS, step_infos
-from pgbaselines.envs.outcomes import (
-    EPISODE_OUTCOMES,
-    OUTCOME_COLLISION,
-    OUTCOME_GOAL,
-    OUTCOME_NONE,
-    OUTCOME_TRAP,
-    SUCCESS,
-    TIMEOUT,
-    ended_as,
-    outcome_rates,
-)
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, ended_as, outcome_rates
 
 
 def test_the_names_the_stored_files_are_read_by() -> None:
@@ -27,13 +18,13 @@ def test_the_names_the_stored_files_are_read_by() -> None:
                                                          "timeout_rate"]
     assert [o.label for o in EPISODE_OUTCOMES] == ["goal", "trap", "collision", "timeout"]
     assert set(INFO_KEYS) == {o.info_key for o in EPISODE_OUTCOMES} | {o.reward_key for o in EPISODE_OUTCOMES}
-    assert {o.code for o in EPISODE_OUTCOMES} == {OUTCOME_GOAL, OUTCOME_TRAP, OUTCOME_COLLISION, None}
+    assert {o.code for o in EPISODE_OUTCOMES} == {oc.OUTCOME_GOAL, oc.OUTCOME_TRAP, oc.OUTCOME_COLLISION, None}
 
 
 def test_step_infos_flag_and_pay_each_outcome() -> None:
     spec = task_spec_of("pgbaselines/QuadTrap-v1")
     assert spec is not None
-    codes = np.array([OUTCOME_NONE, OUTCOME_GOAL, OUTCOME_TRAP, OUTCOME_COLLISION, OUTCOME_NONE])
+    codes = np.array([oc.OUTCOME_NONE, oc.OUTCOME_GOAL, oc.OUTCOME_TRAP, oc.OUTCOME_COLLISION, oc.OUTCOME_NONE])
     infos = step_infos(spec, codes, np.array([False, False, False, False, True]))
     assert [ended_as(i) for i in infos[1:]] == [{o.name: o is want for o in EPISODE_OUTCOMES}
                                                 for want in EPISODE_OUTCOMES]
@@ -41,7 +32,7 @@ def test_step_infos_flag_and_pay_each_outcome() -> None:
     for info, o in zip(infos[1:], EPISODE_OUTCOMES, strict=True):
         assert info[o.reward_key] == spec.reward_of(o) and sum(info[k.reward_key] for k in EPISODE_OUTCOMES) == (
             spec.reward_of(o))
-    assert (spec.reward_of(SUCCESS), spec.reward_of(TIMEOUT)) == (spec.goal_reward, spec.timeout_reward)
+    assert (spec.reward_of(oc.SUCCESS), spec.reward_of(oc.TIMEOUT)) == (spec.goal_reward, spec.timeout_reward)
 
 
 def test_outcome_rates_count_time_limit_ends_as_timeouts() -> None:
