@@ -1,14 +1,14 @@
 """HighwayNav-v1: highway-env's kinematic-bicycle car in a walled yard of static obstacles.
 
-The suite's third car task runs on a simulator nobody here wrote: the
-vehicle, its dynamics, the road, the obstacles, the goal landmark and the collision test are all
-highway-env's (``Vehicle.step``, ``Road.step``, ``RoadObject.handle_collisions``, rotated-rectangle
-separating-axis tests). ``highway_scene`` builds the scene from highway-env's objects; this module maps the
-normalised action onto ``Vehicle.act``, reads ``vehicle.crashed`` / ``landmark.hit`` for the sparse
-reward, and computes the observation itself with numpy — highway-env's built-in observations go
-through pandas data frames and cost milliseconds per step (highway-env's own parking env steps a
-few hundred times per second), while this env steps 4,000–7,000 times per second (see
-``pgbaselines.tools.perf_highway`` for the measurements and the profile).
+The suite's third car task runs on a simulator nobody here wrote: the vehicle, its dynamics, the
+road, the obstacles, the goal landmark and the collision test are all highway-env's
+(``Vehicle.step``, ``Road.step``, ``RoadObject.handle_collisions``, rotated-rectangle
+separating-axis tests). ``highway_scene`` builds the scene from highway-env's objects; this module
+maps the normalised action onto ``Vehicle.act``, reads ``vehicle.crashed`` / ``landmark.hit`` for
+the sparse reward, and computes the observation itself with numpy — highway-env's built-in
+observations go through pandas data frames and cost milliseconds per step (highway-env's own
+parking env steps a few hundred times per second), while this env steps 4,000–7,000 times per
+second (see ``pgbaselines.tools.perf_highway`` for the measurements and the profile).
 
 The ``TaskSpec`` is an abstraction of highway-env's geometry for the OC baseline (see the
 environment docstring, "RL info"); ``tests/envs/test_highway_nav.py`` checks that it agrees with

@@ -2,8 +2,8 @@
 
 This is the CLI's fallback when the report package cannot be imported (e.g. rliable, arch or
 matplotlib broken in an environment — rliable's arch < 8 fails under pandas 3, hence the pandas
-pin in pyproject.toml), so it depends on nothing but the run
-store and rich: plain means over the complete trials, no confidence intervals.
+pin in pyproject.toml), so it depends on nothing but the run store and rich: plain means over the
+complete trials, no confidence intervals.
 """
 
 from __future__ import annotations
