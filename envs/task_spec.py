@@ -145,7 +145,7 @@ class TaskSpec:
             problems.append(f"ray_heading_sign must be 1 or -1, got {self.ray_heading_sign!r}")
         if self.ray_heading_index is not None:
             heading = [c for c in self.state_components if c.index == self.ray_heading_index]
-            if not heading or heading[0].unit != "rad":
+            if not heading or heading[0].unit not in ("rad", ""):  # "": a hand-made spec without units
                 problems.append(f"ray_heading_index {self.ray_heading_index} is not the index of an angle [rad] "
                                 "among the state components")
         first = self.first_ray_index
