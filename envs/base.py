@@ -14,6 +14,7 @@ OC baseline and the env's own reward rule are one piece of code.
 
 from __future__ import annotations
 
+import functools
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
@@ -24,17 +25,17 @@ import gymnasium as gym
 import numpy as np
 
 from .config_tools import ConfigError, build_config
-from .task_spec import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE, OUTCOME_TRAP, Disc, TaskSpec
+from .geometry import RayCaster
+from .outcomes import EPISODE_OUTCOMES, OUTCOME_NONE
+from .raster import ROBOT, Raster, circle
+from .task_spec import Disc, StateComponent, TaskSpec
 
 C = TypeVar("C")
 
-INFO_KEYS = (
-    "is_success", "is_collision", "is_trap", "is_timeout",
-    "reward_goal", "reward_collision", "reward_trap", "reward_timeout",
-)  # fmt: skip
-
-
-_INFO_TEMPLATE: dict[str, Any] = dict.fromkeys(INFO_KEYS[:4], False) | dict.fromkeys(INFO_KEYS[4:], 0.0)
+# Every step's info: the outcome flags, then the reward parts (``outcomes.Outcome`` names them).
+_INFO_TEMPLATE: dict[str, Any] = (dict.fromkeys((o.info_key for o in EPISODE_OUTCOMES), False)
+                                  | dict.fromkeys((o.reward_key for o in EPISODE_OUTCOMES), 0.0))
+INFO_KEYS = tuple(_INFO_TEMPLATE)
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -54,10 +55,42 @@ def coerce_config(cls: type[C], config: Mapping[str, Any] | C | None) -> C:
     raise ConfigError(f"config: expected a mapping or {cls.__name__}, got {type(config).__name__}")
 
 
-def common_task_spec_fields(cfg: Any) -> dict[str, Any]:
-    """The TaskSpec keywords every env config spells the same way: the goal disc, the reward
-    values, the timing and the lidar."""
+def components_to_state(names: Sequence[str], values: Mapping[str, float]) -> np.ndarray:
+    """Physical state (len(names),) float64 from named components (missing ones are 0)."""
+    unknown = sorted(set(values) - set(names))
+    if unknown:
+        raise ValueError(f"unknown state component {unknown[0]!r}; valid: {', '.join(names)}")
+    return np.array([float(values.get(n, 0.0)) for n in names], dtype=np.float64)
+
+
+def physical_state_from_option(value: Any, names: Sequence[str], low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Physical state (k,) from ``reset(options={"state": value})`` of any suite env: a mapping of
+    component names (missing ones 0) or a sequence of all k components in observation order. The
+    angles (``theta``, ``psi``) are wrapped; the state must lie in the observation bounds
+    ``low``/``high`` (k,)."""
+    if isinstance(value, Mapping):
+        state = components_to_state(names, value)
+    else:
+        state = np.array(value, dtype=np.float64).reshape(-1)
+        if state.shape[0] != len(names):
+            raise ValueError(f"state needs {len(names)} values ({', '.join(names)})")
+    for name in ("theta", "psi"):
+        if name in names:
+            i = list(names).index(name)
+            state[i] = wrap_angle(state[i])
+    if np.any(state < low) or np.any(state > high):
+        raise ValueError(f"state {state.tolist()} outside the observation bounds")
+    return state
+
+
+def common_task_spec_fields(cfg: Any, components: Sequence[tuple[str, str, str]]) -> dict[str, Any]:
+    """The TaskSpec keywords every env config spells the same way: the physical state components
+    ``(name, unit, description)`` in observation order (the rays follow them), the map, the goal
+    disc, the reward values, the timing and the rays."""
     return dict(
+        state_components=tuple(StateComponent(n, i, u, d) for i, (n, u, d) in enumerate(components)),
+        map_bounds=cfg.map_bounds,
+        observation_size=len(components) + cfg.n_rays,
         goal=Disc(cfg.goal_center, cfg.goal_radius),
         goal_reward=cfg.goal_reward,
         collision_reward=cfg.collision_reward,
@@ -67,6 +100,17 @@ def common_task_spec_fields(cfg: Any) -> dict[str, Any]:
         n_rays=cfg.n_rays,
         ray_max_range=cfg.ray_max_range,
     )
+
+
+def common_config_problems(cfg: Any) -> list[str]:
+    """What is wrong with the fields every env config has (the rays, the time limit, the timeout
+    penalty); the configs' ``__post_init__`` add their own checks."""
+    problems = []
+    if cfg.n_rays < 1 or cfg.max_episode_steps < 1:
+        problems.append("n_rays and max_episode_steps must be ≥ 1")
+    if cfg.timeout_penalty > 0.0:
+        problems.append("timeout_penalty is the reward added on timeout: use a value ≤ 0, e.g. -400")
+    return problems
 
 
 def start_region_problems(spec: TaskSpec) -> list[str]:
@@ -128,9 +172,17 @@ class BatchCore(ABC, Generic[C]):
     def integrate(self, state: np.ndarray, actions: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
         """Next state (state_dim, N) after one control period under actions (N, 2) in [−1, 1]."""
 
-    @abstractmethod
+    @functools.cached_property
+    def caster(self) -> RayCaster:
+        """The range sensor against the TaskSpec's obstacles and walls (built once)."""
+        return RayCaster(self.spec.obstacles, self.spec.map_bounds, self.spec.ray_max_range)
+
     def rays(self, state: np.ndarray) -> np.ndarray:
-        """Sensor readings [m] (n_rays, N) (axis-first, see ``geometry``)."""
+        """Sensor readings [m] (n_rays, N) (axis-first, see ``geometry``): the fan of
+        ``TaskSpec.ray_angles`` from the positions, cast with ``RayCaster.cast_fan``."""
+        spec = self.spec
+        heading = state[spec.ray_heading_index]  # the physical state rows are in observation order
+        return self.caster.cast_fan(state[self._position_row_list()], heading, spec.ray_heading_sign, spec.n_rays)
 
     def draw_noise(self, rngs: Sequence[np.random.Generator]) -> np.ndarray | None:
         """Process noise for one step, one draw per copy from its own generator (None = off)."""
@@ -141,13 +193,17 @@ class BatchCore(ABC, Generic[C]):
     def state_dim(self) -> int:
         return len(self.state_names) + len(self.hidden_defaults)
 
-    def positions(self, state: np.ndarray) -> np.ndarray:
-        """Positions (N, 2) [m] (a transposed copy of the two position rows)."""
+    def _position_row_list(self) -> list[int]:
+        """State rows of the two position components, looked up once."""
         rows = self.__dict__.get("_position_rows")
         if rows is None:
             rows = [self.state_names.index(n) for n in self.spec.position_names]
             self.__dict__["_position_rows"] = rows
-        return state[rows].T
+        return rows
+
+    def positions(self, state: np.ndarray) -> np.ndarray:
+        """Positions (N, 2) [m] (a transposed copy of the two position rows)."""
+        return state[self._position_row_list()].T
 
     def observe(self, state: np.ndarray) -> np.ndarray:
         """Observation (N, obs_dim) float32: the physical state then the rays, clipped to the
@@ -161,32 +217,14 @@ class BatchCore(ABC, Generic[C]):
 
     def state_from_components(self, values: Mapping[str, float]) -> np.ndarray:
         """Full state (state_dim,) from named physical components (missing ones are 0)."""
-        unknown = sorted(set(values) - set(self.state_names))
-        if unknown:
-            raise ValueError(f"unknown state component {unknown[0]!r}; valid: {', '.join(self.state_names)}")
-        phys = [float(values.get(n, 0.0)) for n in self.state_names]
-        return np.array(phys + list(self.hidden_defaults), dtype=np.float64)
+        return np.concatenate((components_to_state(self.state_names, values), self.hidden_defaults))
 
     def state_from_option(self, value: Any) -> np.ndarray:
-        """State from ``reset(options={"state": value})``: a mapping of component names or a
-        sequence of all physical components in observation order. Must lie in the declared
-        observation bounds (angles are wrapped)."""
-        if isinstance(value, Mapping):
-            state = self.state_from_components(value)
-        else:
-            arr = np.asarray(value, dtype=np.float64).reshape(-1)
-            if arr.shape[0] != len(self.state_names):
-                names = ", ".join(self.state_names)
-                raise ValueError(f"state needs {len(self.state_names)} values ({names})")
-            state = self.state_from_components(dict(zip(self.state_names, arr.tolist(), strict=True)))
+        """Full state from ``reset(options={"state": value})`` (``physical_state_from_option``),
+        the hidden rows at their start values."""
         k = len(self.state_names)
-        for name in ("theta", "psi"):
-            if name in self.state_names:
-                i = self.state_names.index(name)
-                state[i] = wrap_angle(state[i])
-        if np.any(state[:k] < self.obs_low[:k]) or np.any(state[:k] > self.obs_high[:k]):
-            raise ValueError(f"state {state[:k].tolist()} outside the observation bounds")
-        return state
+        phys = physical_state_from_option(value, self.state_names, self.obs_low[:k], self.obs_high[:k])
+        return np.concatenate((phys, self.hidden_defaults))
 
     def _start_sampler(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(low, range, state rows, template state) of the start distribution, built once.
@@ -260,61 +298,26 @@ def step_infos(spec: TaskSpec, outcome: np.ndarray, timeout: np.ndarray,
     template: dict[str, Any] = {**_INFO_TEMPLATE, **base} if base else _INFO_TEMPLATE
     infos = [template.copy() for _ in range(outcome.shape[0])]
     for i in np.flatnonzero((outcome != OUTCOME_NONE) | timeout).tolist():
-        o, t = int(outcome[i]), bool(timeout[i])
-        infos[i].update(
-            is_success=o == OUTCOME_GOAL, is_collision=o == OUTCOME_COLLISION, is_trap=o == OUTCOME_TRAP,
-            is_timeout=t,
-            reward_goal=float(spec.goal_reward) if o == OUTCOME_GOAL else 0.0,
-            reward_collision=float(spec.collision_reward) if o == OUTCOME_COLLISION else 0.0,
-            reward_trap=float(spec.trap_reward) if o == OUTCOME_TRAP else 0.0,
-            reward_timeout=float(spec.timeout_reward) if t else 0.0,
-        )
+        code, info = int(outcome[i]), infos[i]
+        for o in EPISODE_OUTCOMES:
+            hit = bool(timeout[i]) if o.code is None else code == o.code
+            info[o.info_key] = hit
+            info[o.reward_key] = spec.reward_of(o) if hit else 0.0
     return infos
 
 
 def render_rgb(core: BatchCore[Any], state: np.ndarray | None, px_per_m: float = 40.0) -> np.ndarray:
-    """A small top-down raster (H, W, 3) uint8 of the task and one copy's robot and rays; for
-    quick looks only (benchmark.maps draws the documented figure)."""
+    """A small top-down raster (H, W, 3) uint8 of the task (``raster.Raster.background``) and one
+    copy's rays and footprint circle; for quick looks only (``envs.maps`` draws the documented figure)."""
     spec = core.spec
-    (x_lo, x_hi), (y_lo, y_hi) = spec.map_bounds
-    w, h = int((x_hi - x_lo) * px_per_m), int((y_hi - y_lo) * px_per_m)
-    xs = x_lo + (np.arange(w) + 0.5) / px_per_m
-    ys = y_hi - (np.arange(h) + 0.5) / px_per_m  # image rows go downwards
-    grid = np.stack(np.meshgrid(xs, ys), axis=-1)
-    palette = np.array([[255, 255, 255], [120, 220, 120], [255, 205, 205], [255, 200, 90]], dtype=np.uint8)
-    img = palette[spec.classify(grid)]
-    for box in spec.obstacles:
-        img[box.contains(grid)] = (90, 90, 90)
+    raster = Raster(spec.map_bounds, px_per_m)
+    img = raster.background(spec)
     if state is not None:
         col = state[:, None] if state.ndim == 1 else state[:, :1]
         p = core.positions(col)[0]
-        d = core.rays(col)[:, 0]
-        angles = ray_angles(spec, col[:, 0])
-        for k in range(spec.n_rays):
-            t = np.linspace(0.0, d[k], 50)
-            pts = p + t[:, None] * np.array([math.cos(angles[k]), math.sin(angles[k])])
-            _paint(img, pts, (xs, ys, px_per_m), (40, 90, 220))
-        ring = p + spec.collision_margin * np.stack(
-            (np.cos(np.linspace(0, 2 * math.pi, 60)), np.sin(np.linspace(0, 2 * math.pi, 60))), axis=-1)
-        _paint(img, ring, (xs, ys, px_per_m), (220, 30, 30))
+        raster.paint_rays(img, p, spec.ray_angles(col[:, 0]), core.rays(col)[:, 0])
+        raster.paint(img, ROBOT, polyline=circle(p, spec.collision_margin))
     return img
-
-
-def ray_angles(spec: TaskSpec, state_or_obs: np.ndarray) -> np.ndarray:
-    """World angles [rad] of the rays for one state or observation vector, from the TaskSpec's
-    ray convention: angle_k = sign · heading + 2πk / n_rays."""
-    heading = float(state_or_obs[int(spec.constant("ray_heading_index"))])
-    sign = spec.constant("ray_heading_sign")
-    return sign * heading + 2.0 * math.pi * np.arange(spec.n_rays) / spec.n_rays
-
-
-def _paint(img: np.ndarray, pts: np.ndarray, grid: tuple[np.ndarray, np.ndarray, float],
-           color: tuple[int, int, int]) -> None:
-    xs, ys, ppm = grid
-    cols = np.floor((pts[:, 0] - xs[0]) * ppm + 0.5).astype(int)
-    rows = np.floor((ys[0] - pts[:, 1]) * ppm + 0.5).astype(int)
-    ok = (cols >= 0) & (cols < img.shape[1]) & (rows >= 0) & (rows < img.shape[0])
-    img[rows[ok], cols[ok]] = color
 
 
 class TaskEnv(gym.Env[np.ndarray, np.ndarray], Generic[C]):

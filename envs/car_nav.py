@@ -1,6 +1,6 @@
 """CarNav-v1: a differential-drive car (TurtleBot-like) navigating to a goal among box obstacles.
 
-The paper's first task (§IV-A, DESIGN.md §4), simulated in numpy instead of Gazebo. The physics
+The paper's first task (paper §IV-A), simulated in numpy instead of Gazebo. The physics
 and the lidar live in ``CarNavCore`` (N copies at once); ``CarNavEnv`` is that core with N = 1,
 and ``pgbaselines.envs.vec.BatchedVecEnv`` runs it with N copies.
 """
@@ -13,10 +13,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .base import BatchCore, TaskEnv, common_task_spec_fields, start_region_problems, wrap_angle
+from .base import BatchCore, TaskEnv, common_config_problems, common_task_spec_fields, start_region_problems, wrap_angle
 from .config_tools import ConfigError
-from .geometry import RayCaster
-from .task_spec import Box, StartRegion, StateComponent, TaskSpec
+from .task_spec import Box, StartRegion, TaskSpec
 
 CAR_NAV_ID = "pgbaselines/CarNav-v1"
 _POS_SLACK = 1.0  # [m] observation bounds beyond the map: room for the overshoot of a collision step
@@ -24,7 +23,8 @@ _POS_SLACK = 1.0  # [m] observation bounds beyond the map: room for the overshoo
 
 @dataclass(frozen=True)
 class CarNavConfig:
-    """Every number of the car task (DESIGN.md §4); build with ``build_config`` (strict keys)."""
+    """Every number of the car task (units and sources in the field comments, the differences from
+    the paper in ``CarNavEnv``'s docstring); build with ``build_config`` (strict keys)."""
 
     map_bounds: tuple[tuple[float, float], tuple[float, float]] = ((-5.0, 5.0), (-5.0, 5.0))  # [m]
     obstacle_centers: tuple[tuple[float, float], ...] = (  # [m] centres of the square obstacles
@@ -60,10 +60,7 @@ class CarNavConfig:
                      "ray_max_range", "obstacle_half_size", "start_half_extent"):
             if getattr(self, name) <= 0.0:
                 problems.append(f"{name} must be > 0")
-        if self.n_rays < 1 or self.max_episode_steps < 1:
-            problems.append("n_rays and max_episode_steps must be ≥ 1")
-        if self.timeout_penalty > 0.0:
-            problems.append("timeout_penalty is the reward added on timeout: use a value ≤ 0, e.g. -400")
+        problems += common_config_problems(self)
         if not problems:
             problems = start_region_problems(car_task_spec(self))
         if problems:
@@ -78,19 +75,16 @@ def car_task_spec(cfg: CarNavConfig, env_id: str = CAR_NAV_ID) -> TaskSpec:
     return TaskSpec(
         env_id=env_id,
         robot_type="car",
-        state_components=tuple(StateComponent(n, i, u, d) for i, (n, u, d) in enumerate(names)),
         position_names=("x", "y"),
-        map_bounds=cfg.map_bounds,
         obstacles=tuple(Box(c, (h, h)) for c in cfg.obstacle_centers),
         collision_margin=cfg.collision_radius,
         collision_shape="round",
         start=StartRegion(cfg.start_center, (cfg.start_half_extent, cfg.start_half_extent),
                           others=(("theta", *cfg.start_theta), ("v", 0.0, 0.0), ("omega", 0.0, 0.0))),
-        **common_task_spec_fields(cfg),
-        observation_size=len(names) + cfg.n_rays,
+        **common_task_spec_fields(cfg, names),
         extra=(("v_min", cfg.v_min), ("v_max", cfg.v_max), ("omega_max", cfg.omega_max),
-               ("accel_max", cfg.accel_max), ("alpha_max", cfg.alpha_max),
-               ("ray_first_index", float(len(names))), ("ray_heading_index", 2.0), ("ray_heading_sign", 1.0)),
+               ("accel_max", cfg.accel_max), ("alpha_max", cfg.alpha_max)),
+        ray_heading_index=2,  # centre-mounted lidar, ray k at θ + 2πk/R (ray 0 straight ahead)
     )
 
 
@@ -115,7 +109,6 @@ class CarNavCore(BatchCore[CarNavConfig]):
         # float32-representable bounds, so clipping in float64 then casting stays inside the Box
         self.obs_low = np.asarray(low, dtype=np.float32).astype(np.float64)
         self.obs_high = np.asarray(high, dtype=np.float32).astype(np.float64)
-        self.caster = RayCaster(self.spec.obstacles, config.map_bounds, config.ray_max_range)
 
     def integrate(self, state: np.ndarray, actions: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
         c = self.config
@@ -133,10 +126,6 @@ class CarNavCore(BatchCore[CarNavConfig]):
         np.add(y, step * np.sin(theta), out=out[1])
         out[2] = wrap_angle(theta + w_new * c.dt)
         return out
-
-    def rays(self, state: np.ndarray) -> np.ndarray:
-        # centre-mounted lidar, ray k at θ + 2πk/R (ray 0 straight ahead)
-        return self.caster.cast_fan(state[:2], state[2], 1.0, self.config.n_rays)
 
 
 class CarNavEnv(TaskEnv[CarNavConfig]):

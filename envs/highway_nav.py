@@ -1,14 +1,14 @@
 """HighwayNav-v1: highway-env's kinematic-bicycle car in a walled yard of static obstacles.
 
-The suite's third car task runs on a simulator nobody here wrote (DESIGN.md §4, issue 7): the
-vehicle, its dynamics, the road, the obstacles, the goal landmark and the collision test are all
-highway-env's (``Vehicle.step``, ``Road.step``, ``RoadObject.handle_collisions``, rotated-rectangle
-separating-axis tests). ``highway_scene`` builds the scene from highway-env's objects; this module maps the
-normalised action onto ``Vehicle.act``, reads ``vehicle.crashed`` / ``landmark.hit`` for the sparse
-reward, and computes the observation itself with numpy — highway-env's built-in observations go
-through pandas data frames and cost milliseconds per step (DESIGN.md §7: its parking scene steps
-200–340 times per second), while this env steps 4,000–7,000 times per second (see
-``pgbaselines.tools.perf_highway`` for the measurements and the profile).
+The suite's third car task runs on a simulator nobody here wrote: the vehicle, its dynamics, the
+road, the obstacles, the goal landmark and the collision test are all highway-env's
+(``Vehicle.step``, ``Road.step``, ``RoadObject.handle_collisions``, rotated-rectangle
+separating-axis tests). ``highway_scene`` builds the scene from highway-env's objects; this module
+maps the normalised action onto ``Vehicle.act``, reads ``vehicle.crashed`` / ``landmark.hit`` for
+the sparse reward, and computes the observation itself with numpy — highway-env's built-in
+observations go through pandas data frames and cost milliseconds per step (highway-env's own
+parking env steps a few hundred times per second), while this env steps 4,000–7,000 times per
+second (see ``pgbaselines.tools.perf_highway`` for the measurements and the profile).
 
 The ``TaskSpec`` is an abstraction of highway-env's geometry for the OC baseline (see the
 environment docstring, "RL info"); ``tests/envs/test_highway_nav.py`` checks that it agrees with
@@ -24,28 +24,28 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from .base import coerce_config, step_infos, wrap_angle
+from .base import coerce_config, physical_state_from_option, step_infos, wrap_angle
 from .config_tools import ConfigError
 from .geometry import RayCaster
 from .highway_scene import (
     _POS_SLACK,
     HALF_DIAGONAL,
+    HALF_LENGTH,
+    HALF_WIDTH,
     HighwayNavConfig,
     build_road,
     highway,
     highway_task_spec,
-    render_raster,
 )
-from .task_spec import (
-    OUTCOME_COLLISION,
-    OUTCOME_GOAL,
-    OUTCOME_NONE,
-    TaskSpec,
-)
+from .outcomes import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE
+from .raster import ROBOT, Raster
+from .task_spec import TaskSpec
 
 if TYPE_CHECKING:
     from highway_env.vehicle.kinematics import Vehicle
     from highway_env.vehicle.objects import RoadObject
+
+_PAD = (240, 200, 40)  # raster colour of the goal Landmark's square
 
 
 class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -170,7 +170,6 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
         self._obj_reach = ((np.array([o.diagonal for o in self.scene_objects]) + 2.0 * HALF_DIAGONAL) / 2.0
                            + v_reach * (c.dt + 1.0 / c.simulation_frequency) + 1.0)  # (K,) [m]
         self.caster = RayCaster(self._spec.obstacles, c.map_bounds, c.ray_max_range)
-        self._ray_offsets = 2.0 * math.pi * np.arange(c.n_rays) / c.n_rays  # [rad], ray 0 ahead
         (x_lo, x_hi), (y_lo, y_hi) = c.map_bounds
         dv = c.accel_max / c.simulation_frequency  # [m/s] largest soft-limit overshoot of the speed
         low = [x_lo - _POS_SLACK, y_lo - _POS_SLACK, -math.pi, c.speed_min - dv] + [0.0] * c.n_rays
@@ -208,7 +207,7 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
     # -- sensing ------------------------------------------------------------------------------------
     def rays(self, state: np.ndarray) -> np.ndarray:
         """Ray readings [m] (n_rays,) of a state (x, y, θ, …)."""
-        angles = state[2] + self._ray_offsets
+        angles = self._spec.ray_angles(state)
         return self.caster.cast(np.asarray(state[:2], dtype=np.float64)[None], angles[None])[0]
 
     def _observe(self) -> np.ndarray:
@@ -217,28 +216,12 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
         return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
 
     # -- gymnasium API --------------------------------------------------------------------------
-    def _state_from_option(self, value: Any) -> np.ndarray:
-        names = self.state_names
-        if isinstance(value, Mapping):
-            unknown = sorted(set(value) - set(names))
-            if unknown:
-                raise ValueError(f"unknown state component {unknown[0]!r}; valid: {', '.join(names)}")
-            s = np.array([float(value.get(n, 0.0)) for n in names])
-        else:
-            s = np.asarray(value, dtype=np.float64).reshape(-1)
-            if s.shape[0] != len(names):
-                raise ValueError(f"state needs {len(names)} values ({', '.join(names)})")
-        s[2] = wrap_angle(s[2])
-        if np.any(s < self._obs_low[:4]) or np.any(s > self._obs_high[:4]):
-            raise ValueError(f"state {s.tolist()} outside the observation bounds")
-        return s
-
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         c = self._config
         if options and "state" in options:
-            s = self._state_from_option(options["state"])
+            s = physical_state_from_option(options["state"], self.state_names, self._obs_low[:4], self._obs_high[:4])
         else:  # one rng.uniform call over (x, y, θ, v), as the numpy envs sample their starts
             (cx, cy), (hx, hy) = c.start_center, c.start_half_extents
             low = np.array([cx - hx, cy - hy, c.start_heading[0], c.start_speed[0]])
@@ -281,6 +264,18 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._observe(), reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """A small top-down raster (H, W, 3) uint8 at 10 px/m (600 × 400 for the 60 m × 40 m yard):
+        the RL info's regions and obstacles (``raster.Raster.background``), the pad's square
+        yellow, the rays, and the car's highway-env rectangle red (not the TaskSpec's disc)."""
         if self.render_mode != "rgb_array":
             return None
-        return render_raster(self)
+        spec = self._spec
+        raster = Raster(spec.map_bounds, px_per_m=10.0)
+        img = raster.background(spec)
+        pad = np.all(np.abs(raster.grid - np.asarray(spec.goal.center)) <= self._config.goal_half_size, axis=-1)
+        raster.paint(img, _PAD, mask=pad)
+        if self.vehicle is not None:
+            s = self.state
+            raster.paint_rays(img, s[:2], spec.ray_angles(s), self.rays(s))
+            raster.paint(img, ROBOT, mask=raster.rotated_box(s[:2], float(s[2]), HALF_LENGTH, HALF_WIDTH))
+        return img

@@ -1,6 +1,7 @@
-"""The HighwayNav-v1 scene: its config, its TaskSpec (the OC baseline's abstraction of it), the
-yard built from highway-env's own ``Road``, ``Obstacle`` and ``Landmark`` objects, and a small
-raster renderer. The env itself (stepping, observation, reward) is ``highway_nav.HighwayNavEnv``.
+"""The HighwayNav-v1 scene: its config, its TaskSpec (the OC baseline's abstraction of it) and
+the yard built from highway-env's own ``Road``, ``Obstacle`` and ``Landmark`` objects. The env
+itself (stepping, observation, reward, rendering) is ``highway_nav.HighwayNavEnv``, which imports
+this module (never the other way round).
 """
 
 from __future__ import annotations
@@ -13,20 +14,17 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .base import common_task_spec_fields, start_region_problems
+from .base import common_config_problems, common_task_spec_fields, start_region_problems
 from .config_tools import ConfigError
 from .task_spec import (
     Box,
     StartRegion,
-    StateComponent,
     TaskSpec,
 )
 
 if TYPE_CHECKING:
     from highway_env.road.road import Road
     from highway_env.vehicle.objects import Landmark, Obstacle, RoadObject
-
-    from .highway_nav import HighwayNavEnv
 
 
 HIGHWAY_NAV_ID = "pgbaselines/HighwayNav-v1"
@@ -117,10 +115,7 @@ class HighwayNavConfig:
         if (self.policy_frequency < 1 or self.simulation_frequency < self.policy_frequency
                 or self.simulation_frequency % self.policy_frequency):
             problems.append("simulation_frequency must be a positive multiple of policy_frequency")
-        if self.n_rays < 1 or self.max_episode_steps < 1:
-            problems.append("n_rays and max_episode_steps must be ≥ 1")
-        if self.timeout_penalty > 0.0:
-            problems.append("timeout_penalty is the reward added on timeout: use a value ≤ 0, e.g. -400")
+        problems += common_config_problems(self)
         if not HALF_WIDTH <= self.collision_margin <= HALF_DIAGONAL:
             problems.append(f"collision_margin must lie in [{HALF_WIDTH}, {HALF_DIAGONAL:.3f}] m (car footprint)")
         if any(h <= 0.0 for *_, hx, hy in self.obstacles for h in (hx, hy)):
@@ -157,24 +152,21 @@ def highway_task_spec(cfg: HighwayNavConfig, env_id: str = HIGHWAY_NAV_ID) -> Ta
     return TaskSpec(
         env_id=env_id,
         robot_type="car",
-        state_components=tuple(StateComponent(n, i, u, d) for i, (n, u, d) in enumerate(names)),
         position_names=("x", "y"),
-        map_bounds=cfg.map_bounds,
         obstacles=tuple(Box((cx, cy), (hx, hy)) for cx, cy, hx, hy in cfg.obstacles),
         collision_margin=cfg.collision_margin,
         collision_shape="round",
         start=StartRegion(cfg.start_center, cfg.start_half_extents,
                           others=(("theta", *cfg.start_heading), ("v", *cfg.start_speed))),
-        **common_task_spec_fields(cfg),
-        observation_size=len(names) + cfg.n_rays,
+        **common_task_spec_fields(cfg, names),
         extra=(
             ("speed_min", cfg.speed_min), ("speed_max", cfg.speed_max), ("accel_max", cfg.accel_max),
             ("steering_max", cfg.steering_max), ("vehicle_length", VEHICLE_LENGTH),
             ("vehicle_width", VEHICLE_WIDTH),
             # |dθ/dt| ≤ this · |v| [rad/m]: highway-env's θ̇ = v sin β / (L/2), tan β = tan δ / 2
             ("turn_rate_per_speed", math.sin(math.atan(0.5 * math.tan(cfg.steering_max))) / HALF_LENGTH),
-            ("ray_first_index", float(len(names))), ("ray_heading_index", 2.0), ("ray_heading_sign", 1.0),
         ),
+        ray_heading_index=2,  # rays from the car centre, ray k at θ + 2πk/R (ray 0 straight ahead)
     )  # fmt: skip
 
 
@@ -217,33 +209,3 @@ def build_road(cfg: HighwayNavConfig) -> tuple[Road, list[Obstacle], Landmark]:
     goal = _sized(hw.Landmark(road, list(cfg.goal_center)), 2.0 * cfg.goal_half_size, 2.0 * cfg.goal_half_size)
     road.objects.extend([*obstacles, goal])
     return road, obstacles, goal
-
-
-def render_raster(env: HighwayNavEnv, px_per_m: float = 10.0) -> np.ndarray:
-    """A small top-down raster (H, W, 3) uint8: the RL info's regions (goal disc green, TaskSpec
-    collision zone pink), obstacles grey, the pad's square yellow, the car's highway-env rectangle
-    red and its rays blue. For quick looks only (``pgbaselines.envs.maps`` draws the documented figure)."""
-    spec = env.task_spec
-    (x_lo, x_hi), (y_lo, y_hi) = spec.map_bounds
-    xs = x_lo + (np.arange(int((x_hi - x_lo) * px_per_m)) + 0.5) / px_per_m  # [m] pixel centres
-    ys = y_hi - (np.arange(int((y_hi - y_lo) * px_per_m)) + 0.5) / px_per_m  # image rows go down
-    grid = np.stack(np.meshgrid(xs, ys), axis=-1)
-    palette = np.array([[255, 255, 255], [120, 220, 120], [255, 205, 205], [255, 200, 90]], dtype=np.uint8)
-    img = palette[spec.classify(grid)]
-    for box in spec.obstacles:
-        img[box.contains(grid)] = (90, 90, 90)
-    pad = env.config.goal_half_size
-    img[np.all(np.abs(grid - np.asarray(spec.goal.center)) <= pad, axis=-1)] = (240, 200, 40)
-    if env.vehicle is not None:
-        s = env.state
-        for k, d in enumerate(env.rays(s)):
-            a = s[2] + 2.0 * math.pi * k / spec.n_rays
-            pts = s[:2] + np.linspace(0.0, d, 80)[:, None] * np.array([math.cos(a), math.sin(a)])
-            cols = np.clip(((pts[:, 0] - x_lo) * px_per_m).astype(int), 0, len(xs) - 1)
-            rows = np.clip(((y_hi - pts[:, 1]) * px_per_m).astype(int), 0, len(ys) - 1)
-            img[rows, cols] = (40, 90, 220)
-        rel = grid - s[:2]
-        c, sn = math.cos(s[2]), math.sin(s[2])
-        along, across = rel[..., 0] * c + rel[..., 1] * sn, -rel[..., 0] * sn + rel[..., 1] * c
-        img[(np.abs(along) <= HALF_LENGTH) & (np.abs(across) <= HALF_WIDTH)] = (220, 30, 30)
-    return img

@@ -1,6 +1,6 @@
 """QuadTrap-v1: a planar quadrotor that must climb around obstacles to a goal, past a trap.
 
-The paper's second task (§IV-E, DESIGN.md §4), simulated in numpy instead of ROS. The physics
+The paper's second task (paper §IV-E), simulated in numpy instead of ROS. The physics
 and the rangefinder live in ``QuadTrapCore`` (N copies at once); ``QuadTrapEnv`` is that core
 with N = 1, and ``pgbaselines.envs.vec.BatchedVecEnv`` runs it with N copies.
 """
@@ -14,10 +14,18 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .base import BatchCore, StepResult, TaskEnv, common_task_spec_fields, start_region_problems, wrap_angle
+from .base import (
+    BatchCore,
+    StepResult,
+    TaskEnv,
+    common_config_problems,
+    common_task_spec_fields,
+    start_region_problems,
+    wrap_angle,
+)
 from .config_tools import ConfigError
-from .geometry import RayCaster
-from .task_spec import OUTCOME_COLLISION, Box, StartRegion, StateComponent, TaskSpec
+from .outcomes import OUTCOME_COLLISION
+from .task_spec import Box, StartRegion, TaskSpec
 
 QUAD_TRAP_ID = "pgbaselines/QuadTrap-v1"
 _POS_SLACK = 1.0  # [m] observation bounds beyond the map (positions are clipped there in the obs)
@@ -25,7 +33,8 @@ _POS_SLACK = 1.0  # [m] observation bounds beyond the map (positions are clipped
 
 @dataclass(frozen=True)
 class QuadTrapConfig:
-    """Every number of the quadrotor task (DESIGN.md §4); build with ``build_config``."""
+    """Every number of the quadrotor task (units and sources in the field comments, the calibrated
+    choices in ``QuadTrapEnv``'s docstring); build with ``build_config``."""
 
     map_bounds: tuple[tuple[float, float], tuple[float, float]] = ((-5.0, 5.0), (0.0, 10.0))  # [m] x, z
     obstacles: tuple[tuple[float, float, float, float], ...] = (  # [m] (x, z, half width, half height)
@@ -88,10 +97,7 @@ class QuadTrapConfig:
             problems.append("turnover_angle must be in (0, π) rad or None (off)")
         if not 0.0 <= self.start_pitch_spread < 0.5:
             problems.append("start_pitch_spread must be in [0, 0.5) rad")
-        if self.n_rays < 1 or self.max_episode_steps < 1:
-            problems.append("n_rays and max_episode_steps must be ≥ 1")
-        if self.timeout_penalty > 0.0:
-            problems.append("timeout_penalty is the reward added on timeout: use a value ≤ 0, e.g. -400")
+        problems += common_config_problems(self)
         if not problems:
             problems = start_region_problems(quad_task_spec(self))
         if problems:
@@ -117,24 +123,23 @@ def quad_task_spec(cfg: QuadTrapConfig, env_id: str = QUAD_TRAP_ID) -> TaskSpec:
     return TaskSpec(
         env_id=env_id,
         robot_type="quadrotor",
-        state_components=tuple(StateComponent(n, i, u, d) for i, (n, u, d) in enumerate(names)),
         position_names=("x", "z"),
-        map_bounds=cfg.map_bounds,
         obstacles=tuple(Box((cx, cz), (hw, hh)) for cx, cz, hw, hh in cfg.obstacles),
         collision_margin=cfg.inflation,
         collision_shape="box",
         start=StartRegion(cfg.start_center, (cfg.start_half_extent, cfg.start_half_extent),
                           others=(("v_x", 0.0, 0.0), ("v_z", 0.0, 0.0),
                                   ("psi", -cfg.start_pitch_spread, cfg.start_pitch_spread), ("omega", 0.0, 0.0))),
-        **common_task_spec_fields(cfg),
+        **common_task_spec_fields(cfg, names),
         trap=Box(cfg.trap_center, cfg.trap_half_extents),
         trap_reward=cfg.trap_reward,
-        observation_size=len(names) + cfg.n_rays,
         extra=(("m", cfg.mass), ("l", cfg.arm), ("I_yy", cfg.inertia), ("C_D_v", cfg.drag_v),
                ("C_D_psi", cfg.drag_psi), ("g", cfg.gravity), ("thrust_min", cfg.thrust_min),
-               ("thrust_max", cfg.thrust_max), ("motor_time_constant", cfg.motor_time_constant),
-               ("ray_first_index", float(len(names))), ("ray_heading_index", 4.0),
-               ("ray_heading_sign", -1.0)),
+               ("thrust_max", cfg.thrust_max), ("motor_time_constant", cfg.motor_time_constant)),
+        # body-fixed rangefinder: ray k at body angle 45°·k from the body x axis towards the
+        # thrust axis; in the world (x, z) plane that is the angle 45°·k − ψ
+        ray_heading_index=4,
+        ray_heading_sign=-1,
     )
 
 
@@ -160,7 +165,6 @@ class QuadTrapCore(BatchCore[QuadTrapConfig]):
         high = [x_hi + s, vb, z_hi + s, vb, math.pi, wb] + [c.ray_max_range] * c.n_rays
         self.obs_low = np.asarray(low, dtype=np.float32).astype(np.float64)
         self.obs_high = np.asarray(high, dtype=np.float32).astype(np.float64)
-        self.caster = RayCaster(self.spec.obstacles, c.map_bounds, c.ray_max_range)
         # exact discretisation of dF/dt = (F_cmd − F)/τ over one step; 1 = no lag
         self._lag_gain = 1.0 - math.exp(-c.dt / c.motor_time_constant) if c.motor_time_constant > 0 else 1.0
         self.noise_enabled = c.accel_noise_std > 0.0 or c.angular_accel_noise_std > 0.0
@@ -222,11 +226,6 @@ class QuadTrapCore(BatchCore[QuadTrapConfig]):
         timeout = res.truncated & ~terminated
         reward = self.spec.reward_of_outcome(outcome) + self.spec.timeout_reward * timeout
         return StepResult(res.state, reward, terminated, res.truncated, outcome, timeout)
-
-    def rays(self, state: np.ndarray) -> np.ndarray:
-        # body-fixed rangefinder: ray k at body angle 45°·k from the body x axis towards the
-        # thrust axis; in the world (x, z) plane that is the angle 45°·k − ψ
-        return self.caster.cast_fan(state[0:3:2], state[4], -1.0, self.config.n_rays)
 
 
 class QuadTrapEnv(TaskEnv[QuadTrapConfig]):

@@ -95,7 +95,7 @@ def build(task: TaskSpec | None, config: Mapping[str, Any] | ValueConfig | None 
                 if hit is None:
                     return _build_fresh(task, cfg, choice, spec, key, root, t0)
         vf, stats = hit
-        vf._task = task
+        vf.attach_task(task)
         stats = dict(stats, cache_hit=True, wall_time=time.perf_counter() - t0)
         return OCBuild(vf, stats, choice, spec, key, root)
     return _build_fresh(task, cfg, choice, spec, key, root, t0)

@@ -16,14 +16,14 @@ import numpy as np
 import pandas as pd
 from matplotlib.ticker import EngFormatter
 
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
 from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.load import RunData, TrialData, series
 from pgbaselines.report.style import new_figure, save_figure, style_axes
 from pgbaselines.run.store import env_slug
 
 ADVANTAGE_BLOCK = 10  # iterations averaged per point of the advantage-spread plot (paper Fig. 5)
-OUTCOME_LABELS = {"success_rate": "success", "trap_rate": "trap", "collision_rate": "collision",
-                  "timeout_rate": "timeout"}
+OUTCOME_LABELS = {o.rate_column: o.name for o in EPISODE_OUTCOMES}
 
 
 @dataclass(frozen=True)

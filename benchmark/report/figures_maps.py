@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, TIMEOUT, ended_as
 from pgbaselines.report.figures import FigureResult
 from pgbaselines.report.load import RunData, TrialData
 from pgbaselines.report.style import OUTCOME_STYLE, new_figure, save_figure
@@ -40,10 +41,9 @@ class Path2D:
 
 
 def _outcome(info: Mapping[str, Any]) -> str:
-    for key, name in (("is_success", "success"), ("is_trap", "trap"), ("is_collision", "collision")):
-        if info.get(key, False):
-            return name
-    return "timeout"
+    """The name of the outcome an episode's final ``info`` reports (timeout when none is flagged)."""
+    flags = ended_as(info)
+    return next((o.name for o in EPISODE_OUTCOMES if flags[o.name] and o is not TIMEOUT), TIMEOUT.name)
 
 
 def _env_config(trial: TrialData) -> dict[str, Any] | None:

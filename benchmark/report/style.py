@@ -13,12 +13,12 @@ metadata removed, which makes the bytes a function of the drawing alone.
 from __future__ import annotations
 
 import io
-import os
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
 from matplotlib.figure import Figure
+
+from pgbaselines.envs.atomic_io import atomic_write_bytes
 
 BASELINE_COLORS: dict[str, str] = {
     "vpi": "#d62728",  # red: plain PPO (paper: "w/o OC")
@@ -62,13 +62,5 @@ def save_figure(fig: Figure, path: Path) -> Path:
     """Write ``fig`` as PNG atomically, without timestamps or software strings."""
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=DPI, metadata=PNG_METADATA)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(buffer.getvalue())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, buffer.getvalue())
     return path

@@ -1,8 +1,9 @@
 """A console summary of a run folder: mean final rates per env × baseline (rich table).
 
 This is the CLI's fallback when the report package cannot be imported (e.g. rliable, arch or
-matplotlib broken in an environment — see DESIGN.md §7), so it depends on nothing but the run
-store and rich: plain means over the complete trials, no confidence intervals.
+matplotlib broken in an environment — rliable's arch < 8 fails under pandas 3, hence the pandas
+pin in pyproject.toml), so it depends on nothing but the run store and rich: plain means over the
+complete trials, no confidence intervals.
 """
 
 from __future__ import annotations
@@ -16,7 +17,9 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-RATE_KEYS = ("success_rate", "trap_rate", "collision_rate", "timeout_rate")
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
+
+RATE_KEYS = tuple(o.rate_column for o in EPISODE_OUTCOMES)
 
 
 def _results(run_dir: Path) -> list[dict[str, Any]]:

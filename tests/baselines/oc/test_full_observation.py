@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pgbaselines.baselines.oc.fit import observations_from_states
+from pgbaselines.baselines.oc.fit import ValueFunction, observations_from_states
 
 
 @pytest.mark.parametrize("module, cls, state", [
@@ -24,9 +24,15 @@ def test_rays_match_env(module, cls, state):
 def test_full_observation_build(car, tmp_path):
     from pgbaselines.baselines.oc.pipeline import build
 
-    if "ray_heading_index" not in dict(car.extra):
+    if car.ray_heading_index is None:
         pytest.skip("hand-made TaskSpec has no ray convention")
     b = build(car, {"inputs": "full_observation", "n_starts": 6, "terminal_samples": 50, "steps": 200,
                     "n_workers": 1, "horizon": 25, "cache_dir": str(tmp_path)})
     obs = observations_from_states(car, ("x", "y", "theta"), np.array([[0.0, -3.0, 1.0], [3.0, 3.0, 0.0]]))
     np.testing.assert_allclose(b.value(obs), b.value.of_states(np.array([[0.0, -3.0, 1.0], [3.0, 3.0, 0.0]])))
+    # a reloaded V_oc carries no TaskSpec: of_states needs one passed or attached
+    reloaded = ValueFunction.from_state_dict(b.value.state_dict())
+    with pytest.raises(ValueError, match="pass the TaskSpec"):
+        reloaded.of_states(np.array([[0.0, -3.0, 1.0]]))
+    reloaded.attach_task(car)
+    np.testing.assert_allclose(reloaded.of_states(np.array([[0.0, -3.0, 1.0]])), b.value(obs[:1]))
