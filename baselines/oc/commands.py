@@ -111,7 +111,7 @@ def save_trajectories(b: Any, task: TaskSpec, path: Path, n: int = 40) -> Path:
                  f"(converged {st['solve_success_rate']:.0%}, H={st['horizon']}, dt={st['dt']} s)", fontsize=9)
     ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
     fig.tight_layout()
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight")  # the map legend lies right of the axes
     return path
 
 

@@ -108,7 +108,7 @@ def save_value_heatmap(value: Any, task: TaskSpec, path: Path, title: str,
     ax.set_title(f"{title}\n{caption}", fontsize=9)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight")  # the map legend lies right of the axes
     return caption
 
 
@@ -116,7 +116,7 @@ def report_heatmap(request: FigureRequest) -> BaselineFigure:
     """The report's V_oc heatmap of one OC baseline of the grid on one env, loaded from the OC
     cache with the trials' config. Never solves: a cache miss is reported, not rebuilt."""
     from pgbaselines.baselines.oc import cache as oc_cache
-    from pgbaselines.baselines.oc.pipeline import build_value_function, prepare
+    from pgbaselines.baselines.oc.pipeline import prepare
     from pgbaselines.envs import task_spec_of
 
     title = f"V_oc heatmap ({request.grid_name})"
@@ -125,25 +125,29 @@ def report_heatmap(request: FigureRequest) -> BaselineFigure:
     if task is None:
         return BaselineFigure(key_name, title, skipped=f"{request.env_id} has no TaskSpec")
     value_cfg = request.config.value_config()
-    _, _, key = prepare(task, value_cfg)
-    used = {info.get("oc_cache_key") for info in request.trial_infos} - {None}
-    if used and used != {key}:
-        return BaselineFigure(key_name, title, skipped=f"the trials used V_oc {', '.join(sorted(used))}, but their "
-                                                       f"config now maps to {key} (OC pipeline changed since)")
+    _, _, current = prepare(task, value_cfg)
+    used = sorted({str(info["oc_cache_key"]) for info in request.trial_infos if info.get("oc_cache_key")})
+    if len(used) > 1:
+        return BaselineFigure(key_name, title, skipped=f"the trials used different V_oc ({', '.join(used)})")
+    # the V_oc the trials used, by the key they recorded (the entry's checksums are verified);
+    # the key the config maps to now differs when the OC pipeline or the TaskSpec changed since
+    key = used[0] if used else current
     root = oc_cache.cache_root(value_cfg.cache_dir)
-    if not value_cfg.use_cache or oc_cache.load_value(root, key) is None:
+    loaded = oc_cache.load_value(root, key) if value_cfg.use_cache else None
+    if loaded is None:
         return BaselineFigure(key_name, title, skipped=f"V_oc {key} is not in the OC cache {root} "
                                                        f"(`pgbaselines oc-value {request.env_id}` builds it)")
-    value, stats = build_value_function(task, value_cfg)
-    if not stats.get("cache_hit", False):
-        return BaselineFigure(key_name, title, skipped="V_oc was rebuilt instead of loaded from the cache")
+    value, stats = loaded
+    value.attach_task(task)
     file = f"voc_{request.file_slug}_{key[:10]}.png"
     caption = save_value_heatmap(value, task, request.out_dir / file,
                                  f"{request.env_id}: V_oc ({stats.get('model', '?')} model), cache {key}")
+    changed = "" if key == current else (f" The trials' V_oc {key} is shown; the config now maps to {current} "
+                                         "(the OC pipeline or the TaskSpec changed since).")
     return BaselineFigure("voc", "V_oc heatmap", file, caption=(
         f"The fitted OC value function of the grid's {request.grid_name} config, loaded from the OC cache, on a "
         f"{HEATMAP_CELLS}² grid of positions ({caption}); the map's obstacles, collision zones, goal, trap and "
-        "start region on top."))
+        f"start region on top.{changed}"))
 
 
 def _task_with_config(request: FigureRequest) -> TaskSpec | None:
