@@ -15,7 +15,7 @@ import numpy as np
 
 from .base import BatchCore, TaskEnv, common_config_problems, common_task_spec_fields, start_region_problems, wrap_angle
 from .config_tools import ConfigError
-from .task_spec import Box, StartRegion, TaskSpec
+from .task_spec import Box, CarLimits, StartRegion, TaskSpec
 
 CAR_NAV_ID = "pgbaselines/CarNav-v1"
 _POS_SLACK = 1.0  # [m] observation bounds beyond the map: room for the overshoot of a collision step
@@ -82,8 +82,8 @@ def car_task_spec(cfg: CarNavConfig, env_id: str = CAR_NAV_ID) -> TaskSpec:
         start=StartRegion(cfg.start_center, (cfg.start_half_extent, cfg.start_half_extent),
                           others=(("theta", *cfg.start_theta), ("v", 0.0, 0.0), ("omega", 0.0, 0.0))),
         **common_task_spec_fields(cfg, names),
-        extra=(("v_min", cfg.v_min), ("v_max", cfg.v_max), ("omega_max", cfg.omega_max),
-               ("accel_max", cfg.accel_max), ("alpha_max", cfg.alpha_max)),
+        dynamics=CarLimits(speed_min=cfg.v_min, speed_max=cfg.v_max, turn_rate_max=cfg.omega_max,
+                           accel_max=cfg.accel_max, turn_accel_max=cfg.alpha_max),
         ray_heading_index=2,  # centre-mounted lidar, ray k at θ + 2πk/R (ray 0 straight ahead)
     )
 

@@ -18,6 +18,7 @@ from .base import common_config_problems, common_task_spec_fields, start_region_
 from .config_tools import ConfigError
 from .task_spec import (
     Box,
+    CarLimits,
     StartRegion,
     TaskSpec,
 )
@@ -159,12 +160,11 @@ def highway_task_spec(cfg: HighwayNavConfig, env_id: str = HIGHWAY_NAV_ID) -> Ta
         start=StartRegion(cfg.start_center, cfg.start_half_extents,
                           others=(("theta", *cfg.start_heading), ("v", *cfg.start_speed))),
         **common_task_spec_fields(cfg, names),
-        extra=(
-            ("speed_min", cfg.speed_min), ("speed_max", cfg.speed_max), ("accel_max", cfg.accel_max),
-            ("steering_max", cfg.steering_max), ("vehicle_length", VEHICLE_LENGTH),
-            ("vehicle_width", VEHICLE_WIDTH),
+        dynamics=CarLimits(
+            speed_min=cfg.speed_min, speed_max=cfg.speed_max, accel_max=cfg.accel_max,
+            steering_max=cfg.steering_max, length=VEHICLE_LENGTH, width=VEHICLE_WIDTH,
             # |dθ/dt| ≤ this · |v| [rad/m]: highway-env's θ̇ = v sin β / (L/2), tan β = tan δ / 2
-            ("turn_rate_per_speed", math.sin(math.atan(0.5 * math.tan(cfg.steering_max))) / HALF_LENGTH),
+            turn_rate_per_speed=math.sin(math.atan(0.5 * math.tan(cfg.steering_max))) / HALF_LENGTH,
         ),
         ray_heading_index=2,  # rays from the car centre, ray k at θ + 2πk/R (ray 0 straight ahead)
     )  # fmt: skip

@@ -25,7 +25,7 @@ from .base import (
 )
 from .config_tools import ConfigError
 from .outcomes import OUTCOME_COLLISION
-from .task_spec import Box, StartRegion, TaskSpec
+from .task_spec import Box, QuadrotorParams, StartRegion, TaskSpec
 
 QUAD_TRAP_ID = "pgbaselines/QuadTrap-v1"
 _POS_SLACK = 1.0  # [m] observation bounds beyond the map (positions are clipped there in the obs)
@@ -133,9 +133,9 @@ def quad_task_spec(cfg: QuadTrapConfig, env_id: str = QUAD_TRAP_ID) -> TaskSpec:
         **common_task_spec_fields(cfg, names),
         trap=Box(cfg.trap_center, cfg.trap_half_extents),
         trap_reward=cfg.trap_reward,
-        extra=(("m", cfg.mass), ("l", cfg.arm), ("I_yy", cfg.inertia), ("C_D_v", cfg.drag_v),
-               ("C_D_psi", cfg.drag_psi), ("g", cfg.gravity), ("thrust_min", cfg.thrust_min),
-               ("thrust_max", cfg.thrust_max), ("motor_time_constant", cfg.motor_time_constant)),
+        dynamics=QuadrotorParams(mass=cfg.mass, arm=cfg.arm, inertia_yy=cfg.inertia, drag_v=cfg.drag_v,
+                                 drag_psi=cfg.drag_psi, gravity=cfg.gravity, thrust_min=cfg.thrust_min,
+                                 thrust_max=cfg.thrust_max, motor_time_constant=cfg.motor_time_constant),
         # body-fixed rangefinder: ray k at body angle 45°·k from the body x axis towards the
         # thrust axis; in the world (x, z) plane that is the angle 45°·k − ψ
         ray_heading_index=4,

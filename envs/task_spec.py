@@ -86,6 +86,45 @@ class StateComponent:
 
 
 @dataclass(frozen=True)
+class CarLimits:
+    """Motion limits of a car-like robot (``robot_type = "car"``), what the OC car models read."""
+
+    speed_min: float  # [m/s] (negative: it can reverse)
+    speed_max: float  # [m/s]
+    turn_rate_max: float | None = None  # [rad/s] |ω| limit of a differential drive
+    turn_rate_per_speed: float | None = None  # [rad/m] |θ̇| ≤ this · |v| of a steered car
+    accel_max: float | None = None  # [m/s²] |dv/dt|
+    turn_accel_max: float | None = None  # [rad/s²] |dω/dt|
+    steering_max: float | None = None  # [rad] front-wheel angle
+    length: float | None = None  # [m] body length
+    width: float | None = None  # [m] body width
+
+    def __post_init__(self) -> None:
+        if not self.speed_min < self.speed_max:
+            raise ValueError(f"CarLimits: need speed_min < speed_max, got {self.speed_min}, {self.speed_max}")
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Physical constants of a planar quadrotor (``robot_type = "quadrotor"``, paper eq. of the
+    6D model), what the OC quadrotor model reads."""
+
+    mass: float  # [kg]
+    arm: float  # [m] rotor distance from the centre
+    inertia_yy: float  # [kg m²] pitch moment of inertia
+    drag_v: float  # [kg/s] linear drag C_D^v
+    drag_psi: float  # [kg m²/s] rotational drag C_D^ψ
+    gravity: float  # [m/s²]
+    thrust_min: float  # [N] per rotor
+    thrust_max: float  # [N] per rotor
+    motor_time_constant: float = 0.0  # [s] first-order rotor lag; 0 = none
+
+    def __post_init__(self) -> None:
+        if min(self.mass, self.arm, self.inertia_yy, self.gravity) <= 0.0 or not self.thrust_min < self.thrust_max:
+            raise ValueError("QuadrotorParams: need mass, arm, inertia_yy, gravity > 0 and thrust_min < thrust_max")
+
+
+@dataclass(frozen=True)
 class StartRegion:
     """Start distribution: position uniform in ``center ± half_extents``; other named state
     components uniform in their ``(low, high)`` interval (equal bounds = fixed value)."""
@@ -135,7 +174,8 @@ class TaskSpec:
     ray_heading_sign: Literal[1, -1] = 1  # +1: the fan turns with the heading; −1: against it
     ray_first_index: int | None = None  # observation index of ray 0; None: right after the state components
     observation_size: int = 0
-    extra: tuple[tuple[str, float], ...] = field(default=())  # env-specific constants (name, value)
+    dynamics: CarLimits | QuadrotorParams | None = None  # the robot's limits or constants, typed
+    extra: tuple[tuple[str, float], ...] = field(default=())  # any other env constants (name, value)
 
     def __post_init__(self) -> None:
         problems = []
@@ -154,6 +194,10 @@ class TaskSpec:
         elif self.observation_size and first + self.n_rays > self.observation_size:
             problems.append(f"the rays (indices {first}…{first + self.n_rays - 1}) do not fit in the "
                             f"observation of size {self.observation_size}")
+        wanted = {"car": CarLimits, "quadrotor": QuadrotorParams}.get(self.robot_type)
+        if self.dynamics is not None and not isinstance(self.dynamics, wanted or ()):
+            problems.append(f"dynamics of a {self.robot_type} must be {getattr(wanted, '__name__', 'None')}, "
+                            f"got {type(self.dynamics).__name__}")
         if problems:
             raise ValueError(f"TaskSpec {self.env_id}: {problems[0]}")
 

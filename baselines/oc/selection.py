@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from pgbaselines.baselines.oc.models import MODELS, SystemModel
 from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.envs.task_spec import TaskSpec
+from pgbaselines.envs.task_spec import CarLimits, QuadrotorParams, TaskSpec
 
 # Paper Table I, per robot type, in the table's order.
 CANDIDATES: dict[str, tuple[str, ...]] = {
@@ -28,7 +28,9 @@ CANDIDATES: dict[str, tuple[str, ...]] = {
     "quadrotor": ("planar_quad6d", "rotation6d", "pointmass3d"),
 }
 
-# TaskSpec.extra names accepted for the planar quadrotor's constants (first match wins).
+# The constants come from the TaskSpec's typed ``dynamics`` (CarLimits, QuadrotorParams); an env
+# that does not declare them may give them in ``TaskSpec.extra`` under one of these names (first
+# match wins), so that an env written against a bag of named constants still specialises.
 _QUAD_ALIASES: dict[str, tuple[str, ...]] = {
     "mass": ("mass", "m"),
     "gravity": ("gravity", "g"),
@@ -91,21 +93,46 @@ def _param_from_extra(task: TaskSpec, aliases: tuple[str, ...]) -> float | None:
     return None
 
 
+def _quad_params(task: TaskSpec) -> tuple[dict[str, float], tuple[float | None, float | None]]:
+    """The quadrotor model's constants and thrust range [N] from the TaskSpec."""
+    d = task.dynamics
+    if isinstance(d, QuadrotorParams):
+        return ({"mass": d.mass, "gravity": d.gravity, "drag_v": d.drag_v, "drag_psi": d.drag_psi,
+                 "inertia_yy": d.inertia_yy, "arm": d.arm}, (d.thrust_min, d.thrust_max))
+    found = {k: v for k, al in _QUAD_ALIASES.items() if (v := _param_from_extra(task, al)) is not None}
+    lo, hi = (_param_from_extra(task, al) for al in _THRUST_ALIASES)
+    return found, (lo, hi)
+
+
+def _car_limits(task: TaskSpec) -> CarLimits | None:
+    """The car's limits from the TaskSpec (typed, or the named constants of ``extra``)."""
+    if isinstance(task.dynamics, CarLimits):
+        return task.dynamics
+    extra = dict(task.extra)
+    v_min, v_max = extra.get("v_min", extra.get("speed_min")), extra.get("v_max", extra.get("speed_max"))
+    if v_min is None or v_max is None or not v_min < v_max:
+        return None
+    return CarLimits(speed_min=v_min, speed_max=v_max, turn_rate_max=extra.get("omega_max"),
+                     turn_rate_per_speed=extra.get("turn_rate_per_speed"), accel_max=extra.get("accel_max"),
+                     turn_accel_max=extra.get("alpha_max"))
+
+
 def specialise(model: SystemModel, task: TaskSpec | None, overrides: dict[str, float]) -> SystemModel:
-    """Fill model constants from the TaskSpec's ``extra`` (quadrotor m, l, I_yy, drags, g,
-    thrust limits), then apply the config's ``model_params`` overrides."""
+    """Fill model constants from the TaskSpec (quadrotor m, l, I_yy, drags, g, thrust limits; car
+    speed, turn-rate and acceleration limits), then apply the config's ``model_params`` overrides."""
     import dataclasses
 
     if task is not None and model.name == "planar_quad6d":
-        found = {k: v for k, al in _QUAD_ALIASES.items() if (v := _param_from_extra(task, al)) is not None}
+        found, (lo, hi) = _quad_params(task)
         model = model.with_params(**found)
-        lo, hi = (_param_from_extra(task, al) for al in _THRUST_ALIASES)
         if lo is not None and hi is not None:
             model = dataclasses.replace(model, control_bounds=((lo, hi), (lo, hi)))
         hover = model.param("mass") * model.param("gravity") / 2.0
         model = dataclasses.replace(model, nominal_control=(hover, hover))
     if task is not None and model.robot_types == ("car",):
-        model = _specialise_car(model, task)
+        limits = _car_limits(task)
+        if limits is not None:
+            model = _specialise_car(model, limits)
     if overrides:
         try:
             model = model.with_params(**overrides)
@@ -114,40 +141,35 @@ def specialise(model: SystemModel, task: TaskSpec | None, overrides: dict[str, f
     return model
 
 
-def _specialise_car(model: SystemModel, task: TaskSpec) -> SystemModel:
-    """Car limits from the TaskSpec's ``extra`` (CarNav: v_min, v_max, omega_max, accel_max,
-    alpha_max; highway: speed_min/max, turn_rate_per_speed). The 3D Dubins speed is half the top
-    speed (CarNav: 1 m/s), the cruise speed of a cautious policy."""
+def _specialise_car(model: SystemModel, limits: CarLimits) -> SystemModel:
+    """Car limits into the model (CarNav: speed range, ω and accelerations; highway: speed range
+    and the turn rate per speed). The 3D Dubins speed is half the top speed (CarNav: 1 m/s), the
+    cruise speed of a cautious policy."""
     import dataclasses
 
-    extra = dict(task.extra)
-    v_min = extra.get("v_min", extra.get("speed_min"))
-    v_max = extra.get("v_max", extra.get("speed_max"))
-    w_max = extra.get("omega_max")
-    if w_max is None and "turn_rate_per_speed" in extra and v_max is not None:
-        w_max = extra["turn_rate_per_speed"] * 0.5 * v_max
+    v_min, v_max = limits.speed_min, limits.speed_max
+    w_max = limits.turn_rate_max
+    if w_max is None and limits.turn_rate_per_speed is not None:
+        w_max = limits.turn_rate_per_speed * 0.5 * v_max
     if model.name == "dubins3d":
-        if v_max is not None:
-            model = model.with_params(v=0.5 * v_max)
+        model = model.with_params(v=0.5 * v_max)
         if w_max is not None:
             model = dataclasses.replace(model, control_bounds=((-w_max, w_max),))
     elif model.name == "kinematic_car3d":
-        kappa = extra.get("turn_rate_per_speed")  # [rad/m] = the tightest curvature
+        kappa = limits.turn_rate_per_speed  # [rad/m] = the tightest curvature
         if kappa is None and w_max is not None and v_max:
             kappa = w_max / v_max
         cb = list(model.control_bounds)
-        if v_min is not None and v_max is not None:
-            cb[0] = (v_min, v_max)
+        cb[0] = (v_min, v_max)
         if kappa is not None:
             cb[1] = (-kappa, kappa)
         model = dataclasses.replace(model, control_bounds=tuple(cb))
     elif model.name == "ext_dubins5d":
         bounds = dict((n, (lo, hi)) for n, lo, hi in model.state_bounds)
-        if v_min is not None and v_max is not None:
-            bounds["v"] = (v_min, v_max)
+        bounds["v"] = (v_min, v_max)
         if w_max is not None:
             bounds["omega"] = (-w_max, w_max)
-        a, al = extra.get("accel_max"), extra.get("alpha_max")
+        a, al = limits.accel_max, limits.turn_accel_max
         cb = list(model.control_bounds)
         if a is not None:
             cb[0] = (-a, a)

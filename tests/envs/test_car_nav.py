@@ -117,7 +117,7 @@ def test_task_spec_describes_the_observation() -> None:
     assert len(spec.obstacles) == 6 and all(b.half_extents == (0.35, 0.35) for b in spec.obstacles)
     assert (spec.goal.center, spec.goal.radius) == ((3.5, 3.5), 1.0)
     assert (spec.goal_reward, spec.collision_reward, spec.timeout_reward) == (1000, -400, -400)
-    assert (spec.constant("v_min"), spec.constant("v_max"), spec.constant("omega_max")) == (-0.8, 2.0, 2.0)
+    assert (spec.dynamics.speed_min, spec.dynamics.speed_max, spec.dynamics.turn_rate_max) == (-0.8, 2.0, 2.0)
 
 
 def test_config_errors_name_the_problem() -> None:

@@ -248,5 +248,5 @@ def test_packaged_highway_experiment_and_its_oc_problem() -> None:
     spec = envs.task_spec_of(HIGHWAY_NAV_ID)
     # the speed-and-curvature car: reverse to full speed, full steering at any speed
     assert choice.model.name == "kinematic_car3d"
-    assert problem.control_bounds[0] == (spec.constant("speed_min"), spec.constant("speed_max"))
-    assert problem.control_bounds[1][1] == pytest.approx(spec.constant("turn_rate_per_speed"))
+    assert problem.control_bounds[0] == (spec.dynamics.speed_min, spec.dynamics.speed_max)
+    assert problem.control_bounds[1][1] == pytest.approx(spec.dynamics.turn_rate_per_speed)

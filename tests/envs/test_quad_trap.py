@@ -170,9 +170,9 @@ def test_task_spec_describes_the_observation() -> None:
     assert spec.position_indices == (0, 2) and spec.observation_size == env.observation_space.shape[0] == 14
     assert (spec.collision_margin, spec.collision_shape, spec.trap_reward) == (0.55, "box", 100.0)
     assert spec.trap is not None and spec.trap.lower == (3.05, 0.0) and spec.trap.upper == pytest.approx((4.45, 1.0))
-    consts = {k: spec.constant(k) for k in ("m", "l", "I_yy", "C_D_v", "C_D_psi", "g", "thrust_min", "thrust_max")}
-    assert consts == {"m": M, "l": L, "I_yy": I_YY, "C_D_v": CDV, "C_D_psi": CDPSI, "g": G,
-                      "thrust_min": 0.0, "thrust_max": 12.0}
+    d = spec.dynamics
+    assert (d.mass, d.arm, d.inertia_yy, d.drag_v, d.drag_psi, d.gravity) == (M, L, I_YY, CDV, CDPSI, G)
+    assert (d.thrust_min, d.thrust_max) == (0.0, 12.0)
     assert spec.dt == DT and spec.max_episode_steps == 400
 
 

@@ -61,3 +61,30 @@ def test_ray_convention_is_validated() -> None:
         dataclasses.replace(spec, ray_first_index=6)
     with pytest.raises(ValueError, match="declares no ray convention"):
         dataclasses.replace(spec, ray_heading_index=None).ray_angles(np.zeros(13))
+
+
+def test_dynamics_are_typed_and_match_the_robot_type() -> None:
+    from pgbaselines.envs.task_spec import CarLimits, QuadrotorParams
+
+    car, quad = task_spec_of("pgbaselines/CarNav-v1"), task_spec_of("pgbaselines/QuadTrap-v1")
+    assert isinstance(car.dynamics, CarLimits) and isinstance(quad.dynamics, QuadrotorParams)
+    assert not car.extra and not quad.extra  # nothing left in the bag of named constants
+    with pytest.raises(ValueError, match="dynamics of a car must be CarLimits, got QuadrotorParams"):
+        dataclasses.replace(car, dynamics=quad.dynamics)
+    with pytest.raises(ValueError, match="speed_min < speed_max"):
+        CarLimits(speed_min=2.0, speed_max=1.0)
+
+
+def test_oc_reads_typed_dynamics_or_the_named_constants_of_extra() -> None:
+    """An env that declares no typed dynamics but names its constants in ``extra`` specialises
+    the OC model the same way."""
+    from pgbaselines.baselines.oc.models import MODELS
+    from pgbaselines.baselines.oc.selection import specialise
+
+    car = task_spec_of("pgbaselines/CarNav-v1")
+    d = car.dynamics
+    named = dataclasses.replace(car, dynamics=None, extra=(
+        ("v_min", d.speed_min), ("v_max", d.speed_max), ("omega_max", d.turn_rate_max),
+        ("accel_max", d.accel_max), ("alpha_max", d.turn_accel_max)))
+    for name in ("dubins3d", "ext_dubins5d"):
+        assert specialise(MODELS[name], named, {}) == specialise(MODELS[name], car, {})

@@ -98,7 +98,7 @@ def test_quad_env_step_is_one_euler_step():
     x0 = env.state
     action = np.array([0.3, -0.2], dtype=np.float32)
     env.step(action)
-    lo, hi = spec.constant("thrust_min"), spec.constant("thrust_max")
+    lo, hi = spec.dynamics.thrust_min, spec.dynamics.thrust_max
     u = lo + (action.astype(np.float64) + 1.0) * 0.5 * (hi - lo)
     np.testing.assert_allclose(env.state, model.euler(x0, u, spec.dt), rtol=1e-12, atol=1e-12)
 
@@ -128,8 +128,8 @@ def test_kinematic_car_jacobians_by_hand_and_limits_from_the_highway_task():
     spec = task_spec_of("pgbaselines/HighwayNav-v1")
     chosen = select_model(spec, "kinematic_car3d").model
     speed, curvature = chosen.control_bounds
-    assert speed == (spec.constant("speed_min"), spec.constant("speed_max"))
-    assert curvature == pytest.approx((-spec.constant("turn_rate_per_speed"), spec.constant("turn_rate_per_speed")))
+    assert speed == (spec.dynamics.speed_min, spec.dynamics.speed_max)
+    assert curvature == pytest.approx((-spec.dynamics.turn_rate_per_speed, spec.dynamics.turn_rate_per_speed))
     assert select_model(spec).model.name == "dubins3d"  # the rule's simplest model is unchanged
 
 
