@@ -18,6 +18,7 @@ from rich.console import Console
 from rich.table import Table
 
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.tune.cli import tune_command
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -348,6 +349,9 @@ def perf_oc(
     from pgbaselines.baselines.oc.value_map import oc_perf_table
 
     _print_rows("OC value-function build", oc_perf_table([e.strip() for e in envs.split(",") if e.strip()]))
+
+
+app.command("tune")(user_errors(tune_command))  # pgbaselines.tune: equal-budget tuning (Optuna)
 
 
 def main() -> None:

@@ -29,6 +29,7 @@ from pgbaselines.report.paper import PAPER_EXPERIMENT, check_claims, paper_point
 from pgbaselines.report.stats import DEFAULT_SEED, PUBLICATION_REPS
 from pgbaselines.report.style import palette
 from pgbaselines.report.task_checks import acceptance_rows, probe_rows, task_check_lines, task_checks_frame
+from pgbaselines.report.tuning import variant_sections
 from pgbaselines.run.store import atomic_write_bytes, atomic_write_text
 
 FIGURES_DIR = "figures"
@@ -133,6 +134,7 @@ def write_report(
     write_frame(task_checks_frame(probes, accepted), out / "task_checks.csv")
     text = render(run, cells, aggregates, checks, figures, reps, seed, trial_seconds,
                   extra=task_check_lines(run, probes, accepted), diagnostics=diagnostics)
+    text += variant_sections(run, cells, out, reps=reps, seed=seed)  # [sweep] and tuned.toml's [tuned]
     path = out / "report.md"
     atomic_write_text(path, text)
     return path

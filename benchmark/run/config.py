@@ -25,6 +25,12 @@ An experiment file looks like this (every key optional except ``name``)::
 A trial is a pure function of its ``TrialConfig`` (which includes the seed): the same config
 gives the same numbers. Unknown keys and bad values raise ``ConfigError`` naming the key and
 the valid choices.
+
+Also: ``ppo = {...}`` in a [baseline.<name>] section and ``[cell."<env>".<name>]`` tables give one
+baseline or one (env, baseline) cell its own keys (``pgbaselines.run.cells``); ``[sweep]`` adds
+one-at-a-time variants of the baselines (``pgbaselines.run.sweep``); ``[tune]`` is the search
+space of ``pgbaselines tune`` and ``[tuned]`` the provenance it writes into tuned.toml
+(``pgbaselines.tune``).
 """
 
 from __future__ import annotations
@@ -41,16 +47,21 @@ from pathlib import Path
 from typing import Any, Literal
 
 from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict
+from pgbaselines.run.cells import CELL_KEY, PPO_KEY, cell_settings, check_cell_settings, check_cell_tables
 
 PACKAGED_EXPERIMENTS = "pgbaselines.experiments"
 # In [baseline.<name>], ``use = "<registered name>"`` makes <name> an alias: the same baseline with
 # another config, run side by side (e.g. ``[baseline.oc-authors] use = "oc"; bootstrap = "oc"``).
 ALIAS_KEY = "use"
+# Tables read by other commands (`pgbaselines tune`, the report), kept in the run folder's document.
+SWEEP_KEY = "sweep"  # [sweep]: one-at-a-time variants of the grid's baselines (pgbaselines.run.sweep)
+TUNE_KEYS = ("tune", "tuned")  # the search space (pgbaselines.tune.space) and tuned.toml's provenance
 
 
 def without_alias(section: Mapping[str, Any]) -> dict[str, Any]:
-    """A [baseline.<name>] section as the registered baseline's config (the alias key removed)."""
-    return {k: v for k, v in section.items() if k != ALIAS_KEY}
+    """A [baseline.<name>] section as the registered baseline's config (the alias key and the
+    entry's own PPO keys, see pgbaselines.run.cells, removed)."""
+    return {k: v for k, v in section.items() if k not in (ALIAS_KEY, PPO_KEY)}
 
 
 @dataclass(frozen=True)
@@ -193,21 +204,21 @@ class Experiment:
     raw: Mapping[str, Any]  # the resolved TOML document, for the run folder
 
     selection: Mapping[str, tuple[Any, ...]] = field(default_factory=dict)  # run only these (see load_experiment)
+    cell: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(default_factory=dict)  # see pgbaselines.run.cells
 
     def trials(self) -> list[TrialConfig]:
         """The grid (restricted to ``selection``), seed-major: every env × baseline cell of seed k
         comes before seed k + 1, so a grid stopped part-way has balanced cells. The same seeds
         serve every baseline (paired comparison)."""
         pick = {key: set(values) for key, values in self.selection.items()}
-        ppo = {
-            env_id: build_config(PPOConfig, {**self.ppo, **self.ppo_overrides.get(env_id, {})}, where="ppo")
-            for env_id in self.envs
-        }
+        # per (env, baseline): a baseline entry and a [cell] may add PPO and baseline keys (run.cells)
+        settings = {(e, name): cell_settings(self, e, name) for e in self.envs for name in self.baselines}
+        ppo = {key: build_config(PPOConfig, keys, where="ppo") for key, (keys, _) in settings.items()}
         ev = build_config(EvalConfig, self.eval, where="eval")
         # every key resolved, defaults included, so the digest and config.json hold the values
         # that make the numbers (a changed default is a changed trial)
         env_cfg = {env_id: resolved_env_config(env_id, self.env.get(env_id, {})) for env_id in self.envs}
-        base_cfg = {name: resolved_baseline_config(name, self.baseline.get(name, {})) for name in self.baselines}
+        base_cfg = {key: resolved_baseline_config(key[1], section) for key, (_, section) in settings.items()}
         out = []
         for seed in self.seeds:
             for env_id in self.envs:
@@ -222,10 +233,10 @@ class Experiment:
                             baseline=name,
                             seed=seed,
                             iterations=self.iterations,
-                            ppo=ppo[env_id],
+                            ppo=ppo[env_id, name],
                             eval=ev,
                             env_config=env_cfg[env_id],
-                            baseline_config=base_cfg[name],
+                            baseline_config=base_cfg[env_id, name],
                             save_model=self.save_model,
                             tensorboard=self.tensorboard,
                         )
@@ -247,6 +258,9 @@ _TOP_KEYS = {
     "eval": dict,
     "save_model": bool,
     "tensorboard": bool,
+    CELL_KEY: dict,
+    SWEEP_KEY: dict,
+    **dict.fromkeys(TUNE_KEYS, dict),
 }
 
 
@@ -377,6 +391,10 @@ def _names(value: Any, key: str) -> tuple[str, ...]:
 def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     """Validate a TOML document into an ``Experiment`` (every referenced name must exist)."""
 
+    if SWEEP_KEY in document:  # expanded into extra named baseline variants (pgbaselines.run.sweep)
+        from pgbaselines.run.sweep import experiment_with_sweep
+
+        return experiment_with_sweep(document)
     _validate_keys(document)
     if "name" not in document:
         raise ConfigError("experiment needs a name (top-level key 'name')")
@@ -402,6 +420,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
                 raise ConfigError(
                     f"[{section}.{key!r}] names something not in this experiment; valid: {', '.join(valid)}"
                 )
+    check_cell_tables(document.get(CELL_KEY, {}), envs, baselines)
     exp = Experiment(
         name=document["name"],
         description=document.get("description", ""),
@@ -417,12 +436,14 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         save_model=document.get("save_model", True),
         tensorboard=document.get("tensorboard", False),
         raw={},
+        cell={env_id: {k: dict(v) for k, v in row.items()} for env_id, row in document.get(CELL_KEY, {}).items()},
     )
     # The resolved document (defaults filled in) is what the run folder records and compares.
     resolved = {
         "name": exp.name, "description": exp.description, "envs": list(envs), "baselines": list(baselines),
         "seeds": list(seeds), "iterations": iterations, "save_model": exp.save_model, "tensorboard": exp.tensorboard,
         "ppo": exp.ppo, "ppo_overrides": exp.ppo_overrides, "baseline": exp.baseline, "env": exp.env, "eval": exp.eval,
+        CELL_KEY: exp.cell, **{key: document.get(key, {}) for key in TUNE_KEYS},
     }
     exp = dataclasses.replace(exp, raw={k: v for k, v in resolved.items() if v != {}})
     if exp.tensorboard:
@@ -440,6 +461,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         section = exp.baseline.get(name, {})
         cls = registered_baseline(name, section)
         build_config(cls.Config, without_alias(section), where=f"baseline.{name}")
+    check_cell_settings(exp)
     return exp
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -104,9 +105,12 @@ def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> Base
     )
 
 
-def run_trial(trial: TrialConfig, folder: Path) -> dict[str, Any]:
+def run_trial(
+    trial: TrialConfig, folder: Path, on_evaluation: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
     """Train one trial into ``folder`` (already holding config.json) and write its files;
-    ``result.json`` last. Returns the result."""
+    ``result.json`` last. Returns the result. ``on_evaluation`` gets each eval.csv row as it is
+    written (a tuning trial reports it to Optuna's pruner; an exception it raises ends the trial)."""
     th.set_num_threads(1)
     started = time.perf_counter()
     model = build_model(trial, folder / "tensorboard" if trial.tensorboard else None)
@@ -128,8 +132,11 @@ def run_trial(trial: TrialConfig, folder: Path) -> dict[str, Any]:
                 model, trial.env_id, trial.eval.episodes, trial.seed + trial.eval.seed_offset,
                 dict(trial.env_config), trial.eval.deterministic,
             )
-            evals.append({"iteration": it, "timesteps": model.num_timesteps, **result})
+            row = {"iteration": it, "timesteps": model.num_timesteps, **result}
+            evals.append(row)
             state["last_eval"] = result
+            if on_evaluation is not None:
+                on_evaluation(row)
 
     model.iteration_listeners.append(on_iteration)
     model.learn(total_timesteps=trial.total_timesteps, tb_log_name="ppo", progress_bar=False)

@@ -1,0 +1,84 @@
+"""``pgbaselines tune EXPERIMENT``: equal-budget Optuna tuning of every (env, baseline) cell.
+
+Registered in ``pgbaselines.cli``; imports nothing heavy until it runs.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from pgbaselines.envs.config_tools import ConfigError
+
+
+def tune_command(
+    experiment: Annotated[str, typer.Argument(help="Experiment with a [tune] table (tune-quick, …) or a TOML path.")],
+    out: Annotated[Path | None, typer.Option(help="Tuning folder (default runs/<experiment>-tune).")] = None,
+    storage: Annotated[str | None, typer.Option(
+        help="Optuna database URL shared by several processes or machines (default: sqlite file OUT/studies.db).")
+    ] = None,
+    trials: Annotated[int | None, typer.Option(help="Tuning trials per (env, baseline) (default: tune.trials).")
+    ] = None,
+    workers: Annotated[int | None, typer.Option(help="Parallel tuning processes (default: the machine's cores).")
+    ] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override, e.g. tune.trials=8.")] = None,
+) -> None:
+    """Tune every (env, baseline) cell with the same trials and env steps (Optuna), resumably, and
+    write tuned.toml: each cell's best settings beside the defaults, for `pgbaselines run`."""
+    import tomli_w
+    from rich.console import Console
+
+    from pgbaselines.run.config import load_experiment
+    from pgbaselines.run.runner import check_requirements, default_workers, prepare_shared
+    from pgbaselines.run.store import RunLock, RunStore
+    from pgbaselines.tune import study as studies
+    from pgbaselines.tune.plan import make_plan
+    from pgbaselines.tune.tuned import finish
+
+    n_workers = workers if workers is not None else default_workers()
+    if n_workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {n_workers}")
+    exp = load_experiment(experiment, set_ or [])
+    plan = make_plan(exp, trials)
+    check_requirements([c.base for c in plan.cells])
+    run_dir = out or Path("runs") / f"{exp.name}-tune"
+    toml_path = run_dir / "experiment.toml"
+    if toml_path.is_file() and toml_path.read_text(errors="replace") != tomli_w.dumps(dict(exp.raw)):
+        raise ConfigError(f"{run_dir} holds the tuning of a different experiment ({toml_path}); choose another --out")
+    url = storage or studies.default_storage(run_dir)
+    if storage is not None:  # the user's database: checked before the run folder is made
+        studies.check_existing(plan, studies.open_storage(url), url)
+    for line in plan.parity_lines():
+        print(line, file=sys.stderr, flush=True)
+    command = ["pgbaselines", *sys.argv[1:]]
+    started = time.perf_counter()
+    with RunLock(run_dir, command):
+        store = RunStore(run_dir)
+        store.prepare(exp, command)
+        backend = studies.open_storage(url)
+        studies.check_existing(plan, backend, url)
+        found = studies.load_studies(plan, backend, create=True)
+        if storage is None:  # our lock: no other process can be running a trial of this file
+            for name in studies.fail_dead_trials(found):
+                print(f"resume: {name} was left running by a killed process; marked failed and re-enqueued",
+                      file=sys.stderr)
+        print(f"storage: {studies.masked(url)}; {n_workers} worker(s) → {run_dir}", file=sys.stderr, flush=True)
+        prepare_shared([c.base for c in plan.cells], n_workers, Console(stderr=True))
+        try:
+            studies.run_workers(plan, url, run_dir, n_workers)
+        except RuntimeError as err:
+            print(f"error: {err} (tracebacks: error.txt under {run_dir / 'trials'})", file=sys.stderr)
+            raise typer.Exit(1) from None
+        path, lines = finish(plan, url, run_dir)
+        store.finish_invocation(time.perf_counter() - started, 0)
+    for line in lines:
+        print(line, file=sys.stderr)
+    if path is None:
+        print("tuned.toml not written: a study still has trials running in another process; rerun this command "
+              "once they finish", file=sys.stderr)
+        raise typer.Exit(1)
+    print(f"tuned: {path} (evaluate: pgbaselines run {path})", file=sys.stderr)

@@ -1,0 +1,53 @@
+"""`pgbaselines tune` bad input: one line, exit code 2, nothing written."""
+
+from __future__ import annotations
+
+import pytest
+import tomli_w
+from typer.testing import CliRunner
+
+from pgbaselines.cli import app
+
+
+def _snapshot(root) -> dict[str, bytes]:
+    return {str(p): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _space(tiny, **ppo):
+    tiny["tune"]["space"]["ppo"] = ppo
+    return tiny
+
+
+@pytest.mark.parametrize(("change", "flags", "message"), [
+    (lambda t: _space(t, learnig_rate={"low": 1e-4, "high": 1e-3}), [], "unknown key 'tune.space.ppo.learnig_rate'"),
+    (lambda t: _space(t, learning_rate={"low": 1e-3, "high": 1e-4}), [], "empty range"),
+    (lambda t: {**t, "baseline": {"stein": {"phi_steps": 2, "ppo": {"n_steps": 128}}}}, [],
+     "budget differs between baselines on Pendulum-v1"),
+    (lambda t: t, ["--storage", "sqlite:////no/such/folder/x.db"], "--storage 'sqlite:////no/such/folder/x.db' "
+                                                                   "cannot be opened"),
+    (lambda t: t, ["--storage", "nope://x"], "cannot be opened"),
+    (lambda t: t, ["--trials", "0"], "--trials must be an integer >= 1"),
+    (lambda t: t, ["--workers", "0"], "--workers must be >= 1"),
+    (lambda t: t, ["--set", "tune.seeds=[0]"], "tune.seeds: 0 is also an evaluation seed"),
+    (lambda t: {k: v for k, v in t.items() if k != "tune"}, [], "has no [tune] table"),
+])
+def test_bad_tuning_input_is_one_line_and_exit_code_2(tmp_path, tiny, change, flags, message):
+    exp_file = tmp_path / "exp.toml"
+    exp_file.write_text(tomli_w.dumps(change(tiny)))
+    before = _snapshot(tmp_path)
+    result = CliRunner().invoke(app, ["tune", str(exp_file), "--out", str(tmp_path / "out"), *flags])
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], result.stderr
+    assert _snapshot(tmp_path) == before and not (tmp_path / "out").exists()
+
+
+def test_a_folder_holding_another_tuning_is_refused(tmp_path, tiny):
+    exp_file = tmp_path / "exp.toml"
+    exp_file.write_text(tomli_w.dumps(tiny))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "experiment.toml").write_text('name = "other"\n')
+    result = CliRunner().invoke(app, ["tune", str(exp_file), "--out", str(out)])
+    assert result.exit_code == 2 and "holds the tuning of a different experiment" in result.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["experiment.toml"]
