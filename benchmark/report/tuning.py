@@ -11,7 +11,6 @@ report copies next to itself, so no database is opened.
 from __future__ import annotations
 
 import json
-import math
 import shutil
 from pathlib import Path
 from typing import Any
@@ -28,12 +27,15 @@ from pgbaselines.report.style import new_figure, palette, save_figure, style_axe
 from pgbaselines.run.store import env_slug
 
 METRICS = (("success_rate", "final success rate"), ("final_return", "final return"))
+NOTHING = ("no counted trials, or (importances) fewer than 2 complete trials per study or an objective that did "
+           "not vary")
 
 
 def _snapshot(tuned: dict[str, Any], out: Path, name: str) -> tuple[pd.DataFrame | None, str]:
     """A snapshot file of the tuning folder, copied into the report as ``tuning_<name>``."""
     source = Path(str(tuned.get("tune_dir", ""))) / "tuning" / name
     if not source.is_file():
+        (out / f"tuning_{name}").unlink(missing_ok=True)  # no copy of an earlier report's snapshot lingers
         return None, f"{source} not found (the tuning folder named in [tuned].tune_dir)"
     shutil.copyfile(source, out / f"tuning_{name}")
     try:
@@ -162,8 +164,8 @@ def tuning_lines(run: RunData, cells: list[CellSummary], out: Path, fig_dir: Pat
                        if d.values and t.values else None)
                 row += [fmt_est(d.mean.get(metric), metric), fmt_est(t.mean.get(metric), metric), fmt_est(poi, "poi")]
             best = tuned.get("best", {}).get(env, {}).get(default, {})
-            objective = (f"{best.get('defaults_value', math.nan):.4g} → {best['value']:.4g} (trial {best['trial']})"
-                         if "value" in best else "–")
+            start = f"{best['defaults_value']:.4g}" if "defaults_value" in best else "–"
+            objective = f"{start} → {best['value']:.4g} (trial {best['trial']})" if "value" in best else "–"
             rows.append([*row, objective, _settings(run, env, tuned_name)])
         header = ["baseline", "n (default/tuned)"]
         for _, label in METRICS:
@@ -180,8 +182,7 @@ def tuning_lines(run: RunData, cells: list[CellSummary], out: Path, fig_dir: Pat
                 name = draw()
             except Exception as err:  # the report is still written, and says what went wrong
                 name, why = None, f"drawing failed: {type(err).__name__}: {err}"
-            lines += [f"![{title}, {env}](figures/{name})", ""] if name else [
-                f"Not drawn: {why or 'no counted trials (importances need 2 complete trials)'}.", ""]
+            lines += [f"![{title}, {env}](figures/{name})", ""] if name else [f"Not drawn: {why or NOTHING}.", ""]
     return lines
 
 

@@ -16,7 +16,8 @@ from pgbaselines.envs.config_tools import ConfigError
 
 
 def tune_command(
-    experiment: Annotated[str, typer.Argument(help="Experiment with a [tune] table (tune-quick, …) or a TOML path.")],
+    experiment: Annotated[str, typer.Argument(
+        help="Packaged experiment with a tune table (tune-quick, tune-paper) or a TOML path.")],
     out: Annotated[Path | None, typer.Option(help="Tuning folder (default runs/<experiment>-tune).")] = None,
     storage: Annotated[str | None, typer.Option(
         help="Optuna database URL shared by several processes or machines (default: sqlite file OUT/studies.db).")
@@ -57,10 +58,10 @@ def tune_command(
     command = ["pgbaselines", *sys.argv[1:]]
     started = time.perf_counter()
     with RunLock(run_dir, command):
+        backend = studies.open_storage(url)
+        studies.check_existing(plan, backend, url)  # before the invocation is recorded
         store = RunStore(run_dir)
         store.prepare(exp, command)
-        backend = studies.open_storage(url)
-        studies.check_existing(plan, backend, url)
         found = studies.load_studies(plan, backend, create=True)
         if storage is None:  # our lock: no other process can be running a trial of this file
             for name in studies.fail_dead_trials(found):

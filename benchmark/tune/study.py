@@ -130,7 +130,8 @@ def check_existing(plan: TuningPlan, storage: Any, url: str) -> None:
         stored = summary.user_attrs.get(DIGEST_ATTR) if summary else None
         if stored is not None and stored != study_digest(plan, cell):
             raise ConfigError(f"study {cell.study_name!r} in {masked(url)} was made for another search space or "
-                              "other trial settings; give the experiment another name, or use another --storage")
+                              "other trial settings; tune into another --out (its own studies.db) or another "
+                              "--storage, or give the experiment another name")
 
 
 def load_studies(plan: TuningPlan, storage: Any, create: bool = False) -> dict[str, Any]:
@@ -231,6 +232,7 @@ def work(plan: TuningPlan, url: str, run_dir: Path, worker: int = 0, workers: in
                 raise ConfigError(f"{cell.label}: {state.failed} tuning trials failed; see error.txt in "
                                   f"{run_dir / 'trials'} and fix the experiment or the space")
             study.sampler = _sampler(plan, [cells.index(cell), len(study.get_trials(deepcopy=False)), worker])
+            objective.current = None
             try:
                 # a ConfigError is a setting the baseline refuses (e.g. a V_oc failing its acceptance
                 # check): that trial fails and another is sampled; anything else stops the tuning
@@ -282,7 +284,12 @@ def run_workers(plan: TuningPlan, url: str, run_dir: Path, workers: int) -> None
     """``workers`` processes (spawned: clean torch state, not daemonic, as the OC dataset build
     starts its own) on the same storage; 1 runs in-process. When one fails the others stop."""
     if workers <= 1:
-        work(plan, url, run_dir)
+        try:
+            work(plan, url, run_dir)
+        except ConfigError:
+            raise
+        except Exception as err:  # as a worker process reports it: one line, the traceback is in error.txt
+            raise RuntimeError(f"{type(err).__name__}: {err}") from err
         return
     ctx = get_context("spawn")
     errors = ctx.SimpleQueue()

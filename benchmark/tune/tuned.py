@@ -40,13 +40,13 @@ def _importances(state: StudyState) -> dict[str, float]:
     """Optuna's default PED-ANOVA importances over the counted complete trials (deterministic);
     its target is the top 10 % of the trials, widened to at least 2 trials (a small study has
     fewer than 20; with one trial in the target every parameter looks alike). Empty with fewer
-    than 2 complete trials or nothing that varies."""
+    than 2 complete trials or an objective that did not vary."""
     import optuna
     from optuna.trial import TrialState
 
     complete = [t for t in state.counted if t.state == TrialState.COMPLETE]
-    if len(complete) < 2 or not complete[0].params:
-        return {}
+    if len(complete) < 2 or not complete[0].params or len({t.value for t in complete}) < 2:
+        return {}  # PED-ANOVA would split a flat objective equally: a number that means nothing
     study = optuna.create_study(direction="maximize")
     study.add_trials(complete)
     evaluator = optuna.importance.PedAnovaImportanceEvaluator(target_quantile=min(0.5, max(0.1, 2 / len(complete))))
