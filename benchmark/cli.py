@@ -19,6 +19,7 @@ from rich.console import Console
 from rich.table import Table
 
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.tune.cli import tune_command
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -330,6 +331,9 @@ def add_plugin_commands() -> None:
 
 
 add_plugin_commands()
+
+
+app.command("tune")(user_errors(tune_command))  # pgbaselines.tune: equal-budget tuning (Optuna)
 
 
 def main() -> None:

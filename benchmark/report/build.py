@@ -27,12 +27,10 @@ from pgbaselines.report.load import RunData, curves_frame, load_run, trials_fram
 from pgbaselines.report.markdown import render
 from pgbaselines.report.paper import PAPER_EXPERIMENT, check_claims, paper_points, paper_returns
 from pgbaselines.report.stats import DEFAULT_SEED, PUBLICATION_REPS
-from pgbaselines.report.style import palette
+from pgbaselines.report.style import FIGURES_DIR, palette
 from pgbaselines.report.task_checks import acceptance_rows, probe_rows, task_check_lines, task_checks_frame
+from pgbaselines.report.tuning import variant_sections
 from pgbaselines.run.store import atomic_write_bytes, atomic_write_text
-
-FIGURES_DIR = "figures"
-
 
 CURVES_FLOAT_FORMAT = "%.7g"
 
@@ -139,6 +137,7 @@ def write_report(
     text = render(run, cells, aggregates, checks, figures, reps, seed, trial_seconds,
                   extra=task_check_lines(run, probes, accepted), diagnostics=diagnostics,
                   own_diagnostics=own)
+    text += variant_sections(run, cells, out, reps=reps, seed=seed)  # [sweep] and tuned.toml's [tuned]
     path = out / "report.md"
     atomic_write_text(path, text)
     return path

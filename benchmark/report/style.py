@@ -34,6 +34,7 @@ OUTCOME_STYLE = {  # marker of a trajectory's end, by outcome
     "timeout": ("o", "timeout"),
 }
 DPI = 110
+FIGURES_DIR = "figures"  # the report folder's figures, linked from report.md
 PNG_METADATA = {"Software": None}
 
 

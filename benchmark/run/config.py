@@ -25,6 +25,12 @@ An experiment file looks like this (every key optional except ``name``)::
 A trial is a pure function of its ``TrialConfig`` (which includes the seed): the same config
 gives the same numbers. Unknown keys and bad values raise ``ConfigError`` naming the key and
 the valid choices.
+
+Also: ``ppo = {...}`` in a [baseline.<name>] section and ``[cell."<env>".<name>]`` tables give one
+baseline or one (env, baseline) cell its own keys (``pgbaselines.run.cells``); ``[sweep]`` adds
+one-at-a-time variants of the baselines (``pgbaselines.run.sweep``); ``[tune]`` is the search
+space of ``pgbaselines tune`` and ``[tuned]`` the provenance it writes into tuned.toml
+(``pgbaselines.tune``).
 """
 
 from __future__ import annotations
@@ -40,20 +46,27 @@ from typing import Any
 
 from pgbaselines.envs import check_env_id
 from pgbaselines.envs.config_tools import ConfigError, build_config, parse_value
+from pgbaselines.run.cells import CELL_KEY, cell_settings, check_cell_settings, check_cell_tables
+from pgbaselines.run.sweep import SWEEP_KEY, experiment_with_sweep
 from pgbaselines.run.trial_config import (
     ALIAS_KEY,
     EvalConfig,
     PPOConfig,
     TrialConfig,
+    check_name,
     registered_baseline,
     typed_baseline_config,
     typed_env_config,
+    without_alias,
 )
 
-__all__ = ["ALIAS_KEY", "EvalConfig", "Experiment", "PPOConfig", "TrialConfig", "apply_overrides", "check_env_id",
-           "check_name", "experiment_from_document", "load_document", "load_experiment", "packaged_experiments"]
+__all__ = ["ALIAS_KEY", "SWEEP_KEY", "TUNE_KEYS", "EvalConfig", "Experiment", "PPOConfig", "TrialConfig",
+           "apply_overrides", "check_env_id", "check_name", "experiment_from_document", "load_document",
+           "load_experiment", "packaged_experiments", "registered_baseline", "without_alias"]
 
 PACKAGED_EXPERIMENTS = "pgbaselines.experiments"
+# Tables read by other commands (`pgbaselines tune`, the report), kept in the run folder's document.
+TUNE_KEYS = ("tune", "tuned")  # the search space (pgbaselines.tune.space) and tuned.toml's provenance
 
 
 @dataclass(frozen=True)
@@ -76,23 +89,23 @@ class Experiment:
     raw: Mapping[str, Any]  # the resolved TOML document, for the run folder
 
     selection: Mapping[str, tuple[Any, ...]] = field(default_factory=dict)  # run only these (see load_experiment)
+    cell: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(default_factory=dict)  # see pgbaselines.run.cells
 
     def trials(self) -> list[TrialConfig]:
         """The grid (restricted to ``selection``), seed-major: every env × baseline cell of seed k
         comes before seed k + 1, so a grid stopped part-way has balanced cells. The same seeds
         serve every baseline (paired comparison)."""
         pick = {key: set(values) for key, values in self.selection.items()}
-        ppo = {
-            env_id: build_config(PPOConfig, {**self.ppo, **self.ppo_overrides.get(env_id, {})}, where="ppo")
-            for env_id in self.envs
-        }
+        # per (env, baseline): a baseline entry and a [cell] may add PPO and baseline keys (run.cells)
+        settings = {(e, name): cell_settings(self, e, name) for e in self.envs for name in self.baselines}
+        ppo = {key: build_config(PPOConfig, keys, where="ppo") for key, (keys, _) in settings.items()}
         ev = build_config(EvalConfig, self.eval, where="eval")
         # every key resolved once into the typed configs (defaults included: the digest and
         # config.json hold the values that make the numbers; a changed default is a changed trial)
         env_cfg = {env_id: typed_env_config(env_id, self.env.get(env_id, {})) for env_id in self.envs}
         classes = {name: registered_baseline(name, self.baseline.get(name, {})).name for name in self.baselines}
-        base_cfg = {name: typed_baseline_config(name, classes[name], self.baseline.get(name, {}))
-                    for name in self.baselines}
+        base_cfg = {key: typed_baseline_config(key[1], classes[key[1]], section)
+                    for key, (_, section) in settings.items()}
         out = []
         for seed in self.seeds:
             for env_id in self.envs:
@@ -107,10 +120,10 @@ class Experiment:
                             baseline=name,
                             seed=seed,
                             iterations=self.iterations,
-                            ppo=ppo[env_id],
+                            ppo=ppo[env_id, name],
                             eval=ev,
                             env_config=env_cfg[env_id],
-                            baseline_config=base_cfg[name],
+                            baseline_config=base_cfg[env_id, name],
                             baseline_class=classes[name],
                             save_model=self.save_model,
                             tensorboard=self.tensorboard,
@@ -133,6 +146,9 @@ _TOP_KEYS = {
     "eval": dict,
     "save_model": bool,
     "tensorboard": bool,
+    CELL_KEY: dict,
+    SWEEP_KEY: dict,
+    **dict.fromkeys(TUNE_KEYS, dict),
 }
 
 
@@ -175,19 +191,6 @@ def _validate_keys(document: Mapping[str, Any]) -> None:
                 raise ConfigError(f"[{key}.{sub!r}] must be a table of keys, got {value!r}")
 
 
-# Experiment names and baseline aliases become folder names: one path component of these
-# characters, not starting with a dot (no "..", no "/", no absolute paths, no hidden folders).
-_NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_.+")
-
-
-def check_name(name: Any, key: str) -> str:
-    """A name that is safe as one folder name, else ``ConfigError`` naming ``key``."""
-    if not isinstance(name, str) or not name or name[0] == "." or not set(name) <= _NAME_CHARS or len(name) > 100:
-        raise ConfigError(f"{key}: {name!r} is not a valid name; use 1–100 letters, digits, '-', '_', '.', '+' "
-                          "(not starting with '.')")
-    return name
-
-
 def _names(value: Any, key: str) -> tuple[str, ...]:
     """A non-empty list of distinct strings (each one trial folder level)."""
     if not isinstance(value, list | tuple) or not value or not all(isinstance(v, str) for v in value):
@@ -200,6 +203,8 @@ def _names(value: Any, key: str) -> tuple[str, ...]:
 
 def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     """Validate a TOML document into an ``Experiment`` (every referenced name must exist)."""
+    if SWEEP_KEY in document:  # expanded into extra named baseline variants (pgbaselines.run.sweep)
+        return experiment_with_sweep(document, experiment_from_document)
 
     _validate_keys(document)
     if "name" not in document:
@@ -226,6 +231,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
                 raise ConfigError(
                     f"[{section}.{key!r}] names something not in this experiment; valid: {', '.join(valid)}"
                 )
+    check_cell_tables(document.get(CELL_KEY, {}), envs, baselines)
     exp = Experiment(
         name=document["name"],
         description=document.get("description", ""),
@@ -241,12 +247,14 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         save_model=document.get("save_model", True),
         tensorboard=document.get("tensorboard", False),
         raw={},
+        cell={env_id: {k: dict(v) for k, v in row.items()} for env_id, row in document.get(CELL_KEY, {}).items()},
     )
     # The resolved document (defaults filled in) is what the run folder records and compares.
     resolved = {
         "name": exp.name, "description": exp.description, "envs": list(envs), "baselines": list(baselines),
         "seeds": list(seeds), "iterations": iterations, "save_model": exp.save_model, "tensorboard": exp.tensorboard,
         "ppo": exp.ppo, "ppo_overrides": exp.ppo_overrides, "baseline": exp.baseline, "env": exp.env, "eval": exp.eval,
+        CELL_KEY: exp.cell, **{key: document.get(key, {}) for key in TUNE_KEYS},
     }
     exp = dataclasses.replace(exp, raw={k: v for k, v in resolved.items() if v != {}})
     if exp.tensorboard:
@@ -263,6 +271,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     for name in baselines:
         section = exp.baseline.get(name, {})
         typed_baseline_config(name, registered_baseline(name, section).name, section)
+    check_cell_settings(exp)
     return exp
 
 

@@ -21,11 +21,13 @@ from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_d
 # In [baseline.<name>], ``use = "<registered name>"`` makes <name> an alias: the same baseline with
 # another config, run side by side (e.g. ``[baseline.oc-authors] use = "oc"; bootstrap = "oc"``).
 ALIAS_KEY = "use"
+PPO_KEY = "ppo"  # in [baseline.NAME] and [cell.ENV.NAME]: a table of PPO keys (pgbaselines.run.cells)
 
 
 def without_alias(section: Mapping[str, Any]) -> dict[str, Any]:
-    """A [baseline.<name>] section as the registered baseline's config (the alias key removed)."""
-    return {k: v for k, v in section.items() if k != ALIAS_KEY}
+    """A [baseline.<name>] section as the registered baseline's config (the alias key and the
+    entry's own PPO keys, see pgbaselines.run.cells, removed)."""
+    return {k: v for k, v in section.items() if k not in (ALIAS_KEY, PPO_KEY)}
 
 
 @dataclass(frozen=True)
@@ -208,3 +210,16 @@ def registered_baseline(name: str, section: Mapping[str, Any]) -> type:
             f"known baselines: {', '.join(available_baselines())}"
         )
     return get_baseline_class(target)
+
+
+# Experiment names and baseline aliases become folder names: one path component of these
+# characters, not starting with a dot (no "..", no "/", no absolute paths, no hidden folders).
+_NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_.+")
+
+
+def check_name(name: Any, key: str) -> str:
+    """A name that is safe as one folder name, else ``ConfigError`` naming ``key``."""
+    if not isinstance(name, str) or not name or name[0] == "." or not set(name) <= _NAME_CHARS or len(name) > 100:
+        raise ConfigError(f"{key}: {name!r} is not a valid name; use 1–100 letters, digits, '-', '_', '.', '+' "
+                          "(not starting with '.')")
+    return name
