@@ -66,8 +66,11 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
     notes: dict[str, dict[str, str]] = {env_id: {} for env_id in envs}
     for env_id in envs:
         spec = task_spec_of(env_id)
-        for cls in classes.values():
-            notes[env_id].update(cls.env_notes(spec))
+        for name, cls in classes.items():
+            try:
+                notes[env_id].update(cls.env_notes(spec))
+            except Exception as err:  # a plug-in's note must not take the listing down
+                notes[env_id][f"{name} note"] = f"error: {type(err).__name__}: {err}"
     baselines = {
         name: {
             "summary": cls.summary,
@@ -327,7 +330,13 @@ def add_plugin_commands() -> None:
         target = groups.get(group) if group else app
         if target is None or (target is app and name in known):
             continue  # an unknown group, or a name the suite already uses
-        target.command(name)(user_errors(ep.load()))
+        try:
+            command = ep.load()
+        except Exception as err:  # a broken plug-in loses its command, not the command line
+            print(f"warning: command {ep.name!r} of {ep.value} not loaded: {type(err).__name__}: {err}",
+                  file=sys.stderr)
+            continue
+        target.command(name)(user_errors(command))
 
 
 add_plugin_commands()

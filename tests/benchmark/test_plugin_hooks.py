@@ -59,8 +59,8 @@ class ShrinkAdvantage(Baseline):
 
 @pytest.fixture
 def plugin(monkeypatch: pytest.MonkeyPatch) -> type[Baseline]:
-    monkeypatch.setattr(registry_module, "_REGISTRY", dict(registry_module._REGISTRY))
-    registry_module.available_baselines()
+    registry_module.available_baselines()  # the built-ins registered first, into the real registry
+    monkeypatch.setattr(registry_module, "_REGISTRY", dict(registry_module._REGISTRY))  # the plug-in only here
     return registry_module.register_baseline("shrink")(ShrinkAdvantage)
 
 
@@ -101,6 +101,20 @@ def test_list_and_estimator_check_ask_the_plugin(plugin: type[Baseline]):
     assert not by_name["shrink half"]["within_ci"] and by_name["shrink half"]["relative_bias"] > 0.3
 
 
+def test_a_plugin_whose_hook_fails_does_not_take_list_down(plugin: type[Baseline], monkeypatch: pytest.MonkeyPatch):
+    from pgbaselines.cli import app
+
+    def broken(cls: type, task_spec: Any) -> dict[str, str]:
+        raise RuntimeError("no notes today")
+
+    monkeypatch.setattr(plugin, "env_notes", classmethod(broken))
+    result = CliRunner().invoke(app, ["list", "--json"])
+    assert result.exit_code == 0, result.output
+    notes = json.loads(result.output)["env_notes"]["pgbaselines/CarNav-v1"]
+    assert notes["shrink note"] == "error: RuntimeError: no notes today"
+    assert notes["OC model (paper §III-B selection)"].startswith("dubins3d")  # the other baselines' notes stay
+
+
 def test_a_package_adds_a_command_through_the_entry_point_group(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     import typer
 
@@ -116,11 +130,12 @@ def test_a_package_adds_a_command_through_the_entry_point_group(tmp_path: Path, 
     )
     monkeypatch.syspath_prepend(str(tmp_path))
     entry = importlib.metadata.EntryPoint(name="hello", value="ext_commands_pkg:hello", group=cli.COMMAND_GROUP)
-    monkeypatch.setattr(cli, "entry_points", lambda group: [entry] if group == cli.COMMAND_GROUP else [])
+    broken = importlib.metadata.EntryPoint(name="broken", value="no_such_pkg_xyz:run", group=cli.COMMAND_GROUP)
+    monkeypatch.setattr(cli, "entry_points", lambda group: [entry, broken] if group == cli.COMMAND_GROUP else [])
     app = typer.Typer()
     monkeypatch.setattr(cli, "app", app)
     app.command("list")(lambda: None)
-    cli.add_plugin_commands()
+    cli.add_plugin_commands()  # the broken one is skipped with a warning, the others work
     runner = CliRunner()
     assert runner.invoke(app, ["hello", "world"]).output == "hello world\n"
     bad = runner.invoke(app, ["hello", "bad"])
