@@ -34,7 +34,7 @@ TRIALS_COLUMNS = [
     *RATE_COLUMNS, "final_return", "final_length", "final_training_return", "mean_training_return",
     "steps_to_80pct_success", "wall_seconds",
 ]
-CURVES_COLUMNS = ["env", "baseline", "seed", "iteration", "timesteps", "metric", "value"]
+CURVES_COLUMNS = ["env", "baseline", "seed", "iteration", "timesteps"]  # then one column per series
 
 
 @dataclass
@@ -255,38 +255,47 @@ def trials_frame(run: RunData) -> pd.DataFrame:
 
 
 def curves_frame(run: RunData) -> pd.DataFrame:
-    """Long format of every complete trial's progress.csv and eval.csv series (NaN values are
-    left out: an iteration in which no episode ended has no outcome rate)."""
+    """Every complete trial's progress.csv and eval.csv series, wide: one row per trial ×
+    iteration (env, baseline, seed, iteration, timesteps), one column per series; eval.csv's
+    columns only on the iterations that evaluated, empty cells where a series has no value (an
+    iteration in which no episode ended has no outcome rate)."""
     parts = []
     for t in run.complete_trials():
+        frames = []
         for frame, steps_column in ((t.progress, "time/total_timesteps"), (t.evals, "timesteps")):
             if frame.empty or "iteration" not in frame:
                 continue
-            steps = frame[steps_column] if steps_column in frame else pd.Series(np.nan, index=frame.index)
-            wide = frame.drop(columns=[c for c in ("iteration", steps_column) if c in frame])
-            wide = wide.apply(pd.to_numeric, errors="coerce")
-            wide.insert(0, "iteration", frame["iteration"].astype(int))
-            wide.insert(1, "timesteps", steps)
-            long = wide.melt(id_vars=["iteration", "timesteps"], var_name="metric", value_name="value")
-            long = long.dropna(subset=["value"])
-            long.insert(0, "env", t.env_id)
-            long.insert(1, "baseline", t.baseline)
-            long.insert(2, "seed", t.seed)
-            parts.append(long)
+            wide = frame.apply(pd.to_numeric, errors="coerce").rename(columns={steps_column: "timesteps"})
+            if "timesteps" not in wide:
+                wide["timesteps"] = np.nan
+            frames.append(wide.set_index("iteration"))
+        if not frames:
+            continue
+        merged = frames[0]
+        for other in frames[1:]:  # eval.csv beside progress.csv: their series names differ ("eval/…")
+            merged = merged.join(other.drop(columns="timesteps"), how="outer")
+            merged["timesteps"] = merged["timesteps"].fillna(other["timesteps"])
+        merged = merged.reset_index()
+        merged.insert(0, "env", t.env_id)
+        merged.insert(1, "baseline", t.baseline)
+        merged.insert(2, "seed", t.seed)
+        parts.append(merged)
     if not parts:
         return pd.DataFrame(columns=CURVES_COLUMNS)
     out = pd.concat(parts, ignore_index=True)
+    out["iteration"] = out["iteration"].astype(int)
     out["timesteps"] = out["timesteps"].astype("Int64")
     order = {
         "env": _rank_map(out["env"].unique(), run.env_rank),
         "baseline": _rank_map(out["baseline"].unique(), run.baseline_rank),
     }
     out = out.sort_values(
-        ["env", "baseline", "seed", "metric", "iteration"],
+        ["env", "baseline", "seed", "iteration"],
         key=lambda col: col.map(order[col.name]) if col.name in order else col,
         kind="mergesort",
     )
-    return out[CURVES_COLUMNS].reset_index(drop=True)
+    series_columns = sorted(c for c in out.columns if c not in CURVES_COLUMNS)
+    return out[[*CURVES_COLUMNS, *series_columns]].reset_index(drop=True)
 
 
 def _rank_map(values: Any, rank: Any) -> dict[str, int]:

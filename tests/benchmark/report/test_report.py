@@ -32,7 +32,7 @@ TRIALS_COLUMNS = [
     "timeout_rate", "final_return", "final_length", "final_training_return", "mean_training_return",
     "steps_to_80pct_success", "wall_seconds",
 ]
-CURVES_COLUMNS = ["env", "baseline", "seed", "iteration", "timesteps", "metric", "value"]
+CURVES_COLUMNS = ["env", "baseline", "seed", "iteration", "timesteps"]
 _METRICS = ["success_rate", "trap_rate", "collision_rate", "timeout_rate", "final_return", "final_training_return"]
 SUMMARY_COLUMNS = [
     "env", "baseline", "n_trials", "n_planned",
@@ -138,11 +138,10 @@ def test_csv_schemas(report: Path):
     keys = list(zip(trials["env"], trials["baseline"], trials["seed"], strict=True))
     assert keys == [(ENV, "vpi", 0), (ENV, "vpi", 1)]
     assert (trials["iterations"] == 2).all() and (trials["timesteps"] == 128).all()
-    curves = pd.read_csv(report.parent / "curves.csv.gz")
-    assert list(curves.columns) == CURVES_COLUMNS
-    metrics = set(curves["metric"])
-    assert {"advantage/p5", "advantage/p95", "pg/variance", "eval/success_rate", "eval/return"} <= metrics
-    evals = curves[curves["metric"] == "eval/success_rate"]
+    curves = pd.read_csv(report.parent / "curves.csv.gz")  # one row per trial × iteration, a column per series
+    assert list(curves.columns[:5]) == CURVES_COLUMNS and len(curves) == 4  # 2 seeds × 2 iterations
+    assert {"advantage/p5", "advantage/p95", "pg/variance", "eval/success_rate", "eval/return"} <= set(curves.columns)
+    evals = curves[curves["eval/success_rate"].notna()]
     assert len(evals) == 4 and sorted(evals["timesteps"].unique()) == [64, 128]  # 2 seeds × 2 evaluations
     summary = pd.read_csv(report.parent / "summary.csv")
     assert list(summary.columns) == SUMMARY_COLUMNS
