@@ -264,8 +264,9 @@ def method_lines(reps: int, seed: int) -> list[str]:
         "experiment) enter any number or figure.",
         "- Files: `trials.csv` (one row per trial), `curves.csv.gz` (gzip CSV; every progress.csv / eval.csv "
         "series, one row per trial and iteration, 7 significant digits), `summary.csv` (the tables above), "
-        "`diagnostics.csv` (the diagnostics tables), `task_checks.csv` (initial-policy rates, V_oc acceptance). The full data — every "
-        "digit, the saved models and each trial's config — stays in the run folder named at the top "
+        "`diagnostics.csv` (the diagnostics tables), `task_checks.csv` (initial-policy rates, V_oc "
+        "acceptance). The full data — every digit, the saved models and each trial's config — stays in the "
+        "run folder named at the top "
         "(`<env>/<baseline>/seed-<k>/`: config.json, progress.csv, eval.csv, result.json, model.zip).",
         "",
     ]
