@@ -307,6 +307,22 @@ def perf_harness(iterations: Annotated[int, typer.Option(help="PPO iterations pe
         _print_rows(title, rows)
 
 
+@perf_app.command("baselines")
+@user_errors
+def perf_baselines(
+    env: Annotated[str, typer.Option(help="Env id the baselines train on.")] = "pgbaselines/CarNav-v1",
+    iterations: Annotated[int, typer.Option(help="Interleaved PPO iterations per baseline.")] = 3,
+) -> None:
+    """Wall and CPU time per PPO iteration of stein and qprop against vpi at the paper's settings (targets 1.5×, 2×)."""
+    from pgbaselines.envs import check_env_id
+    from pgbaselines.tools.perf_baselines import baseline_cost_table
+
+    check_env_id(env)
+    if iterations < 1:
+        raise ConfigError(f"--iterations must be >= 1, got {iterations}")
+    _print_rows("seconds per PPO iteration against vpi", baseline_cost_table(env, iterations=iterations))
+
+
 @perf_app.command("ray")
 @user_errors
 def perf_ray() -> None:
