@@ -117,11 +117,10 @@ def report_heatmap(request: FigureRequest) -> BaselineFigure:
     cache with the trials' config. Never solves: a cache miss is reported, not rebuilt."""
     from pgbaselines.baselines.oc import cache as oc_cache
     from pgbaselines.baselines.oc.pipeline import prepare
-    from pgbaselines.envs import task_spec_of
 
     title = f"V_oc heatmap ({request.grid_name})"
     key_name = f"voc-{request.grid_name}"
-    task = task_spec_of(request.env_id) if request.env_config is None else _task_with_config(request)
+    task = _task_with_config(request)
     if task is None:
         return BaselineFigure(key_name, title, skipped=f"{request.env_id} has no TaskSpec")
     value_cfg = request.config.value_config()
@@ -151,6 +150,7 @@ def report_heatmap(request: FigureRequest) -> BaselineFigure:
 
 
 def _task_with_config(request: FigureRequest) -> TaskSpec | None:
+    """The TaskSpec of the env built with the trials' config (None: the env's defaults)."""
     from pgbaselines.envs import make_env, task_spec_of
 
     env = make_env(request.env_id, request.env_config)

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from pgbaselines.report.load import RunData, series
+from pgbaselines.run.trial_config import ALIAS_KEY
 
 WINDOW_FRACTION = 0.1  # each window is this share of the iterations (at least one)
 WINDOWS = ("first", "last")
@@ -43,7 +44,7 @@ def own_diagnostics(run: RunData) -> dict[str, Mapping[str, str]]:
     out: dict[str, Mapping[str, str]] = {}
     for name in run.baselines:
         config = next((c for (_, b, _), c in run.planned.items() if b == name), {})
-        registered = str((config.get("baseline_config") or {}).get("use", name))
+        registered = str((config.get("baseline_config") or {}).get(ALIAS_KEY, name))
         cls = classes.get(registered)
         out[name] = dict(cls.diagnostics) if cls is not None else {}
     return out

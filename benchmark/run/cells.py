@@ -18,7 +18,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from pgbaselines.run.trial_config import PPO_KEY
+from pgbaselines.run.trial_config import ALIAS_KEY, PPO_KEY
 
 CELL_KEY = "cell"
 
@@ -47,8 +47,8 @@ def check_cell_tables(cells: Mapping[str, Any], envs: tuple[str, ...], baselines
                                   f"valid: {', '.join(baselines)}")
             if not isinstance(keys, dict):
                 raise ConfigError(f"[cell.{env_id!r}.{name}] must be a table of keys, got {keys!r}")
-            if "use" in keys:
-                raise ConfigError(f"cell.{env_id}.{name}.use: a cell cannot change which baseline runs; "
+            if ALIAS_KEY in keys:
+                raise ConfigError(f"cell.{env_id}.{name}.{ALIAS_KEY}: a cell cannot change which baseline runs; "
                                   f"give the alias in [baseline.{name}]")
 
 
