@@ -18,11 +18,12 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from pgbaselines.cli_errors import OneLineErrorGroup
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.tune.cli import tune_command
 
 app = typer.Typer(
-    add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+    cls=OneLineErrorGroup, add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
     help="Benchmark policy-gradient baselines (V^π, Stein, Q-Prop, OC) in one PPO harness.",
 )
 perf_app = typer.Typer(no_args_is_help=True, help="Speed benchmarks (figures and ratios against a reference).")

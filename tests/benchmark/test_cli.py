@@ -79,6 +79,13 @@ def _snapshot(root) -> dict[str, bytes]:
         (["run", "quick", "--set", "envs=['CartPole-v1']", "--set", "baselines=['stein']"],
          "needs a continuous (Box) action space"),
         (["run", "quick", "--set", "envs=['CartPole-v1']", "--set", "baselines=['oc']"], "needs the env's TaskSpec"),
+        # click's usage errors, one line each with the valid choices
+        (["run", "quick", "--nope"], "valid options of 'root run': --address, --backend, --baselines"),
+        (["list", "--jsn"], "valid options of 'root list': --json, --help"),
+        (["nope"], "No such command 'nope'; valid commands of 'root': list, run, report"),
+        (["perf", "nope"], "valid commands of 'root perf': envs, harness"),
+        (["show-env"], "Missing argument"),
+        (["run", "quick", "--workers", "two"], "Invalid value for '--workers'"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_code_2(args, message, tmp_path):
