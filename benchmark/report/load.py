@@ -11,7 +11,6 @@ in half-trained policies.
 
 from __future__ import annotations
 
-import json
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -23,6 +22,7 @@ import pandas as pd
 
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, SUCCESS
 from pgbaselines.run.store import trial_problem
+from pgbaselines.run.trial_files import read_json_file
 
 OUTCOMES = tuple(o.name for o in EPISODE_OUTCOMES)  # success, trap, collision, timeout
 RATE_COLUMNS = tuple(o.rate_column for o in EPISODE_OUTCOMES)
@@ -112,10 +112,17 @@ class RunData:
 
 
 def _read_json(path: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
+    """The JSON object in ``path``, or None when it is missing, unreadable or not an object."""
+    data, problem = read_json_file(path)
+    return data if problem is None and isinstance(data, dict) else None
+
+
+def _run_info(run_dir: Path) -> dict[str, Any]:
+    """run.json, keeping only invocations that are objects (a damaged log must not stop a report)."""
+    info = _read_json(run_dir / "run.json") or {}
+    invocations = info.get("invocations")
+    info["invocations"] = [i for i in invocations if isinstance(i, dict)] if isinstance(invocations, list) else []
+    return info
 
 
 def _read_frame(path: Path) -> pd.DataFrame:
@@ -155,15 +162,16 @@ def load_run(run_dir: Path) -> RunData:
         from pgbaselines.envs.config_tools import ConfigError
 
         raise ConfigError(f"{run_dir / 'experiment.toml'} is damaged ({err}); the run folder cannot be read") from None
-    run_info = _read_json(run_dir / "run.json") or {}
+    run_info = _run_info(run_dir)
     envs, baselines, seeds, planned, note = _planned_grid(document)
     trials = []
     for folder in sorted(p.parent for p in run_dir.glob("*/*/seed-*/config.json")):
         stored = _read_json(folder / "config.json")
-        if not stored or "trial" not in stored:
-            continue
-        cfg = stored["trial"]
-        key = (cfg["env_id"], cfg["baseline"], int(cfg["seed"]))
+        cfg = stored.get("trial") if stored else None
+        try:
+            key = (str(cfg["env_id"]), str(cfg["baseline"]), int(cfg["seed"]))  # type: ignore[index]
+        except (KeyError, TypeError, ValueError):
+            continue  # not a trial's config: nothing to report (a rerun redoes the folder)
         result = _read_json(folder / "result.json")
         problem = trial_problem(folder)  # the runner's own test of completeness
         if not (folder / "result.json").exists():

@@ -39,41 +39,17 @@ from pgbaselines.envs.atomic_io import atomic_write_bytes as atomic_write_bytes
 from pgbaselines.envs.atomic_io import atomic_write_text
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.run.config import Experiment, TrialConfig
+from pgbaselines.run.json_files import atomic_write_json as atomic_write_json
+
+# the trial folder's layout and its completeness check, re-exported for the runner and the report
+from pgbaselines.run.trial_files import env_slug as env_slug
+from pgbaselines.run.trial_files import expected_eval_rows as expected_eval_rows
+from pgbaselines.run.trial_files import trial_problem as trial_problem
 
 TRACKED_PACKAGES = (
     "pgbaselines", "stable-baselines3", "torch", "gymnasium", "numpy", "casadi", "highway-env",
     "pandas", "rliable", "matplotlib", "ray",
 )
-
-
-def _nan_to_none(value: Any) -> Any:
-    """Strict JSON has no NaN: undefined numbers (e.g. a rate with no episode) become null."""
-    if isinstance(value, float) and value != value:
-        return None
-    if isinstance(value, dict):
-        return {k: _nan_to_none(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_nan_to_none(v) for v in value]
-    return value
-
-
-def atomic_write_json(path: Path, data: Any) -> None:
-    text = json.dumps(_nan_to_none(data), indent=2, sort_keys=True, default=_json_default, allow_nan=False)
-    atomic_write_text(path, text + "\n")
-
-
-def _json_default(value: Any) -> Any:
-    if hasattr(value, "item"):
-        return value.item()
-    if isinstance(value, tuple | set):
-        return list(value)
-    return str(value)
-
-
-def env_slug(env_id: str) -> str:
-    """Folder name of an env id: ``pgbaselines/CarNav-v1`` → ``CarNav-v1``; other namespaces keep
-    theirs with ``/`` replaced."""
-    return env_id.removeprefix("pgbaselines/").replace("/", "__")
 
 
 def trial_dir(run_dir: Path, trial: TrialConfig) -> Path:
@@ -113,74 +89,6 @@ def machine_facts() -> dict[str, Any]:
         "cpus": os.cpu_count(),
         "hostname": platform.node(),
     }
-
-
-def expected_eval_rows(iterations: int, every: int) -> int:
-    """Evaluations a finished trial has: every ``every`` iterations and after the last one."""
-    points = {it for it in range(1, iterations + 1) if every > 0 and it % every == 0} | {iterations}
-    return len(points)
-
-
-def _csv_problem(path: Path, rows: int, name: str) -> str | None:
-    try:
-        with path.open(newline="") as fh:
-            lines = list(csv.reader(fh))
-    except (OSError, UnicodeDecodeError, csv.Error) as err:
-        return f"{name} unreadable ({type(err).__name__})"
-    if not lines or not lines[0] or lines[0][0] != "iteration":
-        return f"{name} has no header"
-    body = lines[1:]
-    if any(r and r[0] == "iteration" for r in body):
-        return f"{name} has a second header (two writers?)"
-    if len(body) != rows or any(len(r) != len(lines[0]) for r in body):
-        return f"{name} has {len(body)} complete rows of {rows}"
-    try:
-        its = [int(r[0]) for r in body]
-    except ValueError:
-        return f"{name} has a non-integer iteration"
-    if its != sorted(set(its)):
-        return f"{name} iterations are not increasing"
-    return None
-
-
-def _read_json_file(path: Path) -> tuple[Any, str | None]:
-    """(parsed JSON, None) or (None, why it cannot be read)."""
-    try:
-        return json.loads(path.read_text()), None
-    except FileNotFoundError:
-        return None, f"no {path.name}"
-    except (OSError, ValueError) as err:
-        return None, f"{path.name} unreadable ({type(err).__name__})"
-
-
-def trial_problem(folder: Path, digest: str | None = None) -> str | None:
-    """Why the trial folder is not a complete, consistent trial — or None when it is.
-
-    Complete means: ``config.json`` and ``result.json`` parse; both carry the same digest (and
-    ``digest`` when given); ``progress.csv`` has one header and exactly the result's iterations,
-    ``eval.csv`` the evaluations the config schedules."""
-    config, problem = _read_json_file(folder / "config.json")
-    if problem is not None:
-        return problem
-    result, problem = _read_json_file(folder / "result.json")
-    if problem is not None:
-        return problem
-    if not isinstance(config, dict) or not isinstance(result, dict) or not isinstance(config.get("trial"), dict):
-        return "config.json or result.json is not an object"
-    if digest is not None and config.get("digest") != digest:
-        return "config digest differs from the experiment's"
-    if result.get("digest") != config.get("digest"):
-        return "result.json belongs to another config"
-    trial = config["trial"]
-    try:
-        iterations = int(trial["iterations"])
-        every = int(trial["eval"]["every_iterations"])
-    except (KeyError, TypeError, ValueError):
-        return "config.json lacks iterations / eval.every_iterations"
-    if result.get("iterations") != iterations:
-        return f"result.json reports {result.get('iterations')} iterations of {iterations}"
-    return (_csv_problem(folder / "progress.csv", iterations, "progress.csv")
-            or _csv_problem(folder / "eval.csv", expected_eval_rows(iterations, every), "eval.csv"))
 
 
 class RunStore:
@@ -234,9 +142,10 @@ class RunStore:
             return {}
         try:
             info = json.loads(path.read_text())
-            if isinstance(info, dict) and isinstance(info.get("invocations", []), list):
+            invocations = info.get("invocations", []) if isinstance(info, dict) else None
+            if isinstance(invocations, list) and all(isinstance(i, dict) for i in invocations):
                 return info
-        except (OSError, ValueError):
+        except (OSError, ValueError, RecursionError):
             pass
         os.replace(path, path.with_name("run.json.damaged"))
         print(f"{path} was unreadable; kept as run.json.damaged, a new invocation log starts", file=sys.stderr)

@@ -10,13 +10,12 @@ config, shared by the runner's workers, the store and the report).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
 from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict
+from pgbaselines.run.json_files import content_digest
 
 # In [baseline.<name>], ``use = "<registered name>"`` makes <name> an alias: the same baseline with
 # another config, run side by side (e.g. ``[baseline.oc-authors] use = "oc"; bootstrap = "oc"``).
@@ -160,8 +159,7 @@ class TrialConfig:
 
     def digest(self) -> str:
         """Stable hash of the resolved config; a trial folder is only reused for the same one."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, default=str)
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+        return content_digest(self.to_dict())
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrialConfig:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json as _json
 import os
 import signal
 import subprocess
@@ -143,7 +144,6 @@ def _rewrite_zip(path: Path, entry: str, edit) -> None:
 def test_a_doctored_model_file_runs_no_code_when_loaded(tmp_path):
     import base64
     import io
-    import json as _json
     import pickle
 
     import torch as th
@@ -208,7 +208,48 @@ def _other_digest(path: Path) -> None:
     path.write_text(path.read_text().replace('"digest": "', '"digest": "0'))
 
 
+def _set(key, value):
+    def damage(path: Path) -> None:
+        data = _json.loads(path.read_text())
+        data[key] = value
+        path.write_text(_json.dumps(data))
+    return damage
+
+
+def _set_trial(key, value):
+    def damage(path: Path) -> None:  # the stored config edited, its digest kept
+        data = _json.loads(path.read_text())
+        data["trial"][key] = value
+        path.write_text(_json.dumps(data))
+    return damage
+
+
+def _cell(column, value):
+    def damage(path: Path) -> None:
+        lines = path.read_text().splitlines()
+        row = lines[1].split(",")
+        row[lines[0].split(",").index(column)] = value
+        path.write_text("\n".join([lines[0], ",".join(row), *lines[2:]]) + "\n")
+    return damage
+
+
 DAMAGE = [
+    ("result.json", _set("success_rate", "abc"), "success_rate is 'abc', not a fraction in [0, 1]"),
+    ("result.json", _set("success_rate", None), "success_rate is None"),
+    ("result.json", _set("trap_rate", 7.0), "trap_rate is 7.0"),
+    ("result.json", _set("return", [1, 2]), "return is [1, 2], not a finite number"),
+    ("result.json", _set("seed", 5), "result.json's seed 5 is not the config's 1"),
+    ("result.json", _set("baseline", "stein"), "result.json's baseline 'stein'"),
+    ("result.json", _set("timesteps", "many"), "reports 'many' env steps of 64"),
+    ("result.json", _set("wall_seconds", -5), "wall_seconds is -5"),
+    ("result.json", _set("baseline_info", [1]), "baseline_info is not an object"),
+    ("result.json", lambda p: p.write_text("[" * 100_000), "result.json unreadable (RecursionError)"),
+    ("config.json", _set_trial("iterations", 3), "not the hash of the config it stores"),
+    ("config.json", _set("trial", [1]), "not an object with a 'trial' table"),
+    ("progress.csv", _cell("advantage/std", "hello"), "progress.csv line 2 holds a value that is not a number"),
+    ("progress.csv", _cell("iteration", "7"), "progress.csv does not hold iterations 1..2"),
+    ("eval.csv", _cell("eval/success_rate", "1.5"), "eval.csv line 2 holds a rate outside [0, 1]"),
+    ("eval.csv", _cell("eval/return", "zz"), "eval.csv line 2 holds a value that is not a number"),
     ("result.json", _truncate, "result.json unreadable"),
     ("result.json", lambda p: p.write_text("[1, 2]"), "is not an object"),
     ("result.json", _other_digest, "belongs to another config"),
