@@ -10,10 +10,12 @@ Layout::
         progress.csv       one row per PPO iteration (appended while the trial runs)
         eval.csv           one row per periodic evaluation
         model.zip          the trained BaselinePPO (with the baseline's own state)
-        result.json        written last, atomically: a trial is complete iff this exists
+        result.json        written last, atomically
 
-A trial folder without ``result.json`` is half-written and is redone from scratch on resume; a
-complete trial is never redone. A run folder holding a different experiment is refused unless
+A trial is complete when its folder passes ``trial_files.trial_problem`` (every file parses and
+is consistent with the stored config and its digest). A folder without ``result.json`` is
+half-written and is redone from scratch on resume; one with a ``result.json`` that fails the
+check is moved aside to ``RUN_DIR/damaged/`` and redone; a complete trial is never redone. A run folder holding a different experiment is refused unless
 ``force``.
 """
 
