@@ -15,8 +15,8 @@ Layout::
 A trial is complete when its folder passes ``trial_files.trial_problem`` (every file parses and
 is consistent with the stored config and its digest). A folder without ``result.json`` is
 half-written and is redone from scratch on resume; one with a ``result.json`` that fails the
-check is moved aside to ``RUN_DIR/damaged/`` and redone; a complete trial is never redone. A run folder holding a different experiment is refused unless
-``force``.
+check is moved aside to ``RUN_DIR/damaged/`` and redone; a complete trial is never redone. A
+run folder holding a different experiment is refused unless ``force``.
 """
 
 from __future__ import annotations
