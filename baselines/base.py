@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 from abc import ABC
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -70,6 +70,8 @@ class BaselineContext:
 
     observation_space: spaces.Space
     action_space: spaces.Space
+    # the seed's SB3 policy; under the vectorised engine a per-seed copy whose weights (and
+    # observation statistics) are brought up to date before every per-iteration hook
     policy: ActorCriticPolicy
     task_spec: TaskSpec | None  # None for an env that has no RL info (any gymnasium id)
     gamma: float
@@ -130,6 +132,22 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
         """This baseline's estimators for the estimator-correctness check (one-step problem with
         a closed-form gradient, ``pgbaselines check-estimators``)."""
         return []
+
+    # ---- the vectorised engine (every seed of a cell in one process) ---------------------------
+    @classmethod
+    def is_batched(cls) -> bool:
+        """Whether the vectorised engine runs this baseline in its batched form: its actor loss is
+        the clipped surrogate (``policy_loss`` not overridden) and it needs no rollout callbacks,
+        so every seed's loss is one stacked operation. A baseline without that form still runs on
+        the engine, its ``policy_loss`` and callbacks called seed by seed (correct, slower)."""
+        return cls.policy_loss is Baseline.policy_loss and cls.callbacks is Baseline.callbacks
+
+    @classmethod
+    def advantages_of_seeds(cls, baselines: Sequence[Baseline], rollouts: Sequence[Rollout]) -> list[np.ndarray]:
+        """Every seed's raw advantages in one call (the vectorised engine's; ``baselines[i]`` is
+        seed i's instance, of this class). Default: ``advantages`` seed by seed. A baseline whose
+        seeds share work overrides it (OC evaluates its one frozen V_oc once for all seeds)."""
+        return [b.advantages(r) for b, r in zip(baselines, rollouts, strict=True)]
 
     # ---- lifecycle ---------------------------------------------------------------------------
     def setup(self, ctx: BaselineContext) -> None:

@@ -134,7 +134,9 @@ class Minibatch:
     per-sample quantities it computed at ``advantages`` time (Stein's ξ, Q-Prop's η).
     ``advantages`` are the minibatch advantages after PPO's normalisation (if enabled),
     ``raw_advantages`` before it. ``clipped_surrogate`` is SB3's loss
-    −mean(min(r·A, clip(r)·A)), computed with exactly SB3's operations.
+    −mean(min(r·A, clip(r)·A)), computed with exactly SB3's operations. ``distribution`` is an SB3
+    ``DiagGaussianDistribution`` (or the policy's own distribution) whose graph reaches the
+    weights being trained, under both engines.
     """
 
     observations: th.Tensor
@@ -148,5 +150,7 @@ class Minibatch:
     distribution: Distribution
     clip_range: float
     clipped_surrogate: th.Tensor
+    # the seed's SB3 policy (under the vectorised engine: its weights as of the iteration's start;
+    # the current policy of the minibatch is ``distribution``)
     policy: ActorCriticPolicy
     epoch: int

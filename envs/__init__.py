@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -14,12 +14,13 @@ from .config_tools import ConfigError
 from .highway_nav import HighwayNavEnv
 from .highway_scene import HIGHWAY_NAV_ID, HighwayNavConfig, highway_task_spec
 from .quad_trap import QUAD_TRAP_ID, QuadTrapConfig, QuadTrapEnv, quad_task_spec
+from .seeding import ENV_SEEDING_SCHEMES, copy_seeds
 from .task_spec import TaskSpec
 
 __all__ = [
-    "ENV_IDS", "CarNavConfig", "CarNavEnv", "EnvEntry", "HighwayNavConfig", "HighwayNavEnv",
+    "ENV_IDS", "ENV_SEEDING_SCHEMES", "CarNavConfig", "CarNavEnv", "EnvEntry", "HighwayNavConfig", "HighwayNavEnv",
     "QuadTrapConfig", "QuadTrapEnv",
-    "check_env_id", "env_config_class", "env_summaries", "make_env", "make_vec", "register_envs", "task_spec_of",
+    "check_env_id", "copy_seeds", "env_config_class", "env_summaries", "make_env", "make_vec", "register_envs", "task_spec_of",
 ]  # fmt: skip
 
 
@@ -81,8 +82,9 @@ def make_env(env_id: str, config: Mapping[str, Any] | Any | None = None, **kwarg
 
 
 def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, Any] | Any | None = None,
-             vectorize: Literal["batched", "dummy"] = "batched") -> Any:
-    """An SB3 ``VecEnv`` of ``n_envs`` copies, copy i seeded ``seed + i`` at the first reset.
+             vectorize: Literal["batched", "dummy"] = "batched", seeds: Sequence[int] | None = None) -> Any:
+    """An SB3 ``VecEnv`` of ``n_envs`` copies, copy i seeded ``seed + i`` at the first reset, or
+    ``seeds[i]`` when ``seeds`` is given (one per copy; see ``copy_seeds``).
 
     Our numpy ids (CarNav, QuadTrap) give a ``BatchedVecEnv`` (Monitor-style ``info["episode"]``);
     with ``vectorize="dummy"`` — and for every other registered gymnasium id — an SB3 ``DummyVecEnv`` of
@@ -95,6 +97,9 @@ def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, An
         raise ConfigError(f"vectorize: {vectorize!r} is not valid; choose one of 'batched', 'dummy'")
     if n_envs < 1:
         raise ConfigError(f"n_envs: {n_envs!r} is not valid; need ≥ 1")
+    per_copy = [seed + i for i in range(n_envs)] if seeds is None else [int(s) for s in seeds]
+    if len(per_copy) != n_envs or any(s < 0 for s in per_copy):
+        raise ConfigError(f"seeds: need {n_envs} seeds >= 0, one per copy, got {len(per_copy)}")
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -103,19 +108,20 @@ def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, An
         from .vec import BatchedVecEnv
 
         venv = BatchedVecEnv(entry.env_class, n_envs, config)  # type: ignore[arg-type]
-        venv.action_space.seed(seed)
+        venv.action_space.seed(per_copy[0])
     else:
 
         def factory(rank: int) -> Any:
             def make() -> gym.Env:
                 env = Monitor(make_env(env_id, config))
-                env.action_space.seed(seed + rank)
+                env.action_space.seed(per_copy[rank])
                 return env
 
             return make
 
         venv = DummyVecEnv([factory(i) for i in range(n_envs)])
-    venv.seed(seed)
+    venv.seed(per_copy[0])
+    venv._seeds = list(per_copy)  # VecEnv.seed's list, applied at the next reset: one seed per copy
     return venv
 
 

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.utils import explained_variance
 
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, outcome_rates
 
@@ -39,6 +40,15 @@ def advantage_spread(advantages: np.ndarray) -> dict[str, float]:
         stats[f"p{q}"] = float(v)
     stats["frac_positive"] = float(np.mean(a > 0))
     return stats
+
+
+def advantage_metrics(advantages: np.ndarray, returns: np.ndarray) -> dict[str, float]:
+    """The advantage spread (``advantage/<stat>``) and the explained variance of the effective
+    baseline b = G^λ − A against the critic's returns G^λ (for vpi: V^π itself)."""
+    metrics = {f"advantage/{k}": v for k, v in advantage_spread(advantages).items()}
+    effective_baseline = (returns - advantages).flatten()
+    metrics["baseline/explained_variance"] = float(explained_variance(effective_baseline, returns.flatten()))
+    return metrics
 
 
 def policy_gradient_variance(gradients: list[th.Tensor]) -> dict[str, float]:

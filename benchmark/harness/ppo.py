@@ -37,7 +37,7 @@ from torch.nn import functional as F
 from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
 from pgbaselines.envs.task_spec import TaskSpec
 from pgbaselines.harness.buffer import BaselineRolloutBuffer, TimeLimitRecorder, task_spec_of_vec_env
-from pgbaselines.harness.metrics import EpisodeOutcomeCallback, advantage_spread, policy_gradient_variance
+from pgbaselines.harness.metrics import EpisodeOutcomeCallback, advantage_metrics, policy_gradient_variance
 from pgbaselines.harness.obs_norm import update_observation_statistics
 
 # numpy arrays inside a baseline's state (OC's value weights, Q-Prop's replay): their reconstruct
@@ -177,12 +177,7 @@ class BaselinePPO(PPO):
             )
         if advantages_raw is not self.rollout_buffer.advantages:
             self.rollout_buffer.advantages[...] = advantages_raw
-        metrics.update({f"advantage/{k}": v for k, v in advantage_spread(advantages_raw).items()})
-        # The effective baseline b = G^λ − A (for vpi: V^π itself).
-        effective_baseline = (self.rollout_buffer.returns - self.rollout_buffer.advantages).flatten()
-        metrics["baseline/explained_variance"] = float(
-            explained_variance(effective_baseline, self.rollout_buffer.returns.flatten())
-        )
+        metrics.update(advantage_metrics(self.rollout_buffer.advantages, self.rollout_buffer.returns))
         return metrics
 
     def train(self) -> None:

@@ -21,6 +21,9 @@ An experiment file looks like this (every key optional except ``name``)::
     timeout_penalty = -400.0
     [eval]                          # EvalConfig fields
     every_iterations = 5
+    engine = "vectorized"           # "sb3" (default) or "vectorized": every seed of a cell in one process
+    env_seeding = "v2"              # per-copy env seeds (pgbaselines.envs.seeding; "v1" = seed + i)
+    device = "cpu"                  # torch device of the vectorized engine's update
 
 A trial is a pure function of its ``TrialConfig`` (which includes the seed): the same config
 gives the same numbers. Unknown keys and bad values raise ``ConfigError`` naming the key and
@@ -88,6 +91,9 @@ class Experiment:
     tensorboard: bool
     raw: Mapping[str, Any]  # the resolved TOML document, for the run folder
 
+    engine: str = "sb3"  # see pgbaselines.run.trial_config.ENGINES
+    env_seeding: str = "v2"
+    device: str = "cpu"
     selection: Mapping[str, tuple[Any, ...]] = field(default_factory=dict)  # run only these (see load_experiment)
     cell: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(default_factory=dict)  # see pgbaselines.run.cells
 
@@ -127,6 +133,9 @@ class Experiment:
                             baseline_class=classes[name],
                             save_model=self.save_model,
                             tensorboard=self.tensorboard,
+                            engine=self.engine,
+                            env_seeding=self.env_seeding,
+                            device=self.device,
                         )
                     )
         return out
@@ -146,6 +155,9 @@ _TOP_KEYS = {
     "eval": dict,
     "save_model": bool,
     "tensorboard": bool,
+    "engine": str,
+    "env_seeding": str,
+    "device": str,
     CELL_KEY: dict,
     SWEEP_KEY: dict,
     **dict.fromkeys(TUNE_KEYS, dict),
@@ -246,6 +258,9 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         eval=dict(document.get("eval", {})),
         save_model=document.get("save_model", True),
         tensorboard=document.get("tensorboard", False),
+        engine=document.get("engine", "sb3"),
+        env_seeding=document.get("env_seeding", "v2"),
+        device=document.get("device", "cpu"),
         raw={},
         cell={env_id: {k: dict(v) for k, v in row.items()} for env_id, row in document.get(CELL_KEY, {}).items()},
     )
@@ -253,6 +268,10 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     resolved = {
         "name": exp.name, "description": exp.description, "envs": list(envs), "baselines": list(baselines),
         "seeds": list(seeds), "iterations": iterations, "save_model": exp.save_model, "tensorboard": exp.tensorboard,
+        # engine, seeding scheme and device only when not at their defaults, so that the run folders
+        # made before these keys existed keep resuming (their experiment.toml is compared as text)
+        **{k: v for k, v in (("engine", exp.engine), ("env_seeding", exp.env_seeding), ("device", exp.device))
+           if v != {"engine": "sb3", "env_seeding": "v2", "device": "cpu"}[k]},
         "ppo": exp.ppo, "ppo_overrides": exp.ppo_overrides, "baseline": exp.baseline, "env": exp.env, "eval": exp.eval,
         CELL_KEY: exp.cell, **{key: document.get(key, {}) for key in TUNE_KEYS},
     }
@@ -265,6 +284,8 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
                 "tensorboard = true needs the tensorboard package: pip install -c constraints.txt \".[tensorboard]\""
             ) from None
     # Build every sub-config once now so that a bad key fails before any trial starts.
+    TrialConfig(experiment=exp.name, env_id=envs[0], baseline="vpi", seed=0, iterations=1, ppo=PPOConfig(),
+                eval=EvalConfig(), engine=exp.engine, env_seeding=exp.env_seeding, device=exp.device)
     for env_id in envs:
         build_config(PPOConfig, {**exp.ppo, **exp.ppo_overrides.get(env_id, {})}, where="ppo")
     build_config(EvalConfig, exp.eval, where="eval")

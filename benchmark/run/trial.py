@@ -1,8 +1,8 @@
 """One trial: (env, baseline, seed) → a trained policy, its per-iteration metrics and a result.
 
 A trial is a pure function of its ``TrialConfig``: it seeds Python, numpy and torch through
-SB3 (``set_random_seed``), builds the env with per-copy seeds ``seed + i``, runs on one torch
-thread, and evaluates on held-out seeds ``seed + eval.seed_offset + j``. Two runs of the same
+SB3 (``set_random_seed``), builds the env with per-copy seeds ``copy_seeds(seed, n_envs,
+env_seeding)``, runs on one torch thread, and evaluates on held-out seeds ``seed + eval.seed_offset + j``. Two runs of the same
 config write the same ``progress.csv`` numbers (wall-time columns aside).
 """
 
@@ -18,7 +18,7 @@ import numpy as np
 import torch as th
 
 from pgbaselines.baselines import make_baseline
-from pgbaselines.envs import make_vec
+from pgbaselines.envs import copy_seeds, make_vec
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, outcome_rates
 from pgbaselines.harness.obs_norm import NormalizedObservations
 from pgbaselines.harness.ppo import BaselinePPO
@@ -75,7 +75,8 @@ def load_trial_model(trial: TrialConfig, path: Path, env: Any) -> BaselinePPO:
 
 def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> BaselinePPO:
     ppo = trial.ppo
-    env = make_vec(trial.env_id, ppo.n_envs, seed=trial.seed, config=trial.env_config)
+    env = make_vec(trial.env_id, ppo.n_envs, config=trial.env_config,
+                   seeds=copy_seeds(trial.seed, ppo.n_envs, trial.env_seeding))
     policy_kwargs = policy_kwargs_of(ppo)
     return BaselinePPO(
         "MlpPolicy",
@@ -102,6 +103,55 @@ def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> Base
     )
 
 
+class TrialRecorder:
+    """What a trial writes as it trains, the same under both engines: a ``progress.csv`` row per
+    iteration, an ``eval.csv`` row per scheduled evaluation, ``result.json`` last."""
+
+    def __init__(self, trial: TrialConfig, folder: Path, started: float,
+                 on_evaluation: Callable[[dict[str, Any]], None] | None = None) -> None:
+        self.trial, self.folder, self.started, self.on_evaluation = trial, folder, started, on_evaluation
+        self.progress = CsvAppender(folder / "progress.csv")
+        self.evals = CsvAppender(folder / "eval.csv")
+        self.iteration = 0
+        self.last_eval: dict[str, float] = {}
+        self.returns: list[float] = []
+
+    def evaluation_due(self) -> bool:
+        """Whether the iteration just recorded is followed by an evaluation."""
+        every = self.trial.eval.every_iterations
+        return self.iteration == self.trial.iterations or (every > 0 and self.iteration % every == 0)
+
+    def record_iteration(self, metrics: dict[str, float]) -> None:
+        self.iteration += 1
+        self.progress.append({"iteration": self.iteration, **metrics,
+                              "time/wall_seconds": time.perf_counter() - self.started})
+        if not math.isnan(metrics.get("rollout/episode_return", math.nan)):
+            self.returns.append(metrics["rollout/episode_return"])
+
+    def record_evaluation(self, result: dict[str, float], timesteps: int) -> None:
+        row = {"iteration": self.iteration, "timesteps": timesteps, **result}
+        self.evals.append(row)
+        self.last_eval = result
+        if self.on_evaluation is not None:
+            self.on_evaluation(row)
+
+    def finish(self, timesteps: int, baseline_info: dict[str, Any]) -> dict[str, Any]:
+        result = {
+            "env_id": self.trial.env_id,
+            "baseline": self.trial.baseline,
+            "seed": self.trial.seed,
+            "digest": self.trial.digest(),
+            "iterations": self.iteration,
+            "timesteps": int(timesteps),
+            "wall_seconds": time.perf_counter() - self.started,
+            "mean_training_return": float(np.mean(self.returns)) if self.returns else float("nan"),
+            **{k.removeprefix("eval/"): v for k, v in self.last_eval.items()},
+            "baseline_info": baseline_info,
+        }
+        atomic_write_json(self.folder / "result.json", result)
+        return result
+
+
 def run_trial(
     trial: TrialConfig, folder: Path, on_evaluation: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
@@ -109,47 +159,20 @@ def run_trial(
     ``result.json`` last. Returns the result. ``on_evaluation`` gets each eval.csv row as it is
     written (a tuning trial reports it to Optuna's pruner; an exception it raises ends the trial)."""
     th.set_num_threads(1)
-    started = time.perf_counter()
+    recorder = TrialRecorder(trial, folder, time.perf_counter(), on_evaluation)
     model = build_model(trial, folder / "tensorboard" if trial.tensorboard else None)
-    progress = CsvAppender(folder / "progress.csv")
-    evals = CsvAppender(folder / "eval.csv")
-    state = {"iteration": 0, "last_eval": {}}
-    returns: list[float] = []
 
     def on_iteration(metrics: dict[str, float]) -> None:
-        state["iteration"] += 1
-        it = state["iteration"]
-        row = {"iteration": it, **metrics, "time/wall_seconds": time.perf_counter() - started}
-        progress.append(row)
-        if not math.isnan(metrics.get("rollout/episode_return", math.nan)):
-            returns.append(metrics["rollout/episode_return"])
-        every = trial.eval.every_iterations
-        if it == trial.iterations or (every > 0 and it % every == 0):
+        recorder.record_iteration(metrics)
+        if recorder.evaluation_due():
             result = evaluate_policy_outcomes(
                 model, trial.env_id, trial.eval.episodes, trial.seed + trial.eval.seed_offset,
                 trial.env_config, trial.eval.deterministic,
             )
-            row = {"iteration": it, "timesteps": model.num_timesteps, **result}
-            evals.append(row)
-            state["last_eval"] = result
-            if on_evaluation is not None:
-                on_evaluation(row)
+            recorder.record_evaluation(result, model.num_timesteps)
 
     model.iteration_listeners.append(on_iteration)
     model.learn(total_timesteps=trial.total_timesteps, tb_log_name="ppo", progress_bar=False)
     if trial.save_model:
         model.save(folder / "model.zip")
-    result = {
-        "env_id": trial.env_id,
-        "baseline": trial.baseline,
-        "seed": trial.seed,
-        "digest": trial.digest(),
-        "iterations": state["iteration"],
-        "timesteps": int(model.num_timesteps),
-        "wall_seconds": time.perf_counter() - started,
-        "mean_training_return": float(np.mean(returns)) if returns else float("nan"),
-        **{k.removeprefix("eval/"): v for k, v in dict(state["last_eval"]).items()},
-        "baseline_info": model.baseline.trial_info(),
-    }
-    atomic_write_json(folder / "result.json", result)
-    return result
+    return recorder.finish(model.num_timesteps, model.baseline.trial_info())

@@ -15,12 +15,19 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict
+from pgbaselines.envs.seeding import ENV_SEEDING_SCHEMES
 from pgbaselines.run.json_files import content_digest
 
 # In [baseline.<name>], ``use = "<registered name>"`` makes <name> an alias: the same baseline with
 # another config, run side by side (e.g. ``[baseline.oc-authors] use = "oc"; bootstrap = "oc"``).
 ALIAS_KEY = "use"
 PPO_KEY = "ppo"  # in [baseline.NAME] and [cell.ENV.NAME]: a table of PPO keys (pgbaselines.run.cells)
+# How a trial is trained: "sb3" (one process per seed, stock SB3 PPO through BaselinePPO) or
+# "vectorized" (every seed of a cell in one process, pgbaselines.engine).
+ENGINES = ("sb3", "vectorized")
+# Keys that entered the config after run folders existed, with the value those folders ran with:
+# at that value a key is left out of the digest, so the older folders' digests stay valid.
+_DIGEST_NEUTRAL = {"engine": "sb3", "device": "cpu"}
 
 
 def without_alias(section: Mapping[str, Any]) -> dict[str, Any]:
@@ -124,8 +131,22 @@ class TrialConfig:
     baseline_class: str = ""
     save_model: bool = True
     tensorboard: bool = False
+    engine: str = "sb3"  # "sb3" or "vectorized" (ENGINES)
+    env_seeding: str = "v2"  # per-copy env seeds (pgbaselines.envs.seeding); "v1" = seed + i
+    device: str = "cpu"  # torch device of the vectorized engine's update (the rollout stays on the CPU)
 
     def __post_init__(self) -> None:
+        if self.engine not in ENGINES:
+            raise ConfigError(f"engine: {self.engine!r} is not valid; choose one of {', '.join(ENGINES)}")
+        if self.env_seeding not in ENV_SEEDING_SCHEMES:
+            raise ConfigError(f"env_seeding: {self.env_seeding!r} is not valid; "
+                              f"choose one of {', '.join(ENV_SEEDING_SCHEMES)}")
+        if not isinstance(self.device, str) or not self.device:
+            raise ConfigError(f"device: {self.device!r} is not a torch device name (e.g. 'cpu', 'cuda')")
+        if self.engine == "vectorized" and self.tensorboard:
+            raise ConfigError("tensorboard = true needs engine = 'sb3' (the vectorized engine writes no event files)")
+        if self.engine == "sb3" and self.device != "cpu":
+            raise ConfigError(f"device = {self.device!r} needs engine = 'vectorized'; the sb3 engine runs on the CPU")
         if not self.baseline_class:
             object.__setattr__(self, "baseline_class", self.baseline)
         if isinstance(self.env_config, Mapping) or self.env_config is None:
@@ -159,7 +180,12 @@ class TrialConfig:
 
     def digest(self) -> str:
         """Stable hash of the resolved config; a trial folder is only reused for the same one."""
-        return content_digest(self.to_dict())
+        return trial_digest(self.to_dict())
+
+    def cell_key(self) -> str:
+        """The digest of everything but the seed: trials with equal keys form one grid cell that
+        the vectorized engine trains in one process."""
+        return trial_digest({**self.to_dict(), "seed": 0})
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrialConfig:
@@ -169,7 +195,21 @@ class TrialConfig:
         section = dict(data.get("baseline_config") or {})
         data["baseline_class"] = str(section.pop(ALIAS_KEY, data["baseline"]))
         data["baseline_config"] = section
+        data.setdefault("env_seeding", "v1")  # stored before seeding schemes had names: seed + i
         return cls(**data)
+
+
+def trial_digest(trial: Mapping[str, Any]) -> str:
+    """The digest of a trial config in its ``to_dict`` / config.json form. Keys at the value that
+    older run folders ran with are left out (``_DIGEST_NEUTRAL``; ``env_seeding`` when it is "v1"
+    or the trial has one env copy, where both schemes give the same seeds), so those folders keep
+    their digests."""
+    data = {k: v for k, v in trial.items() if not (k in _DIGEST_NEUTRAL and v == _DIGEST_NEUTRAL[k])}
+    ppo = data.get("ppo")
+    n_envs = ppo.get("n_envs") if isinstance(ppo, Mapping) else None
+    if data.get("env_seeding") == "v1" or ("env_seeding" in data and n_envs == 1):
+        data.pop("env_seeding")
+    return content_digest(data)
 
 
 def typed_env_config(env_id: str, given: Mapping[str, Any]) -> Any:

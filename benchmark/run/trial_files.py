@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
-from pgbaselines.run.json_files import content_digest
+from pgbaselines.run.trial_config import trial_digest
 
 RATE_KEYS = tuple(o.rate_column for o in EPISODE_OUTCOMES)  # fractions of episodes, in [0, 1]
 
@@ -60,7 +60,7 @@ def _config_problem(folder: Path, config: Any, digest: str | None, layout: bool)
     trial = config["trial"]
     if digest is not None and config.get("digest") != digest:
         return "config digest differs from the experiment's"
-    if config.get("digest") != content_digest(trial):
+    if config.get("digest") != trial_digest(trial):
         return "config.json's digest is not the hash of the config it stores (edited?)"
     env_id, baseline, seed = trial.get("env_id"), trial.get("baseline"), trial.get("seed")
     if not (isinstance(env_id, str) and isinstance(baseline, str) and _is_int(seed)):

@@ -1,0 +1,214 @@
+"""``CellTrainer``: K seeds of one (env, baseline) cell trained together, one iteration at a time.
+
+Each seed keeps an SB3 ``BaselinePPO`` (``models[i]``), built exactly as the sb3 engine builds
+its trial's model, so seed i starts from the same initial weights and the same set-up baseline
+as its sb3 trial; the model also holds the seed's baseline (whose ``ctx.policy`` is its policy)
+and is what gets saved. Training itself runs on the stacked copy (``StackedActorCritic``); a
+seed's weights go back into its SB3 policy before every per-iteration hook of a baseline that
+is not batched, and before saving.
+
+Random streams are per seed and named: env copies by ``copy_seeds``, action noise and
+minibatch orders by ``SeedSequence([seed, stream])``; no stream depends on which other seeds
+share the process.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.utils import explained_variance
+
+from pgbaselines.baselines import Baseline, Rollout, compute_gae
+from pgbaselines.engine.evaluate import evaluate_stacked
+from pgbaselines.engine.optim import StackedAdam
+from pgbaselines.engine.rollout import RolloutCollector, SeedCallbacks, StackedRollout
+from pgbaselines.engine.stacked import StackedActorCritic
+from pgbaselines.engine.update import UpdateBatch, UpdateSettings, ppo_update
+from pgbaselines.envs import copy_seeds, make_vec
+from pgbaselines.harness.metrics import advantage_metrics, policy_gradient_variance, summarize_outcomes
+from pgbaselines.harness.ppo import RENAMED, BaselinePPO
+
+NOISE_STREAM, ORDER_STREAM, EVAL_STREAM = 1, 2, 3  # SeedSequence([seed, stream]) of each random stream
+
+
+def seed_rng(seed: int, stream: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, stream]))
+
+
+class CellTrainer:
+    """Trains ``models`` (one per seed, same config but the seed) together.
+
+    :param models: the seeds' ``BaselinePPO`` models, freshly built (their baselines set up)
+    :param seeds: the trial seeds, in the order of ``models``
+    :param env_id, env_config: the task
+    :param activation: hidden activation of the policy MLPs ("tanh" or "relu")
+    :param env_seeding: the per-copy seeding scheme (``pgbaselines.envs.seeding``)
+    :param device: torch device of the update (the rollout runs on the CPU)
+    """
+
+    def __init__(self, models: Sequence[BaselinePPO], seeds: Sequence[int], env_id: str, env_config: Any,
+                 activation: str, env_seeding: str, device: str = "cpu") -> None:
+        self.models, self.seeds = list(models), [int(s) for s in seeds]
+        self.env_id, self.env_config = env_id, env_config
+        first = self.models[0]
+        self.n_envs, self.n_steps = first.n_envs, first.n_steps
+        self.gamma, self.gae_lambda = float(first.gamma), float(first.gae_lambda)
+        self.baselines = [m.baseline for m in self.models]
+        self.baseline_class = type(self.baselines[0])
+        self.batched = self.baseline_class.is_batched()
+        self.device = th.device(device)
+        self.net = StackedActorCritic([m.policy for m in self.models], activation, self.device)
+        self.optimizer = StackedAdam([self.net.flat], lr=first.lr_schedule(1.0), eps=1e-5)
+        copies = [s for seed in self.seeds for s in copy_seeds(seed, self.n_envs, env_seeding)]
+        self.env = make_vec(env_id, len(copies), config=env_config, seeds=copies)
+        callbacks = []
+        for model, baseline in zip(self.models, self.baselines, strict=True):
+            own = list(baseline.callbacks())
+            callbacks.append(SeedCallbacks(model, own) if own else None)
+        self.collector = RolloutCollector(self.env, self.net, self.n_envs, self.n_steps, self.gamma,
+                                          [seed_rng(s, NOISE_STREAM) for s in self.seeds], callbacks)
+        self.order_rngs = [seed_rng(s, ORDER_STREAM) for s in self.seeds]
+        self.eval_rngs = [seed_rng(s, EVAL_STREAM) for s in self.seeds]
+        self.settings = UpdateSettings(
+            n_epochs=first.n_epochs, batch_size=first.batch_size, clip_range=float(first.clip_range(1.0)),
+            ent_coef=float(first.ent_coef), vf_coef=float(first.vf_coef), max_grad_norm=float(first.max_grad_norm),
+            normalize_advantage=bool(first.normalize_advantage), target_kl=first.target_kl,
+            measure_pg_variance=first.measure_pg_variance)
+        self.n_updates = np.zeros(len(self.seeds), dtype=np.int64)
+        self.total_timesteps = 0  # set by ``learn``-style callers through ``plan``
+
+    @property
+    def k(self) -> int:
+        return len(self.seeds)
+
+    @property
+    def num_timesteps(self) -> int:
+        """Env steps per seed so far."""
+        return self.collector.num_timesteps
+
+    def plan(self, iterations: int) -> None:
+        """The total budget, for learning-rate schedules (SB3's progress remaining)."""
+        self.total_timesteps = iterations * self.n_steps * self.n_envs
+
+    def sync_policies(self) -> None:
+        """Every seed's trained weights and observation statistics into its SB3 policy."""
+        for i, model in enumerate(self.models):
+            self.net.write_to(i, model.policy)
+            model.num_timesteps = self.num_timesteps
+            model._n_updates = int(self.n_updates[i])
+
+    # ---- one iteration ---------------------------------------------------------------------------
+    def _seed_rollouts(self, r: StackedRollout, advantages: np.ndarray, returns: np.ndarray) -> list[Rollout]:
+        n = self.n_envs
+        out = []
+        for i in range(self.k):
+            part = slice(i * n, (i + 1) * n)
+            out.append(Rollout(
+                observations=r.observations[:, part], actions=r.actions[:, part], rewards=r.rewards[:, part],
+                episode_starts=r.episode_starts[:, part], values=r.values[:, part], log_probs=r.log_probs[:, part],
+                returns=returns[:, part], critic_advantages=advantages[:, part].copy(),
+                last_observations=r.last_observations[part], last_values=r.last_values[part],
+                last_dones=r.last_dones[part], gamma=self.gamma, gae_lambda=self.gae_lambda, buffer=None,
+                truncations=r.truncations[i]))
+        return out
+
+    def _stacked(self, arrays: Sequence[np.ndarray]) -> th.Tensor:
+        """Per-seed (n_steps, n_envs, …) arrays → (K, N, …) in SB3's flattened sample order."""
+        return th.as_tensor(np.stack([Rollout.flatten(a) for a in arrays]), device=self.device)
+
+    def iterate(self) -> list[dict[str, float]]:
+        """Collect one rollout, update every seed; returns each seed's metrics of the iteration
+        (the keys and order of the sb3 engine's ``BaselinePPO.last_iteration_metrics``)."""
+        started = time.perf_counter()
+        return self.update(self.collector.collect(), started)
+
+    def update(self, r: StackedRollout, started: float | None = None) -> list[dict[str, float]]:
+        """The update of one collected rollout (``iterate`` without the collection)."""
+        started = time.perf_counter() if started is None else started
+        critic_adv = compute_gae(r.rewards, r.values, r.episode_starts, r.last_values, r.last_dones,
+                                 self.gamma, self.gae_lambda)
+        returns = critic_adv + r.values
+        rollouts = self._seed_rollouts(r, critic_adv, returns)
+        if not self.batched:
+            self.sync_policies()
+        metrics = [{f"baseline/{k}": float(v) for k, v in b.fit_before_update(ro).items()}
+                   for b, ro in zip(self.baselines, rollouts, strict=True)]
+        raw = self.baseline_class.advantages_of_seeds(self.baselines, rollouts)
+        advantages = []
+        for i, (a, ro) in enumerate(zip(raw, rollouts, strict=True)):
+            a = np.asarray(a, dtype=np.float32)
+            if a.shape != ro.rewards.shape:
+                raise ValueError(f"baseline {self.baselines[i].name!r} returned advantages of shape {a.shape}, "
+                                 f"expected {ro.rewards.shape}")
+            advantages.append(a)
+            metrics[i].update(advantage_metrics(a, ro.returns))
+        # SB3's progress remaining, for the learning-rate schedule
+        progress = 1.0 - self.num_timesteps / max(self.total_timesteps, 1)
+        self.optimizer.lr = self.models[0].lr_schedule(progress)
+        batch = UpdateBatch(
+            observations=self._stacked([ro.observations for ro in rollouts]),
+            actions=self._stacked([ro.actions for ro in rollouts]),
+            old_values=self._stacked([ro.values for ro in rollouts]),
+            old_log_prob=self._stacked([ro.log_probs for ro in rollouts]),
+            advantages=self._stacked(advantages),
+            returns=self._stacked([ro.returns for ro in rollouts]))
+        n_samples = self.n_steps * self.n_envs
+
+        def orders(epoch: int) -> np.ndarray:
+            return np.stack([rng.permutation(n_samples) for rng in self.order_rngs])
+
+        own_loss = self.baseline_class.policy_loss is not Baseline.policy_loss
+        hook = (lambda i, mb: self.baselines[i].policy_loss(mb)) if own_loss else None
+        log = ppo_update(self.net, self.optimizer, batch, self.settings, orders, hook,
+                         [m.policy for m in self.models])
+        self.n_updates += log.n_updates
+        self.net.update_observation_statistics(batch.observations.cpu().numpy())
+        if not self.batched:
+            self.sync_policies()
+        std = self.net.params["log_std"].detach().exp().mean(dim=1).cpu().numpy()
+        seconds = time.perf_counter() - started
+        for i, (b, ro) in enumerate(zip(self.baselines, rollouts, strict=True)):
+            m = metrics[i]
+            m.update({f"baseline/{k}": float(v) for k, v in b.fit_after_update(ro).items()})
+            m.update(policy_gradient_variance(log.gradients[i]))
+            logged = {
+                "train/entropy_loss": float(np.mean(log.entropy[i])),
+                "train/policy_gradient_loss": float(np.mean(log.pg[i])),
+                "train/value_loss": float(np.mean(log.value[i])),
+                "train/approx_kl": float(np.mean(log.kl[i])),
+                "train/clip_fraction": float(np.mean(log.clip[i])),
+                "train/explained_variance": float(_explained_variance(ro)),
+                "train/std": float(std[i]),
+            }
+            m.update({RENAMED.get(k, k): v for k, v in logged.items()})
+            m["train/n_updates"] = float(self.n_updates[i])
+            m["train/update_seconds"] = seconds
+            m.update(summarize_outcomes(r.ended[i]))
+            m["time/total_timesteps"] = float(self.num_timesteps)
+        return metrics
+
+    def evaluate(self, episodes: int, seed_offset: int, deterministic: bool) -> list[dict[str, float]]:
+        """Every seed's evaluation (SB3 path: ``evaluate_policy_outcomes``), in one batched env."""
+        return evaluate_stacked(self.net, self.env_id, self.env_config, [s + seed_offset for s in self.seeds],
+                                episodes, deterministic, self.eval_rngs)
+
+    def save(self, index: int, path: Path) -> None:
+        """Seed ``index``'s model as the sb3 engine saves it (SB3 zip + the baseline's state)."""
+        self.net.write_to(index, self.models[index].policy)
+        model = self.models[index]
+        model.num_timesteps = self.num_timesteps
+        model._n_updates = int(self.n_updates[index])
+        model.save(path)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _explained_variance(rollout: Rollout) -> float:
+    """SB3's ``explained_variance(values, returns)`` over the flattened buffer."""
+    return float(explained_variance(Rollout.flatten(rollout.values), Rollout.flatten(rollout.returns)))

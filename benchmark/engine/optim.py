@@ -1,0 +1,69 @@
+"""Per-seed gradient-norm clipping and Adam over stacked (K, …) parameters.
+
+Both reproduce, seed by seed, what SB3's PPO does to one model per minibatch:
+``th.nn.utils.clip_grad_norm_(policy.parameters(), max_grad_norm)`` then
+``th.optim.Adam(lr, eps=1e-5).step()`` (torch's single-tensor Adam, its order of operations).
+A seed that is not ``active`` (its ``target_kl`` stop has fired) is left exactly as it is: no
+step, no moment update, its step count unchanged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch as th
+
+
+def clip_grad_norm_per_seed(params: Sequence[th.Tensor], max_norm: float) -> th.Tensor:
+    """Scale each seed's gradients so that their joint 2-norm is at most ``max_norm``; returns the
+    norms before clipping (K,). As ``clip_grad_norm_``: the norm of the per-parameter norms,
+    coefficient ``max_norm / (norm + 1e-6)`` clamped to 1."""
+    grads = [p.grad for p in params if p.grad is not None]
+    k = grads[0].shape[0]
+    per_param = th.stack([th.linalg.vector_norm(g.reshape(k, -1), 2, dim=1) for g in grads], dim=1)
+    total = th.linalg.vector_norm(per_param, 2, dim=1)
+    coef = th.clamp(max_norm / (total + 1e-6), max=1.0)
+    for g in grads:
+        g.mul_(coef.view(k, *([1] * (g.dim() - 1))))
+    return total
+
+
+class StackedAdam:
+    """Adam with one state per seed over parameters stacked on dim 0."""
+
+    def __init__(self, params: Sequence[th.Tensor], lr: float, betas: tuple[float, float] = (0.9, 0.999),
+                 eps: float = 1e-5) -> None:
+        self.params = list(params)
+        self.lr, self.betas, self.eps = lr, betas, eps
+        self.k = self.params[0].shape[0]
+        self.steps = th.zeros(self.k, dtype=th.float64)
+        self.exp_avg = [th.zeros_like(p) for p in self.params]
+        self.exp_avg_sq = [th.zeros_like(p) for p in self.params]
+
+    def zero_grad(self) -> None:
+        for p in self.params:
+            p.grad = None
+
+    @th.no_grad()
+    def step(self, active: th.Tensor) -> None:
+        """One Adam step for the seeds where ``active`` (K,) is true."""
+        beta1, beta2 = self.betas
+        steps = self.steps + active.to(self.steps.dtype)
+        bias1 = 1.0 - beta1 ** steps.clamp(min=1.0)
+        bias2 = 1.0 - beta2 ** steps.clamp(min=1.0)
+        step_size = (self.lr / bias1).to(self.params[0].dtype)
+        bias2_sqrt = bias2.sqrt().to(self.params[0].dtype)
+        for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True):
+            if p.grad is None:
+                continue
+            shape = (self.k, *([1] * (p.dim() - 1)))
+            mask = active.view(shape)
+            g = p.grad
+            new_m = m.lerp(g, 1.0 - beta1)
+            new_v = v * beta2 + (1.0 - beta2) * g * g
+            denom = new_v.sqrt() / bias2_sqrt.view(shape) + self.eps
+            new_p = p - step_size.view(shape) * (new_m / denom)
+            m.copy_(th.where(mask, new_m, m))
+            v.copy_(th.where(mask, new_v, v))
+            p.copy_(th.where(mask, new_p, p))
+        self.steps = steps

@@ -1,0 +1,144 @@
+"""One rollout of K seeds in one batched env: SB3's ``collect_rollouts``, every seed at once.
+
+Env copy ``c = k · n_envs + i`` is copy i of seed k. Per step: one numpy forward for all seeds,
+actions a = μ + σ ε with ε drawn from each seed's own generator (the whole rollout's ε drawn at
+its start), clipped to the action bounds for the env and stored unclipped (as SB3 does); at a
+time-limit truncation the reward gets SB3's bootstrap γ V^π(final observation). Per seed the
+rollout records what the harness's callbacks record: the final ``info`` of each ended episode
+(outcome rates) and each truncation's final observation and raw reward (``Rollout.truncations``).
+Baselines that need SB3 callbacks during the rollout (Q-Prop's replay feed) get them called per
+seed with SB3's ``locals`` (``SeedCallbacks``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pgbaselines.baselines.base import TimeLimitEnd
+from pgbaselines.engine.stacked import StackedActorCritic
+
+
+@dataclass
+class SeedCallbacks:
+    """One seed's SB3 callbacks and the model they read (its ``_last_obs``, ``num_timesteps``)."""
+
+    model: Any
+    callbacks: Sequence[Any]
+
+
+@dataclass
+class StackedRollout:
+    """Arrays (n_steps, K · n_envs, …) as SB3's buffer stores them, and per-seed records."""
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    episode_starts: np.ndarray
+    values: np.ndarray
+    log_probs: np.ndarray
+    last_observations: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    last_values: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    last_dones: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    ended: list[list[dict[str, Any]]] = field(default_factory=list)  # per seed: final infos
+    truncations: list[dict[tuple[int, int], TimeLimitEnd]] = field(default_factory=list)  # per seed
+
+
+class RolloutCollector:
+    """Steps one VecEnv of K · n_envs copies with K stacked policies."""
+
+    def __init__(self, env: Any, net: StackedActorCritic, n_envs: int, n_steps: int, gamma: float,
+                 noise_rngs: Sequence[np.random.Generator], callbacks: Sequence[SeedCallbacks | None]) -> None:
+        self.env, self.net, self.n_envs, self.n_steps, self.gamma = env, net, n_envs, n_steps, gamma
+        self.k = net.k
+        self.noise_rngs = list(noise_rngs)
+        self.callbacks = list(callbacks)
+        space = env.action_space
+        self.act_dim = int(np.prod(space.shape))
+        self.low, self.high = space.low, space.high
+        self.obs_dim = int(np.prod(env.observation_space.shape))
+        self.last_obs = np.asarray(env.reset(), dtype=np.float32)
+        self.last_starts = np.ones(self.k * n_envs, dtype=bool)
+        self.num_timesteps = 0  # per seed
+        for entry in self.callbacks:
+            if entry is not None:
+                for cb in entry.callbacks:
+                    cb.init_callback(entry.model)
+
+    def _stack(self, flat: np.ndarray) -> np.ndarray:
+        return flat.reshape(self.k, self.n_envs, *flat.shape[1:])
+
+    def collect(self) -> StackedRollout:
+        k, n, steps, copies = self.k, self.n_envs, self.n_steps, self.k * self.n_envs
+        out = StackedRollout(
+            observations=np.zeros((steps, copies, self.obs_dim), dtype=np.float32),
+            actions=np.zeros((steps, copies, self.act_dim), dtype=np.float32),
+            rewards=np.zeros((steps, copies), dtype=np.float32),
+            episode_starts=np.zeros((steps, copies), dtype=np.float32),
+            values=np.zeros((steps, copies), dtype=np.float32),
+            log_probs=np.zeros((steps, copies), dtype=np.float32),
+            ended=[[] for _ in range(k)], truncations=[{} for _ in range(k)],
+        )
+        noise = np.stack([rng.standard_normal((steps, n, self.act_dim), dtype=np.float32) for rng in self.noise_rngs])
+        self._each_callback("on_rollout_start")
+        dones = self.last_starts
+        for step in range(steps):
+            actions, values, log_probs = self.net.act(self._stack(self.last_obs), noise[:, step])
+            actions = actions.reshape(copies, self.act_dim)
+            new_obs, rewards, dones, infos = self.env.step(np.clip(actions, self.low, self.high))
+            new_obs = np.asarray(new_obs, dtype=np.float32)
+            rewards = np.asarray(rewards, dtype=np.float32).copy()
+            self.num_timesteps += n
+            self._call_callbacks(actions, new_obs, rewards, dones, infos)
+            ended = np.flatnonzero(dones)
+            truncated = [c for c in ended.tolist() if infos[c].get("TimeLimit.truncated", False)
+                         and infos[c].get("terminal_observation") is not None]
+            for c in ended.tolist():
+                out.ended[c // n].append(dict(infos[c]))
+            for c in truncated:
+                final = np.array(infos[c]["terminal_observation"], dtype=np.float32, copy=True)
+                out.truncations[c // n][(step, c % n)] = TimeLimitEnd(final, float(rewards[c]))
+            if truncated:
+                finals = np.zeros((copies, self.obs_dim), dtype=np.float32)
+                finals[truncated] = [out.truncations[c // n][(step, c % n)].observation for c in truncated]
+                final_values = self.net.values_np(self._stack(finals)).reshape(copies)
+                for c in truncated:
+                    rewards[c] += np.float32(self.gamma) * final_values[c]  # SB3's time-limit bootstrap
+            out.observations[step] = self.last_obs
+            out.actions[step] = actions
+            out.rewards[step] = rewards
+            out.episode_starts[step] = self.last_starts
+            out.values[step] = values.reshape(copies)
+            out.log_probs[step] = log_probs.reshape(copies)
+            self.last_obs, self.last_starts = new_obs, np.asarray(dones, dtype=bool)
+        out.last_observations = self.last_obs.copy()
+        out.last_values = self.net.values_np(self._stack(self.last_obs)).reshape(copies).astype(np.float32)
+        out.last_dones = np.asarray(dones, dtype=bool).copy()
+        self._each_callback("on_rollout_end")
+        return out
+
+    # ---- SB3 callbacks, per seed -----------------------------------------------------------------
+    def _each_callback(self, method: str) -> None:
+        for entry in self.callbacks:
+            if entry is not None:
+                for cb in entry.callbacks:
+                    getattr(cb, method)()
+
+    def _call_callbacks(self, actions: np.ndarray, new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray,
+                        infos: Sequence[dict[str, Any]]) -> None:
+        n = self.n_envs
+        for seed_index, entry in enumerate(self.callbacks):
+            if entry is None:
+                continue
+            part = slice(seed_index * n, (seed_index + 1) * n)
+            entry.model._last_obs = self.last_obs[part]
+            entry.model.num_timesteps = self.num_timesteps
+            local = {"actions": actions[part], "clipped_actions": np.clip(actions[part], self.low, self.high),
+                     "new_obs": new_obs[part], "rewards": rewards[part].copy(), "dones": np.asarray(dones[part]),
+                     "infos": list(infos[part])}
+            for cb in entry.callbacks:
+                cb.update_locals(local)
+                cb.on_step()

@@ -1,0 +1,64 @@
+"""Every seed of one grid cell trained by the vectorised engine, each seed into its own folder.
+
+The trials must differ only in their seed (``TrialConfig.cell_key``) and run with
+``engine = "vectorized"``. Each seed writes the files of an sb3-engine trial (``TrialRecorder``):
+``progress.csv`` and ``eval.csv`` as it trains, then ``model.zip`` and ``result.json``. The seeds
+of a cell finish together, so a cell killed mid-training leaves no seed complete and reruns whole;
+a seed whose result exists is not part of the rerun.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch as th
+
+from pgbaselines.engine.cell import CellTrainer
+from pgbaselines.run.config import TrialConfig
+from pgbaselines.run.trial import TrialRecorder, build_model
+
+
+def check_cell(trials: Sequence[TrialConfig]) -> None:
+    if not trials:
+        raise ValueError("a cell needs at least one trial")
+    if any(t.engine != "vectorized" for t in trials):
+        raise ValueError("run_cell trains trials of engine = 'vectorized' only")
+    keys = {t.cell_key() for t in trials}
+    if len(keys) != 1:
+        raise ValueError("the trials of one cell must differ only in their seed")
+    seeds = [t.seed for t in trials]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"a cell's seeds must be distinct, got {seeds}")
+
+
+def run_cell(trials: Sequence[TrialConfig], folders: Sequence[Path]) -> list[dict[str, Any]]:
+    """Train the cell's seeds together; returns each seed's result (``result.json``)."""
+    check_cell(trials)
+    th.set_num_threads(1)
+    started = time.perf_counter()
+    first = trials[0]
+    recorders = [TrialRecorder(t, f, started) for t, f in zip(trials, folders, strict=True)]
+    models = [build_model(t) for t in trials]
+    trainer = CellTrainer(models, [t.seed for t in trials], first.env_id, first.env_config, first.ppo.activation,
+                          first.env_seeding, first.device)
+    trainer.plan(first.iterations)
+    try:
+        for _ in range(first.iterations):
+            for recorder, metrics in zip(recorders, trainer.iterate(), strict=True):
+                recorder.record_iteration(metrics)
+            if recorders[0].evaluation_due():
+                results = trainer.evaluate(first.eval.episodes, first.eval.seed_offset, first.eval.deterministic)
+                for recorder, result in zip(recorders, results, strict=True):
+                    recorder.record_evaluation(result, trainer.num_timesteps)
+        trainer.sync_policies()
+        out = []
+        for i, (trial, folder, recorder) in enumerate(zip(trials, folders, recorders, strict=True)):
+            if trial.save_model:
+                trainer.save(i, folder / "model.zip")
+            out.append(recorder.finish(trainer.num_timesteps, trainer.baselines[i].trial_info()))
+        return out
+    finally:
+        trainer.close()

@@ -1,0 +1,121 @@
+"""The vectorised engine against SB3's PPO: one iteration from the same weights, rollout and
+minibatch order gives SB3's weights; a seed's trial does not depend on the other seeds of its cell."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.logger import configure
+
+from pgbaselines.engine.cell import CellTrainer
+from pgbaselines.envs import copy_seeds
+from pgbaselines.run.cell import run_cell
+from pgbaselines.run.config import EvalConfig, PPOConfig, TrialConfig
+from pgbaselines.run.trial import build_model
+
+PPO = PPOConfig(n_steps=64, batch_size=16, n_epochs=3, log_std_init=-1.3862943611198906,
+                normalize_observations=True)
+
+
+def _trial(seed: int = 0, env_id: str = "pgbaselines/CarNav-v1", baseline: str = "vpi", **ppo: object) -> TrialConfig:
+    return TrialConfig(experiment="t", env_id=env_id, baseline=baseline, seed=seed, iterations=2,
+                       ppo=dataclasses.replace(PPO, **ppo), eval=EvalConfig(every_iterations=1, episodes=3),
+                       engine="vectorized", save_model=False)
+
+
+class _FixedOrders:
+    """Stands in for a generator: hands out the given permutations in turn."""
+
+    def __init__(self, orders: list[np.ndarray]) -> None:
+        self.orders = list(orders)
+
+    def permutation(self, n: int) -> np.ndarray:
+        return self.orders.pop(0)
+
+
+def _sb3_params(policy) -> th.Tensor:
+    return th.cat([p.detach().reshape(-1) for _, p in policy.named_parameters()])
+
+
+@pytest.mark.parametrize("ppo", [{}, {"target_kl": 0.002}, {"n_envs": 2, "batch_size": 20}],
+                         ids=["paper-settings", "target-kl", "two-envs-partial-minibatch"])
+def test_one_iteration_matches_sb3(monkeypatch: pytest.MonkeyPatch, ppo: dict) -> None:
+    trial = _trial(**ppo)
+    sb3 = build_model(trial)
+    trainer = CellTrainer([build_model(trial)], [trial.seed], trial.env_id, trial.env_config, "tanh", "v2")
+    assert th.equal(trainer.net.flat[0].detach(), _sb3_params(sb3.policy))  # the same initial weights
+    rollout = trainer.collector.collect()
+    # SB3's buffer filled with the engine's rollout, then SB3's own returns and advantages
+    buf = sb3.rollout_buffer
+    buf.reset()
+    for step in range(trial.ppo.n_steps):
+        buf.add(rollout.observations[step], rollout.actions[step], rollout.rewards[step],
+                rollout.episode_starts[step], th.as_tensor(rollout.values[step]),
+                th.as_tensor(rollout.log_probs[step]))
+    buf.compute_returns_and_advantage(th.as_tensor(rollout.last_values), rollout.last_dones)
+    sb3._last_obs = rollout.last_observations
+    sb3.set_logger(configure(None, [""]))
+    n = trial.ppo.n_steps * trial.ppo.n_envs
+    rng = np.random.default_rng(5)
+    orders = [rng.permutation(n) for _ in range(trial.ppo.n_epochs)]
+    handed = list(orders)
+    monkeypatch.setattr(np.random, "permutation", lambda size: handed.pop(0))
+    sb3.train()
+    monkeypatch.undo()
+    trainer.order_rngs = [_FixedOrders(orders)]
+    engine_metrics = trainer.update(rollout)[0]
+    ours = trainer.net.flat[0].detach()
+    theirs = _sb3_params(sb3.policy)
+    assert not th.equal(theirs, _sb3_params(build_model(trial).policy))  # the iteration did train
+    np.testing.assert_allclose(ours.numpy(), theirs.numpy(), rtol=0, atol=2e-6)
+    for key in ("train/value_loss", "train/approx_kl", "train/clip_fraction", "train/n_updates",
+                "advantage/mean", "pg/variance"):
+        np.testing.assert_allclose(engine_metrics[key], sb3.last_iteration_metrics[key], rtol=1e-4, err_msg=key)
+    extractor = sb3.policy.features_extractor
+    np.testing.assert_array_equal(trainer.net.obs_mean[0], extractor.mean.numpy())
+    np.testing.assert_array_equal(trainer.net.obs_var[0], extractor.var.numpy())
+
+
+def _cell_numbers(seeds: list[int], tmp_path: Path, baseline: str = "vpi") -> dict[int, list[dict[str, str]]]:
+    import csv
+
+    trials = [_trial(seed, baseline=baseline) for seed in seeds]
+    folders = []
+    for t in trials:
+        folder = tmp_path / f"{'-'.join(map(str, seeds))}" / f"seed-{t.seed}"
+        folder.mkdir(parents=True)
+        folders.append(folder)
+    run_cell(trials, folders)
+    out = {}
+    for t, folder in zip(trials, folders, strict=True):
+        rows = []
+        for name in ("progress.csv", "eval.csv"):
+            with (folder / name).open() as fh:
+                rows += [{k: v for k, v in row.items() if k not in ("time/wall_seconds", "train/update_seconds")}
+                         for row in csv.DictReader(fh)]
+        out[t.seed] = rows
+    return out
+
+
+def test_a_seed_does_not_depend_on_its_cell(tmp_path: Path) -> None:
+    alone = _cell_numbers([3], tmp_path)
+    together = _cell_numbers([0, 3, 7], tmp_path)
+    assert alone[3] == together[3]  # bit for bit: every logged number of seed 3
+    assert together[0] != together[3]
+
+
+def test_seeds_share_no_env_stream() -> None:
+    copies = [set(copy_seeds(seed, 4)) for seed in range(50)]
+    assert all(not (a & b) for i, a in enumerate(copies) for b in copies[i + 1:])
+    assert copy_seeds(5, 1) == [5] == copy_seeds(5, 1, "v1")  # one copy: the scheme changes nothing
+    assert copy_seeds(5, 3, "v1") == [5, 6, 7]
+
+
+def test_buffer_type_is_sb3s() -> None:
+    # the equivalence test above relies on filling SB3's own buffer class
+    assert isinstance(build_model(_trial()).rollout_buffer, RolloutBuffer)
