@@ -1,11 +1,14 @@
-"""The unit of work of every backend: run one trial from scratch in its folder.
+"""The units of work of every backend: one sb3-engine trial, or the pending seeds of one
+vectorised cell (or a chunk of them), run from scratch in their folders.
 
-The local pool and Ray both call ``execute_trial`` with the trial's plain dict (picklable,
-nothing executable), so a trial's result does not depend on where it ran.
+The local pool and Ray both call ``execute_unit`` with the trials' plain dicts (picklable,
+nothing executable), so a trial's result does not depend on where it ran; a vectorised seed's
+result does not depend on which other seeds shared its unit (``tests/benchmark/engine``).
 """
 
 from __future__ import annotations
 
+import math
 import traceback
 from pathlib import Path
 from typing import Any
@@ -14,15 +17,54 @@ from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.store import RunStore, atomic_write_text
 
 
-def execute_trial(trial_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
-    """Run one trial from scratch in its folder; a failure leaves its traceback in ``error.txt``."""
-    from pgbaselines.run.trial import run_trial  # torch and SB3 load in the worker, not the scheduler
+def work_units(pending: list[TrialConfig], workers: int) -> list[list[TrialConfig]]:
+    """Pending trials grouped into units: each sb3 trial alone; the vectorised trials of one cell
+    together, split into equal chunks when there are fewer cells than workers (so that
+    ``--workers 2`` on one cell still uses two processes). Units keep the grid's order."""
+    cells: dict[str, list[TrialConfig]] = {}
+    units: list[list[TrialConfig]] = []
+    for trial in pending:
+        if trial.engine != "vectorized":
+            units.append([trial])
+            continue
+        key = trial.cell_key()
+        if key not in cells:
+            cells[key] = []
+            units.append(cells[key])
+        cells[key].append(trial)
+    n_cells = len(cells)
+    if not n_cells or n_cells >= workers:
+        return units
+    out: list[list[TrialConfig]] = []
+    for unit in units:
+        if unit[0].engine != "vectorized":
+            out.append(unit)
+            continue
+        chunks = min(len(unit), math.ceil(workers / n_cells))
+        size = math.ceil(len(unit) / chunks)
+        out.extend(unit[i:i + size] for i in range(0, len(unit), size))
+    return out
 
-    trial = TrialConfig.from_dict(trial_dict)
+
+def execute_unit(trial_dicts: list[dict[str, Any]], run_dir: str) -> list[dict[str, Any]]:
+    """Run one unit from scratch; a failure leaves its traceback in each trial's ``error.txt``."""
+    trials = [TrialConfig.from_dict(d) for d in trial_dicts]
     store = RunStore(Path(run_dir))
-    folder = store.begin_trial(trial)
+    folders = [store.begin_trial(t) for t in trials]
     try:
-        return run_trial(trial, folder)
+        if len(trials) == 1 and trials[0].engine != "vectorized":
+            from pgbaselines.run.trial import run_trial  # torch and SB3 load in the worker, not the scheduler
+
+            return [run_trial(trials[0], folders[0])]
+        from pgbaselines.run.cell import run_cell
+
+        return run_cell(trials, folders)
     except Exception:
-        atomic_write_text(folder / "error.txt", traceback.format_exc())
+        for folder in folders:
+            atomic_write_text(folder / "error.txt", traceback.format_exc())
         raise
+
+
+def execute_trial(trial_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
+    """Run one trial from scratch in its folder (a unit of one)."""
+    return execute_unit([trial_dict], run_dir)[0]

@@ -1,6 +1,7 @@
-"""Run trials as Ray tasks: one task per (env, baseline, seed), one CPU each, retried on failure.
+"""Run trials as Ray tasks: one task per unit of work (an sb3 trial, or a vectorised cell or chunk
+of its seeds, ``execute.work_units``), one CPU each, retried on failure.
 
-Every task runs the same ``execute.execute_trial`` as the local pool and writes into the same
+Every task runs the same ``execute.execute_unit`` as the local pool and writes into the same
 store layout, so ``report`` and resume work unchanged. The run folder must be reachable at the
 same path from every node (a shared or cluster file system) when ``address`` points at a
 multi-node cluster; on one machine any folder works.
@@ -16,7 +17,7 @@ from typing import Any
 
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.run.config import TrialConfig
-from pgbaselines.run.execute import execute_trial
+from pgbaselines.run.execute import execute_unit
 
 MAX_RETRIES = 2  # a worker that dies (node loss, OOM kill) is retried; the trial restarts from scratch
 
@@ -45,7 +46,7 @@ def ensure_ray(address: str | None, num_cpus: int | None = None) -> Any:
 
 
 def run_on_ray(
-    pending: list[TrialConfig],
+    units: list[list[TrialConfig]],
     run_dir: Path,
     address: str | None,
     on_start: Callable[[], None],
@@ -54,17 +55,23 @@ def run_on_ray(
 ) -> None:
     ray = ensure_ray(address, num_cpus)
 
-    remote = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(execute_trial)
+    remote = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(execute_unit)
     refs = {}
-    for trial in pending:
-        refs[remote.remote(trial.to_dict(), str(Path(run_dir).resolve()))] = trial
-        on_start()
+    for unit in units:
+        refs[remote.remote([t.to_dict() for t in unit], str(Path(run_dir).resolve()))] = unit
+        for _ in unit:
+            on_start()
     while refs:
         done, _ = ray.wait(list(refs), num_returns=1)
         for ref in done:
-            trial = refs.pop(ref)
+            unit = refs.pop(ref)
             try:
-                on_done(trial, ray.get(ref), None)
+                results = ray.get(ref)
             except ray.exceptions.RayError as err:
                 cause = getattr(err, "cause", None) or err
-                on_done(trial, None, f"{type(cause).__name__}: {str(cause).splitlines()[0] if str(cause) else ''}")
+                error = f"{type(cause).__name__}: {str(cause).splitlines()[0] if str(cause) else ''}"
+                for trial in unit:
+                    on_done(trial, None, error)
+            else:
+                for trial, result in zip(unit, results, strict=True):
+                    on_done(trial, result, None)

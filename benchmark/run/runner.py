@@ -3,7 +3,9 @@
 Trials that are complete in the run folder (``result.json`` present, same config digest) are
 skipped; half-written ones are redone from scratch. Trials run in-process (``workers=1``) or in
 a local process pool (one torch thread per worker), or on Ray (``backend="ray"``, see
-``ray_backend``). Each backend runs the same ``execute_trial`` so the results are identical.
+``ray_backend``). The unit of work is one sb3 trial or one vectorised cell (or a chunk of its
+seeds, ``execute.work_units``); each backend runs the same ``execute_unit``, so the results are
+identical.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from pgbaselines.baselines import Baseline
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.run.config import Experiment, TrialConfig
-from pgbaselines.run.execute import execute_trial
+from pgbaselines.run.execute import execute_unit, work_units
 from pgbaselines.run.store import RunLock, RunStore
 
 BACKENDS = ("local", "ray")
@@ -137,34 +139,40 @@ def _describe(result: dict[str, Any]) -> str:
 
 
 def _run_local(
-    pending: list[TrialConfig], run_dir: Path, workers: int, on_start: Callable[[], None],
+    units: list[list[TrialConfig]], run_dir: Path, workers: int, on_start: Callable[[], None],
     on_done: Callable[[TrialConfig, dict[str, Any] | None, str | None], None],
 ) -> None:
+    def finish(unit: list[TrialConfig], results: list[dict[str, Any]] | None, error: str | None) -> None:
+        for i, trial in enumerate(unit):
+            on_done(trial, None if results is None else results[i], error)
+
     if workers <= 1:
-        for trial in pending:
-            on_start()
+        for unit in units:
+            for _ in unit:
+                on_start()
             try:
-                result = execute_trial(trial.to_dict(), str(run_dir))
+                results = execute_unit([t.to_dict() for t in unit], str(run_dir))
             except Exception as err:
-                on_done(trial, None, f"{type(err).__name__}: {err}")
+                finish(unit, None, f"{type(err).__name__}: {err}")
             else:
-                on_done(trial, result, None)
+                finish(unit, results, None)
         return
     # spawn: clean workers (no forked torch/casadi state); each runs one torch thread.
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        queue = list(pending)
-        running: dict[Future[dict[str, Any]], TrialConfig] = {}
+        queue = list(units)
+        running: dict[Future[list[dict[str, Any]]], list[TrialConfig]] = {}
         try:
             while queue or running:
                 while queue and len(running) < workers:
-                    trial = queue.pop(0)
-                    running[pool.submit(execute_trial, trial.to_dict(), str(run_dir))] = trial
-                    on_start()
+                    unit = queue.pop(0)
+                    running[pool.submit(execute_unit, [t.to_dict() for t in unit], str(run_dir))] = unit
+                    for _ in unit:
+                        on_start()
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 for future in done:
-                    trial = running.pop(future)
+                    unit = running.pop(future)
                     err = future.exception()
-                    on_done(trial, None if err else future.result(), f"{type(err).__name__}: {err}" if err else None)
+                    finish(unit, None if err else future.result(), f"{type(err).__name__}: {err}" if err else None)
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
@@ -216,9 +224,10 @@ def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: st
         if backend == "ray":
             from pgbaselines.run.ray_backend import run_on_ray
 
-            run_on_ray(pending, run_dir, address=address, on_start=display.started, on_done=on_done)
+            run_on_ray(work_units(pending, workers), run_dir, address=address, on_start=display.started,
+                       on_done=on_done)
         else:
-            _run_local(pending, run_dir, workers, display.started, on_done)
+            _run_local(work_units(pending, workers), run_dir, workers, display.started, on_done)
 
     summary.wall_seconds = time.perf_counter() - started
     store.finish_invocation(summary.wall_seconds, len(pending))
