@@ -76,6 +76,8 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
         name: {
             "summary": cls.summary,
             "requires_task_spec": cls.requires_task_spec,
+            # the vectorised engine's form: stacked across seeds, or its hooks called seed by seed
+            "batched": cls.is_batched(),
             "config": _fields(cls.Config),
         }
         for name, cls in classes.items()
@@ -95,8 +97,9 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
     table = Table(title="baselines")
     table.add_column("name")
     table.add_column("summary")
+    table.add_column("vectorized engine")
     for name, info in baselines.items():
-        table.add_row(name, info["summary"])
+        table.add_row(name, info["summary"], "batched" if info["batched"] else "per-seed hooks")
     out_console.print(table)
     for title, fields in [*((f"baseline {n}", i["config"]) for n, i in baselines.items()),
                           *((f"env {e}", f) for e, f in env_configs.items())]:
@@ -322,6 +325,34 @@ def perf_baselines(
     if iterations < 1:
         raise ConfigError(f"--iterations must be >= 1, got {iterations}")
     _print_rows("seconds per PPO iteration against vpi", baseline_cost_table(env, iterations=iterations))
+
+
+@perf_app.command("engine")
+@user_errors
+def perf_engine(
+    iterations: Annotated[int, typer.Option(help="Measured PPO iterations per row (after one warm-up).")] = 3,
+    baselines: Annotated[str, typer.Option(help="Comma-separated baselines to measure.")] = "vpi,oc,stein,qprop",
+    seeds: Annotated[str, typer.Option(help="Comma-separated K values (seeds per vectorised cell).")] = "1,10,30",
+) -> None:
+    """The vectorised engine (K seeds in one process) against K stock-SB3 trials' work on one core, paper settings."""
+    from pgbaselines.baselines import available_baselines
+    from pgbaselines.tools.perf_engine import engine_perf_rows
+
+    if iterations < 1:
+        raise ConfigError(f"--iterations must be >= 1, got {iterations}")
+    names = [b.strip() for b in baselines.split(",") if b.strip()]
+    unknown = [b for b in names if b not in available_baselines()]
+    if not names or unknown:
+        raise ConfigError(f"--baselines: {', '.join(unknown) or '(none)'} not registered; "
+                          f"valid: {', '.join(available_baselines())}")
+    try:
+        ks = [int(k) for k in seeds.split(",")]
+    except ValueError:
+        raise ConfigError(f"--seeds must be comma-separated integers >= 1, got {seeds!r}") from None
+    if not ks or any(k < 1 or k > 1000 for k in ks):
+        raise ConfigError(f"--seeds must be comma-separated integers in [1, 1000], got {seeds!r}")
+    _print_rows(f"vectorised engine against K sb3 trials, CPU s per PPO iteration ({iterations} measured)",
+                engine_perf_rows(names, ks, iterations))
 
 
 @perf_app.command("ray")

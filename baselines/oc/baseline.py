@@ -151,16 +151,26 @@ class OptimalControlBaseline(Baseline):
             self.value, self.stats, self.cache_key = b.value, b.stats, b.key
         return self.value
 
+    # The vectorised engine asks each seed here in turn (``Baseline.advantages_of_seeds``'s
+    # default): one V_oc call on every seed's states stacked changes the row count of V_oc's
+    # matrix products, and MKL's blocking then changes a seed's values in the last bits, so a
+    # seed would depend on its cell (measured: advantage/mean −25.917950 alone, −25.917942 with
+    # two other seeds). Per seed it costs a few ms per iteration.
     def advantages(self, rollout: Rollout) -> np.ndarray:
         vf = self._ensure_value()
         v = vf(rollout.observations).astype(np.float32)  # b(s_t) = V_oc(x_t), (n_steps, n_envs)
+        return self._advantages_from(rollout, v, vf(rollout.last_observations).astype(np.float32), vf)
+
+    def _advantages_from(self, rollout: Rollout, v: np.ndarray, v_last: np.ndarray, vf: ValueFunction) -> np.ndarray:
+        """The advantage of ``bootstrap`` from V_oc of the rollout's states (``v``, (n_steps,
+        n_envs)) and of the states after its last step (``v_last``)."""
         if self.config.bootstrap == "critic":
             adv = np.asarray(rollout.returns, dtype=np.float32) - v  # G^λ_t − V_oc(x_t)
         else:
             r = rollout if self.config.gae_lambda is None else dataclasses.replace(
                 rollout, gae_lambda=self.config.gae_lambda)
             rewards = r.rewards_at_truncation(vf if self.config.truncation == "v_oc" else None)
-            adv = r.gae(v, vf(rollout.last_observations).astype(np.float32), rewards=rewards)
+            adv = r.gae(v, v_last, rewards=rewards)
         self._diag = {"v_oc_mean": float(v.mean()), "v_oc_std": float(v.std())}
         return adv.astype(np.float32)
 

@@ -81,6 +81,8 @@ class CellTrainer:
             measure_pg_variance=first.measure_pg_variance)
         self.n_updates = np.zeros(len(self.seeds), dtype=np.int64)
         self.total_timesteps = 0  # set by ``learn``-style callers through ``plan``
+        # [s] where the time goes, summed over iterations (``pgbaselines perf engine`` reads it)
+        self.timings = dict.fromkeys(("rollout", "env_step", "gae", "baseline", "update", "metrics"), 0.0)
 
     @property
     def k(self) -> int:
@@ -125,15 +127,20 @@ class CellTrainer:
         """Collect one rollout, update every seed; returns each seed's metrics of the iteration
         (the keys and order of the sb3 engine's ``BaselinePPO.last_iteration_metrics``)."""
         started = time.perf_counter()
-        return self.update(self.collector.collect(), started)
+        rollout = self.collector.collect()
+        self.timings["rollout"] += time.perf_counter() - started
+        self.timings["env_step"] += self.collector.pop_env_seconds()
+        return self.update(rollout, started)
 
     def update(self, r: StackedRollout, started: float | None = None) -> list[dict[str, float]]:
         """The update of one collected rollout (``iterate`` without the collection)."""
         started = time.perf_counter() if started is None else started
+        clock = time.perf_counter()
         critic_adv = compute_gae(r.rewards, r.values, r.episode_starts, r.last_values, r.last_dones,
                                  self.gamma, self.gae_lambda)
         returns = critic_adv + r.values
         rollouts = self._seed_rollouts(r, critic_adv, returns)
+        clock = self._lap("gae", clock)
         if not self.batched:
             self.sync_policies()
         metrics = [{f"baseline/{k}": float(v) for k, v in b.fit_before_update(ro).items()}
@@ -147,6 +154,7 @@ class CellTrainer:
                                  f"expected {ro.rewards.shape}")
             advantages.append(a)
             metrics[i].update(advantage_metrics(a, ro.returns))
+        clock = self._lap("baseline", clock)
         # SB3's progress remaining, for the learning-rate schedule
         progress = 1.0 - self.num_timesteps / max(self.total_timesteps, 1)
         self.optimizer.lr = self.models[0].lr_schedule(progress)
@@ -168,6 +176,7 @@ class CellTrainer:
                          [m.policy for m in self.models])
         self.n_updates += log.n_updates
         self.net.update_observation_statistics(batch.observations.cpu().numpy())
+        clock = self._lap("update", clock)
         if not self.batched:
             self.sync_policies()
         std = self.net.params["log_std"].detach().exp().mean(dim=1).cpu().numpy()
@@ -190,7 +199,13 @@ class CellTrainer:
             m["train/update_seconds"] = seconds
             m.update(summarize_outcomes(r.ended[i]))
             m["time/total_timesteps"] = float(self.num_timesteps)
+        self._lap("metrics", clock)
         return metrics
+
+    def _lap(self, name: str, since: float) -> float:
+        now = time.perf_counter()
+        self.timings[name] += now - since
+        return now
 
     def evaluate(self, episodes: int, seed_offset: int, deterministic: bool) -> list[dict[str, float]]:
         """Every seed's evaluation (SB3 path: ``evaluate_policy_outcomes``), in one batched env."""

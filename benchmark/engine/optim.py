@@ -53,12 +53,19 @@ class StackedAdam:
         bias2 = 1.0 - beta2 ** steps.clamp(min=1.0)
         step_size = (self.lr / bias1).to(self.params[0].dtype)
         bias2_sqrt = bias2.sqrt().to(self.params[0].dtype)
+        every_seed = bool(active.all())
         for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True):
             if p.grad is None:
                 continue
             shape = (self.k, *([1] * (p.dim() - 1)))
-            mask = active.view(shape)
             g = p.grad
+            if every_seed:  # in place, torch Adam's operations
+                m.lerp_(g, 1.0 - beta1)
+                v.mul_(beta2).addcmul_(g, g, value=1.0 - beta2)
+                denom = (v.sqrt() / bias2_sqrt.view(shape)).add_(self.eps)
+                p.sub_(step_size.view(shape) * m / denom)
+                continue
+            mask = active.view(shape)
             new_m = m.lerp(g, 1.0 - beta1)
             new_v = v * beta2 + (1.0 - beta2) * g * g
             denom = new_v.sqrt() / bias2_sqrt.view(shape) + self.eps

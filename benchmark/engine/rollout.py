@@ -12,6 +12,7 @@ seed with SB3's ``locals`` (``SeedCallbacks``).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -63,6 +64,7 @@ class RolloutCollector:
         self.last_obs = np.asarray(env.reset(), dtype=np.float32)
         self.last_starts = np.ones(self.k * n_envs, dtype=bool)
         self.num_timesteps = 0  # per seed
+        self._env_seconds = 0.0  # [s] inside env.step since the last ``pop_env_seconds``
         for entry in self.callbacks:
             if entry is not None:
                 for cb in entry.callbacks:
@@ -88,7 +90,9 @@ class RolloutCollector:
         for step in range(steps):
             actions, values, log_probs = self.net.act(self._stack(self.last_obs), noise[:, step])
             actions = actions.reshape(copies, self.act_dim)
+            clock = time.perf_counter()
             new_obs, rewards, dones, infos = self.env.step(np.clip(actions, self.low, self.high))
+            self._env_seconds += time.perf_counter() - clock
             new_obs = np.asarray(new_obs, dtype=np.float32)
             rewards = np.asarray(rewards, dtype=np.float32).copy()
             self.num_timesteps += n
@@ -119,6 +123,10 @@ class RolloutCollector:
         out.last_dones = np.asarray(dones, dtype=bool).copy()
         self._each_callback("on_rollout_end")
         return out
+
+    def pop_env_seconds(self) -> float:
+        seconds, self._env_seconds = self._env_seconds, 0.0
+        return seconds
 
     # ---- SB3 callbacks, per seed -----------------------------------------------------------------
     def _each_callback(self, method: str) -> None:

@@ -82,7 +82,11 @@ class StackedActorCritic:
     @property
     def params(self) -> dict[str, th.Tensor]:
         """SB3's parameter names → (K, *shape) views of ``flat`` (differentiable)."""
-        return {name: self.flat[:, a:b].view(self.k, *shape) for name, (a, b, shape) in self._layout.items()}
+        # one split (its backward is one concatenation), not a slice per parameter
+        sizes = [b - a for a, b, _ in self._layout.values()]
+        chunks = th.split(self.flat, sizes, dim=1)
+        return {name: chunk.view(self.k, *shape)
+                for (name, (_, _, shape)), chunk in zip(self._layout.items(), chunks, strict=True)}
 
     def actor_mask(self) -> th.Tensor:
         """(P,) bool: the columns of ``flat`` that the actor loss reaches."""

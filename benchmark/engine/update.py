@@ -75,7 +75,6 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
     log = SeedLog(k)
     active = th.ones(k, dtype=th.bool)
     actor_columns = net.actor_mask()
-    seeds = th.arange(k).unsqueeze(1)
     act_dim = batch.actions.shape[-1]
     for epoch in range(settings.n_epochs):
         if not bool(active.any()):
@@ -83,12 +82,14 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
         for i in np.flatnonzero(active.numpy()).tolist():
             log.kl[i] = []
             log.n_updates[i] += 1
-        order = th.as_tensor(orders(epoch), dtype=th.long)
+        order = th.as_tensor(orders(epoch), dtype=th.long, device=batch.advantages.device)
+        # the epoch's data in each seed's sample order, gathered once; minibatches are then slices
+        shuffled = [th.take_along_dim(t, order.view(k, n, *([1] * (t.dim() - 2))), dim=1)
+                    for t in (batch.observations, batch.actions, batch.old_log_prob, batch.advantages, batch.returns)]
         for start in range(0, n, settings.batch_size):
-            idx = order[:, start:start + settings.batch_size]
-            obs, actions = batch.observations[seeds, idx], batch.actions[seeds, idx]
-            old_log_prob, raw_adv = batch.old_log_prob[seeds, idx], batch.advantages[seeds, idx]
-            returns = batch.returns[seeds, idx]
+            part = slice(start, start + settings.batch_size)
+            idx = order[:, part]
+            obs, actions, old_log_prob, raw_adv, returns = (t[:, part] for t in shuffled)
             mean, values, log_std = net.forward(obs)
             std = th.ones_like(mean) * log_std.exp().unsqueeze(1)
             normal = th.distributions.Normal(mean, std)

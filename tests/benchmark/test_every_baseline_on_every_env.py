@@ -23,14 +23,17 @@ TINY_OC = {"n_starts": 6, "terminal_samples": 60, "horizon": 10, "keep_unconverg
            "n_workers": 1, "progress": False, "acceptance_paths": 2, "require_acceptance": False}
 
 
+@pytest.mark.parametrize("engine", ["sb3", "vectorized"])
 @pytest.mark.parametrize("env_id", ENV_IDS)
 @pytest.mark.parametrize("baseline", BUILT_IN)
-def test_baseline_trains_on_env_through_the_runner(baseline: str, env_id: str, tmp_path: Path) -> None:
+def test_baseline_trains_on_env_through_the_runner(baseline: str, env_id: str, engine: str, tmp_path: Path) -> None:
+    seeds = [0] if engine == "sb3" else [0, 1]  # the vectorised engine stacks two seeds
     doc = {
         "name": "smoke",
+        "engine": engine,
         "envs": [env_id],
         "baselines": [baseline],
-        "seeds": [0],
+        "seeds": seeds,
         "iterations": 2,
         "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 1},
         "eval": {"every_iterations": 2, "episodes": 1},
@@ -40,7 +43,7 @@ def test_baseline_trains_on_env_through_the_runner(baseline: str, env_id: str, t
         doc["baseline"] = {"oc": {**TINY_OC, "cache_dir": str(tmp_path / "oc-cache")}}
     summary = run_experiment(experiment_from_document(doc), tmp_path / "run", workers=1,
                              console=Console(stderr=True, quiet=True))
-    assert summary.failed == [] and len(summary.completed) == 1
+    assert summary.failed == [] and len(summary.completed) == len(seeds)
     (result_file,) = (tmp_path / "run").glob("*/*/seed-0/result.json")
     result = json.loads(result_file.read_text())
     assert result["timesteps"] == 128 and result["baseline"] == baseline and result["env_id"] == env_id

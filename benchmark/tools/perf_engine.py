@@ -1,0 +1,134 @@
+"""``pgbaselines perf engine``: the vectorised engine against stock-SB3 trials, at the paper settings.
+
+For each baseline, one sb3-engine trial (``BaselinePPO``, what one process of today's grid runs)
+and one vectorised cell per K are measured, each in its own spawned process on one torch thread
+(so each row's peak memory is its own), one after the other:
+
+- seconds per PPO iteration, CPU time of the process (less sensitive to other load on the
+  machine than wall time), after one warm-up iteration; every recorded metric, the baseline's
+  hooks and the periodic evaluation (one evaluation measured and charged at the paper's rate of
+  one per ``EVAL_EVERY`` iterations) included;
+- the reference: K stock-SB3 trials' work on the same core = K × the sb3 trial's seconds;
+- throughput ratio = K × t_sb3 / t_vectorized(K), the engine's target
+  (``TARGETS``: vpi and oc ≥ 10× at K = 10 and ≥ 18× at K = 30, stein and qprop ≥ 5× at K = 10);
+- peak resident memory of the process (``ru_maxrss``; target ≤ 2 GB at K = 30);
+- where the vectorised time goes: rollout (of which env step), GAE, baseline hooks, PPO
+  update, metrics and evaluation, as shares of the iteration.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from typing import Any
+
+ENV_ID = "pgbaselines/CarNav-v1"
+EVAL_EVERY = 10  # the paper experiment evaluates every 10 iterations
+TARGETS: dict[tuple[str, int], float] = {("vpi", 10): 10.0, ("vpi", 30): 18.0, ("oc", 10): 10.0, ("oc", 30): 18.0,
+                                         ("stein", 10): 5.0, ("qprop", 10): 5.0}
+MEMORY_TARGET_MB = 2048.0  # at K = 30
+
+
+def _trials(baseline: str, k: int, engine: str) -> list[Any]:
+    from pgbaselines.run.config import load_experiment
+
+    exp = load_experiment("paper", [f"engine={engine}", f"seeds={list(range(k))}"], envs=[ENV_ID],
+                          baselines=[baseline])
+    return exp.trials()
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
+
+
+def measure_sb3(baseline: str, iterations: int) -> dict[str, Any]:
+    """One sb3-engine trial: CPU seconds per iteration (evaluation charged at its rate)."""
+    import torch as th
+
+    from pgbaselines.run.trial import build_model, evaluate_policy_outcomes
+
+    th.set_num_threads(1)
+    (trial,) = _trials(baseline, 1, "sb3")
+    model = build_model(trial)
+    steps = trial.ppo.n_steps * trial.ppo.n_envs
+    model.learn(steps)  # warm-up
+    t0 = time.process_time()
+    model.learn(steps * iterations, reset_num_timesteps=False)
+    per_iteration = (time.process_time() - t0) / iterations
+    t0 = time.process_time()
+    evaluate_policy_outcomes(model, trial.env_id, trial.eval.episodes, trial.seed + trial.eval.seed_offset,
+                             trial.env_config, trial.eval.deterministic)
+    evaluation = time.process_time() - t0
+    return {"seconds": per_iteration + evaluation / EVAL_EVERY, "peak_mb": _peak_mb()}
+
+
+def measure_vectorized(baseline: str, k: int, iterations: int) -> dict[str, Any]:
+    """One vectorised cell of K seeds: CPU seconds per iteration and where they go."""
+    import torch as th
+
+    from pgbaselines.engine.cell import CellTrainer
+    from pgbaselines.run.trial import build_model
+
+    th.set_num_threads(1)
+    trials = _trials(baseline, k, "vectorized")
+    first = trials[0]
+    trainer = CellTrainer([build_model(t) for t in trials], [t.seed for t in trials], first.env_id,
+                          first.env_config, first.ppo.activation, first.env_seeding, first.device)
+    trainer.plan(first.iterations)
+    trainer.iterate()  # warm-up
+    trainer.timings = dict.fromkeys(trainer.timings, 0.0)
+    t0, w0 = time.process_time(), time.perf_counter()
+    for _ in range(iterations):
+        trainer.iterate()
+    per_iteration = (time.process_time() - t0) / iterations
+    wall = (time.perf_counter() - w0) / iterations
+    t0 = time.process_time()
+    trainer.evaluate(first.eval.episodes, first.eval.seed_offset, first.eval.deterministic)
+    evaluation = (time.process_time() - t0) / EVAL_EVERY
+    seconds = per_iteration + evaluation
+    # shares of the wall time of an iteration (the timings are wall clock inside the process)
+    shares = {name: value / iterations / wall * per_iteration / seconds for name, value in trainer.timings.items()}
+    shares["evaluation"] = evaluation / seconds
+    trainer.close()
+    return {"seconds": seconds, "peak_mb": _peak_mb(), "shares": shares}
+
+
+def _in_subprocess(function: Any, *args: Any) -> dict[str, Any]:
+    with ProcessPoolExecutor(max_workers=1, mp_context=get_context("spawn")) as pool:
+        return pool.submit(function, *args).result()
+
+
+def engine_perf_rows(baselines: Sequence[str] = ("vpi", "oc", "stein", "qprop"), ks: Sequence[int] = (1, 10, 30),
+                     iterations: int = 3) -> list[dict[str, Any]]:
+    """One row per (baseline, K): the vectorised cell beside K sb3 trials' work."""
+    from pgbaselines.run.runner import prepare_shared
+
+    for baseline in baselines:  # V_oc into the cache once, outside the measured processes
+        from rich.console import Console
+
+        prepare_shared(_trials(baseline, 1, "sb3"), 1, Console(stderr=True, quiet=True))
+    rows = []
+    for baseline in baselines:
+        sb3 = _in_subprocess(measure_sb3, baseline, iterations)
+        for k in ks:
+            vec = _in_subprocess(measure_vectorized, baseline, k, iterations)
+            ratio = k * sb3["seconds"] / vec["seconds"]
+            target = TARGETS.get((baseline, k))
+            shares = vec["shares"]
+            rows.append({
+                "baseline": baseline, "K": k,
+                "sb3 s/iter (1 seed)": round(sb3["seconds"], 3),
+                "K × sb3 s/iter": round(k * sb3["seconds"], 2),
+                "vectorized s/iter": round(vec["seconds"], 3),
+                "throughput ratio": round(ratio, 1),
+                "target": "-" if target is None else f"≥ {target:g}×",
+                "met": "-" if target is None else ("yes" if ratio >= target else "no"),
+                "peak MB (vectorized / sb3)": f"{vec['peak_mb']:.0f} / {sb3['peak_mb']:.0f}",
+                "rollout % (env step %)": f"{100 * shares['rollout']:.0f} ({100 * shares['env_step']:.0f})",
+                "gae / baseline / update / metrics / eval %": " / ".join(
+                    f"{100 * shares[n]:.0f}" for n in ("gae", "baseline", "update", "metrics", "evaluation")),
+            })
+    return rows
