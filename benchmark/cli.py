@@ -198,6 +198,28 @@ def report_command(
     _write_report(run_dir, out)
 
 
+@app.command("compare")
+@user_errors
+def compare_command(
+    report_a: Annotated[Path, typer.Argument(help="A report folder (trials.csv, curves.csv.gz).")],
+    report_b: Annotated[Path, typer.Argument(help="The report folder to set against it.")],
+    out: Annotated[Path, typer.Option(help="Folder for compare.md, compare.csv and figures.")] = Path("compare"),
+    label_a: Annotated[str, typer.Option(help="Name of the first side in the tables.")] = "A",
+    label_b: Annotated[str, typer.Option(help="Name of the second side in the tables.")] = "B",
+) -> None:
+    """Two reports cell by cell as distributions: difference of means with a bootstrap CI, Welch and
+    Mann–Whitney tests, learning curves overlaid (seeds are not paired across the two)."""
+    from pgbaselines.report.compare import write_comparison
+
+    for folder in (report_a, report_b):
+        if not folder.is_dir():
+            raise ConfigError(f"{folder} is not a folder; give report folders written by `pgbaselines report`")
+    if out.resolve() in (report_a.resolve(), report_b.resolve()):
+        raise ConfigError("--out must not be one of the compared report folders")
+    path = write_comparison(report_a, report_b, out, label_a, label_b)
+    out_console.print(f"comparison → {path}")
+
+
 @app.command("calibrate")
 @user_errors
 def calibrate_command(

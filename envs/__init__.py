@@ -20,7 +20,8 @@ from .task_spec import TaskSpec
 __all__ = [
     "ENV_IDS", "ENV_SEEDING_SCHEMES", "CarNavConfig", "CarNavEnv", "EnvEntry", "HighwayNavConfig", "HighwayNavEnv",
     "QuadTrapConfig", "QuadTrapEnv",
-    "check_env_id", "copy_seeds", "env_config_class", "env_summaries", "make_env", "make_vec", "register_envs", "task_spec_of",
+    "check_env_id", "copy_seeds", "env_config_class", "env_summaries", "make_env", "make_vec", "register_envs",
+    "task_spec_of",
 ]  # fmt: skip
 
 

@@ -2,7 +2,8 @@
 
 A trial is a pure function of its ``TrialConfig``: it seeds Python, numpy and torch through
 SB3 (``set_random_seed``), builds the env with per-copy seeds ``copy_seeds(seed, n_envs,
-env_seeding)``, runs on one torch thread, and evaluates on held-out seeds ``seed + eval.seed_offset + j``. Two runs of the same
+env_seeding)``, runs on one torch thread, and evaluates on held-out seeds
+``seed + eval.seed_offset + j``. Two runs of the same
 config write the same ``progress.csv`` numbers (wall-time columns aside).
 """
 
