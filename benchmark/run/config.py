@@ -285,7 +285,8 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
             ) from None
     # Build every sub-config once now so that a bad key fails before any trial starts.
     TrialConfig(experiment=exp.name, env_id=envs[0], baseline="vpi", seed=0, iterations=1, ppo=PPOConfig(),
-                eval=EvalConfig(), engine=exp.engine, env_seeding=exp.env_seeding, device=exp.device)
+                eval=EvalConfig(), engine=exp.engine, env_seeding=exp.env_seeding, device=exp.device,
+                tensorboard=exp.tensorboard)
     for env_id in envs:
         build_config(PPOConfig, {**exp.ppo, **exp.ppo_overrides.get(env_id, {})}, where="ppo")
     build_config(EvalConfig, exp.eval, where="eval")
