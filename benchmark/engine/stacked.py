@@ -27,7 +27,7 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 from pgbaselines.harness.obs_norm import NormalizedObservations
 
 _LAYER = re.compile(r"^mlp_extractor\.(policy_net|value_net)\.(\d+)\.weight$")
-_LOG_SQRT_2PI = math.log(math.sqrt(2.0 * math.pi))  # torch Normal.log_prob's constant
+LOG_SQRT_2PI = math.log(math.sqrt(2.0 * math.pi))  # torch Normal.log_prob's constant
 
 
 def _linear_layers(names: Sequence[str], branch: str) -> list[str]:
@@ -129,7 +129,8 @@ class StackedActorCritic:
         self._norm_np = None
 
     # ---- torch forward (the update) ------------------------------------------------------------
-    def _features(self, obs: th.Tensor) -> th.Tensor:
+    def features(self, obs: th.Tensor) -> th.Tensor:
+        """The policy's input (K, B, obs_dim): normalised and clipped observations, or the raw ones."""
         if not self.normalize:
             return obs
         mean = th.as_tensor(self.obs_mean, device=obs.device).to(obs.dtype).unsqueeze(1)
@@ -153,8 +154,11 @@ class StackedActorCritic:
 
     def forward(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """(mean actions (K, B, act_dim), values (K, B), log-std (K, act_dim)) for obs (K, B, obs_dim)."""
+        return self.forward_features(self.features(obs))
+
+    def forward_features(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """``forward`` from already normalised observations (``features``)."""
         params = self.params
-        features = self._features(obs)
         mean = self._linear(params, self._mlp(params, features, self.pi_layers), "action_net")
         values = self._linear(params, self._mlp(params, features, self.vf_layers), "value_net").squeeze(-1)
         return mean, values, params["log_std"]
@@ -205,5 +209,5 @@ class StackedActorCritic:
         std = np.exp(log_std)
         actions = mean + std * noise
         # torch Normal.log_prob: −(a − μ)² / (2σ²) − log σ − log √(2π), summed over action dims
-        log_prob = (-((actions - mean) ** 2) / (2.0 * std**2) - log_std - np.float32(_LOG_SQRT_2PI)).sum(-1)
+        log_prob = (-((actions - mean) ** 2) / (2.0 * std**2) - log_std - np.float32(LOG_SQRT_2PI)).sum(-1)
         return actions.astype(np.float32), values.astype(np.float32), log_prob.astype(np.float32)

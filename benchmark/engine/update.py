@@ -21,7 +21,7 @@ from stable_baselines3.common.distributions import DiagGaussianDistribution
 
 from pgbaselines.baselines import Minibatch
 from pgbaselines.engine.optim import StackedAdam, clip_grad_norm_per_seed
-from pgbaselines.engine.stacked import StackedActorCritic
+from pgbaselines.engine.stacked import LOG_SQRT_2PI, StackedActorCritic
 
 # per-seed actor-loss hook: (seed index, Minibatch) → loss, or None for the clipped surrogate
 PolicyLossHook = Callable[[int, Minibatch], th.Tensor] | None
@@ -55,16 +55,38 @@ class UpdateBatch:
 
 
 class SeedLog:
-    """What SB3's ``train`` averages and logs, kept per seed."""
+    """What SB3's ``train`` averages and logs, kept per seed. Each minibatch step adds one record
+    (epoch, which seeds were active, their five logged values); ``finish`` turns the records into
+    SB3's per-seed lists (the KL of the seed's last epoch only: SB3 resets that list per epoch)."""
+
+    NAMES = ("pg", "value", "entropy", "clip", "kl")
 
     def __init__(self, k: int) -> None:
-        self.pg = [[] for _ in range(k)]
-        self.value = [[] for _ in range(k)]
-        self.entropy = [[] for _ in range(k)]
-        self.clip = [[] for _ in range(k)]
-        self.kl = [[] for _ in range(k)]  # of the seed's last epoch only (SB3 resets it per epoch)
+        self.k = k
         self.gradients: list[list[th.Tensor]] = [[] for _ in range(k)]
         self.n_updates = np.zeros(k, dtype=np.int64)
+        self._records: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self.pg: list[np.ndarray] = []
+        self.value: list[np.ndarray] = []
+        self.entropy: list[np.ndarray] = []
+        self.clip: list[np.ndarray] = []
+        self.kl: list[np.ndarray] = []
+
+    def add(self, epoch: int, active: np.ndarray, values: np.ndarray) -> None:
+        self._records.append((epoch, active, values))
+
+    def finish(self) -> None:
+        epochs = np.array([e for e, _, _ in self._records])
+        masks = np.stack([m for _, m, _ in self._records])  # (R, K)
+        values = np.stack([v for _, _, v in self._records])  # (R, 5, K)
+        for j, name in enumerate(self.NAMES):
+            per_seed = []
+            for i in range(self.k):
+                rows = masks[:, i].copy()
+                if name == "kl":
+                    rows &= epochs == epochs[masks[:, i]].max()
+                per_seed.append(values[rows, j, i].astype(np.float64))  # a 1-D copy, as SB3's list
+            setattr(self, name, per_seed)
 
 
 def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBatch, settings: UpdateSettings,
@@ -76,25 +98,29 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
     active = th.ones(k, dtype=th.bool)
     actor_columns = net.actor_mask()
     act_dim = batch.actions.shape[-1]
+    # the observation statistics do not move during the epochs: normalise the batch once
+    with th.no_grad():
+        features = net.features(batch.observations)
     for epoch in range(settings.n_epochs):
         if not bool(active.any()):
             break
-        for i in np.flatnonzero(active.numpy()).tolist():
-            log.kl[i] = []
-            log.n_updates[i] += 1
+        log.n_updates += active.numpy()
         order = th.as_tensor(orders(epoch), dtype=th.long, device=batch.advantages.device)
         # the epoch's data in each seed's sample order, gathered once; minibatches are then slices
-        shuffled = [th.take_along_dim(t, order.view(k, n, *([1] * (t.dim() - 2))), dim=1)
-                    for t in (batch.observations, batch.actions, batch.old_log_prob, batch.advantages, batch.returns)]
+        columns = [features, batch.actions, batch.old_log_prob, batch.advantages, batch.returns]
+        if policy_loss is not None:
+            columns.append(batch.observations)  # a baseline's own loss reads the raw states
+        shuffled = [th.take_along_dim(t, order.view(k, n, *([1] * (t.dim() - 2))), dim=1) for t in columns]
         for start in range(0, n, settings.batch_size):
             part = slice(start, start + settings.batch_size)
             idx = order[:, part]
-            obs, actions, old_log_prob, raw_adv, returns = (t[:, part] for t in shuffled)
-            mean, values, log_std = net.forward(obs)
-            std = th.ones_like(mean) * log_std.exp().unsqueeze(1)
-            normal = th.distributions.Normal(mean, std)
-            log_prob = normal.log_prob(actions).sum(dim=-1)
-            entropy = normal.entropy().sum(dim=-1)
+            feats, actions, old_log_prob, raw_adv, returns = (t[:, part] for t in shuffled[:5])
+            mean, values, log_std = net.forward_features(feats)
+            # torch Normal's log_prob and entropy (SB3's DiagGaussianDistribution), σ broadcast
+            std = log_std.exp().unsqueeze(1)
+            log_scale = std.log()
+            log_prob = (-((actions - mean) ** 2) / (2 * std**2) - log_scale - LOG_SQRT_2PI).sum(dim=-1)
+            entropy = (0.5 + LOG_SQRT_2PI + log_scale).sum(dim=-1).expand(k, idx.shape[1])
             adv = raw_adv
             if settings.normalize_advantage and idx.shape[1] > 1:
                 adv = (adv - adv.mean(dim=1, keepdim=True)) / (adv.std(dim=1, keepdim=True) + 1e-8)
@@ -103,6 +129,7 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
                                                             1 + settings.clip_range)).mean(dim=1)
             losses = surrogate
             if policy_loss is not None:
+                obs = shuffled[5][:, part]
                 per_seed = []
                 for i in range(k):
                     dist = DiagGaussianDistribution(act_dim).proba_distribution(mean[i], log_std[i])
@@ -127,11 +154,8 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
                 log_ratio = log_prob - old_log_prob
                 approx_kl = ((th.exp(log_ratio) - 1) - log_ratio).mean(dim=1)
                 clip_fraction = (th.abs(ratio - 1) > settings.clip_range).float().mean(dim=1)
-            rows = (losses.detach(), value_loss.detach(), entropy_loss.detach(), clip_fraction, approx_kl)
-            columns = [t.numpy() for t in rows]
-            for i in np.flatnonzero(was_active.numpy()).tolist():
-                for store, column in zip((log.pg, log.value, log.entropy, log.clip, log.kl), columns, strict=True):
-                    store[i].append(float(column[i]))
+                logged = th.stack([losses, value_loss, entropy_loss, clip_fraction, approx_kl]).cpu().numpy()
+            log.add(epoch, was_active.numpy().copy(), logged)
             if settings.target_kl is not None:
                 active = active & ~(approx_kl > 1.5 * settings.target_kl)
             if not bool(active.any()):
@@ -142,4 +166,5 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
             optimizer.step(active)
     optimizer.zero_grad()
     net.refresh_numpy()
+    log.finish()
     return log
