@@ -6,19 +6,18 @@ problem and the valid choices and exits with code 2; nothing is half-written.
 
 from __future__ import annotations
 
-import functools
 import json
 import sys
-from collections.abc import Callable
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
+from pgbaselines.cli_common import out_console, user_errors
 from pgbaselines.cli_errors import OneLineErrorGroup
+from pgbaselines.cli_perf import perf_app
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.tune.cli import tune_command
 
@@ -26,33 +25,9 @@ app = typer.Typer(
     cls=OneLineErrorGroup, add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
     help="Benchmark policy-gradient baselines (V^π, Stein, Q-Prop, OC) in one PPO harness.",
 )
-perf_app = typer.Typer(no_args_is_help=True, help="Speed benchmarks (figures and ratios against a reference).")
 app.add_typer(perf_app, name="perf")
 
-F = TypeVar("F", bound=Callable[..., Any])
-out_console = Console(width=None if sys.stdout.isatty() else 200)
 COMMAND_GROUP = "pgbaselines.commands"
-
-
-def user_errors(fn: F) -> F:
-    """Turn user errors into one line on stderr and exit code 2."""
-
-    @functools.wraps(fn)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return fn(*args, **kwargs)
-        except ConfigError as err:
-            print(f"error: {err}", file=sys.stderr)
-            raise typer.Exit(2) from None
-        except FileNotFoundError as err:
-            print(f"error: no such file or folder: {err.filename or err}", file=sys.stderr)
-            raise typer.Exit(2) from None
-        except (NotADirectoryError, FileExistsError, IsADirectoryError, PermissionError) as err:
-            # a path given on the command line that cannot be a folder or be written
-            print(f"error: cannot use {err.filename or err}: {err.strerror or err}", file=sys.stderr)
-            raise typer.Exit(2) from None
-
-    return wrapper  # type: ignore[return-value]
 
 
 @app.command("list")
@@ -301,91 +276,6 @@ def check_estimators_command(
     from pgbaselines.tools.estimator_check import check_estimators_command as check
 
     check(batches=batches, batch_size=batch_size, seed=seed, out=out)
-
-
-def _print_rows(title: str, rows: list[dict[str, Any]]) -> None:
-    if not rows:
-        return
-    table = Table(title=title)
-    for key in rows[0]:
-        table.add_column(str(key))
-    for row in rows:
-        table.add_row(*(f"{v:,.3g}" if isinstance(v, float) else str(v) for v in row.values()))
-    out_console.print(table)
-
-
-@perf_app.command("envs")
-@user_errors
-def perf_envs(seconds: Annotated[float, typer.Option(help="Seconds per measured row.")] = 1.0) -> None:
-    """Env-steps/s: single env, batched env at N=1/16/64, SB3 DummyVecEnv (one process, side by side)."""
-    from pgbaselines.tools.perf_envs import env_perf_table
-
-    _print_rows("env steps per second", env_perf_table(seconds_per_row=seconds))
-
-
-@perf_app.command("harness")
-@user_errors
-def perf_harness(iterations: Annotated[int, typer.Option(help="PPO iterations per measured row.")] = 3) -> None:
-    """BaselinePPO(vpi) against stock SB3 PPO; per-iteration cost of each baseline; worker speed-up."""
-    from pgbaselines.tools.perf_harness import harness_perf_tables
-
-    for title, rows in harness_perf_tables(iterations=iterations):
-        _print_rows(title, rows)
-
-
-@perf_app.command("baselines")
-@user_errors
-def perf_baselines(
-    env: Annotated[str, typer.Option(help="Env id the baselines train on.")] = "pgbaselines/CarNav-v1",
-    iterations: Annotated[int, typer.Option(help="Interleaved PPO iterations per baseline.")] = 3,
-) -> None:
-    """Wall and CPU time per PPO iteration of stein and qprop against vpi at the paper's settings (targets 1.5×, 2×)."""
-    from pgbaselines.envs import check_env_id
-    from pgbaselines.tools.perf_baselines import baseline_cost_table
-
-    check_env_id(env)
-    if iterations < 1:
-        raise ConfigError(f"--iterations must be >= 1, got {iterations}")
-    _print_rows("seconds per PPO iteration against vpi", baseline_cost_table(env, iterations=iterations))
-
-
-@perf_app.command("engine")
-@user_errors
-def perf_engine(
-    iterations: Annotated[int, typer.Option(help="Measured PPO iterations per row (after one warm-up).")] = 3,
-    baselines: Annotated[str, typer.Option(help="Comma-separated baselines to measure.")] = "vpi,oc,stein,qprop",
-    seeds: Annotated[str, typer.Option(help="Comma-separated K values (seeds per vectorised cell).")] = "1,10,30",
-) -> None:
-    """The vectorised engine (K seeds in one process) against K stock-SB3 trials' work on one core, paper settings."""
-    from pgbaselines.baselines import available_baselines
-    from pgbaselines.tools.perf_engine import engine_perf_rows
-
-    if iterations < 1:
-        raise ConfigError(f"--iterations must be >= 1, got {iterations}")
-    names = [b.strip() for b in baselines.split(",") if b.strip()]
-    unknown = [b for b in names if b not in available_baselines()]
-    if not names or unknown:
-        raise ConfigError(f"--baselines: {', '.join(unknown) or '(none)'} not registered; "
-                          f"valid: {', '.join(available_baselines())}")
-    try:
-        ks = [int(k) for k in seeds.split(",")]
-    except ValueError:
-        raise ConfigError(f"--seeds must be comma-separated integers >= 1, got {seeds!r}") from None
-    if not ks or any(k < 1 or k > 1000 for k in ks):
-        raise ConfigError(f"--seeds must be comma-separated integers in [1, 1000], got {seeds!r}")
-    _print_rows(f"vectorised engine against K sb3 trials, CPU s per PPO iteration ({iterations} measured)",
-                engine_perf_rows(names, ks, iterations))
-
-
-@perf_app.command("ray")
-@user_errors
-def perf_ray() -> None:
-    """Overhead of the Ray backend against the local process pool on this machine."""
-    from pgbaselines.run.ray_backend import _import_ray
-    from pgbaselines.tools.perf_harness import ray_rows
-
-    _import_ray()
-    _print_rows("Ray backend against the local pool (same grid, same seeds)", ray_rows())
 
 
 def add_plugin_commands() -> None:

@@ -102,7 +102,8 @@ def header_lines(run: RunData, trial_seconds: float) -> list[str]:
         lines += [run.description.strip(), ""]
     invocations: list[dict[str, Any]] = list(run.run_info.get("invocations", []))
     lines += ["## Run", ""]
-    rows = [["run folder", f"`{run.run_dir.name}`"], ["seeds", ", ".join(map(str, run.seeds)) or "–"]]
+    rows = [["run folder", f"`{run.run_dir.name}`"], ["seeds", ", ".join(map(str, run.seeds)) or "–"],
+            ["engine", f"`{run.document.get('engine', 'sb3')}` (docs/engine.md)"]]
     for env in run.envs:
         budget = run.trial_budget(env)
         if budget:

@@ -78,7 +78,8 @@ def check_requirements(trials: list[TrialConfig]) -> None:
     envs: dict[str, tuple[Any, Any]] = {}
     for trial in trials:
         cls = get_baseline_class(trial.baseline_class)
-        if not (cls.requires_continuous_actions or cls.requires_task_spec):
+        vectorized = trial.engine == "vectorized"  # stacks SB3's diagonal-Gaussian policy: Box actions only
+        if not (cls.requires_continuous_actions or cls.requires_task_spec or vectorized):
             continue
         key = json.dumps([trial.env_id, trial.to_dict()["env_config"]], sort_keys=True, default=str)
         if key not in envs:
@@ -86,6 +87,9 @@ def check_requirements(trials: list[TrialConfig]) -> None:
             envs[key] = (env.action_space, task_spec_of(env))
             env.close()
         actions, spec = envs[key]
+        if vectorized and not isinstance(actions, gym.spaces.Box):
+            raise ConfigError(f"engine = 'vectorized' needs a continuous (Box) action space; {trial.env_id} has "
+                              f"{actions}; use engine = 'sb3' for it")
         if cls.requires_continuous_actions and not isinstance(actions, gym.spaces.Box):
             raise ConfigError(f"baseline {trial.baseline!r} needs a continuous (Box) action space; "
                               f"{trial.env_id} has {actions}")

@@ -58,6 +58,13 @@ def test_bad_engine_keys_are_named(change: dict, message: str) -> None:
         experiment_from_document({**DOC, **change})
 
 
+def test_discrete_actions_are_refused_before_anything_runs(tmp_path: Path) -> None:
+    doc = {**DOC, "envs": ["CartPole-v1"]}
+    with pytest.raises(ConfigError, match="engine = 'vectorized' needs a continuous"):
+        run_experiment(experiment_from_document(doc), tmp_path / "run", workers=1, console=QUIET)
+    assert not (tmp_path / "run").exists()
+
+
 def test_new_keys_leave_the_digests_of_older_folders_alone() -> None:
     trial = load_experiment("paper").trials()[0]
     stored = trial.to_dict()

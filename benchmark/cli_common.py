@@ -1,0 +1,51 @@
+"""What every command module of the command line shares: the output console, the one-line
+handling of user errors (exit code 2) and the table printer of the benchmarks."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from pgbaselines.envs.config_tools import ConfigError
+
+F = TypeVar("F", bound=Callable[..., Any])
+out_console = Console(width=None if sys.stdout.isatty() else 200)
+
+
+def user_errors(fn: F) -> F:
+    """Turn user errors into one line on stderr and exit code 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except ConfigError as err:
+            print(f"error: {err}", file=sys.stderr)
+            raise typer.Exit(2) from None
+        except FileNotFoundError as err:
+            print(f"error: no such file or folder: {err.filename or err}", file=sys.stderr)
+            raise typer.Exit(2) from None
+        except (NotADirectoryError, FileExistsError, IsADirectoryError, PermissionError) as err:
+            # a path given on the command line that cannot be a folder or be written
+            print(f"error: cannot use {err.filename or err}: {err.strerror or err}", file=sys.stderr)
+            raise typer.Exit(2) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+
+def print_rows(title: str, rows: list[dict[str, Any]]) -> None:
+    if not rows:
+        return
+    table = Table(title=title)
+    for key in rows[0]:
+        table.add_column(str(key))
+    for row in rows:
+        table.add_row(*(f"{v:,.3g}" if isinstance(v, float) else str(v) for v in row.values()))
+    out_console.print(table)

@@ -1,0 +1,86 @@
+"""``pgbaselines perf …``: the speed benchmarks, each printing its figures beside a stated reference."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from pgbaselines.cli_common import print_rows, user_errors
+from pgbaselines.envs.config_tools import ConfigError
+
+perf_app = typer.Typer(no_args_is_help=True, help="Speed benchmarks (figures and ratios against a reference).")
+
+
+@perf_app.command("envs")
+@user_errors
+def perf_envs(seconds: Annotated[float, typer.Option(help="Seconds per measured row.")] = 1.0) -> None:
+    """Env-steps/s: single env, batched env at N=1/16/64, SB3 DummyVecEnv (one process, side by side)."""
+    from pgbaselines.tools.perf_envs import env_perf_table
+
+    print_rows("env steps per second", env_perf_table(seconds_per_row=seconds))
+
+
+@perf_app.command("harness")
+@user_errors
+def perf_harness(iterations: Annotated[int, typer.Option(help="PPO iterations per measured row.")] = 3) -> None:
+    """BaselinePPO(vpi) against stock SB3 PPO; per-iteration cost of each baseline; worker speed-up."""
+    from pgbaselines.tools.perf_harness import harness_perf_tables
+
+    for title, rows in harness_perf_tables(iterations=iterations):
+        print_rows(title, rows)
+
+
+@perf_app.command("baselines")
+@user_errors
+def perf_baselines(
+    env: Annotated[str, typer.Option(help="Env id the baselines train on.")] = "pgbaselines/CarNav-v1",
+    iterations: Annotated[int, typer.Option(help="Interleaved PPO iterations per baseline.")] = 3,
+) -> None:
+    """Wall and CPU time per PPO iteration of stein and qprop against vpi at the paper's settings (targets 1.5×, 2×)."""
+    from pgbaselines.envs import check_env_id
+    from pgbaselines.tools.perf_baselines import baseline_cost_table
+
+    check_env_id(env)
+    if iterations < 1:
+        raise ConfigError(f"--iterations must be >= 1, got {iterations}")
+    print_rows("seconds per PPO iteration against vpi", baseline_cost_table(env, iterations=iterations))
+
+
+@perf_app.command("engine")
+@user_errors
+def perf_engine(
+    iterations: Annotated[int, typer.Option(help="Measured PPO iterations per row (after one warm-up).")] = 3,
+    baselines: Annotated[str, typer.Option(help="Comma-separated baselines to measure.")] = "vpi,oc,stein,qprop",
+    seeds: Annotated[str, typer.Option(help="Comma-separated K values (seeds per vectorised cell).")] = "1,10,30",
+) -> None:
+    """The vectorised engine (K seeds in one process) against K stock-SB3 trials' work on one core, paper settings."""
+    from pgbaselines.baselines import available_baselines
+    from pgbaselines.tools.perf_engine import engine_perf_rows
+
+    if iterations < 1:
+        raise ConfigError(f"--iterations must be >= 1, got {iterations}")
+    names = [b.strip() for b in baselines.split(",") if b.strip()]
+    unknown = [b for b in names if b not in available_baselines()]
+    if not names or unknown:
+        raise ConfigError(f"--baselines: {', '.join(unknown) or '(none)'} not registered; "
+                          f"valid: {', '.join(available_baselines())}")
+    try:
+        ks = [int(k) for k in seeds.split(",")]
+    except ValueError:
+        raise ConfigError(f"--seeds must be comma-separated integers >= 1, got {seeds!r}") from None
+    if not ks or any(k < 1 or k > 1000 for k in ks):
+        raise ConfigError(f"--seeds must be comma-separated integers in [1, 1000], got {seeds!r}")
+    print_rows(f"vectorised engine against K sb3 trials, CPU s per PPO iteration ({iterations} measured)",
+                engine_perf_rows(names, ks, iterations))
+
+
+@perf_app.command("ray")
+@user_errors
+def perf_ray() -> None:
+    """Overhead of the Ray backend against the local process pool on this machine."""
+    from pgbaselines.run.ray_backend import _import_ray
+    from pgbaselines.tools.perf_harness import ray_rows
+
+    _import_ray()
+    print_rows("Ray backend against the local pool (same grid, same seeds)", ray_rows())
