@@ -30,6 +30,7 @@ from pgbaselines.report.stats import DEFAULT_SEED, PUBLICATION_REPS
 from pgbaselines.report.style import FIGURES_DIR, palette
 from pgbaselines.report.task_checks import acceptance_rows, probe_rows, task_check_lines, task_checks_frame
 from pgbaselines.report.tuning import variant_sections
+from pgbaselines.run.config import BOOTSTRAP_REPS_KEY
 from pgbaselines.run.store import atomic_write_bytes, atomic_write_text
 
 CURVES_FLOAT_FORMAT = "%.7g"
@@ -98,15 +99,24 @@ def draw_figures(
     return out
 
 
+def bootstrap_reps_of(document: dict) -> int:
+    """The experiment's ``bootstrap_reps`` (validated when the experiment loaded), else 50,000."""
+    value = document.get(BOOTSTRAP_REPS_KEY, PUBLICATION_REPS)
+    return value if isinstance(value, int) and not isinstance(value, bool) and value >= 100 else PUBLICATION_REPS
+
+
 def write_report(
-    run_dir: Path, out: Path | None = None, reps: int = PUBLICATION_REPS, seed: int = DEFAULT_SEED, maps: bool = True,
+    run_dir: Path, out: Path | None = None, reps: int | None = None, seed: int = DEFAULT_SEED, maps: bool = True,
 ) -> Path:
     """Write the report of ``run_dir`` into ``out`` (default ``RUN_DIR/report``) and return the
-    path of report.md. ``reps`` bootstrap replicates per interval (50,000 for publication; tests
-    pass fewer); ``maps=False`` leaves out the figures that load models or build V_oc."""
+    path of report.md. ``reps`` bootstrap replicates per interval (default: the experiment's
+    ``bootstrap_reps``, 50,000 for publication; tests pass fewer); ``maps=False`` leaves out the
+    figures that load models or build V_oc."""
     run_dir = Path(run_dir)
     out = Path(out) if out is not None else run_dir / "report"
     run = load_run(run_dir)
+    if reps is None:
+        reps = bootstrap_reps_of(run.document)
     fig_dir = out / FIGURES_DIR
     for folder in (out, fig_dir):  # old PNGs are deleted below: never through a link elsewhere
         if folder.is_symlink():

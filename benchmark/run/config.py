@@ -24,6 +24,7 @@ An experiment file looks like this (every key optional except ``name``)::
     engine = "vectorized"           # "sb3" (default) or "vectorized": every seed of a cell in one process
     env_seeding = "v2"              # per-copy env seeds (pgbaselines.envs.seeding; "v1" = seed + i)
     device = "cpu"                  # torch device of the vectorized engine's update
+    bootstrap_reps = 50000          # the report's bootstrap replicates per interval (≥ 100)
 
 A trial is a pure function of its ``TrialConfig`` (which includes the seed): the same config
 gives the same numbers. Unknown keys and bad values raise ``ConfigError`` naming the key and
@@ -70,6 +71,7 @@ __all__ = ["ALIAS_KEY", "SWEEP_KEY", "TUNE_KEYS", "EvalConfig", "Experiment", "P
 PACKAGED_EXPERIMENTS = "pgbaselines.experiments"
 # Tables read by other commands (`pgbaselines tune`, the report), kept in the run folder's document.
 TUNE_KEYS = ("tune", "tuned")  # the search space (pgbaselines.tune.space) and tuned.toml's provenance
+BOOTSTRAP_REPS_KEY = "bootstrap_reps"  # read by the report (pgbaselines.report.build); 50,000 by default
 
 
 @dataclass(frozen=True)
@@ -158,6 +160,7 @@ _TOP_KEYS = {
     "engine": str,
     "env_seeding": str,
     "device": str,
+    BOOTSTRAP_REPS_KEY: int,
     CELL_KEY: dict,
     SWEEP_KEY: dict,
     **dict.fromkeys(TUNE_KEYS, dict),
@@ -234,6 +237,9 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         raise ConfigError(f"seeds must be a non-empty list of integers in [0, 2^31), got {list(seeds)}")
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
+    reps = document.get(BOOTSTRAP_REPS_KEY, 50_000)
+    if reps < 100 or reps > 10_000_000:
+        raise ConfigError(f"{BOOTSTRAP_REPS_KEY} must be in [100, 10000000], got {reps}")
     iterations = document.get("iterations", 10)
     if not isinstance(iterations, int) or isinstance(iterations, bool) or iterations <= 0:
         raise ConfigError(f"iterations must be > 0, got {iterations}")
@@ -272,6 +278,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         # made before these keys existed keep resuming (their experiment.toml is compared as text)
         **{k: v for k, v in (("engine", exp.engine), ("env_seeding", exp.env_seeding), ("device", exp.device))
            if v != {"engine": "sb3", "env_seeding": "v2", "device": "cpu"}[k]},
+        **({BOOTSTRAP_REPS_KEY: reps} if reps != 50_000 else {}),
         "ppo": exp.ppo, "ppo_overrides": exp.ppo_overrides, "baseline": exp.baseline, "env": exp.env, "eval": exp.eval,
         CELL_KEY: exp.cell, **{key: document.get(key, {}) for key in TUNE_KEYS},
     }
