@@ -29,6 +29,7 @@ from scipy import stats
 from pgbaselines.envs.atomic_io import atomic_write_text
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.report.style import FIGURES_DIR, new_figure, save_figure, style_axes
+from pgbaselines.run.store import git_revision
 
 BOOTSTRAP_REPS = 10_000
 SEED = 0
@@ -161,6 +162,7 @@ def write_comparison(folder_a: Path, folder_b: Path, out: Path, label_a: str = "
     lines = [f"# {label_b} against {label_a}", "",
              f"- {label_a}: `{folder_a}` ({len(a.trials)} trials)",
              f"- {label_b}: `{folder_b}` ({len(b.trials)} trials)",
+             f"- written by `pgbaselines compare` at git revision `{git_revision()}`",
              f"- difference = mean {label_b} − mean {label_a}, 95 % percentile bootstrap of independent resamples "
              f"({BOOTSTRAP_REPS} replicates); p-values of Welch's t-test and the Mann–Whitney U test, two-sided. "
              "Seeds are not paired across the two sides.", ""]
