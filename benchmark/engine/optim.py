@@ -53,17 +53,20 @@ class StackedAdam:
         bias2 = 1.0 - beta2 ** steps.clamp(min=1.0)
         step_size = (self.lr / bias1).to(self.params[0].dtype)
         bias2_sqrt = bias2.sqrt().to(self.params[0].dtype)
-        every_seed = bool(active.all())
+        # every seed steps and all have taken the same number of steps (no target_kl stop so far):
+        # one step size for all, and torch Adam's own in-place operations
+        in_step = bool(active.all()) and bool((steps == steps[0]).all())
         for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True):
             if p.grad is None:
                 continue
             shape = (self.k, *([1] * (p.dim() - 1)))
             g = p.grad
-            if every_seed:  # in place, torch Adam's operations
+            if in_step:
+                step = float(steps[0])
                 m.lerp_(g, 1.0 - beta1)
                 v.mul_(beta2).addcmul_(g, g, value=1.0 - beta2)
-                denom = (v.sqrt() / bias2_sqrt.view(shape)).add_(self.eps)
-                p.sub_(step_size.view(shape) * m / denom)
+                denom = (v.sqrt() / ((1.0 - beta2**step) ** 0.5)).add_(self.eps)
+                p.addcdiv_(m, denom, value=-self.lr / (1.0 - beta1**step))
                 continue
             mask = active.view(shape)
             new_m = m.lerp(g, 1.0 - beta1)
