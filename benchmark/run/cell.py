@@ -58,7 +58,7 @@ def run_cell(trials: Sequence[TrialConfig], folders: Sequence[Path]) -> list[dic
         for i, (trial, folder, recorder) in enumerate(zip(trials, folders, recorders, strict=True)):
             if trial.save_model:
                 trainer.save(i, folder / "model.zip")
-            out.append(recorder.finish(trainer.num_timesteps, trainer.baselines[i].trial_info()))
+            out.append(recorder.finish(trainer.num_timesteps, trainer.baselines[i].trial_info(), len(trials)))
         return out
     finally:
         trainer.close()

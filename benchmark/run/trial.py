@@ -136,7 +136,12 @@ class TrialRecorder:
         if self.on_evaluation is not None:
             self.on_evaluation(row)
 
-    def finish(self, timesteps: int, baseline_info: dict[str, Any]) -> dict[str, Any]:
+    def finish(self, timesteps: int, baseline_info: dict[str, Any], cell_seeds: int = 1) -> dict[str, Any]:
+        """Write ``result.json``. A seed of a vectorised cell of ``cell_seeds`` seeds records its
+        share of the cell's process time as ``wall_seconds`` (so that summing trials sums compute),
+        and the cell's own wall time and size beside it."""
+        wall = time.perf_counter() - self.started
+        cell = {"cell_seeds": cell_seeds, "cell_wall_seconds": wall} if cell_seeds > 1 else {}
         result = {
             "env_id": self.trial.env_id,
             "baseline": self.trial.baseline,
@@ -144,7 +149,8 @@ class TrialRecorder:
             "digest": self.trial.digest(),
             "iterations": self.iteration,
             "timesteps": int(timesteps),
-            "wall_seconds": time.perf_counter() - self.started,
+            "wall_seconds": wall / cell_seeds,
+            **cell,
             "mean_training_return": float(np.mean(self.returns)) if self.returns else float("nan"),
             **{k.removeprefix("eval/"): v for k, v in self.last_eval.items()},
             "baseline_info": baseline_info,

@@ -82,6 +82,8 @@ def test_a_vectorized_grid_resumes_only_its_missing_seeds(tmp_path: Path, csv_nu
     out = tmp_path / "run"
     first = run_experiment(experiment_from_document(DOC), out, workers=1, console=QUIET)
     assert first.failed == [] and len(first.completed) == 3
+    result = first.completed[0]
+    assert result["cell_seeds"] == 3 and result["wall_seconds"] * 3 == pytest.approx(result["cell_wall_seconds"])
     seed1 = out / "CarNav-v1" / "vpi" / "seed-1"
     kept = {s: (out / "CarNav-v1" / "vpi" / f"seed-{s}" / "result.json").stat().st_mtime_ns for s in (0, 2)}
     before = csv_numbers(seed1 / "progress.csv")

@@ -119,3 +119,42 @@ def test_seeds_share_no_env_stream() -> None:
 def test_buffer_type_is_sb3s() -> None:
     # the equivalence test above relies on filling SB3's own buffer class
     assert isinstance(build_model(_trial()).rollout_buffer, RolloutBuffer)
+
+
+def test_rollout_matches_sb3_collect_rollouts() -> None:
+    """SB3's own ``collect_rollouts``, its action samples replaced by the engine's (same noise),
+    fills its buffer with the engine's rollout: observations, actions, rewards with the time-limit
+    bootstrap, episode starts, values, log-probabilities and the bootstrap after the last step."""
+    from stable_baselines3.common.callbacks import CallbackList
+
+    # QuadTrap with a short time limit: several truncations (bootstrapped) and crashes per rollout
+    trial = dataclasses.replace(_trial(env_id="pgbaselines/QuadTrap-v1", n_steps=256),
+                                env_config={"max_episode_steps": 40})
+    engine = CellTrainer([build_model(trial)], [trial.seed], trial.env_id, trial.env_config, "tanh", "v2")
+    sb3 = build_model(trial)
+    ours = engine.collector.collect()
+    replay = np.random.default_rng(np.random.SeedSequence([trial.seed, 1]))  # the engine's noise stream
+    eps = replay.standard_normal((trial.ppo.n_steps, 1, 2), dtype=np.float32)
+    step = {"t": 0}
+
+    def engine_forward(obs: th.Tensor, deterministic: bool = False):
+        a, v, lp = engine_copy.act(obs.numpy()[None], eps[None, step["t"]])
+        step["t"] += 1
+        return th.as_tensor(a[0]), th.as_tensor(v[0]), th.as_tensor(lp[0])
+
+    engine_copy = CellTrainer([build_model(trial)], [trial.seed], trial.env_id, trial.env_config, "tanh", "v2").net
+    sb3.policy.forward = engine_forward
+    sb3.set_logger(configure(None, [""]))
+    sb3._setup_learn(trial.ppo.n_steps, callback=None)
+    callback = CallbackList([])
+    callback.init_callback(sb3)
+    assert sb3.collect_rollouts(sb3.env, callback, sb3.rollout_buffer, trial.ppo.n_steps)
+    buf = sb3.rollout_buffer
+    truncated = sum(len(t) for t in ours.truncations)
+    assert truncated >= 2 and ours.episode_starts[1:].sum() >= 4
+    for name in ("observations", "actions", "episode_starts"):
+        assert np.array_equal(getattr(ours, name), getattr(buf, name)), name
+    for name in ("rewards", "values", "log_probs"):
+        np.testing.assert_allclose(getattr(ours, name), getattr(buf, name), rtol=1e-5, atol=1e-4, err_msg=name)
+    np.testing.assert_allclose(ours.last_values, buf.last_values, rtol=1e-5, atol=1e-4)
+    assert np.array_equal(ours.last_dones, buf.last_dones)
