@@ -15,7 +15,7 @@ import numpy as np
 
 from pgbaselines.engine.stacked import StackedActorCritic
 from pgbaselines.envs import make_vec
-from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, outcome_rates
+from pgbaselines.harness.evaluation import evaluation_row, first_episodes
 
 
 def evaluate_stacked(net: StackedActorCritic, env_id: str, env_config: Any, eval_seeds: Sequence[int], episodes: int,
@@ -24,32 +24,15 @@ def evaluate_stacked(net: StackedActorCritic, env_id: str, env_config: Any, eval
     seeds = [s + j for s in eval_seeds for j in range(episodes)]
     env = make_vec(env_id, len(seeds), config=env_config, seeds=seeds)
     low, high = env.action_space.low, env.action_space.high
-    obs = np.asarray(env.reset(), dtype=np.float32)
-    finished = np.zeros(len(seeds), dtype=bool)
-    returns = np.zeros(len(seeds))
-    lengths = np.zeros(len(seeds))
-    final_infos: list[dict[str, Any]] = [{} for _ in seeds]
-    log_std = net.params["log_std"].detach().cpu().numpy()[:, None, :]
-    while not finished.all():
-        actions = net.mean_np(obs.reshape(k, episodes, -1))
+    std = np.exp(net.params["log_std"].detach().cpu().numpy()[:, None, :])
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        actions = net.mean_np(np.asarray(obs, dtype=np.float32).reshape(k, episodes, -1))
         if not deterministic:
             noise = np.stack([rng.standard_normal(actions.shape[1:], dtype=np.float32) for rng in rngs])
-            actions = actions + np.exp(log_std) * noise
-        obs, rewards, dones, infos = env.step(np.clip(actions.reshape(len(seeds), -1), low, high))
-        obs = np.asarray(obs, dtype=np.float32)
-        active = ~finished
-        returns[active] += rewards[active]
-        lengths[active] += 1
-        for i in np.flatnonzero(active & dones):
-            final_infos[i] = infos[i]
-            finished[i] = True
-    env.close()
-    out = []
-    for seed_index in range(k):
-        part = slice(seed_index * episodes, (seed_index + 1) * episodes)
-        rates = outcome_rates(final_infos[part])
-        row = {f"eval/{o.rate_column}": rates[o.name] for o in EPISODE_OUTCOMES}
-        row["eval/return"] = float(returns[part].mean())
-        row["eval/length"] = float(lengths[part].mean())
-        out.append(row)
-    return out
+            actions = actions + std * noise
+        return np.clip(actions.reshape(len(seeds), -1), low, high)
+
+    returns, lengths, final_infos = first_episodes(env, act)
+    part = [slice(i * episodes, (i + 1) * episodes) for i in range(k)]
+    return [evaluation_row(returns[p], lengths[p], final_infos[p]) for p in part]

@@ -20,7 +20,7 @@ import torch as th
 
 from pgbaselines.baselines import make_baseline
 from pgbaselines.envs import copy_seeds, make_vec
-from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, outcome_rates
+from pgbaselines.harness.evaluation import evaluation_row, first_episodes
 from pgbaselines.harness.obs_norm import NormalizedObservations
 from pgbaselines.harness.ppo import BaselinePPO
 from pgbaselines.run.config import PPOConfig, TrialConfig
@@ -35,26 +35,8 @@ def evaluate_policy_outcomes(
     """Run ``episodes`` episodes (one per env copy, seeds ``seed + j``) with the policy and
     return outcome rates and the mean return. Uses no training RNG (deterministic actions)."""
     env = make_vec(env_id, episodes, seed=seed, config=env_config)
-    obs = env.reset()
-    finished = np.zeros(episodes, dtype=bool)
-    returns = np.zeros(episodes)
-    lengths = np.zeros(episodes)
-    final_infos: list[dict[str, Any]] = [{} for _ in range(episodes)]
-    while not finished.all():
-        action, _ = model.predict(obs, deterministic=deterministic)
-        obs, rewards, dones, infos = env.step(action)
-        active = ~finished
-        returns[active] += rewards[active]
-        lengths[active] += 1
-        for i in np.flatnonzero(active & dones):
-            final_infos[i] = infos[i]
-            finished[i] = True
-    env.close()
-    rates = outcome_rates(final_infos)
-    out = {f"eval/{o.rate_column}": rates[o.name] for o in EPISODE_OUTCOMES}
-    out["eval/return"] = float(returns.mean())
-    out["eval/length"] = float(lengths.mean())
-    return out
+    returns, lengths, final_infos = first_episodes(env, lambda obs: model.predict(obs, deterministic=deterministic)[0])
+    return evaluation_row(returns, lengths, final_infos)
 
 
 def policy_kwargs_of(ppo: PPOConfig) -> dict[str, Any]:
