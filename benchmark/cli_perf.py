@@ -56,7 +56,7 @@ def perf_engine(
 ) -> None:
     """The vectorised engine (K seeds in one process) against K stock-SB3 trials' work on one core, paper settings."""
     from pgbaselines.baselines import available_baselines
-    from pgbaselines.tools.perf_engine import engine_perf_rows
+    from pgbaselines.tools.perf_engine import engine_perf_rows, stacking_rows
 
     if iterations < 1:
         raise ConfigError(f"--iterations must be >= 1, got {iterations}")
@@ -73,6 +73,8 @@ def perf_engine(
         raise ConfigError(f"--seeds must be comma-separated integers in [1, 1000], got {seeds!r}")
     print_rows(f"vectorised engine against K sb3 trials, CPU s per PPO iteration ({iterations} measured)",
                 engine_perf_rows(names, ks, iterations))
+    print_rows("stacking K actor-critics: forward + backward of one 64-sample minibatch (best of 3)",
+               stacking_rows([k for k in ks if k > 1] or [10]))
 
 
 @perf_app.command("ray")

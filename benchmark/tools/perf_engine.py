@@ -132,3 +132,59 @@ def engine_perf_rows(baselines: Sequence[str] = ("vpi", "oc", "stein", "qprop"),
                     f"{100 * shares[n]:.0f}" for n in ("gae", "baseline", "update", "metrics", "evaluation")),
             })
     return rows
+
+
+def stacking_rows(ks: Sequence[int] = (10, 30), batch: int = 64, repeat: int = 50) -> list[dict[str, Any]]:
+    """The two ways of stacking K actor-critics, forward and backward of one minibatch of the
+    update: the engine's batched matmuls (``StackedActorCritic``) against ``torch.vmap`` over
+    ``torch.func.functional_call`` of SB3's modules with stacked parameters."""
+    return [_stacking_row(k, batch, repeat) for k in ks]
+
+
+def _stacking_row(k: int, batch: int, repeat: int) -> dict[str, Any]:
+    import copy
+    import timeit
+
+    import torch as th
+    from torch.func import functional_call, stack_module_state, vmap
+
+    from pgbaselines.engine.stacked import StackedActorCritic
+    from pgbaselines.run.trial import build_model
+
+    th.set_num_threads(1)
+    policies = [build_model(t).policy for t in _trials("vpi", k, "vectorized")]
+    net = StackedActorCritic(policies, "tanh")
+    obs = th.randn(k, batch, net.obs_mean.shape[1], generator=th.Generator().manual_seed(0))
+    params, _ = stack_module_state(policies)
+    for tensor in params.values():
+        tensor.requires_grad_(True)
+    base = copy.deepcopy(policies[0]).to("meta")
+
+    def part(p: dict[str, th.Tensor], prefix: str) -> dict[str, th.Tensor]:
+        return {n.removeprefix(prefix): t for n, t in p.items() if n.startswith(prefix)}
+
+    def heads(p: dict[str, th.Tensor], x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        latent_pi, latent_vf = functional_call(base.mlp_extractor, part(p, "mlp_extractor."), (x,))
+        return (functional_call(base.action_net, part(p, "action_net."), (latent_pi,)),
+                functional_call(base.value_net, part(p, "value_net."), (latent_vf,)))
+
+    batched_heads = vmap(heads)
+
+    def stacked() -> None:
+        mean, values, log_std = net.forward_features(obs)
+        (mean.sum() + values.sum() + log_std.sum()).backward()
+        net.flat.grad = None
+
+    def vmapped() -> None:
+        mean, values = batched_heads(params, obs)
+        (mean.sum() + values.sum() + params["log_std"].sum()).backward()
+        for tensor in params.values():
+            tensor.grad = None
+
+    seconds = {}
+    for name, fn in (("stacked", stacked), ("vmap", vmapped)):
+        fn()  # warm-up
+        seconds[name] = min(timeit.repeat(fn, number=repeat, repeat=3)) / repeat
+    return {"K": k, "batched matmuls ms": round(1e3 * seconds["stacked"], 2),
+            "vmap(functional_call) ms": round(1e3 * seconds["vmap"], 2),
+            "vmap / batched": round(seconds["vmap"] / seconds["stacked"], 2)}
