@@ -87,15 +87,15 @@ def check_requirements(trials: list[TrialConfig]) -> None:
             envs[key] = (env.action_space, task_spec_of(env))
             env.close()
         actions, spec = envs[key]
-        if vectorized and not isinstance(actions, gym.spaces.Box):
-            raise ConfigError(f"engine = 'vectorized' needs a continuous (Box) action space; {trial.env_id} has "
-                              f"{actions}; use engine = 'sb3' for it")
         if cls.requires_continuous_actions and not isinstance(actions, gym.spaces.Box):
             raise ConfigError(f"baseline {trial.baseline!r} needs a continuous (Box) action space; "
                               f"{trial.env_id} has {actions}")
         if cls.requires_task_spec and spec is None:
             raise ConfigError(f"baseline {trial.baseline!r} needs the env's TaskSpec (RL info); "
                               f"{trial.env_id} has none")
+        if vectorized and not isinstance(actions, gym.spaces.Box):
+            raise ConfigError(f"engine = 'vectorized' needs a continuous (Box) action space; {trial.env_id} has "
+                              f"{actions}; use engine = 'sb3' for it")
 
 
 def default_workers() -> int:
