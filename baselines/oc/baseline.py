@@ -27,13 +27,13 @@ flat: every key of ``OCConfig``, ``DatasetConfig`` and ``FitConfig`` (see ``conf
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout
+from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, compute_gae
 from pgbaselines.baselines.figures import BaselineFigure, FigureRequest
 from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, ValueConfig
 from pgbaselines.baselines.oc.fit import ValueFunction
@@ -151,11 +151,35 @@ class OptimalControlBaseline(Baseline):
             self.value, self.stats, self.cache_key = b.value, b.stats, b.key
         return self.value
 
-    # The vectorised engine asks each seed here in turn (``Baseline.advantages_of_seeds``'s
-    # default): one V_oc call on every seed's states stacked changes the row count of V_oc's
-    # matrix products, and MKL's blocking then changes a seed's values in the last bits, so a
-    # seed would depend on its cell (measured: advantage/mean −25.917950 alone, −25.917942 with
-    # two other seeds). Per seed it costs a few ms per iteration.
+    @classmethod
+    def advantages_of_seeds(cls, baselines: Sequence[Baseline], rollouts: Sequence[Rollout]) -> list[np.ndarray]:
+        """The vectorised engine's call. V_oc is evaluated seed by seed: one call on every seed's
+        states stacked changes the row count of V_oc's matrix products, and MKL's blocking then
+        changes a seed's values in the last bits, so a seed would depend on its cell (measured:
+        advantage/mean −25.917950 alone, −25.917942 beside two other seeds). The GAE recursion,
+        elementwise over env columns, runs once over every seed's columns (30 Python loops of
+        1024 steps were 12 % of an iteration at K = 30)."""
+        ocs: list[OptimalControlBaseline] = [b for b in baselines if isinstance(b, OptimalControlBaseline)]
+        first = ocs[0] if ocs else None
+        same = (first is not None and len(ocs) == len(baselines) and all(b.config == first.config for b in ocs)
+                and len({(r.gamma, r.gae_lambda) for r in rollouts}) == 1)
+        if first is None or not same or first.config.bootstrap == "critic":
+            return super().advantages_of_seeds(baselines, rollouts)
+        values, lasts, rewards = [], [], []
+        for b, r in zip(ocs, rollouts, strict=True):
+            vf = b._ensure_value()
+            v = vf(r.observations).astype(np.float32)
+            values.append(v)
+            lasts.append(vf(r.last_observations).astype(np.float32))
+            rewards.append(r.rewards_at_truncation(vf if b.config.truncation == "v_oc" else None))
+            b._diag = {"v_oc_mean": float(v.mean()), "v_oc_std": float(v.std())}
+        lam = rollouts[0].gae_lambda if first.config.gae_lambda is None else first.config.gae_lambda
+        adv = compute_gae(np.concatenate(rewards, axis=1), np.concatenate(values, axis=1),
+                          np.concatenate([r.episode_starts for r in rollouts], axis=1), np.concatenate(lasts),
+                          np.concatenate([r.last_dones for r in rollouts]), rollouts[0].gamma, lam)
+        edges = np.cumsum([0, *(r.n_envs for r in rollouts)])
+        return [adv[:, edges[i]:edges[i + 1]].astype(np.float32) for i in range(len(rollouts))]
+
     def advantages(self, rollout: Rollout) -> np.ndarray:
         vf = self._ensure_value()
         v = vf(rollout.observations).astype(np.float32)  # b(s_t) = V_oc(x_t), (n_steps, n_envs)

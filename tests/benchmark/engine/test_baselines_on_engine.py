@@ -8,9 +8,10 @@ import csv
 import dataclasses
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from pgbaselines.baselines import available_baselines, get_baseline_class
+from pgbaselines.baselines import Baseline, available_baselines, get_baseline_class
 from pgbaselines.run.cell import run_cell
 from pgbaselines.run.config import EvalConfig, PPOConfig, TrialConfig
 
@@ -57,3 +58,32 @@ def test_batched_flags() -> None:
     flags = {name: get_baseline_class(name).is_batched() for name in BUILT_IN}
     assert flags["vpi"] and flags["oc"]
     assert not flags["stein"] and not flags["qprop"]  # own actor loss; Q-Prop feeds its replay by callback
+
+
+OVERRIDES = [n for n in BUILT_IN if get_baseline_class(n).advantages_of_seeds.__func__
+             is not Baseline.advantages_of_seeds.__func__]
+
+
+@pytest.mark.parametrize("baseline", OVERRIDES)
+def test_advantages_of_seeds_equal_each_seeds_own(baseline: str, oc_cache: Path) -> None:
+    from pgbaselines.baselines import compute_gae
+    from pgbaselines.engine.cell import CellTrainer
+    from pgbaselines.run.trial import build_model
+
+    config = {**TINY_OC, "cache_dir": str(oc_cache)} if baseline == "oc" else {}
+    trials = [TrialConfig(experiment="t", env_id="pgbaselines/QuadTrap-v1", baseline=baseline, seed=s, iterations=1,
+                          ppo=dataclasses.replace(PPOConfig(), n_steps=128, batch_size=32),
+                          eval=EvalConfig(), baseline_config=config, engine="vectorized",
+                          env_config={"max_episode_steps": 30}) for s in (0, 1, 2)]
+    first = trials[0]
+    trainer = CellTrainer([build_model(t) for t in trials], [0, 1, 2], first.env_id, first.env_config, "tanh", "v2")
+    r = trainer.collector.collect()
+    adv = compute_gae(r.rewards, r.values, r.episode_starts, r.last_values, r.last_dones, trainer.gamma,
+                      trainer.gae_lambda)
+    rollouts = trainer._seed_rollouts(r, adv, adv + r.values)
+    assert sum(len(t) for t in r.truncations) > 0  # the time limit cut episodes: the truncation path runs
+    for b, ro in zip(trainer.baselines, rollouts, strict=True):
+        b.fit_before_update(ro)
+    together = type(trainer.baselines[0]).advantages_of_seeds(trainer.baselines, rollouts)
+    one_by_one = [b.advantages(ro) for b, ro in zip(trainer.baselines, rollouts, strict=True)]
+    assert all(np.array_equal(a, b) for a, b in zip(together, one_by_one, strict=True))
