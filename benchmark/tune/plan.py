@@ -3,8 +3,8 @@
 Fair means every baseline of an env gets the same number of tuning trials and the same env
 steps per trial (budget parity: the same seeds, iterations and ``n_steps × n_envs``), and no
 tuning run shares a seed with an evaluation run — neither a training env copy
-(``copy_seeds(seed, n_envs, env_seeding)``) nor an evaluation episode (``seed + eval.seed_offset + j``). Everything here is
-checked before anything is written.
+(``copy_seeds(seed, n_envs, env_seeding)``) nor an evaluation episode
+(``seed + eval.seed_offset + j``). Everything here is checked before anything is written.
 """
 
 from __future__ import annotations
