@@ -18,6 +18,7 @@ changed.
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -64,7 +65,8 @@ def _read_side(folder: Path, label: str) -> Side:
     if curves_path.is_file():
         try:
             curves = pd.read_csv(curves_path, usecols=lambda c: c in {"env", "baseline", "seed", "timesteps", *CURVES})
-        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError, EOFError) as err:
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError, EOFError,
+                zlib.error) as err:
             raise ConfigError(f"{curves_path}: not a readable gzip CSV ({type(err).__name__})") from None
     return Side(label, folder, trials, curves)
 
@@ -152,6 +154,9 @@ def write_comparison(folder_a: Path, folder_b: Path, out: Path, label_a: str = "
     if label_a == label_b:
         raise ConfigError(f"--label-a and --label-b must differ, both are {label_a!r}")
     a, b = _read_side(folder_a, label_a), _read_side(folder_b, label_b)
+    for folder in (out, out / FIGURES_DIR):  # written only into plain folders, never through a link
+        if folder.is_symlink():
+            raise ConfigError(f"{folder} is a symbolic link; the comparison writes only into plain folders")
     rows = compare_rows(a, b)
     if not rows:
         raise ConfigError(f"{folder_a} and {folder_b} share no (env, baseline) cell with ≥ 2 trials on each side")
