@@ -165,38 +165,38 @@ class OptimalControlBaseline(Baseline):
                 and len({(r.gamma, r.gae_lambda) for r in rollouts}) == 1)
         if first is None or not same or first.config.bootstrap == "critic":
             return super().advantages_of_seeds(baselines, rollouts)
+        return cls._gae_with_v_oc(ocs, rollouts)
+
+    def advantages(self, rollout: Rollout) -> np.ndarray:
+        if self.config.bootstrap == "critic":
+            v = self._v_oc(rollout.observations)
+            return (np.asarray(rollout.returns, dtype=np.float32) - v).astype(np.float32)  # G^λ_t − V_oc(x_t)
+        return self._gae_with_v_oc([self], [rollout])[0]
+
+    def _v_oc(self, observations: np.ndarray) -> np.ndarray:
+        """b(s_t) = V_oc(x_t) of observations (n_steps, n_envs, …); records its diagnostics."""
+        v = self._ensure_value()(observations).astype(np.float32)
+        self._diag = {"v_oc_mean": float(v.mean()), "v_oc_std": float(v.std())}
+        return v
+
+    @staticmethod
+    def _gae_with_v_oc(ocs: Sequence[OptimalControlBaseline], rollouts: Sequence[Rollout]) -> list[np.ndarray]:
+        """The ``bootstrap = "oc"`` advantage of each seed (same config): GAE(γ, λ) with V_oc as the
+        value, the reward at a time-limit end per ``truncation``; one recursion over every seed's
+        columns."""
         values, lasts, rewards = [], [], []
         for b, r in zip(ocs, rollouts, strict=True):
             vf = b._ensure_value()
-            v = vf(r.observations).astype(np.float32)
-            values.append(v)
+            values.append(b._v_oc(r.observations))
             lasts.append(vf(r.last_observations).astype(np.float32))
             rewards.append(r.rewards_at_truncation(vf if b.config.truncation == "v_oc" else None))
-            b._diag = {"v_oc_mean": float(v.mean()), "v_oc_std": float(v.std())}
-        lam = rollouts[0].gae_lambda if first.config.gae_lambda is None else first.config.gae_lambda
+        first = ocs[0].config
+        lam = rollouts[0].gae_lambda if first.gae_lambda is None else first.gae_lambda
         adv = compute_gae(np.concatenate(rewards, axis=1), np.concatenate(values, axis=1),
                           np.concatenate([r.episode_starts for r in rollouts], axis=1), np.concatenate(lasts),
                           np.concatenate([r.last_dones for r in rollouts]), rollouts[0].gamma, lam)
         edges = np.cumsum([0, *(r.n_envs for r in rollouts)])
         return [adv[:, edges[i]:edges[i + 1]].astype(np.float32) for i in range(len(rollouts))]
-
-    def advantages(self, rollout: Rollout) -> np.ndarray:
-        vf = self._ensure_value()
-        v = vf(rollout.observations).astype(np.float32)  # b(s_t) = V_oc(x_t), (n_steps, n_envs)
-        return self._advantages_from(rollout, v, vf(rollout.last_observations).astype(np.float32), vf)
-
-    def _advantages_from(self, rollout: Rollout, v: np.ndarray, v_last: np.ndarray, vf: ValueFunction) -> np.ndarray:
-        """The advantage of ``bootstrap`` from V_oc of the rollout's states (``v``, (n_steps,
-        n_envs)) and of the states after its last step (``v_last``)."""
-        if self.config.bootstrap == "critic":
-            adv = np.asarray(rollout.returns, dtype=np.float32) - v  # G^λ_t − V_oc(x_t)
-        else:
-            r = rollout if self.config.gae_lambda is None else dataclasses.replace(
-                rollout, gae_lambda=self.config.gae_lambda)
-            rewards = r.rewards_at_truncation(vf if self.config.truncation == "v_oc" else None)
-            adv = r.gae(v, v_last, rewards=rewards)
-        self._diag = {"v_oc_mean": float(v.mean()), "v_oc_std": float(v.std())}
-        return adv.astype(np.float32)
 
     def fit_after_update(self, rollout: Rollout) -> dict[str, float]:
         return dict(self._diag)

@@ -99,10 +99,14 @@ class CellTrainer:
 
     def sync_policies(self) -> None:
         """Every seed's trained weights and observation statistics into its SB3 policy."""
-        for i, model in enumerate(self.models):
-            self.net.write_to(i, model.policy)
-            model.num_timesteps = self.num_timesteps
-            model._n_updates = int(self.n_updates[i])
+        for i in range(self.k):
+            self._sync(i)
+
+    def _sync(self, index: int) -> None:
+        model = self.models[index]
+        self.net.write_to(index, model.policy)
+        model.num_timesteps = self.num_timesteps
+        model._n_updates = int(self.n_updates[index])
 
     # ---- one iteration ---------------------------------------------------------------------------
     def _seed_rollouts(self, r: StackedRollout, advantages: np.ndarray, returns: np.ndarray) -> list[Rollout]:
@@ -161,7 +165,6 @@ class CellTrainer:
         batch = UpdateBatch(
             observations=self._stacked([ro.observations for ro in rollouts]),
             actions=self._stacked([ro.actions for ro in rollouts]),
-            old_values=self._stacked([ro.values for ro in rollouts]),
             old_log_prob=self._stacked([ro.log_probs for ro in rollouts]),
             advantages=self._stacked(advantages),
             returns=self._stacked([ro.returns for ro in rollouts]))
@@ -214,11 +217,8 @@ class CellTrainer:
 
     def save(self, index: int, path: Path) -> None:
         """Seed ``index``'s model as the sb3 engine saves it (SB3 zip + the baseline's state)."""
-        self.net.write_to(index, self.models[index].policy)
-        model = self.models[index]
-        model.num_timesteps = self.num_timesteps
-        model._n_updates = int(self.n_updates[index])
-        model.save(path)
+        self._sync(index)
+        self.models[index].save(path)
 
     def close(self) -> None:
         self.env.close()

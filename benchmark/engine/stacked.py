@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.running_mean_std import RunningMeanStd
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from pgbaselines.harness.obs_norm import NormalizedObservations
 
@@ -57,7 +58,7 @@ class StackedActorCritic:
             size = math.prod(shapes[name])
             self._layout[name] = (offset, offset + size, shapes[name])
             offset += size
-        rows = [th.cat([p.detach().cpu().reshape(-1) for _, p in policy.named_parameters()]) for policy in policies]
+        rows = [parameters_to_vector(policy.parameters()).detach().cpu() for policy in policies]
         self.flat = th.stack(rows).to(self.device).requires_grad_(True)
         self.pi_layers = _linear_layers(names, "policy_net")
         self.vf_layers = _linear_layers(names, "value_net")
@@ -105,10 +106,10 @@ class StackedActorCritic:
 
     def write_to(self, seed_index: int, policy: Any) -> None:
         """Copy seed ``seed_index``'s weights and observation statistics into an SB3 policy."""
-        with th.no_grad():
-            params = self.params
-            for name, param in policy.named_parameters():
-                param.copy_(params[name][seed_index].to(param.device))
+        # ``flat``'s row is laid out in the order of ``policy.parameters()``; a copy, so the
+        # policy does not follow the stacked weights through later updates
+        row = self.flat[seed_index].detach().clone()
+        vector_to_parameters(row.to(next(policy.parameters()).device), policy.parameters())
         for module in policy.modules():
             if isinstance(module, NormalizedObservations):
                 module.mean.copy_(th.as_tensor(self.obs_mean[seed_index]))

@@ -48,7 +48,6 @@ class UpdateBatch:
 
     observations: th.Tensor
     actions: th.Tensor
-    old_values: th.Tensor
     old_log_prob: th.Tensor
     advantages: th.Tensor
     returns: th.Tensor

@@ -53,7 +53,6 @@ def run_cell(trials: Sequence[TrialConfig], folders: Sequence[Path]) -> list[dic
                 results = trainer.evaluate(first.eval.episodes, first.eval.seed_offset, first.eval.deterministic)
                 for recorder, result in zip(recorders, results, strict=True):
                     recorder.record_evaluation(result, trainer.num_timesteps)
-        trainer.sync_policies()
         out = []
         for i, (trial, folder, recorder) in enumerate(zip(trials, folders, recorders, strict=True)):
             if trial.save_model:

@@ -216,6 +216,9 @@ def _names(value: Any, key: str) -> tuple[str, ...]:
     return tuple(value)
 
 
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Experiment)}
+
+
 def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     """Validate a TOML document into an ``Experiment`` (every referenced name must exist)."""
     if SWEEP_KEY in document:  # expanded into extra named baseline variants (pgbaselines.run.sweep)
@@ -264,9 +267,9 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         eval=dict(document.get("eval", {})),
         save_model=document.get("save_model", True),
         tensorboard=document.get("tensorboard", False),
-        engine=document.get("engine", "sb3"),
-        env_seeding=document.get("env_seeding", "v2"),
-        device=document.get("device", "cpu"),
+        engine=document.get("engine", _DEFAULTS["engine"]),
+        env_seeding=document.get("env_seeding", _DEFAULTS["env_seeding"]),
+        device=document.get("device", _DEFAULTS["device"]),
         raw={},
         cell={env_id: {k: dict(v) for k, v in row.items()} for env_id, row in document.get(CELL_KEY, {}).items()},
     )
@@ -276,8 +279,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         "seeds": list(seeds), "iterations": iterations, "save_model": exp.save_model, "tensorboard": exp.tensorboard,
         # engine, seeding scheme and device only when not at their defaults, so that the run folders
         # made before these keys existed keep resuming (their experiment.toml is compared as text)
-        **{k: v for k, v in (("engine", exp.engine), ("env_seeding", exp.env_seeding), ("device", exp.device))
-           if v != {"engine": "sb3", "env_seeding": "v2", "device": "cpu"}[k]},
+        **{k: getattr(exp, k) for k in ("engine", "env_seeding", "device") if getattr(exp, k) != _DEFAULTS[k]},
         **({BOOTSTRAP_REPS_KEY: reps} if reps != 50_000 else {}),
         "ppo": exp.ppo, "ppo_overrides": exp.ppo_overrides, "baseline": exp.baseline, "env": exp.env, "eval": exp.eval,
         CELL_KEY: exp.cell, **{key: document.get(key, {}) for key in TUNE_KEYS},
