@@ -34,6 +34,16 @@ DDPG-style TD(0) (Lillicrap et al. 2016) on SB3's ``ReplayBuffer``, fed every en
 with time-limit ends (``TimeLimit.truncated``) not terminal. Q_w estimates reward_scale · Q^π,
 so Ā and the analytic term use Q_w / reward_scale (in the units of Â).
 
+Q_w sees the action the env executes, clip(a) to the action space's bounds, everywhere: its
+TD inputs, μ_θ(s′) in the targets, the Taylor point and the analytic term (``BoxedActionQ``).
+Q^π(s, a) = Q^π(s, clip(a)) exactly, since the env clips; the off-policy critics of
+stable-baselines3 (DDPG, TD3, SAC) likewise only ever see in-box actions. Fed the unclipped
+Gaussian samples and μ_θ(s′), a ReLU Q_w extrapolates linearly outside the box into its own
+bootstrapped targets: on QuadTrap, where the thrust means run into the bounds, one seed of five
+(``paper-variants``, η = 1) had its TD loss grow from 32 to 7.6 × 10⁵ over the second half of
+training. ∇_a Q_w∘clip is 0 along a clipped dimension, in Ā and in ∇_θ Q_w(s, clip(μ_θ)) alike,
+so (1) still holds (Ā stays linear in a with an action-independent slope).
+
 Cost and defaults: the paper takes one critic step per environment sample (1024 per iteration
 at the paper's PPO settings); one step costs ≈ 1 ms on one core against ≈ 0.6 s for a whole
 ``vpi`` iteration, so 1024 steps would make an iteration ≈ 2.8× vpi. ``critic_steps = 256``
@@ -154,17 +164,37 @@ def td_targets(
 
 
 # ---- the critic ------------------------------------------------------------------------------------
+class BoxedActionQ(th.nn.Module):
+    """Q(s, clip(a, low, high)): a Q network as a function of the action the env executes.
+    ``clamp`` passes the gradient inside the box and none outside it."""
+
+    def __init__(self, q: th.nn.Module, low: np.ndarray, high: np.ndarray) -> None:
+        super().__init__()
+        self.q = q
+        self.register_buffer("low", th.as_tensor(np.asarray(low, dtype=np.float32)))
+        self.register_buffer("high", th.as_tensor(np.asarray(high, dtype=np.float32)))
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return self.q(obs, th.clamp(actions, self.low, self.high))
+
+
 class QPropCritic:
     """Q_w, its target network, optimiser and sampling RNG; TD fitting from an SB3
     ``ReplayBuffer`` and the estimator's terms, independent of the harness."""
 
     def __init__(
-        self, config: QPropConfig, obs_dim: int, act_dim: int, gamma: float, seed: int, device: th.device | str = "cpu"
+        self, config: QPropConfig, obs_dim: int, act_dim: int, gamma: float, seed: int, device: th.device | str = "cpu",
+        action_bounds: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         self.config, self.gamma, self.device = config, float(gamma), th.device(device)
         self.q = make_network(obs_dim, act_dim, config.hidden_sizes, seed).to(self.device)
         self.q_target = copy.deepcopy(self.q)
         self.q_target.requires_grad_(False)
+        unbounded = (np.full(act_dim, -np.inf), np.full(act_dim, np.inf))
+        low, high = action_bounds if action_bounds is not None else unbounded
+        # Q_w and Q′ as functions of the executed action (views over the same networks)
+        self.boxed = BoxedActionQ(self.q, low, high).to(self.device)
+        self.boxed_target = BoxedActionQ(self.q_target, low, high).to(self.device)
         self.optimizer = th.optim.Adam(self.q.parameters(), lr=config.critic_lr)
         self.rng = np.random.default_rng(seed)
 
@@ -200,9 +230,9 @@ class QPropCritic:
         scale = self.config.reward_scale
         for step in range(steps):
             sl = slice(step * b, (step + 1) * b)
-            y = td_targets(self.q_target, data["rewards"][sl], data["next_obs"][sl], next_mu[sl],
+            y = td_targets(self.boxed_target, data["rewards"][sl], data["next_obs"][sl], next_mu[sl],
                            data["dones"][sl], self.gamma, scale)
-            loss = ((self.q(data["obs"][sl], data["actions"][sl]) - y) ** 2).mean()
+            loss = ((self.boxed(data["obs"][sl], data["actions"][sl]) - y) ** 2).mean()
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
@@ -211,10 +241,10 @@ class QPropCritic:
         return {"q_loss": float(losses.mean()), "replay_size": float(replay.size() * replay.n_envs)}
 
     def control_variate(self, obs: th.Tensor, actions: th.Tensor, mu: th.Tensor) -> th.Tensor:
-        return taylor_control_variate(self.q, obs, actions, mu, self.config.reward_scale)[0]
+        return taylor_control_variate(self.boxed, obs, actions, mu, self.config.reward_scale)[0]
 
     def analytic_term(self, obs: th.Tensor, mu_theta: th.Tensor) -> th.Tensor:
-        return qprop_analytic_term(self.q, obs, mu_theta, self.config.reward_scale)
+        return qprop_analytic_term(self.boxed, obs, mu_theta, self.config.reward_scale)
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -249,8 +279,9 @@ class QPropBaseline(ActionDependentBaseline):
         self.replay = ReplayBuffer(
             self.config.buffer_size, ctx.observation_space, ctx.action_space, ctx.device, n_envs=ctx.n_envs
         )
+        space = ctx.action_space  # a Box (checked by ``ActionDependentBaseline.setup``)
         self.critic = QPropCritic(self.config, self.obs_dim, self.act_dim, ctx.gamma, derive_seed(ctx.seed, "qprop"),
-                                  ctx.device)
+                                  ctx.device, action_bounds=(space.low.reshape(-1), space.high.reshape(-1)))
         self._eta: th.Tensor | None = None
 
     def callbacks(self) -> list[BaseCallback]:

@@ -33,6 +33,21 @@ sampled actions and (1) biased); ``extra_sample`` evaluates the ∇_a φ term at
 a′ ~ π(·|s) (fixed per iteration) instead of the batch action; ``state_only`` makes φ = φ(s),
 a state-dependent baseline (the ∇_a φ term vanishes).
 
+Target units (``target_scale``): the advantages of a sparse-reward task shrink by two orders of
+magnitude over training (QuadTrap: std ≈ 100 early, ≈ 3–20 once the policy is consistent).
+``"batch"`` (default) is what the authors' code does (it standardises each batch's advantages,
+then fits φ to them): φ is fitted to Â/s_b, s_b the std of the Â of the batch it is fitted
+on, and applied as s_c φ(s, a) with s_c the std of the Â of the batch it corrects (the same
+batch for the default, the next one for ``unbiased``), in both halves of (1). (The authors also
+subtract the batch mean; a constant is a baseline that PPO's per-minibatch normalisation
+removes, and leaving it out keeps an unfitted φ ≡ 0 from touching the advantage.) A φ warm-started across
+iterations then carries its shape, not its scale, from one batch to the next. ``"popart"`` fits
+raw Â through a Pop-Art output map (``StateActionMLP.set_output_stats``), which keeps φ's
+function in raw units: with ``unbiased`` a φ shaped by early, large advantages corrects late,
+small ones and multiplied Var(A)/Var(Â) by up to 10²–10³ on QuadTrap. ``"raw"`` fits raw Â.
+s_c is a statistic of the whole batch, as SB3's advantage normalisation is (an O(1/N)
+dependence on each sample's action).
+
 Loss forms (per minibatch; A = Â − φ(s, a) is what ``advantages`` returns):
 
 - ``clipped`` (default): PPO's clipped surrogate on A (normalised by the harness) minus the
@@ -101,7 +116,10 @@ class SteinConfig:
     phi_steps: int = 80  # full-batch Adam steps per iteration (paper: 500; 80 keeps cost ≤ 1.5× vpi)
     phi_lr: float = 5e-4  # Adam learning rate of φ (paper)
     hidden_sizes: tuple[int, int] = (100, 100)  # φ's two ReLU layers (paper)
-    normalize_targets: bool = True  # Pop-Art output scale from the batch's Â (sparse ±1000 rewards)
+    # units φ is fitted in: "batch" (the authors' code) fits φ to the batch's standardised Â and
+    # scales it back with the statistics of the batch it corrects; "popart" fits raw Â through a
+    # Pop-Art output map; "raw" fits raw Â (see the module docstring)
+    target_scale: Literal["batch", "popart", "raw"] = "batch"
     unbiased: bool = False  # fit after the update, correct with the previous φ (Tucker et al.)
     extra_sample: bool = False  # ∇_a φ at a fresh a′ ~ π(·|s) instead of the batch action
     state_only: bool = False  # φ(s): a state-dependent baseline
@@ -115,6 +133,8 @@ class SteinConfig:
             raise ValueError(f"phi_lr must be > 0, got {self.phi_lr}")
         if self.kl_coef < 0:
             raise ValueError(f"kl_coef must be >= 0, got {self.kl_coef}")
+        if self.target_scale not in ("batch", "popart", "raw"):
+            raise ValueError(f"target_scale must be 'batch', 'popart' or 'raw', got {self.target_scale!r}")
         if min(self.hidden_sizes) < 1:
             raise ValueError(f"hidden_sizes must be positive, got {self.hidden_sizes}")
 
@@ -150,8 +170,9 @@ def minvar_objective(g_mu: th.Tensor, g_var: th.Tensor) -> th.Tensor:
 
 @dataclass
 class SteinBatch:
-    """One batch in flat order: s, a (unclipped), Â, the pre-update (μ, σ), ξ = (a − μ)/σ and
-    ξ̃, the noise of the ∇_a φ term (ξ, or a fresh ξ′ with ``extra_sample``)."""
+    """One batch in flat order: s, a (unclipped), Â, the pre-update (μ, σ), ξ = (a − μ)/σ,
+    ξ̃, the noise of the ∇_a φ term (ξ, or a fresh ξ′ with ``extra_sample``), and s, the factor
+    from φ's units to Â's on this batch (``target_scale``)."""
 
     obs: th.Tensor
     actions: th.Tensor
@@ -160,6 +181,11 @@ class SteinBatch:
     sigma: th.Tensor
     xi: th.Tensor
     xi_grad: th.Tensor
+    scale: float = 1.0
+
+    def in_phi_units(self) -> SteinBatch:
+        """This batch with Â replaced by Â/s, the targets φ is fitted to."""
+        return dataclasses.replace(self, adv=self.adv / self.scale)
 
     @property
     def actions_grad(self) -> th.Tensor:
@@ -187,11 +213,16 @@ class SteinControlVariate:
             xi_grad = th.randn(mu.shape, generator=self.generator).to(self.device)
         else:
             xi_grad = xi
-        return SteinBatch(obs, actions, adv.detach(), mu, sigma, xi, xi_grad)
+        adv = adv.detach()
+        scale = 1.0
+        if self.config.target_scale == "batch" and adv.numel() > 1:
+            scale = max(float(adv.std()), 1e-6)
+        return SteinBatch(obs, actions, adv, mu, sigma, xi, xi_grad, scale)
 
-    def values(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def values(self, batch: SteinBatch) -> th.Tensor:
+        """φ(s, a) on ``batch`` in Â's units (s φ)."""
         with th.no_grad():
-            return self.phi(obs, actions)
+            return batch.scale * self.phi(batch.obs, batch.actions)
 
     def objective(self, batch: SteinBatch, create_graph: bool = True) -> th.Tensor:
         """The fitting loss (``fitq`` MSE or ``minvar`` variance) of the current φ on ``batch``."""
@@ -210,8 +241,9 @@ class SteinControlVariate:
     def fit(self, batch: SteinBatch, steps: int | None = None) -> dict[str, float]:
         """``steps`` (default ``phi_steps``) full-batch Adam steps on ``batch``."""
         steps = self.config.phi_steps if steps is None else steps
-        if self.config.normalize_targets and batch.adv.numel() > 1:
+        if self.config.target_scale == "popart" and batch.adv.numel() > 1:
             self.phi.set_output_stats(float(batch.adv.mean()), float(batch.adv.std()))
+        batch = batch.in_phi_units()
         loss_before = float("nan")
         for step in range(steps):
             loss = self.objective(batch)
@@ -224,15 +256,17 @@ class SteinControlVariate:
         return {"phi_loss_before": loss_before if steps else loss_after, "phi_loss_after": loss_after}
 
     def corrected_advantage(self, batch: SteinBatch) -> tuple[th.Tensor, th.Tensor]:
-        """(Â − φ(s, a), φ(s, a)) with the current φ."""
-        phi_sa = self.values(batch.obs, batch.actions)
+        """(Â − φ(s, a), φ(s, a)) with the current φ, in Â's units."""
+        phi_sa = self.values(batch)
         return batch.adv - phi_sa, phi_sa
 
-    def reparam_term(self, obs: th.Tensor, mu: th.Tensor, sigma: th.Tensor, xi: th.Tensor) -> th.Tensor:
-        """Per-sample frozen φ(s, μ_θ + σ_θ ξ); zeros for a state-only φ (no ∇_a φ term)."""
+    def reparam_term(self, obs: th.Tensor, mu: th.Tensor, sigma: th.Tensor, xi: th.Tensor,
+                     batch: SteinBatch) -> th.Tensor:
+        """Per-sample frozen φ(s, μ_θ + σ_θ ξ) in the units of ``batch`` (the batch being
+        corrected: the same factor as its Â − φ); zeros for a state-only φ (no ∇_a φ term)."""
         if self.config.state_only:
             return th.zeros(mu.shape[0], device=mu.device)
-        return stein_reparam_term(self.phi, obs, mu, sigma.expand_as(mu), xi)
+        return batch.scale * stein_reparam_term(self.phi, obs, mu, sigma.expand_as(mu), xi)
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -288,7 +322,7 @@ class SteinBaseline(ActionDependentBaseline):
         idx = th.as_tensor(mb.indices, dtype=th.long, device=mb.observations.device)
         mu, sigma = gaussian_params(mb.distribution)
         scale = harness_advantage_scale(mb.raw_advantages, self.ctx.normalize_advantage)
-        reparam = self.cv.reparam_term(mb.observations, mu, sigma, self._batch.xi_grad[idx]).mean() / scale
+        reparam = self.cv.reparam_term(mb.observations, mu, sigma, self._batch.xi_grad[idx], self._batch).mean() / scale
         if self.config.loss_form == "clipped":
             return mb.clipped_surrogate - reparam
         kl = gaussian_kl(self._batch.mu[idx], self._batch.sigma[idx], mu, sigma.expand_as(mu)).mean()
@@ -364,6 +398,6 @@ def _estimator(cv: SteinControlVariate) -> Estimator:
     def estimator(d: EstimatorBatch, p: PolicyAtTheta) -> th.Tensor:
         batch = cv.make_batch(d.s, d.a, d.adv, d.mu, d.sigma)
         corrected, _ = cv.corrected_advantage(batch)
-        return (p.ratio * corrected).mean() + cv.reparam_term(d.s, p.mu, p.sigma, batch.xi_grad).mean()
+        return (p.ratio * corrected).mean() + cv.reparam_term(d.s, p.mu, p.sigma, batch.xi_grad, batch).mean()
 
     return estimator

@@ -5,12 +5,22 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 
 from pgbaselines import BaselinePPO
 from pgbaselines.baselines import make_baseline
 from pgbaselines.baselines._nets import StateActionMLP
-from pgbaselines.baselines.qprop import qprop_analytic_term, qprop_eta, taylor_control_variate, td_targets
+from pgbaselines.baselines.qprop import (
+    BoxedActionQ,
+    QPropConfig,
+    QPropCritic,
+    qprop_analytic_term,
+    qprop_eta,
+    taylor_control_variate,
+    td_targets,
+)
 from pgbaselines.envs.config_tools import ConfigError
 
 TINY = dict(n_steps=32, batch_size=32, n_epochs=2, seed=5, device="cpu")
@@ -46,6 +56,47 @@ def test_taylor_control_variate_by_hand():
     expected_grad = hand_action_gradient(q, obs, mu) / 0.1
     th.testing.assert_close(grad, expected_grad)
     th.testing.assert_close(cv, (expected_grad * (actions - mu)).sum(-1))
+
+
+def test_boxed_q_sees_the_executed_action_and_has_no_slope_past_the_bounds():
+    """Q_w∘clip: equal values for an action and its clipped twin; Ā's slope and the analytic
+    term's gradient vanish along a dimension whose μ lies outside the box, and are Q_w's own
+    inside it."""
+    q = random_q()
+    boxed = BoxedActionQ(q, np.array([-1.0, -1.0]), np.array([1.0, 1.0])).double()
+    obs = th.randn(4, 3, dtype=th.float64)
+    mu = th.tensor([[0.2, 3.0], [-0.5, 0.1], [-4.0, 0.3], [0.9, -0.9]], dtype=th.float64)
+    actions = mu + 0.3
+    with th.no_grad():
+        th.testing.assert_close(boxed(obs, mu), q(obs, mu.clamp(-1, 1)))
+    _, grad = taylor_control_variate(boxed, obs, actions, mu)
+    inside = (mu.abs() < 1).double()
+    th.testing.assert_close(grad, hand_action_gradient(q, obs, mu.clamp(-1, 1)) * inside)
+    mu_leaf = mu.clone().requires_grad_(True)
+    (d_mu,) = th.autograd.grad(qprop_analytic_term(boxed, obs, mu_leaf).sum(), mu_leaf)
+    th.testing.assert_close(d_mu, grad)
+
+
+def test_critic_fits_and_bootstraps_on_clipped_actions():
+    """The TD regression and its target both evaluate Q at clip(a): a replay of out-of-box
+    actions and an out-of-box μ(s′) give the same fit as their clipped twins."""
+    rng = np.random.default_rng(0)
+    n = 64
+    obs, next_obs = rng.normal(size=(n, 3)).astype(np.float32), rng.normal(size=(n, 3)).astype(np.float32)
+    raw_actions = (3.0 * rng.normal(size=(n, 2))).astype(np.float32)
+    rewards = rng.normal(size=n).astype(np.float32)
+    box = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def fitted(actions: np.ndarray, mu_offset: float) -> th.Tensor:
+        replay = ReplayBuffer(n, spaces.Box(-np.inf, np.inf, (3,), np.float32), box, "cpu", n_envs=1)
+        for i in range(n):
+            replay.add(obs[i:i + 1], next_obs[i:i + 1], actions[i:i + 1], rewards[i:i + 1], np.zeros(1), [{}])
+        critic = QPropCritic(QPropConfig(critic_steps=5, critic_batch_size=16, tau=0.5), 3, 2, gamma=0.9, seed=1,
+                             action_bounds=(box.low, box.high))
+        critic.fit(replay, lambda s: th.full((s.shape[0], 2), 1.0 + mu_offset))
+        return th.cat([p.detach().flatten() for p in critic.q.parameters()])
+
+    th.testing.assert_close(fitted(raw_actions, 5.0), fitted(np.clip(raw_actions, -1, 1), 0.0))
 
 
 def test_eta_rules_on_hand_made_arrays():

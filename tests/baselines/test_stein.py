@@ -217,7 +217,8 @@ def test_policy_loss_adds_the_scaled_reparameterised_term(loss_form):
     mu, sigma = mb.distribution.distribution.mean, mb.distribution.distribution.stddev
     b = baseline._batch
     with th.no_grad():
-        term = baseline.cv.phi(mb.observations, mu + sigma * b.xi[mb.indices]).mean() / (mb.raw_advantages.std() + 1e-8)
+        phi = b.scale * baseline.cv.phi(mb.observations, mu + sigma * b.xi[mb.indices])  # in Â's units
+        term = phi.mean() / (mb.raw_advantages.std() + 1e-8)
         expected = mb.clipped_surrogate - term
         if loss_form == "reference":
             kl = th.distributions.kl_divergence(
@@ -225,3 +226,52 @@ def test_policy_loss_adds_the_scaled_reparameterised_term(loss_form):
             ).sum(-1).mean()
             expected = -(mb.ratio * mb.advantages).mean() - term + 0.7 * kl
     th.testing.assert_close(baseline.policy_loss(mb).detach(), expected)
+
+
+def _shrinking_advantages(scale: float, seed: int) -> tuple[th.Tensor, ...]:
+    """A batch whose Â = scale · (a structured action effect + noise), as a sparse task's
+    advantages keep their shape but shrink once the policy is consistent."""
+    g = th.Generator().manual_seed(seed)
+    obs = th.randn(512, 3, generator=g)
+    mu = th.zeros(512, 2)
+    sigma = th.full((512, 2), 0.5)
+    actions = mu + sigma * th.randn(512, 2, generator=g)
+    adv = scale * (2.0 * actions[:, 0] - actions[:, 1] * obs[:, 0] + 0.3 * th.randn(512, generator=g))
+    return obs, actions, adv, mu, sigma
+
+
+@pytest.mark.parametrize("target_scale", ["batch", "popart"])
+def test_phi_fitted_on_large_advantages_corrects_small_ones_in_their_units(target_scale):
+    """``unbiased`` corrects batch t + 1 with the φ fitted on batch t. With ``batch`` units φ
+    carries the advantage's shape, scaled by the corrected batch's std, so Var(Â − φ)/Var(Â) on a
+    30× smaller batch is what it is on a large one; ``popart`` keeps φ in raw units and the
+    same φ multiplies the small batch's variance (the QuadTrap failure)."""
+    cv = SteinControlVariate(SteinConfig(target_scale=target_scale), 3, 2, seed=0)
+    cv.fit(cv.make_batch(*_shrinking_advantages(100.0, seed=1)), steps=300)
+    ratios = {}
+    for scale in (100.0, 100.0 / 30):
+        batch = cv.make_batch(*_shrinking_advantages(scale, seed=2))
+        corrected, _ = cv.corrected_advantage(batch)
+        ratios[scale] = float(corrected.var() / batch.adv.var())
+    large, small = ratios[100.0], ratios[100.0 / 30]
+    assert large < 0.5, ratios  # φ learned the action effect
+    if target_scale == "batch":
+        assert small == pytest.approx(large, rel=0.05), ratios
+    else:
+        assert small > 10.0, ratios
+
+
+def test_batch_units_scale_both_halves_of_the_estimator_alike():
+    """φ in Â's units is s · φ on the corrected batch, in Â − φ and in the reparameterised term."""
+    cv = SteinControlVariate(SteinConfig(), 3, 2, seed=0)
+    th.nn.init.normal_(cv.phi.out.weight)
+    obs, actions, adv, mu, sigma = _shrinking_advantages(7.0, seed=3)
+    batch = cv.make_batch(obs, actions, adv, mu, sigma)
+    assert batch.scale == pytest.approx(float(adv.std()))
+    corrected, phi_sa = cv.corrected_advantage(batch)
+    with th.no_grad():
+        raw = cv.phi(obs, actions)
+    th.testing.assert_close(phi_sa, batch.scale * raw)
+    th.testing.assert_close(corrected, adv - batch.scale * raw)
+    term = cv.reparam_term(obs, mu, sigma, batch.xi, batch)
+    th.testing.assert_close(term, batch.scale * raw)  # a = μ + σ ξ: the batch's own actions
