@@ -1,6 +1,6 @@
 """``write_report(run_dir, out)``: a run folder → trials.csv, curves.csv.gz, summary.csv, diagnostics.csv,
-task_checks.csv (initial-policy outcome rates, V_oc acceptance),
-report.md, figures.
+variance.csv (the control variates' Var(A)/Var(Â) by third), task_checks.csv (initial-policy
+outcome rates, V_oc acceptance), report.md, figures.
 
 Deterministic by construction: rows are in grid order (env, baseline, seed as in the
 experiment), floats are written in Python's shortest round-trip form, intervals use a fixed
@@ -30,6 +30,7 @@ from pgbaselines.report.stats import DEFAULT_SEED, PUBLICATION_REPS
 from pgbaselines.report.style import FIGURES_DIR, palette
 from pgbaselines.report.task_checks import acceptance_rows, probe_rows, task_check_lines, task_checks_frame
 from pgbaselines.report.tuning import variant_sections
+from pgbaselines.report.variance import variance_frame
 from pgbaselines.run.config import BOOTSTRAP_REPS_KEY
 from pgbaselines.run.store import atomic_write_bytes, atomic_write_text
 
@@ -137,6 +138,8 @@ def write_report(
     own = own_diagnostics(run)
     diagnostics = diagnostics_frame(run, own)
     write_frame(diagnostics, out / "diagnostics.csv")
+    variance = variance_frame(run, own)
+    write_frame(variance, out / "variance.csv")
     aggregates = aggregate_success(run, trials, reps=reps, seed=seed)
     checks = check_claims(run, cells, reps=reps, seed=seed)
     figures = draw_figures(run, cells, trials, fig_dir, maps=maps)
@@ -146,7 +149,7 @@ def write_report(
     write_frame(task_checks_frame(probes, accepted), out / "task_checks.csv")
     text = render(run, cells, aggregates, checks, figures, reps, seed, trial_seconds,
                   extra=task_check_lines(run, probes, accepted), diagnostics=diagnostics,
-                  own_diagnostics=own)
+                  own_diagnostics=own, variance=variance)
     text += variant_sections(run, cells, out, reps=reps, seed=seed)  # [sweep] and tuned.toml's [tuned]
     path = out / "report.md"
     atomic_write_text(path, text)

@@ -19,6 +19,7 @@ from pgbaselines.report.figures import FigureResult
 from pgbaselines.report.load import FINAL_WINDOW, SUCCESS_THRESHOLD, RunData
 from pgbaselines.report.paper import ClaimCheck
 from pgbaselines.report.stats import Estimate
+from pgbaselines.report.variance import INFLATING, inflating
 
 TABLE_METRICS = (
     ("success_rate", "success"), ("trap_rate", "trap"), ("collision_rate", "collision"),
@@ -159,14 +160,17 @@ def completeness_lines(run: RunData) -> list[str]:
 
 # ---- per env ------------------------------------------------------------------------------------
 def env_lines(env: str, cells: list[CellSummary], figures: list[FigureResult],
-              diagnostics: pd.DataFrame | None = None, own: Mapping[str, Mapping[str, str]] | None = None) -> list[str]:
+              diagnostics: pd.DataFrame | None = None, own: Mapping[str, Mapping[str, str]] | None = None,
+              variance: pd.DataFrame | None = None) -> list[str]:
     cells = [c for c in cells if c.env == env]
+    flagged = inflating(variance, env) if variance is not None else set()
     lines = [f"## `{env}`", "", "### Final policies (deterministic evaluation after the last iteration)", ""]
     header = ["baseline", "n"] + [label for _, label in TABLE_METRICS] + [f"reached {SUCCESS_THRESHOLD:.0%} success"]
     rows, iqm_rows = [], []
     for c in cells:
         reached = f"{c.n_reached}/{c.n_trials}" + (f" (median {c.median_steps:,.0f} steps)" if c.n_reached else "")
-        rows.append([f"**{c.baseline}**", f"{c.n_trials}/{c.n_planned}"]
+        label = f"**{c.baseline}**" + (f" (*{INFLATING}*)" if c.baseline in flagged else "")
+        rows.append([label, f"{c.n_trials}/{c.n_planned}"]
                     + [fmt_est(c.mean.get(m), m) for m, _ in TABLE_METRICS] + [reached if c.n_trials else "–"])
         iqm_rows.append([f"**{c.baseline}**", f"{c.n_trials}"] + [fmt_est(c.iqm.get(m), m) for m, _ in TABLE_METRICS])
     lines += ["Mean over seeds [95 % stratified-bootstrap CI]; rates are over the evaluation episodes; "
@@ -177,6 +181,7 @@ def env_lines(env: str, cells: list[CellSummary], figures: list[FigureResult],
     lines += _table(["baseline", "n"] + [label for _, label in TABLE_METRICS], iqm_rows)
     lines += poi_lines(cells)
     lines += diagnostic_lines(env, diagnostics, own)
+    lines += variance_lines(env, variance)
     for fig in figures:
         if fig.env != env:
             continue
@@ -228,6 +233,23 @@ def diagnostic_lines(env: str, diagnostics: pd.DataFrame | None,
     return lines
 
 
+def variance_lines(env: str, frame: pd.DataFrame | None) -> list[str]:
+    """The "Control variates" table of one env (``report.variance``)."""
+    rows = frame[frame["env"] == env] if frame is not None and len(frame) else None
+    if rows is None or rows.empty:
+        return []
+    lines = ["### Control variates: Var(A)/Var(Â)", "",
+             "Per seed, the advantage variance the updates carried against plain GAE's, pooled over the first and "
+             "the last third of the iterations (Σ Var(A) / Σ Var(Â)); mean over seeds, and how many seeds lie above "
+             "1. Below 1 the control variate reduced the variance; *inflating variance* marks a last third above 1 "
+             "(`variance.csv`).", ""]
+    table = [[f"**{r['baseline']}**", f"{r['n_trials']}",
+              f"{_fmt_g(r['first_ratio'])} ({r['first_seeds_above_1']} > 1; it. {r['first_iterations']})",
+              f"{_fmt_g(r['last_ratio'])} ({r['last_seeds_above_1']} > 1; it. {r['last_iterations']})",
+              f"*{r['status']}*" if r["status"] == INFLATING else str(r["status"])] for _, r in rows.iterrows()]
+    return lines + _table(["baseline", "n", "first third", "last third", "status"], table)
+
+
 def aggregate_lines(aggregates: list[Aggregate], n_envs: int) -> list[str]:
     if not aggregates:
         return []
@@ -265,9 +287,9 @@ def method_lines(reps: int, seed: int) -> list[str]:
         "experiment) enter any number or figure.",
         "- Files: `trials.csv` (one row per trial), `curves.csv.gz` (gzip CSV; every progress.csv / eval.csv "
         "series, one row per trial and iteration, 7 significant digits), `summary.csv` (the tables above), "
-        "`diagnostics.csv` (the diagnostics tables), `task_checks.csv` (initial-policy rates, V_oc "
-        "acceptance). The full data — every digit, the saved models and each trial's config — stays in the "
-        "run folder named at the top "
+        "`diagnostics.csv` (the diagnostics tables), `variance.csv` (the control variates' table), "
+        "`task_checks.csv` (initial-policy rates, V_oc acceptance). The full data — every digit, the saved "
+        "models and each trial's config — stays in the run folder named at the top "
         "(`<env>/<baseline>/seed-<k>/`: config.json, progress.csv, eval.csv, result.json, model.zip).",
         "",
     ]
@@ -277,12 +299,12 @@ def render(
     run: RunData, cells: list[CellSummary], aggregates: list[Aggregate], checks: list[ClaimCheck],
     figures: list[FigureResult], reps: int, seed: int, trial_seconds: float,
     extra: Mapping[str, list[str]] | None = None, diagnostics: pd.DataFrame | None = None,
-    own_diagnostics: Mapping[str, Mapping[str, str]] | None = None,
+    own_diagnostics: Mapping[str, Mapping[str, str]] | None = None, variance: pd.DataFrame | None = None,
 ) -> str:
     lines = header_lines(run, trial_seconds) + completeness_lines(run)
     lines += paper_lines(checks)
     for env in run.envs:
-        lines += env_lines(env, cells, figures, diagnostics, own_diagnostics)
+        lines += env_lines(env, cells, figures, diagnostics, own_diagnostics, variance)
         lines += list((extra or {}).get(env, []))
     lines += aggregate_lines(aggregates, len(run.envs))
     lines += method_lines(reps, seed)
