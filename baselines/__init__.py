@@ -1,6 +1,16 @@
 """Policy-gradient baselines, one file each, behind one registry (see ``registry``)."""
 
-from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, NoConfig, Rollout, compute_gae
+from pgbaselines.baselines.base import (
+    Baseline,
+    BaselineContext,
+    Minibatch,
+    NoConfig,
+    Rollout,
+    SeedGroup,
+    SeedPolicies,
+    StackedMinibatch,
+    compute_gae,
+)
 from pgbaselines.baselines.registry import (
     available_baselines,
     get_baseline_class,
@@ -14,6 +24,9 @@ __all__ = [
     "Minibatch",
     "NoConfig",
     "Rollout",
+    "SeedGroup",
+    "SeedPolicies",
+    "StackedMinibatch",
     "available_baselines",
     "compute_gae",
     "get_baseline_class",

@@ -46,7 +46,15 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from pgbaselines.baselines.batch import Minibatch, Rollout, TimeLimitEnd, compute_gae
+from pgbaselines.baselines.batch import (
+    Minibatch,
+    Rollout,
+    SeedGroup,
+    SeedPolicies,
+    StackedMinibatch,
+    TimeLimitEnd,
+    compute_gae,
+)
 from pgbaselines.baselines.estimators import EstimatorSetting, EstimatorVariants
 from pgbaselines.baselines.figures import BaselineFigure, FigureRequest
 from pgbaselines.envs.config_tools import ConfigError
@@ -56,7 +64,8 @@ if TYPE_CHECKING:
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-__all__ = ["Baseline", "BaselineContext", "Minibatch", "NoConfig", "Rollout", "TimeLimitEnd", "compute_gae"]
+__all__ = ["Baseline", "BaselineContext", "Minibatch", "NoConfig", "Rollout", "SeedGroup", "SeedPolicies",
+           "StackedMinibatch", "TimeLimitEnd", "compute_gae"]
 
 
 @dataclass(frozen=True)
@@ -136,11 +145,20 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
     # ---- the vectorised engine (every seed of a cell in one process) ---------------------------
     @classmethod
     def is_batched(cls) -> bool:
-        """Whether the vectorised engine runs this baseline in its batched form: its actor loss is
-        the clipped surrogate (``policy_loss`` not overridden) and it needs no rollout callbacks,
-        so every seed's loss is one stacked operation. A baseline without that form still runs on
-        the engine, its ``policy_loss`` and callbacks called seed by seed (correct, slower)."""
-        return cls.policy_loss is Baseline.policy_loss and cls.callbacks is Baseline.callbacks
+        """Whether the vectorised engine runs this baseline in a batched form: either its actor
+        loss is the clipped surrogate (``policy_loss`` not overridden) and it needs no rollout
+        callbacks, so every seed's loss is one stacked operation, or it has a ``seed_group``. A
+        baseline with neither still runs on the engine, its hooks called seed by seed (correct,
+        slower)."""
+        plain = cls.policy_loss is Baseline.policy_loss and cls.callbacks is Baseline.callbacks
+        return plain or cls.seed_group.__func__ is not Baseline.seed_group.__func__  # type: ignore[attr-defined]
+
+    @classmethod
+    def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SeedGroup | None:
+        """The batched form of K seeds' set-up instances of this class (the vectorised engine's),
+        or None (the default): then the engine calls every hook seed by seed. Rollout callbacks
+        still run per seed (``callbacks``)."""
+        return None
 
     @classmethod
     def advantages_of_seeds(cls, baselines: Sequence[Baseline], rollouts: Sequence[Rollout]) -> list[np.ndarray]:

@@ -6,7 +6,7 @@ Arrays are shaped (n_steps, n_envs, ...) as SB3's ``RolloutBuffer`` stores them.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -154,3 +154,59 @@ class Minibatch:
     # the current policy of the minibatch is ``distribution``)
     policy: ActorCriticPolicy
     epoch: int
+
+
+# ---- the batched form of K seeds (the vectorised engine) -------------------------------------------
+@dataclass
+class StackedMinibatch:
+    """One PPO minibatch of every seed of a cell, tensors (K, B, …) (``Minibatch``'s fields,
+    stacked). ``mean`` (K, B, act_dim) and ``log_std`` (K, act_dim) are the current Gaussian
+    policies' parameters with their graph to the weights being trained; ``clipped_surrogate``
+    (K,) is each seed's SB3 loss."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    old_log_prob: th.Tensor
+    raw_advantages: th.Tensor
+    advantages: th.Tensor
+    indices: th.Tensor
+    log_prob: th.Tensor
+    ratio: th.Tensor
+    mean: th.Tensor
+    log_std: th.Tensor
+    clip_range: float
+    clipped_surrogate: th.Tensor
+    normalize_advantage: bool
+    epoch: int
+
+
+@dataclass(frozen=True)
+class SeedPolicies:
+    """The K seeds' current Gaussian policies as one function, for a ``SeedGroup``:
+    ``distribution(obs (K, N, obs_dim)) → (μ (K, N, act_dim), σ (K, act_dim))`` without a graph."""
+
+    distribution: Callable[[th.Tensor], tuple[th.Tensor, th.Tensor]]
+    device: th.device
+
+
+class SeedGroup:
+    """The batched form of one baseline class over the K seeds of a cell (``Baseline.seed_group``):
+    the per-iteration hooks of every seed in one call each, with the seeds' networks stacked.
+    Each hook returns or takes one item per seed, in the order of the seeds; ``policy_loss``
+    returns the (K,) actor losses. ``sync`` writes the stacked state back into each seed's own
+    baseline instance, which is what gets saved (called before a seed is saved)."""
+
+    def fit_before_update(self, rollouts: Sequence[Rollout]) -> list[dict[str, float]]:
+        raise NotImplementedError
+
+    def advantages(self, rollouts: Sequence[Rollout]) -> list[np.ndarray]:
+        raise NotImplementedError
+
+    def policy_loss(self, mb: StackedMinibatch) -> th.Tensor:
+        return mb.clipped_surrogate
+
+    def fit_after_update(self, rollouts: Sequence[Rollout]) -> list[dict[str, float]]:
+        return [{} for _ in rollouts]
+
+    def sync(self) -> None:
+        """Every seed's stacked state into its own instance."""

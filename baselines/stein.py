@@ -75,7 +75,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
@@ -96,7 +96,7 @@ from pgbaselines.baselines._nets import (
     standardized_noise,
     unflatten,
 )
-from pgbaselines.baselines.base import BaselineContext, Minibatch, Rollout
+from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout, SeedPolicies
 from pgbaselines.baselines.estimators import (
     Estimator,
     EstimatorBatch,
@@ -106,6 +106,7 @@ from pgbaselines.baselines.estimators import (
     PolicyAtTheta,
 )
 from pgbaselines.baselines.registry import register_baseline
+from pgbaselines.baselines.stein_batched import SteinSeedGroup
 
 
 @dataclass(frozen=True)
@@ -335,6 +336,11 @@ class SteinBaseline(ActionDependentBaseline):
 
     def state_dict(self) -> dict[str, Any]:
         return self.cv.state_dict()
+
+    @classmethod
+    def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SteinSeedGroup:
+        """Every seed's φ stacked (``stein_batched``)."""
+        return SteinSeedGroup([b for b in baselines if isinstance(b, SteinBaseline)], policies)
 
     def restore(self, state: dict[str, Any]) -> None:
         """φ, its optimiser and the ξ′ generator."""

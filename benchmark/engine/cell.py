@@ -5,7 +5,9 @@ its trial's model, so seed i starts from the same initial weights and the same s
 as its sb3 trial; the model also holds the seed's baseline (whose ``ctx.policy`` is its policy)
 and is what gets saved. Training itself runs on the stacked copy (``StackedActorCritic``); a
 seed's weights go back into its SB3 policy before every per-iteration hook of a baseline that
-is not batched, and before saving.
+is not batched, and before saving. A baseline class with a batched form (``seed_group``) has
+its hooks called once for all seeds, its networks stacked too; its state goes back into each
+seed's instance before that seed is saved.
 
 Random streams are per seed and named: env copies by ``copy_seeds``, action noise and
 minibatch orders by ``SeedSequence([seed, stream])``; no stream depends on which other seeds
@@ -23,7 +25,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.utils import explained_variance
 
-from pgbaselines.baselines import Baseline, Rollout, compute_gae
+from pgbaselines.baselines import Baseline, Rollout, SeedPolicies, compute_gae
 from pgbaselines.engine.evaluate import evaluate_stacked
 from pgbaselines.engine.optim import StackedAdam
 from pgbaselines.engine.rollout import RolloutCollector, SeedCallbacks, StackedRollout
@@ -64,6 +66,7 @@ class CellTrainer:
         self.device = th.device(device)
         self.net = StackedActorCritic([m.policy for m in self.models], activation, self.device)
         self.optimizer = StackedAdam([self.net.flat], lr=first.lr_schedule(1.0), eps=1e-5)
+        self.group = self.baseline_class.seed_group(self.baselines, SeedPolicies(self._distribution, self.device))
         copies = [s for seed in self.seeds for s in copy_seeds(seed, self.n_envs, env_seeding)]
         self.env = make_vec(env_id, len(copies), config=env_config, seeds=copies)
         callbacks = []
@@ -96,6 +99,12 @@ class CellTrainer:
     def plan(self, iterations: int) -> None:
         """The total budget, for learning-rate schedules (SB3's progress remaining)."""
         self.total_timesteps = iterations * self.n_steps * self.n_envs
+
+    def _distribution(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Every seed's current Gaussian policy on obs (K, N, obs_dim): (μ, σ), no graph."""
+        with th.no_grad():
+            mean, _, log_std = self.net.forward_features(self.net.features(obs))
+            return mean, log_std.exp()
 
     def sync_policies(self) -> None:
         """Every seed's trained weights and observation statistics into its SB3 policy."""
@@ -147,9 +156,13 @@ class CellTrainer:
         clock = self._lap("gae", clock)
         if not self.batched:
             self.sync_policies()
-        metrics = [{f"baseline/{k}": float(v) for k, v in b.fit_before_update(ro).items()}
-                   for b, ro in zip(self.baselines, rollouts, strict=True)]
-        raw = self.baseline_class.advantages_of_seeds(self.baselines, rollouts)
+        if self.group is not None:
+            fitted = self.group.fit_before_update(rollouts)
+            raw = self.group.advantages(rollouts)
+        else:
+            fitted = [b.fit_before_update(ro) for b, ro in zip(self.baselines, rollouts, strict=True)]
+            raw = self.baseline_class.advantages_of_seeds(self.baselines, rollouts)
+        metrics = [{f"baseline/{k}": float(v) for k, v in d.items()} for d in fitted]
         advantages = []
         for i, (a, ro) in enumerate(zip(raw, rollouts, strict=True)):
             a = np.asarray(a, dtype=np.float32)
@@ -173,10 +186,11 @@ class CellTrainer:
         def orders(epoch: int) -> np.ndarray:
             return np.stack([rng.permutation(n_samples) for rng in self.order_rngs])
 
-        own_loss = self.baseline_class.policy_loss is not Baseline.policy_loss
+        own_loss = self.group is None and self.baseline_class.policy_loss is not Baseline.policy_loss
         hook = (lambda i, mb: self.baselines[i].policy_loss(mb)) if own_loss else None
         log = ppo_update(self.net, self.optimizer, batch, self.settings, orders, hook,
-                         [m.policy for m in self.models])
+                         [m.policy for m in self.models],
+                         stacked_loss=self.group.policy_loss if self.group is not None else None)
         self.n_updates += log.n_updates
         self.net.update_observation_statistics(batch.observations.cpu().numpy())
         clock = self._lap("update", clock)
@@ -184,9 +198,13 @@ class CellTrainer:
             self.sync_policies()
         std = self.net.params["log_std"].detach().exp().mean(dim=1).cpu().numpy()
         seconds = time.perf_counter() - started
-        for i, (b, ro) in enumerate(zip(self.baselines, rollouts, strict=True)):
+        if self.group is not None:
+            after = self.group.fit_after_update(rollouts)
+        else:
+            after = [b.fit_after_update(ro) for b, ro in zip(self.baselines, rollouts, strict=True)]
+        for i, ro in enumerate(rollouts):
             m = metrics[i]
-            m.update({f"baseline/{k}": float(v) for k, v in b.fit_after_update(ro).items()})
+            m.update({f"baseline/{k}": float(v) for k, v in after[i].items()})
             m.update(policy_gradient_variance(log.gradients[i]))
             logged = {
                 "train/entropy_loss": float(np.mean(log.entropy[i])),
@@ -218,6 +236,8 @@ class CellTrainer:
     def save(self, index: int, path: Path) -> None:
         """Seed ``index``'s model as the sb3 engine saves it (SB3 zip + the baseline's state)."""
         self._sync(index)
+        if self.group is not None:
+            self.group.sync()
         self.models[index].save(path)
 
     def close(self) -> None:

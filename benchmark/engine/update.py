@@ -5,8 +5,10 @@ every seed's clipped surrogate, value loss and entropy loss in one batched forwa
 per-seed losses (seeds share no parameter, so the gradient of the sum is each seed's own
 gradient), then clips each seed's gradient norm and takes each seed's Adam step. A seed whose
 approximate KL passes 1.5 × ``target_kl`` stops for the rest of the iteration, as in SB3 (its
-minibatch is logged, not stepped). A baseline with its own actor loss gets each seed's
-``Minibatch`` (slices of the stacked tensors, so its loss's gradient reaches that seed's weights).
+minibatch is logged, not stepped). A baseline with its own actor loss gets every seed's
+minibatch at once (``StackedMinibatch``, its ``SeedGroup``), or, without a batched form, each
+seed's ``Minibatch`` (slices of the stacked tensors, so its loss's gradient reaches that seed's
+weights).
 """
 
 from __future__ import annotations
@@ -19,12 +21,14 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 
-from pgbaselines.baselines import Minibatch
+from pgbaselines.baselines import Minibatch, StackedMinibatch
 from pgbaselines.engine.optim import StackedAdam, clip_grad_norm_per_seed
 from pgbaselines.engine.stacked import LOG_SQRT_2PI, StackedActorCritic
 
 # per-seed actor-loss hook: (seed index, Minibatch) → loss, or None for the clipped surrogate
 PolicyLossHook = Callable[[int, Minibatch], th.Tensor] | None
+# every seed's actor loss at once: StackedMinibatch → (K,) losses
+StackedLossHook = Callable[[StackedMinibatch], th.Tensor] | None
 
 
 @dataclass(frozen=True)
@@ -90,7 +94,7 @@ class SeedLog:
 
 def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBatch, settings: UpdateSettings,
                orders: Callable[[int], np.ndarray], policy_loss: PolicyLossHook = None,
-               policies: Sequence[Any] | None = None) -> SeedLog:
+               policies: Sequence[Any] | None = None, stacked_loss: StackedLossHook = None) -> SeedLog:
     """One iteration's epochs. ``orders(epoch)`` gives each seed's sample order (K, N)."""
     k, n = batch.advantages.shape
     log = SeedLog(k)
@@ -107,7 +111,7 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
         order = th.as_tensor(orders(epoch), dtype=th.long, device=batch.advantages.device)
         # the epoch's data in each seed's sample order, gathered once; minibatches are then slices
         columns = [features, batch.actions, batch.old_log_prob, batch.advantages, batch.returns]
-        if policy_loss is not None:
+        if policy_loss is not None or stacked_loss is not None:
             columns.append(batch.observations)  # a baseline's own loss reads the raw states
         shuffled = [th.take_along_dim(t, order.view(k, n, *([1] * (t.dim() - 2))), dim=1) for t in columns]
         for start in range(0, n, settings.batch_size):
@@ -127,7 +131,13 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
             surrogate = -th.min(adv * ratio, adv * th.clamp(ratio, 1 - settings.clip_range,
                                                             1 + settings.clip_range)).mean(dim=1)
             losses = surrogate
-            if policy_loss is not None:
+            if stacked_loss is not None:
+                losses = stacked_loss(StackedMinibatch(
+                    observations=shuffled[5][:, part], actions=actions, old_log_prob=old_log_prob,
+                    raw_advantages=raw_adv, advantages=adv, indices=idx, log_prob=log_prob, ratio=ratio, mean=mean,
+                    log_std=log_std, clip_range=float(settings.clip_range), clipped_surrogate=surrogate,
+                    normalize_advantage=settings.normalize_advantage, epoch=epoch))
+            elif policy_loss is not None:
                 obs = shuffled[5][:, part]
                 per_seed = []
                 for i in range(k):
