@@ -56,7 +56,7 @@ as the policy saw them (so with ``VecNormalize`` old data keeps old statistics).
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
@@ -80,7 +80,7 @@ from pgbaselines.baselines._nets import (
     unflatten,
 )
 from pgbaselines.baselines._replay import ReplayFeedCallback, load_replay_state, replay_state
-from pgbaselines.baselines.base import BaselineContext, Minibatch, Rollout
+from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout, SeedGroup, SeedPolicies
 from pgbaselines.baselines.estimators import (
     Estimator,
     EstimatorBatch,
@@ -319,6 +319,14 @@ class QPropBaseline(ActionDependentBaseline):
 
     def state_dict(self) -> dict[str, Any]:
         return {"critic": self.critic.state_dict(), "replay": replay_state(self.replay)}
+
+    @classmethod
+    def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SeedGroup:
+        """Every seed's Q_w, Q′ and Adam stacked (``qprop_batched``); replay buffers stay per seed."""
+        # imported here: ``qprop_batched`` uses this module's η rule
+        from pgbaselines.baselines.qprop_batched import QPropSeedGroup
+
+        return QPropSeedGroup([b for b in baselines if isinstance(b, QPropBaseline)], policies)
 
     def restore(self, state: dict[str, Any]) -> None:
         """Q_w, Q′, the optimiser, the sampling RNG and the replay buffer."""

@@ -56,8 +56,13 @@ def test_seed_alone_equals_seed_in_its_cell(baseline: str, tmp_path: Path, oc_ca
 
 def test_batched_flags() -> None:
     flags = {name: get_baseline_class(name).is_batched() for name in BUILT_IN}
-    assert flags["vpi"] and flags["oc"]
-    assert not flags["stein"] and not flags["qprop"]  # own actor loss; Q-Prop feeds its replay by callback
+    assert all(flags[name] for name in ("vpi", "oc", "stein", "qprop"))  # stein and qprop by their seed groups
+
+    class PerSeed(Baseline):  # an own actor loss and no batched form: hooks seed by seed
+        def policy_loss(self, mb: object) -> object:
+            return mb.clipped_surrogate
+
+    assert not PerSeed.is_batched()
 
 
 OVERRIDES = [n for n in BUILT_IN if get_baseline_class(n).advantages_of_seeds.__func__
