@@ -31,6 +31,31 @@ _LAYER = re.compile(r"^mlp_extractor\.(policy_net|value_net)\.(\d+)\.weight$")
 LOG_SQRT_2PI = math.log(math.sqrt(2.0 * math.pi))  # torch Normal.log_prob's constant
 
 
+class _NumpyTanh(th.autograd.Function):
+    """tanh through NumPy's vectorised kernel, backward 1 − tanh² (``tanh_backward``, torch's own
+    formula). On the reference machine's torch 2.13 CPU build ``torch.tanh`` of a (30, 64, 64)
+    float32 tensor takes ≈ 1.25 ms against ≈ 0.06–0.12 ms for ``np.tanh`` (max difference 6e-8),
+    and the update of 30 seeds calls it 640 times per iteration (``pgbaselines perf engine``)."""
+
+    @staticmethod
+    def forward(ctx: Any, x: th.Tensor) -> th.Tensor:
+        y = th.from_numpy(np.tanh(x.detach().numpy()))
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx: Any, grad: th.Tensor) -> th.Tensor:
+        (y,) = ctx.saved_tensors
+        return th.ops.aten.tanh_backward(grad, y)
+
+
+def fast_tanh(x: th.Tensor) -> th.Tensor:
+    """``torch.tanh``, through NumPy for CPU tensors (``_NumpyTanh``)."""
+    if x.device.type == "cpu" and x.dtype in (th.float32, th.float64):
+        return _NumpyTanh.apply(x)
+    return th.tanh(x)
+
+
 def _linear_layers(names: Sequence[str], branch: str) -> list[str]:
     """Prefixes of one MLP branch's linear layers, in order (``mlp_extractor.policy_net.0`` …)."""
     found = sorted((int(m.group(2)), n.removesuffix(".weight")) for n in names if (m := _LAYER.match(n))
@@ -62,7 +87,7 @@ class StackedActorCritic:
         self.flat = th.stack(rows).to(self.device).requires_grad_(True)
         self.pi_layers = _linear_layers(names, "policy_net")
         self.vf_layers = _linear_layers(names, "value_net")
-        self.activation = {"tanh": (th.tanh, np.tanh), "relu": (th.relu, lambda x: np.maximum(x, 0))}[activation]
+        self.activation = {"tanh": (fast_tanh, np.tanh), "relu": (th.relu, lambda x: np.maximum(x, 0))}[activation]
         norm = [m for m in policies[0].modules() if isinstance(m, NormalizedObservations)]
         self.normalize = bool(norm)
         self.obs_clip = float(norm[0].clip) if norm else 0.0

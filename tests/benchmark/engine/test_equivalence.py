@@ -158,3 +158,14 @@ def test_rollout_matches_sb3_collect_rollouts() -> None:
         np.testing.assert_allclose(getattr(ours, name), getattr(buf, name), rtol=1e-5, atol=1e-4, err_msg=name)
     np.testing.assert_allclose(ours.last_values, buf.last_values, rtol=1e-5, atol=1e-4)
     assert np.array_equal(ours.last_dones, buf.last_dones)
+
+
+def test_fast_tanh_is_tanh_with_its_gradient() -> None:
+    """The update's tanh (NumPy's kernel) against torch's: values to float32 rounding, and the
+    gradient checked numerically in float64; non-contiguous inputs too."""
+    from pgbaselines.engine.stacked import fast_tanh
+
+    x = th.randn(3, 5, 8).transpose(1, 2)
+    th.testing.assert_close(fast_tanh(x), th.tanh(x), rtol=0, atol=2e-7)
+    x64 = th.randn(4, 6, dtype=th.float64, requires_grad=True)
+    assert th.autograd.gradcheck(fast_tanh, (x64,))
