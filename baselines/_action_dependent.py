@@ -1,16 +1,20 @@
 """What the action-dependent control variates (``stein``, ``qprop``) share in the harness: a
 diagonal-Gaussian policy over a Box action space, and an advantage computed once per iteration
-in ``fit_before_update`` (where their networks are fitted) and handed out by ``advantages``."""
+in ``fit_before_update`` (where their networks are fitted) and handed out by ``advantages`` —
+per seed (``ActionDependentBaseline``) and for K seeds at once (``ActionDependentSeedGroup``)."""
 
 from __future__ import annotations
 
 from abc import abstractmethod
+from collections.abc import Sequence
 
 import numpy as np
+import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 
-from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout
+from pgbaselines.baselines._nets import flat_tensor, unflatten
+from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, SeedGroup, StackedMinibatch
 from pgbaselines.envs.config_tools import ConfigError
 
 
@@ -49,6 +53,40 @@ class ActionDependentBaseline(Baseline):
         return diagnostics
 
     def advantages(self, rollout: Rollout) -> np.ndarray:
+        if self._advantages is None:
+            raise RuntimeError(f"{self.name}: advantages() called before fit_before_update()")
+        return self._advantages
+
+
+# ---- K seeds at once (the vectorised engine) ----------------------------------------------------
+def stacked_rollout(rollouts: Sequence[Rollout], device: th.device) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """(observations (K, N, obs_dim), actions (K, N, act_dim), Â (K, N)) in flat sample order."""
+    obs = th.stack([flat_tensor(r.observations, device) for r in rollouts])
+    actions = th.stack([flat_tensor(r.actions, device) for r in rollouts])
+    adv = th.stack([flat_tensor(r.critic_advantages, device, feature_dims=0) for r in rollouts])
+    return obs, actions, adv
+
+
+def harness_scales(mb: StackedMinibatch) -> th.Tensor:
+    """Per seed, the std the harness divides the minibatch's advantages by
+    (``_nets.harness_advantage_scale``)."""
+    if mb.normalize_advantage and mb.raw_advantages.shape[1] > 1:
+        return mb.raw_advantages.std(dim=1) + 1e-8
+    return th.ones(mb.raw_advantages.shape[0], device=mb.raw_advantages.device)
+
+
+class ActionDependentSeedGroup(SeedGroup):
+    """A ``SeedGroup`` whose corrected advantages are computed in ``fit_before_update``
+    (``keep_advantages``) and handed out by ``advantages``."""
+
+    name = ""
+    _advantages: list[np.ndarray] | None = None
+
+    def keep_advantages(self, corrected: th.Tensor, rollouts: Sequence[Rollout]) -> None:
+        """Keep each seed's (N,) corrected advantages as its (n_steps, n_envs) array."""
+        self._advantages = [unflatten(corrected[i], r.n_steps, r.n_envs) for i, r in enumerate(rollouts)]
+
+    def advantages(self, rollouts: Sequence[Rollout]) -> list[np.ndarray]:
         if self._advantages is None:
             raise RuntimeError(f"{self.name}: advantages() called before fit_before_update()")
         return self._advantages

@@ -10,20 +10,21 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-import numpy as np
 import torch as th
 
-from pgbaselines.baselines._nets import control_variate_stats, unflatten
+from pgbaselines.baselines._action_dependent import ActionDependentSeedGroup, harness_scales, stacked_rollout
+from pgbaselines.baselines._nets import control_variate_stats
 from pgbaselines.baselines._stacked import StackedAdam, StackedStateActionMLP
-from pgbaselines.baselines.batch import Rollout, SeedGroup, SeedPolicies, StackedMinibatch
+from pgbaselines.baselines.batch import Rollout, SeedPolicies, StackedMinibatch
 from pgbaselines.baselines.qprop import qprop_eta
-from pgbaselines.baselines.stein_batched import harness_scales, stacked_rollout
 
 if TYPE_CHECKING:
     from pgbaselines.baselines.qprop import QPropBaseline
 
 
-class QPropSeedGroup(SeedGroup):
+class QPropSeedGroup(ActionDependentSeedGroup):
+    name = "qprop"
+
     def __init__(self, baselines: Sequence[QPropBaseline], policies: SeedPolicies) -> None:
         self.baselines = list(baselines)
         self.config = self.baselines[0].config
@@ -41,7 +42,6 @@ class QPropSeedGroup(SeedGroup):
         self.high = critics[0].boxed.high.to(self.device)
         self.gamma = critics[0].gamma
         self._eta: th.Tensor | None = None
-        self._advantages: list[np.ndarray] | None = None
 
     def _boxed(self, net: StackedStateActionMLP, obs: th.Tensor, actions: th.Tensor, frozen: bool = False) -> th.Tensor:
         """Q(s, clip(a)) per seed (``qprop.BoxedActionQ``)."""
@@ -87,13 +87,8 @@ class QPropSeedGroup(SeedGroup):
             d["eta_mean"] = float(eta[i].mean())
             d.update(control_variate_stats(adv[i], cv[i], corrected[i], "cv"))
         self._eta = eta
-        self._advantages = [unflatten(corrected[i], r.n_steps, r.n_envs) for i, r in enumerate(rollouts)]
+        self.keep_advantages(corrected, rollouts)
         return diagnostics
-
-    def advantages(self, rollouts: Sequence[Rollout]) -> list[np.ndarray]:
-        if self._advantages is None:
-            raise RuntimeError("qprop: advantages() called before fit_before_update()")
-        return self._advantages
 
     def policy_loss(self, mb: StackedMinibatch) -> th.Tensor:
         assert self._eta is not None

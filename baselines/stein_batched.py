@@ -10,12 +10,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
-import numpy as np
 import torch as th
 
-from pgbaselines.baselines._nets import control_variate_stats, flat_tensor, gaussian_kl, unflatten
+from pgbaselines.baselines._action_dependent import ActionDependentSeedGroup, harness_scales, stacked_rollout
+from pgbaselines.baselines._nets import control_variate_stats, gaussian_kl
 from pgbaselines.baselines._stacked import StackedAdam, StackedStateActionMLP
-from pgbaselines.baselines.batch import Rollout, SeedGroup, SeedPolicies, StackedMinibatch
+from pgbaselines.baselines.batch import Rollout, SeedPolicies, StackedMinibatch
 
 if TYPE_CHECKING:
     from pgbaselines.baselines.stein import SteinBaseline
@@ -38,22 +38,9 @@ class StackedSteinBatch:
         return replace(self, adv=self.adv / self.scale.unsqueeze(1))
 
 
-def stacked_rollout(rollouts: Sequence[Rollout], device: th.device) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-    """(observations (K, N, obs_dim), actions (K, N, act_dim), Â (K, N)) in flat sample order."""
-    obs = th.stack([flat_tensor(r.observations, device) for r in rollouts])
-    actions = th.stack([flat_tensor(r.actions, device) for r in rollouts])
-    adv = th.stack([flat_tensor(r.critic_advantages, device, feature_dims=0) for r in rollouts])
-    return obs, actions, adv
+class SteinSeedGroup(ActionDependentSeedGroup):
+    name = "stein"
 
-
-def harness_scales(mb: StackedMinibatch) -> th.Tensor:
-    """Per seed, the std the harness divides the minibatch's advantages by (``harness_advantage_scale``)."""
-    if mb.normalize_advantage and mb.raw_advantages.shape[1] > 1:
-        return mb.raw_advantages.std(dim=1) + 1e-8
-    return th.ones(mb.raw_advantages.shape[0], device=mb.raw_advantages.device)
-
-
-class SteinSeedGroup(SeedGroup):
     def __init__(self, baselines: Sequence[SteinBaseline], policies: SeedPolicies) -> None:
         self.baselines = list(baselines)
         self.config = self.baselines[0].config
@@ -64,7 +51,6 @@ class SteinSeedGroup(SeedGroup):
         self.phi = StackedStateActionMLP([b.cv.phi for b in self.baselines], self.device)
         self.adam = StackedAdam(self.phi.params, [b.cv.optimizer for b in self.baselines])
         self._batch: StackedSteinBatch | None = None
-        self._advantages: list[np.ndarray] | None = None
 
     # ---- φ ---------------------------------------------------------------------------------------
     def _make_batch(self, rollouts: Sequence[Rollout]) -> StackedSteinBatch:
@@ -130,13 +116,8 @@ class SteinSeedGroup(SeedGroup):
         for i, d in enumerate(diagnostics):
             d.update(control_variate_stats(batch.adv[i], phi_sa[i], corrected[i], "phi"))
         self._batch = batch
-        self._advantages = [unflatten(corrected[i], r.n_steps, r.n_envs) for i, r in enumerate(rollouts)]
+        self.keep_advantages(corrected, rollouts)
         return diagnostics
-
-    def advantages(self, rollouts: Sequence[Rollout]) -> list[np.ndarray]:
-        if self._advantages is None:
-            raise RuntimeError("stein: advantages() called before fit_before_update()")
-        return self._advantages
 
     def policy_loss(self, mb: StackedMinibatch) -> th.Tensor:
         assert self._batch is not None
