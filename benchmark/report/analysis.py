@@ -4,7 +4,8 @@ Every number is over the *complete* trials of a cell (one value per seed): the f
 deterministic evaluation's outcome rates and return, and the final training return. Each gets
 its mean and IQM with 95 % stratified-bootstrap intervals (``stats.column_estimates``); every
 baseline also gets its probability of improvement over the reference baseline ``vpi`` (plain
-PPO) on the final success rate and on the final return, with its interval.
+PPO) on the final success rate and on the final return, with its interval, and the seeds per arm
+at which that comparison would be decided with 80 % power (``pgbaselines.report.power``).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import pandas as pd
 
 from pgbaselines.envs.outcomes import SUCCESS
 from pgbaselines.report.load import RATE_COLUMNS, RunData
+from pgbaselines.report.power import seeds_needed
 from pgbaselines.report.stats import (
     PUBLICATION_REPS,
     Estimate,
@@ -34,7 +36,7 @@ SUMMARY_COLUMNS = [
     "env", "baseline", "n_trials", "n_planned",
     *[f"{m}_{s}" for m in SUMMARY_METRICS for s in ("mean", "ci_low", "ci_high", "iqm", "iqm_ci_low", "iqm_ci_high")],
     "n_reached_80pct", "median_steps_to_80pct",
-    *[f"poi_{k}_vs_{REFERENCE}{s}" for k in POI_METRICS for s in ("", "_ci_low", "_ci_high")],
+    *[f"poi_{k}_vs_{REFERENCE}{s}" for k in POI_METRICS for s in ("", "_ci_low", "_ci_high", "_seeds_for_power")],
 ]
 
 
@@ -49,6 +51,7 @@ class CellSummary:
     mean: dict[str, Estimate] = field(default_factory=dict)
     iqm: dict[str, Estimate] = field(default_factory=dict)
     poi: dict[str, Estimate] = field(default_factory=dict)  # vs REFERENCE, keyed by POI_METRICS
+    poi_seeds: dict[str, int | None] = field(default_factory=dict)  # seeds per arm for 80 % power (None: > ladder)
     n_reached: int = 0
     median_steps: float = math.nan
     values: dict[str, np.ndarray] = field(default_factory=dict)  # per-seed values, seed order
@@ -64,8 +67,12 @@ class CellSummary:
         out["median_steps_to_80pct"] = self.median_steps
         for key in POI_METRICS:
             est = self.poi.get(key, Estimate.missing())
+            needed = self.poi_seeds.get(key)
             out.update({f"poi_{key}_vs_{REFERENCE}": est.value, f"poi_{key}_vs_{REFERENCE}_ci_low": est.low,
-                        f"poi_{key}_vs_{REFERENCE}_ci_high": est.high})
+                        f"poi_{key}_vs_{REFERENCE}_ci_high": est.high,
+                        # inf: more than the power ladder's largest n; empty: no comparison
+                        f"poi_{key}_vs_{REFERENCE}_seeds_for_power":
+                            math.nan if key not in self.poi else (needed if needed is not None else math.inf)})
         return out
 
 
@@ -102,6 +109,7 @@ def summarize(run: RunData, trials: pd.DataFrame, reps: int = PUBLICATION_REPS, 
             continue
         for key, metric in POI_METRICS.items():
             cell.poi[key] = probability_of_improvement(cell.values[metric], ref.values[metric], reps=reps, seed=seed)
+            cell.poi_seeds[key] = seeds_needed(cell.values[metric], ref.values[metric], seed=seed)
     return cells
 
 

@@ -1,6 +1,10 @@
-"""``write_report(run_dir, out)``: a run folder → trials.csv, curves.csv.gz, summary.csv, diagnostics.csv,
-task_checks.csv (initial-policy outcome rates, V_oc acceptance),
-report.md, figures.
+"""``write_report(run_dir, out)``: a run folder → trials.csv, cell_curves.csv.gz, summary.csv,
+diagnostics.csv, task_checks.csv (initial-policy outcome rates, V_oc acceptance), report.md, figures.
+
+Headline numbers (tables, claims, figures) use only the seeds that count: a seed the experiment
+excludes (``[[excluded_seeds]]``, or a tuning seed) is listed in trials.csv with ``counted`` false
+and named in report.md, never averaged in. The report keeps per-cell summaries of the series, not
+every trial's, so it stays small however many seeds the grid has (``cell_curves``).
 
 Deterministic by construction: rows are in grid order (env, baseline, seed as in the
 experiment), floats are written in Python's shortest round-trip form, intervals use a fixed
@@ -21,11 +25,12 @@ import pandas as pd
 
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.report.analysis import CellSummary, aggregate_success, summarize, summary_frame
+from pgbaselines.report.cell_curves import CELL_CURVES_FILE, FLOAT_FORMAT, cell_curves
+from pgbaselines.report.claims import check_claims, claimed_rates, claimed_returns
 from pgbaselines.report.diagnostics import diagnostics_frame, own_diagnostics
 from pgbaselines.report.figures import FigureResult, advantage_spread, gradient_variance, learning_curves, outcome_bars
 from pgbaselines.report.load import RunData, curves_frame, load_run, trials_frame
 from pgbaselines.report.markdown import render
-from pgbaselines.report.paper import PAPER_EXPERIMENT, check_claims, paper_points, paper_returns
 from pgbaselines.report.stats import DEFAULT_SEED, PUBLICATION_REPS
 from pgbaselines.report.style import FIGURES_DIR, palette
 from pgbaselines.report.task_checks import acceptance_rows, probe_rows, task_check_lines, task_checks_frame
@@ -33,7 +38,7 @@ from pgbaselines.report.tuning import variant_sections
 from pgbaselines.run.config import BOOTSTRAP_REPS_KEY
 from pgbaselines.run.store import atomic_write_bytes, atomic_write_text
 
-CURVES_FLOAT_FORMAT = "%.7g"
+OLD_FILES = ("curves.csv", "curves.csv.gz")  # every trial's series: earlier reports kept them
 
 
 def write_frame(frame: pd.DataFrame, path: Path, float_format: str | None = None) -> None:
@@ -77,8 +82,8 @@ def draw_figures(
 ) -> list[FigureResult]:
     """Every figure of every env, in report order (drawn or skipped with the reason)."""
     colors = palette(run.baselines)
-    points = paper_points() if run.name == PAPER_EXPERIMENT else {}
-    returns = paper_returns() if run.name == PAPER_EXPERIMENT else {}
+    points = claimed_rates(run)
+    returns = claimed_returns(run)
     out = []
     for env in run.envs:
         out.append(_safe(lambda env=env: learning_curves(run, env, fig_dir, colors, returns.get(env)), "curves", env,
@@ -126,21 +131,23 @@ def write_report(
         if old.is_file() and not old.is_symlink():
             old.unlink()
 
-    trials = trials_frame(run)
-    write_frame(trials.astype({"steps_to_80pct_success": "Int64"}) if len(trials) else trials, out / "trials.csv")
-    # every series of every trial: the largest file by far, so compressed, at 7 significant digits
-    # (the metrics are float32 sums and means); the run folder's CSVs keep every digit
-    (out / "curves.csv").unlink(missing_ok=True)
-    write_frame(curves_frame(run), out / "curves.csv.gz", float_format=CURVES_FLOAT_FORMAT)
+    every = trials_frame(run)
+    write_frame(every.astype({"steps_to_80pct_success": "Int64"}) if len(every) else every, out / "trials.csv")
+    trials = every[every["counted"].astype(bool)] if len(every) else every  # the seeds that count
+    # the series summarised per cell (size independent of the seeds); every trial's series, every
+    # digit, stays in the run folder
+    for old in OLD_FILES:
+        (out / old).unlink(missing_ok=True)
+    write_frame(cell_curves(curves_frame(run)), out / CELL_CURVES_FILE, float_format=FLOAT_FORMAT)
     cells = summarize(run, trials, reps=reps, seed=seed)
     write_frame(summary_frame(cells), out / "summary.csv")
     own = own_diagnostics(run)
     diagnostics = diagnostics_frame(run, own)
     write_frame(diagnostics, out / "diagnostics.csv")
     aggregates = aggregate_success(run, trials, reps=reps, seed=seed)
-    checks = check_claims(run, cells, reps=reps, seed=seed)
+    checks = check_claims(run, trials, reps=reps, seed=seed)
     figures = draw_figures(run, cells, trials, fig_dir, maps=maps)
-    trial_seconds = float(trials["wall_seconds"].sum()) if len(trials) else math.nan
+    trial_seconds = float(every["wall_seconds"].sum()) if len(every) else math.nan  # compute, excluded seeds too
     probes = probe_rows(run) if maps else []  # builds the untrained models, like the map figures
     accepted = acceptance_rows(run)
     write_frame(task_checks_frame(probes, accepted), out / "task_checks.csv")

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, SUCCESS
+from pgbaselines.run.claims import ExcludedSeeds, excluded_seeds
 from pgbaselines.run.store import trial_problem
 from pgbaselines.run.trial_files import read_json_file
 
@@ -32,7 +33,7 @@ SUCCESS_THRESHOLD = 0.8  # "steps to 80 % success": first eval at or above this 
 TRIALS_COLUMNS = [
     "env", "baseline", "seed", "iterations", "timesteps",
     *RATE_COLUMNS, "final_return", "final_length", "final_training_return", "mean_training_return",
-    "steps_to_80pct_success", "wall_seconds",
+    "steps_to_80pct_success", "wall_seconds", "counted",
 ]
 CURVES_COLUMNS = ["env", "baseline", "seed", "iteration", "timesteps"]  # then one column per series
 
@@ -51,6 +52,7 @@ class TrialData:
     problem: str = ""  # why a damaged trial is not complete (store.trial_problem)
     progress: pd.DataFrame = field(default_factory=pd.DataFrame)
     evals: pd.DataFrame = field(default_factory=pd.DataFrame)
+    counted: bool = True  # False: its seed chose something on its env ([[excluded_seeds]])
 
     @property
     def complete(self) -> bool:
@@ -72,19 +74,29 @@ class RunData:
     planned: dict[tuple[str, str, int], dict[str, Any]]  # (env, baseline, seed) → trial config
     trials: list[TrialData]
     grid_note: str = ""  # why the planned grid could not be resolved exactly, if so
+    excluded: tuple[ExcludedSeeds, ...] = ()  # seeds that never count, and why
 
-    def complete_trials(self, env: str | None = None, baseline: str | None = None) -> list[TrialData]:
+    def is_excluded(self, env: str, seed: int) -> bool:
+        return any(e.covers(env, seed) for e in self.excluded)
+
+    def complete_trials(self, env: str | None = None, baseline: str | None = None,
+                        counted: bool = True) -> list[TrialData]:
+        """Complete trials (of the seeds that count unless ``counted=False``)."""
         return [
             t for t in self.trials
-            if t.complete and (env is None or t.env_id == env) and (baseline is None or t.baseline == baseline)
+            if t.complete and (t.counted or not counted) and (env is None or t.env_id == env)
+            and (baseline is None or t.baseline == baseline)
         ]
 
     def cell_counts(self) -> list[tuple[str, str, int, int]]:
-        """(env, baseline, complete trials, planned trials) for every cell of the grid."""
+        """(env, baseline, complete trials, planned trials) for every cell of the grid, over the
+        seeds that count."""
         out = []
         for env in self.envs:
+            seeds = [s for s in self.seeds if not self.is_excluded(env, s)]
             for name in self.baselines:
-                planned = sum(1 for key in self.planned if key[0] == env and key[1] == name) or len(self.seeds)
+                planned = sum(1 for key in self.planned if key[0] == env and key[1] == name
+                              and not self.is_excluded(env, key[2])) if self.planned else len(seeds)
                 out.append((env, name, len(self.complete_trials(env, name)), planned))
         return out
 
@@ -194,13 +206,25 @@ def load_run(run_dir: Path) -> RunData:
         baselines = tuple(dict.fromkeys(t.baseline for t in trials))
     if not seeds:
         seeds = tuple(sorted({t.seed for t in trials}))
+    excluded = _excluded(document, envs)
+    for t in trials:
+        t.counted = not any(e.covers(t.env_id, t.seed) for e in excluded)
     run = RunData(
         run_dir=run_dir, document=document, run_info=run_info, name=str(document.get("name", run_dir.name)),
         description=str(document.get("description", "")), envs=envs, baselines=baselines, seeds=seeds,
-        planned=planned, trials=trials, grid_note=note,
+        planned=planned, trials=trials, grid_note=note, excluded=excluded,
     )
     run.trials.sort(key=lambda t: (run.env_rank(t.env_id), run.baseline_rank(t.baseline), t.seed))
     return run
+
+
+def _excluded(document: dict[str, Any], envs: tuple[str, ...]) -> tuple[ExcludedSeeds, ...]:
+    from pgbaselines.envs.config_tools import ConfigError
+
+    try:
+        return excluded_seeds(document, envs)
+    except ConfigError as err:  # the run loaded this document, so only a hand-edited file gets here
+        raise ConfigError(f"experiment.toml: {err}") from None
 
 
 # ---- per-trial numbers -----------------------------------------------------------------------
@@ -252,12 +276,14 @@ def trial_row(trial: TrialData) -> dict[str, Any]:
         "mean_training_return": _float(result.get("mean_training_return")),
         "steps_to_80pct_success": steps_to_success(trial.evals),
         "wall_seconds": _float(result.get("wall_seconds")),
+        "counted": trial.counted,
     }
 
 
 def trials_frame(run: RunData) -> pd.DataFrame:
-    """One row per complete trial, in grid order (env, baseline, seed)."""
-    rows = [trial_row(t) for t in run.complete_trials()]
+    """One row per complete trial, in grid order (env, baseline, seed); ``counted`` is False for
+    a trial of an excluded seed (listed, never in a headline number)."""
+    rows = [trial_row(t) for t in run.complete_trials(counted=False)]
     frame = pd.DataFrame(rows, columns=TRIALS_COLUMNS)
     return frame.astype({"seed": int, "iterations": int, "timesteps": int}) if len(frame) else frame
 

@@ -14,11 +14,14 @@ from typing import Any
 import pandas as pd
 
 from pgbaselines.report.analysis import POI_METRICS, REFERENCE, Aggregate, CellSummary
+from pgbaselines.report.claims import MIN_SEEDS, ClaimCheck
 from pgbaselines.report.diagnostics import DIAGNOSTIC_METRICS
 from pgbaselines.report.figures import FigureResult
 from pgbaselines.report.load import FINAL_WINDOW, SUCCESS_THRESHOLD, RunData
-from pgbaselines.report.paper import ClaimCheck
+from pgbaselines.report.power import BOOTSTRAP as POWER_BOOTSTRAP
+from pgbaselines.report.power import LADDER, STUDIES, TARGET_POWER, needed_text
 from pgbaselines.report.stats import Estimate
+from pgbaselines.run.claims import RATE_HALF_WIDTH
 
 TABLE_METRICS = (
     ("success_rate", "success"), ("trap_rate", "trap"), ("collision_rate", "collision"),
@@ -154,7 +157,23 @@ def completeness_lines(run: RunData) -> list[str]:
                   + ", ".join(f"`{t.folder.relative_to(run.run_dir)}`" for t in stale) + ".", ""]
     if run.grid_note:
         lines += [f"Note: {run.grid_note}.", ""]
+    lines += excluded_lines(run)
     return lines
+
+
+def excluded_lines(run: RunData) -> list[str]:
+    """Which seeds never count, where, why, and which complete trials that sets aside."""
+    if not run.excluded:
+        return ["Every seed counts: the experiment declares no seed that chose anything "
+                "(`[[excluded_seeds]]`, tuning seeds).", ""]
+    lines = ["Seeds that never count (they chose something; their trials are in `trials.csv` with `counted` "
+             "false and in no table, claim or figure below):", ""]
+    rows = []
+    for e in run.excluded:
+        set_aside = [t for t in run.complete_trials(counted=False) if not t.counted and e.covers(t.env_id, t.seed)]
+        rows.append([", ".join(map(str, e.seeds)), ", ".join(f"`{x}`" for x in e.envs) or "every env", e.reason,
+                     str(len(set_aside))])
+    return [*lines, *_table(["seeds", "envs", "why", "complete trials set aside"], rows)]
 
 
 # ---- per env ------------------------------------------------------------------------------------
@@ -197,9 +216,17 @@ def poi_lines(cells: list[CellSummary]) -> list[str]:
     others = [c for c in cells if c.baseline != REFERENCE]
     if not others:
         return [*lines, f"Not computed: no baseline other than `{REFERENCE}`.", ""]
-    lines += [f"P(X > {REFERENCE}) over pairs of seeds (0.5 = no difference) [95 % CI]:", ""]
-    rows = [[f"**{c.baseline}**"] + [fmt_est(c.poi.get(k), "poi") for k in POI_METRICS] for c in others]
-    return lines + _table(["baseline", "final success rate", "final return"], rows)
+    lines += [f"P(X > {REFERENCE}) over pairs of seeds (0.5 = no difference) [95 % CI]; beside it the seeds per "
+              f"arm at which this comparison would have its CI off 0.5 with {TARGET_POWER:.0%} power if our "
+              "per-seed values were the truth (✓: this grid has them; see the method below):", ""]
+    ref = next(c for c in cells if c.baseline == REFERENCE)
+
+    def power(c: CellSummary, k: str) -> str:
+        return needed_text(c.poi_seeds.get(k), min(c.n_trials, ref.n_trials)) if k in c.poi else "–"
+
+    rows = [[f"**{c.baseline}**"] + [x for k in POI_METRICS for x in (fmt_est(c.poi.get(k), "poi"), power(c, k))]
+            for c in others]
+    return lines + _table(["baseline", "final success rate", "seeds/arm", "final return", "seeds/arm"], rows)
 
 
 def diagnostic_lines(env: str, diagnostics: pd.DataFrame | None,
@@ -239,15 +266,26 @@ def aggregate_lines(aggregates: list[Aggregate], n_envs: int) -> list[str]:
     return lines + _table(["baseline", "seeds", "mean [95 % CI]", "IQM [95 % CI]"], rows)
 
 
-def paper_lines(checks: list[ClaimCheck]) -> list[str]:
+def claim_lines(checks: list[ClaimCheck]) -> list[str]:
     if not checks:
         return []
-    lines = ["## The paper's numbers beside ours", "",
-             "Rule: a table value agrees when it lies inside our 95 % CI; a value read off a curve (given ± a "
-             "tolerance) agrees when our CI overlaps it; see `pgbaselines.report.paper`.", ""]
-    rows = [[f"`{c.env}`", c.claim, c.source, c.paper, c.ours, f"**{c.verdict}**"] for c in checks]
-    lines += _table(["env", "paper's claim", "where", "paper", "ours [95 % CI]", "verdict"], rows)
-    lines += [f"- {c.claim} ({c.env}): {c.sentence}" for c in checks] + [""]
+    counts = {v: sum(c.verdict == v for c in checks) for v in ("agrees", "disagrees", "inconclusive")}
+    lines = ["## The paper's claims beside ours", "",
+             f"{len(checks)} claims declared by the experiment (`[[claim]]`): "
+             + ", ".join(f"{n} {v}" for v, n in counts.items()) + ". Rules (`pgbaselines.report.claims`): "
+             "a *value* agrees when our 95 % CI meets the paper's value (± its stated tolerance) **and** the CI's "
+             f"half-width is within the claim's width rule (default {RATE_HALF_WIDTH} for a rate), disagrees when "
+             "the CI misses it, and is inconclusive when it meets it but is wider; a bound (*below* / *above*) "
+             "agrees when the CI lies entirely on its side; a relation (*greater* / *best*) agrees when every "
+             "probability of improvement has its CI above 0.5 and disagrees when one lies below. A claim whose "
+             f"data the run did not record, or with fewer than {MIN_SEEDS} seeds, is inconclusive. "
+             "*Seeds to decide*: for a relation, the seeds per arm for 80 % power (method below); for a value, the "
+             "seeds at which the CI would meet the width rule (half-width ∝ 1/√n); ✓ when this grid has them.", ""]
+    rows = [[c.id, f"`{c.env}`", c.claim, c.source, c.paper, c.ours, c.n, f"**{c.verdict}**", c.decide_at]
+            for c in checks]
+    lines += _table(["claim", "env", "paper's words", "where", "paper", "ours [95 % CI]", "seeds", "verdict",
+                     "seeds to decide"], rows)
+    lines += [f"- `{c.id}`: {c.sentence}" for c in checks] + [""]
     return lines
 
 
@@ -259,14 +297,21 @@ def method_lines(reps: int, seed: int) -> list[str]:
         "report gives the same numbers.",
         "- Probability of improvement: rliable's `probability_of_improvement` (Mann–Whitney U / n_x n_y) with "
         "its independent stratified bootstrap interval.",
+        f"- Seeds for {TARGET_POWER:.0%} power (`pgbaselines.report.power`): taking each arm's observed per-seed "
+        f"values as the truth, {STUDIES} grids of n seeds per arm are drawn with replacement, each gets the "
+        f"95 % percentile-bootstrap CI of P(X > Y) from {POWER_BOOTSTRAP} resamples, and the power is the share of "
+        f"grids whose CI excludes 0.5; the table gives the smallest n of {', '.join(map(str, LADDER))} with power "
+        f"≥ {TARGET_POWER:.0%} (bisection), '> {LADDER[-1]}' when none reaches it (equal observed values never do).",
         f"- Steps to {SUCCESS_THRESHOLD:.0%} success: env steps of the first periodic evaluation whose success "
         "rate is at least that; the median is over the seeds that reached it.",
         "- Only complete trials (result.json, progress.csv and eval.csv consistent with the config digest of the "
         "experiment) enter any number or figure.",
-        "- Files: `trials.csv` (one row per trial), `curves.csv.gz` (gzip CSV; every progress.csv / eval.csv "
-        "series, one row per trial and iteration, 7 significant digits), `summary.csv` (the tables above), "
+        "- Files: `trials.csv` (one row per complete trial, `counted` false for an excluded seed), "
+        "`cell_curves.csv.gz` (gzip CSV; every progress.csv / eval.csv series summarised per cell and iteration "
+        "over the seeds that count: n, mean, std, 5/25/50/75/95 % quantiles, 4 significant digits), "
+        "`summary.csv` (the tables above), "
         "`diagnostics.csv` (the diagnostics tables), `task_checks.csv` (initial-policy rates, V_oc "
-        "acceptance). The full data — every digit, the saved models and each trial's config — stays in the "
+        "acceptance). Every trial's own series, every digit, the saved models and each trial's config stay in the "
         "run folder named at the top "
         "(`<env>/<baseline>/seed-<k>/`: config.json, progress.csv, eval.csv, result.json, model.zip).",
         "",
@@ -280,7 +325,7 @@ def render(
     own_diagnostics: Mapping[str, Mapping[str, str]] | None = None,
 ) -> str:
     lines = header_lines(run, trial_seconds) + completeness_lines(run)
-    lines += paper_lines(checks)
+    lines += claim_lines(checks)
     for env in run.envs:
         lines += env_lines(env, cells, figures, diagnostics, own_diagnostics)
         lines += list((extra or {}).get(env, []))

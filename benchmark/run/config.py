@@ -51,6 +51,7 @@ from typing import Any
 from pgbaselines.envs import check_env_id
 from pgbaselines.envs.config_tools import ConfigError, build_config, parse_value
 from pgbaselines.run.cells import CELL_KEY, cell_settings, check_cell_settings, check_cell_tables
+from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY, parse_claims, parse_excluded
 from pgbaselines.run.sweep import SWEEP_KEY, experiment_with_sweep
 from pgbaselines.run.trial_config import (
     ALIAS_KEY,
@@ -163,6 +164,8 @@ _TOP_KEYS = {
     BOOTSTRAP_REPS_KEY: int,
     CELL_KEY: dict,
     SWEEP_KEY: dict,
+    CLAIM_KEY: list,  # what the report checks (pgbaselines.run.claims)
+    EXCLUDED_KEY: list,  # seeds that chose something and never count
     **dict.fromkeys(TUNE_KEYS, dict),
 }
 
@@ -253,6 +256,8 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
                     f"[{section}.{key!r}] names something not in this experiment; valid: {', '.join(valid)}"
                 )
     check_cell_tables(document.get(CELL_KEY, {}), envs, baselines)
+    parse_claims(document, envs, baselines)
+    parse_excluded(document, envs)
     exp = Experiment(
         name=document["name"],
         description=document.get("description", ""),
@@ -283,8 +288,9 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         **({BOOTSTRAP_REPS_KEY: reps} if reps != 50_000 else {}),
         "ppo": exp.ppo, "ppo_overrides": exp.ppo_overrides, "baseline": exp.baseline, "env": exp.env, "eval": exp.eval,
         CELL_KEY: exp.cell, **{key: document.get(key, {}) for key in TUNE_KEYS},
+        **{key: document.get(key, []) for key in (EXCLUDED_KEY, CLAIM_KEY)},
     }
-    exp = dataclasses.replace(exp, raw={k: v for k, v in resolved.items() if v != {}})
+    exp = dataclasses.replace(exp, raw={k: v for k, v in resolved.items() if v not in ({}, [])})
     if exp.tensorboard:
         try:
             import tensorboard  # noqa: F401

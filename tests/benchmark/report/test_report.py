@@ -13,12 +13,8 @@ from rich.console import Console
 from rliable import metrics as rly_metrics
 
 from pgbaselines.report import stats
-from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.build import write_report
 from pgbaselines.report.diagnostics import BASE_COLUMNS, DIAGNOSTIC_METRICS
-from pgbaselines.report.load import RunData
-from pgbaselines.report.paper import QUAD, check_claims
-from pgbaselines.report.stats import Estimate
 from pgbaselines.report.style import BASELINE_COLORS, EXTRA_COLORS, palette
 from pgbaselines.report.summary import print_summary
 from pgbaselines.run.config import experiment_from_document
@@ -30,16 +26,18 @@ ENV = "pgbaselines/CarNav-v1"
 TRIALS_COLUMNS = [
     "env", "baseline", "seed", "iterations", "timesteps", "success_rate", "trap_rate", "collision_rate",
     "timeout_rate", "final_return", "final_length", "final_training_return", "mean_training_return",
-    "steps_to_80pct_success", "wall_seconds",
+    "steps_to_80pct_success", "wall_seconds", "counted",
 ]
-CURVES_COLUMNS = ["env", "baseline", "seed", "iteration", "timesteps"]
+CELL_CURVES_COLUMNS = ["env", "baseline", "iteration", "timesteps", "series", "n", "mean", "std",
+                       "p5", "p25", "p50", "p75", "p95"]
 _METRICS = ["success_rate", "trap_rate", "collision_rate", "timeout_rate", "final_return", "final_training_return"]
 SUMMARY_COLUMNS = [
     "env", "baseline", "n_trials", "n_planned",
     *[f"{m}_{s}" for m in _METRICS for s in ("mean", "ci_low", "ci_high", "iqm", "iqm_ci_low", "iqm_ci_high")],
     "n_reached_80pct", "median_steps_to_80pct",
     "poi_success_vs_vpi", "poi_success_vs_vpi_ci_low", "poi_success_vs_vpi_ci_high",
-    "poi_return_vs_vpi", "poi_return_vs_vpi_ci_low", "poi_return_vs_vpi_ci_high",
+    "poi_success_vs_vpi_seeds_for_power",
+    "poi_return_vs_vpi", "poi_return_vs_vpi_ci_low", "poi_return_vs_vpi_ci_high", "poi_return_vs_vpi_seeds_for_power",
 ]
 
 
@@ -92,21 +90,6 @@ def test_palette_is_fixed_for_known_names_and_deterministic_for_unknown():
     assert palette(["vpi", "alpha", "zeta"]) == {k: colors[k] for k in ("vpi", "alpha", "zeta")}
 
 
-def test_paper_claims_are_computed_from_the_numbers():
-    run = RunData(run_dir=Path("."), document={}, run_info={}, name="paper", description="", envs=(QUAD,),
-                  baselines=("vpi", "oc"), seeds=(0, 1), planned={}, trials=[])
-    vpi = CellSummary(QUAD, "vpi", 2, 2, mean={"success_rate": Estimate(0.1, 0.05, 0.2),
-                                               "trap_rate": Estimate(0.3, 0.2, 0.4)})
-    oc = CellSummary(QUAD, "oc", 0, 2)
-    checks = {c.claim: c for c in check_claims(run, [vpi, oc], reps=REPS)}
-    assert checks["PPO w/o OC baseline: success rate 0.13"].verdict == "agrees"  # 0.13 ∈ [0.05, 0.2]
-    trap = checks["PPO w/o OC baseline: trap rate 0.65"]
-    assert trap.verdict == "disagrees" and "above" in trap.sentence
-    assert checks["PPO w/ OC baseline: success rate 0.87"].verdict == "cannot check"
-    other = RunData(**{**run.__dict__, "name": "quick"})
-    assert check_claims(other, [vpi, oc], reps=REPS) == []
-
-
 # ---- a real run folder -----------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
@@ -132,17 +115,24 @@ def _files(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-def test_csv_schemas(report: Path):
+def test_csv_schemas(report: Path, run_dir: Path):
     trials = pd.read_csv(report.parent / "trials.csv")
     assert list(trials.columns) == TRIALS_COLUMNS
     keys = list(zip(trials["env"], trials["baseline"], trials["seed"], strict=True))
     assert keys == [(ENV, "vpi", 0), (ENV, "vpi", 1)]
     assert (trials["iterations"] == 2).all() and (trials["timesteps"] == 128).all()
-    curves = pd.read_csv(report.parent / "curves.csv.gz")  # one row per trial × iteration, a column per series
-    assert list(curves.columns[:5]) == CURVES_COLUMNS and len(curves) == 4  # 2 seeds × 2 iterations
-    assert {"advantage/p5", "advantage/p95", "pg/variance", "eval/success_rate", "eval/return"} <= set(curves.columns)
-    evals = curves[curves["eval/success_rate"].notna()]
-    assert len(evals) == 4 and sorted(evals["timesteps"].unique()) == [64, 128]  # 2 seeds × 2 evaluations
+    assert trials["counted"].all()
+    assert not (report.parent / "curves.csv.gz").exists()  # every trial's series stay in the run folder
+    cells = pd.read_csv(report.parent / "cell_curves.csv.gz")  # one row per cell × iteration × series
+    assert list(cells.columns) == CELL_CURVES_COLUMNS
+    assert {"advantage/p5", "advantage/p95", "pg/variance", "eval/success_rate", "eval/return"} <= set(cells["series"])
+    evals = cells[cells["series"] == "eval/return"]
+    assert evals["iteration"].tolist() == [1, 2] and evals["timesteps"].tolist() == [64, 128]
+    assert (evals["n"] == 2).all()  # both seeds
+    per_seed = [pd.read_csv(run_dir / "CarNav-v1" / "vpi" / f"seed-{s}" / "eval.csv")["eval/return"].to_numpy()
+                for s in (0, 1)]
+    assert evals["mean"].to_numpy() == pytest.approx(np.mean(per_seed, axis=0), rel=1e-3)  # 4 digits
+    assert evals["p50"].to_numpy() == pytest.approx(np.median(per_seed, axis=0), rel=1e-3)
     summary = pd.read_csv(report.parent / "summary.csv")
     assert list(summary.columns) == SUMMARY_COLUMNS
     assert summary[["n_trials", "n_planned"]].values.tolist() == [[2, 2]]
@@ -213,7 +203,7 @@ def test_console_summary(run_dir: Path):
     assert "CarNav-v1" in out and "vpi" in out and "success" in out
 
 
-# ---- a run with the OC baseline, named "paper" ---------------------------------------------------------
+# ---- a run with the OC baseline ----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def oc_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """vpi and oc (a tiny V_oc: 24 solved starts, cached in a temp folder), one seed, on CarNav."""
@@ -231,7 +221,7 @@ def oc_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return folder, cache
 
 
-def test_oc_run_draws_the_value_heatmap_and_checks_the_paper(oc_run: tuple[Path, Path]):
+def test_oc_run_draws_the_value_heatmap(oc_run: tuple[Path, Path]):
     folder, cache = oc_run
     report = write_report(folder, reps=REPS)
     text = report.read_text()
@@ -239,9 +229,7 @@ def test_oc_run_draws_the_value_heatmap_and_checks_the_paper(oc_run: tuple[Path,
     for name in (voc, "trajectories_CarNav-v1.png", "outcomes_CarNav-v1.png"):
         assert f"](figures/{name})" in text and (report.parent / "figures" / name).is_file()
     assert "at the best of 16 values per cell" in text  # the heatmap's slice is stated
-    assert "## The paper's numbers beside ours" in text
-    assert "PPO w/ OC baseline: success rate 0.87 | Table II | 0.87 | n/a | **cannot check**" in text  # no QuadTrap
-    assert "Cannot check: our run stops at iteration 2 < 300" in text
+    assert "## The paper's" not in text  # the experiment declares no claims
     assert "P(X > vpi)" in text
     # The OC baseline's own diagnostics (declared by its class) get their columns and table.
     diagnostics = pd.read_csv(report.parent / "diagnostics.csv").set_index("baseline")

@@ -1,0 +1,237 @@
+"""The claims an experiment sets out to check, and the seeds that may not count: both as data.
+
+An experiment file may declare ``[[claim]]`` tables (what a paper reports, and the rule that
+decides whether a run agrees) and ``[[excluded_seeds]]`` tables (seeds used to choose something,
+which therefore never enter a verdict or a headline table). The report
+(``pgbaselines.report.claims``) computes the verdicts; this module only reads and validates the
+tables, so a bad claim fails when the experiment loads, before any trial runs::
+
+    [[claim]]
+    id = "quad-vpi-success"           # unique; names the claim in the tables
+    kind = "value"                    # value | below | above | greater | best
+    env = "pgbaselines/QuadTrap-v1"
+    baseline = "vpi"
+    metric = "success_rate"           # a name, or a list of names that are summed
+    value = 0.13                      # the paper's number (value, below, above)
+    source = "Table II"
+    text = "PPO w/o OC baseline: success rate 0.13"
+
+Optional keys: ``of`` (where the metric is read: ``final`` — a column of trials.csv, the
+default; ``series`` — a progress.csv / eval.csv series averaged over an iteration window;
+``baseline_info`` — a figure the trial's baseline recorded in result.json, e.g. an
+``oc_acceptance_*`` figure of the V_oc acceptance check), ``minus`` (names
+subtracted from ``metric``), ``than`` (the other baseline(s) of ``greater`` / ``best``),
+``tolerance`` (the paper's own precision, for numbers read off a curve), ``max_half_width`` (the
+width rule of a ``value`` claim: default 0.1 for a rate, required otherwise), and for series
+``iterations = [first, last]`` or ``early`` / ``late`` (fractions of the run; both → late − early).
+
+    [[excluded_seeds]]
+    seeds = [0, 1, 2, 3, 4]
+    envs = ["pgbaselines/QuadTrap-v1"]   # default: every env
+    reason = "the calibration chose QuadTrap's open choices on these vpi seeds"
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from pgbaselines.envs.config_tools import ConfigError
+
+CLAIM_KEY = "claim"
+EXCLUDED_KEY = "excluded_seeds"
+KINDS = ("value", "below", "above", "greater", "best")
+SOURCES = ("final", "series", "baseline_info")
+RATE_HALF_WIDTH = 0.1  # default width rule of a value claim on a rate: CI half-width ≤ 0.1
+
+_CLAIM_KEYS = {
+    "id": str, "kind": str, "env": str, "baseline": str, "metric": (str, list), "minus": (str, list),
+    "of": str, "than": (str, list), "value": (int, float), "tolerance": (int, float),
+    "max_half_width": (int, float), "iterations": list, "early": (int, float), "late": (int, float),
+    "source": str, "text": str,
+}
+_REQUIRED = ("id", "kind", "env", "baseline", "metric", "source", "text")
+_EXCLUDED_KEYS = {"seeds": list, "envs": list, "reason": str}
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One checkable statement of the paper (see the module docstring for the keys)."""
+
+    id: str
+    kind: str
+    env: str
+    baseline: str
+    metric: tuple[str, ...]
+    source: str
+    text: str
+    of: str = "final"
+    minus: tuple[str, ...] = ()
+    than: tuple[str, ...] = ()
+    value: float = math.nan
+    tolerance: float = 0.0
+    max_half_width: float = math.nan
+    iterations: tuple[int, int] | None = None  # absolute window, inclusive
+    early: float | None = None  # fraction of the run's iterations, from the start
+    late: float | None = None  # fraction of the run's iterations, up to the end
+
+    @property
+    def is_relation(self) -> bool:
+        return self.kind in ("greater", "best")
+
+    @property
+    def is_rate(self) -> bool:
+        return all(m.endswith("_rate") for m in (*self.metric, *self.minus))
+
+
+@dataclass(frozen=True)
+class ExcludedSeeds:
+    """Seeds that chose something (calibration, tuning) and so never count on ``envs``."""
+
+    seeds: tuple[int, ...]
+    envs: tuple[str, ...]  # empty: every env
+    reason: str
+
+    def covers(self, env: str, seed: int) -> bool:
+        return seed in self.seeds and (not self.envs or env in self.envs)
+
+
+def excluded_seeds(document: Mapping[str, Any], envs: Sequence[str]) -> tuple[ExcludedSeeds, ...]:
+    """The declared ``[[excluded_seeds]]`` and, derived, the tuning seeds a ``[tuned]`` experiment
+    (written by ``pgbaselines tune``) records in ``[tuned].seeds``."""
+    out = list(parse_excluded(document, envs))
+    tuned = document.get("tuned", {})
+    seeds = tuned.get("seeds") if isinstance(tuned, dict) else None
+    if isinstance(seeds, list) and seeds and all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        out.append(ExcludedSeeds(tuple(seeds), (), "the tuning seeds of `pgbaselines tune` ([tuned].seeds)"))
+    return tuple(out)
+
+
+def _names(value: Any, where: str) -> tuple[str, ...]:
+    items = [value] if isinstance(value, str) else value
+    if not isinstance(items, list) or not items or not all(isinstance(v, str) and v for v in items):
+        raise ConfigError(f"{where} must be a name or a non-empty list of names, got {value!r}")
+    return tuple(items)
+
+
+def _fraction(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not 0 < float(value) <= 0.5:
+        raise ConfigError(f"{where} must be a fraction of the run in (0, 0.5], got {value!r}")
+    return float(value)
+
+
+def _check_types(table: Mapping[str, Any], keys: Mapping[str, Any], where: str) -> None:
+    for key, value in table.items():
+        if key not in keys:
+            raise ConfigError(f"{where}: unknown key {key!r}; valid keys: {', '.join(sorted(keys))}")
+        expected = keys[key]
+        if isinstance(value, bool) or not isinstance(value, expected):
+            names = "/".join(t.__name__ for t in (expected if isinstance(expected, tuple) else (expected,)))
+            raise ConfigError(f"{where}: {key!r} must be a {names}, got {value!r}")
+
+
+def parse_claim(table: Any, where: str, envs: Sequence[str], baselines: Sequence[str]) -> Claim:
+    """One ``[[claim]]`` table → a ``Claim``; every mistake is a one-line ``ConfigError``."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where} must be a table, got {table!r}")
+    _check_types(table, _CLAIM_KEYS, where)
+    missing = [k for k in _REQUIRED if k not in table]
+    if missing:
+        raise ConfigError(f"{where}: missing key(s) {', '.join(missing)}")
+    where = f"{where} ({table['id']!r})"
+    kind, of = table["kind"], table.get("of", "final")
+    if kind not in KINDS:
+        raise ConfigError(f"{where}: kind {kind!r} is not one of {', '.join(KINDS)}")
+    if of not in SOURCES:
+        raise ConfigError(f"{where}: of {of!r} is not one of {', '.join(SOURCES)}")
+    if table["env"] not in envs:
+        raise ConfigError(f"{where}: env {table['env']!r} is not in this experiment; valid: {', '.join(envs)}")
+    than = _names(table["than"], f"{where}: than") if "than" in table else ()
+    for name in (table["baseline"], *than):
+        if name not in baselines:
+            raise ConfigError(f"{where}: baseline {name!r} is not in this experiment; valid: {', '.join(baselines)}")
+    relation = kind in ("greater", "best")
+    if relation and not than:
+        raise ConfigError(f"{where}: a {kind!r} claim needs 'than' (the other baseline(s))")
+    if kind == "greater" and len(than) != 1:
+        raise ConfigError(f"{where}: a 'greater' claim compares with one baseline, got than = {list(than)}")
+    if not relation and than:
+        raise ConfigError(f"{where}: 'than' belongs to greater / best claims, not to {kind!r}")
+    if relation == ("value" in table):
+        problem = "a relation takes no 'value'" if relation else f"a {kind!r} claim needs 'value'"
+        raise ConfigError(f"{where}: {problem}")
+    value = float(table.get("value", math.nan))
+    claim_metric = _names(table["metric"], f"{where}: metric")
+    minus = _names(table["minus"], f"{where}: minus") if "minus" in table else ()
+    tolerance = float(table.get("tolerance", 0.0))
+    if tolerance < 0 or (tolerance and kind != "value"):
+        raise ConfigError(f"{where}: tolerance must be ≥ 0 and belongs to value claims only, got {tolerance}")
+    window = _window(table, of, where)
+    half = float(table.get("max_half_width", math.nan))
+    if "max_half_width" in table and (kind != "value" or not half > 0):
+        raise ConfigError(f"{where}: max_half_width must be > 0 and belongs to value claims only, got {half}")
+    claim = Claim(id=table["id"], kind=kind, env=table["env"], baseline=table["baseline"], metric=claim_metric,
+                  source=table["source"], text=table["text"], of=of, minus=minus, than=than, value=value,
+                  tolerance=tolerance, max_half_width=half, **window)
+    if kind == "value" and math.isnan(half):
+        if not claim.is_rate:
+            raise ConfigError(f"{where}: a value claim on a metric that is not a rate needs max_half_width "
+                              "(the CI half-width below which agreement means something)")
+        claim = Claim(**{**claim.__dict__, "max_half_width": RATE_HALF_WIDTH})
+    return claim
+
+
+def _window(table: Mapping[str, Any], of: str, where: str) -> dict[str, Any]:
+    keys = [k for k in ("iterations", "early", "late") if k in table]
+    if of != "series":
+        if keys:
+            raise ConfigError(f"{where}: {', '.join(keys)} belong(s) to series claims (of = \"series\")")
+        return {}
+    if not keys:
+        raise ConfigError(f"{where}: a series claim needs iterations = [first, last] or early / late fractions")
+    if "iterations" in table:
+        if len(keys) > 1:
+            raise ConfigError(f"{where}: give either iterations or early / late, not both")
+        it = table["iterations"]
+        if (len(it) != 2 or not all(isinstance(i, int) and not isinstance(i, bool) for i in it)
+                or not 1 <= it[0] <= it[1]):
+            raise ConfigError(f"{where}: iterations must be [first, last] with 1 ≤ first ≤ last, got {it!r}")
+        return {"iterations": (it[0], it[1])}
+    return {k: _fraction(table[k], f"{where}: {k}") for k in ("early", "late") if k in table}
+
+
+def parse_claims(document: Mapping[str, Any], envs: Sequence[str], baselines: Sequence[str]) -> tuple[Claim, ...]:
+    tables = document.get(CLAIM_KEY, [])
+    if not isinstance(tables, list):
+        raise ConfigError(f"{CLAIM_KEY} must be an array of tables ([[{CLAIM_KEY}]]), got {tables!r}")
+    claims = tuple(parse_claim(t, f"[[{CLAIM_KEY}]] #{i + 1}", envs, baselines) for i, t in enumerate(tables))
+    ids = [c.id for c in claims]
+    dup = next((i for i in ids if ids.count(i) > 1), None)
+    if dup is not None:
+        raise ConfigError(f"[[{CLAIM_KEY}]]: id {dup!r} is used twice; each claim needs its own id")
+    return claims
+
+
+def parse_excluded(document: Mapping[str, Any], envs: Sequence[str]) -> tuple[ExcludedSeeds, ...]:
+    tables = document.get(EXCLUDED_KEY, [])
+    if not isinstance(tables, list):
+        raise ConfigError(f"{EXCLUDED_KEY} must be an array of tables ([[{EXCLUDED_KEY}]]), got {tables!r}")
+    out = []
+    for i, table in enumerate(tables):
+        where = f"[[{EXCLUDED_KEY}]] #{i + 1}"
+        if not isinstance(table, dict):
+            raise ConfigError(f"{where} must be a table, got {table!r}")
+        _check_types(table, _EXCLUDED_KEYS, where)
+        if "seeds" not in table or "reason" not in table or not table["reason"].strip():
+            raise ConfigError(f"{where}: needs seeds and a reason (why these seeds may not count)")
+        seeds = table["seeds"]
+        if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+            raise ConfigError(f"{where}: seeds must be a non-empty list of integers ≥ 0, got {seeds!r}")
+        chosen = tuple(table.get("envs", ()))
+        outside = [e for e in chosen if e not in envs]
+        if outside:
+            raise ConfigError(f"{where}: env {outside[0]!r} is not in this experiment; valid: {', '.join(envs)}")
+        out.append(ExcludedSeeds(tuple(seeds), chosen, table["reason"].strip()))
+    return tuple(out)
