@@ -269,7 +269,8 @@ def test_every_seed_a_calibration_chose_on_is_excluded_from_its_experiment():
         picked = {c["env"] for c in plan.get("candidate", []) if "ablation_of" not in c}
         chosen_on = {env for env in picked
                      if sum(c["env"] == env and "ablation_of" not in c for c in plan["candidate"]) >= 2}
-        family = [n for n in packaged_experiments() if n == plan["experiment"] or n.startswith(plan["experiment"] + "-")]
+        base = plan["experiment"]
+        family = [n for n in packaged_experiments() if n == base or n.startswith(base + "-")]
         for name in family:  # the experiment and its variants (paper-variants): the same tasks and seeds
             document = load_document(name)
             exp = experiment_from_document(document)
