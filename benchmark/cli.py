@@ -176,22 +176,31 @@ def report_command(
 @app.command("compare")
 @user_errors
 def compare_command(
-    report_a: Annotated[Path, typer.Argument(help="A report folder (trials.csv, curves.csv.gz).")],
-    report_b: Annotated[Path, typer.Argument(help="The report folder to set against it.")],
+    folders: Annotated[list[Path], typer.Argument(
+        help="Two or more run folders or report folders; the first is the reference.")],
     out: Annotated[Path, typer.Option(help="Folder for compare.md, compare.csv and figures.")] = Path("compare"),
-    label_a: Annotated[str, typer.Option(help="Name of the first side in the tables.")] = "A",
-    label_b: Annotated[str, typer.Option(help="Name of the second side in the tables.")] = "B",
+    label: Annotated[list[str] | None, typer.Option(
+        help="Name of each folder in the tables, in order (repeat it); default A, B, C, …")] = None,
+    label_a: Annotated[str | None, typer.Option(help="Name of the first folder (same as the first --label).")] = None,
+    label_b: Annotated[str | None, typer.Option(help="Name of the second folder (same as the second --label).")] = None,
+    paired: Annotated[bool, typer.Option(
+        help="Also set each seed against the same seed of the reference; refused unless they are the same trials "
+        "(run folders of one clean code revision, equal config digests).")] = False,
 ) -> None:
-    """Two reports cell by cell as distributions: difference of means with a bootstrap CI, Welch and
-    Mann–Whitney tests, learning curves overlaid (seeds are not paired across the two)."""
+    """Cells of several folders side by side as distributions: difference of means and P(improvement) with
+    bootstrap CIs, Welch and Mann–Whitney tests, evaluation curves overlaid."""
     from pgbaselines.report.compare import write_comparison
 
-    for folder in (report_a, report_b):
+    for folder in folders:
         if not folder.is_dir():
-            raise ConfigError(f"{folder} is not a folder; give report folders written by `pgbaselines report`")
-    if out.resolve() in (report_a.resolve(), report_b.resolve()):
-        raise ConfigError("--out must not be one of the compared report folders")
-    path = write_comparison(report_a, report_b, out, label_a, label_b)
+            raise ConfigError(f"{folder} is not a folder; give run folders (`pgbaselines run`) or report folders")
+    if out.resolve() in {f.resolve() for f in folders}:
+        raise ConfigError("--out must not be one of the compared folders")
+    labels = list(label or [chr(ord("A") + i) if i < 26 else f"F{i}" for i in range(len(folders))])
+    for i, given in ((0, label_a), (1, label_b)):
+        if given is not None and i < len(labels):
+            labels[i] = given
+    path = write_comparison(folders, out, labels, paired=paired)
     out_console.print(f"comparison → {path}")
 
 

@@ -1,25 +1,35 @@
-"""``pgbaselines compare A B``: two reports' trials set side by side, cell by cell, as distributions.
+"""``pgbaselines compare A B [C …]``: run folders or reports side by side, cell by cell, as distributions.
 
-A and B are report folders (what ``pgbaselines report`` writes: ``trials.csv`` and
-``curves.csv.gz``). For every (env, baseline) cell present in both, and for each final metric
-(deterministic-evaluation return and success rate after the last iteration):
+Each folder is a run folder (``experiment.toml``: read as the report reads it, seeds that count
+only) or a report folder (``trials.csv`` and ``cell_curves.csv.gz``, or an older report's
+per-trial ``curves.csv.gz``). The first folder is the reference; for every (env, baseline) cell
+it shares with another folder, and for each final metric (deterministic-evaluation return and
+success rate after the last iteration):
 
 - n, mean and std per side;
-- the difference of means B − A with its 95 % percentile-bootstrap interval (each side resampled
-  with replacement, ``BOOTSTRAP_REPS`` replicates, seeded: the output is a function of the inputs);
-- Welch's t-test and the Mann–Whitney U test (two-sided, scipy), which do not assume the two
-  sides are paired: seeds of different runs, engines or commits are independent draws (a seed
-  number does not pair trials across code versions, see ``docs/engine.md``).
+- the difference of means side − reference with its 95 % percentile-bootstrap interval (each side
+  resampled with replacement, ``BOOTSTRAP_REPS`` replicates, seeded: the output is a function of
+  the inputs);
+- P(side > reference) over pairs of seeds with rliable's bootstrap interval;
+- Welch's t-test and the Mann–Whitney U test (two-sided, scipy), which do not assume the sides are
+  paired: seeds of different runs, engines or commits are independent draws (a refactor changes
+  float order and these tasks amplify it, see ``docs/engine.md``).
 
-It writes ``compare.csv``, ``compare.md`` and one figure per cell: the evaluation curves (mean
-over seeds with a 95 % bootstrap band) of both sides against env steps. Nothing in A or B is
-changed.
+``paired=True`` also sets each seed against the same seed of the reference — only where they are
+the same trial: both folders must be run folders, made at one and the same clean code revision,
+and every shared (env, baseline, seed) must have the same config digest; otherwise the
+comparison refuses (``ConfigError``) and writes nothing.
+
+It writes ``compare.csv``, ``compare.md`` and one figure per cell: the evaluation curves of every
+side (mean over seeds with a mean ± 1.96 · std / √n band, from the per-cell curves). Nothing in
+the compared folders is changed.
 """
 
 from __future__ import annotations
 
+import warnings
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,46 +39,79 @@ from scipy import stats
 
 from pgbaselines.envs.atomic_io import atomic_write_text
 from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.report.style import FIGURES_DIR, new_figure, save_figure, style_axes
+from pgbaselines.report.cell_curves import CELL_CURVES_FILE, cell_curves, cell_series
+from pgbaselines.report.stats import probability_of_improvement
+from pgbaselines.report.style import EXTRA_COLORS, FIGURES_DIR, new_figure, save_figure, style_axes
 from pgbaselines.run.store import git_revision
 
 BOOTSTRAP_REPS = 10_000
 SEED = 0
 METRICS = {"final_return": "final return", "success_rate": "success rate"}
 CURVES = {"eval/return": "evaluation return", "eval/success_rate": "evaluation success rate"}
+SIDE_COLORS = ("#7f7f7f", "#1f77b4", *EXTRA_COLORS)
 _TRIAL_COLUMNS = ("env", "baseline", "seed", *METRICS)
+_READ_ERRORS = (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError, EOFError, zlib.error)
 
 
 @dataclass(frozen=True)
 class Side:
     label: str
     folder: Path
-    trials: pd.DataFrame
-    curves: pd.DataFrame | None
+    trials: pd.DataFrame  # the trials that count
+    curves: pd.DataFrame | None  # per-cell curves (cell_curves.COLUMNS)
+    # run folders only: (env, baseline, seed) → config digest, and the code revision(s) that ran it
+    digests: dict[tuple[str, str, int], str] = field(default_factory=dict)
+    revisions: tuple[str, ...] = ()
+
+    @property
+    def is_run(self) -> bool:
+        return bool(self.revisions)
 
 
-def _read_side(folder: Path, label: str) -> Side:
+def _read_csv(path: Path, what: str, **kwargs: Any) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path, **kwargs)
+    except _READ_ERRORS as err:
+        raise ConfigError(f"{path}: not a readable {what} ({type(err).__name__})") from None
+
+
+def _run_side(folder: Path, label: str) -> Side:
+    from pgbaselines.report.load import curves_frame, load_run, trials_frame
+
+    run = load_run(folder)
+    trials = trials_frame(run)
+    trials = trials[trials["counted"].astype(bool)] if len(trials) else trials
+    digests = {(t.env_id, t.baseline, t.seed): str((t.result or {}).get("digest")) for t in run.complete_trials()}
+    revisions = tuple(dict.fromkeys(str(i.get("git_revision", "unknown")) for i in run.run_info["invocations"]))
+    return Side(label, folder, trials, cell_curves(curves_frame(run)), digests, revisions or ("unknown",))
+
+
+def _report_side(folder: Path, label: str) -> Side:
     trials_path = folder / "trials.csv"
     if not trials_path.is_file():
-        raise ConfigError(f"{folder}: no trials.csv; give a report folder (written by `pgbaselines report`)")
-    try:
-        trials = pd.read_csv(trials_path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError) as err:
-        raise ConfigError(f"{trials_path}: not a readable CSV ({type(err).__name__})") from None
+        raise ConfigError(f"{folder}: neither a run folder (experiment.toml) nor a report folder (trials.csv)")
+    trials = _read_csv(trials_path, "CSV")
     missing = [c for c in _TRIAL_COLUMNS if c not in trials.columns]
     if missing:
         raise ConfigError(f"{trials_path}: lacks column(s) {', '.join(missing)}; a report's trials.csv has them")
+    if "counted" in trials.columns:
+        trials = trials[trials["counted"].astype(str).str.lower() == "true"]
     for column in METRICS:
         trials[column] = pd.to_numeric(trials[column], errors="coerce")
     curves = None
-    curves_path = folder / "curves.csv.gz"
-    if curves_path.is_file():
-        try:
-            curves = pd.read_csv(curves_path, usecols=lambda c: c in {"env", "baseline", "seed", "timesteps", *CURVES})
-        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError, EOFError,
-                zlib.error) as err:
-            raise ConfigError(f"{curves_path}: not a readable gzip CSV ({type(err).__name__})") from None
+    if (folder / CELL_CURVES_FILE).is_file():
+        curves = _read_csv(folder / CELL_CURVES_FILE, "gzip CSV")
+    elif (folder / "curves.csv.gz").is_file():  # an older report: every trial's series
+        wide = _read_csv(folder / "curves.csv.gz", "gzip CSV",
+                         usecols=lambda c: c in {"env", "baseline", "seed", "iteration", "timesteps", *CURVES})
+        if "iteration" not in wide:
+            wide["iteration"] = wide.groupby(["env", "baseline", "seed"]).cumcount() + 1
+        curves = cell_curves(wide)
     return Side(label, folder, trials, curves)
+
+
+def read_side(folder: Path, label: str) -> Side:
+    return _run_side(folder, label) if (folder / "experiment.toml").is_file() else _report_side(folder, label)
 
 
 def _bootstrap_difference(a: np.ndarray, b: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
@@ -80,60 +123,94 @@ def _bootstrap_difference(a: np.ndarray, b: np.ndarray, rng: np.random.Generator
     return float(low), float(high)
 
 
-def compare_rows(a: Side, b: Side) -> list[dict[str, Any]]:
-    """One row per (env, baseline, metric) present on both sides."""
-    cells_a = {k for k, _ in a.trials.groupby(["env", "baseline"])}
-    cells_b = {k for k, _ in b.trials.groupby(["env", "baseline"])}
+def _values(side: Side, env: str, baseline: str, metric: str) -> pd.Series:
+    rows = side.trials[(side.trials.env == env) & (side.trials.baseline == baseline)]
+    return rows.set_index("seed")[metric].dropna().astype(float).sort_index()
+
+
+def check_pairable(ref: Side, other: Side) -> list[tuple[str, str, int]]:
+    """The trials ``ref`` and ``other`` share, after checking they are the same trials; raises
+    ``ConfigError`` naming the first reason they are not."""
+    for side in (ref, other):
+        if not side.is_run:
+            raise ConfigError(f"--paired: {side.folder} is a report folder; pairing needs run folders (their config "
+                              "digests and code revisions)")
+        if len(side.revisions) != 1 or side.revisions[0].endswith("-dirty") or side.revisions[0] == "unknown":
+            raise ConfigError(f"--paired: {side.folder} was run at code revision(s) {', '.join(side.revisions)}; "
+                              "pairing needs one clean revision per folder")
+    if ref.revisions != other.revisions:
+        raise ConfigError(f"--paired: {ref.folder} and {other.folder} ran different code ({ref.revisions[0][:12]} vs "
+                          f"{other.revisions[0][:12]}); their seeds are independent draws, compare them unpaired")
+    shared = sorted(set(ref.digests) & set(other.digests))
+    for key in shared:
+        if ref.digests[key] != other.digests[key]:
+            env, baseline, seed = key
+            raise ConfigError(f"--paired: {env} {baseline} seed {seed} has config digest {ref.digests[key][:12]} in "
+                              f"{ref.folder} but {other.digests[key][:12]} in {other.folder}; not the same trial")
+    return shared
+
+
+def compare_rows(ref: Side, other: Side) -> list[dict[str, Any]]:
+    """One row per (env, baseline, metric) present on both sides with ≥ 2 trials each."""
+    cells_a = {k for k, _ in ref.trials.groupby(["env", "baseline"])}
+    cells_b = {k for k, _ in other.trials.groupby(["env", "baseline"])}
     rows = []
     for env, baseline in sorted(cells_a & cells_b):
         for metric in METRICS:
-            xa = a.trials.loc[(a.trials.env == env) & (a.trials.baseline == baseline), metric].dropna().to_numpy(float)
-            xb = b.trials.loc[(b.trials.env == env) & (b.trials.baseline == baseline), metric].dropna().to_numpy(float)
+            xa = _values(ref, env, baseline, metric).to_numpy()
+            xb = _values(other, env, baseline, metric).to_numpy()
             if len(xa) < 2 or len(xb) < 2:
                 continue
             rng = np.random.default_rng(SEED)  # common random numbers: a row does not depend on the others
             low, high = _bootstrap_difference(xa, xb, rng)
-            welch = stats.ttest_ind(xb, xa, equal_var=False)
-            mwu = stats.mannwhitneyu(xb, xa, alternative="two-sided")
+            poi = probability_of_improvement(xb, xa, reps=BOOTSTRAP_REPS, seed=SEED)
+            with warnings.catch_warnings():  # identical sides (a rerun of the same trials): p is NaN, said so
+                warnings.simplefilter("ignore", RuntimeWarning)
+                welch = stats.ttest_ind(xb, xa, equal_var=False)
+                mwu = stats.mannwhitneyu(xb, xa, alternative="two-sided")
             rows.append({
-                "env": env, "baseline": baseline, "metric": metric,
-                f"n {a.label}": len(xa), f"n {b.label}": len(xb),
-                f"mean {a.label}": float(xa.mean()), f"mean {b.label}": float(xb.mean()),
-                f"std {a.label}": float(xa.std(ddof=1)), f"std {b.label}": float(xb.std(ddof=1)),
+                "env": env, "baseline": baseline, "metric": metric, "reference": ref.label, "side": other.label,
+                "n_reference": len(xa), "n_side": len(xb), "mean_reference": float(xa.mean()),
+                "mean_side": float(xb.mean()), "std_reference": float(xa.std(ddof=1)), "std_side": float(xb.std(ddof=1)),
                 "difference": float(xb.mean() - xa.mean()), "ci_low": low, "ci_high": high,
+                "poi": poi.value, "poi_ci_low": poi.low, "poi_ci_high": poi.high,
                 "welch_p": float(welch.pvalue) if np.isfinite(welch.pvalue) else float("nan"),
                 "mannwhitney_p": float(mwu.pvalue),
             })
     return rows
 
 
-def _curve(side: Side, env: str, baseline: str, column: str, rng: np.random.Generator) -> pd.DataFrame | None:
-    if side.curves is None or column not in side.curves.columns:
-        return None
-    c = side.curves[(side.curves.env == env) & (side.curves.baseline == baseline)].dropna(subset=[column])
-    if c.empty:
-        return None
-    wide = c.pivot_table(index="timesteps", columns="seed", values=column)
-    values = wide.to_numpy(float)
-    means = np.nanmean(values, axis=1)
-    idx = rng.integers(0, values.shape[1], size=(1000, values.shape[1]))
-    boot = np.nanmean(values[:, idx], axis=2)  # (timesteps, reps)
-    low, high = np.nanpercentile(boot, [2.5, 97.5], axis=1)
-    return pd.DataFrame({"timesteps": wide.index.to_numpy(), "mean": means, "low": low, "high": high})
+def paired_rows(ref: Side, other: Side, shared: list[tuple[str, str, int]]) -> list[dict[str, Any]]:
+    """Per cell and metric: the same trials in both folders, seed by seed."""
+    rows = []
+    for env, baseline in dict.fromkeys((e, b) for e, b, _ in shared):
+        for metric in METRICS:
+            a, b = _values(ref, env, baseline, metric), _values(other, env, baseline, metric)
+            seeds = sorted(set(a.index) & set(b.index))
+            if not seeds:
+                continue
+            d = b.loc[seeds].to_numpy() - a.loc[seeds].to_numpy()
+            rows.append({"env": env, "baseline": baseline, "metric": metric, "side": other.label,
+                         "paired_seeds": len(seeds), "identical": int(np.sum(d == 0)),
+                         "max_abs_difference": float(np.max(np.abs(d)))})
+    return rows
 
 
-def draw_cell(a: Side, b: Side, env: str, baseline: str, path: Path) -> Path | None:
+def draw_cell(sides: list[Side], env: str, baseline: str, path: Path) -> Path | None:
     fig = new_figure(9.0, 3.4)
     axes = fig.subplots(1, len(CURVES))
     drawn = False
     for ax, (column, title) in zip(axes, CURVES.items(), strict=True):
-        for side, colour in ((a, "#7f7f7f"), (b, "#1f77b4")):
-            curve = _curve(side, env, baseline, column, np.random.default_rng(SEED))
-            if curve is None:
+        for side, colour in zip(sides, SIDE_COLORS, strict=False):
+            if side.curves is None:
                 continue
-            n = len(side.trials[(side.trials.env == env) & (side.trials.baseline == baseline)])
-            ax.plot(curve.timesteps, curve["mean"], color=colour, label=f"{side.label} (n={n})")
-            ax.fill_between(curve.timesteps, curve.low, curve.high, color=colour, alpha=0.2, linewidth=0)
+            c = cell_series(side.curves, env, baseline, column)
+            if c.empty:
+                continue
+            half = 1.96 * c["std"].fillna(0.0) / np.sqrt(c["n"])
+            n = int(c["n"].max())
+            ax.plot(c["timesteps"], c["mean"], color=colour, label=f"{side.label} (n={n})")
+            ax.fill_between(c["timesteps"], c["mean"] - half, c["mean"] + half, color=colour, alpha=0.2, linewidth=0)
             drawn = True
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("env steps", fontsize=9)
@@ -141,7 +218,7 @@ def draw_cell(a: Side, b: Side, env: str, baseline: str, path: Path) -> Path | N
     if not drawn:
         return None
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"{env.removeprefix('pgbaselines/')} · {baseline}: mean over seeds, 95 % bootstrap band", fontsize=10)
+    fig.suptitle(f"{env.removeprefix('pgbaselines/')} · {baseline}: mean over seeds ± 1.96 std/√n", fontsize=10)
     return save_figure(fig, path)
 
 
@@ -149,42 +226,57 @@ def _fmt(x: float) -> str:
     return "–" if not np.isfinite(x) else (f"{x:.3g}" if abs(x) < 1e4 else f"{x:.0f}")
 
 
-def write_comparison(folder_a: Path, folder_b: Path, out: Path, label_a: str = "A", label_b: str = "B") -> Path:
-    """Compare two report folders into ``out``; returns ``out / "compare.md"``."""
-    if label_a == label_b:
-        raise ConfigError(f"--label-a and --label-b must differ, both are {label_a!r}")
-    a, b = _read_side(folder_a, label_a), _read_side(folder_b, label_b)
+def write_comparison(folders: list[Path], out: Path, labels: list[str], paired: bool = False) -> Path:
+    """Compare ``folders`` (the first is the reference) into ``out``; returns ``out / "compare.md"``."""
+    if len(folders) < 2 or len(labels) != len(folders):
+        raise ConfigError(f"give at least two folders and one label per folder, got {len(folders)} folder(s) and "
+                          f"{len(labels)} label(s)")
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"labels must differ, got {', '.join(labels)}")
+    sides = [read_side(f, label) for f, label in zip(folders, labels, strict=True)]
     for folder in (out, out / FIGURES_DIR):  # written only into plain folders, never through a link
         if folder.is_symlink():
             raise ConfigError(f"{folder} is a symbolic link; the comparison writes only into plain folders")
-    rows = compare_rows(a, b)
+    ref = sides[0]
+    pairs = {s.label: check_pairable(ref, s) for s in sides[1:]} if paired else {}
+    rows = [r for s in sides[1:] for r in compare_rows(ref, s)]
     if not rows:
-        raise ConfigError(f"{folder_a} and {folder_b} share no (env, baseline) cell with ≥ 2 trials on each side")
+        raise ConfigError(f"{folders[0]} shares no (env, baseline) cell with ≥ 2 trials on each side with any other")
     out.mkdir(parents=True, exist_ok=True)
     (out / FIGURES_DIR).mkdir(exist_ok=True)
-    table = pd.DataFrame(rows)
-    atomic_write_text(out / "compare.csv", table.to_csv(index=False, float_format="%.6g"))
-    lines = [f"# {label_b} against {label_a}", "",
-             f"- {label_a}: `{folder_a}` ({len(a.trials)} trials)",
-             f"- {label_b}: `{folder_b}` ({len(b.trials)} trials)",
-             f"- written by `pgbaselines compare` at git revision `{git_revision()}`",
-             f"- difference = mean {label_b} − mean {label_a}, 95 % percentile bootstrap of independent resamples "
-             f"({BOOTSTRAP_REPS} replicates); p-values of Welch's t-test and the Mann–Whitney U test, two-sided. "
-             "Seeds are not paired across the two sides.", ""]
-    header = ["env", "baseline", "metric", f"{label_a} mean ± std (n)", f"{label_b} mean ± std (n)",
-              "difference [95 % CI]", "Welch p", "Mann–Whitney p"]
+    atomic_write_text(out / "compare.csv", pd.DataFrame(rows).to_csv(index=False, float_format="%.6g"))
+    lines = [f"# {', '.join(s.label for s in sides[1:])} against {ref.label}", ""]
+    lines += [f"- {s.label}: `{s.folder}` ({'run folder, code ' + ', '.join(s.revisions) if s.is_run else 'report'}; "
+              f"{len(s.trials)} trials that count)" for s in sides]
+    lines += [f"- written by `pgbaselines compare` at git revision `{git_revision()}`",
+              f"- difference = mean side − mean {ref.label}, 95 % percentile bootstrap of independent resamples "
+              f"({BOOTSTRAP_REPS} replicates); P(side > {ref.label}) over pairs of seeds with rliable's bootstrap "
+              "interval; p-values of Welch's t-test and the Mann–Whitney U test, two-sided. "
+              + ("Seeds are paired below only where they are the same trial (same code, same config digest)."
+                 if paired else "Seeds are not paired across folders."), ""]
+    header = ["env", "baseline", "metric", "side", f"{ref.label} mean ± std (n)", "side mean ± std (n)",
+              "difference [95 % CI]", f"P(side > {ref.label}) [95 % CI]", "Welch p", "Mann–Whitney p"]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for r in rows:
         lines.append("| " + " | ".join([
-            r["env"].removeprefix("pgbaselines/"), r["baseline"], METRICS[r["metric"]],
-            f"{_fmt(r[f'mean {label_a}'])} ± {_fmt(r[f'std {label_a}'])} ({r[f'n {label_a}']})",
-            f"{_fmt(r[f'mean {label_b}'])} ± {_fmt(r[f'std {label_b}'])} ({r[f'n {label_b}']})",
+            r["env"].removeprefix("pgbaselines/"), r["baseline"], METRICS[r["metric"]], r["side"],
+            f"{_fmt(r['mean_reference'])} ± {_fmt(r['std_reference'])} ({r['n_reference']})",
+            f"{_fmt(r['mean_side'])} ± {_fmt(r['std_side'])} ({r['n_side']})",
             f"{_fmt(r['difference'])} [{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}]",
+            f"{r['poi']:.2f} [{r['poi_ci_low']:.2f}, {r['poi_ci_high']:.2f}]",
             _fmt(r["welch_p"]), _fmt(r["mannwhitney_p"])]) + " |")
+    if paired:
+        paired_table = [r for s in sides[1:] for r in paired_rows(ref, s, pairs[s.label])]
+        lines += ["", "## The same trials, seed by seed", "",
+                  "| env | baseline | metric | side | paired seeds | identical | max |difference| |",
+                  "|---|---|---|---|---|---|---|"]
+        lines += [f"| {r['env'].removeprefix('pgbaselines/')} | {r['baseline']} | {METRICS[r['metric']]} | "
+                  f"{r['side']} | {r['paired_seeds']} | {r['identical']} | {_fmt(r['max_abs_difference'])} |"
+                  for r in paired_table]
     lines += ["", "## Learning curves", ""]
     for env, baseline in dict.fromkeys((r["env"], r["baseline"]) for r in rows):
         name = f"compare_{env.removeprefix('pgbaselines/')}_{baseline}.png".replace("/", "_")
-        if draw_cell(a, b, env, baseline, out / FIGURES_DIR / name) is not None:
+        if draw_cell(sides, env, baseline, out / FIGURES_DIR / name) is not None:
             lines += [f"![{env} {baseline}]({FIGURES_DIR}/{name})", ""]
     path = out / "compare.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
