@@ -171,7 +171,8 @@ def compare_rows(ref: Side, other: Side) -> list[dict[str, Any]]:
             rows.append({
                 "env": env, "baseline": baseline, "metric": metric, "reference": ref.label, "side": other.label,
                 "n_reference": len(xa), "n_side": len(xb), "mean_reference": float(xa.mean()),
-                "mean_side": float(xb.mean()), "std_reference": float(xa.std(ddof=1)), "std_side": float(xb.std(ddof=1)),
+                "mean_side": float(xb.mean()), "std_reference": float(xa.std(ddof=1)),
+                "std_side": float(xb.std(ddof=1)),
                 "difference": float(xb.mean() - xa.mean()), "ci_low": low, "ci_high": high,
                 "poi": poi.value, "poi_ci_low": poi.low, "poi_ci_high": poi.high,
                 "welch_p": float(welch.pvalue) if np.isfinite(welch.pvalue) else float("nan"),

@@ -118,7 +118,7 @@ def test_run_folders_side_by_side_and_paired_only_when_the_same_trials(tmp_path:
     assert "Seeds are not paired" in path.read_text()
     text = write_comparison([a, b], tmp_path / "paired", ["A", "B"], paired=True).read_text()
     assert "## The same trials, seed by seed" in text and "| CarNav-v1 | vpi | success rate | B | 3 | 3 | 0 |" in text
-    with pytest.raises(ConfigError, match="seed 0 has config digest .* not the same trial"):
+    with pytest.raises(ConfigError, match=r"seed 0 has config digest .* not the same trial"):
         write_comparison([a, other], tmp_path / "refused", ["A", "C"], paired=True)
     _set_revision(b, "1" * 40)
     with pytest.raises(ConfigError, match="ran different code"):
