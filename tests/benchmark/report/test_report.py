@@ -261,3 +261,44 @@ def test_numbers_that_round_to_zero_print_without_a_sign():
 
     assert [fmt(-0.3, "final_return"), fmt(-0.004, "success_rate"), fmt(-0.6, "final_return")] == ["0", "0.00", "-1"]
     assert fmt(-400.0, "final_return") == "-400" and fmt(-0.01, "trap_rate") == "-0.01"
+
+
+# ---- claims and excluded seeds in a real run folder ---------------------------------------------------
+def _with_tables(source: Path, target: Path, tables: dict[str, list[dict]]) -> Path:
+    """A copy of a run folder whose experiment.toml also declares ``tables`` (claims and excluded
+    seeds change no trial's digest, so every trial stays complete)."""
+    import tomllib
+
+    import tomli_w
+
+    shutil.copytree(source, target, ignore=shutil.ignore_patterns("report"))
+    document = tomllib.loads((target / "experiment.toml").read_text())
+    (target / "experiment.toml").write_text(tomli_w.dumps({**document, **tables}))
+    return target
+
+
+def test_excluded_seeds_are_listed_and_never_counted(run_dir: Path, tmp_path: Path):
+    claim = {"id": "vpi-fails", "kind": "value", "env": ENV, "baseline": "vpi", "metric": "success_rate",
+             "value": 0.0, "source": "Fig. 7", "text": "PPO struggles"}
+    folder = _with_tables(run_dir, tmp_path / "excluded", {
+        "claim": [claim], "excluded_seeds": [{"seeds": [1], "reason": "it chose the task"}]})
+    text = write_report(folder, reps=REPS, maps=False).read_text()
+    trials = pd.read_csv(folder / "report" / "trials.csv")
+    assert trials["seed"].tolist() == [0, 1] and trials["counted"].tolist() == [True, False]
+    summary = pd.read_csv(folder / "report" / "summary.csv")
+    assert summary[["n_trials", "n_planned"]].values.tolist() == [[1, 1]]
+    assert "| 1 | every env | it chose the task | 1 |" in text  # seeds, envs, why, trials set aside
+    assert "| `pgbaselines/CarNav-v1` | 1/1 |" in text
+    assert "## The paper's claims beside ours" in text
+    assert "| vpi-fails |" in text and "Inconclusive: 1 seed(s) < 5" in text
+    cells = pd.read_csv(folder / "report" / "cell_curves.csv.gz")
+    assert (cells["n"] == 1).all()  # seed 1 is in no curve either
+
+
+def test_a_claim_reads_a_figure_the_oc_trials_recorded(oc_run: tuple[Path, Path], tmp_path: Path):
+    folder, _ = oc_run
+    claim = {"id": "v-start", "kind": "above", "env": ENV, "baseline": "oc", "of": "baseline_info",
+             "metric": "oc_acceptance_v_start", "value": -1e9, "source": "Fig. 4", "text": "a value map"}
+    copy = _with_tables(folder, tmp_path / "claims", {"claim": [claim]})
+    text = write_report(copy, reps=REPS, maps=False).read_text()
+    assert "1 agrees, 0 disagrees, 0 inconclusive" in text and "the same in all 1 trial(s)" in text
