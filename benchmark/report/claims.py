@@ -20,7 +20,8 @@ A claim whose data the run did not record (a missing series, acceptance figure o
 shorter than the claim's window) is *inconclusive*, saying what is missing; so is one with fewer
 than ``MIN_SEEDS`` seeds, whose bootstrap interval means little. Beside each relation the
 seeds per arm at which it would be decided with 80 % power (``pgbaselines.report.power``); beside
-each value claim the seeds at which its CI would meet the width rule (half-width ∝ 1/√n).
+a value claim the seeds at which its CI would meet the width rule, beside a bound those at which
+the CI would clear the bound if the mean stayed where it is (both: half-width ∝ 1/√n).
 """
 
 from __future__ import annotations
@@ -207,11 +208,14 @@ def _single(claim: Claim, values: np.ndarray, note: str, reps: int, seed: int) -
                                       "excluded a different value."), decide
     bound = _fmt(v, rate)
     below = claim.kind == "below"
+    half, gap = (est.high - est.low) / 2, abs(est.value - v)
+    need = n if half < gap else (math.ceil(n * (half / gap) ** 2) if gap > 0 else None)
+    decide = "–" if shared or need is None else (f"{need} ✓" if need <= n else str(need))
     if (est.high < v) if below else (est.low > v):
-        return ours, "agrees", f"Agrees: {where} lies entirely {claim.kind} {bound}.", "–"
+        return ours, "agrees", f"Agrees: {where} lies entirely {claim.kind} {bound}.", decide
     if (est.low >= v) if below else (est.high <= v):
-        return ours, "disagrees", f"Disagrees: {where} lies entirely {'above' if below else 'below'} {bound}.", "–"
-    return ours, "inconclusive", f"Inconclusive: {where} contains {bound}.", "–"
+        return ours, "disagrees", f"Disagrees: {where} lies entirely {'above' if below else 'below'} {bound}.", decide
+    return ours, "inconclusive", f"Inconclusive: {where} contains {bound}.", decide
 
 
 def _relation(claim: Claim, values: dict[str, np.ndarray], reps: int, seed: int) -> tuple[str, str, str, str]:

@@ -280,7 +280,8 @@ def claim_lines(checks: list[ClaimCheck]) -> list[str]:
              "probability of improvement has its CI above 0.5 and disagrees when one lies below. A claim whose "
              f"data the run did not record, or with fewer than {MIN_SEEDS} seeds, is inconclusive. "
              "*Seeds to decide*: for a relation, the seeds per arm for 80 % power (method below); for a value, the "
-             "seeds at which the CI would meet the width rule (half-width ∝ 1/√n); ✓ when this grid has them.", ""]
+             "seeds at which the CI would meet the width rule; for a bound, those at which the CI would clear it "
+             "if the mean stayed (both: half-width ∝ 1/√n); ✓ when this grid has them.", ""]
     rows = [[c.id, f"`{c.env}`", c.claim, c.source, c.paper, c.ours, c.n, f"**{c.verdict}**", c.decide_at]
             for c in checks]
     lines += _table(["claim", "env", "paper's words", "where", "paper", "ours [95 % CI]", "seeds", "verdict",

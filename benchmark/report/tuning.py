@@ -22,6 +22,7 @@ from matplotlib.ticker import MaxNLocator
 from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.load import RunData
 from pgbaselines.report.markdown import _table, _wall_time, fmt_est
+from pgbaselines.report.power import needed_text, seeds_needed
 from pgbaselines.report.stats import probability_of_improvement
 from pgbaselines.report.style import new_figure, palette, save_figure, style_axes
 from pgbaselines.run.store import env_slug
@@ -144,7 +145,8 @@ def tuning_lines(run: RunData, cells: list[CellSummary], out: Path, fig_dir: Pat
              f"`{tuned.get('metric')}` (mean over the tuning seeds), pruner `{tuned.get('pruner')}`. Tuned = each "
              f"cell's best counted trial. Both settings are evaluated here on the evaluation seeds "
              f"{', '.join(map(str, run.seeds))}, disjoint from the tuning seeds: mean [95 % CI] and "
-             "P(tuned > default) over pairs of seeds (0.5 = no difference) [95 % CI].", ""]
+             "P(tuned > default) over pairs of seeds (0.5 = no difference) [95 % CI], beside it the seeds per arm "
+             "for 80 % power (`pgbaselines.report.power`; ✓: this grid has them).", ""]
     lines += _tuning_invocations(tuned)
     lines += ["Files: `tuning_trials.csv` (every tuning trial: state, objective, per-seed values, settings; "
               "`counted` marks the trials of the budget), `tuning_importances.csv`.", ""]
@@ -162,14 +164,17 @@ def tuning_lines(run: RunData, cells: list[CellSummary], out: Path, fig_dir: Pat
             for metric, _ in METRICS:
                 poi = (probability_of_improvement(t.values[metric], d.values[metric], reps=reps, seed=seed)
                        if d.values and t.values else None)
-                row += [fmt_est(d.mean.get(metric), metric), fmt_est(t.mean.get(metric), metric), fmt_est(poi, "poi")]
+                power = (needed_text(seeds_needed(t.values[metric], d.values[metric], seed=seed),
+                                     min(d.n_trials, t.n_trials)) if poi is not None else "–")
+                row += [fmt_est(d.mean.get(metric), metric), fmt_est(t.mean.get(metric), metric), fmt_est(poi, "poi"),
+                        power]
             best = tuned.get("best", {}).get(env, {}).get(default, {})
             start = f"{best['defaults_value']:.4g}" if "defaults_value" in best else "–"
             objective = f"{start} → {best['value']:.4g} (trial {best['trial']})" if "value" in best else "–"
             rows.append([*row, objective, _settings(run, env, tuned_name)])
         header = ["baseline", "n (default/tuned)"]
         for _, label in METRICS:
-            header += [f"default {label}", f"tuned {label}", f"P(tuned > default), {label}"]
+            header += [f"default {label}", f"tuned {label}", f"P(tuned > default), {label}", "seeds/arm"]
         lines += _table([*header, "tuning objective: defaults → best", "tuned settings"], rows)
         for title, draw, why in (
             ("Optimisation history", lambda env=env, names=names: _history(env, trials, names, str(

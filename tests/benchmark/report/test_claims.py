@@ -141,8 +141,10 @@ def test_bounds_and_sums_of_metrics():
                "value": 0.11, "source": "Table II (implied)", "text": "t"}
     check = _check(neither, rows)
     assert check.verdict == "disagrees" and check.ours.startswith("0.62 [")  # mean of c + t: 0.625
-    assert _check({**neither, "value": 0.9}, rows).verdict == "agrees"
-    assert _check({**neither, "value": 0.63}, rows).verdict == "inconclusive"
+    check = _check({**neither, "value": 0.9}, rows)
+    assert check.verdict == "agrees" and check.decide_at == "6 ✓"
+    check = _check({**neither, "value": 0.63}, rows)  # the mean 0.625 lies 0.005 from the bound
+    assert check.verdict == "inconclusive" and int(check.decide_at) > 6
     above = {**neither, "kind": "above", "metric": "success_rate", "minus": "trap_rate", "value": 0.0}
     assert _check(above, rows).verdict == "agrees"  # success − trap > 0 on every seed
 
