@@ -52,6 +52,7 @@ def test_tuned_experiment_round_trip(tmp_path, tiny):
     text = report.read_text()
     section = text[text.index("## Default against tuned settings"):]
     assert "P(tuned > default), final return" in section and "| **stein** | 2/2 |" in section
+    assert "seeds/arm" in section  # the power of each tuned-vs-default comparison
     assert "phi_lr = " in section and "ppo.learning_rate = " in section
     for figure in ("tuning_history_Pendulum-v1.png", "tuning_importances_Pendulum-v1.png"):
         assert f"figures/{figure}" in section and (tmp_path / "report" / "figures" / figure).is_file()
