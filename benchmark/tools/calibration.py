@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from pgbaselines.envs.config_tools import build_config
+from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
 from pgbaselines.run.config import ConfigError, experiment_from_document, load_document
 from pgbaselines.run.store import atomic_write_json, atomic_write_text, write_csv
 
@@ -143,6 +144,10 @@ def candidate_experiment(plan: CalibrationPlan, cand: Candidate) -> Any:
     doc["env"] = {**dict(doc.get("env", {})), cand.env: {**dict(doc.get("env", {}).get(cand.env, {})), **env_cfg}}
     doc["ppo"] = {**dict(doc.get("ppo", {})), **ppo}
     doc.pop("ppo_overrides", None)
+    # the experiment's claims and excluded seeds are about its own grid: the control arm of a
+    # calibration checks no claim, and its seeds are the very ones the experiment excludes
+    for key in (CLAIM_KEY, EXCLUDED_KEY):
+        doc.pop(key, None)
     return experiment_from_document(doc)
 
 

@@ -11,7 +11,14 @@ from typer.testing import CliRunner
 
 from pgbaselines.cli import app
 from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.tools.calibration import EnvTarget, calibrate, load_plan, precondition, write_calibration_report
+from pgbaselines.tools.calibration import (
+    EnvTarget,
+    calibrate,
+    candidate_experiment,
+    load_plan,
+    precondition,
+    write_calibration_report,
+)
 
 QUAD = "pgbaselines/QuadTrap-v1"
 TINY_EXPERIMENT = """
@@ -65,6 +72,11 @@ def test_packaged_plan_loads_and_names_every_open_choice():
     assert {c.config["thrust_min"] for c in quad} == {5.0, 7.0}  # all three of the authors' ranges
     assert {(c.config["thrust_min"], c.config["thrust_max"]) for c in quad} == {(7.0, 10.0), (7.0, 12.0), (5.0, 11.0)}
     assert any(c.ablation_of for c in plan.candidates)
+    # every candidate's control arm loads, without the paper's claims and excluded seeds (its seeds
+    # are the ones the paper excludes; the claims name baselines the control arm does not run)
+    for cand in plan.candidates:
+        exp = candidate_experiment(plan, cand)
+        assert exp.baselines == ("vpi",) and "claim" not in exp.raw and "excluded_seeds" not in exp.raw
 
 
 @pytest.mark.parametrize(("body", "message"), [
