@@ -281,3 +281,24 @@ def test_every_seed_a_calibration_chose_on_is_excluded_from_its_experiment():
                 for seed in plan["seeds"]:
                     if seed in exp.seeds:
                         assert any(e.covers(env, seed) for e in excluded), (name, env, seed)
+
+
+# ---- the report's per-cell curves ----------------------------------------------------------------
+def test_cell_curves_do_not_grow_with_the_seeds():
+    from pgbaselines.report.cell_curves import cell_curves
+
+    def wide(seeds: int) -> pd.DataFrame:
+        rng = np.random.default_rng(seeds)
+        return pd.DataFrame([{"env": CAR, "baseline": b, "seed": s, "iteration": i, "timesteps": 64 * i,
+                              "rollout/episode_return": rng.normal(), "eval/return": rng.normal() if i % 2 else np.nan}
+                             for b in ("vpi", "oc") for s in range(seeds) for i in range(1, 7)])
+
+    few, many = cell_curves(wide(3)), cell_curves(wide(30))
+    assert len(few) == len(many) == 2 * (6 + 3)  # cells × (every iteration + the evaluated ones)
+    assert many["n"].max() == 30 and set(many["baseline"]) == {"vpi", "oc"}
+    assert many["baseline"].tolist()[:9] == ["vpi"] * 9  # grid order: the first cell first
+    data = wide(30)
+    cell = data[(data.baseline == "oc") & (data.iteration == 3)]["rollout/episode_return"]
+    row = many[(many.baseline == "oc") & (many.iteration == 3) & (many.series == "rollout/episode_return")].iloc[0]
+    assert row["mean"] == pytest.approx(cell.mean()) and row["p25"] == pytest.approx(np.quantile(cell, 0.25))
+    assert row["std"] == pytest.approx(cell.std(ddof=1))
