@@ -16,7 +16,9 @@ A trial is complete when its folder passes ``trial_files.trial_problem`` (every 
 is consistent with the stored config and its digest). A folder without ``result.json`` is
 half-written and is redone from scratch on resume; one with a ``result.json`` that fails the
 check is moved aside to ``RUN_DIR/damaged/`` and redone; a complete trial is never redone. A
-run folder holding a different experiment is refused unless ``force``.
+run folder holding a different experiment is refused unless ``force`` (one that differs only in
+what the report alone reads — claims, excluded seeds, bootstrap replicates — resumes and records
+the new values).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import shutil
 import subprocess
 import sys
 import time
+import tomllib
 from collections.abc import Iterable, Mapping
 from importlib import metadata
 from pathlib import Path
@@ -40,7 +43,8 @@ import tomli_w
 from pgbaselines.envs.atomic_io import atomic_write_bytes as atomic_write_bytes
 from pgbaselines.envs.atomic_io import atomic_write_text
 from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.run.config import Experiment, TrialConfig
+from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
+from pgbaselines.run.config import BOOTSTRAP_REPS_KEY, Experiment, TrialConfig
 from pgbaselines.run.json_files import atomic_write_json as atomic_write_json
 
 # the trial folder's layout and its completeness check, re-exported for the runner and the report
@@ -93,6 +97,16 @@ def machine_facts() -> dict[str, Any]:
     }
 
 
+# what only the report reads: a run folder whose experiment differs in these alone holds the same
+# trials, resumes, and records the new values (so the report states the current claims)
+REPORT_ONLY_KEYS = (CLAIM_KEY, EXCLUDED_KEY, BOOTSTRAP_REPS_KEY)
+
+
+def _trial_part(text: str) -> dict[str, Any]:
+    """An experiment.toml without its report-only keys."""
+    return {k: v for k, v in tomllib.loads(text).items() if k not in REPORT_ONLY_KEYS}
+
+
 class RunStore:
     """A run folder for one experiment."""
 
@@ -106,8 +120,9 @@ class RunStore:
         new_toml = tomli_w.dumps(dict(experiment.raw))
         if toml_path.exists():
             try:
-                same = toml_path.read_text() == new_toml
-            except (OSError, UnicodeDecodeError):
+                old_toml = toml_path.read_text()
+                same = old_toml == new_toml or _trial_part(old_toml) == _trial_part(new_toml)
+            except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
                 same = False  # unreadable: treated as another experiment
             if not same and not force:
                 raise ConfigError(

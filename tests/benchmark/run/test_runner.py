@@ -93,6 +93,18 @@ def test_folder_with_another_experiment_is_refused_unless_forced(tmp_path):
     assert len(summary.completed) == 1  # the digest changed, so the trial is redone
 
 
+def test_a_change_of_what_only_the_report_reads_resumes_and_is_recorded(tmp_path):
+    """New bootstrap replicates (or claims, or excluded seeds) on a finished run: the trials are
+    the same, nothing is redone, and experiment.toml records the new value for the report."""
+    run_experiment(experiment_from_document({**DOC, "seeds": [0]}), tmp_path, workers=1, console=QUIET)
+    result = tmp_path / "Pendulum-v1" / "vpi" / "seed-0" / "result.json"
+    kept = result.stat().st_mtime_ns
+    summary = run_experiment(experiment_from_document({**DOC, "seeds": [0], "bootstrap_reps": 1000}), tmp_path,
+                             workers=1, console=QUIET)
+    assert summary.skipped == 1 and not summary.completed and result.stat().st_mtime_ns == kept
+    assert "bootstrap_reps = 1000" in (tmp_path / "experiment.toml").read_text()
+
+
 def test_kill_9_of_the_process_group_then_resume(tmp_path):
     """`kill -9` of the whole `pgbaselines run` process group mid-grid; the rerun finishes it."""
     exp_file = tmp_path / "exp.toml"
