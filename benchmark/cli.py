@@ -108,6 +108,8 @@ def run_command(
     address: Annotated[str | None, typer.Option(help="Ray cluster address (with --backend ray).")] = None,
     force: Annotated[bool, typer.Option(help="Reuse a run folder that holds a different experiment.")] = False,
     report: Annotated[bool, typer.Option(help="Write the report of the run folder at the end.")] = True,
+    max_cell_seeds: Annotated[int | None, typer.Option(
+        help="Vectorised engine: at most this many seeds of a cell per process (less lost to an interrupt).")] = None,
 ) -> None:
     """Run (or resume) an experiment grid: env × baseline × seed trials."""
     from pgbaselines.run.config import load_experiment
@@ -129,7 +131,7 @@ def run_command(
     run_dir = out or Path("runs") / exp.name
     summary = run_experiment(
         exp, run_dir, workers=workers, backend=backend, address=address, force=force,
-        command=["pgbaselines", *sys.argv[1:]],
+        command=["pgbaselines", *sys.argv[1:]], max_cell_seeds=max_cell_seeds,
     )
     print(
         f"{len(summary.completed)} trial(s) run, {summary.skipped} already complete, {len(summary.failed)} failed "

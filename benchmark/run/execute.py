@@ -17,10 +17,20 @@ from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.store import RunStore, atomic_write_text
 
 
-def work_units(pending: list[TrialConfig], workers: int) -> list[list[TrialConfig]]:
+def work_units(pending: list[TrialConfig], workers: int, max_cell_seeds: int | None = None) -> list[list[TrialConfig]]:
     """Pending trials grouped into units: each sb3 trial alone; the vectorised trials of one cell
     together, split into equal chunks when there are fewer cells than workers (so that
-    ``--workers 2`` on one cell still uses two processes). Units keep the grid's order."""
+    ``--workers 2`` on one cell still uses two processes) and into chunks of at most
+    ``max_cell_seeds`` seeds if given (a cell saves its seeds when it ends, so smaller units lose
+    less to an interrupt and hold less memory; a seed's numbers do not depend on its unit). Units
+    keep the grid's order."""
+    units = _cell_units(pending, workers)
+    if max_cell_seeds is None:
+        return units
+    return [unit[i:i + max_cell_seeds] for unit in units for i in range(0, len(unit), max_cell_seeds)]
+
+
+def _cell_units(pending: list[TrialConfig], workers: int) -> list[list[TrialConfig]]:
     cells: dict[str, list[TrialConfig]] = {}
     units: list[list[TrialConfig]] = []
     for trial in pending:

@@ -191,21 +191,26 @@ def run_experiment(
     force: bool = False,
     command: list[str] | None = None,
     console: Console | None = None,
+    max_cell_seeds: int | None = None,
 ) -> RunSummary:
-    """Run every missing trial of ``experiment`` into ``run_dir``."""
+    """Run every missing trial of ``experiment`` into ``run_dir`` (``max_cell_seeds``: at most
+    that many seeds of a vectorised cell per unit of work, ``execute.work_units``)."""
     if backend not in BACKENDS:
         raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     console = console or Console(stderr=True)
+    if max_cell_seeds is not None and max_cell_seeds < 1:
+        raise ConfigError(f"--max-cell-seeds must be >= 1, got {max_cell_seeds}")
     check_requirements(experiment.trials())  # every trial config resolved and checked before anything is written
     with RunLock(run_dir, command or sys.argv):
-        return _run_locked(experiment, run_dir, workers, backend, address, force, command, console)
+        return _run_locked(experiment, run_dir, workers, backend, address, force, command, console, max_cell_seeds)
 
 
 def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: str, address: str | None,
-                force: bool, command: list[str] | None, console: Console) -> RunSummary:
+                force: bool, command: list[str] | None, console: Console,
+                max_cell_seeds: int | None = None) -> RunSummary:
     store = RunStore(run_dir)
     store.prepare(experiment, command or sys.argv, force=force)
     trials = experiment.trials()
@@ -228,10 +233,10 @@ def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: st
         if backend == "ray":
             from pgbaselines.run.ray_backend import run_on_ray
 
-            run_on_ray(work_units(pending, workers), run_dir, address=address, on_start=display.started,
+            run_on_ray(work_units(pending, workers, max_cell_seeds), run_dir, address=address, on_start=display.started,
                        on_done=on_done)
         else:
-            _run_local(work_units(pending, workers), run_dir, workers, display.started, on_done)
+            _run_local(work_units(pending, workers, max_cell_seeds), run_dir, workers, display.started, on_done)
 
     summary.wall_seconds = time.perf_counter() - started
     store.finish_invocation(summary.wall_seconds, len(pending))

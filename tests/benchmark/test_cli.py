@@ -54,6 +54,7 @@ def _snapshot(root) -> dict[str, bytes]:
         (["report", "/no/such/run"], "is not a run folder"),
         (["show-env", "Nope-v0"], "unknown env 'Nope-v0'"),
         (["run", "quick", "--workers", "0"], "--workers must be >= 1"),
+        (["run", "quick", "--max-cell-seeds", "0"], "--max-cell-seeds must be >= 1"),
         (["run", "quick", "--seeds", ","], "--seeds"),
         (["run", "quick", "--envs", ","], "--envs: ',' names nothing"),
         (["run", "quick", "--set", "ppo.clip_range=-0.2"], "ppo.clip_range must be > 0"),

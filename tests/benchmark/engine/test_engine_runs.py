@@ -44,6 +44,9 @@ def test_units_are_cells_chunked_to_fill_the_workers() -> None:
     assert sorted(len(u) for u in work_units(trials, workers=4)) == [2, 2, 2, 2]
     sb3 = experiment_from_document({**doc, "engine": "sb3"}).trials()
     assert [len(u) for u in work_units(sb3, workers=2)] == [1] * 8
+    capped = work_units(trials, workers=1, max_cell_seeds=3)
+    assert [[t.seed for t in u] for u in capped] == [[0, 1, 2], [3], [0, 1, 2], [3]]
+    assert all(len({t.env_id for t in u}) == 1 for u in capped)
 
 
 @pytest.mark.parametrize(("change", "message"), [
