@@ -2,7 +2,9 @@
 
 The authors' PPO (OpenAI baselines ``ppo1``) normalises observations inside the policy network
 with a running mean and standard deviation and clips them to ±5; the statistics are updated
-once per iteration from the rollout's observations, before the optimisation epochs. Doing it in
+once per iteration from the rollout's observations, after the optimisation epochs (so the
+epochs' probability ratios start at 1 against the log-probabilities the rollout stored; the next
+rollout uses the new statistics; ``BaselinePPO.train``). Doing it in
 the policy (a features extractor) rather than with SB3's ``VecNormalize`` keeps the rollout
 buffer raw, so a baseline that reads the state (V_oc, Stein's φ, Q-Prop's Q_w) sees raw
 observations, and the statistics are saved with the policy's ``state_dict``.
