@@ -11,39 +11,14 @@ auto-resets, as in training, with the row keys of ``perf_envs.env_perf_table``:
 - ``parking-v0`` ``single``: highway-env's own parking env (built-in observation and reward,
   pandas inside), for reference.
 
-Measured on the 2-core machine (highway-env 1.12.1, other engineers' jobs running, load ≈ 3;
-best chunk / mean over 2 s of each row, two runs):
-
-| row | env-steps/s best | mean |
-|---|---|---|
-| HighwayNav single | 6,600–7,400 | 4,000–4,700 |
-| HighwayNav SubprocVecEnv ×2 (wall clock) | 4,100–4,400 | 2,100–2,800 |
-| HighwayNav DummyVecEnv ×64 | 7,200–7,900 | 3,700–4,600 |
-| CarNav-v1 single (numpy, same harness) | 11,500–12,200 | 10,700–11,100 |
-| CarNav-v1 batched ×64 (numpy) | 376,000–383,000 | 317,000–348,000 |
-| highway-env parking-v0 single | 250–280 | 220–250 |
-
-The best/mean spread is mostly the scene, not noise: a chunk spent next to an obstacle runs
-highway-env's polygon test every sub-step, one in the open does not. So HighwayNav is ≈ 2.5×
-slower than CarNav as a single env (mean), ≈ 75× slower than CarNav's numpy batch of 64 per
-env-step, and ≈ 18× faster than highway-env's parking env. SubprocVecEnv ×2 gained nothing here:
-with both cores already busy, the pipe round trip per step and the contention eat the second
-process. In training it hardly matters: at the paper's PPO settings (1 env × 1024 steps,
-minibatch 64, 10 epochs) ``BaselinePPO`` + vpi runs ≈ 920 env-steps/s of CPU on HighwayNav and
-≈ 930 on CarNav — PPO's update dominates, the env is ≈ 20 % of a training run.
-
-Where the time goes (``profile_highway()``, cProfile of 10,000 single-env steps, cumulative):
-≈ 66 % in highway-env's ``Road.step`` (3 sub-steps per env step) — ≈ 42 % collision handling
-(``RoadObject._is_colliding``: the bounding-circle pre-check, one ``np.linalg.norm`` per object
-handed to the road, ≈ 5 %; near an object the separating-axis test
-``utils.are_polygons_intersecting`` ≈ 21 % and ``polygon()`` rebuilt for both parties ≈ 13 %) and
-≈ 23 % ``Vehicle.step``, of which ≈ 17 % is ``on_state_update``'s closest-lane lookup; ≈ 19 % our
-observation (numpy ray casting ≈ 15 %); ≈ 13 % the env's own step, the info dict and gymnasium's
-wrappers. Two choices keep it there: the env's broad phase (``HighwayNavConfig.broad_phase``)
-hands the road only the objects within reach of the car this step (≈ 1.6–1.9× faster, identical
-results — a test checks it), and the walls are cut into 10 m pieces so that the pre-check rejects
-all but the nearest pieces (four whole walls pass it everywhere and cost polygon tests every
-sub-step: ≈ 5× slower).
+Figures: the README's speed table (``pgbaselines perf envs``); ``profile_highway()`` shows where a
+single env's time goes (cProfile of 10,000 steps). Most of it is highway-env's ``Road.step``
+(collision handling, the vehicle's closest-lane lookup), then our ray-cast observation. Two
+choices of the env keep the collision part down: its broad phase
+(``HighwayNavConfig.broad_phase``) hands the road only the objects within reach of the car this
+step (identical results, a test checks it), and the walls are cut into 10 m pieces so that
+highway-env's bounding-circle pre-check rejects all but the nearest pieces (four whole walls
+pass it everywhere and cost a polygon test every sub-step).
 """
 
 from __future__ import annotations
