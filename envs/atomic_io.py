@@ -1,28 +1,117 @@
-"""Atomic writes of files and folders: a reader sees the old version or the whole new one, never half.
+"""The suite's one write path: every file it writes goes through here, atomically, never
+through a symbolic link, and never from a worker whose parent died.
 
-Used by the run store (``pgbaselines.run.store``: config.json, result.json, CSVs, the report's
-files) and by the OC cache (``pgbaselines.baselines.oc.cache``: one folder per entry). It lives
-in ``envs`` for the reason ``config_tools`` does: ``envs`` is the bottom layer, which both
-``baselines`` and ``benchmark`` import and which imports nothing of theirs (``baselines`` must not
-import ``benchmark``), so this is the one place both layers can share.
+Used by the run store (``pgbaselines.run.store``: config.json, result.json, CSVs, the lock),
+the report, tuning and calibration outputs, figures and the OC cache
+(``pgbaselines.baselines.oc.cache``: one folder per entry); ``tests/test_layout.py`` fails if
+other code writes files another way. It lives in ``envs`` for the reason ``config_tools`` does:
+``envs`` is the bottom layer, which both ``baselines`` and ``benchmark`` import and which
+imports nothing of theirs, so this is the one place both layers can share.
 
-How: the new content goes into a temporary file (or folder) in the destination's own folder — the
-same file system, so ``os.replace`` is one atomic rename — is flushed and fsync'ed, gets the mode
-a plain ``open()`` would have given it under the process umask (``tempfile`` creates 0600 files
-and 0700 folders, which would hide them from the group or other users of a shared folder), and is
-renamed into place. On any error the temporary file or folder is removed.
+Atomic: the new content goes into a temporary file (or folder) in the destination's own folder —
+the same file system, so ``os.replace`` is one atomic rename — is flushed and fsync'ed, gets the
+mode a plain ``open()`` would have given it under the process umask (``tempfile`` creates 0600
+files and 0700 folders, which would hide them from the group or other users of a shared
+folder), and is renamed into place. On any error the temporary file or folder is removed. The
+one exception is ``append_text`` (a trial's progress.csv, one row per iteration, watched while
+it grows): those files are complete only once the trial's result.json exists, which is atomic.
+
+No links: a command names its output roots (``output_root``: the run folder, the report
+folder, …); a write refuses a symbolic link at the target or at any folder between the
+innermost root holding it and the target (``ConfigError`` naming the link), so nothing placed
+in a run folder can redirect a write outside it. The root itself may be a link: the user chose it.
+
+No orphans: a worker process calls ``exit_with_parent``; if its parent dies (``kill -9``) the
+kernel kills it (Linux ``PR_SET_PDEATHSIG``), and every write first checks that the parent is
+still the one it started under, so an orphan never writes after the parent's lock is gone.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import fcntl
 import os
 import shutil
+import signal
+import stat
+import sys
 import tempfile
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from pgbaselines.envs.config_tools import ConfigError
 
+_roots: list[str] = []
+_parent: int | None = None
+
+
+# ---- output roots and links ----------------------------------------------------------------
+@contextlib.contextmanager
+def output_root(*folders: Path) -> Iterator[None]:
+    """Within the block, writes under any of ``folders`` refuse links below it."""
+    added = [os.path.abspath(f) for f in folders]
+    _roots.extend(added)
+    try:
+        yield
+    finally:
+        for f in added:
+            _roots.remove(f)
+
+
+def refuse_links(path: Path) -> None:
+    """``ConfigError`` if ``path`` or a folder between its output root and it is a symbolic link.
+    Without a root holding it, only ``path`` itself is checked."""
+    target = os.path.abspath(path)
+    holders = [r for r in _roots if target == r or target.startswith(r.rstrip(os.sep) + os.sep)]
+    root = max(holders, key=len) if holders else os.path.dirname(target)
+    level = target
+    while len(level) > len(root):
+        try:
+            if stat.S_ISLNK(os.lstat(level).st_mode):
+                raise ConfigError(f"{level} is a symbolic link; the suite never writes through a link: "
+                                  "remove it (or make it a plain file or folder) and rerun")
+        except FileNotFoundError:
+            pass
+        level = os.path.dirname(level)
+
+
+def make_folder(path: Path) -> Path:
+    """``path`` and its missing parents as plain folders (``mkdir -p`` that refuses links)."""
+    _check_parent()
+    refuse_links(path)
+    Path(path).mkdir(parents=True, exist_ok=True)
+    return Path(path)
+
+
+# ---- workers that die with their parent -----------------------------------------------------
+def exit_with_parent(parent_pid: int) -> None:
+    """Call first in a worker process started by ``parent_pid``: the worker ends when the parent
+    dies, and writes nothing once it has."""
+    global _parent
+    _parent = parent_pid
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            PR_SET_PDEATHSIG = 1
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    _check_parent()  # the parent may have died before the line above
+
+    def watch() -> None:  # where the kernel cannot do it
+        while True:
+            time.sleep(1.0)
+            _check_parent()
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
+def _check_parent() -> None:
+    if _parent is not None and os.getppid() != _parent:
+        os._exit(1)  # orphaned: stop before writing (its trial is redone by a resume)
+
+
+# ---- writes ---------------------------------------------------------------------------------
 def _umask() -> int:
     """The process umask (``os.umask`` can only be read by setting it, so it is set back at once)."""
     mask = os.umask(0)
@@ -34,7 +123,8 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temporary file in the same folder, fsync'ed, mode
     0666 & ~umask, then ``os.replace`` (never half a file); creates missing parent folders."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(path.parent)
+    refuse_links(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
@@ -42,6 +132,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_umask())
+        _check_parent()
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -53,6 +144,77 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
+def append_text(path: Path, text: str) -> None:
+    """Append ``text`` to ``path`` (created if missing), never through a link (``O_NOFOLLOW``).
+    Not atomic: only for files whose folder is marked complete by a later atomic write."""
+    path = Path(path)
+    make_folder(path.parent)
+    refuse_links(path)
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+    with os.fdopen(fd, "a", newline="") as fh:
+        fh.write(text)
+
+
+def move(source: Path, target: Path) -> None:
+    """Rename ``source`` (a file or folder) to ``target`` in one ``os.replace``, creating the
+    target's folders; refuses links on both sides."""
+    refuse_links(source)
+    make_folder(Path(target).parent)
+    refuse_links(target)
+    _check_parent()
+    os.replace(source, target)
+
+
+def remove_tree(path: Path) -> None:
+    """Remove a folder written by the suite (a link is refused, not followed)."""
+    refuse_links(path)
+    _check_parent()
+    shutil.rmtree(path)
+
+
+def remove_file(path: Path) -> None:
+    """Remove a file if it is there (a link is refused)."""
+    refuse_links(path)
+    _check_parent()
+    Path(path).unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def locked_file(path: Path, blocking: bool = True, remove: bool = False) -> Iterator[int]:
+    """Hold an exclusive OS lock (``flock``) on ``path`` (created if missing, never through a
+    link) for the block; the kernel releases it when the holder dies, even by ``kill -9``.
+    ``blocking=False`` raises ``BlockingIOError`` at once if another process holds it.
+    ``remove`` deletes the file at the end (still locked, so no litter is left); a process that
+    locked a file since removed (its inode is no longer at ``path``) tries again."""
+    make_folder(Path(path).parent)
+    while True:
+        refuse_links(path)
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666 & ~_umask())
+        except OSError as err:
+            refuse_links(path)
+            raise ConfigError(f"cannot open the lock file {path}: {err.strerror or err}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+            try:
+                same = os.stat(path, follow_symlinks=False).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+        except BaseException:
+            os.close(fd)
+            raise
+        if same:
+            break
+        os.close(fd)  # the holder before us removed it: lock the file now at ``path``
+    try:
+        yield fd
+    finally:
+        if remove:
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+        os.close(fd)  # closing releases the lock
+
+
 @contextlib.contextmanager
 def atomic_folder(final: Path) -> Iterator[Path]:
     """Build the folder ``final`` atomically: yields a private temporary folder beside it to fill
@@ -62,17 +224,45 @@ def atomic_folder(final: Path) -> Iterator[Path]:
     writer finished first) that one is kept and the new one is removed; on an error in the block
     the new one is removed and the error propagates."""
     final = Path(final)
-    final.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(final.parent)
+    refuse_links(final)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
     try:
-        yield tmp
+        with output_root(final.parent):
+            yield tmp
         tmp.chmod(0o777 & ~_umask())
+        _check_parent()
         try:
             os.replace(tmp, final)
         except OSError:
             if not final.is_dir():
                 raise
             shutil.rmtree(tmp, ignore_errors=True)  # a complete folder is already there
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+@contextlib.contextmanager
+def replaced_folder(final: Path) -> Iterator[Path]:
+    """Build a new version of the folder ``final`` beside it and swap it in only when the block
+    completes: an interrupted or failed build leaves the old folder as it was. The old one is
+    renamed aside, the new one renamed in, then the old one removed (a reader sees one or the
+    other whole, or for an instant neither)."""
+    final = Path(final)
+    make_folder(final.parent)
+    refuse_links(final)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.new.", dir=final.parent))
+    try:
+        with output_root(tmp):
+            yield tmp
+        tmp.chmod(0o777 & ~_umask())
+        _check_parent()
+        old = final.with_name(f".{final.name}.old.{os.getpid()}")
+        if final.exists():
+            os.replace(final, old)
+        os.replace(tmp, final)
+        shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -20,6 +20,7 @@ import contextvars
 import io
 import json
 import pathlib
+import sys
 import time
 import zipfile
 from collections.abc import Callable
@@ -30,11 +31,13 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+from stable_baselines3.common.logger import HumanOutputFormat, Logger
 from stable_baselines3.common.utils import explained_variance
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
+from pgbaselines.envs.atomic_io import atomic_write_bytes
 from pgbaselines.envs.task_spec import TaskSpec
 from pgbaselines.harness.buffer import BaselineRolloutBuffer, TimeLimitRecorder, task_spec_of_vec_env
 from pgbaselines.harness.metrics import EpisodeOutcomeCallback, advantage_metrics, policy_gradient_variance
@@ -128,6 +131,10 @@ class BaselinePPO(PPO):
         )
         self._outcomes = EpisodeOutcomeCallback()
         self._time_limits = TimeLimitRecorder()
+        if self.tensorboard_log is None and not self._custom_logger:
+            # SB3's default logger would make an empty SB3-<time>/ folder in the system temp
+            # folder for every model; without TensorBoard nothing is logged to files at all
+            self.set_logger(Logger(folder=None, output_formats=[HumanOutputFormat(sys.stdout)] if self.verbose else []))
         # The actor's parameters: everything the actor loss can reach (not the critic head).
         critic_prefixes = ("value_net.", "mlp_extractor.value_net.", "vf_features_extractor.")
         self._actor_params = [
@@ -342,11 +349,13 @@ class BaselinePPO(PPO):
         path = pathlib.Path(path)
         if path.suffix != ".zip":
             path = path.with_suffix(".zip")
-        super().save(path, exclude=exclude, include=include)
+        archive_bytes = io.BytesIO()  # built in memory, written atomically: never half a model.zip
+        super().save(archive_bytes, exclude=exclude, include=include)
         buffer = io.BytesIO()
         th.save(self.baseline.state_dict(), buffer)
-        with zipfile.ZipFile(path, mode="a") as archive:
+        with zipfile.ZipFile(archive_bytes, mode="a") as archive:
             archive.writestr(BASELINE_STATE_ENTRY, buffer.getvalue())
+        atomic_write_bytes(path, archive_bytes.getvalue())
 
     @classmethod
     def load_without_pickles(cls, path: str | pathlib.Path, env: VecEnv, policy_kwargs: dict[str, Any],

@@ -13,6 +13,7 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from pgbaselines.envs.atomic_io import exit_with_parent, output_root
 from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.store import RunStore, atomic_write_text
 
@@ -48,6 +49,11 @@ def work_units(pending: list[TrialConfig], workers: int) -> list[list[TrialConfi
 
 def execute_unit(trial_dicts: list[dict[str, Any]], run_dir: str) -> list[dict[str, Any]]:
     """Run one unit from scratch; a failure leaves its traceback in each trial's ``error.txt``."""
+    with output_root(Path(run_dir)):  # nothing below the run folder is written through a link
+        return _execute(trial_dicts, run_dir)
+
+
+def _execute(trial_dicts: list[dict[str, Any]], run_dir: str) -> list[dict[str, Any]]:
     trials = [TrialConfig.from_dict(d) for d in trial_dicts]
     store = RunStore(Path(run_dir))
     folders = [store.begin_trial(t) for t in trials]
@@ -63,6 +69,12 @@ def execute_unit(trial_dicts: list[dict[str, Any]], run_dir: str) -> list[dict[s
         for folder in folders:
             atomic_write_text(folder / "error.txt", traceback.format_exc())
         raise
+
+
+def worker_init(parent_pid: int) -> None:
+    """A pool worker's first act: it dies with the process that started it (``kill -9`` of the
+    main ``run`` alone), so it never writes into the folder once that process's lock is gone."""
+    exit_with_parent(parent_pid)
 
 
 def execute_trial(trial_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:

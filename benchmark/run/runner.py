@@ -27,7 +27,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from pgbaselines.baselines import Baseline
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.run.config import Experiment, TrialConfig
-from pgbaselines.run.execute import execute_unit, work_units
+from pgbaselines.run.execute import execute_unit, work_units, worker_init
 from pgbaselines.run.store import RunLock, RunStore
 
 BACKENDS = ("local", "ray")
@@ -162,7 +162,8 @@ def _run_local(
                 finish(unit, results, None)
         return
     # spawn: clean workers (no forked torch/casadi state); each runs one torch thread.
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=worker_init,
+                             initargs=(os.getpid(),)) as pool:
         queue = list(units)
         running: dict[Future[list[dict[str, Any]]], list[TrialConfig]] = {}
         try:
@@ -210,6 +211,8 @@ def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: st
     store.prepare(experiment, command or sys.argv, force=force)
     trials = experiment.trials()
     pending = [t for t in trials if not store.is_complete(t)]
+    for trial in pending:  # a link placed in the folder is refused before any trial runs
+        store.check_links(trial)
     summary = RunSummary(run_dir=run_dir, total=len(trials), skipped=len(trials) - len(pending))
     started = time.perf_counter()
     prepare_shared(pending, workers, console)

@@ -21,11 +21,12 @@ run folder holding a different experiment is refused unless ``force``.
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import json
 import os
 import platform
-import shutil
 import subprocess
 import sys
 import time
@@ -36,9 +37,20 @@ from typing import Any
 
 import tomli_w
 
+from pgbaselines.envs.atomic_io import (
+    append_text,
+    atomic_write_text,
+    locked_file,
+    make_folder,
+    move,
+    output_root,
+    refuse_links,
+    remove_file,
+    remove_tree,
+)
+
 # the suite's one atomic write (fsync'ed, umask mode); atomic_write_bytes is re-exported for the report
 from pgbaselines.envs.atomic_io import atomic_write_bytes as atomic_write_bytes
-from pgbaselines.envs.atomic_io import atomic_write_text
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.run.config import Experiment, TrialConfig
 from pgbaselines.run.json_files import atomic_write_json as atomic_write_json
@@ -54,18 +66,24 @@ TRACKED_PACKAGES = (
 )
 
 
+TRIAL_FILES = ("config.json", "progress.csv", "eval.csv", "model.zip", "result.json", "error.txt", "tensorboard")
+
+
 def trial_dir(run_dir: Path, trial: TrialConfig) -> Path:
     return run_dir / env_slug(trial.env_id) / trial.baseline / f"seed-{trial.seed}"
 
 
 def git_revision() -> str:
+    """The source's commit (``-dirty`` with uncommitted changes), read without writing anything
+    in the repository (``--no-optional-locks``: ``git status`` would refresh ``.git/index``)."""
     root = Path(__file__).resolve().parent.parent
+    git = ["git", "--no-optional-locks", "-C", str(root)]
     try:
         rev = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
+            [*git, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            [*git, "status", "--porcelain", "--untracked-files=no"],
             capture_output=True, text=True, timeout=5, check=True,
         ).stdout.strip()
         return rev + ("-dirty" if dirty else "")
@@ -149,7 +167,7 @@ class RunStore:
                 return info
         except (OSError, ValueError, RecursionError):
             pass
-        os.replace(path, path.with_name("run.json.damaged"))
+        move(path, path.with_name("run.json.damaged"))
         print(f"{path} was unreadable; kept as run.json.damaged, a new invocation log starts", file=sys.stderr)
         return {}
 
@@ -179,24 +197,31 @@ class RunStore:
         claimed to be complete but fails ``trial_problem`` is moved aside to ``RUN_DIR/damaged/``
         (kept for inspection, outside the trial layout) with a note of why."""
         folder = self.trial_dir(trial)
-        for level in (folder.parent.parent, folder.parent, folder):
-            if level.is_symlink():
-                raise ConfigError(f"{level} is a symbolic link; a run folder's trial folders must be plain folders")
-        if folder.exists():
-            why = trial_problem(folder, trial.digest())
-            if (folder / "result.json").exists():
-                aside = self.run_dir / "damaged" / folder.relative_to(self.run_dir).parent / (
-                    f"{folder.name}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}")
-                aside.parent.mkdir(parents=True, exist_ok=True)
-                os.replace(folder, aside)
-                atomic_write_text(aside / "WHY.txt", f"moved aside by a resume: {why}\n")
-            else:
-                shutil.rmtree(folder)
-        folder.mkdir(parents=True)
-        # the resolved config (digested) and the package versions that ran it (recorded only)
-        atomic_write_json(folder / "config.json", {"digest": trial.digest(), "trial": trial.to_dict(),
-                                                   "packages": package_versions()})
+        with output_root(self.run_dir):
+            self.check_links(trial)
+            if folder.exists():
+                why = trial_problem(folder, trial.digest())
+                if (folder / "result.json").exists():
+                    aside = self.run_dir / "damaged" / folder.relative_to(self.run_dir).parent / (
+                        f"{folder.name}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}")
+                    move(folder, aside)
+                    atomic_write_text(aside / "WHY.txt", f"moved aside by a resume: {why}\n")
+                else:
+                    remove_tree(folder)
+            make_folder(folder)
+            # the resolved config (digested) and the package versions that ran it (recorded only)
+            atomic_write_json(folder / "config.json", {"digest": trial.digest(), "trial": trial.to_dict(),
+                                                       "packages": package_versions()})
         return folder
+
+    def check_links(self, trial: TrialConfig) -> None:
+        """``ConfigError`` naming a symbolic link where the trial's folder, its files or the
+        ``damaged/`` folder it may be moved to would be written (checked before any trial runs)."""
+        folder = self.trial_dir(trial)
+        with output_root(self.run_dir):
+            for path in (folder, *(folder / n for n in TRIAL_FILES),
+                         self.run_dir / "damaged" / folder.relative_to(self.run_dir).parent):
+                refuse_links(path)
 
     def trial_folders(self) -> list[Path]:
         return sorted(p.parent for p in self.run_dir.glob("*/*/seed-*/config.json"))
@@ -214,11 +239,12 @@ class CsvAppender:
         new = self._fields is None
         if new:
             self._fields = list(row)
-        with self.path.open("a", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=self._fields, extrasaction="ignore")
-            if new:
-                writer.writeheader()
-            writer.writerow(dict(row))
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=self._fields or [], extrasaction="ignore")
+        if new:
+            writer.writeheader()
+        writer.writerow(dict(row))
+        append_text(self.path, buffer.getvalue())
 
 
 def read_csv_rows(path: Path) -> list[dict[str, str]]:
@@ -227,8 +253,6 @@ def read_csv_rows(path: Path) -> list[dict[str, str]]:
 
 
 def write_csv(path: Path, rows: Iterable[Mapping[str, Any]], fields: list[str]) -> None:
-    import io
-
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=fields, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
@@ -244,40 +268,45 @@ HOLDER_NAME = ".lock.json"  # who holds it: pid, host, start time, command
 class RunLock:
     """One writer per run folder. The lock is an OS file lock, so a killed holder (even by
     ``kill -9``) releases it at once and the next command takes it over; the holder file is then
-    stale and simply rewritten. A second writer gets a ``ConfigError`` naming the holder."""
+    stale and simply rewritten. A second writer gets a ``ConfigError`` naming the holder. While
+    held, the folder is an output root: no write below it goes through a symbolic link. On
+    release the lock and holder files are removed (no litter in the folder)."""
 
     def __init__(self, run_dir: Path, command: list[str] | None = None) -> None:
-        from filelock import FileLock
-
         self.run_dir = Path(run_dir)
         self.command = command or sys.argv
-        self._lock = FileLock(str(self.run_dir / LOCK_NAME), timeout=0)
+        self._stack = contextlib.ExitStack()
 
     def holder(self) -> str:
         try:
             h = json.loads((self.run_dir / HOLDER_NAME).read_text())
             return f"pid {h['pid']} on {h['host']} since {h['started']} ({' '.join(map(str, h['command']))})"
-        except (OSError, ValueError, KeyError, TypeError):
+        except (OSError, ValueError, KeyError, TypeError, RecursionError):
             return "another process (no readable holder file)"
 
     def __enter__(self) -> RunLock:
-        from filelock import Timeout
-
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        stack = self._stack
         try:
-            self._lock.acquire()
-        except Timeout:
-            for _ in range(20):  # the holder writes its file right after taking the lock
-                if (self.run_dir / HOLDER_NAME).exists():
-                    break
-                time.sleep(0.05)
-            raise ConfigError(f"{self.run_dir} is in use by {self.holder()}; wait for it to finish "
-                              "or use another --out") from None
-        atomic_write_json(self.run_dir / HOLDER_NAME, {"pid": os.getpid(), "host": platform.node(),
-                                                       "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                                                       "command": list(self.command)})
+            stack.enter_context(output_root(self.run_dir))
+            for name in (LOCK_NAME, HOLDER_NAME):
+                refuse_links(self.run_dir / name)
+            try:
+                stack.enter_context(locked_file(self.run_dir / LOCK_NAME, blocking=False, remove=True))
+            except BlockingIOError:
+                for _ in range(20):  # the holder writes its file right after taking the lock
+                    if (self.run_dir / HOLDER_NAME).exists():
+                        break
+                    time.sleep(0.05)
+                raise ConfigError(f"{self.run_dir} is in use by {self.holder()}; wait for it to finish "
+                                  "or use another --out") from None
+            stack.callback(remove_file, self.run_dir / HOLDER_NAME)
+            atomic_write_json(self.run_dir / HOLDER_NAME, {"pid": os.getpid(), "host": platform.node(),
+                                                           "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                                           "command": list(self.command)})
+        except BaseException:
+            stack.close()
+            raise
         return self
 
     def __exit__(self, *exc: object) -> None:
-        (self.run_dir / HOLDER_NAME).unlink(missing_ok=True)
-        self._lock.release()
+        self._stack.close()

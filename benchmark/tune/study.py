@@ -24,7 +24,6 @@ import dataclasses
 import hashlib
 import os
 import sys
-import threading
 import time
 import traceback
 import warnings
@@ -34,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from pgbaselines.envs.atomic_io import exit_with_parent
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.tune.objective import Objective, evaluations_per_run
 from pgbaselines.tune.plan import StudyCell, TuningPlan, tuning_trial
@@ -248,15 +248,7 @@ def work(plan: TuningPlan, url: str, run_dir: Path, worker: int = 0, workers: in
 def _watch_parent() -> None:
     """A worker whose parent died (``kill -9``) exits instead of running on unsupervised; its
     running trial then goes stale and is retried on resume."""
-    parent = os.getppid()
-
-    def watch() -> None:
-        while True:
-            time.sleep(1.0)
-            if os.getppid() != parent:
-                os._exit(1)
-
-    threading.Thread(target=watch, daemon=True).start()
+    exit_with_parent(os.getppid())
 
 
 def _worker_main(errors: Any, document: dict[str, Any], trials: int, url: str, run_dir: str, worker: int,
