@@ -41,8 +41,9 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.envs.errors import ConfigError
 
 _roots: list[str] = []
 _parent: int | None = None
@@ -244,14 +245,21 @@ def atomic_folder(final: Path) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def replaced_folder(final: Path) -> Iterator[Path]:
+def replaced_folder(final: Path, marker: str) -> Iterator[Path]:
     """Build a new version of the folder ``final`` beside it and swap it in only when the block
     completes: an interrupted or failed build leaves the old folder as it was. The old one is
     renamed aside, the new one renamed in, then the old one removed (a reader sees one or the
-    other whole, or for an instant neither)."""
+    other whole, or for an instant neither). An existing ``final`` must be empty or hold the
+    file ``marker`` (an earlier build): a folder of anything else is refused, never replaced."""
     final = Path(final)
-    make_folder(final.parent)
     refuse_links(final)
+    for folder, dirs, files in os.walk(final):  # a link planted in the old version is named, not kept
+        for name in (*dirs, *files):
+            refuse_links(Path(folder) / name)
+    if final.exists() and (not final.is_dir() or (any(final.iterdir()) and not (final / marker).is_file())):
+        raise ConfigError(f"{final} exists and is not an earlier output of this command (no {marker}); "
+                          "give a new or empty folder")
+    make_folder(final.parent)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.new.", dir=final.parent))
     try:
         with output_root(tmp):
@@ -266,3 +274,18 @@ def replaced_folder(final: Path) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def save_png(fig: Any, path: Path, **savefig_kwargs: Any) -> Path:
+    """A matplotlib figure as the PNG file ``path`` (rendered in memory, written atomically);
+    ``path`` must end in ``.png`` and must not be a folder."""
+    import io
+
+    path = Path(path)
+    if path.suffix.lower() != ".png" or path.is_dir():
+        raise ConfigError(f"{path}: give the path of a .png file to write (e.g. map.png), not "
+                          f"{'a folder' if path.is_dir() else 'a ' + (path.suffix or 'suffix-less') + ' file'}")
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", **savefig_kwargs)
+    atomic_write_bytes(path, buffer.getvalue())
+    return path

@@ -14,12 +14,9 @@ import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar, get_args, get_origin
 
+from pgbaselines.envs.errors import ConfigError as ConfigError
+
 T = TypeVar("T")
-
-
-class ConfigError(ValueError):
-    """A user-facing configuration problem. The message is one line, naming what is wrong and
-    what is valid; the CLI prints it and exits with code 2."""
 
 
 def _check_value(name: str, value: Any, annotation: Any) -> Any:
@@ -151,10 +148,16 @@ def parse_value(text: str) -> Any:
     """A ``--set`` value: TOML syntax (numbers, booleans, lists, quoted strings) or a bare string."""
     import tomllib
 
+    from pgbaselines.envs.limits import check_value
+
     try:
-        return tomllib.loads(f"v = {text}")["v"]
+        value = tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text
+    except (ValueError, RecursionError):  # an integer of thousands of digits, nesting thousands deep
+        raise ConfigError(f"--set value {text[:40]!r}{'…' if len(text) > 40 else ''} is beyond the size limits; "
+                          "give a number, boolean, string or short list") from None
+    return check_value(value, f"--set value {text[:40]!r}")
 
 
 def parse_assignments(assignments: list[str]) -> dict[str, Any]:

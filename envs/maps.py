@@ -17,6 +17,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, FancyBboxPatch, Rectangle
 
+from pgbaselines.envs.atomic_io import save_png
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
 
@@ -107,7 +108,4 @@ def save_env_map(env_id: str, path: str | Path, seed: int = 0) -> Path:
     FigureCanvasAgg(fig)
     draw_env_map(spec, obs, fig.add_subplot())
     fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    return out
+    return save_png(fig, Path(path))

@@ -19,6 +19,7 @@ import numpy as np
 import typer
 
 from pgbaselines.baselines.oc.value_map import parse_slice, save_value_heatmap
+from pgbaselines.envs.atomic_io import atomic_write_text, make_folder, save_png
 from pgbaselines.envs.config_tools import ConfigError, parse_assignments
 from pgbaselines.envs.task_spec import TaskSpec
 
@@ -68,14 +69,14 @@ def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path, as_j
     plot = {k: overrides.pop(k) for k in _PLOT_KEYS if k in overrides}
     b = build(task, overrides)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    make_folder(out_dir)
     slice_ = parse_slice(plot.get("slice"))
     heat = out_dir / "value_heatmap.png"
     caption = save_value_heatmap(b.value, task, heat, f"V_oc {task.env_id} ({b.choice.model.name} model)", slice_,
                                  int(plot.get("resolution", 121)))
     traj = save_trajectories(b, task, out_dir / "mpc_trajectories.png", int(plot.get("n_trajectories", 40)))
     stats = dict(b.stats, heatmap=str(heat), trajectories=str(traj), slice=slice_, slice_caption=caption)
-    (out_dir / "stats.json").write_text(json.dumps(stats, indent=1, default=str))
+    atomic_write_text(out_dir / "stats.json", json.dumps(stats, indent=1, default=str))
     if as_json:
         print(json.dumps(stats, indent=1, default=str))
     else:
@@ -111,7 +112,7 @@ def save_trajectories(b: Any, task: TaskSpec, path: Path, n: int = 40) -> Path:
                  f"(converged {st['solve_success_rate']:.0%}, H={st['horizon']}, dt={st['dt']} s)", fontsize=9)
     ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
     fig.tight_layout()
-    fig.savefig(path, bbox_inches="tight")  # the map legend lies right of the axes
+    save_png(fig, path, bbox_inches="tight")  # the map legend lies right of the axes
     return path
 
 

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from pgbaselines.baselines.figures import BaselineFigure, FigureRequest
+from pgbaselines.envs.atomic_io import save_png
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
 
@@ -107,8 +108,7 @@ def save_value_heatmap(value: Any, task: TaskSpec, path: Path, title: str,
     caption = slice_caption(value, task, slice_)
     ax.set_title(f"{title}\n{caption}", fontsize=9)
     fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, bbox_inches="tight")  # the map legend lies right of the axes
+    save_png(fig, Path(path), bbox_inches="tight")  # the map legend lies right of the axes
     return caption
 
 

@@ -4,9 +4,9 @@ report.md, figures.
 
 Deterministic by construction: rows are in grid order (env, baseline, seed as in the
 experiment), floats are written in Python's shortest round-trip form, intervals use a fixed
-bootstrap seed, PNGs carry no software or time metadata, and the figures folder is emptied of
-old PNGs first so a figure that can no longer be drawn does not linger. Regenerating from the
-same run folder therefore rewrites identical bytes.
+bootstrap seed, PNGs carry no software or time metadata, and the report is built in a new folder
+beside the old one (swapped in when complete) so a figure that can no longer be drawn does not
+linger. Regenerating from the same run folder therefore rewrites identical bytes.
 """
 
 from __future__ import annotations
@@ -16,10 +16,11 @@ import io
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.envs.atomic_io import make_folder, replaced_folder
 from pgbaselines.report.analysis import CellSummary, aggregate_success, summarize, summary_frame
 from pgbaselines.report.diagnostics import diagnostics_frame, own_diagnostics
 from pgbaselines.report.figures import FigureResult, advantage_spread, gradient_variance, learning_curves, outcome_bars
@@ -117,20 +118,19 @@ def write_report(
     run = load_run(run_dir)
     if reps is None:
         reps = bootstrap_reps_of(run.document)
-    fig_dir = out / FIGURES_DIR
-    for folder in (out, fig_dir):  # old PNGs are deleted below: never through a link elsewhere
-        if folder.is_symlink():
-            raise ConfigError(f"{folder} is a symbolic link; the report writes only into plain folders")
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    for old in sorted(fig_dir.glob("*.png")):
-        if old.is_file() and not old.is_symlink():
-            old.unlink()
+    # built beside the old report and swapped in only when complete: an interrupted or failed
+    # report leaves the previous one whole, and no old figure outlives its redraw
+    with replaced_folder(out, marker="report.md") as new:
+        _write_into(run, new, reps, seed, maps)
+    return out / "report.md"
 
+
+def _write_into(run: Any, out: Path, reps: int, seed: int, maps: bool) -> None:
+    fig_dir = make_folder(out / FIGURES_DIR)
     trials = trials_frame(run)
     write_frame(trials.astype({"steps_to_80pct_success": "Int64"}) if len(trials) else trials, out / "trials.csv")
     # every series of every trial: the largest file by far, so compressed, at 7 significant digits
     # (the metrics are float32 sums and means); the run folder's CSVs keep every digit
-    (out / "curves.csv").unlink(missing_ok=True)
     write_frame(curves_frame(run), out / "curves.csv.gz", float_format=CURVES_FLOAT_FORMAT)
     cells = summarize(run, trials, reps=reps, seed=seed)
     write_frame(summary_frame(cells), out / "summary.csv")
@@ -148,6 +148,4 @@ def write_report(
                   extra=task_check_lines(run, probes, accepted), diagnostics=diagnostics,
                   own_diagnostics=own)
     text += variant_sections(run, cells, out, reps=reps, seed=seed)  # [sweep] and tuned.toml's [tuned]
-    path = out / "report.md"
-    atomic_write_text(path, text)
-    return path
+    atomic_write_text(out / "report.md", text)

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from pgbaselines.envs.atomic_io import atomic_write_text
+from pgbaselines.envs.atomic_io import atomic_write_text, make_folder
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.report.style import FIGURES_DIR, new_figure, save_figure, style_axes
 from pgbaselines.run.store import git_revision
@@ -160,8 +160,7 @@ def write_comparison(folder_a: Path, folder_b: Path, out: Path, label_a: str = "
     rows = compare_rows(a, b)
     if not rows:
         raise ConfigError(f"{folder_a} and {folder_b} share no (env, baseline) cell with ≥ 2 trials on each side")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / FIGURES_DIR).mkdir(exist_ok=True)
+    make_folder(out / FIGURES_DIR)
     table = pd.DataFrame(rows)
     atomic_write_text(out / "compare.csv", table.to_csv(index=False, float_format="%.6g"))
     lines = [f"# {label_b} against {label_a}", "",

@@ -12,7 +12,6 @@ in half-trained policies.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -156,12 +155,14 @@ def load_run(run_dir: Path) -> RunData:
     """Read ``run_dir`` (written by ``pgbaselines run``); raises FileNotFoundError without
     ``experiment.toml``."""
     run_dir = Path(run_dir)
-    try:
-        document = tomllib.loads((run_dir / "experiment.toml").read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        from pgbaselines.envs.config_tools import ConfigError
+    from pgbaselines.envs.config_tools import ConfigError
+    from pgbaselines.envs.limits import load_toml
 
-        raise ConfigError(f"{run_dir / 'experiment.toml'} is damaged ({err}); the run folder cannot be read") from None
+    try:
+        document = load_toml(run_dir / "experiment.toml")
+    except ConfigError as err:
+        why = str(err).removeprefix(f"{run_dir / 'experiment.toml'}: ")
+        raise ConfigError(f"{run_dir / 'experiment.toml'} is damaged ({why}); the run folder cannot be read") from None
     run_info = _run_info(run_dir)
     envs, baselines, seeds, planned, note = _planned_grid(document)
     trials = []

@@ -10,8 +10,6 @@ report copies next to itself, so no database is opened.
 
 from __future__ import annotations
 
-import json
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +17,9 @@ import numpy as np
 import pandas as pd
 from matplotlib.ticker import MaxNLocator
 
+from pgbaselines.envs.atomic_io import atomic_write_bytes, remove_file
+from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.envs.limits import load_json
 from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.load import RunData
 from pgbaselines.report.markdown import _table, _wall_time, fmt_est
@@ -35,9 +36,9 @@ def _snapshot(tuned: dict[str, Any], out: Path, name: str) -> tuple[pd.DataFrame
     """A snapshot file of the tuning folder, copied into the report as ``tuning_<name>``."""
     source = Path(str(tuned.get("tune_dir", ""))) / "tuning" / name
     if not source.is_file():
-        (out / f"tuning_{name}").unlink(missing_ok=True)  # no copy of an earlier report's snapshot lingers
+        remove_file(out / f"tuning_{name}")  # no copy of an earlier report's snapshot lingers
         return None, f"{source} not found (the tuning folder named in [tuned].tune_dir)"
-    shutil.copyfile(source, out / f"tuning_{name}")
+    atomic_write_bytes(out / f"tuning_{name}", source.read_bytes())
     try:
         return pd.read_csv(source), ""
     except (OSError, pd.errors.EmptyDataError, pd.errors.ParserError) as err:
@@ -118,9 +119,9 @@ def _settings(run: RunData, env: str, tuned_name: str) -> str:
 
 def _tuning_invocations(tuned: dict[str, Any]) -> list[str]:
     try:
-        info = json.loads((Path(str(tuned.get("tune_dir", ""))) / "run.json").read_text())
-        invocations = list(info.get("invocations", []))
-    except (OSError, ValueError, AttributeError):
+        info = load_json(Path(str(tuned.get("tune_dir", ""))) / "run.json")
+        invocations = [i for i in info.get("invocations", []) if isinstance(i, dict)]
+    except (OSError, ConfigError, AttributeError, TypeError):
         return []
     if not invocations:
         return []

@@ -50,6 +50,7 @@ from typing import Any
 
 from pgbaselines.envs import check_env_id
 from pgbaselines.envs.config_tools import ConfigError, build_config, parse_value
+from pgbaselines.envs.limits import load_toml
 from pgbaselines.run.cells import CELL_KEY, cell_settings, check_cell_settings, check_cell_tables
 from pgbaselines.run.sweep import SWEEP_KEY, experiment_with_sweep
 from pgbaselines.run.trial_config import (
@@ -323,10 +324,7 @@ def load_document(source: str) -> dict[str, Any]:
                 f"experiment {source!r} is neither a packaged experiment ({', '.join(sorted(packaged))}) "
                 "nor an existing TOML file"
             )
-    try:
-        return tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path}: invalid TOML: {err}") from None
+    return load_toml(path)
 
 
 def load_experiment(

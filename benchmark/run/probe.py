@@ -24,10 +24,13 @@ def probe_trial(experiment: Experiment, env_id: str, baseline: str = "vpi") -> T
     return base.trials()[0]
 
 
+MAX_EPISODES = 100_000  # the probe runs them as one vectorised env of as many copies
+
+
 def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_SEED) -> dict[str, float]:
     """{goal, trap, collision, timeout, return, length} of the trial's untrained stochastic policy."""
-    if episodes < 1:
-        raise ConfigError(f"--random-episodes must be >= 1, got {episodes}")
+    if not 1 <= episodes <= MAX_EPISODES:  # all episodes run at once, one env copy each
+        raise ConfigError(f"--random-episodes (random_episodes) must lie in [1, {MAX_EPISODES}], got {episodes}")
     import torch as th
 
     from pgbaselines.run.trial import build_model, evaluate_policy_outcomes

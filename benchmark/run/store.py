@@ -52,6 +52,7 @@ from pgbaselines.envs.atomic_io import (
 # the suite's one atomic write (fsync'ed, umask mode); atomic_write_bytes is re-exported for the report
 from pgbaselines.envs.atomic_io import atomic_write_bytes as atomic_write_bytes
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.envs.limits import load_json
 from pgbaselines.run.config import Experiment, TrialConfig
 from pgbaselines.run.json_files import atomic_write_json as atomic_write_json
 
@@ -161,11 +162,11 @@ class RunStore:
         if not path.exists():
             return {}
         try:
-            info = json.loads(path.read_text())
+            info = load_json(path)
             invocations = info.get("invocations", []) if isinstance(info, dict) else None
             if isinstance(invocations, list) and all(isinstance(i, dict) for i in invocations):
                 return info
-        except (OSError, ValueError, RecursionError):
+        except (OSError, ConfigError):
             pass
         move(path, path.with_name("run.json.damaged"))
         print(f"{path} was unreadable; kept as run.json.damaged, a new invocation log starts", file=sys.stderr)

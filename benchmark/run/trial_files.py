@@ -9,11 +9,13 @@ for exactly the iterations that config schedules. Anything else is named and the
 from __future__ import annotations
 
 import csv
-import json
+import itertools
 import math
 from pathlib import Path
 from typing import Any
 
+from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.envs.limits import MAX_CSV_BYTES, MAX_CSV_COLUMNS, MAX_CSV_ROWS, load_json
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
 from pgbaselines.run.trial_config import trial_digest
 
@@ -39,11 +41,11 @@ def expected_eval_rows(iterations: int, every: int) -> int:
 def read_json_file(path: Path) -> tuple[Any, str | None]:
     """(parsed JSON, None) or (None, why it cannot be read)."""
     try:
-        return json.loads(path.read_text()), None
+        return load_json(path), None
     except FileNotFoundError:
         return None, f"no {path.name}"
-    except (OSError, ValueError, RecursionError) as err:  # RecursionError: absurdly nested JSON
-        return None, f"{path.name} unreadable ({type(err).__name__})"
+    except ConfigError as err:  # unreadable, too large, absurdly nested, out-of-range integers
+        return None, f"{path.name} unreadable ({str(err).removeprefix(str(path) + ': ')})"
 
 
 def _is_int(value: Any) -> bool:
@@ -119,12 +121,16 @@ def csv_problem(path: Path, iterations: list[int], name: str, fractions: tuple[s
     """Why ``path`` is not a numeric table with one row per iteration in ``iterations`` (columns
     ``fractions`` in [0, 1]), or None."""
     try:
-        with path.open(newline="") as fh:
-            lines = list(csv.reader(fh))
+        if path.stat().st_size > MAX_CSV_BYTES:
+            return f"{name} is larger than {MAX_CSV_BYTES // 2**20} MiB"
+        with path.open(newline="") as fh:  # one row more than expected is enough to tell
+            lines = list(itertools.islice(csv.reader(fh), min(len(iterations), MAX_CSV_ROWS) + 2))
     except (OSError, UnicodeDecodeError, csv.Error) as err:
         return f"{name} unreadable ({type(err).__name__})"
     if not lines or not lines[0] or lines[0][0] != "iteration":
         return f"{name} has no header"
+    if len(lines[0]) > MAX_CSV_COLUMNS:
+        return f"{name} has {len(lines[0])} columns; at most {MAX_CSV_COLUMNS} are valid"
     header, body = lines[0], lines[1:]
     if any(r and r[0] == "iteration" for r in body):
         return f"{name} has a second header (two writers?)"

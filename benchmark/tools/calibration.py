@@ -23,7 +23,6 @@ from __future__ import annotations
 import importlib.resources
 import json
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +30,9 @@ from typing import Any
 
 import numpy as np
 
+from pgbaselines.envs.atomic_io import make_folder
 from pgbaselines.envs.config_tools import build_config
+from pgbaselines.envs.limits import load_json, load_toml
 from pgbaselines.run.config import ConfigError, experiment_from_document, load_document
 from pgbaselines.run.store import atomic_write_json, atomic_write_text, write_csv
 
@@ -84,6 +85,13 @@ def packaged_plans() -> dict[str, Path]:
     return {Path(p.name).stem: Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
 
 
+def _tables(value: Any, path: Path, key: str) -> list[dict[str, Any]]:
+    """A plan's array of tables (``[[env]]``, ``[[candidate]]``), each a table."""
+    if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+        raise ConfigError(f"{path}: {key} must be an array of tables ([[{key}]] sections), got {type(value).__name__}")
+    return value
+
+
 def _strict(cls: type, data: Mapping[str, Any], where: str) -> Any:
     try:
         return build_config(cls, data)
@@ -98,17 +106,16 @@ def load_plan(source: str) -> CalibrationPlan:
     if not path.is_file():
         raise ConfigError(f"calibration plan {source!r} is neither packaged ({', '.join(sorted(plans))}) "
                           "nor an existing TOML file")
-    try:
-        doc = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path}: invalid TOML: {err}") from None
-    doc = dict(doc)
-    envs = tuple(_strict(EnvTarget, e, f"{path}: [[env]]") for e in doc.pop("env", []))
+    doc = dict(load_toml(path))
+    envs = tuple(_strict(EnvTarget, e, f"{path}: [[env]]") for e in _tables(doc.pop("env", []), path, "env"))
     cands = []
-    for c in doc.pop("candidate", []):
-        c = dict(c)
+    for c in _tables(doc.pop("candidate", []), path, "candidate"):
         cands.append(_strict(Candidate, c, f"{path}: [[candidate]] {c.get('name', '?')!r}"))
-    doc["seeds"] = tuple(doc.get("seeds", (0, 1, 2, 3, 4)))
+    seeds = doc.get("seeds", [0, 1, 2, 3, 4])
+    if not isinstance(seeds, list) or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                                              for s in seeds):
+        raise ConfigError(f"{path}: seeds must be a list of non-negative integers, got {seeds!r}")
+    doc["seeds"] = tuple(seeds)
     plan = _strict(CalibrationPlan, {**doc, "envs": envs, "candidates": tuple(cands)}, str(path))
     names = [c.name for c in plan.candidates]
     if len(set(names)) != len(names):
@@ -154,16 +161,33 @@ def probe_candidate(plan: CalibrationPlan, cand: Candidate, folder: Path) -> dic
     trial = probe_trial(exp, cand.env, baseline=plan.control)
     key = trial.digest()
     path = folder / "probe.json"
-    if path.is_file():
-        try:
-            cached = json.loads(path.read_text())
-            if cached.get("digest") == key and cached.get("episodes") == plan.random_episodes:
-                return dict(cached["rates"])
-        except (json.JSONDecodeError, KeyError, TypeError):
-            pass  # damaged: recompute
+    cached = read_probe(path)
+    if cached is not None and cached["digest"] == key and cached["episodes"] == plan.random_episodes:
+        return cached["rates"]
     rates = random_policy_outcomes(trial, plan.random_episodes)
     atomic_write_json(path, {"digest": key, "episodes": plan.random_episodes, "rates": rates})
     return rates
+
+
+PROBE_RATES = ("goal", "trap", "collision", "timeout")
+
+
+def read_probe(path: Path) -> dict[str, Any] | None:
+    """A probe cache file if it is whole and well-formed ({digest, episodes, rates} with a rate in
+    [0, 1] for each outcome), else None: a missing or damaged cache is recomputed and replaced."""
+    try:
+        cached = load_json(path)
+    except (FileNotFoundError, ConfigError):
+        return None
+    if not isinstance(cached, dict) or not isinstance(cached.get("digest"), str):
+        return None
+    rates = cached.get("rates")
+    if not isinstance(cached.get("episodes"), int) or not isinstance(rates, dict):
+        return None
+    if not all(isinstance(rates.get(k), int | float) and not isinstance(rates.get(k), bool)
+               and 0.0 <= rates[k] <= 1.0 for k in PROBE_RATES):
+        return None
+    return cached
 
 
 def precondition(target: EnvTarget, rates: Mapping[str, float]) -> tuple[bool, str]:
@@ -182,7 +206,7 @@ def _control_results(run_dir: Path, exp: Any) -> list[dict[str, Any]]:
     for trial in exp.trials():
         path = store.trial_dir(trial) / "result.json"
         if store.is_complete(trial):
-            out.append(json.loads(path.read_text()))
+            out.append(load_json(path))  # verified by is_complete
     return out
 
 
@@ -196,14 +220,17 @@ def calibrate(plan: CalibrationPlan, out: Path, workers: int, only: list[str] | 
     if unknown:
         raise ConfigError(f"--only: {unknown[0]!r} is not a candidate of {plan.name!r} "
                           f"({', '.join(c.name for c in plan.candidates)})")
-    chosen = [c for c in plan.candidates if not only or c.name in only]
+    if only is not None and not only:
+        raise ConfigError(f"--only names no candidate; give comma-separated names of {plan.name!r}'s candidates "
+                          f"({', '.join(c.name for c in plan.candidates)}) or leave the flag out for all")
+    chosen = [c for c in plan.candidates if only is None or c.name in only]
+    experiments = {c.name: candidate_experiment(plan, c) for c in chosen}  # every one valid before any is written
     for cand in chosen:
-        folder = out / cand.name
-        folder.mkdir(parents=True, exist_ok=True)
+        folder = make_folder(out / cand.name)
         rates = probe_candidate(plan, cand, folder)
         ok, _ = precondition(plan.target(cand.env), rates)
         if ok and train:
-            run_experiment(candidate_experiment(plan, cand), folder / "run", workers=workers,
+            run_experiment(experiments[cand.name], folder / "run", workers=workers,
                            command=["pgbaselines", "calibrate", plan.name, "--only", cand.name])
     return summarize(plan, out)
 
@@ -218,7 +245,8 @@ def summarize(plan: CalibrationPlan, out: Path) -> list[dict[str, Any]]:
                                if cand.ablation_of else "candidate", "env_config": json.dumps(env_cfg, sort_keys=True),
                                "ppo": json.dumps(ppo, sort_keys=True), "note": cand.note}
         probe_path = out / cand.name / "probe.json"
-        rates = json.loads(probe_path.read_text())["rates"] if probe_path.is_file() else None
+        probe = read_probe(probe_path)
+        rates = probe["rates"] if probe is not None else None
         if rates is None:
             row.update(precondition="not probed")
         else:
@@ -261,7 +289,6 @@ def _fmt(v: Any) -> str:
 def write_calibration_report(plan: CalibrationPlan, rows: list[dict[str, Any]], out: Path, revision: str,
                              command: str) -> Path:
     """``candidates.csv`` and ``calibration.md``: every candidate, its figures and the rule's pick."""
-    out.mkdir(parents=True, exist_ok=True)
     write_csv(out / "candidates.csv", rows, COLUMNS)
     lines = [f"# Calibration `{plan.name}`", "", plan.description.strip(), "",
              f"Control arm: `{plan.control}` of experiment `{plan.experiment}` (its budget and PPO settings), "

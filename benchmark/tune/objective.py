@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from pgbaselines.envs.atomic_io import make_folder, remove_tree
 from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.store import atomic_write_json, atomic_write_text, env_slug, expected_eval_rows, package_versions
 from pgbaselines.tune.plan import StudyCell, TuningPlan, tuning_trial
@@ -58,11 +59,9 @@ def trial_folder(run_dir: Path, cell: StudyCell, number: int, seed: int) -> Path
 def _begin(folder: Path, config: TrialConfig, number: int, values: dict[str, Any]) -> None:
     """A fresh folder holding config.json, as the run store's trial folders do (a retried trial
     gets a new number, so a folder that exists is a leftover of a wiped study: replaced)."""
-    import shutil
-
     if folder.exists():
-        shutil.rmtree(folder)
-    folder.mkdir(parents=True)
+        remove_tree(folder)
+    make_folder(folder)
     atomic_write_json(folder / "config.json", {"digest": config.digest(), "trial": config.to_dict(),
                                                "packages": package_versions(),
                                                "tuning": {"trial": number, "params": values}})

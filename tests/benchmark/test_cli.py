@@ -73,7 +73,7 @@ def _snapshot(root) -> dict[str, bytes]:
         (["run", "quick", "--set", "name='/abs/where'"], "name: '/abs/where' is not a valid name"),
         (["run", "quick", "--set", "env.'pgbaselines/CarNav-v1'.nope=1"], "unknown key"),
         (["run", "quick", "--set", "baseline.oc.require_acceptance=3"], "expected true or false"),
-        (["show-env", "pgbaselines/CarNav-v1", "--random-episodes", "0"], "--random-episodes must be >= 1"),
+        (["show-env", "pgbaselines/CarNav-v1", "--random-episodes", "0"], "must lie in [1, 100000], got 0"),
         (["calibrate", "no-such-plan"], "neither packaged"),
         (["show-env", "CartPole-v1"], "has no TaskSpec (RL info) to draw"),
         (["run", "quick", "--set", "envs=['CartPole-v1']", "--set", "baselines=['stein']"],

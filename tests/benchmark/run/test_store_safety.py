@@ -243,7 +243,7 @@ DAMAGE = [
     ("result.json", _set("timesteps", "many"), "reports 'many' env steps of 64"),
     ("result.json", _set("wall_seconds", -5), "wall_seconds is -5"),
     ("result.json", _set("baseline_info", [1]), "baseline_info is not an object"),
-    ("result.json", lambda p: p.write_text("[" * 100_000), "result.json unreadable (RecursionError)"),
+    ("result.json", lambda p: p.write_text("[" * 100_000), "result.json unreadable (nested more than"),
     ("config.json", _set_trial("iterations", 3), "not the hash of the config it stores"),
     ("config.json", _set("trial", [1]), "not an object with a 'trial' table"),
     ("progress.csv", _cell("advantage/std", "hello"), "progress.csv line 2 holds a value that is not a number"),

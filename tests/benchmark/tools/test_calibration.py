@@ -119,4 +119,4 @@ def test_show_env_random_episodes_json():
     again = json.loads(CliRunner().invoke(app, ["show-env", QUAD, "--random-episodes", "40", "--json"]).output)
     assert again == data  # seeded
     bad = CliRunner().invoke(app, ["show-env", QUAD, "--random-episodes", "0"])
-    assert bad.exit_code == 2 and "--random-episodes must be >= 1" in bad.output
+    assert bad.exit_code == 2 and "must lie in [1, 100000], got 0" in bad.output
