@@ -13,18 +13,24 @@ from rich.console import Console
 from rich.table import Table
 
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.run.processes import INTERRUPTED, sigterm_interrupts
 
 F = TypeVar("F", bound=Callable[..., Any])
 out_console = Console(width=None if sys.stdout.isatty() else 200)
 
 
 def user_errors(fn: F) -> F:
-    """Turn user errors into one line on stderr and exit code 2."""
+    """Turn user errors into one line on stderr and exit code 2; Ctrl-C or SIGTERM into the line
+    ``INTERRUPTED`` and exit code 130 (every write is atomic, so nothing is half-written)."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
-            return fn(*args, **kwargs)
+            with sigterm_interrupts():
+                return fn(*args, **kwargs)
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: every write is atomic, unfinished trials are removed
+            print(INTERRUPTED, file=sys.stderr)
+            raise typer.Exit(130) from None
         except ConfigError as err:
             print(f"error: {err}", file=sys.stderr)
             raise typer.Exit(2) from None

@@ -25,9 +25,11 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from pgbaselines.baselines import Baseline
+from pgbaselines.envs.atomic_io import output_root, remove_tree
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.run.config import Experiment, TrialConfig
 from pgbaselines.run.execute import execute_unit, work_units, worker_init
+from pgbaselines.run.processes import terminate_pool, workers_ignore_sigint
 from pgbaselines.run.store import RunLock, RunStore
 
 BACKENDS = ("local", "ray")
@@ -158,6 +160,9 @@ def _run_local(
                 results = execute_unit([t.to_dict() for t in unit], str(run_dir))
             except Exception as err:
                 finish(unit, None, f"{type(err).__name__}: {err}")
+            except BaseException:
+                discard_unfinished(run_dir, [unit])
+                raise
             else:
                 finish(unit, results, None)
         return
@@ -170,7 +175,9 @@ def _run_local(
             while queue or running:
                 while queue and len(running) < workers:
                     unit = queue.pop(0)
-                    running[pool.submit(execute_unit, [t.to_dict() for t in unit], str(run_dir))] = unit
+                    with workers_ignore_sigint():  # Ctrl-C is the main process's to handle
+                        future = pool.submit(execute_unit, [t.to_dict() for t in unit], str(run_dir))
+                    running[future] = unit
                     for _ in unit:
                         on_start()
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
@@ -179,8 +186,21 @@ def _run_local(
                     err = future.exception()
                     finish(unit, None if err else future.result(), f"{type(err).__name__}: {err}" if err else None)
         except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
+            terminate_pool(pool)
+            discard_unfinished(run_dir, list(running.values()))
             raise
+
+
+def discard_unfinished(run_dir: Path, units: list[list[TrialConfig]]) -> None:
+    """After an interrupt: the folders of the interrupted units' trials that did not finish are
+    removed (a resume would redo them from scratch anyway), so nothing half-written remains."""
+    store = RunStore(run_dir)
+    with output_root(run_dir):
+        for unit in units:
+            for trial in unit:
+                folder = store.trial_dir(trial)
+                if folder.is_dir() and not folder.is_symlink() and not store.is_complete(trial):
+                    remove_tree(folder)
 
 
 def run_experiment(

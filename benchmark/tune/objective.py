@@ -91,7 +91,6 @@ class Objective:
         for k, seed in enumerate(spec.seeds):
             config = tuning_trial(self.cell, values, seed, spec.iterations)
             folder = trial_folder(self.run_dir, self.cell, trial.number, seed)
-            _begin(folder, config, trial.number, values)
             rows: list[dict[str, Any]] = []
 
             def on_evaluation(row: dict[str, Any], k: int = k, seed: int = seed,
@@ -104,10 +103,15 @@ class Objective:
                                              f"seed {seed}")
 
             try:
+                _begin(folder, config, trial.number, values)
                 result = run_trial(config, folder, on_evaluation)
             except optuna.TrialPruned:
                 trial.set_user_attr("seed_values", done)
                 trial.set_user_attr("env_steps", steps + int(rows[-1]["timesteps"]))
+                raise
+            except KeyboardInterrupt:  # stopped, not failed: retried under a new number, so nothing to keep
+                if folder.is_dir():
+                    remove_tree(folder)
                 raise
             except BaseException:
                 atomic_write_text(folder / "error.txt", traceback.format_exc())

@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import logging
 import os
+import signal
 import sys
 import time
 import traceback
@@ -35,6 +37,7 @@ import numpy as np
 
 from pgbaselines.envs.atomic_io import exit_with_parent
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.run.processes import workers_ignore_sigint
 from pgbaselines.tune.objective import Objective, evaluations_per_run
 from pgbaselines.tune.plan import StudyCell, TuningPlan, tuning_trial
 
@@ -65,6 +68,27 @@ def quiet_optuna() -> None:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    # a trial stopped by Ctrl-C/SIGTERM is no failure to explain with a traceback (it is retried)
+    logger = logging.getLogger("optuna.study._optimize")
+    if not any(isinstance(f, _NoInterrupts) for f in logger.filters):
+        logger.addFilter(_NoInterrupts())
+
+
+class _NoInterrupts(logging.Filter):
+    """Drops Optuna's two warnings about a trial failed by ``KeyboardInterrupt``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.after_interrupt = False
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.exc_info and isinstance(record.exc_info[1], KeyboardInterrupt):
+            self.after_interrupt = True
+            return False
+        if self.after_interrupt and "failed with value" in record.getMessage():
+            self.after_interrupt = False
+            return False
+        return True
 
 
 def open_storage(url: str) -> Any:
@@ -251,6 +275,10 @@ def _watch_parent() -> None:
     exit_with_parent(os.getppid())
 
 
+def _stop(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def _worker_main(errors: Any, document: dict[str, Any], trials: int, url: str, run_dir: str, worker: int,
                  workers: int) -> None:
     """A spawned worker: rebuilds the plan from the resolved document and works; its error goes
@@ -259,6 +287,7 @@ def _worker_main(errors: Any, document: dict[str, Any], trials: int, url: str, r
     from pgbaselines.tune.plan import make_plan
 
     _watch_parent()
+    signal.signal(signal.SIGTERM, _stop)  # the parent's way to stop it: handled as Ctrl-C (retry recorded)
     try:
         work(make_plan(experiment_from_document(document), trials), url, Path(run_dir), worker, workers)
     except ConfigError as err:
@@ -287,13 +316,17 @@ def run_workers(plan: TuningPlan, url: str, run_dir: Path, workers: int) -> None
     errors = ctx.SimpleQueue()
     procs = [ctx.Process(target=_worker_main, args=(errors, dict(plan.experiment.raw), plan.spec.trials, url,
                                                     str(run_dir), i, workers)) for i in range(workers)]
-    for proc in procs:
-        proc.start()
+    with workers_ignore_sigint():  # Ctrl-C is the parent's: it stops them with SIGTERM
+        for proc in procs:
+            proc.start()
     try:
         while any(p.is_alive() for p in procs) and not any(p.exitcode not in (None, 0) for p in procs):
             time.sleep(0.5)
     except KeyboardInterrupt:
-        for proc in procs:  # they got the same SIGINT: let them record their retries
+        for proc in procs:  # each fails its running trial, re-enqueues its parameters and exits
+            if proc.is_alive():
+                proc.terminate()
+        for proc in procs:
             proc.join(timeout=30)
         raise
     finally:
