@@ -244,6 +244,8 @@ def show_env_command(
     from pgbaselines.envs import check_env_id
 
     check_env_id(env_id)
+    if not 0 <= seed <= 2**32 - 1:  # numpy's and gymnasium's seed range
+        raise ConfigError(f"--seed must lie in [0, {2**32 - 1}], got {seed}")
     if random_episodes is not None:
         from pgbaselines.run.config import load_experiment
         from pgbaselines.run.probe import OUTCOMES, probe_trial, random_policy_outcomes

@@ -53,13 +53,30 @@ def _one_line_usage_errors() -> Iterator[None]:
         raise typer.Exit(2) from None
 
 
+def _refuse_empty_arguments(args: list[str]) -> None:
+    """An empty argument (``--out ''``, or ``$OUT`` of an unset shell variable) is never meant:
+    as a path it would be the current folder, as a selection everything. One line, exit code 2."""
+    for i, arg in enumerate(args):
+        flag, eq, value = arg.partition("=")
+        if eq and flag.startswith("--") and not value.strip():
+            name = flag
+        elif not arg.strip():
+            name = args[i - 1] if i and args[i - 1].startswith("-") else f"argument {i + 1}"
+        else:
+            continue
+        print(f"error: {name}: an empty value is not valid (an unset shell variable?); give a path, name or "
+              "number, or leave the option out", file=sys.stderr)
+        raise SystemExit(2)
+
+
 class OneLineErrorGroup(TyperGroup):
     """The root group: argument parsing of itself and of every subcommand runs inside ``invoke``
     or ``make_context``, so both catch the usage errors of the whole command tree."""
 
-    def make_context(self, *args: Any, **kwargs: Any) -> Any:
+    def make_context(self, info_name: Any, args: list[str], *rest: Any, **kwargs: Any) -> Any:
+        _refuse_empty_arguments(args)
         with _one_line_usage_errors():
-            return super().make_context(*args, **kwargs)
+            return super().make_context(info_name, args, *rest, **kwargs)
 
     def invoke(self, ctx: Any) -> Any:
         with _one_line_usage_errors():

@@ -32,6 +32,8 @@ MAX_STRING = 1_000_000  # characters of one string
 
 def check_value(value: Any, where: str, depth: int = 0) -> Any:
     """``value`` (parsed JSON/TOML) if it is within the limits, else a ConfigError naming ``where``."""
+    if len(where) > 120:
+        where = where[:117] + "…"
     if depth > MAX_DEPTH:
         raise ConfigError(f"{where}: nested more than {MAX_DEPTH} levels deep; valid documents are flat tables "
                           "of numbers, strings and short lists")

@@ -36,6 +36,13 @@ def without_alias(section: Mapping[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in section.items() if k not in (ALIAS_KEY, PPO_KEY)}
 
 
+# Upper bounds of the counts (far above the paper's settings: 1024 steps × 1 env, 10 epochs,
+# 64×64 networks, 1,000 iterations, 100 evaluation episodes), so that a typo or a damaged file
+# is one line here and not an allocation failure deep inside a trial.
+MAX_COUNTS = {"n_steps": 2**20, "n_envs": 4096, "batch_size": 2**24, "n_epochs": 10_000, "layer width": 2**16,
+              "episodes": 100_000, "iterations": 10_000_000}
+MAX_ROLLOUT = 2**24  # env steps per iteration, n_steps × n_envs
+
 @dataclass(frozen=True)
 class PPOConfig:
     """PPO hyperparameters. Defaults: the settings of the paper authors' public PPO code."""
@@ -66,8 +73,13 @@ class PPOConfig:
 
     def __post_init__(self) -> None:
         for name in ("n_steps", "n_envs", "batch_size", "n_epochs"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"ppo.{name} must be > 0, got {getattr(self, name)}")
+            if not 0 < getattr(self, name) <= MAX_COUNTS[name]:
+                raise ConfigError(f"ppo.{name} must lie in [1, {MAX_COUNTS[name]:,}], got {getattr(self, name)}")
+        if self.n_steps * self.n_envs > MAX_ROLLOUT:
+            raise ConfigError(f"ppo.n_steps × ppo.n_envs ({self.n_steps * self.n_envs:,}) exceeds {MAX_ROLLOUT:,} "
+                              "env steps per iteration (the rollout buffer is held in memory)")
+        if any(isinstance(w, int) and w > MAX_COUNTS["layer width"] for w in self.net_arch):
+            raise ConfigError(f"ppo.net_arch: layer widths must be at most {MAX_COUNTS['layer width']:,}")
         if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ConfigError("ppo.gamma must be in (0, 1] and ppo.gae_lambda in [0, 1]")
         positive = {"learning_rate": self.learning_rate, "clip_range": self.clip_range,
@@ -104,8 +116,8 @@ class EvalConfig:
     def __post_init__(self) -> None:
         if self.every_iterations < 0:
             raise ConfigError(f"eval.every_iterations must be >= 0 (0 = only at the end), got {self.every_iterations}")
-        if self.episodes < 1:
-            raise ConfigError(f"eval.episodes must be >= 1, got {self.episodes}")
+        if not 1 <= self.episodes <= MAX_COUNTS["episodes"]:  # one env copy each, all at once
+            raise ConfigError(f"eval.episodes must lie in [1, {MAX_COUNTS['episodes']:,}], got {self.episodes}")
         if not 0 <= self.seed_offset < 2**31:
             raise ConfigError(f"eval.seed_offset must be in [0, 2^31), got {self.seed_offset}")
 
@@ -136,6 +148,8 @@ class TrialConfig:
     device: str = "cpu"  # torch device of the vectorized engine's update (the rollout stays on the CPU)
 
     def __post_init__(self) -> None:
+        if not 0 < self.iterations <= MAX_COUNTS["iterations"]:
+            raise ConfigError(f"iterations must lie in [1, {MAX_COUNTS['iterations']:,}], got {self.iterations}")
         if self.engine not in ENGINES:
             raise ConfigError(f"engine: {self.engine!r} is not valid; choose one of {', '.join(ENGINES)}")
         if self.env_seeding not in ENV_SEEDING_SCHEMES:

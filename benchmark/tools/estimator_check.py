@@ -268,12 +268,21 @@ def markdown_report(rows: Sequence[dict[str, Any]], batches: int, batch_size: in
     return "\n".join(lines) + "\n"
 
 
+MAX_BATCHES = 1_000_000  # batches (and samples per batch) of the check; all are held in memory at once
+
+
 def check_estimators(
     batches: int = 400, batch_size: int = 64, seed: int = 0, out: str | os.PathLike[str] | None = None, **kwargs: Any
 ) -> tuple[list[dict[str, Any]], str]:
     """Run the check; write the markdown to ``out`` when given (checked before the run, written
     atomically: a temporary file renamed into place). About 1 min on one core at the defaults."""
+    for name, value, low, high in (("--batches", batches, 2, MAX_BATCHES), ("--batch-size", batch_size, 1, MAX_BATCHES),
+                                   ("--seed", seed, 0, 2**32 - 1)):
+        if not low <= value <= high:
+            raise ConfigError(f"{name} must lie in [{low}, {high}], got {value}")
     path = None if out is None else pathlib.Path(out)
+    if path is not None and path.is_dir():
+        raise ConfigError(f"--out {str(path)!r} is a folder; give the path of the markdown file to write")
     if path is not None and not path.parent.is_dir():
         raise ConfigError(f"out: folder {str(path.parent)!r} does not exist")
     rows, markdown = run_estimator_check(batches=batches, batch_size=batch_size, seed=seed, **kwargs)
