@@ -103,3 +103,84 @@ def test_no_import_circle():
 def test_module_size(module: str):
     lines = len(MODULES[module].read_text(encoding="utf-8").splitlines())
     assert lines <= MAX_LINES, f"{MODULES[module].relative_to(ROOT)}: {lines} lines > {MAX_LINES}"
+
+
+# ---- one write path: every file the suite writes goes through envs/atomic_io.py ----------------
+WRITE_PATH = ROOT / "envs" / "atomic_io.py"
+WRITE_MODES = set("wax+")
+# calls that write, move or delete files: attribute names (on any object) and module functions
+WRITING_METHODS = {"write_text", "write_bytes", "mkdir", "touch", "symlink_to", "hardlink_to", "unlink", "rmdir",
+                   "rename"}
+WRITING_FUNCTIONS = {
+    "os": {"replace", "rename", "renames", "remove", "unlink", "mkdir", "makedirs", "open", "rmdir", "symlink",
+           "link", "truncate", "removedirs"},
+    "shutil": {"copy", "copy2", "copyfile", "copytree", "move", "rmtree", "copyfileobj"},
+    "tempfile": {"mkdtemp", "mkstemp", "NamedTemporaryFile"},
+    "np": {"save", "savez", "savez_compressed", "savetxt"},
+    "numpy": {"save", "savez", "savez_compressed", "savetxt"},
+}
+IN_MEMORY = ("buffer", "archive_bytes")  # names of io.BytesIO/StringIO targets, written by the helper
+
+
+def _mode_of(call: ast.Call, position: int) -> str | None:
+    for kw in call.keywords:
+        if kw.arg == "mode" and isinstance(kw.value, ast.Constant):
+            return str(kw.value.value)
+    if len(call.args) > position and isinstance(call.args[position], ast.Constant):
+        return str(call.args[position].value)
+    return None
+
+
+def _to_memory(call: ast.Call, position: int = 0) -> bool:
+    return len(call.args) > position and isinstance(call.args[position], ast.Name) and \
+        call.args[position].id in IN_MEMORY
+
+
+def _writes(call: ast.Call) -> str | None:
+    """What a call writes outside the helper, or None."""
+    func = call.func
+    if isinstance(func, ast.Name):
+        if func.id == "open" and WRITE_MODES & set(_mode_of(call, 1) or "r"):
+            return "open() for writing"
+        if func.id in ("FileLock", "SoftFileLock"):
+            return "a lock file outside locked_file"
+        return None
+    if not isinstance(func, ast.Attribute):
+        return None
+    owner = func.value.id if isinstance(func.value, ast.Name) else None
+    if owner in WRITING_FUNCTIONS and func.attr in WRITING_FUNCTIONS[owner]:
+        if owner in ("np", "numpy") and _to_memory(call):
+            return None
+        return f"{owner}.{func.attr}"
+    if owner in ("th", "torch") and func.attr == "save" and not _to_memory(call, 1):
+        return f"{owner}.save to a file"
+    if func.attr in WRITING_METHODS and (func.attr != "rename" or call.args):  # not pandas' rename(columns=…)
+        return f".{func.attr}()"
+    if func.attr == "open" and WRITE_MODES & set(_mode_of(call, 0) or "r"):
+        return ".open() for writing"
+    if func.attr in ("savefig", "to_csv", "to_parquet", "to_json") and call.args and not _to_memory(call):
+        return f".{func.attr}() to a file"
+    return None
+
+
+def test_every_write_goes_through_the_one_write_path():
+    """Atomic, link-refusing, orphan-safe writes live in envs/atomic_io.py; any other code that
+    writes, moves or deletes a file itself fails here."""
+    found = []
+    for path in MODULES.values():
+        if path == WRITE_PATH:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Call) and (what := _writes(node)):
+                found.append(f"{path.relative_to(ROOT)}:{node.lineno}: {what}")
+    assert not found, "\n".join(found)
+
+
+def test_the_write_path_check_sees_writes():
+    samples = ['open(p, "w")', 'p.open("a")', "p.write_text('x')", "os.replace(a, b)", "shutil.rmtree(p)",
+               "fig.savefig(path)", "np.save(path, a)", "th.save(state, path)", "p.mkdir()", "FileLock(p)"]
+    for text in samples:
+        assert _writes(ast.parse(text).body[0].value), text
+    for text in ['open(p)', 'p.open()', "fig.savefig(buffer, format='png')", "np.savez(buffer, a=a)",
+                 "th.save(state, buffer)", "s.replace('a', 'b')"]:
+        assert _writes(ast.parse(text).body[0].value) is None, text

@@ -18,12 +18,10 @@ stored (no pickles).
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import hashlib
 import io
 import json
 import os
-import shutil
 import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -34,7 +32,15 @@ import numpy as np
 from pgbaselines.baselines.oc.config import ValueConfig
 from pgbaselines.baselines.oc.dataset import Dataset
 from pgbaselines.baselines.oc.fit import ValueFunction
-from pgbaselines.envs.atomic_io import atomic_folder, atomic_write_bytes, atomic_write_text
+from pgbaselines.envs.atomic_io import (
+    atomic_folder,
+    atomic_write_bytes,
+    atomic_write_text,
+    locked_file,
+    move,
+    remove_tree,
+)
+from pgbaselines.envs.limits import load_json
 from pgbaselines.envs.task_spec import TaskSpec
 
 PIPELINE_VERSION = "oc-3"  # oc-3: the acceptance check is part of every entry
@@ -76,13 +82,8 @@ def cache_key(task: TaskSpec, cfg: ValueConfig) -> str:
 @contextlib.contextmanager
 def build_lock(root: Path, key: str) -> Iterator[None]:
     """Exclusive lock for building ``key`` (blocks while another process builds it)."""
-    root.mkdir(parents=True, exist_ok=True)
-    with open(root / f"{key}.lock", "a+") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+    with locked_file(root / f"{key}.lock", remove=True):
+        yield
 
 
 def _json_default(v: Any) -> Any:
@@ -124,10 +125,11 @@ def save_entry(root: Path, key: str, vf: ValueFunction, stats: dict[str, Any], d
         atomic_write_text(tmp / "stats.json", json.dumps(stats, default=_json_default, indent=1))
         manifest = {"key": key, "key_text": text, "files": {n: _sha256(tmp / n) for n in ENTRY_FILES}}
         atomic_write_text(tmp / MANIFEST, json.dumps(manifest, indent=1))
-        if final.exists() and entry_problem(root, key, text) is not None:
+        if final.exists() and (entry_problem(root, key, text) is not None or isinstance(_read_value(final), str)):
             broken = root / f".broken.{key}.{os.getpid()}"
-            os.replace(final, broken)  # the damaged entry goes; under build_lock nobody reads it now
-            shutil.rmtree(broken, ignore_errors=True)
+            move(final, broken)  # the damaged entry goes; under build_lock nobody reads it now
+            with contextlib.suppress(OSError):
+                remove_tree(broken)
     return final
 
 
@@ -138,9 +140,11 @@ def entry_problem(root: Path, key: str, text: str | None = None) -> str | None:
     if not folder.is_dir():
         return "no entry"
     try:
-        manifest = json.loads((folder / MANIFEST).read_text())
+        manifest = load_json(folder / MANIFEST)
         files = manifest["files"]
-    except (OSError, ValueError, KeyError, TypeError):
+        if not isinstance(files, dict):
+            raise TypeError(MANIFEST)
+    except (OSError, ValueError, KeyError, TypeError):  # ValueError: ConfigError of the size limits too
         return f"{MANIFEST} missing or unreadable"
     if manifest.get("key") != key:
         return f"it holds key {manifest.get('key')!r}"
@@ -168,18 +172,26 @@ def load_value(root: Path, key: str, text: str | None = None) -> tuple[ValueFunc
         if why != "no entry":
             _notice(key, why)
         return None
-    folder = root / key
+    loaded = _read_value(root / key)
+    if isinstance(loaded, str):
+        _notice(key, loaded)  # replaced by the rebuild (save_entry)
+        return None
+    return loaded
+
+
+def _read_value(folder: Path) -> tuple[ValueFunction, dict[str, Any]] | str:
+    """(V_oc, stats) of an entry whose checksums match, or why it cannot be loaded (e.g. a
+    value.npz that holds a pickle: never unpickled)."""
     try:
-        stats = json.loads((folder / "stats.json").read_text())
-        meta = json.loads((folder / "value.json").read_text())
+        stats = load_json(folder / "stats.json")
+        meta = load_json(folder / "value.json")
         with np.load(folder / "value.npz", allow_pickle=False) as z:
             n_w = sum(1 for k in z.files if k.startswith("w"))
             meta["weights"] = [z[f"w{i}"] for i in range(n_w)]
             meta["norm"] = {k[5:]: z[k] for k in z.files if k.startswith("norm_")}
         return ValueFunction.from_state_dict(meta), stats
     except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile, EOFError) as err:
-        _notice(key, f"{type(err).__name__}")
-        return None
+        return f"{type(err).__name__}"
 
 
 def load_dataset(root: Path, key: str) -> Dataset | None:
@@ -189,7 +201,7 @@ def load_dataset(root: Path, key: str) -> Dataset | None:
     try:
         with np.load(root / key / "dataset.npz", allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-        stats = json.loads((root / key / "stats.json").read_text())
+        stats = load_json(root / key / "stats.json")
         return Dataset(**arrays, stats=stats)
     except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile, EOFError):
         return None

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import sys
 import tempfile
 import time
@@ -157,8 +156,8 @@ def oc_perf_table(env_ids: list[str]) -> list[dict[str, Any]]:
     rows = []
     for env_id in env_ids:
         task = _task(env_id)
-        tmp = Path(tempfile.mkdtemp(prefix="oc-perf-"))
-        try:
+        with tempfile.TemporaryDirectory(prefix="oc-perf-") as tmp_name:  # removed with all it holds
+            tmp = Path(tmp_name)
             base = {"cache_dir": str(tmp), "progress": False}
             t0 = time.perf_counter()
             full = build(task, {**base, "n_workers": 2})
@@ -190,8 +189,6 @@ def oc_perf_table(env_ids: list[str]) -> list[dict[str, Any]]:
                 "cache hit [s]": t_hit,
                 "load avg": load,  # other jobs on the machine share its 2 cores
             })
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
     return rows
 
 

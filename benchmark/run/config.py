@@ -64,6 +64,7 @@ from pgbaselines.run.trial_config import (
     typed_env_config,
     without_alias,
 )
+from pgbaselines.run.tuned_table import check_tuned_table
 
 __all__ = ["ALIAS_KEY", "SWEEP_KEY", "TUNE_KEYS", "EvalConfig", "Experiment", "PPOConfig", "TrialConfig",
            "apply_overrides", "check_env_id", "check_name", "experiment_from_document", "load_document",
@@ -242,8 +243,10 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
     reps = document.get(BOOTSTRAP_REPS_KEY, 50_000)
-    if reps < 100 or reps > 10_000_000:
+    if not isinstance(reps, int) or isinstance(reps, bool) or reps < 100 or reps > 10_000_000:
         raise ConfigError(f"{BOOTSTRAP_REPS_KEY} must be in [100, 10000000], got {reps}")
+    if "tuned" in document:
+        check_tuned_table(document["tuned"])
     iterations = document.get("iterations", 10)
     if not isinstance(iterations, int) or isinstance(iterations, bool) or iterations <= 0:
         raise ConfigError(f"iterations must be > 0, got {iterations}")
