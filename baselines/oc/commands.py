@@ -25,6 +25,7 @@ from pgbaselines.envs.task_spec import TaskSpec
 DEFAULT_OC_ENVS = ("pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1")
 # plot-only keys among the --set overrides (not part of the V_oc config)
 _PLOT_KEYS = ("slice", "n_trajectories", "resolution")
+_PLOT_RANGES = {"resolution": (2, 2000), "n_trajectories": (1, 10_000)}
 _LABEL_STYLE = {"goal": ("#2e8b57", "-"), "trap": ("#f29b1d", "-"), "collision": ("crimson", "-"),
                 "missed": ("#777777", ":"), "failed": ("crimson", "--")}
 
@@ -66,6 +67,10 @@ def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path, as_j
     task = _task(env_id)
     overrides = dict(overrides)
     plot = {k: overrides.pop(k) for k in _PLOT_KEYS if k in overrides}
+    for key, (low, high) in _PLOT_RANGES.items():  # grid points per axis and trajectories drawn
+        value = plot.get(key, low)
+        if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
+            raise ConfigError(f"--set {key} must be an integer in [{low}, {high}], got {value!r}")
     b = build(task, overrides)
     out_dir = Path(out_dir)
     make_folder(out_dir)

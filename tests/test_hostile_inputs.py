@@ -1,0 +1,227 @@
+"""Every command against damaged or hostile input it can meet: hand-edited files with wrong
+types, absurd sizes (a 5000-digit integer, nesting hundreds deep, files over their size limit,
+a CSV with too many columns), links planted where the suite writes, empty selections and paths.
+Each ends with one line naming the problem, exit code 2, no traceback, nothing written outside
+the folders the command owns, and no lock left behind."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+import tomli_w
+from typer.testing import CliRunner
+
+from pgbaselines.cli import app
+from pgbaselines.envs.limits import MAX_TEXT_BYTES
+from pgbaselines.run.config import experiment_from_document
+from pgbaselines.run.runner import run_experiment
+
+TINY = {"name": "hostile", "envs": ["pgbaselines/CarNav-v1"], "baselines": ["vpi"], "seeds": [0], "iterations": 1,
+        "ppo": {"n_steps": 32, "batch_size": 32, "n_epochs": 1}, "eval": {"every_iterations": 1, "episodes": 1},
+        "save_model": False}
+BIG_INT = "9" * 5000
+NESTED = "{a = " * 200 + "1" + "}" * 200
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("hostile") / "run"
+    run_experiment(experiment_from_document(TINY), run_dir, workers=1)
+    return run_dir
+
+
+def _exp(tmp: Path, **change) -> str:
+    path = tmp / "exp.toml"
+    path.write_text(tomli_w.dumps({**TINY, **change}))
+    return str(path)
+
+
+def _run_copy(tmp: Path, finished: Path) -> Path:
+    run_dir = tmp / "run"
+    shutil.copytree(finished, run_dir, symlinks=True)
+    return run_dir
+
+
+def _plan(tmp: Path, text: str) -> str:
+    path = tmp / "plan.toml"
+    path.write_text('name = "p"\nexperiment = "quick"\nrandom_episodes = 2\n' + text)
+    return str(path)
+
+
+GOOD_ENV = '[[env]]\nid = "pgbaselines/CarNav-v1"\ntarget_success = 0.5\n'
+GOOD_CAND = '[[candidate]]\nname = "a"\nenv = "pgbaselines/CarNav-v1"\n'
+
+
+def _outside(tmp: Path) -> Path:
+    victim = tmp / "outside"
+    victim.mkdir(exist_ok=True)
+    return victim
+
+
+def _damaged_link(tmp: Path, finished: Path) -> list[str]:
+    run_dir = _run_copy(tmp, finished)
+    result = next(run_dir.glob("*/*/seed-0/result.json"))
+    result.write_text("{broken")  # claims to be complete, fails the check: would move to damaged/
+    (run_dir / "damaged").symlink_to(_outside(tmp))
+    return ["run", _exp(tmp), "--out", str(run_dir), "--no-report"]
+
+
+def _lock_link(command: str) -> Callable[[Path, Path], list[str]]:
+    def setup(tmp: Path, finished: Path) -> list[str]:
+        run_dir = _run_copy(tmp, finished)
+        (run_dir / ".lock").symlink_to(_outside(tmp) / "lock")
+        return [command, *([_exp(tmp), "--out"] if command == "run" else []), str(run_dir)]
+
+    return setup
+
+
+def _report_file_link(tmp: Path, finished: Path) -> list[str]:
+    run_dir = _run_copy(tmp, finished)
+    (_outside(tmp) / "report.md").write_text("keep")
+    (run_dir / "report").mkdir(exist_ok=True)
+    (run_dir / "report" / "report.md").unlink(missing_ok=True)
+    (run_dir / "report" / "report.md").symlink_to(_outside(tmp) / "report.md")
+    return ["report", str(run_dir)]
+
+
+def _run_folder_file(name: str, content: bytes) -> Callable[[Path, Path], list[str]]:
+    def setup(tmp: Path, finished: Path) -> list[str]:
+        run_dir = _run_copy(tmp, finished)
+        (run_dir / name).write_bytes(content)
+        return ["report", str(run_dir)]
+
+    return setup
+
+
+def _other_program(tmp: Path, finished: Path) -> list[str]:
+    folder = tmp / "theirs"
+    folder.mkdir()
+    (folder / "experiment.toml").write_text('name = "x"\nunknown_key = 1\n')
+    (folder / "data.bin").write_bytes(b"\0" * 10)
+    return ["report", str(folder)]
+
+
+def _tuned(tmp: Path, tuned: dict) -> str:
+    return _exp(tmp, tuned=tuned)
+
+
+def _probe_setup(tmp: Path, _: Path) -> list[str]:
+    return ["calibrate", _plan(tmp, GOOD_ENV + GOOD_CAND), "--out", str(tmp / "cal"), "--only", " , "]
+
+
+def _unknown_experiment(tmp: Path, _: Path) -> list[str]:
+    path = Path(_plan(tmp, GOOD_ENV + GOOD_CAND))
+    path.write_text(path.read_text().replace('"quick"', '"no-such-experiment"'))
+    return ["calibrate", str(path), "--out", str(tmp / "cal"), "--probe-only"]
+
+
+CASES: dict[str, tuple[Callable[[Path, Path], list[str]], str]] = {
+    # run: --set values, experiment files, tuned.toml provenance, links in the run folder
+    "run --set 5000-digit int": (lambda t, f: ["run", _exp(t), "--set", f"iterations={BIG_INT}"], "size limits"),
+    "run --set nested table": (lambda t, f: ["run", _exp(t), "--set", f"ppo.n_steps={NESTED}"], "nested more than"),
+    "run --set 10**400": (lambda t, f: ["run", _exp(t), "--set", "ppo.n_steps=1" + "0" * 400], "out of range"),
+    "run --set n_steps 10**18": (lambda t, f: ["run", _exp(t), "--set", "ppo.n_steps=" + "1" + "0" * 18],
+                                 "ppo.n_steps must lie in"),
+    "run --set eval.episodes huge": (lambda t, f: ["run", _exp(t), "--set", "eval.episodes=10000000000"],
+                                     "eval.episodes must lie in"),
+    "run experiment nested": (lambda t, f: ["run", str(_write(t / "n.toml", "x = " + NESTED))], "n.toml"),
+    "run experiment 5000-digit": (lambda t, f: ["run", str(_write(t / "d.toml", f"iterations = {BIG_INT}"))],
+                                  "invalid TOML"),
+    "run experiment too large": (lambda t, f: ["run", str(_write(t / "big.toml", "#" * (MAX_TEXT_BYTES + 1)))],
+                                 "larger than"),
+    "run bootstrap_reps text": (lambda t, f: ["run", _exp(t, bootstrap_reps="many")], "bootstrap_reps"),
+    "run tuned trials text": (lambda t, f: ["run", _tuned(t, {"trials": "many"})], "[tuned].trials"),
+    "run tuned best value text": (lambda t, f: ["run", _tuned(t, {"best": {"e": {"vpi": {"value": "high"}}}})],
+                                  "must be a finite number"),
+    "run tuned pairs list": (lambda t, f: ["run", _tuned(t, {"pairs": [1, 2]})], "[tuned].pairs must be a table"),
+    "run tuned seeds text": (lambda t, f: ["run", _tuned(t, {"seeds": "0,1"})], "[tuned].seeds"),
+    "run out empty": (lambda t, f: ["run", _exp(t), "--out", ""], "--out: an empty value"),
+    "run damaged/ is a link": (_damaged_link, "is a symbolic link"),
+    "run .lock is a link": (_lock_link("run"), "is a symbolic link"),
+    # report: links, damaged files, a folder of another program
+    "report .lock is a link": (_lock_link("report"), "is a symbolic link"),
+    "report report.md is a link": (_report_file_link, "is a symbolic link"),
+    "report experiment.toml binary": (_run_folder_file("experiment.toml", b"\xff\xfe\0"), "is damaged"),
+    "report experiment.toml nested": (_run_folder_file("experiment.toml", f"x = {NESTED}".encode()), "is damaged"),
+    "report folder of another program": (_other_program, "unknown experiment key"),
+    "report out empty": (lambda t, f: ["report", str(f), "--out", ""], "--out: an empty value"),
+    # calibrate: plan tables of the wrong shape, empty selections, unknown experiment
+    "calibrate env not tables": (lambda t, f: ["calibrate", _plan(t, "env = 5\n" + GOOD_CAND)],
+                                 "env must be an array of tables"),
+    "calibrate seeds int": (lambda t, f: ["calibrate", _plan(t, "seeds = 3\n" + GOOD_ENV + GOOD_CAND)],
+                            "seeds must be a list"),
+    "calibrate candidate strings": (lambda t, f: ["calibrate", _plan(t, 'candidate = ["x"]\n' + GOOD_ENV)],
+                                    "candidate must be an array of tables"),
+    "calibrate --only empty": (lambda t, f: ["calibrate", _plan(t, GOOD_ENV + GOOD_CAND), "--only", ""],
+                               "--only: an empty value"),
+    "calibrate --only commas": (_probe_setup, "--only names no candidate"),
+    "calibrate unknown experiment": (_unknown_experiment, "no-such-experiment"),
+    # show-env, check-estimators, oc-value, tune, compare
+    "show-env episodes huge": (lambda t, f: ["show-env", "pgbaselines/CarNav-v1", "--random-episodes",
+                                             "100000000000000000000"], "--random-episodes"),
+    "show-env out txt": (lambda t, f: ["show-env", "pgbaselines/CarNav-v1", "--out", str(t / "map.txt")],
+                         "give the path of a .png file"),
+    "show-env out folder": (lambda t, f: ["show-env", "pgbaselines/CarNav-v1", "--out", str(t)], "not a folder"),
+    "show-env seed negative": (lambda t, f: ["show-env", "pgbaselines/CarNav-v1", "--seed", "-1"], "--seed"),
+    "check-estimators batches huge": (lambda t, f: ["check-estimators", "--batches", "100000000000000000000"],
+                                      "--batches must lie in"),
+    "oc-value --set 5000-digit": (lambda t, f: ["oc-value", "pgbaselines/CarNav-v1", "--set", f"horizon={BIG_INT}"],
+                                  "size limits"),
+    "oc-value resolution huge": (lambda t, f: ["oc-value", "pgbaselines/CarNav-v1", "--set", "resolution=10000000"],
+                                 "resolution must be an integer in"),
+    "tune --set nested": (lambda t, f: ["tune", "tune-quick", "--set", f"tune.trials={NESTED}"], "nested more than"),
+    "tune --storage empty": (lambda t, f: ["tune", "tune-quick", "--storage", ""], "--storage: an empty value"),
+    "compare out empty": (lambda t, f: ["compare", str(f / "report"), str(f / "report"), "--out", ""],
+                          "--out: an empty value"),
+}
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_hostile_input_is_one_line_and_exit_code_2(case, tmp_path, finished, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a wrongly chosen current folder would be written here
+    setup, message = CASES[case]
+    args = setup(tmp_path, finished)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    result = CliRunner().invoke(app, args)
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error: "), (args, result.output)
+    assert message in lines[0] and "Traceback" not in result.output, lines[0]
+    outside = tmp_path / "outside"
+    if outside.is_dir():  # a link's target: nothing written there, nothing changed
+        assert sorted(p.name for p in outside.iterdir()) in ([], ["report.md"]), list(outside.iterdir())
+        if (outside / "report.md").exists():
+            assert (outside / "report.md").read_text() == "keep"
+    assert not list(tmp_path.rglob(".lock.json")) and not [p for p in tmp_path.rglob(".lock") if not p.is_symlink()]
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # no folder or file made where it failed
+    if case == "report folder of another program":
+        assert sorted(p.name for p in (tmp_path / "theirs").iterdir()) == ["data.bin", "experiment.toml"]
+
+
+def test_a_damaged_probe_cache_is_replaced(tmp_path):
+    """A probe cache that fails verification is recomputed and replaced (not recomputed on every
+    run): a JSON list, a truncated object, rates out of range."""
+    from pgbaselines.tools.calibration import load_plan, probe_candidate, read_probe
+
+    plan = load_plan(_plan(tmp_path, GOOD_ENV + GOOD_CAND))
+    folder = tmp_path / "a"
+    folder.mkdir()
+    for damaged in ("[1, 2]", '{"digest": "x", "episodes": 2, "ra', None):
+        if damaged is None:  # a well-formed file whose rate lies outside [0, 1]
+            good = json.loads((folder / "probe.json").read_text())
+            damaged = json.dumps({**good, "rates": {**good["rates"], "goal": 7}})
+        (folder / "probe.json").write_text(damaged)
+        assert read_probe(folder / "probe.json") is None
+        rates = probe_candidate(plan, plan.candidates[0], folder)
+        assert read_probe(folder / "probe.json")["rates"] == rates
+        stamp = (folder / "probe.json").stat().st_mtime_ns
+        assert probe_candidate(plan, plan.candidates[0], folder) == rates  # now a cache hit
+        assert (folder / "probe.json").stat().st_mtime_ns == stamp
