@@ -29,6 +29,7 @@ dataset is a function of (TaskSpec, config, seed) whatever ``n_workers`` is.
 from __future__ import annotations
 
 import multiprocessing
+import signal
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -154,6 +155,7 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(spec: ProblemSpec, cfg: OCConfig) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's: it cancels the pool
     _WORKER["solver"] = OCSolver(spec, cfg)
 
 
@@ -220,11 +222,15 @@ def solve_starts(
             with ProcessPoolExecutor(cfg.n_workers, mp_context=_pool_context(), initializer=_init_worker,
                                      initargs=(spec, oc)) as pool:
                 futures = {pool.submit(_chunk_job, ch): k for k, ch in enumerate(chunks)}
-                for fut in as_completed(futures):
-                    k = futures[fut]
-                    results[k] = fut.result()
-                    if progress is not None:
-                        progress.advance(bar, len(chunks[k]))
+                try:
+                    for fut in as_completed(futures):
+                        k = futures[fut]
+                        results[k] = fut.result()
+                        if progress is not None:
+                            progress.advance(bar, len(chunks[k]))
+                except BaseException:  # interrupted or failed: the chunks not started are dropped
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
     finally:
         if progress is not None:
             progress.stop()

@@ -63,7 +63,7 @@ def _snapshot(root) -> dict[str, bytes]:
         (["run", "quick", "--set", "ppo.learning_rate=-1e-3"], "ppo.learning_rate must be > 0"),
         (["run", "quick", "--set", "ppo.log_std_init=inf"], "expected a finite number"),
         (["run", "quick", "--set", "eval.every_iterations=-1"], "eval.every_iterations must be >= 0"),
-        (["run", "quick", "--set", "eval.episodes=0"], "eval.episodes must be >= 1"),
+        (["run", "quick", "--set", "eval.episodes=0"], "eval.episodes must lie in [1, 100,000], got 0"),
         (["run", "quick", "--set", "seeds=[4294967296]"], "seeds must be a non-empty list of integers"),
         (["run", "quick", "--set", "iterations=true"], "iterations"),
         (["run", "quick", "--set", "baseline.vpi=3"], "must be a table of keys"),

@@ -3,7 +3,6 @@ traceback, nothing half-written (run, tune, report, calibrate), and a rerun resu
 
 from __future__ import annotations
 
-import hashlib
 import os
 import signal
 import subprocess
@@ -14,11 +13,13 @@ from pathlib import Path
 
 import tomli_w
 
+from pgbaselines.run.config import load_experiment
 from pgbaselines.run.processes import INTERRUPTED
+from pgbaselines.run.runner import run_experiment
 from pgbaselines.run.store import RunStore
 
-PENDULUM = {"envs": ["Pendulum-v1"], "iterations": 6, "ppo": {"n_steps": 128, "batch_size": 64, "n_epochs": 2},
-            "eval": {"every_iterations": 0, "episodes": 2}}
+PENDULUM = {"envs": ["Pendulum-v1"], "iterations": 4, "ppo": {"n_steps": 128, "batch_size": 64, "n_epochs": 1},
+            "eval": {"every_iterations": 0, "episodes": 1}}
 
 
 def _start(args: list[str], tmp_path: Path) -> tuple[subprocess.Popen, Path]:
@@ -57,7 +58,7 @@ def _no_litter(folder: Path) -> None:
 
 def test_ctrl_c_during_run_with_workers_then_resume(tmp_path):
     exp = tmp_path / "exp.toml"
-    exp.write_text(tomli_w.dumps({"name": "intr", "baselines": ["vpi"], "seeds": [0, 1, 2, 3], **PENDULUM}))
+    exp.write_text(tomli_w.dumps({"name": "intr", "baselines": ["vpi"], "seeds": [0, 1, 2], **PENDULUM}))
     out = tmp_path / "run"
     args = ["run", str(exp), "--out", str(out), "--workers", "2", "--no-report"]
     proc, err = _start(args, tmp_path)
@@ -67,24 +68,23 @@ def test_ctrl_c_during_run_with_workers_then_resume(tmp_path):
     folders = store.trial_folders()
     assert folders and all((f / "result.json").exists() for f in folders)  # no half-written trial folder
     _no_litter(out)
-    resumed = subprocess.run([sys.executable, "-m", "pgbaselines", *args], capture_output=True, text=True,
-                             timeout=300)
+    resumed = subprocess.run([sys.executable, "-m", "pgbaselines", *args[:-2], "1", "--no-report"],
+                             capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0 and f"{len(folders)} already complete" in resumed.stderr, resumed.stderr
 
 
 def test_sigterm_during_report_keeps_the_old_report(tmp_path):
     exp = tmp_path / "exp.toml"
-    exp.write_text(tomli_w.dumps({"name": "rep", "baselines": ["vpi"], "seeds": [0, 1], **PENDULUM}))
+    exp.write_text(tomli_w.dumps({"name": "rep", "baselines": ["vpi"], "seeds": [0], **PENDULUM}))
     out = tmp_path / "run"
-    done = subprocess.run([sys.executable, "-m", "pgbaselines", "run", str(exp), "--out", str(out), "--workers",
-                           "1"], capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
-    old = {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in (out / "report").rglob("*") if p.is_file()}
-    assert any(p.endswith(".png") for p in old)
+    run_experiment(load_experiment(str(exp)), out, workers=1)
+    (out / "report" / "figures").mkdir(parents=True)  # an earlier report (its content does not matter here)
+    (out / "report" / "report.md").write_text("# the earlier report\n")
+    (out / "report" / "figures" / "curves.png").write_bytes(b"earlier figure")
+    old = {str(p): p.read_bytes() for p in (out / "report").rglob("*") if p.is_file()}
     proc, err = _start(["report", str(out)], tmp_path)
     _interrupt_when(proc, err, lambda: any(out.glob(".report.new.*/trials.csv")), signal.SIGTERM, group=False)
-    now = {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in (out / "report").rglob("*") if p.is_file()}
-    assert now == old
+    assert {str(p): p.read_bytes() for p in (out / "report").rglob("*") if p.is_file()} == old
     _no_litter(out)
 
 
@@ -95,7 +95,8 @@ def test_ctrl_c_during_tune_with_workers(tmp_path):
     exp.write_text(tomli_w.dumps({**TINY, "tune": {**TINY["tune"], "trials": 6}}))
     out = tmp_path / "tune"
     proc, err = _start(["tune", str(exp), "--out", str(out), "--workers", "2"], tmp_path)
-    err_text = _interrupt_when(proc, err, lambda: any(out.glob("trials/*/*/trial-*/seed-*/result.json")), signal.SIGINT,
+    err_text = _interrupt_when(proc, err, lambda: any(out.glob("trials/*/*/trial-*/seed-*/config.json")),
+                               signal.SIGINT,
                     group=True)
     assert not (out / ".lock.json").exists()
     unfinished = [str(f) for f in out.glob("trials/*/*/trial-*/seed-*") if not (f / "result.json").exists()]

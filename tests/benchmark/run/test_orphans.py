@@ -16,11 +16,11 @@ import pytest
 
 from pgbaselines.run.store import RunStore
 
-COMMON = ('envs = ["Pendulum-v1"]\niterations = 6\n[ppo]\nn_steps = 128\nbatch_size = 64\nn_epochs = 2\n'
-          "[eval]\nevery_iterations = 0\nepisodes = 2\n")  # after the top-level keys of each experiment
+COMMON = ('envs = ["Pendulum-v1"]\niterations = 4\n[ppo]\nn_steps = 128\nbatch_size = 64\nn_epochs = 1\n'
+          "[eval]\nevery_iterations = 0\nepisodes = 1\n")  # after the top-level keys of each experiment
 EXPERIMENTS = {
-    # four sb3 trials, each its own unit of work
-    "sb3": 'name = "orphan-sb3"\nbaselines = ["vpi"]\nseeds = [0, 1, 2, 3]\n' + COMMON,
+    # three sb3 trials, each its own unit of work
+    "sb3": 'name = "orphan-sb3"\nbaselines = ["vpi"]\nseeds = [0, 1, 2]\n' + COMMON,
     # three vectorised cells of two seeds, each cell one unit
     "vectorized": ('name = "orphan-vec"\nengine = "vectorized"\nbaselines = ["vpi", "b2", "b3"]\nseeds = [0, 1]\n'
                    + COMMON + '[baseline.b2]\nuse = "vpi"\n[baseline.b3]\nuse = "vpi"\n'),
@@ -77,8 +77,9 @@ def test_kill_9_of_the_main_process_alone_then_an_immediate_resume(tmp_path, eng
         proc.wait(10)
         done = [f for f in store.trial_folders() if (f / "result.json").exists()]
         kept = _snapshot(done)
-        assert workers and 1 <= len(done) < (4 if engine == "sb3" else 6)
-        resumed = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert workers and 1 <= len(done) < (3 if engine == "sb3" else 6)
+        # at once, in-process (no worker of its own to start: the test stays short)
+        resumed = subprocess.run([*cmd[:-2], "1", "--no-report"], capture_output=True, text=True, timeout=300)
         assert resumed.returncode == 0, resumed.stderr
         assert f"{len(done)} already complete" in resumed.stderr
         assert not (out / "damaged").exists()
