@@ -18,6 +18,7 @@ from rich.table import Table
 from pgbaselines.cli_common import out_console, user_errors
 from pgbaselines.cli_errors import OneLineErrorGroup
 from pgbaselines.cli_perf import perf_app
+from pgbaselines.envs.atomic_io import output_root
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.tune.cli import tune_command
 
@@ -191,7 +192,8 @@ def compare_command(
             raise ConfigError(f"{folder} is not a folder; give report folders written by `pgbaselines report`")
     if out.resolve() in (report_a.resolve(), report_b.resolve()):
         raise ConfigError("--out must not be one of the compared report folders")
-    path = write_comparison(report_a, report_b, out, label_a, label_b)
+    with output_root(out):  # no write below --out goes through a link
+        path = write_comparison(report_a, report_b, out, label_a, label_b)
     out_console.print(f"comparison → {path}")
 
 
@@ -217,9 +219,10 @@ def calibrate_command(
         raise ConfigError(f"--workers must be >= 1, got {n_workers}")
     p = load_plan(plan)
     names = [s.strip() for s in only.split(",") if s.strip()] if only else None
-    rows = calibrate(p, out, n_workers, names, train=not probe_only)
-    path = write_calibration_report(p, rows, report or out / "report", git_revision(),
-                                    " ".join(["pgbaselines", *sys.argv[1:]]))
+    with output_root(out, *([report] if report else [])):  # no write below them goes through a link
+        rows = calibrate(p, out, n_workers, names, train=not probe_only)
+        path = write_calibration_report(p, rows, report or out / "report", git_revision(),
+                                        " ".join(["pgbaselines", *sys.argv[1:]]))
     for r in rows:
         print(f"{r['candidate']:<24} random goal {r.get('random_goal', float('nan')):.3f} trap "
               f"{r.get('random_trap', float('nan')):.3f} | {r['precondition']:<28} | seeds {r['seeds_done']} "

@@ -18,7 +18,7 @@ import numpy as np
 import typer
 
 from pgbaselines.baselines.oc.value_map import parse_slice, save_value_heatmap
-from pgbaselines.envs.atomic_io import atomic_write_text, make_folder, save_png
+from pgbaselines.envs.atomic_io import atomic_write_text, make_folder, output_root, save_png
 from pgbaselines.envs.config_tools import ConfigError, parse_assignments
 from pgbaselines.envs.task_spec import TaskSpec
 
@@ -74,6 +74,11 @@ def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path, as_j
     b = build(task, overrides)
     out_dir = Path(out_dir)
     make_folder(out_dir)
+    with output_root(out_dir):  # no write below --out goes through a link
+        return _draw(b, task, plot, out_dir, as_json)
+
+
+def _draw(b: Any, task: TaskSpec, plot: dict[str, Any], out_dir: Path, as_json: bool) -> dict[str, Any]:
     slice_ = parse_slice(plot.get("slice"))
     heat = out_dir / "value_heatmap.png"
     caption = save_value_heatmap(b.value, task, heat, f"V_oc {task.env_id} ({b.choice.model.name} model)", slice_,
