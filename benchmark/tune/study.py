@@ -44,6 +44,18 @@ from pgbaselines.tune.plan import StudyCell, TuningPlan, tuning_trial
 DEFAULT_DB = "studies.db"
 HEARTBEAT_SECONDS = 20
 GRACE_SECONDS = 90  # a RUNNING trial whose heartbeat is older is dead
+GRACE_VARIABLE = "PGBASELINES_TUNE_GRACE_SECONDS"  # another grace period (the heartbeat: a quarter of it)
+
+
+def heartbeat_and_grace() -> tuple[int, int]:
+    """(heartbeat interval, grace period) [s]: the defaults, or the grace period given in the
+    environment variable ``GRACE_VARIABLE`` (every process of a study should use the same)."""
+    text = os.environ.get(GRACE_VARIABLE)
+    if text is None:
+        return HEARTBEAT_SECONDS, GRACE_SECONDS
+    if not text.strip().isdigit() or not 4 <= int(text) <= 86_400:
+        raise ConfigError(f"{GRACE_VARIABLE}={text!r}: give whole seconds in [4, 86400]")
+    return max(1, int(text) // 4), int(text)
 MAX_RETRIES = 3  # a trial killed this often with the same parameters is not retried again
 DIGEST_ATTR = "pgbaselines_digest"
 
@@ -98,7 +110,7 @@ def open_storage(url: str) -> Any:
 
     quiet_optuna()
     hint = ("give sqlite:///PATH (a file, created if missing) or another database URL Optuna supports, e.g. "
-            "postgresql://USER:PASSWORD@HOST/DB or mysql+pymysql://USER:PASSWORD@HOST/DB")
+            "postgresql+psycopg://USER:PASSWORD@HOST/DB or mysql+pymysql://USER:PASSWORD@HOST/DB")
     try:
         parsed = make_url(url)
     except Exception:
@@ -107,10 +119,11 @@ def open_storage(url: str) -> Any:
     if sqlite and parsed.database in (None, "", ":memory:"):
         raise ConfigError(f"--storage {url!r} is an in-memory database, which no other process sees and which "
                           f"cannot be resumed; {hint}")
+    heartbeat, grace = heartbeat_and_grace()
     try:
         return optuna.storages.RDBStorage(
             url, engine_kwargs={"connect_args": {"timeout": 60}} if sqlite else {},  # several local writers
-            heartbeat_interval=HEARTBEAT_SECONDS, grace_period=GRACE_SECONDS,
+            heartbeat_interval=heartbeat, grace_period=grace,
             heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRIES),
         )
     except Exception as err:
