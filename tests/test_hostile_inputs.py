@@ -174,6 +174,8 @@ CASES: dict[str, tuple[Callable[[Path, Path], list[str]], str]] = {
     "oc-value resolution huge": (lambda t, f: ["oc-value", "pgbaselines/CarNav-v1", "--set", "resolution=10000000"],
                                  "resolution must be an integer in"),
     "tune --set nested": (lambda t, f: ["tune", "tune-quick", "--set", f"tune.trials={NESTED}"], "nested more than"),
+    "tune --set trials 10**15": (lambda t, f: ["tune", "tune-quick", "--set", "tune.trials=1000000000000000"],
+                                 "tune.trials must be an integer in"),
     "tune --storage empty": (lambda t, f: ["tune", "tune-quick", "--storage", ""], "--storage: an empty value"),
     "compare out empty": (lambda t, f: ["compare", str(f / "report"), str(f / "report"), "--out", ""],
                           "--out: an empty value"),

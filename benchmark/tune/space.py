@@ -199,9 +199,13 @@ def _seed_list(value: Any, where: str) -> tuple[int, ...]:
     return tuple(value)
 
 
-def _int(value: Any, where: str, minimum: int) -> int:
-    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
-        raise ConfigError(f"{where} must be an integer >= {minimum}, got {value!r}")
+MAX_TUNING_TRIALS = 100_000  # per study; also the bound of the other counts of [tune] except the seed
+MAX_SEED = 2**32 - 1
+
+
+def _int(value: Any, where: str, minimum: int, maximum: int = MAX_TUNING_TRIALS) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or not minimum <= value <= maximum:
+        raise ConfigError(f"{where} must be an integer in [{minimum}, {maximum:,}], got {value!r}")
     return value
 
 
@@ -262,10 +266,10 @@ def parse_tune_spec(exp: Experiment, trials: int | None = None) -> TuneSpec:
     return TuneSpec(
         trials=n_trials,
         seeds=_seed_list(table.get("seeds", list(DEFAULT_TUNING_SEEDS)), "tune.seeds"),
-        iterations=_int(table.get("iterations", exp.iterations), "tune.iterations", 1),
+        iterations=_int(table.get("iterations", exp.iterations), "tune.iterations", 1, 10_000_000),
         metric=_choice(table.get("metric", "success_auc"), "tune.metric", METRICS),
         pruner=_choice(table.get("pruner", "none"), "tune.pruner", PRUNERS),
-        sampler_seed=_int(table.get("sampler_seed", 0), "tune.sampler_seed", 0),
+        sampler_seed=_int(table.get("sampler_seed", 0), "tune.sampler_seed", 0, MAX_SEED),
         startup_trials=_int(table.get("startup_trials", max(1, min(10, n_trials // 3))), "tune.startup_trials", 0),
         eval_seeds=_seed_list(table.get("eval_seeds", list(exp.seeds)), "tune.eval_seeds"),
         ppo=ppo,

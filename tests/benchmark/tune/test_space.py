@@ -72,7 +72,7 @@ def _space(tiny, ppo=None, own=None):
     (lambda t: {**t, "tune": {**t["tune"], "trails": 3}}, "unknown key 'tune.trails'; valid keys: trials"),
     (lambda t: {**t, "tune": {**t["tune"], "metric": "auc"}}, "tune.metric: 'auc' is not valid; choose one of"),
     (lambda t: {**t, "tune": {**t["tune"], "pruner": "hyperband"}}, "tune.pruner: 'hyperband' is not valid"),
-    (lambda t: {**t, "tune": {**t["tune"], "trials": 0}}, "tune.trials must be an integer >= 1"),
+    (lambda t: {**t, "tune": {**t["tune"], "trials": 0}}, "tune.trials must be an integer in \\[1, 100,000\\]"),
     (lambda t: {**t, "tune": {**t["tune"], "seeds": [1]}}, "tune.seeds: 1 is also an evaluation seed"),
     (lambda t: {**t, "tune": {**t["tune"], "seeds": [2]}}, "tuning seed 2 and evaluation seed 1 share env seeds"),
     (lambda t: {**t, "tune": {**t["tune"], "seeds": []}}, "tune.seeds must be a non-empty list"),
@@ -85,7 +85,7 @@ def test_bad_tuning_input_names_what_is_wrong_and_what_is_valid(tiny, change, me
 
 def test_trials_flag_overrides_the_table_and_is_checked(tiny):
     assert _plan(tiny, trials=7).spec.trials == 7
-    with pytest.raises(ConfigError, match="--trials must be an integer >= 1"):
+    with pytest.raises(ConfigError, match="--trials must be an integer in \\[1, 100,000\\]"):
         _plan(tiny, trials=0)
 
 

@@ -26,7 +26,7 @@ def _space(tiny, **ppo):
     (lambda t: t, ["--storage", "sqlite:////no/such/folder/x.db"], "--storage 'sqlite:////no/such/folder/x.db' "
                                                                    "cannot be opened"),
     (lambda t: t, ["--storage", "nope://x"], "cannot be opened"),
-    (lambda t: t, ["--trials", "0"], "--trials must be an integer >= 1"),
+    (lambda t: t, ["--trials", "0"], "--trials must be an integer in [1, 100,000]"),
     (lambda t: t, ["--workers", "0"], "--workers must be >= 1"),
     (lambda t: t, ["--set", "tune.seeds=[0]"], "tune.seeds: 0 is also an evaluation seed"),
     (lambda t: {k: v for k, v in t.items() if k != "tune"}, [], "has no [tune] table"),
