@@ -262,7 +262,7 @@ def write_csv(path: Path, rows: Iterable[Mapping[str, Any]], fields: list[str]) 
     atomic_write_text(path, buffer.getvalue())
 
 
-LOCK_NAME = ".lock"  # held (flock, through filelock) for as long as a command writes the folder
+LOCK_NAME = ".lock"  # held (flock: atomic_io.locked_file) while a command writes the folder; removed after
 HOLDER_NAME = ".lock.json"  # who holds it: pid, host, start time, command
 
 
