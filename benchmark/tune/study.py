@@ -56,6 +56,7 @@ def heartbeat_and_grace() -> tuple[int, int]:
     if not text.strip().isdigit() or not 4 <= int(text) <= 86_400:
         raise ConfigError(f"{GRACE_VARIABLE}={text!r}: give whole seconds in [4, 86400]")
     return max(1, int(text) // 4), int(text)
+OPEN_ATTEMPTS = 4  # to open a storage (tables being created by another process meanwhile)
 MAX_RETRIES = 3  # a trial killed this often with the same parameters is not retried again
 DIGEST_ATTR = "pgbaselines_digest"
 
@@ -107,6 +108,7 @@ def open_storage(url: str) -> Any:
     """An ``optuna.storages.RDBStorage`` with heartbeats and retries, or a ConfigError."""
     import optuna
     from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import IntegrityError, ProgrammingError
 
     quiet_optuna()
     hint = ("give sqlite:///PATH (a file, created if missing) or another database URL Optuna supports, e.g. "
@@ -120,16 +122,24 @@ def open_storage(url: str) -> Any:
         raise ConfigError(f"--storage {url!r} is an in-memory database, which no other process sees and which "
                           f"cannot be resumed; {hint}")
     heartbeat, grace = heartbeat_and_grace()
-    try:
-        return optuna.storages.RDBStorage(
-            url, engine_kwargs={"connect_args": {"timeout": 60}} if sqlite else {},  # several local writers
-            heartbeat_interval=heartbeat, grace_period=grace,
-            heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRIES),
-        )
-    except Exception as err:
-        reason = (str(err).splitlines() or [type(err).__name__])[0]
-        raise ConfigError(f"--storage {masked(url)!r} cannot be opened ({type(err).__name__}: {reason}); "
-                          f"{hint}") from None
+    for attempt in range(OPEN_ATTEMPTS):
+        try:
+            return optuna.storages.RDBStorage(
+                url, engine_kwargs={"connect_args": {"timeout": 60}} if sqlite else {},  # several local writers
+                heartbeat_interval=heartbeat, grace_period=grace,
+                heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(
+                    max_retry=MAX_RETRIES),
+            )
+        except Exception as err:
+            # processes started at once on a new database race to create its tables: the loser
+            # fails (an integrity error of the server's catalogue) and simply tries again
+            if attempt + 1 < OPEN_ATTEMPTS and isinstance(err, IntegrityError | ProgrammingError):
+                time.sleep(0.5 * (attempt + 1))
+                continue
+            reason = (str(err).splitlines() or [type(err).__name__])[0]
+            raise ConfigError(f"--storage {masked(url)!r} cannot be opened ({type(err).__name__}: {reason}); "
+                              f"{hint}") from None
+    raise AssertionError("unreachable")
 
 
 def study_digest(plan: TuningPlan, cell: StudyCell) -> str:

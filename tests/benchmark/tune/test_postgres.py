@@ -84,13 +84,14 @@ def test_two_processes_one_killed_mid_trial(postgres_url, tmp_path):
         return [sys.executable, "-m", "pgbaselines", "tune", str(exp), "--storage", postgres_url, "--out",
                 str(tmp_path / name), "--workers", "1"]
 
-    killed = subprocess.Popen(command("a"), env=env, start_new_session=True, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
+    with (tmp_path / "a.err").open("w") as err:
+        killed = subprocess.Popen(command("a"), env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                                  stderr=err)
     other = subprocess.Popen(command("b"), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 120
         while not list((tmp_path / "a").glob("trials/*/*/trial-*/seed-*/progress.csv")):
-            assert killed.poll() is None and time.time() < deadline
+            assert killed.poll() is None and time.time() < deadline, (tmp_path / "a.err").read_text()
             time.sleep(0.02)
         os.killpg(killed.pid, signal.SIGKILL)  # mid-trial: its trial stays RUNNING in the database
         killed.wait(10)
