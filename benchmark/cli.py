@@ -18,6 +18,7 @@ from rich.table import Table
 from pgbaselines.cli_common import out_console, user_errors
 from pgbaselines.cli_errors import OneLineErrorGroup
 from pgbaselines.cli_perf import perf_app
+from pgbaselines.envs.atomic_io import output_root
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.tune.cli import tune_command
 
@@ -202,7 +203,8 @@ def compare_command(
     for i, given in ((0, label_a), (1, label_b)):
         if given is not None and i < len(labels):
             labels[i] = given
-    path = write_comparison(folders, out, labels, paired=paired)
+    with output_root(out):  # no write below --out goes through a link
+        path = write_comparison(folders, out, labels, paired=paired)
     out_console.print(f"comparison → {path}")
 
 
@@ -228,9 +230,10 @@ def calibrate_command(
         raise ConfigError(f"--workers must be >= 1, got {n_workers}")
     p = load_plan(plan)
     names = [s.strip() for s in only.split(",") if s.strip()] if only else None
-    rows = calibrate(p, out, n_workers, names, train=not probe_only)
-    path = write_calibration_report(p, rows, report or out / "report", git_revision(),
-                                    " ".join(["pgbaselines", *sys.argv[1:]]))
+    with output_root(out, *([report] if report else [])):  # no write below them goes through a link
+        rows = calibrate(p, out, n_workers, names, train=not probe_only)
+        path = write_calibration_report(p, rows, report or out / "report", git_revision(),
+                                        " ".join(["pgbaselines", *sys.argv[1:]]))
     for r in rows:
         print(f"{r['candidate']:<24} random goal {r.get('random_goal', float('nan')):.3f} trap "
               f"{r.get('random_trap', float('nan')):.3f} | {r['precondition']:<28} | seeds {r['seeds_done']} "
@@ -255,6 +258,8 @@ def show_env_command(
     from pgbaselines.envs import check_env_id
 
     check_env_id(env_id)
+    if not 0 <= seed <= 2**32 - 1:  # numpy's and gymnasium's seed range
+        raise ConfigError(f"--seed must lie in [0, {2**32 - 1}], got {seed}")
     if random_episodes is not None:
         from pgbaselines.run.config import load_experiment
         from pgbaselines.run.probe import OUTCOMES, probe_trial, random_policy_outcomes

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import sys
 import tempfile
 import time
@@ -19,12 +18,14 @@ import numpy as np
 import typer
 
 from pgbaselines.baselines.oc.value_map import parse_slice, save_value_heatmap
+from pgbaselines.envs.atomic_io import atomic_write_text, make_folder, output_root, save_png
 from pgbaselines.envs.config_tools import ConfigError, parse_assignments
 from pgbaselines.envs.task_spec import TaskSpec
 
 DEFAULT_OC_ENVS = ("pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1")
 # plot-only keys among the --set overrides (not part of the V_oc config)
 _PLOT_KEYS = ("slice", "n_trajectories", "resolution")
+_PLOT_RANGES = {"resolution": (2, 2000), "n_trajectories": (1, 10_000)}
 _LABEL_STYLE = {"goal": ("#2e8b57", "-"), "trap": ("#f29b1d", "-"), "collision": ("crimson", "-"),
                 "missed": ("#777777", ":"), "failed": ("crimson", "--")}
 
@@ -66,16 +67,25 @@ def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path, as_j
     task = _task(env_id)
     overrides = dict(overrides)
     plot = {k: overrides.pop(k) for k in _PLOT_KEYS if k in overrides}
+    for key, (low, high) in _PLOT_RANGES.items():  # grid points per axis and trajectories drawn
+        value = plot.get(key, low)
+        if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
+            raise ConfigError(f"--set {key} must be an integer in [{low}, {high}], got {value!r}")
     b = build(task, overrides)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    make_folder(out_dir)
+    with output_root(out_dir):  # no write below --out goes through a link
+        return _draw(b, task, plot, out_dir, as_json)
+
+
+def _draw(b: Any, task: TaskSpec, plot: dict[str, Any], out_dir: Path, as_json: bool) -> dict[str, Any]:
     slice_ = parse_slice(plot.get("slice"))
     heat = out_dir / "value_heatmap.png"
     caption = save_value_heatmap(b.value, task, heat, f"V_oc {task.env_id} ({b.choice.model.name} model)", slice_,
                                  int(plot.get("resolution", 121)))
     traj = save_trajectories(b, task, out_dir / "mpc_trajectories.png", int(plot.get("n_trajectories", 40)))
     stats = dict(b.stats, heatmap=str(heat), trajectories=str(traj), slice=slice_, slice_caption=caption)
-    (out_dir / "stats.json").write_text(json.dumps(stats, indent=1, default=str))
+    atomic_write_text(out_dir / "stats.json", json.dumps(stats, indent=1, default=str))
     if as_json:
         print(json.dumps(stats, indent=1, default=str))
     else:
@@ -111,7 +121,7 @@ def save_trajectories(b: Any, task: TaskSpec, path: Path, n: int = 40) -> Path:
                  f"(converged {st['solve_success_rate']:.0%}, H={st['horizon']}, dt={st['dt']} s)", fontsize=9)
     ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
     fig.tight_layout()
-    fig.savefig(path, bbox_inches="tight")  # the map legend lies right of the axes
+    save_png(fig, path, bbox_inches="tight")  # the map legend lies right of the axes
     return path
 
 
@@ -156,8 +166,8 @@ def oc_perf_table(env_ids: list[str]) -> list[dict[str, Any]]:
     rows = []
     for env_id in env_ids:
         task = _task(env_id)
-        tmp = Path(tempfile.mkdtemp(prefix="oc-perf-"))
-        try:
+        with tempfile.TemporaryDirectory(prefix="oc-perf-") as tmp_name:  # removed with all it holds
+            tmp = Path(tmp_name)
             base = {"cache_dir": str(tmp), "progress": False}
             t0 = time.perf_counter()
             full = build(task, {**base, "n_workers": 2})
@@ -189,8 +199,6 @@ def oc_perf_table(env_ids: list[str]) -> list[dict[str, Any]]:
                 "cache hit [s]": t_hit,
                 "load avg": load,  # other jobs on the machine share its 2 cores
             })
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
     return rows
 
 

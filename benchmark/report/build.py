@@ -9,9 +9,9 @@ every trial's, so it stays small however many seeds the grid has (``cell_curves`
 
 Deterministic by construction: rows are in grid order (env, baseline, seed as in the
 experiment), floats are written in Python's shortest round-trip form, intervals use a fixed
-bootstrap seed, PNGs carry no software or time metadata, and the figures folder is emptied of
-old PNGs first so a figure that can no longer be drawn does not linger. Regenerating from the
-same run folder therefore rewrites identical bytes.
+bootstrap seed, PNGs carry no software or time metadata, and the report is built in a new folder
+beside the old one (swapped in when complete) so a figure that can no longer be drawn does not
+linger. Regenerating from the same run folder therefore rewrites identical bytes.
 """
 
 from __future__ import annotations
@@ -21,10 +21,11 @@ import io
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.envs.atomic_io import make_folder, replaced_folder
 from pgbaselines.report.analysis import CellSummary, aggregate_success, summarize, summary_frame
 from pgbaselines.report.cell_curves import CELL_CURVES_FILE, FLOAT_FORMAT, cell_curves
 from pgbaselines.report.claims import check_claims, claimed_rates, claimed_returns
@@ -39,8 +40,6 @@ from pgbaselines.report.tuning import variant_sections
 from pgbaselines.report.variance import variance_frame
 from pgbaselines.run.config import BOOTSTRAP_REPS_KEY
 from pgbaselines.run.store import atomic_write_bytes, atomic_write_text
-
-OLD_FILES = ("curves.csv", "curves.csv.gz")  # every trial's series: earlier reports kept them
 
 
 def write_frame(frame: pd.DataFrame, path: Path, float_format: str | None = None) -> None:
@@ -124,22 +123,20 @@ def write_report(
     run = load_run(run_dir)
     if reps is None:
         reps = bootstrap_reps_of(run.document)
-    fig_dir = out / FIGURES_DIR
-    for folder in (out, fig_dir):  # old PNGs are deleted below: never through a link elsewhere
-        if folder.is_symlink():
-            raise ConfigError(f"{folder} is a symbolic link; the report writes only into plain folders")
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    for old in sorted(fig_dir.glob("*.png")):
-        if old.is_file() and not old.is_symlink():
-            old.unlink()
+    # built beside the old report and swapped in only when complete: an interrupted or failed
+    # report leaves the previous one whole, and no old figure outlives its redraw
+    with replaced_folder(out, marker="report.md") as new:
+        _write_into(run, new, reps, seed, maps)
+    return out / "report.md"
 
+
+def _write_into(run: Any, out: Path, reps: int, seed: int, maps: bool) -> None:
+    fig_dir = make_folder(out / FIGURES_DIR)
     every = trials_frame(run)
     write_frame(every.astype({"steps_to_80pct_success": "Int64"}) if len(every) else every, out / "trials.csv")
     trials = every[every["counted"].astype(bool)] if len(every) else every  # the seeds that count
     # the series summarised per cell (size independent of the seeds); every trial's series, every
     # digit, stays in the run folder
-    for old in OLD_FILES:
-        (out / old).unlink(missing_ok=True)
     write_frame(cell_curves(curves_frame(run)), out / CELL_CURVES_FILE, float_format=FLOAT_FORMAT)
     cells = summarize(run, trials, reps=reps, seed=seed)
     write_frame(summary_frame(cells), out / "summary.csv")
@@ -159,6 +156,4 @@ def write_report(
                   extra=task_check_lines(run, probes, accepted), diagnostics=diagnostics,
                   own_diagnostics=own, variance=variance)
     text += variant_sections(run, cells, out, reps=reps, seed=seed)  # [sweep] and tuned.toml's [tuned]
-    path = out / "report.md"
-    atomic_write_text(path, text)
-    return path
+    atomic_write_text(out / "report.md", text)

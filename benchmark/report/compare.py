@@ -37,7 +37,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from pgbaselines.envs.atomic_io import atomic_write_text
+from pgbaselines.envs.atomic_io import atomic_write_text, make_folder
 from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.report.cell_curves import CELL_CURVES_FILE, cell_curves, cell_series
 from pgbaselines.report.stats import probability_of_improvement
@@ -243,8 +243,7 @@ def write_comparison(folders: list[Path], out: Path, labels: list[str], paired: 
     rows = [r for s in sides[1:] for r in compare_rows(ref, s)]
     if not rows:
         raise ConfigError(f"{folders[0]} shares no (env, baseline) cell with ≥ 2 trials on each side with any other")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / FIGURES_DIR).mkdir(exist_ok=True)
+    make_folder(out / FIGURES_DIR)
     atomic_write_text(out / "compare.csv", pd.DataFrame(rows).to_csv(index=False, float_format="%.6g"))
     lines = [f"# {', '.join(s.label for s in sides[1:])} against {ref.label}", ""]
     lines += [f"- {s.label}: `{s.folder}` ({'run folder, code ' + ', '.join(s.revisions) if s.is_run else 'report'}; "

@@ -50,6 +50,7 @@ from typing import Any
 
 from pgbaselines.envs import check_env_id
 from pgbaselines.envs.config_tools import ConfigError, build_config, parse_value
+from pgbaselines.envs.limits import load_toml
 from pgbaselines.run.cells import CELL_KEY, cell_settings, check_cell_settings, check_cell_tables
 from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY, parse_claims, parse_excluded
 from pgbaselines.run.sweep import SWEEP_KEY, experiment_with_sweep
@@ -64,6 +65,7 @@ from pgbaselines.run.trial_config import (
     typed_env_config,
     without_alias,
 )
+from pgbaselines.run.tuned_table import check_tuned_table
 
 __all__ = ["ALIAS_KEY", "SWEEP_KEY", "TUNE_KEYS", "EvalConfig", "Experiment", "PPOConfig", "TrialConfig",
            "apply_overrides", "check_env_id", "check_name", "experiment_from_document", "load_document",
@@ -244,8 +246,10 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
     reps = document.get(BOOTSTRAP_REPS_KEY, 50_000)
-    if reps < 100 or reps > 10_000_000:
+    if not isinstance(reps, int) or isinstance(reps, bool) or reps < 100 or reps > 10_000_000:
         raise ConfigError(f"{BOOTSTRAP_REPS_KEY} must be in [100, 10000000], got {reps}")
+    if "tuned" in document:
+        check_tuned_table(document["tuned"])
     iterations = document.get("iterations", 10)
     if not isinstance(iterations, int) or isinstance(iterations, bool) or iterations <= 0:
         raise ConfigError(f"iterations must be > 0, got {iterations}")
@@ -329,10 +333,7 @@ def load_document(source: str) -> dict[str, Any]:
                 f"experiment {source!r} is neither a packaged experiment ({', '.join(sorted(packaged))}) "
                 "nor an existing TOML file"
             )
-    try:
-        return tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path}: invalid TOML: {err}") from None
+    return load_toml(path)
 
 
 def load_experiment(

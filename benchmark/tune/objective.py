@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from pgbaselines.envs.atomic_io import make_folder, remove_tree
 from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.store import atomic_write_json, atomic_write_text, env_slug, expected_eval_rows, package_versions
 from pgbaselines.tune.plan import StudyCell, TuningPlan, tuning_trial
@@ -58,11 +59,9 @@ def trial_folder(run_dir: Path, cell: StudyCell, number: int, seed: int) -> Path
 def _begin(folder: Path, config: TrialConfig, number: int, values: dict[str, Any]) -> None:
     """A fresh folder holding config.json, as the run store's trial folders do (a retried trial
     gets a new number, so a folder that exists is a leftover of a wiped study: replaced)."""
-    import shutil
-
     if folder.exists():
-        shutil.rmtree(folder)
-    folder.mkdir(parents=True)
+        remove_tree(folder)
+    make_folder(folder)
     atomic_write_json(folder / "config.json", {"digest": config.digest(), "trial": config.to_dict(),
                                                "packages": package_versions(),
                                                "tuning": {"trial": number, "params": values}})
@@ -92,7 +91,6 @@ class Objective:
         for k, seed in enumerate(spec.seeds):
             config = tuning_trial(self.cell, values, seed, spec.iterations)
             folder = trial_folder(self.run_dir, self.cell, trial.number, seed)
-            _begin(folder, config, trial.number, values)
             rows: list[dict[str, Any]] = []
 
             def on_evaluation(row: dict[str, Any], k: int = k, seed: int = seed,
@@ -105,10 +103,15 @@ class Objective:
                                              f"seed {seed}")
 
             try:
+                _begin(folder, config, trial.number, values)
                 result = run_trial(config, folder, on_evaluation)
             except optuna.TrialPruned:
                 trial.set_user_attr("seed_values", done)
                 trial.set_user_attr("env_steps", steps + int(rows[-1]["timesteps"]))
+                raise
+            except KeyboardInterrupt:  # stopped, not failed: retried under a new number, so nothing to keep
+                if folder.is_dir():
+                    remove_tree(folder)
                 raise
             except BaseException:
                 atomic_write_text(folder / "error.txt", traceback.format_exc())

@@ -22,9 +22,10 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import logging
 import os
+import signal
 import sys
-import threading
 import time
 import traceback
 import warnings
@@ -34,13 +35,28 @@ from typing import Any
 
 import numpy as np
 
+from pgbaselines.envs.atomic_io import exit_with_parent
 from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.run.processes import workers_ignore_sigint
 from pgbaselines.tune.objective import Objective, evaluations_per_run
 from pgbaselines.tune.plan import StudyCell, TuningPlan, tuning_trial
 
 DEFAULT_DB = "studies.db"
 HEARTBEAT_SECONDS = 20
 GRACE_SECONDS = 90  # a RUNNING trial whose heartbeat is older is dead
+GRACE_VARIABLE = "PGBASELINES_TUNE_GRACE_SECONDS"  # another grace period (the heartbeat: a quarter of it)
+
+
+def heartbeat_and_grace() -> tuple[int, int]:
+    """(heartbeat interval, grace period) [s]: the defaults, or the grace period given in the
+    environment variable ``GRACE_VARIABLE`` (every process of a study should use the same)."""
+    text = os.environ.get(GRACE_VARIABLE)
+    if text is None:
+        return HEARTBEAT_SECONDS, GRACE_SECONDS
+    if not text.strip().isdigit() or not 4 <= int(text) <= 86_400:
+        raise ConfigError(f"{GRACE_VARIABLE}={text!r}: give whole seconds in [4, 86400]")
+    return max(1, int(text) // 4), int(text)
+OPEN_ATTEMPTS = 4  # to open a storage (tables being created by another process meanwhile)
 MAX_RETRIES = 3  # a trial killed this often with the same parameters is not retried again
 DIGEST_ATTR = "pgbaselines_digest"
 
@@ -65,16 +81,38 @@ def quiet_optuna() -> None:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    # a trial stopped by Ctrl-C/SIGTERM is no failure to explain with a traceback (it is retried)
+    logger = logging.getLogger("optuna.study._optimize")
+    if not any(isinstance(f, _NoInterrupts) for f in logger.filters):
+        logger.addFilter(_NoInterrupts())
+
+
+class _NoInterrupts(logging.Filter):
+    """Drops Optuna's two warnings about a trial failed by ``KeyboardInterrupt``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.after_interrupt = False
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.exc_info and isinstance(record.exc_info[1], KeyboardInterrupt):
+            self.after_interrupt = True
+            return False
+        if self.after_interrupt and "failed with value" in record.getMessage():
+            self.after_interrupt = False
+            return False
+        return True
 
 
 def open_storage(url: str) -> Any:
     """An ``optuna.storages.RDBStorage`` with heartbeats and retries, or a ConfigError."""
     import optuna
     from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import IntegrityError, ProgrammingError
 
     quiet_optuna()
     hint = ("give sqlite:///PATH (a file, created if missing) or another database URL Optuna supports, e.g. "
-            "postgresql://USER:PASSWORD@HOST/DB or mysql+pymysql://USER:PASSWORD@HOST/DB")
+            "postgresql+psycopg://USER:PASSWORD@HOST/DB or mysql+pymysql://USER:PASSWORD@HOST/DB")
     try:
         parsed = make_url(url)
     except Exception:
@@ -83,16 +121,25 @@ def open_storage(url: str) -> Any:
     if sqlite and parsed.database in (None, "", ":memory:"):
         raise ConfigError(f"--storage {url!r} is an in-memory database, which no other process sees and which "
                           f"cannot be resumed; {hint}")
-    try:
-        return optuna.storages.RDBStorage(
-            url, engine_kwargs={"connect_args": {"timeout": 60}} if sqlite else {},  # several local writers
-            heartbeat_interval=HEARTBEAT_SECONDS, grace_period=GRACE_SECONDS,
-            heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRIES),
-        )
-    except Exception as err:
-        reason = (str(err).splitlines() or [type(err).__name__])[0]
-        raise ConfigError(f"--storage {masked(url)!r} cannot be opened ({type(err).__name__}: {reason}); "
-                          f"{hint}") from None
+    heartbeat, grace = heartbeat_and_grace()
+    for attempt in range(OPEN_ATTEMPTS):
+        try:
+            return optuna.storages.RDBStorage(
+                url, engine_kwargs={"connect_args": {"timeout": 60}} if sqlite else {},  # several local writers
+                heartbeat_interval=heartbeat, grace_period=grace,
+                heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(
+                    max_retry=MAX_RETRIES),
+            )
+        except Exception as err:
+            # processes started at once on a new database race to create its tables: the loser
+            # fails (an integrity error of the server's catalogue) and simply tries again
+            if attempt + 1 < OPEN_ATTEMPTS and isinstance(err, IntegrityError | ProgrammingError):
+                time.sleep(0.5 * (attempt + 1))
+                continue
+            reason = (str(err).splitlines() or [type(err).__name__])[0]
+            raise ConfigError(f"--storage {masked(url)!r} cannot be opened ({type(err).__name__}: {reason}); "
+                              f"{hint}") from None
+    raise AssertionError("unreachable")
 
 
 def study_digest(plan: TuningPlan, cell: StudyCell) -> str:
@@ -248,15 +295,11 @@ def work(plan: TuningPlan, url: str, run_dir: Path, worker: int = 0, workers: in
 def _watch_parent() -> None:
     """A worker whose parent died (``kill -9``) exits instead of running on unsupervised; its
     running trial then goes stale and is retried on resume."""
-    parent = os.getppid()
+    exit_with_parent(os.getppid())
 
-    def watch() -> None:
-        while True:
-            time.sleep(1.0)
-            if os.getppid() != parent:
-                os._exit(1)
 
-    threading.Thread(target=watch, daemon=True).start()
+def _stop(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def _worker_main(errors: Any, document: dict[str, Any], trials: int, url: str, run_dir: str, worker: int,
@@ -267,6 +310,7 @@ def _worker_main(errors: Any, document: dict[str, Any], trials: int, url: str, r
     from pgbaselines.tune.plan import make_plan
 
     _watch_parent()
+    signal.signal(signal.SIGTERM, _stop)  # the parent's way to stop it: handled as Ctrl-C (retry recorded)
     try:
         work(make_plan(experiment_from_document(document), trials), url, Path(run_dir), worker, workers)
     except ConfigError as err:
@@ -295,13 +339,17 @@ def run_workers(plan: TuningPlan, url: str, run_dir: Path, workers: int) -> None
     errors = ctx.SimpleQueue()
     procs = [ctx.Process(target=_worker_main, args=(errors, dict(plan.experiment.raw), plan.spec.trials, url,
                                                     str(run_dir), i, workers)) for i in range(workers)]
-    for proc in procs:
-        proc.start()
+    with workers_ignore_sigint():  # Ctrl-C is the parent's: it stops them with SIGTERM
+        for proc in procs:
+            proc.start()
     try:
         while any(p.is_alive() for p in procs) and not any(p.exitcode not in (None, 0) for p in procs):
             time.sleep(0.5)
     except KeyboardInterrupt:
-        for proc in procs:  # they got the same SIGINT: let them record their retries
+        for proc in procs:  # each fails its running trial, re-enqueues its parameters and exits
+            if proc.is_alive():
+                proc.terminate()
+        for proc in procs:
             proc.join(timeout=30)
         raise
     finally:
