@@ -89,6 +89,7 @@ from pgbaselines.baselines.estimators import (
     EstimatorVariants,
     PolicyAtTheta,
 )
+from pgbaselines.baselines.qprop_batched import QPropSeedGroup
 from pgbaselines.baselines.registry import register_baseline
 
 EtaMode = Literal["ones", "conservative", "aggressive"]
@@ -323,10 +324,7 @@ class QPropBaseline(ActionDependentBaseline):
     @classmethod
     def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SeedGroup:
         """Every seed's Q_w, Q′ and Adam stacked (``qprop_batched``); replay buffers stay per seed."""
-        # imported here: ``qprop_batched`` uses this module's η rule
-        from pgbaselines.baselines.qprop_batched import QPropSeedGroup
-
-        return QPropSeedGroup([b for b in baselines if isinstance(b, QPropBaseline)], policies)
+        return QPropSeedGroup([b for b in baselines if isinstance(b, QPropBaseline)], policies, qprop_eta)
 
     def restore(self, state: dict[str, Any]) -> None:
         """Q_w, Q′, the optimiser, the sampling RNG and the replay buffer."""

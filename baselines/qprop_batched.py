@@ -7,8 +7,8 @@ computes what ``qprop.QPropBaseline`` computes (see ``qprop``'s docstring), in b
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import torch as th
 
@@ -16,16 +16,15 @@ from pgbaselines.baselines._action_dependent import ActionDependentSeedGroup, ha
 from pgbaselines.baselines._nets import control_variate_stats
 from pgbaselines.baselines._stacked import StackedAdam, StackedStateActionMLP
 from pgbaselines.baselines.batch import Rollout, SeedPolicies, StackedMinibatch
-from pgbaselines.baselines.qprop import qprop_eta
-
-if TYPE_CHECKING:
-    from pgbaselines.baselines.qprop import QPropBaseline
 
 
 class QPropSeedGroup(ActionDependentSeedGroup):
     name = "qprop"
 
-    def __init__(self, baselines: Sequence[QPropBaseline], policies: SeedPolicies) -> None:
+    def __init__(self, baselines: Sequence[Any], policies: SeedPolicies,
+                 eta_rule: Callable[[th.Tensor, th.Tensor, str], th.Tensor]) -> None:
+        """``baselines``: the seeds' ``QPropBaseline`` instances; ``eta_rule``: ``qprop.qprop_eta``."""
+        self.eta_rule = eta_rule
         self.baselines = list(baselines)
         self.config = self.baselines[0].config
         if any(b.config != self.config for b in self.baselines):
@@ -81,7 +80,7 @@ class QPropSeedGroup(ActionDependentSeedGroup):
             at = mu.detach().requires_grad_(True)
             (grad,) = th.autograd.grad(self._boxed(self.q, obs, at, frozen=True).sum(), at)
         cv = ((grad / self.config.reward_scale) * (actions - mu)).sum(dim=-1).detach()
-        eta = qprop_eta(adv, cv, self.config.eta)
+        eta = self.eta_rule(adv, cv, self.config.eta)
         corrected = adv - eta * cv
         for i, d in enumerate(diagnostics):
             d["eta_mean"] = float(eta[i].mean())

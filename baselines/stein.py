@@ -38,15 +38,12 @@ magnitude over training (QuadTrap: std ≈ 100 early, ≈ 3–20 once the policy
 ``"batch"`` (default) is what the authors' code does (it standardises each batch's advantages,
 then fits φ to them): φ is fitted to Â/s_b, s_b the std of the Â of the batch it is fitted
 on, and applied as s_c φ(s, a) with s_c the std of the Â of the batch it corrects (the same
-batch for the default, the next one for ``unbiased``), in both halves of (1). (The authors also
-subtract the batch mean; a constant is a baseline that PPO's per-minibatch normalisation
-removes, and leaving it out keeps an unfitted φ ≡ 0 from touching the advantage.) A φ warm-started across
+batch for the default, the next one for ``unbiased``), in both halves of (1) (the authors also
+subtract the batch mean: a constant, which PPO's normalisation removes anyway). A φ warm-started across
 iterations then carries its shape, not its scale, from one batch to the next. ``"popart"`` fits
-raw Â through a Pop-Art output map (``StateActionMLP.set_output_stats``), which keeps φ's
-function in raw units: with ``unbiased`` a φ shaped by early, large advantages corrects late,
-small ones and multiplied Var(A)/Var(Â) by up to 10²–10³ on QuadTrap. ``"raw"`` fits raw Â.
-s_c is a statistic of the whole batch, as SB3's advantage normalisation is (an O(1/N)
-dependence on each sample's action).
+raw Â through a Pop-Art output map, which keeps φ in raw units: with ``unbiased`` a φ shaped by
+early, large advantages corrects late, small ones and multiplied Var(A)/Var(Â) by up to 10²–10³
+on QuadTrap. ``"raw"`` fits raw Â. s_c is a batch statistic, as SB3's normalisation is.
 
 Loss forms (per minibatch; A = Â − φ(s, a) is what ``advantages`` returns):
 
@@ -60,15 +57,9 @@ Loss forms (per minibatch; A = Â − φ(s, a) is what ``advantages`` returns):
 - ``reference``: the linear form of the authors' code (built on a KL-penalty PPO):
   −mean(ratio · A_norm) − mean φ(s, μ_θ + σ_θ ξ_old)/std_mb + kl_coef · mean KL(π_old ‖ π_θ).
 
-Cost and defaults: the paper fitted φ for 500 steps. At the paper's PPO settings (1024 steps
-per iteration, 10 epochs, minibatch 64) one full-batch fitq step costs ≈ 1.7 ms on one core
-and the frozen φ term ≈ 0.6 ms per minibatch (forward + backward, 160 minibatches), against
-≈ 0.55 s for a whole ``vpi`` iteration: 500 steps would make an iteration ≈ 2.7× vpi.
-``phi_steps = 80`` keeps ``stein`` at ≈ 1.3–1.45× vpi (``pgbaselines.tools.perf_baselines``); φ is
-warm-started across iterations, and on Pendulum Var(Â − φ)/Var(Â) settles near 0.35–0.45
-with 50–100 steps against 0.25–0.35 with 500. minvar steps cost ≈ 1.6× fitq steps (double
-backward), so ``objective = "minvar"`` at 80 steps exceeds the 1.5× budget; lower
-``phi_steps`` for it if the budget matters.
+Steps: the paper fitted φ for 500 steps per iteration; ``phi_steps = 80`` (φ warm-started across
+iterations) is the rule "at most 1.5× a vpi iteration" (``pgbaselines perf baselines``), at which
+Var(Â − φ)/Var(Â) on Pendulum is within ≈ 0.1 of 500 steps'. minvar steps cost ≈ 1.6× fitq's.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
+from typing import Any
 
 import torch as th
 
@@ -16,9 +16,6 @@ from pgbaselines.baselines._action_dependent import ActionDependentSeedGroup, ha
 from pgbaselines.baselines._nets import control_variate_stats, gaussian_kl
 from pgbaselines.baselines._stacked import StackedAdam, StackedStateActionMLP
 from pgbaselines.baselines.batch import Rollout, SeedPolicies, StackedMinibatch
-
-if TYPE_CHECKING:
-    from pgbaselines.baselines.stein import SteinBaseline
 
 
 @dataclass
@@ -41,7 +38,8 @@ class StackedSteinBatch:
 class SteinSeedGroup(ActionDependentSeedGroup):
     name = "stein"
 
-    def __init__(self, baselines: Sequence[SteinBaseline], policies: SeedPolicies) -> None:
+    def __init__(self, baselines: Sequence[Any], policies: SeedPolicies) -> None:
+        """``baselines``: the seeds' ``SteinBaseline`` instances (their φ, optimiser and noise)."""
         self.baselines = list(baselines)
         self.config = self.baselines[0].config
         if any(b.config != self.config for b in self.baselines):

@@ -31,8 +31,9 @@ def cell_curves(wide: pd.DataFrame) -> pd.DataFrame:
     values = groups["value"]
     quantiles = values.quantile(list(QUANTILES.values())).unstack()
     quantiles.columns = list(QUANTILES)
-    out = pd.concat([groups["timesteps"].max(), values.count().rename("n"), values.mean().rename("mean"),
-                     values.std(ddof=1).rename("std"), quantiles], axis=1).reset_index()
+    moments = pd.DataFrame({"timesteps": groups["timesteps"].max(), "n": values.count(), "mean": values.mean(),
+                            "std": values.std(ddof=1)})
+    out = pd.concat([moments, quantiles], axis=1).reset_index()
     out["timesteps"] = out["timesteps"].astype("Int64")
     cells = {key: i for i, key in enumerate(dict.fromkeys(zip(wide["env"], wide["baseline"], strict=True)))}
     out["_cell"] = [cells[key] for key in zip(out["env"], out["baseline"], strict=True)]
