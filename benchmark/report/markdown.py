@@ -271,10 +271,15 @@ def variance_lines(env: str, frame: pd.DataFrame | None) -> list[str]:
              "1. Below 1 the control variate reduced the variance; *inflating variance* marks a last third above 1 "
              "(`variance.csv`).", ""]
     table = [[f"**{r['baseline']}**", f"{r['n_trials']}",
-              f"{_fmt_g(r['first_ratio'])} ({r['first_seeds_above_1']} > 1; it. {r['first_iterations']})",
-              f"{_fmt_g(r['last_ratio'])} ({r['last_seeds_above_1']} > 1; it. {r['last_iterations']})",
+              f"{_ratio(r['first_ratio'])} ({r['first_seeds_above_1']} > 1; it. {r['first_iterations']})",
+              f"{_ratio(r['last_ratio'])} ({r['last_seeds_above_1']} > 1; it. {r['last_iterations']})",
               f"*{r['status']}*" if r["status"] == INFLATING else str(r["status"])] for _, r in rows.iterrows()]
     return lines + _table(["baseline", "n", "first third", "last third", "status"], table)
+
+
+def _ratio(x: float) -> str:
+    """A variance ratio to 3 decimals: near 1 the third digit is the result."""
+    return f"{x:.3f}" if math.isfinite(x) else "–"
 
 
 def aggregate_lines(aggregates: list[Aggregate], n_envs: int) -> list[str]:
