@@ -15,6 +15,18 @@ fixed threshold:
 3. trap vs start (tasks with a trap): V_oc at the start centre, at the trap centre and at the
    point just outside the trap on the way from the start; both trap figures must lie below the
    start (a V_oc that rises toward the trap guides into it).
+4. ``obstacle_contrast_min`` (paper Fig. 4, "square concaves correspond to obstacles"): per
+   obstacle, (mean of V_oc on a ring of ``RING_POINTS`` free points ``RING_GAP`` m outside its
+   collision zone − the largest V_oc at its centre and at the midpoints of its collision margin
+   on both axes) / the label spread (std of the dataset's trajectory labels); the smallest over
+   the obstacles must be ≥ ``MIN_OBSTACLE_CONTRAST``. All at the at-rest state of ``oc_state``.
+5. coverage, from the states the experiment's initial policy visits (``coverage.probe_states``):
+   ``coverage_share``, the share inside the dataset's support (every clipped component within
+   its range over the dataset's states), must be ≥ ``MIN_COVERAGE``; and
+   ``beyond_support_rise``, the largest rise of V_oc when one speed/rate component of a probe
+   state is moved beyond the support's edge (by ``BEYOND_STEPS`` × the support's width) over
+   V_oc at the edge, in units of the label spread, must be ≤ ``MAX_BEYOND_RISE``: V_oc must not
+   rise without bound with speed or spin outside its data.
 """
 
 from __future__ import annotations
@@ -29,10 +41,17 @@ from pgbaselines.baselines.oc.config import DatasetConfig, OCConfig
 from pgbaselines.baselines.oc.dataset import GOAL, discounted_values, label_trajectory, solve_starts
 from pgbaselines.baselines.oc.fit import ValueFunction
 from pgbaselines.baselines.oc.problem import ProblemSpec
-from pgbaselines.envs.task_spec import TaskSpec
+from pgbaselines.envs.task_spec import OUTCOME_NONE, TaskSpec
 
 MAX_START_ERROR_RATIO = 0.5
 MIN_PROGRESS_RANK_CORR = 0.7
+MIN_OBSTACLE_CONTRAST = 0.5  # [label spreads] ring mean − obstacle value
+RING_GAP = 0.5  # [m] the ring lies this far outside the obstacle's collision zone
+RING_POINTS = 16
+MIN_COVERAGE = 0.9  # share of the initial policy's states inside the dataset's support
+MAX_BEYOND_RISE = 0.01  # [label spreads] largest rise of V_oc beyond the support's edge
+BEYOND_STEPS = (0.25, 1.0, 4.0)  # [support widths] past the edge
+BEYOND_PROBE_STATES = 200  # probe states (evenly spaced over the visited ones) checked beyond the edge
 MIN_START_PATHS = 5  # solved start paths needed for figures 1 and 2 (fewer when fewer are asked for)
 START_SEED = 7_919  # their stream, apart from the dataset's
 
@@ -85,14 +104,88 @@ def start_paths(task: TaskSpec, spec: ProblemSpec, oc: OCConfig, dataset: Datase
     return paths
 
 
+def obstacle_points(task: TaskSpec, index: int) -> tuple[np.ndarray, np.ndarray]:
+    """(inside (5, 2): centre and the four collision-margin midpoints on the axes, ring (≤ 16, 2):
+    the free ring points) of obstacle ``index``."""
+    box = task.obstacles[index]
+    c, h = np.asarray(box.center, dtype=np.float64), np.asarray(box.half_extents, dtype=np.float64)
+    m = task.collision_margin
+    mid = h + 0.5 * m
+    offsets = np.array([[0.0, 0.0], [mid[0], 0.0], [-mid[0], 0.0], [0.0, mid[1]], [0.0, -mid[1]]])
+    inside = c[None, :] + offsets
+    a = np.linspace(0.0, 2.0 * np.pi, RING_POINTS, endpoint=False)
+    r = h + m + RING_GAP  # the ring: an ellipse through the gap around the inflated box's edges
+    ring = c + np.stack([r[0] * np.sqrt(2.0) * np.cos(a), r[1] * np.sqrt(2.0) * np.sin(a)], axis=1)
+    free = task.classify(ring) == OUTCOME_NONE
+    return inside, ring[free]
+
+
+def obstacle_contrast(vf: ValueFunction, task: TaskSpec, state_names: tuple[str, ...],
+                      spread: float) -> list[dict[str, Any]]:
+    """Figure 4 per obstacle (module doc)."""
+    rows = []
+    for k, box in enumerate(task.obstacles):
+        inside, ring = obstacle_points(task, k)
+        v_in = vf.of_states(np.stack([oc_state(task, state_names, tuple(p)) for p in inside]), task)
+        row: dict[str, Any] = {"center": list(box.center), "v_center": float(v_in[0]),
+                               "v_margin_max": float(v_in[1:].max())}
+        if len(ring):
+            v_ring = vf.of_states(np.stack([oc_state(task, state_names, tuple(p)) for p in ring]), task)
+            row["v_ring_mean"] = float(v_ring.mean())
+            row["contrast"] = float((v_ring.mean() - v_in.max()) / spread) if spread > 0 else math.nan
+        else:
+            row.update(v_ring_mean=math.nan, contrast=math.nan)
+        rows.append(row)
+    return rows
+
+
+def coverage(vf: ValueFunction, task: TaskSpec, probe: np.ndarray, support: tuple[np.ndarray, np.ndarray],
+             spread: float) -> dict[str, Any]:
+    """Figure 5 (module doc): share of ``probe`` states inside ``support`` and V_oc's largest rise
+    beyond it."""
+    lo, hi = support
+    comps = [i for i in range(len(lo)) if np.isfinite(lo[i]) and np.isfinite(hi[i])]
+    tol = 1e-9
+    inside = np.all((probe[:, comps] >= lo[comps] - tol) & (probe[:, comps] <= hi[comps] + tol), axis=1)
+    out: dict[str, Any] = {"coverage_states": len(probe), "coverage_share": float(inside.mean())}
+    names = tuple(getattr(vf, "state_names", ())) or tuple(map(str, range(len(lo))))
+    per = {}
+    for i in comps:
+        below, above = float(np.mean(probe[:, i] < lo[i] - tol)), float(np.mean(probe[:, i] > hi[i] + tol))
+        per[names[i]] = [round(below, 4), round(above, 4)]
+    out["coverage_outside"] = per  # share of the probe states below / above the support, per component
+    pick = probe[np.linspace(0, len(probe) - 1, min(BEYOND_PROBE_STATES, len(probe))).astype(int)]
+    rise = -math.inf
+    for i in comps:
+        width = max(hi[i] - lo[i], 1e-6)
+        for edge, sign in ((hi[i], 1.0), (lo[i], -1.0)):
+            at = pick.copy()
+            at[:, i] = edge
+            v_edge = vf.of_states(at, task)
+            for k in BEYOND_STEPS:
+                far = at.copy()
+                far[:, i] = edge + sign * k * width
+                rise = max(rise, float(np.max(vf.of_states(far, task) - v_edge)))
+    out["beyond_support_rise"] = rise / spread if spread > 0 and comps else (0.0 if not comps else math.inf)
+    return out
+
+
 def acceptance(vf: ValueFunction, task: TaskSpec, state_names: tuple[str, ...],
-               paths: list[tuple[np.ndarray, np.ndarray]], asked: int) -> dict[str, Any]:
-    """The three figures, their thresholds, the failing ones and ``passed`` (``asked``: the
-    number of start-region solves behind ``paths``)."""
+               paths: list[tuple[np.ndarray, np.ndarray]], asked: int, label_spread: float | None = None,
+               probe: np.ndarray | None = None, support: tuple[np.ndarray, np.ndarray] | None = None,
+               probe_note: str = "") -> dict[str, Any]:
+    """The figures, their thresholds, the failing ones and ``passed`` (``asked``: the number of
+    start-region solves behind ``paths``; ``label_spread``: std of the dataset's trajectory labels,
+    None = figures 4 and 5 not computed; ``probe``: the initial policy's OC states and
+    ``support`` the dataset's (low, high) box, None = figure 5 not computed, ``probe_note`` says
+    why)."""
     centre = np.asarray(task.start.center)
     need = min(MIN_START_PATHS, asked)
     out: dict[str, Any] = {"thresholds": {"start_error_ratio_max": MAX_START_ERROR_RATIO,
-                                          "progress_rank_corr_min": MIN_PROGRESS_RANK_CORR},
+                                          "progress_rank_corr_min": MIN_PROGRESS_RANK_CORR,
+                                          "obstacle_contrast_min": MIN_OBSTACLE_CONTRAST,
+                                          "coverage_share_min": MIN_COVERAGE,
+                                          "beyond_support_rise_max": MAX_BEYOND_RISE},
                            "start_paths": asked, "start_paths_solved": len(paths)}
     failing: list[str] = []
     if len(paths) >= need and paths:
@@ -134,6 +227,28 @@ def acceptance(vf: ValueFunction, task: TaskSpec, state_names: tuple[str, ...],
             failing.append(f"v_trap {v_trap:.0f} ≥ v_start {v_start:.0f}")
         if not v_edge < v_start:
             failing.append(f"v_trap_approach {v_edge:.0f} ≥ v_start {v_start:.0f} (V_oc rises toward the trap)")
+    if label_spread is not None:
+        out["label_spread"] = float(label_spread)
+        rows = obstacle_contrast(vf, task, state_names, float(label_spread))
+        out["obstacles"] = rows
+        contrasts = [r["contrast"] for r in rows if np.isfinite(r["contrast"])]
+        worst = min(contrasts) if contrasts else math.nan
+        out["obstacle_contrast_min"] = worst
+        if contrasts and not worst >= MIN_OBSTACLE_CONTRAST:
+            k = int(np.argmin([r["contrast"] if np.isfinite(r["contrast"]) else math.inf for r in rows]))
+            failing.append(f"obstacle_contrast_min {worst:.2f} < {MIN_OBSTACLE_CONTRAST} (obstacle at "
+                           f"{tuple(rows[k]['center'])})")
+        if probe is not None and support is not None:
+            cov = coverage(vf, task, probe, support, float(label_spread))
+            out.update(cov)
+            if not cov["coverage_share"] >= MIN_COVERAGE:
+                failing.append(f"coverage_share {cov['coverage_share']:.2f} < {MIN_COVERAGE}")
+            if not cov["beyond_support_rise"] <= MAX_BEYOND_RISE:
+                failing.append(f"beyond_support_rise {cov['beyond_support_rise']:.3f} > {MAX_BEYOND_RISE} "
+                               "(V_oc rises beyond its data)")
+        else:
+            out.update(coverage_share=math.nan, beyond_support_rise=math.nan,
+                       coverage_note=probe_note or "no probe states")
     out["failing"] = failing
     out["passed"] = not failing
     return out

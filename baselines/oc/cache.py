@@ -18,6 +18,7 @@ stored (no pickles).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import hashlib
 import io
@@ -31,13 +32,15 @@ from typing import Any
 
 import numpy as np
 
-from pgbaselines.baselines.oc.config import ValueConfig
+from pgbaselines.baselines.oc.config import ValueConfig, resolve_solver
 from pgbaselines.baselines.oc.dataset import Dataset
 from pgbaselines.baselines.oc.fit import ValueFunction
 from pgbaselines.envs.atomic_io import atomic_folder, atomic_write_bytes, atomic_write_text
 from pgbaselines.envs.task_spec import TaskSpec
 
-PIPELINE_VERSION = "oc-3"  # oc-3: the acceptance check is part of every entry
+# oc-3: the acceptance check is part of every entry; oc-4: terminal head, support clip, wide
+# starts, obstacle-contrast and coverage figures
+PIPELINE_VERSION = "oc-4"
 
 
 def cache_root(cache_dir: str | None = None) -> Path:
@@ -64,7 +67,14 @@ def _versions() -> str:
 
 def key_text(task: TaskSpec, cfg: ValueConfig) -> str:
     """Everything an entry depends on, as text: pipeline version, library versions, TaskSpec
-    and the OC/dataset/fit configs. Stored in each entry and compared on load."""
+    and the OC/dataset/fit configs (the model's solver defaults filled in, ``config.resolve_solver``,
+    so that leaving dt at None and writing the model's default give one key). Stored in each entry
+    and compared on load."""
+    if cfg.oc.dt is None or cfg.oc.horizon is None or cfg.oc.retries is None:
+        from pgbaselines.baselines.oc.selection import select_model
+
+        model = select_model(task, cfg.oc.model, dict(cfg.oc.model_params)).model.name
+        cfg = dataclasses.replace(cfg, oc=resolve_solver(cfg.oc, model))
     return "\n".join([PIPELINE_VERSION, _versions(), repr(task), repr(cfg.oc), repr(cfg.dataset), repr(cfg.fit)])
 
 

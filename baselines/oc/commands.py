@@ -44,12 +44,18 @@ def oc_value(
                                                    "slice=theta=0.8, n_trajectories, resolution.")] = None,
     out: Annotated[Path, typer.Option(help="Folder for the heatmap and trajectory plots.")] = Path("oc-value"),
     as_json: Annotated[bool, typer.Option("--json", help="Print the stats (with acceptance) as JSON.")] = False,
+    sweep: Annotated[bool, typer.Option("--sweep", help="Fit every candidate fit setting (baselines/oc/sweep.py) on "
+                                        "one dataset, write <out>/<env>.csv/.md and <out>/README.md.")] = False,
 ) -> None:
     """Build (or load from cache) V_oc for an env, print its acceptance check and draw its value
-    heatmap (paper Fig. 4). Exits 1 when V_oc fails the acceptance check."""
+    heatmap (paper Fig. 4). Exits 1 when V_oc fails the acceptance check. With ``--sweep``: the
+    offline selection of the fit settings instead (no cache entry is written)."""
     from pgbaselines.envs import check_env_id
 
     check_env_id(env_id)
+    if sweep:
+        oc_sweep_command(env_id, parse_assignments(set_ or []), out)
+        return
     stats = oc_value_command(env_id, parse_assignments(set_ or []), out, as_json=as_json)
     check = stats.get("acceptance") or {}
     if not check.get("passed", False):
@@ -81,6 +87,34 @@ def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path, as_j
     else:
         _print_stats(stats)
     return stats
+
+
+def oc_sweep_command(env_id: str, overrides: dict[str, Any], out_dir: Path) -> Path:
+    """``oc-value --sweep``: every candidate of ``sweep.CANDIDATES`` on one dataset of ``env_id``."""
+    from pgbaselines.baselines.oc.pipeline import value_config
+    from pgbaselines.baselines.oc.sweep import sweep as run_sweep
+    from pgbaselines.baselines.oc.sweep import write_env_report
+
+    task = _task(env_id)
+    cfg = value_config({k: v for k, v in overrides.items() if k not in _PLOT_KEYS})
+    rows, facts = run_sweep(task, cfg)
+    sets = "".join(f" --set {k}={v}" for k, v in overrides.items())
+    shown = Path(os.path.relpath(out_dir)) if Path(out_dir).resolve().is_relative_to(Path.cwd()) else out_dir
+    path = write_env_report(Path(out_dir), rows, facts, f"pgbaselines oc-value {env_id} --sweep{sets} --out {shown}")
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"V_oc candidates on {env_id}")
+    for key in ("candidate", "passed", "start_error_ratio", "progress_rank_corr", "obstacle_contrast_min",
+                "coverage_share", "beyond_support_rise"):
+        table.add_column(key)
+    for r in rows:
+        table.add_row(*(f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for k in (
+            "candidate", "passed", "start_error_ratio", "progress_rank_corr", "obstacle_contrast_min",
+            "coverage_share", "beyond_support_rise")))
+    Console(stderr=True).print(table)
+    print(f"wrote {path} and {path.parent / 'README.md'}", file=sys.stderr)
+    return path
 
 
 def save_trajectories(b: Any, task: TaskSpec, path: Path, n: int = 40) -> Path:
@@ -117,7 +151,8 @@ def save_trajectories(b: Any, task: TaskSpec, path: Path, n: int = 40) -> Path:
 
 _SHOWN = ("env_id", "model", "cache_key", "cache_hit", "wall_time", "n_starts", "horizon", "dt",
           "n_terminal_samples", "dataset_size", "solve_success_rate", "goal_reach_rate", "n_failed", "n_missed",
-          "n_collision", "n_redrawn", "solve_time_median", "solve_time_p90", "fit_val_rmse", "fit_val_r2",
+          "n_collision", "n_redrawn", "n_failed_crash_rollouts", "solve_time_median", "solve_time_p90",
+          "fit_val_rmse", "fit_val_free_rmse", "fit_val_r2",
           "heatmap", "trajectories")
 
 
@@ -136,7 +171,12 @@ def _print_stats(stats: dict[str, Any]) -> None:
         verdict = "passed" if check.get("passed") else "FAILED"
         acc = Table(title=f"V_oc acceptance ({verdict})", show_header=False)
         for k, v in check.items():
-            if k not in ("failing", "passed", "thresholds"):
+            if k == "obstacles":
+                for o in v:
+                    acc.add_row(f"obstacle at {tuple(o['center'])}",
+                                f"centre {o['v_center']:.4g}, margin max {o['v_margin_max']:.4g}, "
+                                f"ring mean {o['v_ring_mean']:.4g}, contrast {o['contrast']:.3g}")
+            elif k not in ("failing", "passed", "thresholds"):
                 acc.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
         for k, v in check.get("thresholds", {}).items():
             acc.add_row(f"threshold {k}", str(v))

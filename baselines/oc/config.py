@@ -17,9 +17,9 @@ Defaults and why (measured on this 2-core machine with ``pgbaselines perf oc``):
   start's trajectory is a worse guess than the path, even in nearest-neighbour order).
 - ``retries = 0``: retrying failed car starts from other guesses recovered 8 % more starts
   but cost as much time as 200 extra starts.
-- ``n_starts = 500`` solved starts, no terminal-region samples (``terminal_samples``): with 2
-  workers the whole build (solves + fit + acceptance check) takes well under a minute per env;
-  a cache hit loads in < 0.01 s.
+- ``n_starts = 500`` solved starts plus ``terminal_samples = 1000`` terminal-region states; the
+  fit settings (``terminal_weight``, ``hidden``, ...) are the ones ``pgbaselines oc-sweep`` picks
+  by the acceptance figures alone (``reports/voc-acceptance/``); a cache hit loads in < 0.01 s.
 - keep-out checks: ``obstacle_checks = 0`` puts them ≤ 0.3 m apart along each step (car 1, the
   quadrotor at its 2 m/s bound 2); with knot-only checks 61 % of the quadrotor's trajectories
   cut a collision corner between knots.
@@ -56,14 +56,36 @@ def label_discount_per_second(robot_type: str, label_gamma: float | None, env_dt
     return gamma ** (1.0 / step)
 
 
+# dt [s], horizon [OC steps] and retries per selected model when the config leaves them None.
+# kinematic_car3d (HighwayNav-v1's car, a 5.6 m turning radius in a 60 m × 40 m yard): measured
+# share of 500 uniform starts whose MPC solve converges (fit val RMSE, acceptance)
+#   dt 0.4 s, H 50 (20 s), 0 retries     70.4 % (17, passed)
+#   dt 0.4 s, H 50, 2 retries            87.8 % (16, passed)
+#   dt 0.5 s, H 50 (25 s), 2 retries     84.4 %
+#   dt 0.4 s, H 50, 3 retries            97.8 % (goal reach 89 %, 23, passed)  ← used
+# Every other model: the module docstring's 0.3 s × 40 steps, no retries.
+SOLVER_DEFAULTS: dict[str, tuple[float, int, int]] = {"kinematic_car3d": (0.4, 50, 3)}
+DEFAULT_SOLVER: tuple[float, int, int] = (0.3, 40, 0)
+
+
+def resolve_solver(cfg: OCConfig, model_name: str) -> OCConfig:
+    """``cfg`` with dt, horizon and retries filled from the model's defaults where None."""
+    import dataclasses
+
+    dt, horizon, retries = SOLVER_DEFAULTS.get(model_name, DEFAULT_SOLVER)
+    return dataclasses.replace(cfg, dt=dt if cfg.dt is None else cfg.dt,
+                               horizon=horizon if cfg.horizon is None else cfg.horizon,
+                               retries=retries if cfg.retries is None else cfg.retries)
+
+
 @dataclass(frozen=True)
 class OCConfig:
     """The optimal-control problem (paper eq. "mpc for car") and its IPOPT solver."""
 
     model: str = "auto"  # "auto" = simplest model passing the paper's two criteria
     model_params: tuple[tuple[str, float], ...] = ()  # e.g. (("v", 1.2),) for the Dubins speed [m/s]
-    horizon: int = 40  # H, number of OC steps
-    dt: float = 0.3  # [s] OC step
+    horizon: int | None = None  # H, number of OC steps; None = the model's default (SOLVER_DEFAULTS)
+    dt: float | None = None  # [s] OC step; None = the model's default (SOLVER_DEFAULTS)
     integrator: Literal["euler", "rk4"] = "rk4"  # paper: forward Euler at the env step; see module doc
     # discount of the value labels (and of the MPC cost's γ^{k+1}) per *env* step; None = the
     # robot type's default from the authors' value iteration (LABEL_DISCOUNT_BY_ROBOT)
@@ -81,17 +103,21 @@ class OCConfig:
     state_bounds: tuple[tuple[str, float, float], ...] = ()  # (name, lo, hi) overrides
     warm_start: bool = False  # initial guess = previous solution (within a chunk); see module doc
     initial_guess: Literal["path", "rollout"] = "path"  # cold start: geodesic path | nominal rollout
-    retries: int = 0  # after a failed solve, retry from the other guesses (mirrored path, rollout, reversing)
+    # after a failed solve, retry from the other guesses (mirrored path, rollout, reversing);
+    # None = the model's default (SOLVER_DEFAULTS)
+    retries: int | None = None
     max_iter: int = 150  # IPOPT
     tol: float = 1e-4  # IPOPT tol
     constr_viol_tol: float = 1e-4  # IPOPT constr_viol_tol
     print_level: int = 0  # IPOPT print_level
 
     def __post_init__(self) -> None:
-        if self.horizon <= 0:
-            raise ConfigError(f"horizon: must be a positive number of OC steps, got {self.horizon}")
-        if self.dt <= 0:
-            raise ConfigError(f"dt: must be positive [s], got {self.dt}")
+        if self.horizon is not None and self.horizon <= 0:
+            raise ConfigError(f"horizon: must be a positive number of OC steps (or None = auto), got {self.horizon}")
+        if self.dt is not None and self.dt <= 0:
+            raise ConfigError(f"dt: must be positive [s] (or None = auto), got {self.dt}")
+        if self.retries is not None and self.retries < 0:
+            raise ConfigError(f"retries: must be ≥ 0 (or None = auto), got {self.retries}")
         if self.label_gamma is not None and not 0.0 < self.label_gamma <= 1.0:
             raise ConfigError(f"label_gamma: must be in (0, 1] (per env step) or None, got {self.label_gamma}")
         if self.obstacle_power < 2 or self.obstacle_power % 2:
@@ -111,14 +137,25 @@ class DatasetConfig:
     n_starts: int = 500  # solved starts (terminal samples come on top)
     seed: int = 0  # dataset seed (V_oc is a fixed prior, shared by all RL trial seeds)
     keep_unconverged: bool = False  # keep solver failures / goal-missing / colliding trajectories
-    # uniform states of the goal/collision/trap regions labelled V = r(x). Default 0: V_oc is only
-    # ever evaluated at non-terminal states, and a −400 sample 0.1 m from a start labelled ≈ 800
-    # makes the MLP smear the jump over the start region (QuadTrap-v1: fit val RMSE 137 with 1500
-    # samples, 11 without; start-region error ratio 3.19 → 0.12, see acceptance.py)
-    terminal_samples: int = 0  # extra terminal-region states labelled V = r(x)
+    # "crash_rollout": a failed solve whose controls, rolled out through the model, crash enters
+    # with that crash's labels (the wide starts that cannot be saved: speed toward a wall);
+    # "drop": failed solves are left out
+    failed_labels: Literal["drop", "crash_rollout"] = "crash_rollout"
+    # uniform states of the goal/collision/trap regions (collision zones include the env's margin)
+    # labelled V = r(x), so that V_oc knows the obstacles (paper Fig. 4). Fitted with weight
+    # ``terminal_weight`` and, with ``terminal_head``, V_oc = r(x) there exactly; a plain MLP fitted on
+    # them with full weight smears the −400 jump over the start region (QuadTrap-v1, 1500 samples:
+    # start-error ratio 1.64 > 0.5)
+    terminal_samples: int = 1000  # extra terminal-region states labelled V = r(x)
+    wide_share: float = 0.5  # share of the starts drawn over the physical state box (module doc of dataset.py)
     sample_bounds: tuple[tuple[str, float, float], ...] = ()  # (name, lo, hi) overrides
     chunk_size: int = 12  # starts solved in sequence (warm starts chain inside a chunk only)
     acceptance_paths: int = 24  # extra held-out solves from the start region for the acceptance check
+    # the coverage figure (acceptance.py): episodes of the experiments' initial policy, actions
+    # N(0, σ²) clipped to [−1, 1] (an untrained SB3 Gaussian policy: mean ≈ 0 from its 0.01-gain
+    # output layer, σ = e^log_std_init, the experiments' ln 0.25)
+    coverage_episodes: int = 20  # 0 = no coverage figure
+    coverage_sigma: float = 0.25
     n_workers: int = field(default=2, repr=False)  # processes; not part of the cache key
     progress: bool = field(default=True, repr=False)  # rich progress bar on a terminal
 
@@ -129,6 +166,12 @@ class DatasetConfig:
             raise ConfigError(f"n_workers: must be positive, got {self.n_workers}")
         if self.terminal_samples < 0:
             raise ConfigError(f"terminal_samples: must be ≥ 0, got {self.terminal_samples}")
+        if not 0.0 <= self.wide_share <= 1.0:
+            raise ConfigError(f"wide_share: must be in [0, 1], got {self.wide_share}")
+        if self.coverage_episodes < 0:
+            raise ConfigError(f"coverage_episodes: must be ≥ 0 (0 = no coverage figure), got {self.coverage_episodes}")
+        if not self.coverage_sigma > 0.0:
+            raise ConfigError(f"coverage_sigma: must be > 0, got {self.coverage_sigma}")
         if self.acceptance_paths <= 0:
             raise ConfigError(f"acceptance_paths: must be positive, got {self.acceptance_paths}")
         if self.chunk_size <= 0:
@@ -147,11 +190,30 @@ class FitConfig:
     lr: float = 3e-3  # Adam learning rate at the start
     batch_size: int = 256  # minibatch size of the fit
     val_fraction: float = 0.15  # split by trajectory, so validation states are unseen starts
+    # loss weight of a terminal-region sample relative to a trajectory state; with terminal_head the
+    # network's value there is replaced by r(x) anyway, so the weight only shapes the network next
+    # to the regions (QuadTrap-v1: weight 0.1 already pulls V_oc at the start, 0.1 m from the
+    # pillar's margin, from the labels' 795 to 621; start-error ratio 2.95)
+    terminal_weight: float = 0.0
+    # loss weight of the states of a failed solve's crash rollout (``failed_labels``): lower bounds
+    # of the value (a control sequence that crashes, not the optimum), so they conflict with the
+    # optimal labels of nearby solved starts; 0 leaves them out of the fit and of the support
+    crash_weight: float = 0.0
+    # V_oc = r(x) at states in a goal/collision/trap region (the TaskSpec's own reward rule,
+    # ``classify``), the network elsewhere: the paper's "square concaves" exactly, without asking
+    # the network to fit a −400 step next to +800 labels
+    terminal_head: bool = True
+    # inputs clipped to the per-component range of the dataset's states (the support), so that
+    # beyond it V_oc stays at its value at the support's edge instead of extrapolating
+    clip_to_support: bool = True
     fit_seed: int = 0  # seed of the initial weights, the split and the minibatches
 
     def __post_init__(self) -> None:
         if not 0.0 < self.val_fraction < 1.0:
             raise ConfigError(f"val_fraction: must be in (0, 1), got {self.val_fraction}")
+        if self.terminal_weight < 0.0 or self.crash_weight < 0.0:
+            raise ConfigError(f"terminal_weight, crash_weight: must be ≥ 0, got {self.terminal_weight}, "
+                              f"{self.crash_weight}")
         if self.steps <= 0 or self.batch_size <= 0 or self.eval_every <= 0:
             raise ConfigError("steps, batch_size, eval_every: must be positive")
 

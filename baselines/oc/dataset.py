@@ -1,12 +1,18 @@
 """The state-value dataset D = {(x_m^j, V^oc(x_m^j))} of paper §III-C.
 
-States are drawn uniformly over the OC state space (positions over the whole map, the other
-components uniform in ``sample_bounds``). A draw that lies in a terminal region (goal, collision,
-trap) is a one-state trajectory with V = r(x): the RL episode would end there (this is what makes
-V_oc low inside and next to obstacles, paper Fig. 4); ``terminal_samples`` of them are kept
-(terminal and free regions are disjoint, so their share of the data changes the network's
-effort, not its regression target). A free draw inside an obstacle's keep-out superellipse but
-outside its collision zone cannot be solved and is redrawn (counted).
+States are drawn uniformly over the OC state space, positions over the whole map. The other
+components come from two boxes: a share ``1 − wide_share`` of the draws from the near-rest box
+``sample_bounds`` (the model's defaults: the states around which a solution flies), the rest
+from the *physical* box, the problem's finite start bounds, which ``selection.specialise`` sets
+to what the robot can reach in the task (solved with the MPC's state bounds widened to contain
+the start, ``solve.OCSolver.variable_bounds``) (the quadrotor: speeds, pitch up to turnover and spin,
+see ``selection.quad_physical_bounds``), so that the dataset covers the states a policy visits,
+not only near-rest ones. Components without a finite bound (headings) use ``sample_bounds`` in
+both. A draw that lies in a terminal region (goal, collision zone — the obstacle inflated by the
+env's collision margin, and the map's margin — or trap) is a one-state trajectory with V = r(x):
+the RL episode would end there (this is what makes V_oc low inside and next to obstacles, paper
+Fig. 4); ``terminal_samples`` of them are kept. A free draw inside an obstacle's keep-out
+superellipse but outside its collision zone cannot be solved and is redrawn (counted).
 
 Every other start is solved (``solve.OCSolver``); along the trajectory each state gets
 (paper eq. "Bellman_backup")
@@ -115,12 +121,20 @@ def sample_starts(
     bounds[model.state_names[ix]], bounds[model.state_names[iy]] = (x_lo, x_hi), (y_lo, y_hi)
     lo = np.array([bounds.get(n, (0.0, 0.0))[0] for n in model.state_names])
     hi = np.array([bounds.get(n, (0.0, 0.0))[1] for n in model.state_names])
+    # the physical box: the problem's finite start bounds (positions: the map)
+    wide_lo, wide_hi = lo.copy(), hi.copy()
+    if spec.start_bounds is not None:
+        for i, (b_lo, b_hi) in enumerate(spec.start_bounds):
+            if i not in (ix, iy) and np.isfinite(b_lo) and np.isfinite(b_hi):
+                wide_lo[i], wide_hi[i] = b_lo, b_hi
     rng = np.random.default_rng(cfg.seed)
     solvable: list[np.ndarray] = []
     terminal: list[np.ndarray] = []
     redrawn = 0
     for _ in range(1000):
-        x = rng.uniform(lo, hi, size=(max(256, cfg.n_starts), len(lo)))
+        size = (max(256, cfg.n_starts), len(lo))
+        wide = rng.random(size[0]) < cfg.wide_share
+        x = np.where(wide[:, None], rng.uniform(wide_lo, wide_hi, size=size), rng.uniform(lo, hi, size=size))
         out = task.classify(x[:, [ix, iy]])
         ok = spec.start_feasible(x)
         for xi, oi, fi in zip(x, out, ok, strict=True):
@@ -176,7 +190,7 @@ def solve_chunk(chunk: np.ndarray, solver: OCSolver | None = None) -> list[dict[
             if sol.success:
                 break
         assert sol is not None
-        results[i] = dict(success=sol.success, status=sol.status, states=sol.states, time=t,
+        results[i] = dict(success=sol.success, status=sol.status, states=sol.states, controls=sol.controls, time=t,
                           cpu=time.process_time() - cpu0, iterations=iters, attempts=attempts)
     return results
 
@@ -232,6 +246,23 @@ def solve_starts(
 
 
 # ---- the dataset ---------------------------------------------------------------------------------
+def _crash_rollout(task: TaskSpec, spec: ProblemSpec, res: dict[str, Any],
+                   substeps: int) -> tuple[np.ndarray, tuple[str, int, float]]:
+    """A failed solve's controls (clipped to the control bounds) rolled out through the model
+    from its start, and that trajectory's label: when it crashes, the start is labelled by the
+    crash (a lower bound of its value, the value of a control sequence the robot can fly)."""
+    model = spec.model
+    u = np.asarray(res["controls"], dtype=float)
+    if spec.control_bounds is not None:
+        b = np.asarray(spec.control_bounds, dtype=float)
+        u = np.clip(u, b[:, 0], b[:, 1])
+    X = model.simulate(res["states"][0], u, spec.dt, spec.integrator)
+    if not np.all(np.isfinite(X)):
+        return res["states"], (FAILED, 0, 0.0)
+    ix, iy = spec.position_in_state
+    return X, label_trajectory(task, X[:, [ix, iy]], substeps)
+
+
 def build_dataset(task: TaskSpec, spec: ProblemSpec, oc: OCConfig, cfg: DatasetConfig) -> Dataset:
     """Sample, solve (in parallel), label; raises ``ConfigError`` if no trajectory is usable."""
     t0 = time.perf_counter()
@@ -254,16 +285,22 @@ def build_dataset(task: TaskSpec, spec: ProblemSpec, oc: OCConfig, cfg: DatasetC
         times.append(np.nan)
         iters.append(0)
         trajs.append(np.full((H + 1, n), np.nan))
+    n_crash_rollouts = 0
     for k, res in enumerate(results):
         j = len(terminal) + k
         X = res["states"]
         lab, e, r_e = label_trajectory(task, X[:, [ix, iy]], substeps)
+        crash = False
+        if not res["success"] and cfg.failed_labels == "crash_rollout":
+            X, (lab, e, r_e) = _crash_rollout(task, spec, res, substeps)
+            crash = lab == COLLISION
+            n_crash_rollouts += crash
         lab = lab if res["success"] else FAILED
         labels.append(lab)
         times.append(res["time"])
         iters.append(res["iterations"])
         trajs.append(X)
-        if lab in usable or cfg.keep_unconverged:
+        if lab in usable or cfg.keep_unconverged or crash:
             r = np.full(e + 1, float(task.step_reward))
             r[e] = r_e  # the episode ends here (or runs out of horizon: step reward)
             states.append(X[: e + 1])
@@ -296,6 +333,7 @@ def build_dataset(task: TaskSpec, spec: ProblemSpec, oc: OCConfig, cfg: DatasetC
         "n_kept_trajectories": count[TERMINAL] + (n_solved if cfg.keep_unconverged else usable_solved),
         "keep_unconverged": cfg.keep_unconverged,
         "n_retried": int(sum(r["attempts"] > 1 for r in results)),
+        "n_failed_crash_rollouts": int(n_crash_rollouts),
         "dataset_size": int(sum(len(v) for v in values)),
         "solve_time_median": float(np.median(st)),
         "solve_time_p90": float(np.percentile(st, 90)),

@@ -10,8 +10,22 @@ made *by trajectory*, so validation states come from unseen starts). Inputs (``F
   ray k at ``TaskSpec.ray_angles``: sign·heading + 2πk/n); RL components that the
   OC state lacks (the car's v, ω) are 0.
 
-``ValueFunction`` is plain numpy in and out and carries its weights and normalisers, so a saved
-baseline reloads without re-solving.
+Two parts besides the network (``FitConfig``):
+
+- the *terminal head* (``terminal_head``): at a state whose position lies in a goal, collision
+  (obstacle plus the env's collision margin, map margin) or trap region, V_oc = r(x), the
+  TaskSpec's own reward rule (``classify``) — the paper's Fig. 4 "square concaves" at the
+  obstacles, exact, while the network fits the free space. Terminal-region samples of the
+  dataset still enter the network's loss with weight ``terminal_weight`` (the network then
+  dips next to the regions rather than ignoring them).
+- the *support clip* (``clip_to_support``): every non-position, non-angle component is clipped
+  to its range over the dataset's states before the network sees it, so that beyond the data
+  (a speed or spin no solved trajectory had) V_oc keeps its value at the support's edge and
+  cannot rise without bound (``acceptance.py`` checks it on a probe set).
+
+``ValueFunction`` is plain numpy in and out and carries its weights, normalisers and support, so
+a saved baseline reloads without re-solving; the terminal head needs the TaskSpec attached
+(``attach_task``).
 """
 
 from __future__ import annotations
@@ -24,8 +38,8 @@ from typing import Any
 import numpy as np
 
 from pgbaselines.baselines.oc.config import FitConfig
-from pgbaselines.baselines.oc.dataset import Dataset
-from pgbaselines.envs.task_spec import TaskSpec
+from pgbaselines.baselines.oc.dataset import FAILED, TERMINAL, Dataset
+from pgbaselines.envs.task_spec import OUTCOME_NONE, TaskSpec
 
 
 @dataclass(frozen=True)
@@ -90,10 +104,11 @@ class ValueFunction:
     """V_oc: observations (..., obs_size) → values (...) [reward units]."""
 
     def __init__(self, features: Features, hidden: tuple[int, ...], weights: list[np.ndarray],
-                 norm: dict[str, np.ndarray], state_names: tuple[str, ...] = ()) -> None:
+                 norm: dict[str, np.ndarray], state_names: tuple[str, ...] = (), terminal_head: bool = False) -> None:
         import torch as th
 
         self.features, self.hidden, self.state_names = features, tuple(hidden), tuple(state_names)
+        self.terminal_head = bool(terminal_head)
         self.norm = {k: np.asarray(v, dtype=np.float64) for k, v in norm.items()}
         self.net = _mlp(len(self.norm["x_mean"]), self.hidden)
         with th.no_grad():
@@ -120,25 +135,77 @@ class ValueFunction:
             v = np.clip(v, self.norm["y_min"], self.norm["y_max"])
         return v.reshape(f.shape[:-1]).astype(np.float64)
 
-    def __call__(self, observations: np.ndarray) -> np.ndarray:
-        return self.predict_features(self.features.from_observations(observations))
+    @property
+    def support(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(low, high) per OC component of the inputs' clip box (±inf: not clipped), or None."""
+        if "s_lo" not in self.norm:
+            return None
+        return self.norm["s_lo"], self.norm["s_hi"]
 
-    def of_states(self, states: np.ndarray, task: TaskSpec | None = None) -> np.ndarray:
-        """V_oc at OC states (..., n) (heatmaps, tests)."""
-        x = np.asarray(states, dtype=np.float64)
-        if self.features.mode == "oc_state":
-            return self.predict_features(_angles_to_sincos(x, self.features.angle_mask))
+    def _clip_observations(self, observations: np.ndarray) -> np.ndarray:
+        o = np.asarray(observations, dtype=np.float64)
+        box = self.support
+        if box is None:
+            return o
+        o = o.copy()
+        for i, j in enumerate(self.features.obs_indices):
+            if np.isfinite(box[0][i]) or np.isfinite(box[1][i]):
+                o[..., j] = np.clip(o[..., j], box[0][i], box[1][i])
+        return o
+
+    def _gate(self, values: np.ndarray, positions: np.ndarray, task: TaskSpec | None) -> np.ndarray:
+        """The terminal head: r(x) where the position lies in a terminal region."""
+        if not self.terminal_head:
+            return values
         task = task or self._task
         if task is None:
-            raise ValueError("full_observation inputs: pass the TaskSpec to evaluate at OC states")
-        obs = observations_from_states(task, self.state_names, x.reshape(-1, x.shape[-1]))
-        return self(obs).reshape(x.shape[:-1])
+            raise ValueError("V_oc with a terminal head: attach the TaskSpec (attach_task) before evaluating it")
+        p = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        out = task.classify(p)
+        v = values.reshape(-1).copy()
+        hit = out != OUTCOME_NONE
+        v[hit] = task.reward_of_outcome(out[hit])
+        return v.reshape(values.shape)
+
+    def __call__(self, observations: np.ndarray) -> np.ndarray:
+        o = np.asarray(observations, dtype=np.float64)
+        v = self.predict_features(self.features.from_observations(self._clip_observations(o)))
+        if not self.terminal_head:
+            return v
+        task = self._task
+        if task is None:
+            raise ValueError("V_oc with a terminal head: attach the TaskSpec (attach_task) before evaluating it")
+        return self._gate(v, o[..., list(task.position_indices)], task)
+
+    def clip_states(self, states: np.ndarray) -> np.ndarray:
+        """OC states (..., n) clipped to the support box."""
+        x = np.asarray(states, dtype=np.float64)
+        box = self.support
+        return x if box is None else np.clip(x, box[0], box[1])
+
+    def of_states(self, states: np.ndarray, task: TaskSpec | None = None) -> np.ndarray:
+        """V_oc at OC states (..., n) (heatmaps, acceptance, tests)."""
+        x = np.asarray(states, dtype=np.float64)
+        task = task or self._task
+        if self.features.mode == "oc_state":
+            v = self.predict_features(_angles_to_sincos(self.clip_states(x), self.features.angle_mask))
+        else:
+            if task is None:
+                raise ValueError("full_observation inputs: pass the TaskSpec to evaluate at OC states")
+            obs = observations_from_states(task, self.state_names, self.clip_states(x).reshape(-1, x.shape[-1]))
+            v = self.predict_features(self.features.from_observations(obs)).reshape(x.shape[:-1])
+        if not self.terminal_head:
+            return v
+        if task is None:
+            raise ValueError("V_oc with a terminal head: pass or attach the TaskSpec to evaluate it")
+        ix, iy = (self.state_names.index(n) for n in task.position_names)
+        return self._gate(v, np.stack([x[..., ix], x[..., iy]], axis=-1), task)
 
     def state_dict(self) -> dict[str, Any]:
         return {
             "mode": self.features.mode, "obs_indices": list(self.features.obs_indices),
             "angle_mask": list(self.features.angle_mask), "obs_size": self.features.obs_size,
-            "hidden": list(self.hidden), "state_names": list(self.state_names),
+            "hidden": list(self.hidden), "state_names": list(self.state_names), "terminal_head": self.terminal_head,
             "weights": [p.detach().numpy().copy() for p in self.net.parameters()],
             "norm": {k: v.copy() for k, v in self.norm.items()},
         }
@@ -148,7 +215,7 @@ class ValueFunction:
         feats = Features(str(state["mode"]), tuple(int(i) for i in state["obs_indices"]),
                          tuple(bool(b) for b in state["angle_mask"]), int(state["obs_size"]))
         return cls(feats, tuple(int(h) for h in state["hidden"]), [np.asarray(w) for w in state["weights"]],
-                   dict(state["norm"]), tuple(state.get("state_names", ())))
+                   dict(state["norm"]), tuple(state.get("state_names", ())), bool(state.get("terminal_head", False)))
 
 
 def _mlp(n_in: int, hidden: tuple[int, ...]) -> Any:
@@ -161,6 +228,30 @@ def _mlp(n_in: int, hidden: tuple[int, ...]) -> Any:
         last = h
     layers.append(th.nn.Linear(last, 1))
     return th.nn.Sequential(*layers)
+
+
+def support_box(ds: Dataset, task: TaskSpec, state_names: tuple[str, ...],
+                features: Features, cfg: FitConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The clip box (low, high) per OC component: the range of the dataset's trajectory states
+    the network is fitted on (terminal-region samples excluded: V_oc is r(x) there; crash
+    rollouts excluded when ``crash_weight`` is 0) for every component that is neither a position
+    nor an angle; ±inf for those."""
+    label = np.asarray(ds.labels)[ds.traj]
+    free = label != TERMINAL
+    if cfg is not None and cfg.crash_weight == 0.0:
+        free &= label != FAILED
+    x = ds.states[free] if free.any() else ds.states
+    lo, hi = x.min(axis=0).astype(np.float64), x.max(axis=0).astype(np.float64)
+    angles = set()
+    if features.mode == "oc_state":
+        angles = {n for n, a in zip(state_names, features.angle_mask, strict=True) if a}
+    else:
+        by_index = {c.index: c.name for c in task.state_components}
+        angles = {by_index[i] for i, a in enumerate(features.angle_mask) if a and i in by_index}
+    for i, n in enumerate(state_names):
+        if n in task.position_names or n in angles:
+            lo[i], hi[i] = -np.inf, np.inf
+    return lo, hi
 
 
 def validation_mask(ds: Dataset, cfg: FitConfig) -> np.ndarray:
@@ -187,13 +278,19 @@ def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_na
     y = ds.values.astype(np.float64)
     val = validation_mask(ds, cfg)
     tr = ~val
+    label = np.asarray(ds.labels)[ds.traj]
+    terminal = label == TERMINAL
+    weight = np.where(terminal, cfg.terminal_weight, np.where(label == FAILED, cfg.crash_weight, 1.0))
     norm = {
         "x_mean": X[tr].mean(axis=0), "x_std": X[tr].std(axis=0) + 1e-6,
         "y_mean": np.array(y[tr].mean()), "y_std": np.array(y[tr].std() + 1e-6),
         "y_min": np.array(y.min()), "y_max": np.array(y.max()),
     }
+    if cfg.clip_to_support:
+        norm.update(zip(("s_lo", "s_hi"), support_box(ds, task, state_names, features, cfg), strict=True))
     Z = th.as_tensor((X - norm["x_mean"]) / norm["x_std"], dtype=th.float32)
     T = th.as_tensor((y - norm["y_mean"]) / norm["y_std"], dtype=th.float32)[:, None]
+    Wt = th.as_tensor(weight, dtype=th.float32)[:, None]
     threads = th.get_num_threads()
     th.set_num_threads(1)  # a 2×64 MLP: 1 thread is ~50× faster than 2 contended ones here
     try:
@@ -209,7 +306,7 @@ def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_na
             perm = tr_idx[th.randperm(len(tr_idx), generator=gen)]
             for k in range(0, len(perm), cfg.batch_size):
                 b = perm[k : k + cfg.batch_size]
-                loss = th.mean((net(Z[b]) - T[b]) ** 2)
+                loss = th.sum(Wt[b] * (net(Z[b]) - T[b]) ** 2) / th.clamp(th.sum(Wt[b]), min=1e-9)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
@@ -217,7 +314,9 @@ def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_na
                 steps += 1
                 if steps % cfg.eval_every == 0 or steps == cfg.steps:
                     with th.no_grad():
-                        vloss = float(th.mean((net(Z[va_idx]) - T[va_idx]) ** 2))
+                        w_va = Wt[va_idx]
+                        err2 = (net(Z[va_idx]) - T[va_idx]) ** 2
+                        vloss = float(th.sum(w_va * err2) / th.clamp(th.sum(w_va), min=1e-9))
                     if vloss < best:
                         best, since = vloss, 0
                         best_state = [p.detach().clone() for p in net.parameters()]
@@ -228,12 +327,16 @@ def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_na
             if since >= cfg.patience:
                 break
         assert best_state is not None
-        vf = ValueFunction(features, tuple(cfg.hidden), [p.numpy() for p in best_state], norm, state_names)
-        pred = vf.predict_features(X)
+        vf = ValueFunction(features, tuple(cfg.hidden), [p.numpy() for p in best_state], norm, state_names,
+                           cfg.terminal_head)
+        vf.attach_task(task)
+        pred = vf.of_states(ds.states, task)
     finally:
         th.set_num_threads(threads)
     stats = {}
-    for name, mask in (("val", val), ("train", tr)):
+    for name, mask in (("val", val), ("train", tr), ("val_free", val & (weight > 0) & ~terminal)):
+        if not mask.any():
+            continue
         err = pred[mask] - y[mask]
         rmse = float(np.sqrt(np.mean(err**2)))
         var = float(np.var(y[mask]))

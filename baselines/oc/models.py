@@ -70,6 +70,9 @@ class SystemModel:
     angle_names: tuple[str, ...] = ()
     state_bounds: tuple[tuple[str, float, float], ...] = ()
     sample_bounds: tuple[tuple[str, float, float], ...] = ()
+    # (name, low, high): what the robot can reach in the task, filled by ``selection.specialise``
+    # from the TaskSpec; the dataset's wide starts are drawn from it (``dataset.sample_starts``)
+    physical_bounds: tuple[tuple[str, float, float], ...] = ()
     nominal_control: tuple[float, ...] | None = None
     description: str = ""
 

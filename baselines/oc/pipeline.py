@@ -8,11 +8,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from pgbaselines.baselines.oc import cache
 from pgbaselines.baselines.oc.acceptance import acceptance, start_paths
-from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, ValueConfig
-from pgbaselines.baselines.oc.dataset import Dataset, build_dataset
-from pgbaselines.baselines.oc.fit import ValueFunction, fit_value_function, make_features
+from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, ValueConfig, resolve_solver
+from pgbaselines.baselines.oc.coverage import probe_states
+from pgbaselines.baselines.oc.dataset import TERMINAL, Dataset, build_dataset
+from pgbaselines.baselines.oc.fit import ValueFunction, fit_value_function, make_features, support_box
 from pgbaselines.baselines.oc.problem import ProblemSpec, problem_from_task
 from pgbaselines.baselines.oc.selection import ModelChoice, select_model
 from pgbaselines.envs.config_tools import ConfigError, build_config
@@ -70,11 +73,19 @@ class OCBuild:
         return self._dataset
 
 
-def prepare(task: TaskSpec | None, cfg: ValueConfig) -> tuple[ModelChoice, ProblemSpec, str]:
-    """Validate and resolve everything that needs no solving: model, problem, cache key."""
+def resolve(task: TaskSpec | None, cfg: ValueConfig) -> tuple[ValueConfig, ModelChoice]:
+    """The config with the selected model's solver defaults filled in (``config.SOLVER_DEFAULTS``:
+    dt, horizon, retries left None), and the model choice (paper §III-B)."""
     if task is None:
         raise ConfigError("the OC baseline needs the env's TaskSpec (RL info) and this env has none")
     choice = select_model(task, cfg.oc.model, dict(cfg.oc.model_params))
+    return dataclasses.replace(cfg, oc=resolve_solver(cfg.oc, choice.model.name)), choice
+
+
+def prepare(task: TaskSpec | None, cfg: ValueConfig) -> tuple[ModelChoice, ProblemSpec, str]:
+    """Validate and resolve everything that needs no solving: model, problem, cache key."""
+    cfg, choice = resolve(task, cfg)
+    assert task is not None
     spec = problem_from_task(choice, task, cfg.oc)
     return choice, spec, cache.cache_key(task, cfg)
 
@@ -85,6 +96,7 @@ def build(task: TaskSpec | None, config: Mapping[str, Any] | ValueConfig | None 
     cfg = value_config(config)
     choice, spec, key = prepare(task, cfg)
     assert task is not None
+    cfg, _ = resolve(task, cfg)  # the key above is of this resolved config
     root = cache.cache_root(cfg.cache_dir)
     text = cache.key_text(task, cfg)
     if cfg.use_cache:
@@ -101,6 +113,22 @@ def build(task: TaskSpec | None, config: Mapping[str, Any] | ValueConfig | None 
     return _build_fresh(task, cfg, choice, spec, key, root, t0)
 
 
+def acceptance_inputs(ds: Dataset, task: TaskSpec, choice: ModelChoice, feats: Any,
+                      cfg: ValueConfig) -> dict[str, Any]:
+    """Figures 4 and 5's inputs (``acceptance.py``): the label spread (std of the dataset's
+    trajectory labels), the dataset's support box and the initial policy's states."""
+    label = np.asarray(ds.labels)[ds.traj]
+    free = label != TERMINAL  # the spread of every trajectory label, crash rollouts included
+    probe = probe_states(task, choice.obs_indices, cfg.dataset.coverage_episodes, cfg.dataset.coverage_sigma)
+    note = ""
+    if probe is None:
+        note = ("coverage_episodes = 0" if cfg.dataset.coverage_episodes == 0 else
+                f"{task.env_id} is not a registered env or its default config has another TaskSpec: "
+                "no probe of this task")
+    return {"label_spread": float(np.std(ds.values[free])) if free.any() else 0.0, "probe": probe,
+            "support": support_box(ds, task, choice.model.state_names, feats, cfg.fit), "probe_note": note}
+
+
 def _build_fresh(task: TaskSpec, cfg: ValueConfig, choice: ModelChoice, spec: ProblemSpec, key: str,
                  root: Any, t0: float) -> OCBuild:
     ds = build_dataset(task, spec, cfg.oc, cfg.dataset)
@@ -108,7 +136,8 @@ def _build_fresh(task: TaskSpec, cfg: ValueConfig, choice: ModelChoice, spec: Pr
                           cfg.fit.inputs)
     vf, fit_stats = fit_value_function(ds, feats, task, choice.model.state_names, cfg.fit)
     paths = start_paths(task, spec, cfg.oc, cfg.dataset, choice.model.state_names)
-    check = acceptance(vf, task, choice.model.state_names, paths, cfg.dataset.acceptance_paths)
+    check = acceptance(vf, task, choice.model.state_names, paths, cfg.dataset.acceptance_paths,
+                       **acceptance_inputs(ds, task, choice, feats, cfg))
     stats: dict[str, Any] = {
         "env_id": task.env_id, "model": choice.model.name, "horizon": spec.horizon, "dt": spec.dt,
         "gamma_step": spec.gamma_step, "Q": list(spec.Q), "R": list(spec.R), "W": list(spec.W),

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pgbaselines.baselines.oc.config import OCConfig, label_discount_per_second
+from pgbaselines.baselines.oc.config import OCConfig, label_discount_per_second, resolve_solver
 from pgbaselines.baselines.oc.models import SystemModel
 from pgbaselines.baselines.oc.selection import ModelChoice
 from pgbaselines.envs.config_tools import ConfigError
@@ -84,9 +84,13 @@ class ProblemSpec:
     position_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None
     state_bounds: tuple[tuple[float, float], ...] | None = None  # per OC component, ±inf allowed
     control_bounds: tuple[tuple[float, float], ...] | None = None
+    # per OC component: the range a start may take (the model's physical bounds where it has them,
+    # else ``state_bounds``); a start outside ``state_bounds`` but inside these is solved with the
+    # state bounds widened to contain it (``solve.OCSolver.solve``)
+    start_bounds: tuple[tuple[float, float], ...] | None = None
 
     def start_feasible(self, states: np.ndarray) -> np.ndarray:
-        """Starts that satisfy the keep-out and bound constraints (so the NLP can be feasible)."""
+        """Starts that satisfy the keep-out and start-bound constraints (so the NLP can be feasible)."""
         x = np.asarray(states, dtype=float)
         p = x[..., list(self.position_in_state)]
         ok = np.ones(x.shape[:-1], dtype=bool)
@@ -95,8 +99,9 @@ class ProblemSpec:
         if self.position_bounds is not None:
             for i, (lo, hi) in enumerate(self.position_bounds):
                 ok &= (p[..., i] >= lo) & (p[..., i] <= hi)
-        if self.state_bounds is not None:
-            for i, (lo, hi) in enumerate(self.state_bounds):
+        bounds = self.start_bounds if self.start_bounds is not None else self.state_bounds
+        if bounds is not None:
+            for i, (lo, hi) in enumerate(bounds):
                 if i not in self.position_in_state:
                     ok &= (x[..., i] >= lo) & (x[..., i] <= hi)
         return ok
@@ -127,6 +132,7 @@ def default_R(model: SystemModel, bounds: tuple[tuple[float, float], ...]) -> tu
 def problem_from_task(choice: ModelChoice, task: TaskSpec, cfg: OCConfig) -> ProblemSpec:
     """The paper's MPC problem for ``task`` with the selected model."""
     model = choice.model
+    cfg = resolve_solver(cfg, model.name)
     cbounds = tuple(cfg.control_bounds) or model.control_bounds
     if len(cbounds) != model.n_controls:
         raise ConfigError(
@@ -143,6 +149,8 @@ def problem_from_task(choice: ModelChoice, task: TaskSpec, cfg: OCConfig) -> Pro
         if n not in model.state_names:
             raise ConfigError(f"state_bounds: {n!r} is not a {model.name} state; valid: {', '.join(model.state_names)}")
         sb[n] = (lo, hi)
+    phys = {n: (min(lo, sb.get(n, (lo, hi))[0]), max(hi, sb.get(n, (lo, hi))[1]))
+            for n, lo, hi in model.physical_bounds}
     m, safety = task.collision_margin, cfg.safety_margin
     (x_lo, x_hi), (y_lo, y_hi) = task.map_bounds
     pos_bounds = ((x_lo + m + safety, x_hi - m - safety), (y_lo + m + safety, y_hi - m - safety))
@@ -174,4 +182,5 @@ def problem_from_task(choice: ModelChoice, task: TaskSpec, cfg: OCConfig) -> Pro
         position_bounds=pos_bounds,
         state_bounds=tuple(sb.get(n, (-np.inf, np.inf)) for n in model.state_names),
         control_bounds=cbounds,
+        start_bounds=tuple(phys.get(n, sb.get(n, (-np.inf, np.inf))) for n in model.state_names),
     )

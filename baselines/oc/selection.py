@@ -8,8 +8,18 @@ criteria:
 2. the task reward can be written in the OC state, r(s) := r(x): the suite's rewards depend only
    on the 2D position ``TaskSpec.position_names``, so those names must be OC state components.
 
+and, for the automatic choice, one of this suite's own (the paper is silent; the paper's tasks
+all pass it):
+
+3. a constant-speed model must be able to turn around on the map: its U-turn diameter
+   2 v / ω_max (after ``specialise``) at most ``TURN_AROUND_SHARE`` of the map's shorter side.
+   A car that cannot turn away from a wall it faces has no feasible MPC solution from a large
+   share of the starts (HighwayNav-v1: the Dubins car at v = 3 m/s, ω ≤ 0.54 rad/s turns on an
+   11.2 m circle in a 40 m yard, and 40 % of the uniform starts were infeasible).
+
 The default is the simplest passing candidate (fewest states; ties in Table I order): the 3D
-Dubins car for cars, the 6D planar quadrotor for quadrotors. ``model = "..."`` in the config
+Dubins car for CarNav, the 3D kinematic car for HighwayNav, the 6D planar quadrotor for
+quadrotors. ``model = "..."`` in the config
 overrides it; a model that fails a criterion is refused with a ``ConfigError`` naming the
 criterion and the components.
 """
@@ -40,6 +50,10 @@ _QUAD_ALIASES: dict[str, tuple[str, ...]] = {
     "arm": ("arm", "arm_length", "l"),
 }
 _THRUST_ALIASES = (("thrust_min", "F_min", "f_min"), ("thrust_max", "F_max", "f_max"))
+TURN_AROUND_SHARE = 0.2  # criterion 3: largest U-turn diameter of a constant-speed model / shorter map side
+# the quadrotor's pitch beyond which the RL episode ends as a crash, when the TaskSpec does not say
+# (``extra["turnover_angle"]``): QuadTrap's 1.4 rad, the authors' env limit
+DEFAULT_TURNOVER_ANGLE = 1.4  # [rad]
 
 
 @dataclass(frozen=True)
@@ -47,10 +61,11 @@ class CriterionCheck:
     model: str
     criterion1_missing: tuple[str, ...]  # OC components absent from the RL state
     criterion2_missing: tuple[str, ...]  # reward (position) components absent from the OC state
+    criterion3: str = ""  # why a constant-speed model cannot turn around on the map ("" = it can)
 
     @property
     def passes(self) -> bool:
-        return not self.criterion1_missing and not self.criterion2_missing
+        return not self.criterion1_missing and not self.criterion2_missing and not self.criterion3
 
     def reason(self, task: TaskSpec) -> str:
         parts = []
@@ -64,6 +79,8 @@ class CriterionCheck:
                 f"criterion 2 (reward expressible in the OC state) fails: reward components "
                 f"{', '.join(self.criterion2_missing)} not in the OC state"
             )
+        if self.criterion3:
+            parts.append(f"criterion 3 (turns around on the map) fails: {self.criterion3}")
         return "; ".join(parts) or "passes"
 
 
@@ -82,7 +99,26 @@ def check_model(model: SystemModel, task: TaskSpec) -> CriterionCheck:
     rl = set(task.state_names)
     missing1 = tuple(n for n in model.state_names if n not in rl)
     missing2 = tuple(n for n in task.position_names if n not in model.state_names)
-    return CriterionCheck(model.name, missing1, missing2)
+    third = ""
+    if not missing1 and not missing2:
+        third = turn_around_problem(specialise(model, task, {}), task)
+    return CriterionCheck(model.name, missing1, missing2, third)
+
+
+def turn_around_problem(model: SystemModel, task: TaskSpec) -> str:
+    """Criterion 3 (module doc): "" when the model has no constant speed or turns around within
+    ``TURN_AROUND_SHARE`` of the map's shorter side, else why not."""
+    params = dict(model.params)
+    if "v" not in params or "omega" not in model.control_names:
+        return ""
+    lo, hi = model.control_bounds[model.control_names.index("omega")]
+    w_max = max(abs(lo), abs(hi))
+    side = min(hi - lo for lo, hi in task.map_bounds)
+    diameter = 2.0 * abs(params["v"]) / w_max if w_max > 0 else float("inf")  # [m]
+    if diameter <= TURN_AROUND_SHARE * side:
+        return ""
+    return (f"U-turn diameter 2v/ω_max = {diameter:.1f} m (v = {params['v']:g} m/s, ω_max = {w_max:.3g} rad/s) "
+            f"> {TURN_AROUND_SHARE:g} × the map's shorter side {side:g} m")
 
 
 def _param_from_extra(task: TaskSpec, aliases: tuple[str, ...]) -> float | None:
@@ -102,6 +138,32 @@ def _quad_params(task: TaskSpec) -> tuple[dict[str, float], tuple[float | None, 
     found = {k: v for k, al in _QUAD_ALIASES.items() if (v := _param_from_extra(task, al)) is not None}
     lo, hi = (_param_from_extra(task, al) for al in _THRUST_ALIASES)
     return found, (lo, hi)
+
+
+def quad_physical_bounds(model: SystemModel, task: TaskSpec) -> tuple[tuple[str, float, float], ...]:
+    """The planar quadrotor's state ranges up to what the robot can reach in the task (the range
+    the dataset's wide starts are drawn from, ``dataset.sample_starts``):
+
+    - |v_x|, |v_z| ≤ √(a_up · h) [m/s]: the speed reached from rest over half the map's height
+      h [m] at the largest net climb acceleration a_up = 2 F_max / m − g [m/s²] (QuadTrap-v1:
+      a_up = 7.79, h = 10 → 8.8 m/s; a fall from the ceiling with the rotors at their minimum
+      reaches less, √(2 · 1.8 · 10) = 6.0 m/s). The drag-limited speed (137 m/s) is never
+      reached in the room.
+    - |ψ| ≤ the turnover angle (``extra["turnover_angle"]``, else 1.4 rad): beyond it the
+      episode ends as a crash.
+    - |ω| ≤ √(2 α ψ_max) [rad/s]: the pitch rate reached from level by the largest torque
+      (α = l (F_max − F_min) / I_yy [rad/s²]) before turning over (QuadTrap-v1: α = 14.4 → 6.3 rad/s).
+    """
+    (f_lo, f_hi) = model.control_bounds[0]
+    m, g, arm, inertia = (model.param(k) for k in ("mass", "gravity", "arm", "inertia_yy"))
+    z_lo, z_hi = task.map_bounds[1]
+    a_up = max(2.0 * f_hi / m - g, 0.0)
+    v_max = (a_up * (z_hi - z_lo)) ** 0.5
+    extra = dict(task.extra)
+    psi_max = float(extra.get("turnover_angle", DEFAULT_TURNOVER_ANGLE))
+    omega_max = (2.0 * arm * (f_hi - f_lo) / inertia * psi_max) ** 0.5
+    return (("v_x", -v_max, v_max), ("v_z", -v_max, v_max), ("psi", -psi_max, psi_max),
+            ("omega", -omega_max, omega_max))
 
 
 def _car_limits(task: TaskSpec) -> CarLimits | None:
@@ -128,7 +190,8 @@ def specialise(model: SystemModel, task: TaskSpec | None, overrides: dict[str, f
         if lo is not None and hi is not None:
             model = dataclasses.replace(model, control_bounds=((lo, hi), (lo, hi)))
         hover = model.param("mass") * model.param("gravity") / 2.0
-        model = dataclasses.replace(model, nominal_control=(hover, hover))
+        model = dataclasses.replace(model, nominal_control=(hover, hover),
+                                    physical_bounds=quad_physical_bounds(model, task))
     if task is not None and model.robot_types == ("car",):
         limits = _car_limits(task)
         if limits is not None:
@@ -203,7 +266,7 @@ def select_model(
                 f"candidates for {task.robot_type}: {', '.join(candidates)}"
             )
         check = next(c for c in checks if c.model == name)
-        if not check.passes:
+        if check.criterion1_missing or check.criterion2_missing:  # criterion 3 only steers the automatic choice
             raise ConfigError(f"model: {name!r} refused for {task.env_id}: {check.reason(task)}")
         chosen = MODELS[name]
     chosen = specialise(chosen, task, dict(model_params or {}))

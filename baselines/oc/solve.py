@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pgbaselines.baselines.oc.config import OCConfig
+from pgbaselines.baselines.oc.config import OCConfig, resolve_solver
 from pgbaselines.baselines.oc.guess import GeodesicField, path_guess, reverse_guess, rollout_guess
 from pgbaselines.baselines.oc.problem import ProblemSpec
 
@@ -39,7 +39,7 @@ class OCSolver:
     def __init__(self, spec: ProblemSpec, cfg: OCConfig | None = None) -> None:
         import casadi as ca
 
-        cfg = cfg or OCConfig()
+        cfg = resolve_solver(cfg or OCConfig(), spec.model.name)
         self.spec, self.cfg = spec, cfg
         model = spec.model
         n, m, H = model.n_states, model.n_controls, spec.horizon
@@ -138,6 +138,20 @@ class OCSolver:
         w = np.concatenate([xs.reshape(-1), us.reshape(-1), np.zeros(self._ns)])
         return np.clip(w, self._lbx, self._ubx)
 
+    def variable_bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lbx, ubx) of a solve from ``x0``: the state bounds widened, at every knot, to contain the
+        start's own components (a start faster than the bounds, ``ProblemSpec.start_bounds``, must
+        be allowed to slow down; a start inside them solves exactly the nominal problem)."""
+        lo, hi = self._lbx.copy(), self._ubx.copy()
+        nx = self._n * self._H
+        ix, iy = self.spec.position_in_state
+        for i in range(self._n):
+            if i in (ix, iy):
+                continue
+            lo[i:nx:self._n] = np.minimum(lo[i:nx:self._n], x0[i])
+            hi[i:nx:self._n] = np.maximum(hi[i:nx:self._n], x0[i])
+        return lo, hi
+
     @property
     def last(self) -> Solution | None:
         """The previous converged solution (the warm start), None after ``reset``."""
@@ -157,7 +171,8 @@ class OCSolver:
             w0 = self.initial_guess(x0, max(guess, 0))
         t0 = time.perf_counter()
         try:
-            res = self._solver(x0=w0, p=x0, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+            lbx, ubx = self.variable_bounds(x0)
+            res = self._solver(x0=np.clip(w0, lbx, ubx), p=x0, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
             stats = self._solver.stats()
             status, success = str(stats.get("return_status", "?")), bool(stats.get("success", False))
             iters = int(stats.get("iter_count", -1))

@@ -12,7 +12,8 @@ from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
 from pgbaselines.report.load import RunData
 
 PROBE_EPISODES = 1000
-_ACCEPTANCE = ("passed", "start_error_ratio", "progress_rank_corr", "v_start", "v_trap", "v_trap_approach")
+_ACCEPTANCE = ("passed", "start_error_ratio", "progress_rank_corr", "v_start", "v_trap", "v_trap_approach",
+               "obstacle_contrast_min", "coverage_share", "beyond_support_rise")
 
 
 def probe_rows(run: RunData, episodes: int = PROBE_EPISODES) -> list[dict[str, Any]]:
@@ -66,9 +67,13 @@ def task_check_lines(run: RunData, probes: list[dict[str, Any]],
             lines += ["### V_oc acceptance", "",
                       "Computed when V_oc was built, on held-out MPC paths from the start region: fit error at the "
                       "start over the label spread along the paths (≤ 0.5), rank correlation of V_oc with progress "
-                      "(≥ 0.7), V_oc at the trap and just outside it against the start.", "",
+                      "(≥ 0.7), V_oc at the trap and just outside it against the start; the obstacle contrast "
+                      "(ring mean − V_oc at the obstacle and in its margin, over the label spread, ≥ 0.5), the share "
+                      "of the initial policy's states inside the dataset's support (≥ 0.9) and V_oc's largest rise "
+                      "beyond it (≤ 0.01 label spreads).", "",
                       "| baseline | cache key | passed | start error ratio | progress rank corr | V start | "
-                      "V trap | V trap approach |", "|---|---|---|---|---|---|---|---|"]
+                      "V trap | V trap approach | obstacle contrast | coverage | rise beyond support |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|"]
             lines += [f"| {a['baseline']} | `{a['cache_key']}` | " + " | ".join(_f(a[k]) for k in _ACCEPTANCE) + " |"
                       for a in rows]
             lines.append("")

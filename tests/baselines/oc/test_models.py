@@ -130,7 +130,14 @@ def test_kinematic_car_jacobians_by_hand_and_limits_from_the_highway_task():
     speed, curvature = chosen.control_bounds
     assert speed == (spec.dynamics.speed_min, spec.dynamics.speed_max)
     assert curvature == pytest.approx((-spec.dynamics.turn_rate_per_speed, spec.dynamics.turn_rate_per_speed))
-    assert select_model(spec).model.name == "dubins3d"  # the rule's simplest model is unchanged
+    # criterion 3: the Dubins car at v = 3 m/s, ω ≤ 0.179 · 3 rad/s turns on a 2 · 3 / 0.537 = 11.2 m
+    # circle, more than 0.2 × the yard's 40 m side; the kinematic car (same 3 states) is next in Table I
+    auto = select_model(spec)
+    assert auto.model.name == "kinematic_car3d"
+    dubins = next(c for c in auto.checks if c.model == "dubins3d")
+    assert not dubins.passes and "11.2 m" in dubins.criterion3
+    assert select_model(spec, "dubins3d").model.name == "dubins3d"  # still allowed when named
+    assert select_model(task_spec_of("pgbaselines/CarNav-v1")).model.name == "dubins3d"  # 2 · 1 / 2 = 1 m ≤ 2 m
 
 
 def test_the_reversing_guess_backs_up_then_follows_the_path():

@@ -43,3 +43,16 @@ def test_no_candidate_passes(car):
     bare = dataclasses.replace(car, state_components=comps)
     with pytest.raises(ConfigError, match="no OC model passes"):
         select_model(bare)
+
+
+def test_solver_defaults_follow_the_selected_model():
+    from pgbaselines.baselines.oc.config import OCConfig, resolve_solver
+    from pgbaselines.baselines.oc.pipeline import resolve, value_config
+    from pgbaselines.envs import task_spec_of
+
+    cfg, choice = resolve(task_spec_of("pgbaselines/HighwayNav-v1"), value_config({}))
+    assert choice.model.name == "kinematic_car3d" and (cfg.oc.dt, cfg.oc.horizon, cfg.oc.retries) == (0.4, 50, 3)
+    cfg, choice = resolve(task_spec_of("pgbaselines/CarNav-v1"), value_config({}))
+    assert choice.model.name == "dubins3d" and (cfg.oc.dt, cfg.oc.horizon, cfg.oc.retries) == (0.3, 40, 0)
+    given = resolve_solver(OCConfig(dt=0.5, retries=1), "kinematic_car3d")
+    assert (given.dt, given.horizon, given.retries) == (0.5, 50, 1)  # what the config names wins

@@ -53,12 +53,13 @@ def test_car_value_rises_toward_goal_and_is_low_at_obstacles(car, car_build):
     for box in car.obstacles:
         inside |= box.distance(pts) < car.collision_margin
     print("inside/free", v[inside].mean(), v[free].mean())
-    assert v[inside].mean() < 0.0 < v[free].mean()  # the −400 samples pull V_oc below "nothing happens"
-    d_obst = np.min([box.distance(pts) for box in car.obstacles], axis=0)
-    band = free & (d_obst < car.collision_margin + 0.3) & (gd > 2) & (gd < 7)
-    clear = free & (d_obst > car.collision_margin + 1.0) & (gd > 2) & (gd < 7)
-    print("band/clear", v[band].mean(), v[clear].mean())
-    assert v[band].mean() < v[clear].mean()
+    assert v[inside].mean() < 0.0 < v[free].mean()
+    # the terminal head: inside every collision zone (obstacle + margin) V_oc is the collision reward
+    np.testing.assert_array_equal(v[inside], car.collision_reward)
+    check = st["acceptance"]
+    assert check["obstacle_contrast_min"] >= 0.5 and len(check["obstacles"]) == len(car.obstacles)
+    for row in check["obstacles"]:
+        assert row["v_center"] == row["v_margin_max"] == car.collision_reward
 
 
 def _geodesic(spec, pts):
@@ -93,3 +94,73 @@ def test_label_cuts_at_first_terminal(car):
     # knots on both sides of the obstacle at (0, 0): only the sub-steps see the crossing
     assert label_trajectory(car, np.array([[-1.0, 0.0], [1.0, 0.0]]), 1)[0] == "missed"
     assert label_trajectory(car, np.array([[-1.0, 0.0], [1.0, 0.0], [1.2, 0.0]]), 4)[:2] == ("collision", 1)
+
+
+def test_quad_value_is_clipped_beyond_its_support_and_exact_in_terminal_regions(quad, quad_build):
+    from pgbaselines.baselines.oc.fit import ValueFunction
+
+    vf = quad_build.value
+    lo, hi = vf.support
+    assert np.isinf(lo[0]) and np.isinf(lo[2])  # positions are not clipped
+    ds = quad_build.dataset
+    fitted = ~np.isin(ds.labels[ds.traj], ["terminal", "failed"])  # crash_weight 0: crash rollouts are outside
+    assert hi[3] == ds.states[fitted][:, 3].max() and lo[5] == ds.states[fitted][:, 5].min()
+    x0 = np.array([1.2, 0.0, 2.0, 0.0, 0.0, 0.0])
+    fast = np.repeat(x0[None], 3, axis=0)
+    fast[:, 3] = [hi[3], hi[3] + 5.0, hi[3] + 50.0]  # v_z at the support's edge and beyond
+    v = vf.of_states(fast)
+    assert v[1] == v[0] and v[2] == v[0]
+    # the terminal head: inside the pillar's collision zone and the trap, r(x) exactly
+    cx, cz = quad.obstacles[3].center
+    assert vf.of_states(np.array([cx, 0.0, cz, 0.0, 0.0, 0.0])) == quad.collision_reward
+    assert vf.of_states(np.array([*quad.trap.center[:1], 0.0, quad.trap.center[1], 0.0, 0.0, 0.0])) == quad.trap_reward
+    # observations go through the same clip and head; the state dict keeps both
+    obs = np.zeros((2, quad.observation_size))
+    obs[:, :6] = fast[1:]
+    np.testing.assert_allclose(vf(obs), v[1:])
+    again = ValueFunction.from_state_dict(vf.state_dict())
+    assert again.terminal_head
+    with pytest.raises(ValueError, match="attach"):
+        again(obs)
+    again.attach_task(quad)
+    np.testing.assert_allclose(again(obs), v[1:], rtol=1e-6)
+    check = quad_build.stats["acceptance"]
+    assert check["beyond_support_rise"] == 0.0 and 0.0 <= check["coverage_share"] <= 1.0
+    assert check["coverage_states"] > 0
+
+
+def test_quad_dataset_has_wide_starts_up_to_the_physical_ranges(quad):
+    from pgbaselines.baselines.oc.dataset import sample_starts
+    from pgbaselines.baselines.oc.pipeline import prepare, value_config
+
+    cfg = value_config({"n_starts": 400, "terminal_samples": 0, "wide_share": 1.0})
+    _, spec, _ = prepare(quad, cfg)
+    # √(a_up · h) with a_up = 2 · 11 / 1.25 − 9.81, h = 10 m; √(2 α ψ_max), α = 0.3 · 6 / 0.125, ψ_max = 1.4
+    v_max, w_max = (7.79 * 10.0) ** 0.5, (2.0 * 14.4 * 1.4) ** 0.5
+    assert spec.start_bounds[1] == pytest.approx((-v_max, v_max))
+    assert spec.start_bounds[5] == pytest.approx((-w_max, w_max))
+    assert spec.state_bounds[1] == (-2.0, 2.0)  # the MPC's own envelope is unchanged
+    starts, _, _ = sample_starts(quad, spec, cfg.dataset)
+    assert np.abs(starts[:, 1]).max() > 2.0 * 2 and np.abs(starts[:, 1]).max() <= v_max
+    assert np.abs(starts[:, 4]).max() > 1.0 and np.abs(starts[:, 4]).max() <= 1.4
+    rest_cfg = value_config({"n_starts": 400, "terminal_samples": 0, "wide_share": 0.0})
+    near, _, _ = sample_starts(quad, spec, rest_cfg.dataset)
+    assert np.abs(near[:, 1]).max() <= 0.5
+
+
+def test_a_fast_start_widens_the_state_bounds_of_its_solve(quad):
+    from pgbaselines.baselines.oc.pipeline import prepare, value_config
+    from pgbaselines.baselines.oc.solve import OCSolver
+
+    _, spec, _ = prepare(quad, value_config({"horizon": 5}))
+    solver = OCSolver(spec)
+    rest = np.array([1.2, 0.0, 2.0, 0.0, 0.0, 0.0])
+    lo, hi = solver.variable_bounds(rest)
+    np.testing.assert_array_equal(lo, solver._lbx)
+    np.testing.assert_array_equal(hi, solver._ubx)
+    fast = np.array([1.2, 5.0, 2.0, -3.0, 0.0, 0.0])
+    lo, hi = solver.variable_bounds(fast)
+    n = spec.model.n_states
+    np.testing.assert_array_equal(hi[1 : 5 * n : n], 5.0)  # v_x ≤ 5 at every knot
+    np.testing.assert_array_equal(lo[3 : 5 * n : n], -3.0)  # v_z ≥ −3 at every knot
+    np.testing.assert_array_equal(hi[3 : 5 * n : n], 2.0)
