@@ -4,13 +4,18 @@ States are drawn uniformly over the OC state space, positions over the whole map
 components come from two boxes: a share ``1 − wide_share`` of the draws from the near-rest box
 ``sample_bounds`` (the model's defaults: the states around which a solution flies), the rest
 from the *physical* box, the problem's finite start bounds, which ``selection.specialise`` sets
-to what the robot can reach in the task (solved with the MPC's state bounds widened to contain
-the start, ``solve.OCSolver.variable_bounds``) (the quadrotor: speeds, pitch up to turnover and spin,
+to what the robot can reach in the task (the quadrotor: speeds, pitch up to turnover and spin,
 see ``selection.quad_physical_bounds``), so that the dataset covers the states a policy visits,
 not only near-rest ones. Components without a finite bound (headings) use ``sample_bounds`` in
-both. A draw that lies in a terminal region (goal, collision zone — the obstacle inflated by the
-env's collision margin, and the map's margin — or trap) is a one-state trajectory with V = r(x):
-the RL episode would end there (this is what makes V_oc low inside and next to obstacles, paper
+both. Such a start is solved with the MPC's state bounds widened to contain it
+(``solve.OCSolver.variable_bounds``); most fast starts cannot be saved and their solves fail:
+with ``failed_labels = "crash_rollout"`` a failed solve's controls are rolled out through the
+model and, when that crashes, the trajectory enters labelled by the crash (label ``failed``,
+counted in ``n_failed_crash_rollouts``; the fit weighs them by ``crash_weight``).
+
+A draw that lies in a terminal region (goal, collision zone — the obstacle inflated by the env's
+collision margin, and the map's margin — or trap) is a one-state trajectory with V = r(x): the
+RL episode would end there (this is what makes V_oc low inside and next to obstacles, paper
 Fig. 4); ``terminal_samples`` of them are kept. A free draw inside an obstacle's keep-out
 superellipse but outside its collision zone cannot be solved and is redrawn (counted).
 
@@ -292,9 +297,10 @@ def build_dataset(task: TaskSpec, spec: ProblemSpec, oc: OCConfig, cfg: DatasetC
         lab, e, r_e = label_trajectory(task, X[:, [ix, iy]], substeps)
         crash = False
         if not res["success"] and cfg.failed_labels == "crash_rollout":
-            X, (lab, e, r_e) = _crash_rollout(task, spec, res, substeps)
-            crash = lab == COLLISION
-            n_crash_rollouts += crash
+            X_roll, (lab_roll, e_roll, r_roll) = _crash_rollout(task, spec, res, substeps)
+            if lab_roll == COLLISION:  # only a crash is kept: the rest stays as the solver left it
+                X, lab, e, r_e, crash = X_roll, lab_roll, e_roll, r_roll, True
+                n_crash_rollouts += 1
         lab = lab if res["success"] else FAILED
         labels.append(lab)
         times.append(res["time"])

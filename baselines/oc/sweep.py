@@ -167,4 +167,6 @@ def write_index(out: Path) -> Path:
 
 
 def support_text(lo: np.ndarray, hi: np.ndarray, names: tuple[str, ...]) -> str:
-    return ", ".join(f"{n} ∈ [{a:.2f}, {b:.2f}]" for n, a, b in zip(names, lo, hi, strict=True) if np.isfinite(a))
+    """The clipped components' ranges, or why there are none."""
+    parts = [f"{n} ∈ [{a:.2f}, {b:.2f}]" for n, a, b in zip(names, lo, hi, strict=True) if np.isfinite(a)]
+    return ", ".join(parts) or "none clipped (the OC state has only positions and angles: V_oc has no speed input)"
