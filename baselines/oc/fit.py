@@ -16,8 +16,8 @@ Two parts besides the network (``FitConfig``):
   (obstacle plus the env's collision margin, map margin) or trap region, V_oc = r(x), the
   TaskSpec's own reward rule (``classify``) — the paper's Fig. 4 "square concaves" at the
   obstacles, exact, while the network fits the free space. Terminal-region samples of the
-  dataset still enter the network's loss with weight ``terminal_weight`` (the network then
-  dips next to the regions rather than ignoring them).
+  dataset enter the network's loss with weight ``terminal_weight`` (default 0: with any weight
+  the network pulls the free states next to a region toward its −400, see ``FitConfig``).
 - the *support clip* (``clip_to_support``): every non-position, non-angle component is clipped
   to its range over the dataset's states before the network sees it, so that beyond the data
   (a speed or spin no solved trajectory had) V_oc keeps its value at the support's edge and
@@ -267,7 +267,10 @@ def validation_mask(ds: Dataset, cfg: FitConfig) -> np.ndarray:
 
 def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_names: tuple[str, ...],
                        cfg: FitConfig) -> tuple[ValueFunction, dict[str, float]]:
-    """Train the MLP on D; returns V_oc and fit stats (validation RMSE [reward units], R², ...)."""
+    """Train the MLP on D; returns V_oc and fit stats (validation RMSE [reward units], R², ...):
+    ``fit_val_*`` over every validation state (terminal ones at the head's exact value, crash
+    rollouts also when their weight is 0), ``fit_val_free_*`` over the free states the network
+    is fitted on (weight > 0)."""
     import torch as th
 
     t0 = time.perf_counter()

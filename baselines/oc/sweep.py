@@ -93,6 +93,11 @@ def _text(v: Any) -> Any:
 
 
 def _fmt(v: Any) -> str:
+    if isinstance(v, str) and v not in ("True", "False"):
+        try:
+            v = float(v)  # a figure read back from a CSV
+        except ValueError:
+            return v
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.3g}"
     return str(v)
