@@ -105,7 +105,7 @@ class OCConfig:
     initial_guess: Literal["path", "rollout"] = "path"  # cold start: geodesic path | nominal rollout
     # after a failed solve, retry from the other guesses (mirrored path, rollout, reversing);
     # None = the model's default (SOLVER_DEFAULTS)
-    retries: int | None = None
+    retries: int | None = None  # retries after a failed solve; None = the model's default (SOLVER_DEFAULTS)
     max_iter: int = 150  # IPOPT
     tol: float = 1e-4  # IPOPT tol
     constr_viol_tol: float = 1e-4  # IPOPT constr_viol_tol
@@ -140,7 +140,7 @@ class DatasetConfig:
     # "crash_rollout": a failed solve whose controls, rolled out through the model, crash enters
     # with that crash's labels (the wide starts that cannot be saved: speed toward a wall);
     # "drop": failed solves are left out
-    failed_labels: Literal["drop", "crash_rollout"] = "crash_rollout"
+    failed_labels: Literal["drop", "crash_rollout"] = "crash_rollout"  # what a failed solve adds to D
     # uniform states of the goal/collision/trap regions (collision zones include the env's margin)
     # labelled V = r(x), so that V_oc knows the obstacles (paper Fig. 4). Fitted with weight
     # ``terminal_weight`` and, with ``terminal_head``, V_oc = r(x) there exactly; a plain MLP fitted on
@@ -155,7 +155,7 @@ class DatasetConfig:
     # N(0, σ²) clipped to [−1, 1] (an untrained SB3 Gaussian policy: mean ≈ 0 from its 0.01-gain
     # output layer, σ = e^log_std_init, the experiments' ln 0.25)
     coverage_episodes: int = 20  # 0 = no coverage figure
-    coverage_sigma: float = 0.25
+    coverage_sigma: float = 0.25  # σ of the initial policy's actions in [−1, 1] (e^log_std_init)
     n_workers: int = field(default=2, repr=False)  # processes; not part of the cache key
     progress: bool = field(default=True, repr=False)  # rich progress bar on a terminal
 
@@ -194,18 +194,18 @@ class FitConfig:
     # network's value there is replaced by r(x) anyway, so the weight only shapes the network next
     # to the regions (QuadTrap-v1: weight 0.1 already pulls V_oc at the start, 0.1 m from the
     # pillar's margin, from the labels' 795 to 621; start-error ratio 2.95)
-    terminal_weight: float = 0.0
+    terminal_weight: float = 0.0  # loss weight of a terminal-region sample (a trajectory state: 1)
     # loss weight of the states of a failed solve's crash rollout (``failed_labels``): lower bounds
     # of the value (a control sequence that crashes, not the optimum), so they conflict with the
     # optimal labels of nearby solved starts; 0 leaves them out of the fit and of the support
-    crash_weight: float = 0.0
+    crash_weight: float = 0.0  # loss weight of a crash-rollout state (a trajectory state: 1)
     # V_oc = r(x) at states in a goal/collision/trap region (the TaskSpec's own reward rule,
     # ``classify``), the network elsewhere: the paper's "square concaves" exactly, without asking
     # the network to fit a −400 step next to +800 labels
-    terminal_head: bool = True
+    terminal_head: bool = True  # V_oc = r(x) in goal, collision and trap regions
     # inputs clipped to the per-component range of the dataset's states (the support), so that
     # beyond it V_oc stays at its value at the support's edge instead of extrapolating
-    clip_to_support: bool = True
+    clip_to_support: bool = True  # clip speeds and rates to the dataset's range before the network
     fit_seed: int = 0  # seed of the initial weights, the split and the minibatches
 
     def __post_init__(self) -> None:

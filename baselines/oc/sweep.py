@@ -72,7 +72,9 @@ def sweep(task: TaskSpec, cfg: ValueConfig,
              "start_paths_solved": len(paths), "build_seconds": 0.0}
     feats0 = make_features(task, choice.model.state_names, choice.model.angle_names, choice.obs_indices,
                            cfg.fit.inputs)
-    facts["support"] = support_text(*support_box(ds, task, choice.model.state_names, feats0), choice.model.state_names)
+    # the support of the default fit (crash rollouts outside it while crash_weight is 0)
+    box = support_box(ds, task, choice.model.state_names, feats0, cfg.fit)
+    facts["support"] = support_text(*box, choice.model.state_names)
     rows = []
     for name, settings in candidates:
         fit = dataclasses.replace(cfg.fit, **settings)

@@ -199,14 +199,15 @@ def test_make_vec_is_dummy_of_monitors_and_task_spec_flows() -> None:
     venv.close()
 
 
-def test_oc_selection_picks_dubins() -> None:
+def test_oc_selection_picks_the_kinematic_car() -> None:
     from pgbaselines.baselines.oc.selection import select_model
 
     spec = HighwayNavEnv().task_spec
     choice = select_model(spec)
-    assert choice.model.name == "dubins3d" and choice.obs_indices == (0, 1, 2)
+    # the Dubins car passes the paper's two criteria but cannot turn around in the yard (criterion 3)
+    assert choice.model.name == "kinematic_car3d" and choice.obs_indices == (0, 1, 2)
     failing = {c.model: c.criterion1_missing for c in choice.checks if not c.passes}
-    assert failing == {"ext_dubins5d": ("omega",), "bicycle4d": ("delta",)}
+    assert failing == {"dubins3d": (), "ext_dubins5d": ("omega",), "bicycle4d": ("delta",)}
 
 
 def test_perf_rows_and_env_map(tmp_path) -> None:
