@@ -16,7 +16,7 @@ fixed threshold:
    point just outside the trap on the way from the start; both trap figures must lie below the
    start (a V_oc that rises toward the trap guides into it).
 4. ``obstacle_contrast_min`` (paper Fig. 4, "square concaves correspond to obstacles"): per
-   obstacle, (mean of V_oc on a ring of ``RING_POINTS`` free points ``RING_GAP`` m outside its
+   obstacle, (mean of V_oc on a ring of ``RING_POINTS`` free points at least ``RING_GAP`` m outside its
    collision zone − the largest V_oc at its centre and at the midpoints of its collision margin
    on both axes) / the label spread (std of the dataset's trajectory labels); the smallest over
    the obstacles must be ≥ ``MIN_OBSTACLE_CONTRAST``. All at the at-rest state of ``oc_state``.
