@@ -1,5 +1,5 @@
 """Real SIGINT/SIGTERM on the command line's subprocesses: one line, exit code 130, no
-traceback, nothing half-written (run, tune, report, calibrate), and a rerun resumes."""
+traceback, nothing half-written (run, tune, report, oc-value), and a rerun resumes."""
 
 from __future__ import annotations
 
@@ -101,3 +101,17 @@ def test_ctrl_c_during_tune_with_workers(tmp_path):
     assert not (out / ".lock.json").exists()
     unfinished = [str(f) for f in out.glob("trials/*/*/trial-*/seed-*") if not (f / "result.json").exists()]
     assert not unfinished, (unfinished, err_text)
+
+
+def test_ctrl_c_during_an_oc_value_build_leaves_no_cache_entry(tmp_path):
+    """Ctrl-C while the MPC solves run (its pool workers get it too, as from a terminal): one line,
+    exit 130, and the cache holds no entry, whole or half-built, and no leftovers; the output
+    folder holds no partial report."""
+    cache, out = tmp_path / "cache", tmp_path / "out"
+    args = ["oc-value", "pgbaselines/CarNav-v1", "--set", f"cache_dir={cache}", "--set", "n_starts=400",
+            "--set", "n_workers=2", "--out", str(out)]
+    proc, err = _start(args, tmp_path)
+    started = time.time()
+    _interrupt_when(proc, err, lambda: time.time() - started > 6.0 and cache.exists(), signal.SIGINT, group=True)
+    assert list(cache.rglob("*")) == []  # no entry, no half-built folder, no lock file
+    assert not out.exists() or not any(out.rglob("*")), list(out.rglob("*"))
