@@ -29,7 +29,8 @@ from pgbaselines.baselines.oc.acceptance import acceptance, start_paths
 from pgbaselines.baselines.oc.config import FitConfig, ValueConfig
 from pgbaselines.baselines.oc.dataset import build_dataset
 from pgbaselines.baselines.oc.fit import fit_value_function, make_features, support_box
-from pgbaselines.envs.atomic_io import atomic_write_text
+from pgbaselines.envs.atomic_io import atomic_write_text, make_folder
+from pgbaselines.envs.limits import read_limited
 from pgbaselines.envs.task_spec import TaskSpec
 
 # (name, FitConfig settings), simplest first. "plain": the network alone, fitted on every
@@ -121,7 +122,7 @@ def _table(rows: list[dict[str, Any]], keys: list[str]) -> list[str]:
 
 def write_env_report(out: Path, rows: list[dict[str, Any]], facts: dict[str, Any], command: str) -> Path:
     """``<out>/<env>.csv`` and ``.md`` of one env's sweep; returns the CSV's path."""
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     slug = str(facts["env"]).split("/")[-1].translate(_SLUG)
     csv_path = out / f"{slug}.csv"
     atomic_write_text(csv_path, _csv_text(rows))
@@ -137,8 +138,8 @@ def write_env_report(out: Path, rows: list[dict[str, Any]], facts: dict[str, Any
 
 
 def _read_rows(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+    """An earlier sweep's CSV (size-limited: the folder may hold anything)."""
+    return list(csv.DictReader(io.StringIO(read_limited(path).decode("utf-8", errors="replace"), newline="")))
 
 
 def pick(by_env: dict[str, list[dict[str, str]]]) -> str | None:
