@@ -69,14 +69,14 @@ def test_discrete_actions_are_refused_before_anything_runs(tmp_path: Path) -> No
 
 
 def test_new_keys_leave_the_digests_of_older_folders_alone() -> None:
-    trial = load_experiment("paper").trials()[0]
+    trial = load_experiment("paper", ["engine=sb3"]).trials()[0]
     stored = trial.to_dict()
     older = {k: v for k, v in stored.items() if k not in ("engine", "env_seeding", "device")}
     assert trial.digest() == content_digest(older)  # the hash a folder made before the keys holds
     assert TrialConfig.from_dict(older).env_seeding == "v1" and TrialConfig.from_dict(older).digest() == trial.digest()
-    vectorized = load_experiment("paper", ["engine=vectorized"]).trials()[0]
+    vectorized = load_experiment("paper").trials()[0]
     assert vectorized.digest() != trial.digest() and vectorized.to_dict()["engine"] == "vectorized"
-    two_copies = load_experiment("paper", ["ppo.n_envs=2"]).trials()[0]
+    two_copies = load_experiment("paper", ["engine=sb3", "ppo.n_envs=2"]).trials()[0]
     legacy = TrialConfig.from_dict({**two_copies.to_dict(), "env_seeding": "v1"})
     assert two_copies.digest() != legacy.digest()  # the seeding scheme matters once there are two copies
 

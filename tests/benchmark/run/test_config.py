@@ -77,7 +77,8 @@ def test_paper_experiment_has_the_paper_settings():
     assert (exp.iterations, ppo.n_steps, ppo.n_epochs, ppo.batch_size) == (300, 1024, 10, 64)
     assert (ppo.clip_range, ppo.learning_rate, ppo.gamma, ppo.gae_lambda) == (0.2, 3e-4, 0.998, 0.95)
     assert ppo.net_arch == (64, 64) and ppo.activation == "tanh"
-    assert len(exp.seeds) == 10 and set(exp.baselines) == {"vpi", "oc", "stein", "qprop"}
+    assert len(exp.seeds) == 50 and set(exp.baselines) == {"vpi", "oc", "stein", "qprop"}
+    assert exp.engine == "vectorized" and not set(exp.seeds) & {0, 1, 2, 3, 4}  # no calibration seed
 
 
 def test_missing_experiment_file_is_a_clear_error():
