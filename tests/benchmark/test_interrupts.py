@@ -1,5 +1,5 @@
 """Real SIGINT/SIGTERM on the command line's subprocesses: one line, exit code 130, no
-traceback, nothing half-written (run, tune, report, oc-value), and a rerun resumes."""
+traceback, nothing half-written (run, tune, report, oc-value, calibrate), and a rerun resumes."""
 
 from __future__ import annotations
 
@@ -115,3 +115,23 @@ def test_ctrl_c_during_an_oc_value_build_leaves_no_cache_entry(tmp_path):
     _interrupt_when(proc, err, lambda: time.time() - started > 6.0 and cache.exists(), signal.SIGINT, group=True)
     assert list(cache.rglob("*")) == []  # no entry, no half-built folder, no lock file
     assert not out.exists() or not any(out.rglob("*")), list(out.rglob("*"))
+
+
+def test_ctrl_c_during_calibrate_with_workers_then_resume(tmp_path):
+    """Ctrl-C to the process group while the control arm trains: one line, exit 130, no trial
+    folder without its result.json, no lock; the same command then finishes the calibration."""
+    from tests.benchmark.tools.test_calibration import CANDIDATES, TINY_EXPERIMENT, _plan
+
+    plan = _plan(tmp_path, CANDIDATES)
+    (tmp_path / "tiny.toml").write_text(TINY_EXPERIMENT.replace("iterations = 1", "iterations = 30"))
+    out = tmp_path / "cal"
+    args = ["calibrate", str(plan), "--out", str(out), "--workers", "2", "--report", str(tmp_path / "report")]
+    proc, err = _start(args, tmp_path)
+    _interrupt_when(proc, err, lambda: any(out.rglob("seed-*/progress.csv")), signal.SIGINT, group=True)
+    half = [str(p.parent) for p in out.rglob("seed-*/config.json") if not (p.parent / "result.json").exists()]
+    assert not half, half
+    assert not list(out.rglob(".lock.json")) and not (tmp_path / "report").exists()
+    resumed = subprocess.run([sys.executable, "-m", "pgbaselines", *args], capture_output=True, text=True,
+                             timeout=600)
+    assert resumed.returncode == 0, resumed.stderr
+    assert (tmp_path / "report" / "candidates.csv").exists()
