@@ -244,6 +244,21 @@ def atomic_folder(final: Path) -> Iterator[Path]:
         raise
 
 
+def _remove_abandoned_builds(final: Path) -> None:
+    """Remove the half-built ``.<name>.new.<pid>.*`` folders beside ``final`` whose process is gone
+    (a build killed with SIGKILL had no chance to clean up); a build whose process lives is left."""
+    for folder in final.parent.glob(f".{final.name}.new.*"):
+        pid = folder.name[len(f".{final.name}.new."):].split(".", 1)[0]
+        if not pid.isdigit() or folder.is_symlink() or not folder.is_dir():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(folder, ignore_errors=True)
+        except (PermissionError, OverflowError):
+            continue  # alive under another user, or not a pid: leave it
+
+
 @contextlib.contextmanager
 def replaced_folder(final: Path, marker: str) -> Iterator[Path]:
     """Build a new version of the folder ``final`` beside it and swap it in only when the block
@@ -260,7 +275,8 @@ def replaced_folder(final: Path, marker: str) -> Iterator[Path]:
         raise ConfigError(f"{final} exists and is not an earlier output of this command (no {marker}); "
                           "give a new or empty folder")
     make_folder(final.parent)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.new.", dir=final.parent))
+    _remove_abandoned_builds(final)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.new.{os.getpid()}.", dir=final.parent))
     try:
         with output_root(tmp):
             yield tmp

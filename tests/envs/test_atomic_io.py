@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import pytest
 
-from pgbaselines.envs.atomic_io import atomic_folder, atomic_write_bytes, atomic_write_text
+from pgbaselines.envs.atomic_io import atomic_folder, atomic_write_bytes, atomic_write_text, replaced_folder
 
 
 @pytest.fixture
@@ -42,3 +44,19 @@ def test_a_finished_folder_is_kept_and_a_failed_one_leaves_nothing(tmp_path) -> 
         atomic_write_text(tmp / "half", "…")
         raise RuntimeError("killed half-way")
     assert sorted(os.listdir(tmp_path)) == ["entry"]
+
+
+def test_a_report_build_killed_outright_is_cleaned_up_by_the_next(tmp_path) -> None:
+    """A ``replaced_folder`` build whose process died without cleaning up (SIGKILL) is removed by
+    the next build beside it; one whose process lives (here: this one) is left alone."""
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    abandoned = tmp_path / f".report.new.{dead.pid}.x1"
+    live = tmp_path / f".report.new.{os.getpid()}.x2"
+    for folder in (abandoned, live):
+        folder.mkdir()
+        (folder / "report.md").write_text("half\n")
+    with replaced_folder(tmp_path / "report", marker="report.md") as new:
+        atomic_write_text(new / "report.md", "whole\n")
+    assert not abandoned.exists() and live.exists()
+    assert (tmp_path / "report" / "report.md").read_text() == "whole\n"
