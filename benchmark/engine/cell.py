@@ -62,11 +62,15 @@ class CellTrainer:
         self.gamma, self.gae_lambda = float(first.gamma), float(first.gae_lambda)
         self.baselines = [m.baseline for m in self.models]
         self.baseline_class = type(self.baselines[0])
-        self.batched = self.baseline_class.is_batched()
         self.device = th.device(device)
         self.net = StackedActorCritic([m.policy for m in self.models], activation, self.device)
         self.optimizer = StackedAdam([self.net.flat], lr=first.lr_schedule(1.0), eps=1e-5)
         self.group = self.baseline_class.seed_group(self.baselines, SeedPolicies(self._distribution, self.device))
+        # hooks seed by seed (and so the seeds' SB3 policies kept up to date) unless the class has a
+        # group or needs nothing per seed (``Baseline.is_batched``; a group may also decline: None)
+        cls = self.baseline_class
+        plain = cls.policy_loss is Baseline.policy_loss and cls.callbacks is Baseline.callbacks
+        self.batched = self.group is not None or plain
         copies = [s for seed in self.seeds for s in copy_seeds(seed, self.n_envs, env_seeding)]
         self.env = make_vec(env_id, len(copies), config=env_config, seeds=copies)
         callbacks = []
