@@ -148,15 +148,9 @@ def run_command(
 
 
 def _write_report(run_dir: Path, out: Path | None) -> None:
+    from pgbaselines.report.build import write_report
     from pgbaselines.run.store import RunLock
 
-    try:
-        from pgbaselines.report.build import write_report
-    except ImportError:
-        from pgbaselines.report.summary import print_summary
-
-        print_summary(run_dir, out_console)
-        return
     with RunLock(run_dir, ["pgbaselines", *sys.argv[1:]]):  # no run writes the folder meanwhile
         path = write_report(run_dir, out)
     print(f"report: {path}", file=sys.stderr)

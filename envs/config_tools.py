@@ -19,7 +19,7 @@ from pgbaselines.envs.errors import ConfigError as ConfigError
 T = TypeVar("T")
 
 
-def _check_value(name: str, value: Any, annotation: Any) -> Any:
+def check_field_value(name: str, value: Any, annotation: Any) -> Any:
     origin = get_origin(annotation)
     if annotation is Any:
         return value
@@ -36,7 +36,7 @@ def _check_value(name: str, value: Any, annotation: Any) -> Any:
                     return None
                 continue
             try:
-                return _check_value(name, value, arg)
+                return check_field_value(name, value, arg)
             except ConfigError as err:
                 errors.append(str(err))
         raise ConfigError(errors[0] if errors else f"{name}: {value!r} is not valid")
@@ -45,10 +45,10 @@ def _check_value(name: str, value: Any, annotation: Any) -> Any:
             raise ConfigError(f"{name}: expected a list, got {value!r}")
         args = get_args(annotation)
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_check_value(f"{name}[{i}]", v, args[0]) for i, v in enumerate(value))
+            return tuple(check_field_value(f"{name}[{i}]", v, args[0]) for i, v in enumerate(value))
         if args and len(args) != len(value):
             raise ConfigError(f"{name}: expected {len(args)} values, got {len(value)}")
-        return tuple(_check_value(f"{name}[{i}]", v, a) for i, (v, a) in enumerate(zip(value, args, strict=False)))
+        return tuple(check_field_value(f"{name}[{i}]", v, a) for i, (v, a) in enumerate(zip(value, args, strict=False)))
     if annotation is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{name}: expected a number, got {value!r}")
@@ -84,7 +84,7 @@ def build_config(cls: type[T], values: Mapping[str, Any] | None = None, where: s
         raise ConfigError(
             f"unknown key {prefix + unknown[0]!r}; valid keys: {', '.join(sorted(fields)) or '(none)'}"
         )
-    checked = {k: _check_value(f"{prefix}{k}", v, hints[k]) for k, v in values.items()}
+    checked = {k: check_field_value(f"{prefix}{k}", v, hints[k]) for k, v in values.items()}
     try:
         return cls(**checked)
     except ConfigError:

@@ -28,10 +28,10 @@ from .base import coerce_config, physical_state_from_option, step_infos, wrap_an
 from .config_tools import ConfigError
 from .geometry import RayCaster
 from .highway_scene import (
-    _POS_SLACK,
     HALF_DIAGONAL,
     HALF_LENGTH,
     HALF_WIDTH,
+    POS_SLACK,
     HighwayNavConfig,
     build_road,
     highway,
@@ -172,8 +172,8 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
         self.caster = RayCaster(self._spec.obstacles, c.map_bounds, c.ray_max_range)
         (x_lo, x_hi), (y_lo, y_hi) = c.map_bounds
         dv = c.accel_max / c.simulation_frequency  # [m/s] largest soft-limit overshoot of the speed
-        low = [x_lo - _POS_SLACK, y_lo - _POS_SLACK, -math.pi, c.speed_min - dv] + [0.0] * c.n_rays
-        high = [x_hi + _POS_SLACK, y_hi + _POS_SLACK, math.pi, c.speed_max + dv] + [c.ray_max_range] * c.n_rays
+        low = [x_lo - POS_SLACK, y_lo - POS_SLACK, -math.pi, c.speed_min - dv] + [0.0] * c.n_rays
+        high = [x_hi + POS_SLACK, y_hi + POS_SLACK, math.pi, c.speed_max + dv] + [c.ray_max_range] * c.n_rays
         # float32-representable bounds, so clipping in float64 then casting stays inside the Box
         self._obs_low = np.asarray(low, dtype=np.float32).astype(np.float64)
         self._obs_high = np.asarray(high, dtype=np.float32).astype(np.float64)

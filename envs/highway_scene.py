@@ -34,7 +34,7 @@ VEHICLE_WIDTH = 2.0  # [m] highway_env Vehicle.WIDTH
 HALF_LENGTH = VEHICLE_LENGTH / 2.0  # [m] 2.5: centre to front bumper of highway-env's car
 HALF_WIDTH = VEHICLE_WIDTH / 2.0  # [m] 1.0: centre to the side
 HALF_DIAGONAL = math.hypot(HALF_LENGTH, HALF_WIDTH)  # [m] ≈ 2.69: centre to a corner
-_POS_SLACK = 1.0  # [m] observation bounds beyond the walls (a crash stops the car before the wall)
+POS_SLACK = 1.0  # [m] observation bounds beyond the walls (a crash stops the car before the wall)
 
 
 def highway() -> SimpleNamespace:

@@ -25,6 +25,7 @@ from typing import Any
 
 import pandas as pd
 
+from pgbaselines.envs import task_spec_of
 from pgbaselines.envs.atomic_io import make_folder, replaced_folder
 from pgbaselines.report.analysis import CellSummary, aggregate_success, summarize, summary_frame
 from pgbaselines.report.cell_curves import CELL_CURVES_FILE, FLOAT_FORMAT, cell_curves
@@ -57,12 +58,7 @@ def write_frame(frame: pd.DataFrame, path: Path, float_format: str | None = None
 def _has_trap(run: RunData, env: str, trials: pd.DataFrame) -> bool:
     """Whether the env has a trap region: from its TaskSpec when the env package knows it, else
     from the data (a trap rate > 0 anywhere)."""
-    try:
-        from pgbaselines.envs import task_spec_of
-
-        spec = task_spec_of(env)
-    except ImportError:
-        spec = None
+    spec = task_spec_of(env)
     if spec is not None:
         return spec.trap is not None
     rows = trials[trials["env"] == env]

@@ -85,7 +85,7 @@ def _check_keys(values: Mapping[str, Any], cls: type, where: str) -> None:
     import dataclasses
     import typing
 
-    from pgbaselines.envs.config_tools import ConfigError, _check_value
+    from pgbaselines.envs.config_tools import ConfigError, check_field_value
 
     fields = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(values) - fields)
@@ -93,4 +93,4 @@ def _check_keys(values: Mapping[str, Any], cls: type, where: str) -> None:
         raise ConfigError(f"unknown key '{where}.{unknown[0]}'; valid keys: {', '.join(sorted(fields)) or '(none)'}")
     hints = typing.get_type_hints(cls)
     for key, value in values.items():
-        _check_value(f"{where}.{key}", value, hints[key])
+        check_field_value(f"{where}.{key}", value, hints[key])
