@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from abc import abstractmethod
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -14,7 +15,7 @@ from gymnasium import spaces
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 
 from pgbaselines.baselines._nets import flat_tensor, unflatten
-from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, SeedGroup, StackedMinibatch
+from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, SeedGroup, SeedPolicies, StackedMinibatch
 from pgbaselines.envs.config_tools import ConfigError
 
 
@@ -81,6 +82,15 @@ class ActionDependentSeedGroup(SeedGroup):
 
     name = ""
     _advantages: list[np.ndarray] | None = None
+
+    def __init__(self, baselines: Sequence[Baseline], policies: SeedPolicies) -> None:
+        """``baselines``: the seeds' instances of one baseline class, sharing one config."""
+        self.baselines: list[Any] = list(baselines)
+        self.config = self.baselines[0].config
+        if any(b.config != self.config for b in self.baselines):
+            raise ValueError(f"the seeds of a cell must share one {self.name} config")
+        self.policies = policies
+        self.device = policies.device
 
     def keep_advantages(self, corrected: th.Tensor, rollouts: Sequence[Rollout]) -> None:
         """Keep each seed's (N,) corrected advantages as its (n_steps, n_envs) array."""

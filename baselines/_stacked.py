@@ -84,15 +84,6 @@ class StackedStateActionMLP:
         net.out_std.copy_(self.out_std[index])
 
 
-def frozen_copy(net: StackedStateActionMLP) -> StackedStateActionMLP:
-    """A stacked network with the same values and no gradient (a target network Q′)."""
-    copy = object.__new__(StackedStateActionMLP)
-    copy.k, copy.act_dim, copy.device = net.k, net.act_dim, net.device
-    copy.params = [p.detach().clone() for p in net.params]
-    copy.out_mean, copy.out_std = net.out_mean.clone(), net.out_std.clone()
-    return copy
-
-
 class StackedAdam:
     """One ``torch.optim.Adam`` over a stacked network's parameters, started from the seeds' own
     optimisers (all fresh, or all with state) and written back to them by ``write_to``."""

@@ -150,8 +150,14 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
         callbacks, so every seed's loss is one stacked operation, or it has a ``seed_group``. A
         baseline with neither still runs on the engine, its hooks called seed by seed (correct,
         slower)."""
-        plain = cls.policy_loss is Baseline.policy_loss and cls.callbacks is Baseline.callbacks
-        return plain or cls.seed_group.__func__ is not Baseline.seed_group.__func__  # type: ignore[attr-defined]
+        own_group = cls.seed_group.__func__ is not Baseline.seed_group.__func__  # type: ignore[attr-defined]
+        return cls.needs_nothing_per_seed() or own_group
+
+    @classmethod
+    def needs_nothing_per_seed(cls) -> bool:
+        """Its actor loss is the clipped surrogate and it has no rollout callbacks: the engine's
+        stacked update is its update, with no hook of its called per minibatch or per step."""
+        return cls.policy_loss is Baseline.policy_loss and cls.callbacks is Baseline.callbacks
 
     @classmethod
     def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SeedGroup | None:

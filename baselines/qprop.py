@@ -199,7 +199,7 @@ class QPropCritic:
         self.optimizer = th.optim.Adam(self.q.parameters(), lr=config.critic_lr)
         self.rng = np.random.default_rng(seed)
 
-    def _sample(self, replay: ReplayBuffer, n: int) -> dict[str, th.Tensor]:
+    def sample(self, replay: ReplayBuffer, n: int) -> dict[str, th.Tensor]:
         steps = self.rng.integers(0, replay.size(), size=n)
         envs = self.rng.integers(0, replay.n_envs, size=n)
         done = replay.dones[steps, envs]
@@ -224,7 +224,7 @@ class QPropCritic:
         b = self.config.critic_batch_size
         if steps == 0 or replay.size() == 0:
             return {"q_loss": float("nan"), "replay_size": float(replay.size() * replay.n_envs)}
-        data = self._sample(replay, steps * b)
+        data = self.sample(replay, steps * b)
         with th.no_grad():
             next_mu = mean_fn(data["next_obs"])
         losses = th.empty(steps)

@@ -24,13 +24,8 @@ class QPropSeedGroup(ActionDependentSeedGroup):
     def __init__(self, baselines: Sequence[Any], policies: SeedPolicies,
                  eta_rule: Callable[[th.Tensor, th.Tensor, str], th.Tensor]) -> None:
         """``baselines``: the seeds' ``QPropBaseline`` instances; ``eta_rule``: ``qprop.qprop_eta``."""
+        super().__init__(baselines, policies)
         self.eta_rule = eta_rule
-        self.baselines = list(baselines)
-        self.config = self.baselines[0].config
-        if any(b.config != self.config for b in self.baselines):
-            raise ValueError("the seeds of a cell must share one Q-Prop config")
-        self.policies = policies
-        self.device = policies.device
         critics = [b.critic for b in self.baselines]
         self.q = StackedStateActionMLP([c.q for c in critics], self.device)
         self.q_target = StackedStateActionMLP([c.q_target for c in critics], self.device)
@@ -53,7 +48,7 @@ class QPropSeedGroup(ActionDependentSeedGroup):
         sizes = [float(x.replay.size() * x.replay.n_envs) for x in self.baselines]
         if steps == 0 or self.baselines[0].replay.size() == 0:
             return [{"q_loss": float("nan"), "replay_size": s} for s in sizes]
-        draws = [x.critic._sample(x.replay, steps * b) for x in self.baselines]
+        draws = [x.critic.sample(x.replay, steps * b) for x in self.baselines]
         data = {key: th.stack([d[key] for d in draws]).to(self.device) for key in draws[0]}
         next_mu, _ = self.policies.distribution(data["next_obs"])
         scale, gamma, tau = self.config.reward_scale, self.gamma, self.config.tau

@@ -331,7 +331,7 @@ class SteinBaseline(ActionDependentBaseline):
     @classmethod
     def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SteinSeedGroup:
         """Every seed's φ stacked (``stein_batched``)."""
-        return SteinSeedGroup([b for b in baselines if isinstance(b, SteinBaseline)], policies)
+        return SteinSeedGroup([b for b in baselines if isinstance(b, SteinBaseline)], policies, stein_sample_gradients)
 
     def restore(self, state: dict[str, Any]) -> None:
         """φ, its optimiser and the ξ′ generator."""

@@ -6,7 +6,7 @@ equations, batch units, toggles and loss forms; see ``stein``'s docstring), in b
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -38,14 +38,12 @@ class StackedSteinBatch:
 class SteinSeedGroup(ActionDependentSeedGroup):
     name = "stein"
 
-    def __init__(self, baselines: Sequence[Any], policies: SeedPolicies) -> None:
-        """``baselines``: the seeds' ``SteinBaseline`` instances (their φ, optimiser and noise)."""
-        self.baselines = list(baselines)
-        self.config = self.baselines[0].config
-        if any(b.config != self.config for b in self.baselines):
-            raise ValueError("the seeds of a cell must share one Stein config")
-        self.policies = policies
-        self.device = policies.device
+    def __init__(self, baselines: Sequence[Any], policies: SeedPolicies,
+                 sample_gradients: Callable[..., tuple[th.Tensor, th.Tensor]]) -> None:
+        """``baselines``: the seeds' ``SteinBaseline`` instances (their φ, optimiser and noise);
+        ``sample_gradients``: ``stein.stein_sample_gradients`` (element-wise, so it takes (K, N, …))."""
+        super().__init__(baselines, policies)
+        self.sample_gradients = sample_gradients
         self.phi = StackedStateActionMLP([b.cv.phi for b in self.baselines], self.device)
         self.adam = StackedAdam(self.phi.params, [b.cv.optimizer for b in self.baselines])
         self._batch: StackedSteinBatch | None = None
@@ -79,9 +77,7 @@ class SteinSeedGroup(ActionDependentSeedGroup):
             else:
                 grad_phi = th.zeros_like(b.mu)
         phi_sa = self.phi(b.obs, b.actions) if self.config.extra_sample else phi_at
-        residual = (b.adv - phi_sa).unsqueeze(-1)
-        g_mu = b.xi / b.sigma * residual + grad_phi
-        g_var = (b.xi**2 - 1.0) / (2.0 * b.sigma**2) * residual + grad_phi * b.xi_grad / (2.0 * b.sigma)
+        g_mu, g_var = self.sample_gradients(b.adv, phi_sa, grad_phi, b.xi, b.xi_grad, b.sigma)
         return g_mu.var(dim=1, unbiased=False).sum(dim=-1) + g_var.var(dim=1, unbiased=False).sum(dim=-1)
 
     def _fit(self, batch: StackedSteinBatch) -> list[dict[str, float]]:

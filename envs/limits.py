@@ -88,26 +88,26 @@ def parse_toml(text: str, where: str) -> dict[str, Any]:
     return check_value(value, where)
 
 
-def load_json(path: Path, max_bytes: int = MAX_TEXT_BYTES) -> Any:
-    """A JSON file within the limits; ConfigError naming the file on any problem (missing
-    included: FileNotFoundError is left to the caller)."""
+def _read_config_file(path: Path, max_bytes: int) -> bytes:
+    """``read_limited``, with any OSError but FileNotFoundError (left to the caller) as a
+    ConfigError naming the file."""
     try:
-        data = read_limited(path, max_bytes)
+        return read_limited(path, max_bytes)
     except FileNotFoundError:
         raise
     except OSError as err:
         raise ConfigError(f"{path}: unreadable ({err.strerror or err})") from None
-    return parse_json(data, str(path))
+
+
+def load_json(path: Path, max_bytes: int = MAX_TEXT_BYTES) -> Any:
+    """A JSON file within the limits; ConfigError naming the file on any problem (missing
+    included: FileNotFoundError is left to the caller)."""
+    return parse_json(_read_config_file(path, max_bytes), str(path))
 
 
 def load_toml(path: Path, max_bytes: int = MAX_TEXT_BYTES) -> dict[str, Any]:
     """A TOML file within the limits, as ``load_json``."""
-    try:
-        data = read_limited(path, max_bytes)
-    except FileNotFoundError:
-        raise
-    except OSError as err:
-        raise ConfigError(f"{path}: unreadable ({err.strerror or err})") from None
+    data = _read_config_file(path, max_bytes)
     try:
         text = data.decode()
     except UnicodeDecodeError:

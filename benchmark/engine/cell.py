@@ -68,9 +68,7 @@ class CellTrainer:
         self.group = self.baseline_class.seed_group(self.baselines, SeedPolicies(self._distribution, self.device))
         # hooks seed by seed (and so the seeds' SB3 policies kept up to date) unless the class has a
         # group or needs nothing per seed (``Baseline.is_batched``; a group may also decline: None)
-        cls = self.baseline_class
-        plain = cls.policy_loss is Baseline.policy_loss and cls.callbacks is Baseline.callbacks
-        self.batched = self.group is not None or plain
+        self.batched = self.group is not None or self.baseline_class.needs_nothing_per_seed()
         copies = [s for seed in self.seeds for s in copy_seeds(seed, self.n_envs, env_seeding)]
         self.env = make_vec(env_id, len(copies), config=env_config, seeds=copies)
         callbacks = []
