@@ -91,6 +91,7 @@ from pgbaselines.baselines.estimators import (
 )
 from pgbaselines.baselines.qprop_batched import QPropSeedGroup
 from pgbaselines.baselines.registry import register_baseline
+from pgbaselines.envs.config_tools import doc_field
 
 EtaMode = Literal["ones", "conservative", "aggressive"]
 
@@ -99,15 +100,15 @@ EtaMode = Literal["ones", "conservative", "aggressive"]
 class QPropConfig:
     """Knobs of Q-Prop (see the module docstring for the equations)."""
 
-    eta: EtaMode = "conservative"  # per-sample η: 1 | 1[ÂĀ > 0] | sign(ÂĀ)
-    analytic_scale: Literal["std", "one"] = "std"  # c = 1/std_mb(Â − ηĀ) (SB3 normalisation) | 1
-    critic_steps: int = 256  # TD gradient steps per iteration (paper: one per sample; cost ≤ 2× vpi)
-    critic_lr: float = 1e-3  # Adam learning rate of Q_w (paper)
-    critic_batch_size: int = 64  # TD minibatch (paper)
-    tau: float = 0.001  # soft target update (DDPG)
-    reward_scale: float = 0.1  # Q_w is trained on reward_scale · r (DDPG)
-    buffer_size: int = 1_000_000  # replay capacity in transitions (DDPG)
-    hidden_sizes: tuple[int, int] = (100, 100)  # Q_w's two ReLU layers (paper)
+    eta: EtaMode = doc_field("conservative", "per-sample η: 1 | 1[ÂĀ > 0] | sign(ÂĀ)")
+    analytic_scale: Literal["std", "one"] = doc_field("std", "c = 1/std_mb(Â − ηĀ) (SB3 normalisation) | 1")
+    critic_steps: int = doc_field(256, "TD gradient steps per iteration (paper: one per sample; cost ≤ 2× vpi)")
+    critic_lr: float = doc_field(1e-3, "Adam learning rate of Q_w (paper)")
+    critic_batch_size: int = doc_field(64, "TD minibatch (paper)")
+    tau: float = doc_field(0.001, "soft target update (DDPG)")
+    reward_scale: float = doc_field(0.1, "Q_w is trained on reward_scale · r (DDPG)")
+    buffer_size: int = doc_field(1_000_000, "replay capacity in transitions (DDPG)")
+    hidden_sizes: tuple[int, int] = doc_field((100, 100), "Q_w's two ReLU layers (paper)")
 
     def __post_init__(self) -> None:
         if self.critic_steps < 0:

@@ -98,25 +98,25 @@ from pgbaselines.baselines.estimators import (
 )
 from pgbaselines.baselines.registry import register_baseline
 from pgbaselines.baselines.stein_batched import SteinSeedGroup
+from pgbaselines.envs.config_tools import doc_field
 
 
 @dataclass(frozen=True)
 class SteinConfig:
     """Knobs of the Stein control variate (see the module docstring for the equations)."""
 
-    objective: Literal["fitq", "minvar"] = "fitq"  # fit φ to Â (MSE) or minimise the estimator's variance
-    phi_steps: int = 80  # full-batch Adam steps per iteration (paper: 500; 80 keeps cost ≤ 1.5× vpi)
-    phi_lr: float = 5e-4  # Adam learning rate of φ (paper)
-    hidden_sizes: tuple[int, int] = (100, 100)  # φ's two ReLU layers (paper)
-    # units φ is fitted in: "batch" (the authors' code) fits φ to the batch's standardised Â and
-    # scales it back with the statistics of the batch it corrects; "popart" fits raw Â through a
-    # Pop-Art output map; "raw" fits raw Â (see the module docstring)
-    target_scale: Literal["batch", "popart", "raw"] = "batch"
-    unbiased: bool = False  # fit after the update, correct with the previous φ (Tucker et al.)
-    extra_sample: bool = False  # ∇_a φ at a fresh a′ ~ π(·|s) instead of the batch action
-    state_only: bool = False  # φ(s): a state-dependent baseline
-    loss_form: Literal["clipped", "reference"] = "clipped"  # PPO's clipped surrogate or the authors' KL form
-    kl_coef: float = 1.0  # KL(π_old ‖ π_θ) coefficient of the ``reference`` loss form
+    objective: Literal["fitq", "minvar"] = doc_field("fitq", "fit φ to Â (MSE) or minimise the estimator's variance")
+    phi_steps: int = doc_field(80, "full-batch Adam steps per iteration (paper: 500; 80 keeps cost ≤ 1.5× vpi)")
+    phi_lr: float = doc_field(5e-4, "Adam learning rate of φ (paper)")
+    hidden_sizes: tuple[int, int] = doc_field((100, 100), "φ's two ReLU layers (paper)")
+    target_scale: Literal["batch", "popart", "raw"] = doc_field(
+        "batch", "units φ is fitted in: the batch's standardised Â, scaled back with that batch's statistics "
+        "(authors' code) | raw Â through a Pop-Art output map | raw Â (module docstring)")
+    unbiased: bool = doc_field(False, "fit after the update, correct with the previous φ (Tucker et al.)")
+    extra_sample: bool = doc_field(False, "∇_a φ at a fresh a′ ~ π(·|s) instead of the batch action")
+    state_only: bool = doc_field(False, "φ(s): a state-dependent baseline")
+    loss_form: Literal["clipped", "reference"] = doc_field("clipped", "PPO's clipped surrogate or the authors' KL form")
+    kl_coef: float = doc_field(1.0, "KL(π_old ‖ π_θ) coefficient of the ``reference`` loss form")
 
     def __post_init__(self) -> None:
         if self.phi_steps < 0:

@@ -59,9 +59,12 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
         for name, cls in classes.items()
     }
     env_configs = {env_id: _fields(cfg) for env_id in envs if (cfg := env_config_class(env_id)) is not None}
+    from pgbaselines.run.trial_config import EvalConfig, PPOConfig
+
+    trial_configs = {"ppo": _fields(PPOConfig), "eval": _fields(EvalConfig)}  # an experiment's [ppo] and [eval]
     if as_json:
-        print(json.dumps({"envs": envs, "env_notes": notes, "env_config": env_configs, "baselines": baselines},
-                         indent=2, default=str))
+        print(json.dumps({"envs": envs, "env_notes": notes, "env_config": env_configs, "baselines": baselines,
+                          "trial_config": trial_configs}, indent=2, default=str))
         return
     columns = sorted({title for n in notes.values() for title in n})
     table = Table(title="environments")
@@ -78,7 +81,8 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
         table.add_row(name, info["summary"], "batched" if info["batched"] else "per-seed hooks")
     out_console.print(table)
     for title, fields in [*((f"baseline {n}", i["config"]) for n, i in baselines.items()),
-                          *((f"env {e}", f) for e, f in env_configs.items())]:
+                          *((f"env {e}", f) for e, f in env_configs.items()),
+                          *((f"experiment \\[{t}]", f) for t, f in trial_configs.items())]:
         if not fields:
             continue
         table = Table(title=f"{title}: config keys")

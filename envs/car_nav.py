@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from .base import BatchCore, TaskEnv, common_config_problems, common_task_spec_fields, start_region_problems, wrap_angle
-from .config_tools import ConfigError
+from .config_tools import ConfigError, doc_field
 from .task_spec import Box, CarLimits, StartRegion, TaskSpec
 
 CAR_NAV_ID = "pgbaselines/CarNav-v1"
@@ -23,34 +23,35 @@ _POS_SLACK = 1.0  # [m] observation bounds beyond the map: room for the overshoo
 
 @dataclass(frozen=True)
 class CarNavConfig:
-    """Every number of the car task (units and sources in the field comments, the differences from
+    """Every number of the car task (units and sources in the field docs, the differences from
     the paper in ``CarNavEnv``'s docstring); build with ``build_config`` (strict keys)."""
 
-    map_bounds: tuple[tuple[float, float], tuple[float, float]] = ((-5.0, 5.0), (-5.0, 5.0))  # [m]
-    obstacle_centers: tuple[tuple[float, float], ...] = (  # [m] centres of the square obstacles
+    map_bounds: tuple[tuple[float, float], tuple[float, float]] = doc_field(
+        ((-5.0, 5.0), (-5.0, 5.0)), "[m] (x range, y range) of the map")
+    obstacle_centers: tuple[tuple[float, float], ...] = doc_field((
         (0.0, 0.0), (3.0, -1.0), (2.0, 1.0), (-2.0, -2.0), (0.0, 4.0), (-3.0, 2.0),
-    )  # [m] six 0.7 m square boxes  # fmt: skip
-    obstacle_half_size: float = 0.35  # [m] half the 0.7 m side
-    start_center: tuple[float, float] = (-0.222, -3.273)  # [m]
-    start_half_extent: float = 0.5  # [m] start position uniform in centre ± this, per axis
-    start_theta: tuple[float, float] = (0.0, math.pi)  # [rad] heading uniform in this interval
-    goal_center: tuple[float, float] = (3.5, 3.5)  # [m]
-    goal_radius: float = 1.0  # [m]
-    collision_radius: float = 0.3  # [m] footprint radius; also the paper's "lidar < 0.3 m" threshold
-    n_rays: int = 8  # lidar rays, evenly spaced, ray 0 along the heading
-    ray_max_range: float = 5.0  # [m] a short-range lidar: half the map width
-    v_min: float = -0.8  # [m/s] commanded speed at action −1
-    v_max: float = 2.0  # [m/s] commanded speed at action +1
-    omega_max: float = 2.0  # [rad/s] commanded turn rate at action ±1
-    accel_max: float = 2.0  # [m/s²] |dv/dt| limit: 0 → 2 m/s takes 1 s
-    alpha_max: float = 4.0  # [rad/s²] |dω/dt| limit: 0 → 2 rad/s takes 0.5 s
-    dt: float = 0.1  # [s] control period (10 Hz, a TurtleBot's usual command rate)
-    goal_reward: float = 1000.0  # reward of reaching the goal (ends the episode)
-    collision_reward: float = -400.0  # reward of a collision (ends the episode)
+    ), "[m] centres of the six square obstacles (0.7 m boxes)")  # fmt: skip
+    obstacle_half_size: float = doc_field(0.35, "[m] half the 0.7 m side")
+    start_center: tuple[float, float] = doc_field((-0.222, -3.273), "[m] centre of the start region (x, y)")
+    start_half_extent: float = doc_field(0.5, "[m] start position uniform in centre ± this, per axis")
+    start_theta: tuple[float, float] = doc_field((0.0, math.pi), "[rad] heading uniform in this interval")
+    goal_center: tuple[float, float] = doc_field((3.5, 3.5), "[m] centre of the goal disc (x, y)")
+    goal_radius: float = doc_field(1.0, "[m] radius of the goal disc")
+    collision_radius: float = doc_field(0.3, "[m] footprint radius; also the paper's \"lidar < 0.3 m\" threshold")
+    n_rays: int = doc_field(8, "lidar rays, evenly spaced, ray 0 along the heading")
+    ray_max_range: float = doc_field(5.0, "[m] a short-range lidar: half the map width")
+    v_min: float = doc_field(-0.8, "[m/s] commanded speed at action −1")
+    v_max: float = doc_field(2.0, "[m/s] commanded speed at action +1")
+    omega_max: float = doc_field(2.0, "[rad/s] commanded turn rate at action ±1")
+    accel_max: float = doc_field(2.0, "[m/s²] |dv/dt| limit: 0 → 2 m/s takes 1 s")
+    alpha_max: float = doc_field(4.0, "[rad/s²] |dω/dt| limit: 0 → 2 rad/s takes 0.5 s")
+    dt: float = doc_field(0.1, "[s] control period (10 Hz, a TurtleBot's usual command rate)")
+    goal_reward: float = doc_field(1000.0, "reward of reaching the goal (ends the episode)")
+    collision_reward: float = doc_field(-400.0, "reward of a collision (ends the episode)")
     # reward added on the timeout step (≤ 0). v1: −400 as in both DubinsCarEnv versions of the
     # authors' code; with 0, standing still (0) beats exploring (risk −400) and PPO learns to wait
-    timeout_penalty: float = -400.0  # reward added on the timeout step (≤ 0)
-    max_episode_steps: int = 300  # time limit [steps] = 30 s
+    timeout_penalty: float = doc_field(-400.0, "reward added on the timeout step (≤ 0)")
+    max_episode_steps: int = doc_field(300, "time limit [steps] = 30 s")
 
     def __post_init__(self) -> None:
         problems = []

@@ -106,42 +106,29 @@ def config_to_dict(config: Any) -> dict[str, Any]:
     return convert(config)
 
 
+def doc_field(default: Any = dataclasses.MISSING, doc: str = "", *, factory: Any = dataclasses.MISSING,
+              repr: bool = True, **metadata: Any) -> Any:
+    """A dataclass field whose meaning ``doc`` ("meaning [unit]") is kept in its metadata, the one
+    place a config key is explained: ``pgbaselines list`` shows it (``describe_fields``). Metadata
+    is not part of a config's value, so ``config_to_dict`` and every digest ignore it."""
+    if not doc.strip():
+        raise TypeError("doc_field needs a doc: the key's meaning, with its unit")
+    return dataclasses.field(default=default, default_factory=factory, repr=repr,  # type: ignore[call-overload]
+                             metadata={"doc": doc.strip(), **metadata})
+
+
 def describe_fields(cls: type) -> list[tuple[str, str, Any, str]]:
-    """(name, type, default, meaning) of each field, for ``pgbaselines list``. The meaning is the
-    field's ``metadata["doc"]`` or else the comment that ends the field's line in the class body
-    (how the suite's configs document their keys); "" when there is neither."""
+    """(name, type, default, meaning) of each field, for ``pgbaselines list``; the meaning is the
+    field's ``metadata["doc"]`` (``doc_field``), "" when it has none."""
     hints = typing.get_type_hints(cls)
-    comments = _field_comments(cls)
     rows = []
-    for f in dataclasses.fields(cls):
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
         default = f.default if f.default is not dataclasses.MISSING else (
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None
         )
-        doc = str(f.metadata.get("doc", "")) or comments.get(f.name, "")
-        rows.append((f.name, getattr(hints[f.name], "__name__", str(hints[f.name])), default, doc))
+        hint = hints[f.name]
+        rows.append((f.name, getattr(hint, "__name__", str(hint)), default, str(f.metadata.get("doc", ""))))
     return rows
-
-
-def _field_comments(cls: type) -> dict[str, str]:
-    """Trailing ``# comment`` of each ``name: type = default`` line in the class body (several
-    classes, e.g. a config made of sections, are searched in MRO order)."""
-    import inspect
-    import io
-    import tokenize
-
-    out: dict[str, str] = {}
-    for klass in reversed(getattr(cls, "__config_sources__", None) or cls.__mro__):
-        try:
-            source = inspect.getsource(klass)
-        except (OSError, TypeError):
-            continue
-        line_name: dict[int, str] = {}
-        for token in tokenize.generate_tokens(io.StringIO(source).readline):
-            if token.type == tokenize.NAME and token.start[1] == 4 and token.start[0] not in line_name:
-                line_name[token.start[0]] = token.string
-            elif token.type == tokenize.COMMENT and token.start[0] in line_name:
-                out[line_name[token.start[0]]] = token.string.lstrip("# ").strip()
-    return out
 
 
 def parse_value(text: str) -> Any:

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .base import common_config_problems, common_task_spec_fields, start_region_problems
-from .config_tools import ConfigError
+from .config_tools import ConfigError, doc_field
 from .task_spec import (
     Box,
     CarLimits,
@@ -62,32 +62,34 @@ class HighwayNavConfig:
     highway-env's ``ContinuousAction`` ranges and the parking env's frequencies.
     """
 
-    map_bounds: tuple[tuple[float, float], tuple[float, float]] = ((-30.0, 30.0), (-20.0, 20.0))  # [m]
-    obstacles: tuple[tuple[float, float, float, float], ...] = (  # [m] (x, y, half length, half width)
+    map_bounds: tuple[tuple[float, float], tuple[float, float]] = doc_field(
+        ((-30.0, 30.0), (-20.0, 20.0)), "[m] (x range, y range) of the yard")
+    obstacles: tuple[tuple[float, float, float, float], ...] = doc_field((
         (0.0, 0.0, 2.5, 7.0), (-12.0, 11.0, 2.0, 2.0), (12.0, -11.0, 2.0, 2.0),
-    )  # (centre x, centre y, half length along x, half width along y) [m], axis-aligned  # fmt: skip
-    wall_thickness: float = 2.0  # [m] walls are Obstacles outside map_bounds, inner face on the bound
-    wall_segment: float = 10.0  # [m] longest wall piece (far pieces then fail highway-env's cheap pre-check)
-    broad_phase: bool = True  # hand Road.step only the objects the car can reach this step (same results)
-    goal_center: tuple[float, float] = (22.0, 0.0)  # [m]
-    goal_half_size: float = 1.5  # [m] half side of the square goal Landmark (3 m × 3 m pad)
-    start_center: tuple[float, float] = (-22.0, 0.0)  # [m]
-    start_half_extents: tuple[float, float] = (2.0, 4.0)  # [m] start position uniform in centre ± this
-    start_heading: tuple[float, float] = (-math.pi / 6.0, math.pi / 6.0)  # [rad] uniform, 0 = +x
-    start_speed: tuple[float, float] = (0.0, 0.0)  # [m/s] uniform
-    accel_max: float = 5.0  # [m/s²] action ±1 → ±this (ContinuousAction.ACCELERATION_RANGE)
-    steering_max: float = math.pi / 4.0  # [rad] action ±1 → ±this (ContinuousAction.STEERING_RANGE)
-    speed_min: float = -2.0  # [m/s] Vehicle.MIN_SPEED (highway-env limits speed softly, see docstring)
-    speed_max: float = 6.0  # [m/s] Vehicle.MAX_SPEED
-    policy_frequency: int = 5  # [Hz] env steps per second (dt = 0.2 s), as highway-env's parking env
-    simulation_frequency: int = 15  # [Hz] highway-env integration steps per second (3 per env step)
-    collision_margin: float = HALF_LENGTH  # [m] TaskSpec footprint radius, in [HALF_WIDTH, HALF_DIAGONAL]
-    n_rays: int = 8  # lidar rays, evenly spaced, ray 0 ahead
-    ray_max_range: float = 20.0  # [m] half the yard's width (40 m)
-    goal_reward: float = 1000.0  # reward of reaching the goal pad (ends the episode)
-    collision_reward: float = -400.0  # reward of a collision (ends the episode)
-    timeout_penalty: float = -400.0  # reward added on the timeout step (≤ 0); v1: −400 as CarNav-v1
-    max_episode_steps: int = 150  # time limit [steps] = 30 s at 5 Hz
+    ), "[m] (centre x, centre y, half length along x, half width along y), axis-aligned")  # fmt: skip
+    wall_thickness: float = doc_field(2.0, "[m] walls are Obstacles outside map_bounds, inner face on the bound")
+    wall_segment: float = doc_field(10.0, "[m] longest wall piece (far pieces then fail highway-env's cheap pre-check)")
+    broad_phase: bool = doc_field(True, "hand Road.step only the objects the car can reach this step (same results)")
+    goal_center: tuple[float, float] = doc_field((22.0, 0.0), "[m] centre of the goal pad (x, y)")
+    goal_half_size: float = doc_field(1.5, "[m] half side of the square goal Landmark (3 m × 3 m pad)")
+    start_center: tuple[float, float] = doc_field((-22.0, 0.0), "[m] centre of the start region (x, y)")
+    start_half_extents: tuple[float, float] = doc_field((2.0, 4.0), "[m] start position uniform in centre ± this")
+    start_heading: tuple[float, float] = doc_field(
+        (-math.pi / 6.0, math.pi / 6.0), "[rad] start heading uniform in this interval, 0 = +x")
+    start_speed: tuple[float, float] = doc_field((0.0, 0.0), "[m/s] start speed uniform in this interval")
+    accel_max: float = doc_field(5.0, "[m/s²] action ±1 → ±this (ContinuousAction.ACCELERATION_RANGE)")
+    steering_max: float = doc_field(math.pi / 4.0, "[rad] action ±1 → ±this (ContinuousAction.STEERING_RANGE)")
+    speed_min: float = doc_field(-2.0, "[m/s] Vehicle.MIN_SPEED (highway-env limits speed softly, see docstring)")
+    speed_max: float = doc_field(6.0, "[m/s] Vehicle.MAX_SPEED")
+    policy_frequency: int = doc_field(5, "[Hz] env steps per second (dt = 0.2 s), as highway-env's parking env")
+    simulation_frequency: int = doc_field(15, "[Hz] highway-env integration steps per second (3 per env step)")
+    collision_margin: float = doc_field(HALF_LENGTH, "[m] TaskSpec footprint radius, in [HALF_WIDTH, HALF_DIAGONAL]")
+    n_rays: int = doc_field(8, "lidar rays, evenly spaced, ray 0 ahead")
+    ray_max_range: float = doc_field(20.0, "[m] half the yard's width (40 m)")
+    goal_reward: float = doc_field(1000.0, "reward of reaching the goal pad (ends the episode)")
+    collision_reward: float = doc_field(-400.0, "reward of a collision (ends the episode)")
+    timeout_penalty: float = doc_field(-400.0, "reward added on the timeout step (≤ 0); v1: −400 as CarNav-v1")
+    max_episode_steps: int = doc_field(150, "time limit [steps] = 30 s at 5 Hz")
 
     @property
     def dt(self) -> float:

@@ -23,7 +23,7 @@ from .base import (
     start_region_problems,
     wrap_angle,
 )
-from .config_tools import ConfigError
+from .config_tools import ConfigError, doc_field
 from .outcomes import OUTCOME_COLLISION
 from .task_spec import Box, QuadrotorParams, StartRegion, TaskSpec
 
@@ -33,51 +33,52 @@ _POS_SLACK = 1.0  # [m] observation bounds beyond the map (positions are clipped
 
 @dataclass(frozen=True)
 class QuadTrapConfig:
-    """Every number of the quadrotor task (units and sources in the field comments, the calibrated
+    """Every number of the quadrotor task (units and sources in the field docs, the calibrated
     choices in ``QuadTrapEnv``'s docstring); build with ``build_config``."""
 
-    map_bounds: tuple[tuple[float, float], tuple[float, float]] = ((-5.0, 5.0), (0.0, 10.0))  # [m] x, z
-    obstacles: tuple[tuple[float, float, float, float], ...] = (  # [m] (x, z, half width, half height)
+    map_bounds: tuple[tuple[float, float], tuple[float, float]] = doc_field(
+        ((-5.0, 5.0), (0.0, 10.0)), "[m] (x range, z range) of the map")
+    obstacles: tuple[tuple[float, float, float, float], ...] = doc_field((
         (-2.0, 5.0, 0.75, 0.75), (1.0, 8.5, 0.75, 0.5), (3.75, 5.0, 1.5, 0.75), (0.0, 1.0, 0.25, 1.0),
-    )  # [m] (centre x, centre z, half width, half height)  # fmt: skip
-    inflation: float = 0.55  # [m] collision margin around obstacles, walls, ground and ceiling
+    ), "[m] (centre x, centre z, half width, half height)")  # fmt: skip
+    inflation: float = doc_field(0.55, "[m] collision margin around obstacles, walls, ground and ceiling")
     # v1 (calibrated, see the class doc): under the gap left of the big obstacle, 0.1 m right of
     # the pillar's margin; the authors' (3.75, 2.0) ± 0.5 under the big obstacle lets no initial
     # policy reach the goal
-    start_center: tuple[float, float] = (1.2, 2.0)  # [m]
-    start_half_extent: float = 0.3  # [m] start uniform in centre ± this per axis; at rest
-    goal_center: tuple[float, float] = (4.0, 9.0)  # [m]
-    goal_radius: float = 1.0  # [m]
+    start_center: tuple[float, float] = doc_field((1.2, 2.0), "[m] centre of the start region (x, z)")
+    start_half_extent: float = doc_field(0.3, "[m] start uniform in centre ± this per axis; at rest")
+    goal_center: tuple[float, float] = doc_field((4.0, 9.0), "[m] centre of the goal disc (x, z)")
+    goal_radius: float = doc_field(1.0, "[m] radius of the goal disc")
     # [m] v1 (calibrated): the space under the big obstacle right of the start, from the floor
     # to 0.45 m under the obstacle's margin: x ∈ [2.25, 4.45], z ∈ [0.25, 3.25]
-    trap_center: tuple[float, float] = (3.35, 1.75)  # [m] centre of the trap region (x, z)
-    trap_half_extents: tuple[float, float] = (1.1, 1.5)  # [m] its half width and half height
-    mass: float = 1.25  # m [kg]
-    arm: float = 0.3  # l [m]
-    inertia: float = 0.125  # I_yy [kg m²]
-    drag_v: float = 0.25  # C_D^v [kg/s]
-    drag_psi: float = 0.02255  # C_D^ψ [kg m²/s]
-    gravity: float = 9.81  # g [m/s²]
+    trap_center: tuple[float, float] = doc_field((3.35, 1.75), "[m] centre of the trap region (x, z)")
+    trap_half_extents: tuple[float, float] = doc_field((1.1, 1.5), "[m] its half width and half height")
+    mass: float = doc_field(1.25, "m [kg]")
+    arm: float = doc_field(0.3, "l [m]")
+    inertia: float = doc_field(0.125, "I_yy [kg m²]")
+    drag_v: float = doc_field(0.25, "C_D^v [kg/s]")
+    drag_psi: float = doc_field(0.02255, "C_D^ψ [kg m²/s]")
+    gravity: float = doc_field(9.81, "g [m/s²]")
     # [N] per rotor at action −1 / +1. v1: the appendix's MPC range [5, 11] (calibrated among the
     # authors' three: env [7, 10], value iteration [7, 12]); the only one whose minimum (10 N in
     # all < m g = 12.26 N) lets the level robot fall. Hover m g / 2 = 6.13 N is action −0.62
-    thrust_min: float = 5.0  # [N] rotor thrust at action −1
-    thrust_max: float = 11.0  # [N] rotor thrust at action +1
+    thrust_min: float = doc_field(5.0, "[N] rotor thrust at action −1")
+    thrust_max: float = doc_field(11.0, "[N] rotor thrust at action +1")
     # v1: the authors' env ends an episode when the pitch leaves ±1.4 rad (a turned-over
     # quadrotor); here that is a crash (collision outcome, ``collision_reward``). None = off
-    turnover_angle: float | None = 1.4  # [rad]
-    start_pitch_spread: float = 0.1  # [rad] start pitch uniform in ±this (the authors' env: ±0.1)
-    dt: float = 0.05  # [s] control period (20 Hz)
-    motor_time_constant: float = 0.0  # [s] first-order rotor lag; 0 = off (thrust = command)
-    accel_noise_std: float = 0.0  # [m/s²] additive Gaussian noise on dv_x/dt and dv_z/dt; 0 = off
-    angular_accel_noise_std: float = 0.0  # [rad/s²] additive Gaussian noise on dω/dt; 0 = off
-    n_rays: int = 8  # lidar rays, evenly spaced, ray 0 along the body's x axis
-    ray_max_range: float = 5.0  # [m] half the map height
-    goal_reward: float = 1000.0  # reward of reaching the goal (ends the episode)
-    collision_reward: float = -400.0  # reward of a collision or turnover (ends the episode)
-    trap_reward: float = 100.0  # reward of entering the trap (ends the episode)
-    timeout_penalty: float = 0.0  # reward added on the timeout step (≤ 0)
-    max_episode_steps: int = 400  # time limit [steps] = 20 s
+    turnover_angle: float | None = doc_field(1.4, "[rad] |pitch| beyond which the quadrotor crashes; None = off")
+    start_pitch_spread: float = doc_field(0.1, "[rad] start pitch uniform in ±this (the authors' env: ±0.1)")
+    dt: float = doc_field(0.05, "[s] control period (20 Hz)")
+    motor_time_constant: float = doc_field(0.0, "[s] first-order rotor lag; 0 = off (thrust = command)")
+    accel_noise_std: float = doc_field(0.0, "[m/s²] additive Gaussian noise on dv_x/dt and dv_z/dt; 0 = off")
+    angular_accel_noise_std: float = doc_field(0.0, "[rad/s²] additive Gaussian noise on dω/dt; 0 = off")
+    n_rays: int = doc_field(8, "lidar rays, evenly spaced, ray 0 along the body's x axis")
+    ray_max_range: float = doc_field(5.0, "[m] half the map height")
+    goal_reward: float = doc_field(1000.0, "reward of reaching the goal (ends the episode)")
+    collision_reward: float = doc_field(-400.0, "reward of a collision or turnover (ends the episode)")
+    trap_reward: float = doc_field(100.0, "reward of entering the trap (ends the episode)")
+    timeout_penalty: float = doc_field(0.0, "reward added on the timeout step (≤ 0)")
+    max_episode_steps: int = doc_field(400, "time limit [steps] = 20 s")
 
     def __post_init__(self) -> None:
         problems = []

@@ -39,7 +39,7 @@ from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, 
 from pgbaselines.baselines.oc.fit import ValueFunction
 from pgbaselines.baselines.oc.pipeline import build, build_value_function, prepare
 from pgbaselines.baselines.registry import register_baseline
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.envs.config_tools import ConfigError, doc_field
 from pgbaselines.envs.task_spec import TaskSpec
 
 __all__ = ["OCBaselineConfig", "OptimalControlBaseline", "build_value_function"]
@@ -52,13 +52,15 @@ class OCBaselineConfig(FitConfig, DatasetConfig, OCConfig):
     """Config of the ``oc`` baseline: every key of ``OCConfig`` (the MPC problem),
     ``DatasetConfig`` (the starts and labels) and ``FitConfig`` (the MLP), flat, plus these."""
 
-    bootstrap: Literal["oc", "critic"] = "oc"  # "oc": V_oc inside GAE (authors' code); "critic": G^λ(V^π) − V_oc
-    gae_lambda: float | None = 0.95  # λ of the "oc" form (authors' ppo_params.json); None = PPO's λ
-    truncation: Literal["terminal", "v_oc"] = "terminal"  # at a time-limit end: stop the λ-return, or bootstrap γ V_oc
-    require_acceptance: bool = True  # refuse a V_oc that fails its acceptance check
-    cache_dir: str | None = None  # OC cache folder (default: the user cache folder)
-    use_cache: bool = True  # load/store V_oc in the OC cache
-    lazy: bool = False  # build V_oc at the first advantages() call instead of at setup
+    bootstrap: Literal["oc", "critic"] = doc_field(
+        "oc", "\"oc\": V_oc inside GAE (authors' code); \"critic\": G^λ(V^π) − V_oc")
+    gae_lambda: float | None = doc_field(0.95, "λ of the \"oc\" form (authors' ppo_params.json); None = PPO's λ")
+    truncation: Literal["terminal", "v_oc"] = doc_field(
+        "terminal", "at a time-limit end: stop the λ-return, or bootstrap γ V_oc")
+    require_acceptance: bool = doc_field(True, "refuse a V_oc that fails its acceptance check")
+    cache_dir: str | None = doc_field(None, "OC cache folder (default: the user cache folder)")
+    use_cache: bool = doc_field(True, "load/store V_oc in the OC cache")
+    lazy: bool = doc_field(False, "build V_oc at the first advantages() call instead of at setup")
 
     def __post_init__(self) -> None:
         self.value_config()  # validates every section (ConfigError with the key's name)

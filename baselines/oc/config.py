@@ -29,10 +29,10 @@ Defaults and why (measured on this 2-core machine with ``pgbaselines perf oc``):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.envs.config_tools import ConfigError, doc_field
 
 # The label discount per robot type when ``label_gamma`` is None: (γ, its time step [s]) of the
 # authors' value iteration — the car's γ = 0.93 per 0.6 s step (``value_iteration_car_3d.py``),
@@ -82,34 +82,35 @@ def resolve_solver(cfg: OCConfig, model_name: str) -> OCConfig:
 class OCConfig:
     """The optimal-control problem (paper eq. "mpc for car") and its IPOPT solver."""
 
-    model: str = "auto"  # "auto" = simplest model passing the paper's two criteria
-    model_params: tuple[tuple[str, float], ...] = ()  # e.g. (("v", 1.2),) for the Dubins speed [m/s]
-    horizon: int | None = None  # H, number of OC steps; None = the model's default (SOLVER_DEFAULTS)
-    dt: float | None = None  # [s] OC step; None = the model's default (SOLVER_DEFAULTS)
-    integrator: Literal["euler", "rk4"] = "rk4"  # paper: forward Euler at the env step; see module doc
-    # discount of the value labels (and of the MPC cost's γ^{k+1}) per *env* step; None = the
-    # robot type's default from the authors' value iteration (LABEL_DISCOUNT_BY_ROBOT)
-    label_gamma: float | None = None  # label discount per env step; None = the robot type's default
-    Q: tuple[float, float] = (1.0, 1.0)  # diag, [1/m²] position-error weight
-    R: tuple[float, ...] = ()  # diag control weight; () = 0.1 / (half range of u_i)²
-    W: tuple[float, float] = (0.2, 0.2)  # diag, [1/m²] trap repulsion (quadrotor), ignored without trap
-    goal_constraint: Literal["soft", "hard", "none"] = "soft"  # final position within the goal disc
-    goal_weight: float = 1000.0  # penalty per m² of terminal-set violation (soft goal)
-    goal_shrink: float = 0.8  # the terminal set is the goal disc shrunk by this factor
-    obstacle_power: int = 6  # even p of the superellipse keep-out constraint
-    obstacle_checks: int = 0  # keep-out points per OC step (knot + segment points); 0 = auto, ≤ 0.3 m apart
-    safety_margin: float = 0.03  # [m] added to every keep-out region and to the map shrink
-    control_bounds: tuple[tuple[float, float], ...] = ()  # () = the model's defaults
-    state_bounds: tuple[tuple[str, float, float], ...] = ()  # (name, lo, hi) overrides
-    warm_start: bool = False  # initial guess = previous solution (within a chunk); see module doc
-    initial_guess: Literal["path", "rollout"] = "path"  # cold start: geodesic path | nominal rollout
-    # after a failed solve, retry from the other guesses (mirrored path, rollout, reversing);
-    # None = the model's default (SOLVER_DEFAULTS)
-    retries: int | None = None  # retries after a failed solve; None = the model's default (SOLVER_DEFAULTS)
-    max_iter: int = 150  # IPOPT
-    tol: float = 1e-4  # IPOPT tol
-    constr_viol_tol: float = 1e-4  # IPOPT constr_viol_tol
-    print_level: int = 0  # IPOPT print_level
+    model: str = doc_field("auto", "\"auto\" = simplest model passing the paper's two criteria")
+    model_params: tuple[tuple[str, float], ...] = doc_field((), 'e.g. (("v", 1.2),) for the Dubins speed [m/s]')
+    horizon: int | None = doc_field(None, "H, number of OC steps; None = the model's default (SOLVER_DEFAULTS)")
+    dt: float | None = doc_field(None, "[s] OC step; None = the model's default (SOLVER_DEFAULTS)")
+    integrator: Literal["euler", "rk4"] = doc_field("rk4", "paper: forward Euler at the env step; see module doc")
+    # also the MPC cost's γ^{k+1}; the robot type's default is the authors' value iteration's
+    # (LABEL_DISCOUNT_BY_ROBOT)
+    label_gamma: float | None = doc_field(
+        None, "discount of the value labels per env step; None = the robot type's default")
+    Q: tuple[float, float] = doc_field((1.0, 1.0), "diag, [1/m²] position-error weight")
+    R: tuple[float, ...] = doc_field((), "diag control weight; () = 0.1 / (half range of u_i)²")
+    W: tuple[float, float] = doc_field((0.2, 0.2), "diag, [1/m²] trap repulsion (quadrotor), ignored without trap")
+    goal_constraint: Literal["soft", "hard", "none"] = doc_field("soft", "final position within the goal disc")
+    goal_weight: float = doc_field(1000.0, "penalty per m² of terminal-set violation (soft goal)")
+    goal_shrink: float = doc_field(0.8, "the terminal set is the goal disc shrunk by this factor")
+    obstacle_power: int = doc_field(6, "even p of the superellipse keep-out constraint")
+    obstacle_checks: int = doc_field(0, "keep-out points per OC step (knot + segment points); 0 = auto, ≤ 0.3 m apart")
+    safety_margin: float = doc_field(0.03, "[m] added to every keep-out region and to the map shrink")
+    control_bounds: tuple[tuple[float, float], ...] = doc_field((), "() = the model's defaults")
+    state_bounds: tuple[tuple[str, float, float], ...] = doc_field((), "(name, lo, hi) overrides")
+    warm_start: bool = doc_field(False, "initial guess = previous solution (within a chunk); see module doc")
+    initial_guess: Literal["path", "rollout"] = doc_field("path", "cold start: geodesic path | nominal rollout")
+    retries: int | None = doc_field(
+        None, "retries from the other guesses (mirrored path, rollout, reversing) after a failed solve; "
+        "None = the model's default (SOLVER_DEFAULTS)")
+    max_iter: int = doc_field(150, "IPOPT max_iter: iterations per solve")
+    tol: float = doc_field(1e-4, "IPOPT tol")
+    constr_viol_tol: float = doc_field(1e-4, "IPOPT constr_viol_tol")
+    print_level: int = doc_field(0, "IPOPT print_level")
 
     def __post_init__(self) -> None:
         if self.horizon is not None and self.horizon <= 0:
@@ -134,30 +135,31 @@ class OCConfig:
 class DatasetConfig:
     """Starts, solving and value labelling (paper §III-C, eq. "Bellman_backup")."""
 
-    n_starts: int = 500  # solved starts (terminal samples come on top)
-    seed: int = 0  # dataset seed (V_oc is a fixed prior, shared by all RL trial seeds)
-    keep_unconverged: bool = False  # keep solver failures / goal-missing / colliding trajectories
+    n_starts: int = doc_field(500, "solved starts (terminal samples come on top)")
+    seed: int = doc_field(0, "dataset seed (V_oc is a fixed prior, shared by all RL trial seeds)")
+    keep_unconverged: bool = doc_field(False, "keep solver failures / goal-missing / colliding trajectories")
     # "crash_rollout": a failed solve whose controls, rolled out through the model, crash enters
     # with that crash's labels (the wide starts that cannot be saved: speed toward a wall);
     # "drop": failed solves are left out
-    failed_labels: Literal["drop", "crash_rollout"] = "crash_rollout"  # what a failed solve adds to D
+    failed_labels: Literal["drop", "crash_rollout"] = doc_field("crash_rollout", "what a failed solve adds to D")
     # uniform states of the goal/collision/trap regions (collision zones include the env's margin)
     # labelled V = r(x), so that V_oc knows the obstacles (paper Fig. 4). Fitted with weight
     # ``terminal_weight`` and, with ``terminal_head``, V_oc = r(x) there exactly; a plain MLP fitted on
     # them with full weight smears the −400 jump over the start region (QuadTrap-v1, 1500 samples:
     # start-error ratio 1.64 > 0.5)
-    terminal_samples: int = 1000  # extra terminal-region states labelled V = r(x)
-    wide_share: float = 0.5  # share of the starts drawn over the physical state box (module doc of dataset.py)
-    sample_bounds: tuple[tuple[str, float, float], ...] = ()  # (name, lo, hi) overrides
-    chunk_size: int = 12  # starts solved in sequence (warm starts chain inside a chunk only)
-    acceptance_paths: int = 24  # extra held-out solves from the start region for the acceptance check
+    terminal_samples: int = doc_field(1000, "extra terminal-region states labelled V = r(x)")
+    wide_share: float = doc_field(
+        0.5, "share of the starts drawn over the physical state box (module doc of dataset.py)")
+    sample_bounds: tuple[tuple[str, float, float], ...] = doc_field((), "(name, lo, hi) overrides")
+    chunk_size: int = doc_field(12, "starts solved in sequence (warm starts chain inside a chunk only)")
+    acceptance_paths: int = doc_field(24, "extra held-out solves from the start region for the acceptance check")
     # the coverage figure (acceptance.py): episodes of the experiments' initial policy, actions
     # N(0, σ²) clipped to [−1, 1] (an untrained SB3 Gaussian policy: mean ≈ 0 from its 0.01-gain
     # output layer, σ = e^log_std_init, the experiments' ln 0.25)
-    coverage_episodes: int = 20  # 0 = no coverage figure
-    coverage_sigma: float = 0.25  # σ of the initial policy's actions in [−1, 1] (e^log_std_init)
-    n_workers: int = field(default=2, repr=False)  # processes; not part of the cache key
-    progress: bool = field(default=True, repr=False)  # rich progress bar on a terminal
+    coverage_episodes: int = doc_field(20, "0 = no coverage figure")
+    coverage_sigma: float = doc_field(0.25, "σ of the initial policy's actions in [−1, 1] (e^log_std_init)")
+    n_workers: int = doc_field(2, "processes; not part of the cache key", repr=False)
+    progress: bool = doc_field(True, "rich progress bar on a terminal", repr=False)
 
     def __post_init__(self) -> None:
         if self.n_starts <= 0:
@@ -182,31 +184,31 @@ class DatasetConfig:
 class FitConfig:
     """The V_oc regressor (a small MLP on normalised inputs and targets)."""
 
-    inputs: Literal["oc_state", "full_observation"] = "oc_state"  # paper text | authors' code
-    hidden: tuple[int, ...] = (64, 64, 64)  # widths of the MLP's hidden layers
-    steps: int = 6000  # Adam steps (lr decays linearly to 10 %)
-    eval_every: int = 100  # steps between validation checks
-    patience: int = 10  # early stopping after this many checks without improvement
-    lr: float = 3e-3  # Adam learning rate at the start
-    batch_size: int = 256  # minibatch size of the fit
-    val_fraction: float = 0.15  # split by trajectory, so validation states are unseen starts
+    inputs: Literal["oc_state", "full_observation"] = doc_field("oc_state", "paper text | authors' code")
+    hidden: tuple[int, ...] = doc_field((64, 64, 64), "widths of the MLP's hidden layers")
+    steps: int = doc_field(6000, "Adam steps (lr decays linearly to 10 %)")
+    eval_every: int = doc_field(100, "steps between validation checks")
+    patience: int = doc_field(10, "early stopping after this many checks without improvement")
+    lr: float = doc_field(3e-3, "Adam learning rate at the start")
+    batch_size: int = doc_field(256, "minibatch size of the fit")
+    val_fraction: float = doc_field(0.15, "split by trajectory, so validation states are unseen starts")
     # loss weight of a terminal-region sample relative to a trajectory state; with terminal_head the
     # network's value there is replaced by r(x) anyway, so the weight only shapes the network next
     # to the regions (QuadTrap-v1: weight 0.1 already pulls V_oc at the start, 0.1 m from the
     # pillar's margin, from the labels' 795 to 621; start-error ratio 2.95)
-    terminal_weight: float = 0.0  # loss weight of a terminal-region sample (a trajectory state: 1)
+    terminal_weight: float = doc_field(0.0, "loss weight of a terminal-region sample (a trajectory state: 1)")
     # loss weight of the states of a failed solve's crash rollout (``failed_labels``): lower bounds
     # of the value (a control sequence that crashes, not the optimum), so they conflict with the
     # optimal labels of nearby solved starts; 0 leaves them out of the fit and of the support
-    crash_weight: float = 0.0  # loss weight of a crash-rollout state (a trajectory state: 1)
+    crash_weight: float = doc_field(0.0, "loss weight of a crash-rollout state (a trajectory state: 1)")
     # V_oc = r(x) at states in a goal/collision/trap region (the TaskSpec's own reward rule,
     # ``classify``), the network elsewhere: the paper's "square concaves" exactly, without asking
     # the network to fit a −400 step next to +800 labels
-    terminal_head: bool = True  # V_oc = r(x) in goal, collision and trap regions
+    terminal_head: bool = doc_field(True, "V_oc = r(x) in goal, collision and trap regions")
     # inputs clipped to the per-component range of the dataset's states (the support), so that
     # beyond it V_oc stays at its value at the support's edge instead of extrapolating
-    clip_to_support: bool = True  # clip speeds and rates to the dataset's range before the network
-    fit_seed: int = 0  # seed of the initial weights, the split and the minibatches
+    clip_to_support: bool = doc_field(True, "clip speeds and rates to the dataset's range before the network")
+    fit_seed: int = doc_field(0, "seed of the initial weights, the split and the minibatches")
 
     def __post_init__(self) -> None:
         if not 0.0 < self.val_fraction < 1.0:
@@ -222,8 +224,8 @@ class FitConfig:
 class ValueConfig:
     """Everything that determines V_oc, plus where it is cached."""
 
-    oc: OCConfig = field(default_factory=OCConfig)
-    dataset: DatasetConfig = field(default_factory=DatasetConfig)
-    fit: FitConfig = field(default_factory=FitConfig)
-    cache_dir: str | None = field(default=None, repr=False)  # None: $PGBASELINES_CACHE or ~/.cache/...
-    use_cache: bool = field(default=True, repr=False)
+    oc: OCConfig = doc_field(doc="the MPC problem and its solver", factory=OCConfig)
+    dataset: DatasetConfig = doc_field(doc="starts, solving and value labels", factory=DatasetConfig)
+    fit: FitConfig = doc_field(doc="the V_oc regressor", factory=FitConfig)
+    cache_dir: str | None = doc_field(None, "None: $PGBASELINES_CACHE or ~/.cache/...", repr=False)
+    use_cache: bool = doc_field(True, "load/store V_oc in the OC cache", repr=False)

@@ -44,12 +44,12 @@ import dataclasses
 import importlib.resources
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from pgbaselines.envs import check_env_id
-from pgbaselines.envs.config_tools import ConfigError, build_config, parse_value
+from pgbaselines.envs.config_tools import ConfigError, build_config, doc_field, parse_value
 from pgbaselines.envs.limits import load_toml
 from pgbaselines.run.cells import CELL_KEY, cell_settings, check_cell_settings, check_cell_tables
 from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY, parse_claims, parse_excluded
@@ -81,26 +81,27 @@ BOOTSTRAP_REPS_KEY = "bootstrap_reps"  # read by the report (pgbaselines.report.
 class Experiment:
     """A validated experiment: the grid envs × baselines × seeds and what each trial gets."""
 
-    name: str
-    description: str
-    envs: tuple[str, ...]
-    baselines: tuple[str, ...]
-    seeds: tuple[int, ...]
-    iterations: int
-    ppo: Mapping[str, Any]
-    ppo_overrides: Mapping[str, Mapping[str, Any]]
-    baseline: Mapping[str, Mapping[str, Any]]
-    env: Mapping[str, Mapping[str, Any]]
-    eval: Mapping[str, Any]
-    save_model: bool
-    tensorboard: bool
-    raw: Mapping[str, Any]  # the resolved TOML document, for the run folder
+    name: str = doc_field(doc="experiment name (the run folder's default name)")
+    description: str = doc_field(doc="free text shown in the report")
+    envs: tuple[str, ...] = doc_field(doc="env ids of the grid")
+    baselines: tuple[str, ...] = doc_field(doc="baseline names or aliases of the grid")
+    seeds: tuple[int, ...] = doc_field(doc="trial seeds, shared by every baseline (paired comparison)")
+    iterations: int = doc_field(doc="PPO iterations of n_steps × n_envs env steps each")
+    ppo: Mapping[str, Any] = doc_field(doc="[ppo]: PPOConfig keys of every trial")
+    ppo_overrides: Mapping[str, Mapping[str, Any]] = doc_field(doc="[ppo_overrides.ENV]: PPO keys of one env")
+    baseline: Mapping[str, Mapping[str, Any]] = doc_field(
+        doc="[baseline.NAME]: the baseline's Config keys (``use`` makes an alias)")
+    env: Mapping[str, Mapping[str, Any]] = doc_field(doc="[env.ENV]: the env's Config keys")
+    eval: Mapping[str, Any] = doc_field(doc="[eval]: EvalConfig keys")
+    save_model: bool = doc_field(doc="write each trial's model.zip")
+    tensorboard: bool = doc_field(doc="write TensorBoard event files (sb3 engine only)")
+    raw: Mapping[str, Any] = doc_field(doc="the resolved TOML document, for the run folder")
 
-    engine: str = "sb3"  # see pgbaselines.run.trial_config.ENGINES
-    env_seeding: str = "v2"
-    device: str = "cpu"
-    selection: Mapping[str, tuple[Any, ...]] = field(default_factory=dict)  # run only these (see load_experiment)
-    cell: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(default_factory=dict)  # see pgbaselines.run.cells
+    engine: str = doc_field("sb3", "see pgbaselines.run.trial_config.ENGINES")
+    env_seeding: str = doc_field("v2", 'per-copy env seeds (pgbaselines.envs.seeding); "v1" = seed + i')
+    device: str = doc_field("cpu", "torch device of the vectorized engine's update")
+    selection: Mapping[str, tuple[Any, ...]] = doc_field(doc="run only these (see load_experiment)", factory=dict)
+    cell: Mapping[str, Mapping[str, Mapping[str, Any]]] = doc_field(doc="see pgbaselines.run.cells", factory=dict)
 
     def trials(self) -> list[TrialConfig]:
         """The grid (restricted to ``selection``), seed-major: every env × baseline cell of seed k
@@ -300,7 +301,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
             import tensorboard  # noqa: F401
         except ImportError:
             raise ConfigError(
-                "tensorboard = true needs the tensorboard package: pip install -c constraints.txt \".[tensorboard]\""
+                'tensorboard = true needs the tensorboard package: pip install -c constraints.txt ".[tensorboard]"'
             ) from None
     # Build every sub-config once now so that a bad key fails before any trial starts.
     TrialConfig(experiment=exp.name, env_id=envs[0], baseline="vpi", seed=0, iterations=1, ppo=PPOConfig(),

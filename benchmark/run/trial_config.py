@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict
+from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict, doc_field
 from pgbaselines.envs.seeding import ENV_SEEDING_SCHEMES
 from pgbaselines.run.json_files import content_digest
 
@@ -47,29 +47,29 @@ MAX_ROLLOUT = 2**24  # env steps per iteration, n_steps × n_envs
 class PPOConfig:
     """PPO hyperparameters. Defaults: the settings of the paper authors' public PPO code."""
 
-    n_steps: int = 1024  # env steps per env per iteration
-    n_envs: int = 1  # env copies stepped together (rollout = n_steps × n_envs)
-    batch_size: int = 64  # minibatch size of the PPO epochs
-    n_epochs: int = 10  # passes over each rollout
-    learning_rate: float = 3e-4  # Adam learning rate of policy and critic
-    gamma: float = 0.998  # discount per env step
-    gae_lambda: float = 0.95  # GAE λ of the critic's advantage
-    clip_range: float = 0.2  # PPO's ratio clip ε
-    ent_coef: float = 0.0  # entropy bonus coefficient
-    vf_coef: float = 0.5  # critic loss coefficient
-    max_grad_norm: float = 0.5  # gradient-norm clip
-    normalize_advantage: bool = True  # standardise each minibatch's advantages (SB3)
-    target_kl: float | None = None  # stop an iteration's epochs early past 1.5 × this KL; None = never
-    net_arch: tuple[int, ...] = (64, 64)  # hidden widths of the policy and critic MLPs
-    activation: Literal["tanh", "relu"] = "tanh"  # hidden-layer activation
-    # initial log σ of the Gaussian policy on actions in [−1, 1]; SB3's default 0 is σ = 1, the
-    # whole half range. The OC authors' PPO starts at σ = 0.25 of the half range (log 0.25)
-    log_std_init: float = 0.0  # initial log σ of the Gaussian policy on actions in [−1, 1]
-    # running mean/std observation normalisation inside the policy, clipped to ±obs_clip (the
-    # authors' PPO); baselines still read raw observations (pgbaselines.harness.obs_norm)
-    normalize_observations: bool = False  # normalise the policy's observations by running mean/std
-    obs_clip: float = 5.0  # clip of the normalised observations
-    measure_pg_variance: bool = True  # record the policy-gradient variance of the first epoch
+    n_steps: int = doc_field(1024, "env steps per env per iteration")
+    n_envs: int = doc_field(1, "env copies stepped together (rollout = n_steps × n_envs)")
+    batch_size: int = doc_field(64, "minibatch size of the PPO epochs")
+    n_epochs: int = doc_field(10, "passes over each rollout")
+    learning_rate: float = doc_field(3e-4, "Adam learning rate of policy and critic")
+    gamma: float = doc_field(0.998, "discount per env step")
+    gae_lambda: float = doc_field(0.95, "GAE λ of the critic's advantage")
+    clip_range: float = doc_field(0.2, "PPO's ratio clip ε")
+    ent_coef: float = doc_field(0.0, "entropy bonus coefficient")
+    vf_coef: float = doc_field(0.5, "critic loss coefficient")
+    max_grad_norm: float = doc_field(0.5, "gradient-norm clip")
+    normalize_advantage: bool = doc_field(True, "standardise each minibatch's advantages (SB3)")
+    target_kl: float | None = doc_field(None, "stop an iteration's epochs early past 1.5 × this KL; None = never")
+    net_arch: tuple[int, ...] = doc_field((64, 64), "hidden widths of the policy and critic MLPs")
+    activation: Literal["tanh", "relu"] = doc_field("tanh", "hidden-layer activation")
+    # SB3's default 0 is σ = 1, the whole half range; the OC authors' PPO starts at σ = 0.25 of the
+    # half range (log 0.25)
+    log_std_init: float = doc_field(0.0, "initial log σ of the Gaussian policy on actions in [−1, 1]")
+    # inside the policy, as in the authors' PPO; baselines still read raw observations
+    # (pgbaselines.harness.obs_norm)
+    normalize_observations: bool = doc_field(False, "normalise the policy's observations by running mean/std")
+    obs_clip: float = doc_field(5.0, "clip of the normalised observations")
+    measure_pg_variance: bool = doc_field(True, "record the policy-gradient variance of the first epoch")
 
     def __post_init__(self) -> None:
         for name in ("n_steps", "n_envs", "batch_size", "n_epochs"):
@@ -108,10 +108,10 @@ class PPOConfig:
 class EvalConfig:
     """Periodic evaluation of the deterministic policy on held-out seeds."""
 
-    every_iterations: int = 10  # also after the last iteration; 0 = only at the end
-    episodes: int = 20  # evaluation episodes (one per env copy)
-    seed_offset: int = 100_000  # evaluation seeds: trial seed + offset + episode index
-    deterministic: bool = True  # evaluate the policy's mean action
+    every_iterations: int = doc_field(10, "also after the last iteration; 0 = only at the end")
+    episodes: int = doc_field(20, "evaluation episodes (one per env copy)")
+    seed_offset: int = doc_field(100_000, "evaluation seeds: trial seed + offset + episode index")
+    deterministic: bool = doc_field(True, "evaluate the policy's mean action")
 
     def __post_init__(self) -> None:
         if self.every_iterations < 0:
@@ -131,21 +131,21 @@ class TrialConfig:
     ``Config`` instances (None: the defaults, or no config for a gymnasium id without one).
     """
 
-    experiment: str
-    env_id: str
-    baseline: str
-    seed: int
-    iterations: int
-    ppo: PPOConfig
-    eval: EvalConfig
-    env_config: Any = None
-    baseline_config: Any = None
-    baseline_class: str = ""
-    save_model: bool = True
-    tensorboard: bool = False
-    engine: str = "sb3"  # "sb3" or "vectorized" (ENGINES)
-    env_seeding: str = "v2"  # per-copy env seeds (pgbaselines.envs.seeding); "v1" = seed + i
-    device: str = "cpu"  # torch device of the vectorized engine's update (the rollout stays on the CPU)
+    experiment: str = doc_field(doc="name of the experiment the trial belongs to")
+    env_id: str = doc_field(doc="gymnasium env id")
+    baseline: str = doc_field(doc="the grid's baseline name (a registered name or an alias)")
+    seed: int = doc_field(doc="trial seed (Python, numpy, torch, env copies, evaluation)")
+    iterations: int = doc_field(doc="PPO iterations of n_steps × n_envs env steps each")
+    ppo: PPOConfig = doc_field(doc="PPO hyperparameters")
+    eval: EvalConfig = doc_field(doc="periodic evaluation")
+    env_config: Any = doc_field(None, "the env's typed Config; None for a gymnasium id without one")
+    baseline_config: Any = doc_field(None, "the registered baseline's typed Config")
+    baseline_class: str = doc_field("", 'registered baseline behind ``baseline``; "" = ``baseline`` itself')
+    save_model: bool = doc_field(True, "write model.zip at the end")
+    tensorboard: bool = doc_field(False, "write TensorBoard event files (sb3 engine only)")
+    engine: str = doc_field("sb3", '"sb3" or "vectorized" (ENGINES)')
+    env_seeding: str = doc_field("v2", 'per-copy env seeds (pgbaselines.envs.seeding); "v1" = seed + i')
+    device: str = doc_field("cpu", "torch device of the vectorized engine's update (the rollout stays on the CPU)")
 
     def __post_init__(self) -> None:
         if not 0 < self.iterations <= MAX_COUNTS["iterations"]:

@@ -24,14 +24,14 @@ import importlib.resources
 import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from pgbaselines.envs.atomic_io import make_folder
-from pgbaselines.envs.config_tools import build_config
+from pgbaselines.envs.config_tools import build_config, doc_field
 from pgbaselines.envs.limits import load_json, load_toml
 from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
 from pgbaselines.run.config import ConfigError, experiment_from_document, load_document
@@ -45,34 +45,35 @@ PLAN_FOLDER = "calibration"
 class EnvTarget:
     """The paper's figures for the control arm on one env, and the probe's precondition."""
 
-    id: str
-    target_success: float
-    target_trap: float = 0.0
-    min_random_goal: float = 0.0
-    random_trap_above_goal: bool = False
-    source: str = ""  # where the targets come from (paper table / text)
+    id: str = doc_field(doc="env id")
+    target_success: float = doc_field(doc="the paper's goal rate of the control arm [fraction of episodes]")
+    target_trap: float = doc_field(0.0, "the paper's trap rate of the control arm [fraction of episodes]")
+    min_random_goal: float = doc_field(0.0, "least goal rate of the random policy for the probe to pass [fraction]")
+    random_trap_above_goal: bool = doc_field(
+        False, "the probe needs the random policy to be trapped more often than it reaches the goal")
+    source: str = doc_field("", "where the targets come from (paper table / text)")
 
 
 @dataclass(frozen=True)
 class Candidate:
-    name: str
-    env: str
-    config: Mapping[str, Any] = field(default_factory=dict)
-    ppo: Mapping[str, Any] = field(default_factory=dict)
-    ablation_of: str | None = None  # an ablation: this base candidate with other PPO settings
-    note: str = ""
+    name: str = doc_field(doc="candidate name (a folder of the calibration run)")
+    env: str = doc_field(doc="env id the candidate is for")
+    config: Mapping[str, Any] = doc_field(doc="env config keys of the candidate", factory=dict)
+    ppo: Mapping[str, Any] = doc_field(doc="PPO keys of the candidate", factory=dict)
+    ablation_of: str | None = doc_field(None, "an ablation: this base candidate with other PPO settings")
+    note: str = doc_field("", "free text shown in the calibration table")
 
 
 @dataclass(frozen=True)
 class CalibrationPlan:
-    name: str
-    experiment: str
-    control: str = "vpi"
-    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
-    random_episodes: int = 1000
-    description: str = ""
-    envs: tuple[EnvTarget, ...] = ()
-    candidates: tuple[Candidate, ...] = ()
+    name: str = doc_field(doc="plan name")
+    experiment: str = doc_field(doc="packaged experiment or TOML path the candidates extend")
+    control: str = doc_field("vpi", "baseline of the control arm")
+    seeds: tuple[int, ...] = doc_field((0, 1, 2, 3, 4), "trial seeds of every candidate")
+    random_episodes: int = doc_field(1000, "episodes of the random-policy probe per env")
+    description: str = doc_field("", "free text")
+    envs: tuple[EnvTarget, ...] = doc_field((), "the targets, one [[env]] table per env")
+    candidates: tuple[Candidate, ...] = doc_field((), "the settings to try, one [[candidate]] table each")
 
     def target(self, env_id: str) -> EnvTarget:
         return next(t for t in self.envs if t.id == env_id)

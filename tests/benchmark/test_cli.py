@@ -29,6 +29,10 @@ def test_list_json_names_envs_and_baselines_with_config_fields():
     oc = {f["name"]: f["doc"] for f in data["baselines"]["oc"]["config"]}
     assert all(oc.values()), [k for k, v in oc.items() if not v]
     assert all(f["doc"] for f in data["env_config"]["pgbaselines/CarNav-v1"])
+    # and the experiment's own [ppo] and [eval] keys
+    ppo = {f["name"]: f for f in data["trial_config"]["ppo"]}
+    assert ppo["gamma"] == {"name": "gamma", "type": "float", "default": 0.998, "doc": "discount per env step"}
+    assert all(f["doc"] for f in data["trial_config"]["eval"])
 
 
 def test_list_table():
