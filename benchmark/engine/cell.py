@@ -19,7 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch as th
@@ -35,6 +35,9 @@ from pgbaselines.envs import copy_seeds, make_vec
 from pgbaselines.harness.metrics import advantage_metrics, policy_gradient_variance, summarize_outcomes
 from pgbaselines.harness.ppo import RENAMED, BaselinePPO
 
+if TYPE_CHECKING:
+    from pgbaselines.run.trial_config import PPOConfig
+
 NOISE_STREAM, ORDER_STREAM, EVAL_STREAM = 1, 2, 3  # SeedSequence([seed, stream]) of each random stream
 
 
@@ -48,13 +51,13 @@ class CellTrainer:
     :param models: the seeds' ``BaselinePPO`` models, freshly built (their baselines set up)
     :param seeds: the trial seeds, in the order of ``models``
     :param env_id, env_config: the task
-    :param activation: hidden activation of the policy MLPs ("tanh" or "relu")
+    :param ppo: the PPO config the models were built with (their activation and update settings)
     :param env_seeding: the per-copy seeding scheme (``pgbaselines.envs.seeding``)
     :param device: torch device of the update (the rollout runs on the CPU)
     """
 
     def __init__(self, models: Sequence[BaselinePPO], seeds: Sequence[int], env_id: str, env_config: Any,
-                 activation: str, env_seeding: str, device: str = "cpu") -> None:
+                 ppo: PPOConfig, env_seeding: str, device: str = "cpu") -> None:
         self.models, self.seeds = list(models), [int(s) for s in seeds]
         self.env_id, self.env_config = env_id, env_config
         first = self.models[0]
@@ -63,7 +66,7 @@ class CellTrainer:
         self.baselines = [m.baseline for m in self.models]
         self.baseline_class = type(self.baselines[0])
         self.device = th.device(device)
-        self.net = StackedActorCritic([m.policy for m in self.models], activation, self.device)
+        self.net = StackedActorCritic([m.policy for m in self.models], ppo.activation, self.device)
         self.optimizer = StackedAdam([self.net.flat], lr=first.lr_schedule(1.0), eps=1e-5)
         self.group = self.baseline_class.seed_group(self.baselines, SeedPolicies(self._distribution, self.device))
         # hooks seed by seed (and so the seeds' SB3 policies kept up to date) unless the class has a
@@ -79,11 +82,7 @@ class CellTrainer:
                                           [seed_rng(s, NOISE_STREAM) for s in self.seeds], callbacks)
         self.order_rngs = [seed_rng(s, ORDER_STREAM) for s in self.seeds]
         self.eval_rngs = [seed_rng(s, EVAL_STREAM) for s in self.seeds]
-        self.settings = UpdateSettings(
-            n_epochs=first.n_epochs, batch_size=first.batch_size, clip_range=float(first.clip_range(1.0)),
-            ent_coef=float(first.ent_coef), vf_coef=float(first.vf_coef), max_grad_norm=float(first.max_grad_norm),
-            normalize_advantage=bool(first.normalize_advantage), target_kl=first.target_kl,
-            measure_pg_variance=first.measure_pg_variance)
+        self.settings = UpdateSettings.of(ppo)
         self.n_updates = np.zeros(len(self.seeds), dtype=np.int64)
         self.total_timesteps = 0  # set by ``learn``-style callers through ``plan``
         # [s] where the time goes, summed over iterations (``pgbaselines perf engine`` reads it)

@@ -13,9 +13,10 @@ weights).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch as th
@@ -25,6 +26,9 @@ from pgbaselines.baselines import Minibatch, StackedMinibatch
 from pgbaselines.engine.optim import StackedAdam, clip_grad_norm_per_seed
 from pgbaselines.engine.stacked import LOG_SQRT_2PI, StackedActorCritic
 
+if TYPE_CHECKING:
+    from pgbaselines.run.trial_config import PPOConfig
+
 # per-seed actor-loss hook: (seed index, Minibatch) → loss, or None for the clipped surrogate
 PolicyLossHook = Callable[[int, Minibatch], th.Tensor] | None
 # every seed's actor loss at once: StackedMinibatch → (K,) losses
@@ -33,7 +37,7 @@ StackedLossHook = Callable[[StackedMinibatch], th.Tensor] | None
 
 @dataclass(frozen=True)
 class UpdateSettings:
-    """The PPO keys the update reads (a subset of ``PPOConfig``)."""
+    """The PPO keys the update reads: fields of ``PPOConfig`` by the same names (``of``)."""
 
     n_epochs: int
     batch_size: int
@@ -44,6 +48,12 @@ class UpdateSettings:
     normalize_advantage: bool
     target_kl: float | None
     measure_pg_variance: bool
+
+    @classmethod
+    def of(cls, ppo: PPOConfig) -> UpdateSettings:
+        """The settings of a PPO config, every field taken by its name (one that ``PPOConfig``
+        lacks is an AttributeError here, not a silent default)."""
+        return cls(**{f.name: getattr(ppo, f.name) for f in dataclasses.fields(cls)})
 
 
 @dataclass

@@ -42,7 +42,7 @@ def run_cell(trials: Sequence[TrialConfig], folders: Sequence[Path]) -> list[dic
     first = trials[0]
     recorders = [TrialRecorder(t, f, started) for t, f in zip(trials, folders, strict=True)]
     models = [build_model(t) for t in trials]
-    trainer = CellTrainer(models, [t.seed for t in trials], first.env_id, first.env_config, first.ppo.activation,
+    trainer = CellTrainer(models, [t.seed for t in trials], first.env_id, first.env_config, first.ppo,
                           first.env_seeding, first.device)
     trainer.plan(first.iterations)
     try:

@@ -103,6 +103,12 @@ class Experiment:
     selection: Mapping[str, tuple[Any, ...]] = doc_field(doc="run only these (see load_experiment)", factory=dict)
     cell: Mapping[str, Mapping[str, Mapping[str, Any]]] = doc_field(doc="see pgbaselines.run.cells", factory=dict)
 
+    def shared_trial_keys(self) -> dict[str, Any]:
+        """The ``TrialConfig`` keys every trial of this experiment shares, each from this
+        experiment's field of the same name (the ``experiment_wide`` fields of ``TrialConfig``)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(TrialConfig)
+                if f.metadata.get("experiment_wide")}
+
     def trials(self) -> list[TrialConfig]:
         """The grid (restricted to ``selection``), seed-major: every env × baseline cell of seed k
         comes before seed k + 1, so a grid stopped part-way has balanced cells. The same seeds
@@ -118,6 +124,7 @@ class Experiment:
         classes = {name: registered_baseline(name, self.baseline.get(name, {})).name for name in self.baselines}
         base_cfg = {key: typed_baseline_config(key[1], classes[key[1]], section)
                     for key, (_, section) in settings.items()}
+        shared = self.shared_trial_keys()
         out = []
         for seed in self.seeds:
             for env_id in self.envs:
@@ -125,25 +132,10 @@ class Experiment:
                     if any(value not in pick.get(key, {value}) for key, value in
                            (("seeds", seed), ("envs", env_id), ("baselines", name))):
                         continue
-                    out.append(
-                        TrialConfig(
-                            experiment=self.name,
-                            env_id=env_id,
-                            baseline=name,
-                            seed=seed,
-                            iterations=self.iterations,
-                            ppo=ppo[env_id, name],
-                            eval=ev,
-                            env_config=env_cfg[env_id],
-                            baseline_config=base_cfg[env_id, name],
-                            baseline_class=classes[name],
-                            save_model=self.save_model,
-                            tensorboard=self.tensorboard,
-                            engine=self.engine,
-                            env_seeding=self.env_seeding,
-                            device=self.device,
-                        )
-                    )
+                    out.append(TrialConfig(
+                        experiment=self.name, env_id=env_id, baseline=name, seed=seed, ppo=ppo[env_id, name], eval=ev,
+                        env_config=env_cfg[env_id], baseline_config=base_cfg[env_id, name],
+                        baseline_class=classes[name], **shared))
         return out
 
 
@@ -304,9 +296,8 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
                 'tensorboard = true needs the tensorboard package: pip install -c constraints.txt ".[tensorboard]"'
             ) from None
     # Build every sub-config once now so that a bad key fails before any trial starts.
-    TrialConfig(experiment=exp.name, env_id=envs[0], baseline="vpi", seed=0, iterations=1, ppo=PPOConfig(),
-                eval=EvalConfig(), engine=exp.engine, env_seeding=exp.env_seeding, device=exp.device,
-                tensorboard=exp.tensorboard)
+    TrialConfig(experiment=exp.name, env_id=envs[0], baseline="vpi", seed=0, ppo=PPOConfig(), eval=EvalConfig(),
+                **exp.shared_trial_keys())
     for env_id in envs:
         build_config(PPOConfig, {**exp.ppo, **exp.ppo_overrides.get(env_id, {})}, where="ppo")
     build_config(EvalConfig, exp.eval, where="eval")

@@ -9,6 +9,7 @@ config write the same ``progress.csv`` numbers (wall-time columns aside).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -25,6 +26,7 @@ from pgbaselines.harness.obs_norm import NormalizedObservations
 from pgbaselines.harness.ppo import BaselinePPO
 from pgbaselines.run.config import PPOConfig, TrialConfig
 from pgbaselines.run.store import CsvAppender, atomic_write_json
+from pgbaselines.run.trial_config import ENV, HARNESS, POLICY, SB3
 
 WALL_TIME_COLUMNS = ("time/wall_seconds", "train/update_seconds")
 
@@ -40,7 +42,8 @@ def evaluate_policy_outcomes(
 
 
 def policy_kwargs_of(ppo: PPOConfig) -> dict[str, Any]:
-    """SB3 ``policy_kwargs`` of a PPO config (also what a saved model is rebuilt with)."""
+    """SB3 ``policy_kwargs`` of a PPO config (also what a saved model is rebuilt with): its fields
+    that go ``to=POLICY``."""
     activation = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU}[ppo.activation]
     policy_kwargs: dict[str, Any] = {"net_arch": list(ppo.net_arch), "activation_fn": activation}
     if ppo.log_std_init != 0.0:  # SB3's default; left out so the vpi == stock PPO check holds
@@ -51,34 +54,34 @@ def policy_kwargs_of(ppo: PPOConfig) -> dict[str, Any]:
     return policy_kwargs
 
 
+def model_kwargs(ppo: PPOConfig) -> dict[str, Any]:
+    """``BaselinePPO`` keywords of a PPO config: every field that goes to SB3's ``PPO`` or to the
+    harness under its own name, and the policy's. A field of no known destination is an error, so
+    a new key reaches the model or fails here (``trial_config.SB3`` and the others)."""
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(ppo):
+        to = f.metadata.get("to")
+        if to in (SB3, HARNESS):
+            kwargs[f.name] = getattr(ppo, f.name)
+        elif to not in (POLICY, ENV):
+            raise TypeError(f"PPOConfig.{f.name} names no destination (to=SB3, POLICY, ENV or HARNESS)")
+    return {**kwargs, "policy_kwargs": policy_kwargs_of(ppo)}
+
+
 def load_trial_model(trial: TrialConfig, path: Path, env: Any) -> BaselinePPO:
     """A trial's saved model, rebuilt from its config without unpickling anything in the file."""
     return BaselinePPO.load_without_pickles(path, env, policy_kwargs_of(trial.ppo), trial.ppo.clip_range)
 
 
 def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> BaselinePPO:
-    ppo = trial.ppo
-    env = make_vec(trial.env_id, ppo.n_envs, config=trial.env_config,
-                   seeds=copy_seeds(trial.seed, ppo.n_envs, trial.env_seeding))
-    policy_kwargs = policy_kwargs_of(ppo)
+    """The trial's model: its env copies (``n_envs``, per-copy seeds), its baseline and every PPO key."""
+    env = make_vec(trial.env_id, trial.ppo.n_envs, config=trial.env_config,
+                   seeds=copy_seeds(trial.seed, trial.ppo.n_envs, trial.env_seeding))
     return BaselinePPO(
         "MlpPolicy",
         env,
         baseline=make_baseline(trial.baseline_class, trial.baseline_config),
-        measure_pg_variance=ppo.measure_pg_variance,
-        n_steps=ppo.n_steps,
-        batch_size=ppo.batch_size,
-        n_epochs=ppo.n_epochs,
-        learning_rate=ppo.learning_rate,
-        gamma=ppo.gamma,
-        gae_lambda=ppo.gae_lambda,
-        clip_range=ppo.clip_range,
-        ent_coef=ppo.ent_coef,
-        vf_coef=ppo.vf_coef,
-        max_grad_norm=ppo.max_grad_norm,
-        normalize_advantage=ppo.normalize_advantage,
-        target_kl=ppo.target_kl,
-        policy_kwargs=policy_kwargs,
+        **model_kwargs(trial.ppo),
         tensorboard_log=str(tensorboard_dir) if tensorboard_dir else None,
         seed=trial.seed,
         device="cpu",

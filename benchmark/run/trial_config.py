@@ -43,33 +43,42 @@ MAX_COUNTS = {"n_steps": 2**20, "n_envs": 4096, "batch_size": 2**24, "n_epochs":
               "episodes": 100_000, "iterations": 10_000_000}
 MAX_ROLLOUT = 2**24  # env steps per iteration, n_steps × n_envs
 
+# Where each PPOConfig field goes (its ``to`` metadata), so that every key takes one path into the
+# model (``pgbaselines.run.trial.model_kwargs``): a keyword of SB3's ``PPO`` of the same name, a part
+# of the policy's ``policy_kwargs`` (``policy_kwargs_of``), the number of env copies, or a keyword of
+# ``BaselinePPO`` itself of the same name.
+SB3, POLICY, ENV, HARNESS = "sb3", "policy", "env", "harness"
+
+
 @dataclass(frozen=True)
 class PPOConfig:
     """PPO hyperparameters. Defaults: the settings of the paper authors' public PPO code."""
 
-    n_steps: int = doc_field(1024, "env steps per env per iteration")
-    n_envs: int = doc_field(1, "env copies stepped together (rollout = n_steps × n_envs)")
-    batch_size: int = doc_field(64, "minibatch size of the PPO epochs")
-    n_epochs: int = doc_field(10, "passes over each rollout")
-    learning_rate: float = doc_field(3e-4, "Adam learning rate of policy and critic")
-    gamma: float = doc_field(0.998, "discount per env step")
-    gae_lambda: float = doc_field(0.95, "GAE λ of the critic's advantage")
-    clip_range: float = doc_field(0.2, "PPO's ratio clip ε")
-    ent_coef: float = doc_field(0.0, "entropy bonus coefficient")
-    vf_coef: float = doc_field(0.5, "critic loss coefficient")
-    max_grad_norm: float = doc_field(0.5, "gradient-norm clip")
-    normalize_advantage: bool = doc_field(True, "standardise each minibatch's advantages (SB3)")
-    target_kl: float | None = doc_field(None, "stop an iteration's epochs early past 1.5 × this KL; None = never")
-    net_arch: tuple[int, ...] = doc_field((64, 64), "hidden widths of the policy and critic MLPs")
-    activation: Literal["tanh", "relu"] = doc_field("tanh", "hidden-layer activation")
+    n_steps: int = doc_field(1024, "env steps per env per iteration", to=SB3)
+    n_envs: int = doc_field(1, "env copies stepped together (rollout = n_steps × n_envs)", to=ENV)
+    batch_size: int = doc_field(64, "minibatch size of the PPO epochs", to=SB3)
+    n_epochs: int = doc_field(10, "passes over each rollout", to=SB3)
+    learning_rate: float = doc_field(3e-4, "Adam learning rate of policy and critic", to=SB3)
+    gamma: float = doc_field(0.998, "discount per env step", to=SB3)
+    gae_lambda: float = doc_field(0.95, "GAE λ of the critic's advantage", to=SB3)
+    clip_range: float = doc_field(0.2, "PPO's ratio clip ε", to=SB3)
+    ent_coef: float = doc_field(0.0, "entropy bonus coefficient", to=SB3)
+    vf_coef: float = doc_field(0.5, "critic loss coefficient", to=SB3)
+    max_grad_norm: float = doc_field(0.5, "gradient-norm clip", to=SB3)
+    normalize_advantage: bool = doc_field(True, "standardise each minibatch's advantages (SB3)", to=SB3)
+    target_kl: float | None = doc_field(
+        None, "stop an iteration's epochs early past 1.5 × this KL; None = never", to=SB3)
+    net_arch: tuple[int, ...] = doc_field((64, 64), "hidden widths of the policy and critic MLPs", to=POLICY)
+    activation: Literal["tanh", "relu"] = doc_field("tanh", "hidden-layer activation", to=POLICY)
     # SB3's default 0 is σ = 1, the whole half range; the OC authors' PPO starts at σ = 0.25 of the
     # half range (log 0.25)
-    log_std_init: float = doc_field(0.0, "initial log σ of the Gaussian policy on actions in [−1, 1]")
+    log_std_init: float = doc_field(0.0, "initial log σ of the Gaussian policy on actions in [−1, 1]", to=POLICY)
     # inside the policy, as in the authors' PPO; baselines still read raw observations
     # (pgbaselines.harness.obs_norm)
-    normalize_observations: bool = doc_field(False, "normalise the policy's observations by running mean/std")
-    obs_clip: float = doc_field(5.0, "clip of the normalised observations")
-    measure_pg_variance: bool = doc_field(True, "record the policy-gradient variance of the first epoch")
+    normalize_observations: bool = doc_field(
+        False, "normalise the policy's observations by running mean/std", to=POLICY)
+    obs_clip: float = doc_field(5.0, "clip of the normalised observations", to=POLICY)
+    measure_pg_variance: bool = doc_field(True, "record the policy-gradient variance of the first epoch", to=HARNESS)
 
     def __post_init__(self) -> None:
         for name in ("n_steps", "n_envs", "batch_size", "n_epochs"):
@@ -129,23 +138,27 @@ class TrialConfig:
     ``baseline`` is the grid's name (an alias or a registered name), ``baseline_class`` the
     registered baseline behind it; ``env_config`` and ``baseline_config`` are their typed
     ``Config`` instances (None: the defaults, or no config for a gymnasium id without one).
+    Fields marked ``experiment_wide`` are set alike for every trial of an experiment, from the
+    ``Experiment`` field of the same name (``Experiment.shared_trial_keys``).
     """
 
     experiment: str = doc_field(doc="name of the experiment the trial belongs to")
     env_id: str = doc_field(doc="gymnasium env id")
     baseline: str = doc_field(doc="the grid's baseline name (a registered name or an alias)")
     seed: int = doc_field(doc="trial seed (Python, numpy, torch, env copies, evaluation)")
-    iterations: int = doc_field(doc="PPO iterations of n_steps × n_envs env steps each")
+    iterations: int = doc_field(doc="PPO iterations of n_steps × n_envs env steps each", experiment_wide=True)
     ppo: PPOConfig = doc_field(doc="PPO hyperparameters")
     eval: EvalConfig = doc_field(doc="periodic evaluation")
     env_config: Any = doc_field(None, "the env's typed Config; None for a gymnasium id without one")
     baseline_config: Any = doc_field(None, "the registered baseline's typed Config")
     baseline_class: str = doc_field("", 'registered baseline behind ``baseline``; "" = ``baseline`` itself')
-    save_model: bool = doc_field(True, "write model.zip at the end")
-    tensorboard: bool = doc_field(False, "write TensorBoard event files (sb3 engine only)")
-    engine: str = doc_field("sb3", '"sb3" or "vectorized" (ENGINES)')
-    env_seeding: str = doc_field("v2", 'per-copy env seeds (pgbaselines.envs.seeding); "v1" = seed + i')
-    device: str = doc_field("cpu", "torch device of the vectorized engine's update (the rollout stays on the CPU)")
+    save_model: bool = doc_field(True, "write model.zip at the end", experiment_wide=True)
+    tensorboard: bool = doc_field(False, "write TensorBoard event files (sb3 engine only)", experiment_wide=True)
+    engine: str = doc_field("sb3", '"sb3" or "vectorized" (ENGINES)', experiment_wide=True)
+    env_seeding: str = doc_field("v2", 'per-copy env seeds (pgbaselines.envs.seeding); "v1" = seed + i',
+                                 experiment_wide=True)
+    device: str = doc_field("cpu", "torch device of the vectorized engine's update (the rollout stays on the CPU)",
+                            experiment_wide=True)
 
     def __post_init__(self) -> None:
         if not 0 < self.iterations <= MAX_COUNTS["iterations"]:

@@ -76,7 +76,7 @@ def measure_vectorized(baseline: str, k: int, iterations: int) -> dict[str, Any]
     trials = _trials(baseline, k, "vectorized")
     first = trials[0]
     trainer = CellTrainer([build_model(t) for t in trials], [t.seed for t in trials], first.env_id,
-                          first.env_config, first.ppo.activation, first.env_seeding, first.device)
+                          first.env_config, first.ppo, first.env_seeding, first.device)
     trainer.plan(first.iterations)
     trainer.iterate()  # warm-up
     trainer.timings = dict.fromkeys(trainer.timings, 0.0)

@@ -81,7 +81,7 @@ def test_advantages_of_seeds_equal_each_seeds_own(baseline: str, oc_cache: Path)
                           eval=EvalConfig(), baseline_config=config, engine="vectorized",
                           env_config={"max_episode_steps": 30}) for s in (0, 1, 2)]
     first = trials[0]
-    trainer = CellTrainer([build_model(t) for t in trials], [0, 1, 2], first.env_id, first.env_config, "tanh", "v2")
+    trainer = CellTrainer([build_model(t) for t in trials], [0, 1, 2], first.env_id, first.env_config, first.ppo, "v2")
     r = trainer.collector.collect()
     adv = compute_gae(r.rewards, r.values, r.episode_starts, r.last_values, r.last_dones, trainer.gamma,
                       trainer.gae_lambda)

@@ -47,7 +47,7 @@ def _sb3_params(policy) -> th.Tensor:
 def test_one_iteration_matches_sb3(monkeypatch: pytest.MonkeyPatch, ppo: dict) -> None:
     trial = _trial(**ppo)
     sb3 = build_model(trial)
-    trainer = CellTrainer([build_model(trial)], [trial.seed], trial.env_id, trial.env_config, "tanh", "v2")
+    trainer = CellTrainer([build_model(trial)], [trial.seed], trial.env_id, trial.env_config, trial.ppo, "v2")
     assert th.equal(trainer.net.flat[0].detach(), _sb3_params(sb3.policy))  # the same initial weights
     rollout = trainer.collector.collect()
     # SB3's buffer filled with the engine's rollout, then SB3's own returns and advantages
@@ -130,7 +130,7 @@ def test_rollout_matches_sb3_collect_rollouts() -> None:
     # QuadTrap with a short time limit: several truncations (bootstrapped) and crashes per rollout
     trial = dataclasses.replace(_trial(env_id="pgbaselines/QuadTrap-v1", n_steps=256),
                                 env_config={"max_episode_steps": 40})
-    engine = CellTrainer([build_model(trial)], [trial.seed], trial.env_id, trial.env_config, "tanh", "v2")
+    engine = CellTrainer([build_model(trial)], [trial.seed], trial.env_id, trial.env_config, trial.ppo, "v2")
     sb3 = build_model(trial)
     ours = engine.collector.collect()
     replay = np.random.default_rng(np.random.SeedSequence([trial.seed, 1]))  # the engine's noise stream
@@ -142,7 +142,7 @@ def test_rollout_matches_sb3_collect_rollouts() -> None:
         step["t"] += 1
         return th.as_tensor(a[0]), th.as_tensor(v[0]), th.as_tensor(lp[0])
 
-    engine_copy = CellTrainer([build_model(trial)], [trial.seed], trial.env_id, trial.env_config, "tanh", "v2").net
+    engine_copy = CellTrainer([build_model(trial)], [trial.seed], trial.env_id, trial.env_config, trial.ppo, "v2").net
     sb3.policy.forward = engine_forward
     sb3.set_logger(configure(None, [""]))
     sb3._setup_learn(trial.ppo.n_steps, callback=None)

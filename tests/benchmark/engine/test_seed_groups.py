@@ -33,7 +33,7 @@ def _trainer(baseline: str, config: dict, env_id: str) -> CellTrainer:
                           ppo=dataclasses.replace(PPOConfig(), n_steps=64, batch_size=32, n_epochs=2),
                           eval=EvalConfig(), baseline_config={**small, **config}, engine="vectorized")
               for s in SEEDS]
-    trainer = CellTrainer([build_model(t) for t in trials], list(SEEDS), env_id, None, "tanh", "v2")
+    trainer = CellTrainer([build_model(t) for t in trials], list(SEEDS), env_id, None, trials[0].ppo, "v2")
     trainer.plan(2)
     return trainer
 

@@ -1,0 +1,139 @@
+"""A config value takes one typed path from the experiment file to the code that uses it: a field
+added to a config arrives there without anyone copying it by hand, or fails loudly."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch as th
+
+from pgbaselines.engine.update import UpdateSettings
+from pgbaselines.envs.config_tools import doc_field
+from pgbaselines.harness.obs_norm import NormalizedObservations
+from pgbaselines.run import config as run_config
+from pgbaselines.run.config import Experiment, experiment_from_document
+from pgbaselines.run.trial import build_model, model_kwargs, policy_kwargs_of
+from pgbaselines.run.trial_config import ENV, HARNESS, POLICY, SB3, EvalConfig, PPOConfig, TrialConfig
+
+SMALL = {"n_steps": 16, "batch_size": 8, "n_epochs": 1}
+
+
+def _trial(ppo: PPOConfig) -> TrialConfig:
+    return TrialConfig(experiment="t", env_id="Pendulum-v1", baseline="vpi", seed=0, iterations=1, ppo=ppo,
+                       eval=EvalConfig())
+
+
+def _extended_ppo(name: str, annotation: object, default: object, **metadata: object) -> type:
+    """PPOConfig with one more field, as a contributor would add it."""
+    return dataclasses.make_dataclass(
+        "PPOConfig", [(name, annotation, doc_field(default, f"a new key {name}", **metadata))],
+        bases=(PPOConfig,), frozen=True)
+
+
+def test_every_ppo_field_names_its_destination():
+    destinations = {f.name: f.metadata.get("to") for f in dataclasses.fields(PPOConfig)}
+    assert {name for name, to in destinations.items() if to not in (SB3, POLICY, ENV, HARNESS)} == set()
+
+
+def test_a_new_sb3_key_reaches_the_model():
+    # SB3's value-function clip, absent from PPOConfig: declared with to=SB3, it arrives unasked
+    extended = _extended_ppo("clip_range_vf", float, 0.3, to=SB3)
+    model = build_model(_trial(extended(**SMALL)))
+    assert model.clip_range_vf(1.0) == pytest.approx(0.3)
+    assert build_model(_trial(PPOConfig(**SMALL))).clip_range_vf is None
+
+
+def test_a_new_harness_key_reaches_the_model(monkeypatch: pytest.MonkeyPatch):
+    from pgbaselines.harness.ppo import BaselinePPO
+
+    seen = {}
+    init = BaselinePPO.__init__
+
+    def spy(self, *args, probe: int = -1, **kwargs):  # a BaselinePPO keyword of the harness
+        seen["probe"] = probe
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(BaselinePPO, "__init__", spy)
+    build_model(_trial(_extended_ppo("probe", int, 7, to=HARNESS)(**SMALL)))
+    assert seen == {"probe": 7}
+
+
+def test_a_key_of_no_destination_fails_instead_of_vanishing():
+    with pytest.raises(TypeError, match=r"PPOConfig\.forgotten names no destination"):
+        model_kwargs(_extended_ppo("forgotten", int, 1)(**SMALL))
+
+
+# each POLICY field with another value: policy_kwargs_of must show the change (a new POLICY field
+# fails the first assertion until it is handled there and listed here)
+POLICY_CHANGES = {"net_arch": (32,), "activation": "relu", "log_std_init": -1.0, "normalize_observations": False,
+                  "obs_clip": 3.0}
+
+
+def test_policy_kwargs_read_every_policy_field():
+    policy_fields = {f.name for f in dataclasses.fields(PPOConfig) if f.metadata.get("to") == POLICY}
+    assert policy_fields == set(POLICY_CHANGES)
+    base = PPOConfig(normalize_observations=True)  # so that obs_clip is read
+    for name, value in POLICY_CHANGES.items():
+        assert policy_kwargs_of(dataclasses.replace(base, **{name: value})) != policy_kwargs_of(base), name
+    kwargs = policy_kwargs_of(base)
+    assert kwargs["activation_fn"] is th.nn.Tanh and kwargs["features_extractor_class"] is NormalizedObservations
+
+
+def test_the_engine_update_takes_its_settings_from_the_ppo_config():
+    ppo = PPOConfig(n_epochs=3, batch_size=32, clip_range=0.1, ent_coef=0.01, target_kl=0.05,
+                    measure_pg_variance=False)
+    settings = UpdateSettings.of(ppo)
+    assert {f.name for f in dataclasses.fields(UpdateSettings)} <= {f.name for f in dataclasses.fields(PPOConfig)}
+    assert all(getattr(settings, f.name) == getattr(ppo, f.name) for f in dataclasses.fields(UpdateSettings))
+    wider = dataclasses.make_dataclass("UpdateSettings", [("not_a_ppo_key", int)], bases=(UpdateSettings,),
+                                       frozen=True)
+    with pytest.raises(AttributeError, match="not_a_ppo_key"):
+        wider.of(ppo)
+
+
+DOC = {"name": "t", "envs": ["Pendulum-v1"], "baselines": ["vpi"], "seeds": [0, 1], "iterations": 3,
+       "ppo": {"n_steps": 64, "batch_size": 32}, "engine": "vectorized", "env_seeding": "v1", "save_model": False}
+
+
+def test_experiment_wide_keys_reach_every_trial():
+    exp = experiment_from_document(DOC)
+    wide = {f.name for f in dataclasses.fields(TrialConfig) if f.metadata.get("experiment_wide")}
+    assert wide == {"iterations", "save_model", "tensorboard", "engine", "env_seeding", "device"}
+    for trial in exp.trials():
+        assert {name: getattr(trial, name) for name in wide} == {name: getattr(exp, name) for name in wide}
+    assert exp.trials()[0].engine == "vectorized" and exp.trials()[0].iterations == 3
+
+
+def test_a_new_experiment_wide_key_reaches_every_trial(monkeypatch: pytest.MonkeyPatch):
+    trial_class = dataclasses.make_dataclass(
+        "TrialConfig", [("probe", int, doc_field(0, "a new key", experiment_wide=True))], bases=(TrialConfig,),
+        frozen=True)
+    experiment_class = dataclasses.make_dataclass(
+        "Experiment", [("probe", int, doc_field(0, "a new key"))], bases=(Experiment,), frozen=True)
+    exp = experiment_from_document(DOC)
+    exp = experiment_class(**{f.name: getattr(exp, f.name) for f in dataclasses.fields(Experiment)}, probe=5)
+    monkeypatch.setattr(run_config, "TrialConfig", trial_class)
+    assert [t.probe for t in exp.trials()] == [5, 5]
+
+
+def test_a_trial_of_vpi_trains_as_stock_ppo_with_the_same_settings():
+    """The trial path (PPOConfig → model_kwargs → BaselinePPO) is stock SB3 PPO given every key."""
+    from stable_baselines3 import PPO
+
+    from pgbaselines.envs import copy_seeds, make_vec
+
+    ppo = PPOConfig(n_steps=32, n_envs=2, batch_size=16, n_epochs=2, learning_rate=1e-3, gamma=0.99,
+                    gae_lambda=0.9, clip_range=0.3, ent_coef=0.01, vf_coef=0.4, max_grad_norm=0.7, target_kl=0.5,
+                    net_arch=(16, 16), activation="relu")
+    trial = _trial(ppo)
+    ours = build_model(trial)
+    ours.learn(128)  # before the stock model is built: both draw from torch's global generator, seeded at set-up
+    env = make_vec(trial.env_id, 2, seeds=copy_seeds(trial.seed, 2, trial.env_seeding))
+    stock = PPO("MlpPolicy", env, n_steps=32, batch_size=16, n_epochs=2, learning_rate=1e-3, gamma=0.99,
+                gae_lambda=0.9, clip_range=0.3, ent_coef=0.01, vf_coef=0.4, max_grad_norm=0.7, target_kl=0.5,
+                normalize_advantage=True, policy_kwargs={"net_arch": [16, 16], "activation_fn": th.nn.ReLU},
+                seed=0, device="cpu")
+    stock.learn(128)
+    theirs = stock.policy.state_dict()
+    assert all(th.equal(tensor, theirs[name]) for name, tensor in ours.policy.state_dict().items())
