@@ -39,18 +39,14 @@ TD inputs, μ_θ(s′) in the targets, the Taylor point and the analytic term (`
 Q^π(s, a) = Q^π(s, clip(a)) exactly, since the env clips; the off-policy critics of
 stable-baselines3 (DDPG, TD3, SAC) likewise only ever see in-box actions. Fed the unclipped
 Gaussian samples and μ_θ(s′), a ReLU Q_w extrapolates linearly outside the box into its own
-bootstrapped targets: on QuadTrap, where the thrust means run into the bounds, one seed of five
-(``paper-variants``, η = 1) had its TD loss grow from 32 to 7.6 × 10⁵ over the second half of
-training. ∇_a Q_w∘clip is 0 along a clipped dimension, in Ā and in ∇_θ Q_w(s, clip(μ_θ)) alike,
+bootstrapped targets, and on QuadTrap, where the thrust means run into the bounds, its TD loss
+diverged. ∇_a Q_w∘clip is 0 along a clipped dimension, in Ā and in ∇_θ Q_w(s, clip(μ_θ)) alike,
 so (1) still holds (Ā stays linear in a with an action-independent slope).
 
-Cost and defaults: the paper takes one critic step per environment sample (1024 per iteration
-at the paper's PPO settings); one step costs ≈ 1 ms on one core against ≈ 0.6 s for a whole
-``vpi`` iteration, so 1024 steps would make an iteration ≈ 2.8× vpi. ``critic_steps = 256``
-(256 × 64 sampled transitions per 1024 new ones) measured 1.4–1.65× vpi on Pendulum and
-CarNav (``pgbaselines.tools.perf_baselines``), leaving room for slower machines. τ = 0.001, buffer
-10⁶ and reward scale 0.1 are the DDPG settings Q-Prop's critic used. Observations are stored
-as the policy saw them (so with ``VecNormalize`` old data keeps old statistics).
+Defaults: the paper takes one critic step per environment sample; ``critic_steps = 256`` keeps
+an iteration within 2× a ``vpi`` iteration (``pgbaselines perf baselines`` measures it). τ = 0.001,
+buffer 10⁶ and reward scale 0.1 are the DDPG settings Q-Prop's critic used. Observations are
+stored as the policy saw them (so with ``VecNormalize`` old data keeps old statistics).
 """
 
 from __future__ import annotations

@@ -42,8 +42,8 @@ batch for the default, the next one for ``unbiased``), in both halves of (1) (th
 subtract the batch mean: a constant, which PPO's normalisation removes anyway). A φ warm-started across
 iterations then carries its shape, not its scale, from one batch to the next. ``"popart"`` fits
 raw Â through a Pop-Art output map, which keeps φ in raw units: with ``unbiased`` a φ shaped by
-early, large advantages corrects late, small ones and multiplied Var(A)/Var(Â) by up to 10²–10³
-on QuadTrap. ``"raw"`` fits raw Â. s_c is a batch statistic, as SB3's normalisation is.
+early, large advantages then overcorrects late, small ones. ``"raw"`` fits raw Â. s_c is a
+batch statistic, as SB3's normalisation is.
 
 Loss forms (per minibatch; A = Â − φ(s, a) is what ``advantages`` returns):
 
@@ -58,8 +58,8 @@ Loss forms (per minibatch; A = Â − φ(s, a) is what ``advantages`` returns):
   −mean(ratio · A_norm) − mean φ(s, μ_θ + σ_θ ξ_old)/std_mb + kl_coef · mean KL(π_old ‖ π_θ).
 
 Steps: the paper fitted φ for 500 steps per iteration; ``phi_steps = 80`` (φ warm-started across
-iterations) is the rule "at most 1.5× a vpi iteration" (``pgbaselines perf baselines``), at which
-Var(Â − φ)/Var(Â) on Pendulum is within ≈ 0.1 of 500 steps'. minvar steps cost ≈ 1.6× fitq's.
+iterations) keeps an iteration within 1.5× a ``vpi`` iteration (``pgbaselines perf baselines``
+measures it).
 """
 
 from __future__ import annotations

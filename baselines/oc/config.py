@@ -1,28 +1,22 @@
 """Frozen configs of the OC-baseline pipeline: problem/solver, dataset, fit, and their union.
 
-Defaults and why (measured on this 2-core machine with ``pgbaselines perf oc``):
+Why the defaults (``pgbaselines perf oc`` measures their cost; ``pgbaselines oc-value --sweep``
+and the acceptance figures in ``reports/voc-acceptance/`` judge the fit):
 
-- ``horizon = 40`` OC steps of ``dt = 0.3 s`` = 12 s of motion. At CarNav's Dubins speed (1 m/s)
-  that is 12 m, enough to reach the goal from almost anywhere on the 10 m map; the quadrotor
-  climbs around QuadTrap's obstacles in 4–9 s. The OC step spans several env steps (CarNav 3,
-  QuadTrap 6); the label discount is a rate per second (``label_gamma`` per env step, or the
-  authors' value-iteration discount by robot type), so V_oc is on the RL's time scale.
-  The paper's authors used ≈ 800 starts × horizon 140 at the env step; horizon 60 at dt 0.2 s
-  gave the same reach but solved 1.8× (car) to 2.7× (quadrotor) slower per start.
-- ``integrator = "rk4"``: the paper's forward Euler is exact for the env's own step, but at the
-  coarser OC step RK4 converges more often (car: 82 % vs 75 % of random starts).
-- ``initial_guess = "path"``, ``warm_start = False``: the cold guess follows the geodesic grid
-  path to the goal; warm-starting from the previous solution of another (random) start made the
-  dataset stage 1.7× (car) to 3.3× (quadrotor) slower at equal or +3 % convergence (the previous
-  start's trajectory is a worse guess than the path, even in nearest-neighbour order).
-- ``retries = 0``: retrying failed car starts from other guesses recovered 8 % more starts
-  but cost as much time as 200 extra starts.
-- ``n_starts = 500`` solved starts plus ``terminal_samples = 1000`` terminal-region states; the
-  fit settings (``terminal_weight``, ``hidden``, ...) are the ones ``pgbaselines oc-sweep`` picks
-  by the acceptance figures alone (``reports/voc-acceptance/``); a cache hit loads in < 0.01 s.
-- keep-out checks: ``obstacle_checks = 0`` puts them ≤ 0.3 m apart along each step (car 1, the
-  quadrotor at its 2 m/s bound 2); with knot-only checks 61 % of the quadrotor's trajectories
-  cut a collision corner between knots.
+- ``horizon = 40`` OC steps of ``dt = 0.3 s`` = 12 s of motion: at CarNav's Dubins speed (1 m/s)
+  enough to reach the goal from almost anywhere on the 10 m map, and the quadrotor climbs around
+  QuadTrap's obstacles in 4–9 s. A longer horizon at a finer step reaches no further and solves
+  slower. The OC step spans several env steps, so the label discount is a rate per second
+  (``label_gamma`` per env step, or the authors' value-iteration discount by robot type) and V_oc
+  is on the RL's time scale.
+- ``integrator = "rk4"``: the paper's forward Euler is exact only at the env's own step; at the
+  coarser OC step RK4 converges more often.
+- ``initial_guess = "path"``, ``warm_start = False``: the geodesic grid path to the goal is a
+  better guess than the previous (random) start's solution, and needs no chaining.
+- ``retries = 0`` except where a model needs them (``SOLVER_DEFAULTS``): on the car and the
+  quadrotor, retries recover few starts for the time of many fresh ones.
+- ``obstacle_checks = 0`` puts keep-out checks ≤ 0.3 m apart along each step: with checks at the
+  knots only, fast trajectories cut the corners of the collision zones between knots.
 - Q = diag(1, 1) [1/m²], R_i = 0.1 / (half range of u_i)² (a full-scale control costs as much
   as 0.32 m of position error), W = diag(0.2, 0.2) [1/m²] (W < Q keeps the position cost convex).
 """
@@ -57,13 +51,9 @@ def label_discount_per_second(robot_type: str, label_gamma: float | None, env_dt
 
 
 # dt [s], horizon [OC steps] and retries per selected model when the config leaves them None.
-# kinematic_car3d (HighwayNav-v1's car, a 5.6 m turning radius in a 60 m × 40 m yard): measured
-# share of 500 uniform starts whose MPC solve converges (fit val RMSE, acceptance)
-#   dt 0.4 s, H 50 (20 s), 0 retries     70.4 % (17, passed)
-#   dt 0.4 s, H 50, 2 retries            87.8 % (16, passed)
-#   dt 0.5 s, H 50 (25 s), 2 retries     84.4 %
-#   dt 0.4 s, H 50, 3 retries            97.8 % (goal reach 89 %, 23, passed)  ← used
-# Every other model: the module docstring's 0.3 s × 40 steps, no retries.
+# kinematic_car3d (HighwayNav-v1's car, a 5.6 m turning radius in a 60 m × 40 m yard) needs 20 s
+# of horizon to turn around the block, and retries for the starts facing away from the goal;
+# every other model: the module docstring's 0.3 s × 40 steps, no retries.
 SOLVER_DEFAULTS: dict[str, tuple[float, int, int]] = {"kinematic_car3d": (0.4, 50, 3)}
 DEFAULT_SOLVER: tuple[float, int, int] = (0.3, 40, 0)
 
