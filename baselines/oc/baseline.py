@@ -157,10 +157,9 @@ class OptimalControlBaseline(Baseline):
     def advantages_of_seeds(cls, baselines: Sequence[Baseline], rollouts: Sequence[Rollout]) -> list[np.ndarray]:
         """The vectorised engine's call. V_oc is evaluated seed by seed: one call on every seed's
         states stacked changes the row count of V_oc's matrix products, and MKL's blocking then
-        changes a seed's values in the last bits, so a seed would depend on its cell (measured:
-        advantage/mean −25.917950 alone, −25.917942 beside two other seeds). The GAE recursion,
-        elementwise over env columns, runs once over every seed's columns (30 Python loops of
-        1024 steps were 12 % of an iteration at K = 30)."""
+        changes a seed's values in the last bits, so a seed would depend on its cell. The GAE
+        recursion, elementwise over env columns, runs once over every seed's columns (one Python
+        loop instead of K)."""
         ocs: list[OptimalControlBaseline] = [b for b in baselines if isinstance(b, OptimalControlBaseline)]
         first = ocs[0] if ocs else None
         same = (first is not None and len(ocs) == len(baselines) and all(b.config == first.config for b in ocs)

@@ -2,10 +2,10 @@
 
 IPOPT converges to a local optimum near its initial guess; with obstacles the homotopy class
 (which side of each obstacle) is decided by the guess. A straight rollout from x_0 runs through
-walls and obstacles and leaves IPOPT ≈ 40 % of the random starts unconverged (measured on
-CarNav, horizon 60). The ``"path"`` guess follows the shortest 8-connected grid path around the
-keep-out regions (Dijkstra from the goal, computed once per solver), resampled at the cruise
-speed, with headings/velocities from finite differences; the dynamics then only need refining.
+walls and obstacles and leaves IPOPT many random starts unconverged. The ``"path"`` guess
+follows the shortest 8-connected grid path around the keep-out regions (Dijkstra from the goal,
+computed once per solver), resampled at the cruise speed, with headings/velocities from finite
+differences; the dynamics then only need refining.
 """
 
 from __future__ import annotations
