@@ -44,13 +44,14 @@ from pgbaselines.envs.task_spec import TaskSpec
 
 __all__ = ["OCBaselineConfig", "OptimalControlBaseline", "build_value_function"]
 
-_SECTIONS: tuple[type, ...] = (OCConfig, DatasetConfig, FitConfig)
-
-
 @dataclass(frozen=True)
 class OCBaselineConfig(FitConfig, DatasetConfig, OCConfig):
     """Config of the ``oc`` baseline: every key of ``OCConfig`` (the MPC problem),
-    ``DatasetConfig`` (the starts and labels) and ``FitConfig`` (the MLP), flat, plus these."""
+    ``DatasetConfig`` (the starts and labels) and ``FitConfig`` (the MLP), flat, plus these.
+
+    Flat because ``[baseline.oc]`` and a trial's ``config.json`` (so its digest) hold one level
+    of keys; the sections' fields are inherited with their docs, and ``value_config`` sends each
+    key back to its section by name (``ValueConfig.from_flat``, as the command line does)."""
 
     bootstrap: Literal["oc", "critic"] = doc_field(
         "oc", "\"oc\": V_oc inside GAE (authors' code); \"critic\": G^λ(V^π) − V_oc")
@@ -68,10 +69,8 @@ class OCBaselineConfig(FitConfig, DatasetConfig, OCConfig):
             raise ConfigError(f"gae_lambda: must be in [0, 1] or None, got {self.gae_lambda}")
 
     def value_config(self) -> ValueConfig:
-        """The V_oc pipeline's config: the three sections and the cache settings."""
-        oc, dataset, fit = (cls(**{f.name: getattr(self, f.name) for f in dataclasses.fields(cls)})
-                            for cls in _SECTIONS)
-        return ValueConfig(oc=oc, dataset=dataset, fit=fit, cache_dir=self.cache_dir, use_cache=self.use_cache)
+        """The V_oc pipeline's config: the three sections and the cache settings, each key by name."""
+        return ValueConfig.from_flat({key: getattr(self, key) for key in ValueConfig.flat_keys()})
 
 
 def _check_acceptance(config: Any, task_spec: Any, stats: dict[str, Any]) -> None:

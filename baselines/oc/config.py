@@ -23,10 +23,12 @@ and the acceptance figures in ``reports/voc-acceptance/`` judge the fit):
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
-from pgbaselines.envs.config_tools import ConfigError, doc_field
+from pgbaselines.envs.config_tools import ConfigError, build_config, doc_field
 
 # The label discount per robot type when ``label_gamma`` is None: (γ, its time step [s]) of the
 # authors' value iteration — the car's γ = 0.93 per 0.6 s step (``value_iteration_car_3d.py``),
@@ -60,8 +62,6 @@ DEFAULT_SOLVER: tuple[float, int, int] = (0.3, 40, 0)
 
 def resolve_solver(cfg: OCConfig, model_name: str) -> OCConfig:
     """``cfg`` with dt, horizon and retries filled from the model's defaults where None."""
-    import dataclasses
-
     dt, horizon, retries = SOLVER_DEFAULTS.get(model_name, DEFAULT_SOLVER)
     return dataclasses.replace(cfg, dt=dt if cfg.dt is None else cfg.dt,
                                horizon=horizon if cfg.horizon is None else cfg.horizon,
@@ -219,3 +219,32 @@ class ValueConfig:
     fit: FitConfig = doc_field(doc="the V_oc regressor", factory=FitConfig)
     cache_dir: str | None = doc_field(None, "None: $PGBASELINES_CACHE or ~/.cache/...", repr=False)
     use_cache: bool = doc_field(True, "load/store V_oc in the OC cache", repr=False)
+
+    @classmethod
+    def flat_keys(cls) -> dict[str, str | None]:
+        """Every key of the flat form (the ``[baseline.oc]`` table, ``oc-value --set``) → the
+        section it belongs to, None for the cache keys. Key names are unique across sections."""
+        keys: dict[str, str | None] = {}
+        for top in dataclasses.fields(cls):
+            section = top.default_factory if top.default_factory is not dataclasses.MISSING else None
+            if dataclasses.is_dataclass(section):
+                keys.update(dict.fromkeys((f.name for f in dataclasses.fields(section)), top.name))
+            else:
+                keys[top.name] = None
+        return keys
+
+    @classmethod
+    def from_flat(cls, values: Mapping[str, Any]) -> ValueConfig:
+        """The pipeline's config from flat keys, each sent to its section (``flat_keys``): the one
+        split of the flat form, for the ``oc`` baseline's config and the command line alike."""
+        owners = cls.flat_keys()
+        unknown = sorted(set(values) - set(owners))
+        if unknown:
+            raise ConfigError(f"unknown OC key {unknown[0]!r}; valid keys: {', '.join(sorted(owners))}")
+        nested: dict[str, Any] = {sec: {} for sec in owners.values() if sec is not None}
+        for key, value in values.items():
+            if owners[key] is None:
+                nested[key] = value
+            else:
+                nested[owners[key]][key] = value
+        return build_config(cls, nested)

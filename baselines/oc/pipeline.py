@@ -12,44 +12,20 @@ import numpy as np
 
 from pgbaselines.baselines.oc import cache
 from pgbaselines.baselines.oc.acceptance import acceptance, start_paths
-from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, ValueConfig, resolve_solver
+from pgbaselines.baselines.oc.config import ValueConfig, resolve_solver
 from pgbaselines.baselines.oc.coverage import probe_states
 from pgbaselines.baselines.oc.dataset import TERMINAL, Dataset, build_dataset
 from pgbaselines.baselines.oc.fit import ValueFunction, fit_value_function, make_features, support_box
 from pgbaselines.baselines.oc.problem import ProblemSpec, problem_from_task
 from pgbaselines.baselines.oc.selection import ModelChoice, select_model
-from pgbaselines.envs.config_tools import ConfigError, build_config
+from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
-
-_SECTIONS = {"oc": OCConfig, "dataset": DatasetConfig, "fit": FitConfig}
 
 
 def value_config(values: Mapping[str, Any] | ValueConfig | None = None) -> ValueConfig:
-    """A ``ValueConfig`` from nested sections (``{"oc": {"horizon": 40}}``), dotted keys
-    (``"oc.horizon"``) or bare keys of any section (``"horizon"``; every key name is unique)."""
-    if isinstance(values, ValueConfig):
-        return values
-    nested: dict[str, Any] = {}
-    owners = {f.name: sec for sec, cls in _SECTIONS.items() for f in dataclasses.fields(cls)}
-    top = {f.name for f in dataclasses.fields(ValueConfig)}
-    for key, v in dict(values or {}).items():
-        if "." in key:
-            sec, sub = key.split(".", 1)
-            nested.setdefault(sec, {})
-            if not isinstance(nested[sec], dict):
-                raise ConfigError(f"{key}: {sec!r} is not a section")
-            nested[sec][sub] = v
-        elif key in top:
-            if isinstance(v, Mapping):
-                nested.setdefault(key, {}).update(v)
-            else:
-                nested[key] = v
-        elif key in owners:
-            nested.setdefault(owners[key], {})[key] = v
-        else:
-            valid = sorted(top - set(_SECTIONS)) + sorted(owners)
-            raise ConfigError(f"unknown OC key {key!r}; valid keys: {', '.join(valid)}")
-    return build_config(ValueConfig, nested)
+    """A ``ValueConfig`` as it is, or from flat keys of any section (``{"horizon": 40}``; the
+    ``[baseline.oc]`` form, ``ValueConfig.from_flat``)."""
+    return values if isinstance(values, ValueConfig) else ValueConfig.from_flat(values or {})
 
 
 @dataclass

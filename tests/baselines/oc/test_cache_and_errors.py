@@ -39,9 +39,31 @@ def test_key_changes_with_config_and_task(car, quad):
     base = value_config(MICRO)
     k = cache_key(car, base)
     assert cache_key(car, value_config({**MICRO, "horizon": 26})) != k
-    assert cache_key(car, value_config({**MICRO, "fit.steps": 201})) != k
+    assert cache_key(car, value_config({**MICRO, "steps": 201})) != k
     assert cache_key(quad, base) != k
     assert cache_key(car, value_config({**MICRO, "n_workers": 2, "cache_dir": "/x"})) == k  # no effect on data
+
+
+def test_the_flat_form_is_split_by_key_name_once():
+    """The [baseline.oc] keys reach their sections by name: every field of every section, and
+    the oc baseline's config gives the same ValueConfig as the command line's flat keys."""
+    import dataclasses
+
+    from pgbaselines.baselines.oc.baseline import OCBaselineConfig
+    from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, ValueConfig
+
+    owners = ValueConfig.flat_keys()
+    for section, cls in (("oc", OCConfig), ("dataset", DatasetConfig), ("fit", FitConfig)):
+        assert {f.name for f in dataclasses.fields(cls)} == {k for k, s in owners.items() if s == section}
+    assert {k for k, s in owners.items() if s is None} == {"cache_dir", "use_cache"}
+    assert set(owners) <= {f.name for f in dataclasses.fields(OCBaselineConfig)}  # the flat form holds them all
+    given = {"horizon": 26, "n_starts": 7, "steps": 201, "cache_dir": "/x", "use_cache": False}
+    cfg = value_config(given)
+    assert (cfg.oc.horizon, cfg.dataset.n_starts, cfg.fit.steps, cfg.cache_dir, cfg.use_cache) == (
+        26, 7, 201, "/x", False)
+    assert OCBaselineConfig(**given).value_config() == cfg
+    with pytest.raises(ConfigError, match=r"unknown OC key 'fit\.steps'; valid keys: "):
+        value_config({"fit.steps": 201})
 
 
 def test_cache_root_from_env(monkeypatch, tmp_path):
