@@ -75,7 +75,8 @@ class NoConfig:
 
 @dataclass
 class BaselineContext:
-    """What a baseline gets once, at set-up."""
+    """What a baseline gets once, at set-up: each field is the harness model's attribute of the
+    same name (``BaselinePPO`` fills every field by name, so a new one needs no copying)."""
 
     observation_space: spaces.Space
     action_space: spaces.Space

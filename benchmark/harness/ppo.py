@@ -17,6 +17,7 @@ to stock ``PPO`` with the same seed (``tests/benchmark/harness/test_ppo.py``).
 from __future__ import annotations
 
 import contextvars
+import dataclasses
 import io
 import json
 import pathlib
@@ -114,21 +115,9 @@ class BaselinePPO(PPO):
         restored = _STATE_BEING_LOADED.get()
         if restored is not None:
             self.baseline.load_state_dict(restored)
-        self.baseline.setup(
-            BaselineContext(
-                observation_space=self.observation_space,
-                action_space=self.action_space,
-                policy=self.policy,
-                task_spec=self.task_spec,
-                gamma=self.gamma,
-                gae_lambda=self.gae_lambda,
-                n_envs=self.n_envs,
-                n_steps=self.n_steps,
-                seed=self.seed,
-                device=self.device,
-                normalize_advantage=bool(self.normalize_advantage),
-            )
-        )
+        # every field of the context is this model's attribute of the same name (SB3's or ours)
+        context = {f.name: getattr(self, f.name) for f in dataclasses.fields(BaselineContext)}
+        self.baseline.setup(BaselineContext(**context))
         self._outcomes = EpisodeOutcomeCallback()
         self._time_limits = TimeLimitRecorder()
         if self.tensorboard_log is None and not self._custom_logger:

@@ -137,3 +137,16 @@ def test_a_trial_of_vpi_trains_as_stock_ppo_with_the_same_settings():
     stock.learn(128)
     theirs = stock.policy.state_dict()
     assert all(th.equal(tensor, theirs[name]) for name, tensor in ours.policy.state_dict().items())
+
+
+def test_the_baseline_context_is_filled_by_name(monkeypatch: pytest.MonkeyPatch):
+    from pgbaselines.baselines import BaselineContext
+    from pgbaselines.harness import ppo as harness_ppo
+
+    ppo = PPOConfig(gamma=0.97, gae_lambda=0.8, normalize_advantage=False, ent_coef=0.02, **SMALL)
+    ctx = build_model(_trial(ppo)).baseline.ctx
+    assert (ctx.gamma, ctx.gae_lambda, ctx.n_steps, ctx.n_envs, ctx.normalize_advantage) == (0.97, 0.8, 16, 1, False)
+    # a field the context gains arrives from the model's attribute of the same name
+    wider = dataclasses.make_dataclass("BaselineContext", [("ent_coef", float, 0.0)], bases=(BaselineContext,))
+    monkeypatch.setattr(harness_ppo, "BaselineContext", wider)
+    assert build_model(_trial(ppo)).baseline.ctx.ent_coef == 0.02
