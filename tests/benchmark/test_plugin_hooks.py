@@ -20,11 +20,12 @@ from pgbaselines.baselines import Baseline
 from pgbaselines.baselines import registry as registry_module
 from pgbaselines.baselines.estimators import EstimatorGroup, EstimatorVariants
 from pgbaselines.baselines.figures import BaselineFigure
+from pgbaselines.envs.config_tools import doc_field
 
 
 @dataclass(frozen=True)
 class ShrinkConfig:
-    factor: float = 0.5  # share of the critic's advantage that is kept
+    factor: float = doc_field(0.5, "share of the critic's advantage that is kept")
 
 
 class ShrinkAdvantage(Baseline):
