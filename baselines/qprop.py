@@ -39,18 +39,14 @@ TD inputs, μ_θ(s′) in the targets, the Taylor point and the analytic term (`
 Q^π(s, a) = Q^π(s, clip(a)) exactly, since the env clips; the off-policy critics of
 stable-baselines3 (DDPG, TD3, SAC) likewise only ever see in-box actions. Fed the unclipped
 Gaussian samples and μ_θ(s′), a ReLU Q_w extrapolates linearly outside the box into its own
-bootstrapped targets: on QuadTrap, where the thrust means run into the bounds, one seed of five
-(``paper-variants``, η = 1) had its TD loss grow from 32 to 7.6 × 10⁵ over the second half of
-training. ∇_a Q_w∘clip is 0 along a clipped dimension, in Ā and in ∇_θ Q_w(s, clip(μ_θ)) alike,
+bootstrapped targets, and on QuadTrap, where the thrust means run into the bounds, its TD loss
+diverged. ∇_a Q_w∘clip is 0 along a clipped dimension, in Ā and in ∇_θ Q_w(s, clip(μ_θ)) alike,
 so (1) still holds (Ā stays linear in a with an action-independent slope).
 
-Cost and defaults: the paper takes one critic step per environment sample (1024 per iteration
-at the paper's PPO settings); one step costs ≈ 1 ms on one core against ≈ 0.6 s for a whole
-``vpi`` iteration, so 1024 steps would make an iteration ≈ 2.8× vpi. ``critic_steps = 256``
-(256 × 64 sampled transitions per 1024 new ones) measured 1.4–1.65× vpi on Pendulum and
-CarNav (``pgbaselines.tools.perf_baselines``), leaving room for slower machines. τ = 0.001, buffer
-10⁶ and reward scale 0.1 are the DDPG settings Q-Prop's critic used. Observations are stored
-as the policy saw them (so with ``VecNormalize`` old data keeps old statistics).
+Defaults: the paper takes one critic step per environment sample; ``critic_steps = 256`` keeps
+an iteration within 2× a ``vpi`` iteration (``pgbaselines perf baselines`` measures it). τ = 0.001,
+buffer 10⁶ and reward scale 0.1 are the DDPG settings Q-Prop's critic used. Observations are
+stored as the policy saw them (so with ``VecNormalize`` old data keeps old statistics).
 """
 
 from __future__ import annotations
@@ -91,6 +87,7 @@ from pgbaselines.baselines.estimators import (
 )
 from pgbaselines.baselines.qprop_batched import QPropSeedGroup
 from pgbaselines.baselines.registry import register_baseline
+from pgbaselines.envs.config_tools import doc_field
 
 EtaMode = Literal["ones", "conservative", "aggressive"]
 
@@ -99,15 +96,15 @@ EtaMode = Literal["ones", "conservative", "aggressive"]
 class QPropConfig:
     """Knobs of Q-Prop (see the module docstring for the equations)."""
 
-    eta: EtaMode = "conservative"  # per-sample η: 1 | 1[ÂĀ > 0] | sign(ÂĀ)
-    analytic_scale: Literal["std", "one"] = "std"  # c = 1/std_mb(Â − ηĀ) (SB3 normalisation) | 1
-    critic_steps: int = 256  # TD gradient steps per iteration (paper: one per sample; cost ≤ 2× vpi)
-    critic_lr: float = 1e-3  # Adam learning rate of Q_w (paper)
-    critic_batch_size: int = 64  # TD minibatch (paper)
-    tau: float = 0.001  # soft target update (DDPG)
-    reward_scale: float = 0.1  # Q_w is trained on reward_scale · r (DDPG)
-    buffer_size: int = 1_000_000  # replay capacity in transitions (DDPG)
-    hidden_sizes: tuple[int, int] = (100, 100)  # Q_w's two ReLU layers (paper)
+    eta: EtaMode = doc_field("conservative", "per-sample η: 1 | 1[ÂĀ > 0] | sign(ÂĀ)")
+    analytic_scale: Literal["std", "one"] = doc_field("std", "c = 1/std_mb(Â − ηĀ) (SB3 normalisation) | 1")
+    critic_steps: int = doc_field(256, "TD gradient steps per iteration (paper: one per sample; cost ≤ 2× vpi)")
+    critic_lr: float = doc_field(1e-3, "Adam learning rate of Q_w (paper)")
+    critic_batch_size: int = doc_field(64, "TD minibatch (paper)")
+    tau: float = doc_field(0.001, "soft target update (DDPG)")
+    reward_scale: float = doc_field(0.1, "Q_w is trained on reward_scale · r (DDPG)")
+    buffer_size: int = doc_field(1_000_000, "replay capacity in transitions (DDPG)")
+    hidden_sizes: tuple[int, int] = doc_field((100, 100), "Q_w's two ReLU layers (paper)")
 
     def __post_init__(self) -> None:
         if self.critic_steps < 0:

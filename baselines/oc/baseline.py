@@ -39,26 +39,29 @@ from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, 
 from pgbaselines.baselines.oc.fit import ValueFunction
 from pgbaselines.baselines.oc.pipeline import build, build_value_function, prepare
 from pgbaselines.baselines.registry import register_baseline
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.envs.config_tools import ConfigError, doc_field
 from pgbaselines.envs.task_spec import TaskSpec
 
 __all__ = ["OCBaselineConfig", "OptimalControlBaseline", "build_value_function"]
 
-_SECTIONS: tuple[type, ...] = (OCConfig, DatasetConfig, FitConfig)
-
-
 @dataclass(frozen=True)
 class OCBaselineConfig(FitConfig, DatasetConfig, OCConfig):
     """Config of the ``oc`` baseline: every key of ``OCConfig`` (the MPC problem),
-    ``DatasetConfig`` (the starts and labels) and ``FitConfig`` (the MLP), flat, plus these."""
+    ``DatasetConfig`` (the starts and labels) and ``FitConfig`` (the MLP), flat, plus these.
 
-    bootstrap: Literal["oc", "critic"] = "oc"  # "oc": V_oc inside GAE (authors' code); "critic": G^λ(V^π) − V_oc
-    gae_lambda: float | None = 0.95  # λ of the "oc" form (authors' ppo_params.json); None = PPO's λ
-    truncation: Literal["terminal", "v_oc"] = "terminal"  # at a time-limit end: stop the λ-return, or bootstrap γ V_oc
-    require_acceptance: bool = True  # refuse a V_oc that fails its acceptance check
-    cache_dir: str | None = None  # OC cache folder (default: the user cache folder)
-    use_cache: bool = True  # load/store V_oc in the OC cache
-    lazy: bool = False  # build V_oc at the first advantages() call instead of at setup
+    Flat because ``[baseline.oc]`` and a trial's ``config.json`` (so its digest) hold one level
+    of keys; the sections' fields are inherited with their docs, and ``value_config`` sends each
+    key back to its section by name (``ValueConfig.from_flat``, as the command line does)."""
+
+    bootstrap: Literal["oc", "critic"] = doc_field(
+        "oc", "\"oc\": V_oc inside GAE (authors' code); \"critic\": G^λ(V^π) − V_oc")
+    gae_lambda: float | None = doc_field(0.95, "λ of the \"oc\" form (authors' ppo_params.json); None = PPO's λ")
+    truncation: Literal["terminal", "v_oc"] = doc_field(
+        "terminal", "at a time-limit end: stop the λ-return, or bootstrap γ V_oc")
+    require_acceptance: bool = doc_field(True, "refuse a V_oc that fails its acceptance check")
+    cache_dir: str | None = doc_field(None, "OC cache folder (default: the user cache folder)")
+    use_cache: bool = doc_field(True, "load/store V_oc in the OC cache")
+    lazy: bool = doc_field(False, "build V_oc at the first advantages() call instead of at setup")
 
     def __post_init__(self) -> None:
         self.value_config()  # validates every section (ConfigError with the key's name)
@@ -66,10 +69,8 @@ class OCBaselineConfig(FitConfig, DatasetConfig, OCConfig):
             raise ConfigError(f"gae_lambda: must be in [0, 1] or None, got {self.gae_lambda}")
 
     def value_config(self) -> ValueConfig:
-        """The V_oc pipeline's config: the three sections and the cache settings."""
-        oc, dataset, fit = (cls(**{f.name: getattr(self, f.name) for f in dataclasses.fields(cls)})
-                            for cls in _SECTIONS)
-        return ValueConfig(oc=oc, dataset=dataset, fit=fit, cache_dir=self.cache_dir, use_cache=self.use_cache)
+        """The V_oc pipeline's config: the three sections and the cache settings, each key by name."""
+        return ValueConfig.from_flat({key: getattr(self, key) for key in ValueConfig.flat_keys()})
 
 
 def _check_acceptance(config: Any, task_spec: Any, stats: dict[str, Any]) -> None:
@@ -155,10 +156,9 @@ class OptimalControlBaseline(Baseline):
     def advantages_of_seeds(cls, baselines: Sequence[Baseline], rollouts: Sequence[Rollout]) -> list[np.ndarray]:
         """The vectorised engine's call. V_oc is evaluated seed by seed: one call on every seed's
         states stacked changes the row count of V_oc's matrix products, and MKL's blocking then
-        changes a seed's values in the last bits, so a seed would depend on its cell (measured:
-        advantage/mean −25.917950 alone, −25.917942 beside two other seeds). The GAE recursion,
-        elementwise over env columns, runs once over every seed's columns (30 Python loops of
-        1024 steps were 12 % of an iteration at K = 30)."""
+        changes a seed's values in the last bits, so a seed would depend on its cell. The GAE
+        recursion, elementwise over env columns, runs once over every seed's columns (one Python
+        loop instead of K)."""
         ocs: list[OptimalControlBaseline] = [b for b in baselines if isinstance(b, OptimalControlBaseline)]
         first = ocs[0] if ocs else None
         same = (first is not None and len(ocs) == len(baselines) and all(b.config == first.config for b in ocs)
