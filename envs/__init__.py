@@ -1,85 +1,110 @@
-"""Sparse-reward robot environments of the suite (gymnasium ≥ 1.0) and their RL info."""
+"""Sparse-reward robot environments of the suite (gymnasium ≥ 1.0) and their RL info.
+
+gymnasium's registry is the one registry: each suite env is registered under the ``pgbaselines``
+namespace with its class as ``entry_point`` and, for the numpy tasks, its batched core as
+``vector_entry_point`` (``pgbaselines.envs.vec``). What the suite reads besides gymnasium's API
+lives on the registered class (``SuiteEnv`` below), so there is no second table to keep in step.
+
+``gymnasium.make_vec(id, n, vectorization_mode="vector_entry_point")`` on a numpy task returns the
+suite's ``BatchedVecEnv``, an SB3 ``VecEnv`` (SB3-style same-step auto-reset), not a gymnasium
+``VectorEnv``: the harness is SB3's, and the batch reproduces SB3's ``DummyVecEnv`` bit for bit.
+"""
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal, Protocol
 
 import gymnasium as gym
+from gymnasium.envs.registration import EnvSpec, load_env_creator
 
-from .base import TaskEnv, coerce_config
-from .car_nav import CAR_NAV_ID, CarNavConfig, CarNavEnv, car_task_spec
+from .base import coerce_config
+from .car_nav import CAR_NAV_ID, CarNavConfig, CarNavEnv
 from .config_tools import ConfigError
 from .highway_nav import HighwayNavEnv
-from .highway_scene import HIGHWAY_NAV_ID, HighwayNavConfig, highway_task_spec
-from .quad_trap import QUAD_TRAP_ID, QuadTrapConfig, QuadTrapEnv, quad_task_spec
+from .highway_scene import HIGHWAY_NAV_ID, HighwayNavConfig
+from .quad_trap import QUAD_TRAP_ID, QuadTrapConfig, QuadTrapEnv
 from .seeding import ENV_SEEDING_SCHEMES, copy_seeds
 from .task_spec import TaskSpec
 
 __all__ = [
-    "ENV_IDS", "ENV_SEEDING_SCHEMES", "CarNavConfig", "CarNavEnv", "EnvEntry", "HighwayNavConfig", "HighwayNavEnv",
-    "QuadTrapConfig", "QuadTrapEnv",
+    "ENV_IDS", "ENV_SEEDING_SCHEMES", "NAMESPACE", "CarNavConfig", "CarNavEnv", "HighwayNavConfig", "HighwayNavEnv",
+    "QuadTrapConfig", "QuadTrapEnv", "SuiteEnv",
     "check_env_id", "copy_seeds", "env_config_class", "env_summaries", "make_env", "make_vec", "register_envs",
-    "task_spec_of",
+    "suite_env_class", "task_spec_of",
 ]  # fmt: skip
 
-
-@dataclass(frozen=True)
-class EnvEntry:
-    """One suite env. The config class has a ``max_episode_steps`` field; its default is the
-    registered TimeLimit, so gymnasium's TimeLimit and the env's own step count agree.
-    ``spec_of_config`` gives the TaskSpec without building an env (None: build the env)."""
-
-    env_class: type[gym.Env]
-    config_class: type
-    summary: str
-    spec_of_config: Callable[[Any], TaskSpec] | None = None
-
-    @property
-    def batched(self) -> bool:
-        """True when ``make_vec`` can run the env as a numpy batch (``BatchedVecEnv``)."""
-        return issubclass(self.env_class, TaskEnv)
+NAMESPACE = "pgbaselines"  # gymnasium namespace of the suite's ids: "pgbaselines/CarNav-v1"
 
 
-_ENVS: dict[str, EnvEntry] = {
-    CAR_NAV_ID: EnvEntry(CarNavEnv, CarNavConfig,
-                         "differential-drive car to a goal among 6 boxes; 8-ray lidar; "
-                         "+1000 goal, −400 crash or timeout; 300 steps", car_task_spec),
-    QUAD_TRAP_ID: EnvEntry(QuadTrapEnv, QuadTrapConfig,
-                           "planar quadrotor climbs through a gap to a goal past a +100 trap beside the start; "
-                           "8 rays; +1000 goal, −400 crash or turnover; 400 steps", quad_task_spec),
-    HIGHWAY_NAV_ID: EnvEntry(HighwayNavEnv, HighwayNavConfig,
-                             "highway-env's kinematic-bicycle car to a goal pad around a block and 2 pillars; "
-                             "8 rays; +1000 goal, −400 crash or timeout; 150 steps", highway_task_spec),
-}
-ENV_IDS: tuple[str, ...] = tuple(_ENVS)
+class SuiteEnv(Protocol):
+    """What a class registered under ``pgbaselines/`` provides besides gymnasium's API: its config
+    dataclass (a ``max_episode_steps`` field whose default is the registered TimeLimit, so
+    gymnasium's TimeLimit and the env's own step count agree), a one-line summary for
+    ``pgbaselines list``, and the TaskSpec of a config without building an env."""
+
+    config_class: ClassVar[type]
+    summary: ClassVar[str]
+    spec_of_config: ClassVar[Callable[[Any], TaskSpec]]
+
+
+def _register(env_id: str, env_class: type, vector_entry_point: str | None = None) -> None:
+    if env_id not in gym.registry:
+        gym.register(id=env_id, entry_point=f"{env_class.__module__}:{env_class.__name__}",
+                     vector_entry_point=vector_entry_point,
+                     max_episode_steps=env_class.config_class().max_episode_steps)  # type: ignore[attr-defined]
 
 
 def register_envs() -> None:
     """Register the suite's envs with gymnasium (idempotent; runs on import of this package)."""
-    for env_id, entry in _ENVS.items():
-        if env_id not in gym.envs.registry:
-            cls = entry.env_class
-            gym.register(id=env_id, entry_point=f"{cls.__module__}:{cls.__name__}",
-                         max_episode_steps=entry.config_class().max_episode_steps)
+    _register(CAR_NAV_ID, CarNavEnv, "pgbaselines.envs.vec:car_nav_batch")
+    _register(QUAD_TRAP_ID, QuadTrapEnv, "pgbaselines.envs.vec:quad_trap_batch")
+    _register(HIGHWAY_NAV_ID, HighwayNavEnv)  # highway-env's vehicle steps one env at a time
 
 
-def _unknown_id(env_id: str) -> ConfigError:
-    return ConfigError(f"unknown env id {env_id!r}; pgbaselines ids: {', '.join(ENV_IDS)} "
-                       "(any registered gymnasium id is also accepted)")
+register_envs()
+ENV_IDS: tuple[str, ...] = tuple(i for i, s in gym.registry.items() if s.namespace == NAMESPACE)
+
+
+def check_env_id(env_id: str) -> EnvSpec:
+    """The registered spec of ``env_id`` (ours or any gymnasium id); anything else is the one
+    unknown-id ``ConfigError``, naming the close matches."""
+    spec = gym.registry.get(env_id) if isinstance(env_id, str) else None
+    if spec is not None:
+        return spec
+    close = difflib.get_close_matches(str(env_id), list(gym.registry), n=3)
+    hint = f"did you mean {', '.join(close)}? " if close else ""
+    raise ConfigError(f"unknown env id {env_id!r}; {hint}pgbaselines ids: {', '.join(ENV_IDS)} "
+                      "(any registered gymnasium id is also accepted)")
+
+
+def suite_env_class(env_id: str) -> type[SuiteEnv] | None:
+    """The class a ``pgbaselines/`` id is registered with (None for other or unknown ids)."""
+    spec = gym.registry.get(env_id)
+    if spec is None or spec.namespace != NAMESPACE:
+        return None
+    creator = spec.entry_point if callable(spec.entry_point) else load_env_creator(str(spec.entry_point))
+    missing = [a for a in SuiteEnv.__annotations__ if not hasattr(creator, a)]
+    if missing:
+        raise TypeError(f"{env_id}: the registered entry point has no {', '.join(missing)}")
+    return creator  # type: ignore[return-value]
+
+
+def _env_kwargs(env_id: str, config: Mapping[str, Any] | Any | None) -> dict[str, Any]:
+    """``gym.make``/``gym.make_vec`` keywords: our ids take the config and its time limit."""
+    cls = suite_env_class(check_env_id(env_id).id)
+    if cls is None:
+        if config is not None:
+            raise ConfigError(f"config is only accepted for the pgbaselines ids ({', '.join(ENV_IDS)})")
+        return {}
+    cfg = coerce_config(cls.config_class, config)
+    return {"config": cfg, "max_episode_steps": cfg.max_episode_steps}
 
 
 def make_env(env_id: str, config: Mapping[str, Any] | Any | None = None, **kwargs: Any) -> gym.Env:
     """One gymnasium env; for our ids the TimeLimit is set to the config's ``max_episode_steps``."""
-    if env_id in _ENVS:
-        cfg = coerce_config(_ENVS[env_id].config_class, config)
-        return gym.make(env_id, max_episode_steps=cfg.max_episode_steps, config=cfg, **kwargs)
-    if env_id not in gym.envs.registry:
-        raise _unknown_id(env_id)
-    if config is not None:
-        raise ConfigError(f"config is only accepted for the pgbaselines ids ({', '.join(ENV_IDS)})")
-    return gym.make(env_id, **kwargs)
+    return gym.make(env_id, **_env_kwargs(env_id, config), **kwargs)
 
 
 def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, Any] | Any | None = None,
@@ -87,13 +112,13 @@ def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, An
     """An SB3 ``VecEnv`` of ``n_envs`` copies, copy i seeded ``seed + i`` at the first reset, or
     ``seeds[i]`` when ``seeds`` is given (one per copy; see ``copy_seeds``).
 
-    Our numpy ids (CarNav, QuadTrap) give a ``BatchedVecEnv`` (Monitor-style ``info["episode"]``);
-    with ``vectorize="dummy"`` — and for every other registered gymnasium id — an SB3 ``DummyVecEnv`` of
-    ``Monitor(gymnasium.make(id))`` envs seeded like SB3's ``make_vec_env`` (action space seed + i).
-    Both routes give identical trajectories for our ids. Unknown ids raise ``ConfigError``.
+    Our numpy ids (CarNav, QuadTrap) give gymnasium's vector entry point, a ``BatchedVecEnv``
+    (Monitor-style ``info["episode"]``); with ``vectorize="dummy"`` — and for every other registered
+    gymnasium id — an SB3 ``DummyVecEnv`` of ``Monitor(gymnasium.make(id))`` envs seeded like SB3's
+    ``make_vec_env`` (action space seed + i). Both routes give identical trajectories for our ids.
+    Unknown ids raise ``ConfigError``.
     """
-    if env_id not in _ENVS and env_id not in gym.envs.registry:
-        raise _unknown_id(env_id)
+    spec = check_env_id(env_id)
     if vectorize not in ("batched", "dummy"):
         raise ConfigError(f"vectorize: {vectorize!r} is not valid; choose one of 'batched', 'dummy'")
     if n_envs < 1:
@@ -101,20 +126,18 @@ def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, An
     per_copy = [seed + i for i in range(n_envs)] if seeds is None else [int(s) for s in seeds]
     if len(per_copy) != n_envs or any(s < 0 for s in per_copy):
         raise ConfigError(f"seeds: need {n_envs} seeds >= 0, one per copy, got {len(per_copy)}")
-    from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    entry = _ENVS.get(env_id)
-    if entry is not None and entry.batched and vectorize == "batched":
-        from .vec import BatchedVecEnv
-
-        venv = BatchedVecEnv(entry.env_class, n_envs, config)  # type: ignore[arg-type]
+    kwargs = _env_kwargs(env_id, config)
+    # other ids' vector entry points (CartPole's) give gymnasium VectorEnvs, which SB3 cannot drive
+    if vectorize == "batched" and spec.namespace == NAMESPACE and spec.vector_entry_point is not None:
+        venv = gym.make_vec(env_id, n_envs, vectorization_mode="vector_entry_point", **kwargs)
         venv.action_space.seed(per_copy[0])
     else:
+        from stable_baselines3.common.monitor import Monitor
+        from stable_baselines3.common.vec_env import DummyVecEnv
 
         def factory(rank: int) -> Any:
             def make() -> gym.Env:
-                env = Monitor(make_env(env_id, config))
+                env = Monitor(gym.make(env_id, **kwargs))
                 env.action_space.seed(per_copy[rank])
                 return env
 
@@ -130,12 +153,8 @@ def task_spec_of(env_id_or_env: Any) -> TaskSpec | None:
     """The TaskSpec of an env id (default config), a (wrapped) gymnasium env or a VecEnv; None
     for envs that do not provide one."""
     if isinstance(env_id_or_env, str):
-        entry = _ENVS.get(env_id_or_env)
-        if entry is None:
-            return None
-        if entry.spec_of_config is not None:
-            return entry.spec_of_config(entry.config_class())
-        return entry.env_class().task_spec  # type: ignore[attr-defined]
+        cls = suite_env_class(env_id_or_env)
+        return None if cls is None else cls.spec_of_config(cls.config_class())
     env = env_id_or_env
     spec = getattr(env, "task_spec", None)
     if isinstance(spec, TaskSpec):
@@ -154,25 +173,10 @@ def task_spec_of(env_id_or_env: Any) -> TaskSpec | None:
 
 def env_config_class(env_id: str) -> type | None:
     """The config dataclass of a suite env (None for other gymnasium ids, which take none)."""
-    entry = _ENVS.get(env_id)
-    return entry.config_class if entry is not None else None
+    cls = suite_env_class(env_id)
+    return None if cls is None else cls.config_class
 
 
 def env_summaries() -> dict[str, str]:
     """{env id: one-line summary} of the suite's envs, for ``pgbaselines list``."""
-    return {env_id: entry.summary for env_id, entry in _ENVS.items()}
-
-
-register_envs()
-
-
-def check_env_id(env_id: str) -> None:
-    """Our envs and any registered gymnasium id are valid; anything else is a ConfigError."""
-    import gymnasium
-
-    if env_id not in gymnasium.registry:
-        ours = sorted(k for k in gymnasium.registry if k.startswith("pgbaselines/"))
-        raise ConfigError(
-            f"unknown env {env_id!r}; pgbaselines envs: {', '.join(ours) or '(none)'} "
-            "(any registered gymnasium id also works)"
-        )
+    return {env_id: cls.summary for env_id in ENV_IDS if (cls := suite_env_class(env_id)) is not None}

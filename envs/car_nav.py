@@ -206,3 +206,6 @@ class CarNavEnv(TaskEnv[CarNavConfig]):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}  # 1/dt
     config_class = CarNavConfig
     core_class = CarNavCore
+    summary: ClassVar[str] = ("differential-drive car to a goal among 6 boxes; 8-ray lidar; "
+                              "+1000 goal, −400 crash or timeout; 300 steps")
+    spec_of_config = staticmethod(car_task_spec)

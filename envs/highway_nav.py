@@ -148,6 +148,10 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 5}
     state_names: ClassVar[tuple[str, ...]] = ("x", "y", "theta", "v")
+    config_class = HighwayNavConfig
+    summary: ClassVar[str] = ("highway-env's kinematic-bicycle car to a goal pad around a block and 2 pillars; "
+                              "8 rays; +1000 goal, −400 crash or timeout; 150 steps")
+    spec_of_config = staticmethod(highway_task_spec)
 
     def __init__(self, config: Mapping[str, Any] | HighwayNavConfig | None = None,
                  render_mode: str | None = None) -> None:

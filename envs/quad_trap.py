@@ -323,3 +323,6 @@ class QuadTrapEnv(TaskEnv[QuadTrapConfig]):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}  # 1/dt
     config_class = QuadTrapConfig
     core_class = QuadTrapCore
+    summary: ClassVar[str] = ("planar quadrotor climbs through a gap to a goal past a +100 trap beside the start; "
+                              "8 rays; +1000 goal, −400 crash or turnover; 400 steps")
+    spec_of_config = staticmethod(quad_task_spec)

@@ -17,11 +17,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from .base import TaskEnv, render_rgb, step_infos
+from .base import TaskEnv, coerce_config, render_rgb, step_infos
+from .car_nav import CarNavEnv
+from .config_tools import ConfigError
+from .quad_trap import QuadTrapEnv
 from .task_spec import TaskSpec
 
 # Methods of the prototype env that would step or reset it instead of the batch.
@@ -55,6 +59,9 @@ class BatchedVecEnv(VecEnv):
         self._actions = np.zeros((n_envs, 2))
         self._info_base = {"TimeLimit.truncated": False}
         super().__init__(n_envs, self._proto.observation_space, self._proto.action_space)
+        # SB3's auto-reset: the step that ends an episode returns the reset observation (gymnasium's
+        # name for it; gymnasium.make_vec warns about vector envs that do not say which they use)
+        self.metadata["autoreset_mode"] = AutoresetMode.SAME_STEP
         self.t_start = time.time()  # Monitor's clock for info["episode"]["t"]
 
     # -- properties of the task -------------------------------------------------------------
@@ -175,3 +182,25 @@ class BatchedVecEnv(VecEnv):
         if isinstance(indices, int):
             return [indices]
         return list(indices)
+
+
+def batched_vec_env(env_class: type[TaskEnv[Any]], num_envs: int, *, config: Mapping[str, Any] | Any | None = None,
+                    max_episode_steps: int | None = None, render_mode: str | None = None) -> BatchedVecEnv:
+    """The batch as gymnasium's ``make_vec`` calls a vector entry point: ``max_episode_steps`` is
+    the TimeLimit it passes (the registered one unless given), which a batch cannot cut shorter than
+    the config's own time limit — set ``config={"max_episode_steps": M}`` and pass the same M."""
+    cfg = coerce_config(env_class.config_class, config)
+    if max_episode_steps is not None and max_episode_steps < cfg.max_episode_steps:
+        raise ConfigError(f"max_episode_steps: {max_episode_steps} is shorter than the config's "
+                          f"{cfg.max_episode_steps}; set config max_episode_steps and pass the same value")
+    return BatchedVecEnv(env_class, num_envs, cfg, render_mode)
+
+
+def car_nav_batch(num_envs: int, **kwargs: Any) -> BatchedVecEnv:
+    """Vector entry point of pgbaselines/CarNav-v1 (keywords of ``batched_vec_env``)."""
+    return batched_vec_env(CarNavEnv, num_envs, **kwargs)
+
+
+def quad_trap_batch(num_envs: int, **kwargs: Any) -> BatchedVecEnv:
+    """Vector entry point of pgbaselines/QuadTrap-v1 (keywords of ``batched_vec_env``)."""
+    return batched_vec_env(QuadTrapEnv, num_envs, **kwargs)

@@ -137,7 +137,43 @@ def test_task_spec_of_every_form_and_summaries() -> None:
     assert tuple(summaries) == ENV_IDS and all(s and "\n" not in s for s in summaries.values())
     envs.register_envs()  # idempotent
     envs.register_envs()
-    assert all(gym.spec(i).max_episode_steps == envs._ENVS[i].config_class().max_episode_steps for i in ENV_IDS)
+    assert all(gym.spec(i).max_episode_steps == envs.env_config_class(i)().max_episode_steps for i in ENV_IDS)
+    assert envs.suite_env_class("CartPole-v1") is None and envs.suite_env_class("nope") is None
+
+
+def test_one_registry_gymnasium_builds_the_batch() -> None:
+    """The suite's ids are gymnasium's only registry; ``gym.make_vec`` on a numpy task runs its
+    vector entry point, the suite's batch, and gives what ``make_vec`` gives."""
+    from pgbaselines.envs.vec import BatchedVecEnv
+
+    assert not hasattr(envs, "_ENVS") and ENV_IDS == tuple(i for i in gym.registry if i.startswith("pgbaselines/"))
+    assert gym.spec(CAR_NAV_ID).vector_entry_point and gym.spec("pgbaselines/HighwayNav-v1").vector_entry_point is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no missing-autoreset-mode warning from gymnasium
+        direct = gym.make_vec(QUAD_TRAP_ID, 3, config={"goal_radius": 1.5})
+    assert isinstance(direct, BatchedVecEnv) and direct.config.goal_radius == 1.5
+    direct.seed(4)
+    assert np.array_equal(direct.reset(), make_vec(QUAD_TRAP_ID, 3, seed=4, config={"goal_radius": 1.5}).reset())
+    # a TimeLimit the batch cannot honour: the registered 300 steps under a config of 500
+    with pytest.raises(ConfigError, match="max_episode_steps: 300 is shorter than the config's 500"):
+        gym.make_vec(CAR_NAV_ID, 2, config={"max_episode_steps": 500})
+    long = gym.make_vec(CAR_NAV_ID, 2, config={"max_episode_steps": 500}, max_episode_steps=500)
+    assert long.task_spec.max_episode_steps == 500
+
+
+@pytest.mark.parametrize(("env_id", "suggested"), [
+    ("pgbaselines/CarNav-v0", "did you mean pgbaselines/CarNav-v1"),
+    ("pgbaselines/quadtrap-v1", "did you mean pgbaselines/QuadTrap-v1"),
+    ("CartPole-v9", "did you mean CartPole-v1"),
+    ("zzzz", None),
+])
+def test_one_unknown_id_error_names_close_matches(env_id: str, suggested: str | None) -> None:
+    for build in (lambda: make_env(env_id), lambda: make_vec(env_id, 2), lambda: envs.check_env_id(env_id)):
+        with pytest.raises(ConfigError) as err:
+            build()
+        msg = str(err.value)
+        assert msg.startswith(f"unknown env id {env_id!r}; ") and "\n" not in msg and all(i in msg for i in OURS)
+        assert (suggested in msg) if suggested else "did you mean" not in msg
 
 
 def test_env_map_png_and_perf_table(tmp_path) -> None:

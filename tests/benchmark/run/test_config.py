@@ -41,7 +41,7 @@ def test_grid_is_env_baseline_seed_with_shared_seeds():
         ({"ppo": {"gamma": "high"}}, "ppo.gamma: expected a number"),
         ({"ppo": {"activation": "gelu"}}, "ppo.activation: 'gelu' is not valid; choose one of 'tanh', 'relu'"),
         ({"ppo": {"batch_size": 4096}}, "exceeds the rollout size"),
-        ({"envs": ["NoSuchEnv-v9"]}, "unknown env 'NoSuchEnv-v9'"),
+        ({"envs": ["NoSuchEnv-v9"]}, "unknown env id 'NoSuchEnv-v9'"),
         ({"baselines": ["nope"]}, "unknown baseline 'nope'; known baselines:"),
         ({"seeds": [1, 1]}, "seeds must be distinct"),
         ({"iterations": 0}, "iterations must be > 0"),
