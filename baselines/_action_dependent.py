@@ -16,7 +16,7 @@ from stable_baselines3.common.distributions import DiagGaussianDistribution
 
 from pgbaselines.baselines._nets import flat_tensor, unflatten
 from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, SeedGroup, SeedPolicies, StackedMinibatch
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 
 
 def check_gaussian_policy(name: str, ctx: BaselineContext) -> int:

@@ -57,7 +57,7 @@ from pgbaselines.baselines.batch import (
 )
 from pgbaselines.baselines.estimators import EstimatorSetting, EstimatorVariants
 from pgbaselines.baselines.figures import BaselineFigure, FigureRequest
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
 
 if TYPE_CHECKING:

@@ -15,7 +15,7 @@ from importlib.metadata import entry_points
 from typing import Any, TypeVar
 
 from pgbaselines.baselines.base import Baseline
-from pgbaselines.envs.config_tools import ConfigError, build_config
+from pgbaselines.core.config_tools import ConfigError, build_config
 
 ENTRY_POINT_GROUP = "pgbaselines.baselines"
 _NOT_BASELINE_MODULES = {"base", "registry"}

@@ -18,8 +18,8 @@ from rich.table import Table
 from pgbaselines.cli_common import out_console, user_errors
 from pgbaselines.cli_errors import OneLineErrorGroup
 from pgbaselines.cli_perf import perf_app
-from pgbaselines.envs.atomic_io import output_root
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.atomic_io import output_root
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.tune.cli import tune_command
 
 app = typer.Typer(
@@ -90,7 +90,7 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
 
 
 def _fields(config_class: type) -> list[dict[str, Any]]:
-    from pgbaselines.envs.config_tools import describe_fields
+    from pgbaselines.core.config_tools import describe_fields
 
     return [{"name": n, "type": t, "default": d, "doc": doc} for n, t, d, doc in describe_fields(config_class)]
 

@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.processes import INTERRUPTED, sigterm_interrupts
 
 F = TypeVar("F", bound=Callable[..., Any])

@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from pgbaselines.cli_common import print_rows, user_errors
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 
 perf_app = typer.Typer(no_args_is_help=True, help="Speed benchmarks (figures and ratios against a reference).")
 
@@ -81,8 +81,8 @@ def perf_engine(
 @user_errors
 def perf_ray() -> None:
     """Overhead of the Ray backend against the local process pool on this machine."""
-    from pgbaselines.run.ray_backend import _import_ray
+    from pgbaselines.run.ray_backend import import_ray
     from pgbaselines.tools.perf_harness import ray_rows
 
-    _import_ray()
+    import_ray()
     print_rows("Ray backend against the local pool (same grid, same seeds)", ray_rows())

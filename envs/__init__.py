@@ -19,9 +19,10 @@ from typing import Any, ClassVar, Literal, Protocol
 import gymnasium as gym
 from gymnasium.envs.registration import EnvSpec, load_env_creator
 
+from pgbaselines.core.config_tools import ConfigError
+
 from .base import coerce_config
 from .car_nav import CAR_NAV_ID, CarNavConfig, CarNavEnv
-from .config_tools import ConfigError
 from .highway_nav import HighwayNavEnv
 from .highway_scene import HIGHWAY_NAV_ID, HighwayNavConfig
 from .quad_trap import QUAD_TRAP_ID, QuadTrapConfig, QuadTrapEnv

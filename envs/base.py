@@ -24,7 +24,8 @@ from typing import Any, ClassVar, Generic, TypeVar
 import gymnasium as gym
 import numpy as np
 
-from .config_tools import ConfigError, build_config
+from pgbaselines.core.config_tools import ConfigError, build_config
+
 from .geometry import RayCaster
 from .outcomes import EPISODE_OUTCOMES, OUTCOME_NONE
 from .raster import ROBOT, Raster, circle

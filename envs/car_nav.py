@@ -13,8 +13,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from pgbaselines.core.config_tools import ConfigError
+
 from .base import BatchCore, TaskEnv, common_config_problems, common_task_spec_fields, start_region_problems, wrap_angle
-from .config_tools import ConfigError
 from .task_spec import Box, CarLimits, StartRegion, TaskSpec
 
 CAR_NAV_ID = "pgbaselines/CarNav-v1"

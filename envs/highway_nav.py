@@ -24,8 +24,9 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
+from pgbaselines.core.config_tools import ConfigError
+
 from .base import coerce_config, physical_state_from_option, step_infos, wrap_angle
-from .config_tools import ConfigError
 from .geometry import RayCaster
 from .highway_scene import (
     HALF_DIAGONAL,

@@ -14,8 +14,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pgbaselines.core.config_tools import ConfigError
+
 from .base import common_config_problems, common_task_spec_fields, start_region_problems
-from .config_tools import ConfigError
 from .task_spec import (
     Box,
     CarLimits,

@@ -17,8 +17,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, FancyBboxPatch, Rectangle
 
-from pgbaselines.envs.atomic_io import save_png
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.atomic_io import save_png
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
 
 _OBSTACLE = "#505050"

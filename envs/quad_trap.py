@@ -14,6 +14,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from pgbaselines.core.config_tools import ConfigError
+
 from .base import (
     BatchCore,
     StepResult,
@@ -23,7 +25,6 @@ from .base import (
     start_region_problems,
     wrap_angle,
 )
-from .config_tools import ConfigError
 from .outcomes import OUTCOME_COLLISION
 from .task_spec import Box, QuadrotorParams, StartRegion, TaskSpec
 

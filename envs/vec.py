@@ -22,9 +22,10 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
+from pgbaselines.core.config_tools import ConfigError
+
 from .base import TaskEnv, coerce_config, render_rgb, step_infos
 from .car_nav import CarNavEnv
-from .config_tools import ConfigError
 from .quad_trap import QuadTrapEnv
 from .task_spec import TaskSpec
 

@@ -16,7 +16,7 @@ import tomli_w
 from typer.testing import CliRunner
 
 from pgbaselines.cli import app
-from pgbaselines.envs.limits import MAX_TEXT_BYTES
+from pgbaselines.core.limits import MAX_TEXT_BYTES
 from pgbaselines.run.config import experiment_from_document
 from pgbaselines.run.runner import run_experiment
 

@@ -1,7 +1,8 @@
-"""The layout rules of the package, checked on the source: imports flow envs → baselines →
-benchmark only (envs import neither, baselines never import the suite), no import circle
-between modules (counting imports inside functions and under TYPE_CHECKING), the suite imports
-no specific baseline's module, and no module exceeds 400 lines."""
+"""The layout rules of the package, checked on the source: imports flow core → envs → baselines →
+benchmark only (core imports none of them, envs import neither baselines nor the suite, baselines
+never import the suite), no import circle between modules (counting imports inside functions and
+under TYPE_CHECKING), the suite imports no specific baseline's module, no module imports another
+module's private (``_``-prefixed) name, and no module exceeds 400 lines."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = {"benchmark": "pgbaselines", "baselines": "pgbaselines.baselines", "envs": "pgbaselines.envs"}
+PACKAGES = {"benchmark": "pgbaselines", "baselines": "pgbaselines.baselines", "envs": "pgbaselines.envs",
+            "core": "pgbaselines.core"}
 MAX_LINES = 400
 
 
@@ -30,6 +32,8 @@ MODULES = _modules()
 
 
 def _layer(module: str) -> str:
+    if module.startswith("pgbaselines.core"):
+        return "core"
     if module.startswith("pgbaselines.envs"):
         return "envs"
     if module.startswith("pgbaselines.baselines"):
@@ -37,19 +41,25 @@ def _layer(module: str) -> str:
     return "benchmark"
 
 
+def _from_base(module: str, path: Path, node: ast.ImportFrom) -> str:
+    """The absolute module a ``from … import`` names (relative imports resolved)."""
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    base = node.module or ""
+    if node.level:
+        anchor = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+        base = f"{anchor}.{base}" if base else anchor
+    return base
+
+
 def _imports(module: str, path: Path) -> set[str]:
     """The pgbaselines modules ``module`` imports anywhere in its body (absolute and relative)."""
-    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     found = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         names: list[str] = []
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:
-                anchor = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
-                base = f"{anchor}.{base}" if base else anchor
+            base = _from_base(module, path, node)
             names = [base] + [f"{base}.{a.name}" for a in node.names]
         for name in names:
             while name and name not in MODULES:
@@ -63,7 +73,8 @@ GRAPH = {m: _imports(m, p) for m, p in MODULES.items()}
 
 
 def test_imports_flow_envs_to_baselines_to_benchmark():
-    allowed = {"envs": {"envs"}, "baselines": {"envs", "baselines"}, "benchmark": {"envs", "baselines", "benchmark"}}
+    allowed = {"core": {"core"}, "envs": {"core", "envs"}, "baselines": {"core", "envs", "baselines"},
+               "benchmark": {"core", "envs", "baselines", "benchmark"}}
     wrong = [(m, d) for m, deps in GRAPH.items() for d in deps if _layer(d) not in allowed[_layer(m)]]
     assert not wrong, wrong
 
@@ -99,14 +110,50 @@ def test_no_import_circle():
             visit(m)
 
 
+def _private_imports(module: str, path: Path) -> list[str]:
+    """``from x import _name`` (or ``import x._mod``) of ``module`` where ``_name`` belongs to another
+    module: a private name is its own module's business; a package may import its own private
+    submodules (``from ._stacked import …`` is the package naming a part of itself, not a private
+    name of another module)."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ImportFrom):
+            base = _from_base(module, path, node)
+            if not base.startswith("pgbaselines"):
+                continue
+            for alias in node.names:
+                target = f"{base}.{alias.name}"
+                # a private submodule of a package, imported from inside that package
+                own_part = target in MODULES and (module == base or module.startswith(base + "."))
+                if alias.name.startswith("_") and not alias.name.startswith("__") and not own_part:
+                    where = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
+                    found.append(f"{where}:{node.lineno}: from {base} import {alias.name}")
+    return found
+
+
+def test_no_private_name_imported_across_modules():
+    found = [line for m, p in MODULES.items() for line in _private_imports(m, p)]
+    assert not found, "\n".join(found)
+
+
+def test_the_private_name_check_sees_imports(tmp_path):
+    cases = {"from pgbaselines.run.cell import _check_value": True, "from .cell import _check_value": True,
+             "from ..core.config_tools import _hints": True, "from pgbaselines.run.cell import check_value": False,
+             "from .cell import __all__": False, "from numpy import _core": False}
+    path = tmp_path / "cells.py"
+    for text, private in cases.items():
+        path.write_text(text + "\n")
+        assert bool(_private_imports("pgbaselines.run.cells", path)) is private, text
+
+
 @pytest.mark.parametrize("module", sorted(MODULES))
 def test_module_size(module: str):
     lines = len(MODULES[module].read_text(encoding="utf-8").splitlines())
     assert lines <= MAX_LINES, f"{MODULES[module].relative_to(ROOT)}: {lines} lines > {MAX_LINES}"
 
 
-# ---- one write path: every file the suite writes goes through envs/atomic_io.py ----------------
-WRITE_PATH = ROOT / "envs" / "atomic_io.py"
+# ---- one write path: every file the suite writes goes through core/atomic_io.py ----------------
+WRITE_PATH = ROOT / "core" / "atomic_io.py"
 WRITE_MODES = set("wax+")
 # calls that write, move or delete files: attribute names (on any object) and module functions
 WRITING_METHODS = {"write_text", "write_bytes", "mkdir", "touch", "symlink_to", "hardlink_to", "unlink", "rmdir",
@@ -164,7 +211,7 @@ def _writes(call: ast.Call) -> str | None:
 
 
 def test_every_write_goes_through_the_one_write_path():
-    """Atomic, link-refusing, orphan-safe writes live in envs/atomic_io.py; any other code that
+    """Atomic, link-refusing, orphan-safe writes live in core/atomic_io.py; any other code that
     writes, moves or deletes a file itself fails here."""
     found = []
     for path in MODULES.values():

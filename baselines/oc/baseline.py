@@ -39,7 +39,7 @@ from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, 
 from pgbaselines.baselines.oc.fit import ValueFunction
 from pgbaselines.baselines.oc.pipeline import build, build_value_function, prepare
 from pgbaselines.baselines.registry import register_baseline
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
 
 __all__ = ["OCBaselineConfig", "OptimalControlBaseline", "build_value_function"]

@@ -33,7 +33,7 @@ import numpy as np
 from pgbaselines.baselines.oc.config import ValueConfig, resolve_solver
 from pgbaselines.baselines.oc.dataset import Dataset
 from pgbaselines.baselines.oc.fit import ValueFunction
-from pgbaselines.envs.atomic_io import (
+from pgbaselines.core.atomic_io import (
     atomic_folder,
     atomic_write_bytes,
     atomic_write_text,
@@ -41,7 +41,7 @@ from pgbaselines.envs.atomic_io import (
     move,
     remove_tree,
 )
-from pgbaselines.envs.limits import load_json
+from pgbaselines.core.limits import load_json
 from pgbaselines.envs.task_spec import TaskSpec
 
 # oc-3: the acceptance check is part of every entry; oc-4: terminal head, support clip, wide

@@ -18,8 +18,8 @@ import numpy as np
 import typer
 
 from pgbaselines.baselines.oc.value_map import parse_slice, save_value_heatmap
-from pgbaselines.envs.atomic_io import atomic_write_text, make_folder, output_root, save_png
-from pgbaselines.envs.config_tools import ConfigError, parse_assignments
+from pgbaselines.core.atomic_io import atomic_write_text, make_folder, output_root, save_png
+from pgbaselines.core.config_tools import ConfigError, parse_assignments
 from pgbaselines.envs.task_spec import TaskSpec
 
 DEFAULT_OC_ENVS = ("pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1")

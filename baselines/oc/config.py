@@ -32,7 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 
 # The label discount per robot type when ``label_gamma`` is None: (γ, its time step [s]) of the
 # authors' value iteration — the car's γ = 0.93 per 0.6 s step (``value_iteration_car_3d.py``),

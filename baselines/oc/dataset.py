@@ -52,7 +52,7 @@ import numpy as np
 from pgbaselines.baselines.oc.config import DatasetConfig, OCConfig
 from pgbaselines.baselines.oc.problem import ProblemSpec
 from pgbaselines.baselines.oc.solve import OCSolver
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.task_spec import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE, OUTCOME_TRAP, TaskSpec
 
 # per-start outcome labels

@@ -18,7 +18,7 @@ from pgbaselines.baselines.oc.dataset import TERMINAL, Dataset, build_dataset
 from pgbaselines.baselines.oc.fit import ValueFunction, fit_value_function, make_features, support_box
 from pgbaselines.baselines.oc.problem import ProblemSpec, problem_from_task
 from pgbaselines.baselines.oc.selection import ModelChoice, select_model
-from pgbaselines.envs.config_tools import ConfigError, build_config
+from pgbaselines.core.config_tools import ConfigError, build_config
 from pgbaselines.envs.task_spec import TaskSpec
 
 _SECTIONS = {"oc": OCConfig, "dataset": DatasetConfig, "fit": FitConfig}

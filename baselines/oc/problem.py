@@ -26,7 +26,7 @@ import numpy as np
 from pgbaselines.baselines.oc.config import OCConfig, label_discount_per_second, resolve_solver
 from pgbaselines.baselines.oc.models import SystemModel
 from pgbaselines.baselines.oc.selection import ModelChoice
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
 
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pgbaselines.baselines.oc.models import MODELS, SystemModel
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.task_spec import CarLimits, QuadrotorParams, TaskSpec
 
 # Paper Table I, per robot type, in the table's order.

@@ -29,8 +29,8 @@ from pgbaselines.baselines.oc.acceptance import acceptance, start_paths
 from pgbaselines.baselines.oc.config import FitConfig, ValueConfig
 from pgbaselines.baselines.oc.dataset import build_dataset
 from pgbaselines.baselines.oc.fit import fit_value_function, make_features, support_box
-from pgbaselines.envs.atomic_io import atomic_write_text, make_folder
-from pgbaselines.envs.limits import read_limited
+from pgbaselines.core.atomic_io import atomic_write_text, make_folder
+from pgbaselines.core.limits import read_limited
 from pgbaselines.envs.task_spec import TaskSpec
 
 # (name, FitConfig settings), simplest first. "plain": the network alone, fitted on every

@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 
 from pgbaselines.baselines.figures import BaselineFigure, FigureRequest
-from pgbaselines.envs.atomic_io import save_png
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.atomic_io import save_png
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
 
 HEATMAP_CELLS = 160  # grid cells per map axis

@@ -37,7 +37,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
-from pgbaselines.envs.atomic_io import atomic_write_bytes
+from pgbaselines.core.atomic_io import atomic_write_bytes
 from pgbaselines.envs.task_spec import TaskSpec
 from pgbaselines.harness.buffer import BaselineRolloutBuffer, TimeLimitRecorder, task_spec_of_vec_env
 from pgbaselines.harness.metrics import EpisodeOutcomeCallback, advantage_metrics, policy_gradient_variance

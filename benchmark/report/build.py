@@ -25,8 +25,8 @@ from typing import Any
 
 import pandas as pd
 
+from pgbaselines.core.atomic_io import make_folder, replaced_folder
 from pgbaselines.envs import task_spec_of
-from pgbaselines.envs.atomic_io import make_folder, replaced_folder
 from pgbaselines.report.analysis import CellSummary, aggregate_success, summarize, summary_frame
 from pgbaselines.report.cell_curves import CELL_CURVES_FILE, FLOAT_FORMAT, cell_curves
 from pgbaselines.report.claims import check_claims, claimed_rates, claimed_returns

@@ -37,8 +37,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from pgbaselines.envs.atomic_io import atomic_write_text, make_folder
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.atomic_io import atomic_write_text, make_folder
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.report.cell_curves import CELL_CURVES_FILE, cell_curves, cell_series
 from pgbaselines.report.stats import probability_of_improvement
 from pgbaselines.report.style import EXTRA_COLORS, FIGURES_DIR, new_figure, save_figure, style_axes

@@ -145,7 +145,7 @@ def _read_frame(path: Path) -> pd.DataFrame:
 
 def _planned_grid(document: dict[str, Any]) -> tuple[tuple[str, ...], tuple[str, ...], tuple[int, ...],
                                                      dict[tuple[str, str, int], dict[str, Any]], str]:
-    from pgbaselines.envs.config_tools import ConfigError
+    from pgbaselines.core.config_tools import ConfigError
     from pgbaselines.run.config import experiment_from_document
 
     try:
@@ -167,8 +167,8 @@ def load_run(run_dir: Path) -> RunData:
     """Read ``run_dir`` (written by ``pgbaselines run``); raises FileNotFoundError without
     ``experiment.toml``."""
     run_dir = Path(run_dir)
-    from pgbaselines.envs.config_tools import ConfigError
-    from pgbaselines.envs.limits import load_toml
+    from pgbaselines.core.config_tools import ConfigError
+    from pgbaselines.core.limits import load_toml
 
     try:
         document = load_toml(run_dir / "experiment.toml")
@@ -220,7 +220,7 @@ def load_run(run_dir: Path) -> RunData:
 
 
 def _excluded(document: dict[str, Any], envs: tuple[str, ...]) -> tuple[ExcludedSeeds, ...]:
-    from pgbaselines.envs.config_tools import ConfigError
+    from pgbaselines.core.config_tools import ConfigError
 
     try:
         return excluded_seeds(document, envs)

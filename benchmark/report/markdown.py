@@ -49,7 +49,7 @@ def fmt_est(e: Estimate | None, metric: str) -> str:
     return f"{fmt(e.value, metric)} [{fmt(e.low, metric)}, {fmt(e.high, metric)}]"
 
 
-def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
     out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     out += ["| " + " | ".join(cell.replace("|", "\\|") for cell in row) + " |" for row in rows]
     return [*out, ""]
@@ -82,7 +82,7 @@ def _invocation_timing(invocation: dict[str, Any]) -> str:
     return f"interrupted after {_hours(seconds)}, {invocation.get('trials_done', '?')} trial(s) finished"
 
 
-def _wall_time(invocations: list[dict[str, Any]]) -> str:
+def wall_time(invocations: list[dict[str, Any]]) -> str:
     timed = [s for s in map(_invocation_seconds, invocations) if s is not None]
     untimed = len(invocations) - len(timed)
     partly_timed = sum("wall_seconds" not in i for i in invocations) - untimed
@@ -116,12 +116,12 @@ def header_lines(run: RunData, trial_seconds: float) -> list[str]:
                          f"{budget['n_envs']} n_envs = {total:,} env steps per trial"])
     revisions = list(dict.fromkeys(str(i.get("git_revision", "unknown")) for i in invocations))
     rows.append(["git revision", ", ".join(f"`{r}`" for r in revisions) or "–"])
-    rows.append(["wall time", _wall_time(invocations)])
+    rows.append(["wall time", wall_time(invocations)])
     rows.append(["trial compute time", f"{_hours(trial_seconds)} summed over complete trials"])
     machine = invocations[-1].get("machine", {}) if invocations else {}
     if machine:
         rows.append(["machine", ", ".join(f"{k} {machine[k]}" for k in sorted(machine))])
-    lines += _table(["", ""], rows)
+    lines += markdown_table(["", ""], rows)
     if invocations:
         lines += ["Command line(s):", "", "```"]
         lines += [f"{shlex.join(map(str, i.get('command', [])))}    # started {i.get('started', '?')}, "
@@ -131,7 +131,7 @@ def header_lines(run: RunData, trial_seconds: float) -> list[str]:
         changed = sorted({k for i in invocations for k, v in i.get("packages", {}).items() if packages.get(k) != v})
         if packages:
             lines += ["Package versions (last invocation):", ""]
-            lines += _table(["package", "version"], [[k, str(packages[k])] for k in sorted(packages)])
+            lines += markdown_table(["package", "version"], [[k, str(packages[k])] for k in sorted(packages)])
         if changed:
             lines += [f"Package versions changed between invocations: {', '.join(changed)}.", ""]
     return lines
@@ -143,7 +143,7 @@ def completeness_lines(run: RunData) -> list[str]:
     for env in run.envs:
         counts = {b: (d, p) for e, b, d, p in run.cell_counts() if e == env}
         rows.append([f"`{env}`"] + [f"{counts[b][0]}/{counts[b][1]}" for b in run.baselines])
-    lines += _table(["env", *list(run.baselines)], rows)
+    lines += markdown_table(["env", *list(run.baselines)], rows)
     incomplete = [t for t in run.trials if t.status == "incomplete"]
     stale = [t for t in run.trials if t.status == "stale"]
     damaged = [t for t in run.trials if t.status == "damaged"]
@@ -174,7 +174,7 @@ def excluded_lines(run: RunData) -> list[str]:
         set_aside = [t for t in run.complete_trials(counted=False) if not t.counted and e.covers(t.env_id, t.seed)]
         rows.append([", ".join(map(str, e.seeds)), ", ".join(f"`{x}`" for x in e.envs) or "every env", e.reason,
                      str(len(set_aside))])
-    return [*lines, *_table(["seeds", "envs", "why", "complete trials set aside"], rows)]
+    return [*lines, *markdown_table(["seeds", "envs", "why", "complete trials set aside"], rows)]
 
 
 # ---- per env ------------------------------------------------------------------------------------
@@ -195,9 +195,9 @@ def env_lines(env: str, cells: list[CellSummary], figures: list[FigureResult],
     lines += ["Mean over seeds [95 % stratified-bootstrap CI]; rates are over the evaluation episodes; "
               "the final return is the evaluation's, the training return is the mean over the last "
               f"{FINAL_WINDOW} iterations' rollout episodes.", ""]
-    lines += _table(header, rows)
+    lines += markdown_table(header, rows)
     lines += ["Interquartile mean (IQM) [95 % CI]:", ""]
-    lines += _table(["baseline", "n"] + [label for _, label in TABLE_METRICS], iqm_rows)
+    lines += markdown_table(["baseline", "n"] + [label for _, label in TABLE_METRICS], iqm_rows)
     lines += poi_lines(cells)
     lines += diagnostic_lines(env, diagnostics, own)
     lines += variance_lines(env, variance)
@@ -231,7 +231,7 @@ def poi_lines(cells: list[CellSummary]) -> list[str]:
 
     rows = [[f"**{c.baseline}**"] + [x for k in POI_METRICS for x in (fmt_est(c.poi.get(k), "poi"), power(c, k))]
             for c in others]
-    return lines + _table(["baseline", "final success rate", "seeds/arm", "final return", "seeds/arm"], rows)
+    return lines + markdown_table(["baseline", "final success rate", "seeds/arm", "final return", "seeds/arm"], rows)
 
 
 def diagnostic_lines(env: str, diagnostics: pd.DataFrame | None,
@@ -247,14 +247,14 @@ def diagnostic_lines(env: str, diagnostics: pd.DataFrame | None,
     table = [[f"**{r['baseline']}**", f"{r['window']} ({r['iterations']})"]
              + [f"{r[c]:.2f}" if c == "advantage_frac_positive" else fmt(r[c], c)
                 for c, _ in shown] for _, r in rows.iterrows()]
-    lines += _table(["baseline", "iterations", *[label for _, label in shown]], table)
+    lines += markdown_table(["baseline", "iterations", *[label for _, label in shown]], table)
     for baseline, keys in (own or {}).items():
         mine = rows[rows["baseline"] == baseline]
         keys = {k: label for k, label in keys.items() if k in mine and mine[k].notna().any()}
         if mine.empty or not keys:
             continue
         lines += [f"Own diagnostics of **{baseline}**:", ""]
-        lines += _table(["iterations", *keys.values()],
+        lines += markdown_table(["iterations", *keys.values()],
                         [[f"{r['window']} ({r['iterations']})", *(_fmt_g(r[k]) for k in keys)]
                          for _, r in mine.iterrows()])
     return lines
@@ -274,7 +274,7 @@ def variance_lines(env: str, frame: pd.DataFrame | None) -> list[str]:
               f"{_ratio(r['first_ratio'])} ({r['first_seeds_above_1']} > 1; it. {r['first_iterations']})",
               f"{_ratio(r['last_ratio'])} ({r['last_seeds_above_1']} > 1; it. {r['last_iterations']})",
               f"*{r['status']}*" if r["status"] == INFLATING else str(r["status"])] for _, r in rows.iterrows()]
-    return lines + _table(["baseline", "n", "first third", "last third", "status"], table)
+    return lines + markdown_table(["baseline", "n", "first third", "last third", "status"], table)
 
 
 def _ratio(x: float) -> str:
@@ -290,7 +290,7 @@ def aggregate_lines(aggregates: list[Aggregate], n_envs: int) -> list[str]:
              "on every env):", ""]
     rows = [[f"**{a.baseline}**", str(a.n_runs), fmt_est(a.mean, "success_rate"), fmt_est(a.iqm, "success_rate")]
             for a in aggregates]
-    return lines + _table(["baseline", "seeds", "mean [95 % CI]", "IQM [95 % CI]"], rows)
+    return lines + markdown_table(["baseline", "seeds", "mean [95 % CI]", "IQM [95 % CI]"], rows)
 
 
 def claim_lines(checks: list[ClaimCheck]) -> list[str]:
@@ -311,7 +311,7 @@ def claim_lines(checks: list[ClaimCheck]) -> list[str]:
              "if the mean stayed (both: half-width ∝ 1/√n); ✓ when this grid has them.", ""]
     rows = [[c.id, f"`{c.env}`", c.claim, c.source, c.paper, c.ours, c.n, f"**{c.verdict}**", c.decide_at]
             for c in checks]
-    lines += _table(["claim", "env", "paper's words", "where", "paper", "ours [95 % CI]", "seeds", "verdict",
+    lines += markdown_table(["claim", "env", "paper's words", "where", "paper", "ours [95 % CI]", "seeds", "verdict",
                      "seeds to decide"], rows)
     lines += [f"- `{c.id}`: {c.sentence}" for c in checks] + [""]
     return lines

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from pgbaselines.envs.atomic_io import atomic_write_bytes
+from pgbaselines.core.atomic_io import atomic_write_bytes
 
 BASELINE_COLORS: dict[str, str] = {
     "vpi": "#d62728",  # red: plain PPO (paper: "w/o OC")

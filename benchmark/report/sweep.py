@@ -16,7 +16,7 @@ import numpy as np
 
 from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.load import RunData
-from pgbaselines.report.markdown import _table, fmt_est
+from pgbaselines.report.markdown import fmt_est, markdown_table
 from pgbaselines.report.stats import Estimate
 from pgbaselines.report.style import new_figure, palette, save_figure, style_axes
 
@@ -107,7 +107,7 @@ def sweep_lines(run: RunData, cells: list[CellSummary], fig_dir: Path) -> list[s
     """The sweep section (empty for an experiment without ``[sweep]``)."""
     if "sweep" not in run.document:
         return []
-    from pgbaselines.envs.config_tools import ConfigError
+    from pgbaselines.core.config_tools import ConfigError
     from pgbaselines.run.config import experiment_from_document
     from pgbaselines.run.sweep import sweep_points, without_sweep
 
@@ -130,7 +130,8 @@ def sweep_lines(run: RunData, cells: list[CellSummary], fig_dir: Path) -> list[s
             table.append([f"`{r['env']}`", f"**{r['base']}**", repr(r["value"]) + (" (own)" if r["own"] else ""),
                           f"`{r['name']}`", n, _fmt(cell.mean.get("success_rate") if cell else None, "success_rate"),
                           _fmt(cell.mean.get("final_return") if cell else None, "final_return")])
-        lines += _table(["env", "baseline", key, "grid entry", "n", "final success rate", "final return"], table)
+        header = ["env", "baseline", key, "grid entry", "n", "final success rate", "final return"]
+        lines += markdown_table(header, table)
         try:
             name = _figure(run, key, rows, fig_dir)
         except Exception as err:  # the report is still written, and says what went wrong

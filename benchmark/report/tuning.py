@@ -17,12 +17,12 @@ import numpy as np
 import pandas as pd
 from matplotlib.ticker import MaxNLocator
 
-from pgbaselines.envs.atomic_io import atomic_write_bytes, remove_file
-from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.envs.limits import load_json
+from pgbaselines.core.atomic_io import atomic_write_bytes, remove_file
+from pgbaselines.core.config_tools import ConfigError
+from pgbaselines.core.limits import load_json
 from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.load import RunData
-from pgbaselines.report.markdown import _table, _wall_time, fmt_est
+from pgbaselines.report.markdown import fmt_est, markdown_table, wall_time
 from pgbaselines.report.power import needed_text, seeds_needed
 from pgbaselines.report.stats import probability_of_improvement
 from pgbaselines.report.style import new_figure, palette, save_figure, style_axes
@@ -126,7 +126,7 @@ def _tuning_invocations(tuned: dict[str, Any]) -> list[str]:
         return []
     if not invocations:
         return []
-    return ["Tuning command(s), " + _wall_time(invocations) + ":", "", "```",
+    return ["Tuning command(s), " + wall_time(invocations) + ":", "", "```",
             *[" ".join(map(str, i.get("command", []))) for i in invocations], "```", ""]
 
 
@@ -176,7 +176,7 @@ def tuning_lines(run: RunData, cells: list[CellSummary], out: Path, fig_dir: Pat
         header = ["baseline", "n (default/tuned)"]
         for _, label in METRICS:
             header += [f"default {label}", f"tuned {label}", f"P(tuned > default), {label}", "seeds/arm"]
-        lines += _table([*header, "tuning objective: defaults → best", "tuned settings"], rows)
+        lines += markdown_table([*header, "tuning objective: defaults → best", "tuned settings"], rows)
         for title, draw, why in (
             ("Optimisation history", lambda env=env, names=names: _history(env, trials, names, str(
                 tuned.get("metric")), fig_dir) if trials is not None else None, why_trials),

@@ -34,7 +34,7 @@ def cell_settings(experiment: Any, env_id: str, name: str) -> tuple[dict[str, An
 
 def check_cell_tables(cells: Mapping[str, Any], envs: tuple[str, ...], baselines: tuple[str, ...]) -> None:
     """The shape of ``[cell]``: env ids and baseline names of the grid, tables of keys."""
-    from pgbaselines.envs.config_tools import ConfigError
+    from pgbaselines.core.config_tools import ConfigError
 
     for env_id, row in cells.items():
         if env_id not in envs:
@@ -55,7 +55,7 @@ def check_cell_tables(cells: Mapping[str, Any], envs: tuple[str, ...], baselines
 def check_cell_settings(experiment: Any) -> None:
     """Build every cell's PPO and baseline config once, so that a bad key in a baseline's ``ppo``
     or in a ``[cell]`` fails at load time with its own name (not at the first trial)."""
-    from pgbaselines.envs.config_tools import ConfigError, build_config
+    from pgbaselines.core.config_tools import ConfigError, build_config
     from pgbaselines.run.trial_config import PPOConfig, registered_baseline, without_alias
 
     for name, section in experiment.baseline.items():
@@ -85,7 +85,7 @@ def _check_keys(values: Mapping[str, Any], cls: type, where: str) -> None:
     import dataclasses
     import typing
 
-    from pgbaselines.envs.config_tools import ConfigError, check_field_value
+    from pgbaselines.core.config_tools import ConfigError, check_field_value
 
     fields = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(values) - fields)

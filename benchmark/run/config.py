@@ -48,9 +48,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pgbaselines.core.config_tools import ConfigError, build_config, parse_value
+from pgbaselines.core.limits import load_toml
 from pgbaselines.envs import check_env_id
-from pgbaselines.envs.config_tools import ConfigError, build_config, parse_value
-from pgbaselines.envs.limits import load_toml
 from pgbaselines.run.cells import CELL_KEY, cell_settings, check_cell_settings, check_cell_tables
 from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY, parse_claims, parse_excluded
 from pgbaselines.run.sweep import SWEEP_KEY, experiment_with_sweep

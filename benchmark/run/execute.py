@@ -13,7 +13,7 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-from pgbaselines.envs.atomic_io import exit_with_parent, output_root
+from pgbaselines.core.atomic_io import exit_with_parent, output_root
 from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.store import RunStore, atomic_write_text
 

@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from pgbaselines.envs.atomic_io import atomic_write_text
+from pgbaselines.core.atomic_io import atomic_write_text
 
 
 def _nan_to_none(value: Any) -> Any:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
 from pgbaselines.run.config import Experiment, TrialConfig
 

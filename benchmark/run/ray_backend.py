@@ -15,14 +15,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.execute import execute_unit
 
 MAX_RETRIES = 2  # a worker that dies (node loss, OOM kill) is retried; the trial restarts from scratch
 
 
-def _import_ray() -> Any:
+def import_ray() -> Any:
     try:
         import ray
     except ImportError:
@@ -34,7 +34,7 @@ def _import_ray() -> Any:
 
 def ensure_ray(address: str | None, num_cpus: int | None = None) -> Any:
     """Connect to ``address`` (a running cluster) or start a local Ray instance."""
-    ray = _import_ray()
+    ray = import_ray()
     if not ray.is_initialized():
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
         if address:

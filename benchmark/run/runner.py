@@ -25,8 +25,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from pgbaselines.baselines import Baseline
-from pgbaselines.envs.atomic_io import output_root, remove_tree
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.atomic_io import output_root, remove_tree
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import Experiment, TrialConfig
 from pgbaselines.run.execute import execute_unit, work_units, worker_init
 from pgbaselines.run.processes import terminate_pool, workers_ignore_sigint

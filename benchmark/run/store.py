@@ -40,7 +40,7 @@ from typing import Any
 
 import tomli_w
 
-from pgbaselines.envs.atomic_io import (
+from pgbaselines.core.atomic_io import (
     append_text,
     atomic_write_text,
     locked_file,
@@ -53,9 +53,9 @@ from pgbaselines.envs.atomic_io import (
 )
 
 # the suite's one atomic write (fsync'ed, umask mode); atomic_write_bytes is re-exported for the report
-from pgbaselines.envs.atomic_io import atomic_write_bytes as atomic_write_bytes
-from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.envs.limits import load_json
+from pgbaselines.core.atomic_io import atomic_write_bytes as atomic_write_bytes
+from pgbaselines.core.config_tools import ConfigError
+from pgbaselines.core.limits import load_json
 from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
 from pgbaselines.run.config import BOOTSTRAP_REPS_KEY, Experiment, TrialConfig
 from pgbaselines.run.json_files import atomic_write_json as atomic_write_json

@@ -26,7 +26,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from pgbaselines.envs.config_tools import ConfigError, build_config
+from pgbaselines.core.config_tools import ConfigError, build_config
 from pgbaselines.run.cells import PPO_KEY
 from pgbaselines.run.trial_config import ALIAS_KEY, PPOConfig, check_name, registered_baseline, without_alias
 

@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict
+from pgbaselines.core.config_tools import ConfigError, build_config, config_to_dict
 from pgbaselines.envs.seeding import ENV_SEEDING_SCHEMES
 from pgbaselines.run.json_files import content_digest
 

@@ -14,8 +14,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.envs.limits import MAX_CSV_BYTES, MAX_CSV_COLUMNS, MAX_CSV_ROWS, load_json
+from pgbaselines.core.config_tools import ConfigError
+from pgbaselines.core.limits import MAX_CSV_BYTES, MAX_CSV_COLUMNS, MAX_CSV_ROWS, load_json
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
 from pgbaselines.run.trial_config import trial_digest
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 
 _TEXT = ("source", "tune_dir", "storage", "metric", "pruner")
 _COUNTS = ("trials", "iterations")

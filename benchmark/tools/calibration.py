@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from pgbaselines.envs.atomic_io import make_folder
-from pgbaselines.envs.config_tools import build_config
-from pgbaselines.envs.limits import load_json, load_toml
+from pgbaselines.core.atomic_io import make_folder
+from pgbaselines.core.config_tools import build_config
+from pgbaselines.core.limits import load_json, load_toml
 from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
 from pgbaselines.run.config import ConfigError, experiment_from_document, load_document
 from pgbaselines.run.store import atomic_write_json, atomic_write_text, write_csv

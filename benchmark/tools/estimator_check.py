@@ -49,7 +49,7 @@ from pgbaselines.baselines.estimators import (
     EstimatorVariants,
     PolicyAtTheta,
 )
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.store import atomic_write_text
 
 W0 = np.array([[0.3, -0.2], [0.1, 0.4]])

@@ -12,7 +12,7 @@ from typing import Annotated
 
 import typer
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 
 
 def tune_command(

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from pgbaselines.envs.atomic_io import make_folder, remove_tree
+from pgbaselines.core.atomic_io import make_folder, remove_tree
 from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.store import atomic_write_json, atomic_write_text, env_slug, expected_eval_rows, package_versions
 from pgbaselines.tune.plan import StudyCell, TuningPlan, tuning_trial

@@ -13,7 +13,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from pgbaselines.envs.config_tools import ConfigError, build_config, config_to_dict
+from pgbaselines.core.config_tools import ConfigError, build_config, config_to_dict
 from pgbaselines.envs.seeding import copy_seeds
 from pgbaselines.run.config import Experiment, PPOConfig, TrialConfig
 from pgbaselines.run.store import env_slug

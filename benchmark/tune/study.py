@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from pgbaselines.envs.atomic_io import exit_with_parent
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.atomic_io import exit_with_parent
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.processes import workers_ignore_sigint
 from pgbaselines.tune.objective import Objective, evaluations_per_run
 from pgbaselines.tune.plan import StudyCell, TuningPlan, tuning_trial

@@ -21,7 +21,7 @@ from typing import Any
 
 import tomli_w
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.cells import CELL_KEY, PPO_KEY
 from pgbaselines.run.config import ALIAS_KEY, check_name, experiment_from_document
 from pgbaselines.run.store import atomic_write_text, write_csv

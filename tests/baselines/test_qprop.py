@@ -21,7 +21,7 @@ from pgbaselines.baselines.qprop import (
     taylor_control_variate,
     td_targets,
 )
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 
 TINY = dict(n_steps=32, batch_size=32, n_epochs=2, seed=5, device="cpu")
 

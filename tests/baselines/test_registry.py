@@ -12,7 +12,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from pgbaselines import BaselinePPO
 from pgbaselines.baselines import Baseline, available_baselines, make_baseline, register_baseline
 from pgbaselines.baselines import registry as registry_module
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 
 
 def test_builtin_vpi_is_discovered():

@@ -17,7 +17,7 @@ from pgbaselines.baselines.stein import (
     stein_reparam_term,
     stein_sample_gradients,
 )
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 
 TINY = dict(n_steps=32, batch_size=32, n_epochs=2, seed=3, device="cpu")
 

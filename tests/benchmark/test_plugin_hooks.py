@@ -122,7 +122,7 @@ def test_a_package_adds_a_command_through_the_entry_point_group(tmp_path: Path, 
 
     module = tmp_path / "ext_commands_pkg.py"
     module.write_text(
-        "from pgbaselines.envs.config_tools import ConfigError\n"
+        "from pgbaselines.core.config_tools import ConfigError\n"
         "def hello(name: str) -> None:\n"
         "    if name == 'bad':\n"
         "        raise ConfigError('name: bad is not allowed; any other name is')\n"

@@ -8,9 +8,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs import make_env
 from pgbaselines.envs.car_nav import CAR_NAV_ID, CarNavConfig, CarNavEnv
-from pgbaselines.envs.config_tools import ConfigError
 
 STOP = np.array([2 * 0.8 / 2.8 - 1.0, 0.0], dtype=np.float32)  # commanded v ≈ 0, ω = 0
 

@@ -14,8 +14,8 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import pgbaselines.envs as envs
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.base import INFO_KEYS
-from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.highway_nav import HighwayNavEnv
 from pgbaselines.envs.highway_scene import HALF_DIAGONAL, HALF_WIDTH, HIGHWAY_NAV_ID, HighwayNavConfig
 from pgbaselines.envs.task_spec import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE

@@ -8,8 +8,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs import make_env
-from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.quad_trap import QUAD_TRAP_ID, QuadTrapConfig, QuadTrapEnv
 
 M, L, I_YY, CDV, CDPSI, G, DT = 1.25, 0.3, 0.125, 0.25, 0.02255, 9.81, 0.05

@@ -15,9 +15,9 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import pgbaselines.envs as envs
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs import ENV_IDS, make_env, make_vec, task_spec_of
 from pgbaselines.envs.car_nav import CAR_NAV_ID
-from pgbaselines.envs.config_tools import ConfigError
 from pgbaselines.envs.quad_trap import QUAD_TRAP_ID
 
 OURS = (CAR_NAV_ID, QUAD_TRAP_ID)

@@ -15,7 +15,7 @@ from pgbaselines.baselines.oc.dataset import build_dataset
 from pgbaselines.baselines.oc.pipeline import build, build_value_function, value_config
 from pgbaselines.baselines.oc.problem import problem_from_task
 from pgbaselines.baselines.oc.selection import select_model
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 
 MICRO = {"n_starts": 6, "terminal_samples": 50, "steps": 200, "n_workers": 1, "progress": False, "horizon": 25}
 

@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from pgbaselines.baselines.oc.selection import select_model
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.task_spec import StateComponent
 
 

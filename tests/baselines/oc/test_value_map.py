@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("pgbaselines.envs.car_nav")
 
 from pgbaselines.baselines.oc.commands import oc_value_command
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 
 
 def test_oc_value_command_writes_plots(tmp_path):

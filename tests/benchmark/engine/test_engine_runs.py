@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import TrialConfig, experiment_from_document, load_experiment
 from pgbaselines.run.execute import work_units
 from pgbaselines.run.json_files import content_digest

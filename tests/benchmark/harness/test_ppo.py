@@ -10,7 +10,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from pgbaselines import BaselinePPO
 from pgbaselines.baselines import Baseline, Minibatch, Rollout, compute_gae
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 
 TINY = dict(n_steps=32, batch_size=16, n_epochs=2, seed=7, device="cpu")
 

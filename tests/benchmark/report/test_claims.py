@@ -14,7 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from pgbaselines.cli import app
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.report.claims import check_claim, check_claims
 from pgbaselines.report.load import RunData, TrialData
 from pgbaselines.report.power import _poi_of_counts, power_at, seeds_needed

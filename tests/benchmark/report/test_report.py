@@ -242,15 +242,15 @@ def test_oc_run_draws_the_value_heatmap(oc_run: tuple[Path, Path]):
 
 
 def test_wall_time_counts_interrupted_invocations_up_to_their_last_trial():
-    from pgbaselines.report.markdown import _invocation_timing, _wall_time
+    from pgbaselines.report.markdown import _invocation_timing, wall_time
 
     finished = {"wall_seconds": 600.0, "trials_run": 4}
     interrupted = {"wall_seconds_so_far": 300.0, "trials_done": 2}
     untimed: dict[str, float] = {}
-    assert _wall_time([finished]) == "10.0 min over 1 invocation(s)"
-    assert _wall_time([interrupted, finished]) == (
+    assert wall_time([finished]) == "10.0 min over 1 invocation(s)"
+    assert wall_time([interrupted, finished]) == (
         "15.0 min over 2 invocation(s) (1 interrupted, counted up to its last finished trial)")
-    assert _wall_time([untimed, finished]) == "10.0 min over 2 invocation(s) (1 interrupted and not timed, not counted)"
+    assert wall_time([untimed, finished]) == "10.0 min over 2 invocation(s) (1 interrupted and not timed, not counted)"
     assert _invocation_timing(finished) == "ran 10.0 min, 4 trial(s)"
     assert _invocation_timing(interrupted) == "interrupted after 5.0 min, 2 trial(s) finished"
     assert _invocation_timing(untimed) == "interrupted, not timed"

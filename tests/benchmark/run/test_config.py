@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from pgbaselines.baselines import NoConfig
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import (
     TrialConfig,
     apply_overrides,

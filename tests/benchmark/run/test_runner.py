@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import experiment_from_document
 from pgbaselines.run.runner import run_experiment
 from pgbaselines.run.store import RunStore

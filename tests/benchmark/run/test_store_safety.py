@@ -14,7 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from pgbaselines.cli import app
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import experiment_from_document
 from pgbaselines.run.runner import run_experiment
 from pgbaselines.run.store import HOLDER_NAME, RunLock, atomic_write_text

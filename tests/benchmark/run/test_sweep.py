@@ -6,7 +6,7 @@ import pytest
 import tomli_w
 from rich.console import Console
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import experiment_from_document
 from pgbaselines.run.runner import run_experiment
 from pgbaselines.run.sweep import sweep_points, without_sweep

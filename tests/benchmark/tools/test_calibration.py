@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from pgbaselines.cli import app
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.tools.calibration import (
     EnvTarget,
     calibrate,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.tools import estimator_check as ec
 
 UNBIASED = [

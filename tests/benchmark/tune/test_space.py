@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import experiment_from_document
 from pgbaselines.tune.plan import make_plan, tuning_trial
 

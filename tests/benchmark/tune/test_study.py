@@ -14,7 +14,7 @@ import pytest
 import tomli_w
 from optuna.trial import TrialState
 
-from pgbaselines.envs.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import experiment_from_document
 from pgbaselines.tune import study as studies
 from pgbaselines.tune.plan import make_plan

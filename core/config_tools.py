@@ -1,7 +1,7 @@
 """Strict construction of frozen config dataclasses, shared by every layer of the suite.
 
-This lives in ``envs`` because it is the bottom layer: ``baselines`` and ``benchmark`` import it,
-it imports nothing of ours. Unknown keys and values of the wrong type are errors that name the
+This lives in ``core``, the floor below ``envs``: every layer imports it, it imports nothing of
+ours. Unknown keys and values of the wrong type are errors that name the
 key and the valid choices, so that a typo in an experiment file never runs silently.
 """
 
@@ -14,7 +14,7 @@ import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar, get_args, get_origin
 
-from pgbaselines.envs.errors import ConfigError as ConfigError
+from pgbaselines.core.errors import ConfigError as ConfigError
 
 T = TypeVar("T")
 
@@ -148,7 +148,7 @@ def parse_value(text: str) -> Any:
     """A ``--set`` value: TOML syntax (numbers, booleans, lists, quoted strings) or a bare string."""
     import tomllib
 
-    from pgbaselines.envs.limits import check_value
+    from pgbaselines.core.limits import check_value
 
     try:
         value = tomllib.loads(f"v = {text}")["v"]

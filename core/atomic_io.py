@@ -4,9 +4,8 @@ through a symbolic link, and never from a worker whose parent died.
 Used by the run store (``pgbaselines.run.store``: config.json, result.json, CSVs, the lock),
 the report, tuning and calibration outputs, figures and the OC cache
 (``pgbaselines.baselines.oc.cache``: one folder per entry); ``tests/test_layout.py`` fails if
-other code writes files another way. It lives in ``envs`` for the reason ``config_tools`` does:
-``envs`` is the bottom layer, which both ``baselines`` and ``benchmark`` import and which
-imports nothing of theirs, so this is the one place both layers can share.
+other code writes files another way. It lives in ``core``, the floor below ``envs`` that every
+layer imports and that imports none of them.
 
 Atomic: the new content goes into a temporary file (or folder) in the destination's own folder —
 the same file system, so ``os.replace`` is one atomic rename — is flushed and fsync'ed, gets the
@@ -43,7 +42,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from pgbaselines.envs.errors import ConfigError
+from pgbaselines.core.errors import ConfigError
 
 _roots: list[str] = []
 _parent: int | None = None

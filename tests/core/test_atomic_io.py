@@ -1,4 +1,4 @@
-"""The one atomic write (envs/atomic_io.py) of the run store and the OC cache."""
+"""The one atomic write (core/atomic_io.py) of the run store and the OC cache."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from pgbaselines.envs.atomic_io import atomic_folder, atomic_write_bytes, atomic_write_text, replaced_folder
+from pgbaselines.core.atomic_io import atomic_folder, atomic_write_bytes, atomic_write_text, replaced_folder
 
 
 @pytest.fixture

@@ -18,7 +18,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from pgbaselines.envs.errors import ConfigError
+from pgbaselines.core.errors import ConfigError
 
 MAX_TEXT_BYTES = 16 * 2**20  # a JSON or TOML file [bytes]
 MAX_CSV_BYTES = 256 * 2**20  # a CSV file [bytes]
