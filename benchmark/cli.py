@@ -216,7 +216,7 @@ def calibrate_command(
     """Calibrate a task's open choices against the control arm (plain PPO): probe every candidate,
     train the control arm on those meeting the precondition, pick by the plan's rule, report all."""
     from pgbaselines.run.runner import default_workers
-    from pgbaselines.run.store import git_revision
+    from pgbaselines.run.store import git_revision, portable_command
     from pgbaselines.tools.calibration import calibrate, load_plan, write_calibration_report
 
     n_workers = workers if workers is not None else default_workers()
@@ -227,7 +227,7 @@ def calibrate_command(
     with output_root(out, *([report] if report else [])):  # no write below them goes through a link
         rows = calibrate(p, out, n_workers, names, train=not probe_only)
         path = write_calibration_report(p, rows, report or out / "report", git_revision(),
-                                        " ".join(["pgbaselines", *sys.argv[1:]]))
+                                        portable_command(["pgbaselines", *sys.argv[1:]], out))
     for r in rows:
         print(f"{r['candidate']:<24} random goal {r.get('random_goal', float('nan')):.3f} trap "
               f"{r.get('random_trap', float('nan')):.3f} | {r['precondition']:<28} | seeds {r['seeds_done']} "

@@ -7,7 +7,6 @@ stamps are written, so the same run folder always renders to the same bytes.
 from __future__ import annotations
 
 import math
-import shlex
 from collections.abc import Mapping
 from typing import Any
 
@@ -23,6 +22,7 @@ from pgbaselines.report.power import LADDER, STUDIES, TARGET_POWER, needed_text
 from pgbaselines.report.stats import Estimate
 from pgbaselines.report.variance import INFLATING, inflating
 from pgbaselines.run.claims import RATE_HALF_WIDTH
+from pgbaselines.run.store import portable_command
 
 TABLE_METRICS = (
     ("success_rate", "success"), ("trap_rate", "trap"), ("collision_rate", "collision"),
@@ -123,8 +123,8 @@ def header_lines(run: RunData, trial_seconds: float) -> list[str]:
         rows.append(["machine", ", ".join(f"{k} {machine[k]}" for k in sorted(machine))])
     lines += markdown_table(["", ""], rows)
     if invocations:
-        lines += ["Command line(s):", "", "```"]
-        lines += [f"{shlex.join(map(str, i.get('command', [])))}    # started {i.get('started', '?')}, "
+        lines += ["Command line(s) (`RUN`: the run folder; other paths relative to the repository):", "", "```"]
+        lines += [f"{portable_command(i.get('command', []), run.run_dir)}    # started {i.get('started', '?')}, "
                   + _invocation_timing(i) for i in invocations]
         lines += ["```", ""]
         packages = invocations[-1].get("packages", {})

@@ -26,7 +26,7 @@ from pgbaselines.report.markdown import fmt_est, markdown_table, wall_time
 from pgbaselines.report.power import needed_text, seeds_needed
 from pgbaselines.report.stats import probability_of_improvement
 from pgbaselines.report.style import new_figure, palette, save_figure, style_axes
-from pgbaselines.run.store import env_slug
+from pgbaselines.run.store import env_slug, portable_command
 
 METRICS = (("success_rate", "final success rate"), ("final_return", "final return"))
 NOTHING = ("no counted trials, or (importances) fewer than 2 complete trials per study or an objective that did "
@@ -119,15 +119,16 @@ def _settings(run: RunData, env: str, tuned_name: str) -> str:
 
 
 def _tuning_invocations(tuned: dict[str, Any]) -> list[str]:
+    tune_dir = Path(str(tuned.get("tune_dir", "")))
     try:
-        info = load_json(Path(str(tuned.get("tune_dir", ""))) / "run.json")
+        info = load_json(tune_dir / "run.json")
         invocations = [i for i in info.get("invocations", []) if isinstance(i, dict)]
     except (OSError, ConfigError, AttributeError, TypeError):
         return []
     if not invocations:
         return []
-    return ["Tuning command(s), " + wall_time(invocations) + ":", "", "```",
-            *[" ".join(map(str, i.get("command", []))) for i in invocations], "```", ""]
+    return ["Tuning command(s), " + wall_time(invocations) + " (`RUN`: the tuning folder):", "", "```",
+            *[portable_command(i.get("command", []), tune_dir) for i in invocations], "```", ""]
 
 
 def tuning_lines(run: RunData, cells: list[CellSummary], out: Path, fig_dir: Path, reps: int, seed: int) -> list[str]:

@@ -299,7 +299,7 @@ def write_calibration_report(plan: CalibrationPlan, rows: list[dict[str, Any]], 
              f"Control arm: `{plan.control}` of experiment `{plan.experiment}` (its budget and PPO settings), "
              f"seeds {', '.join(map(str, plan.seeds))}; random-policy probe over {plan.random_episodes} episodes "
              "of the untrained policy (same network, log σ and observation normalisation).", "",
-             f"Made by `{command}` at revision `{revision}`.", "",
+             f"Made by `{command}` at revision `{revision}` (`RUN`: the calibration folder).", "",
              "**Rule.** Among the candidates of an env that meet the probe's precondition, have every seed "
              "trained and are not ablations, pick the one whose mean final evaluation (deterministic policy) "
              "minimises |success − target success| + |trap − target trap|; ties go to the first listed. "

@@ -302,3 +302,17 @@ def test_a_claim_reads_a_figure_the_oc_trials_recorded(oc_run: tuple[Path, Path]
     copy = _with_tables(folder, tmp_path / "claims", {"claim": [claim]})
     text = write_report(copy, reps=REPS, maps=False).read_text()
     assert "1 agrees, 0 disagrees, 0 inconclusive" in text and "the same in all 1 trial(s)" in text
+
+
+def test_report_names_no_machine_path_in_its_command_lines(run_dir: Path, tmp_path: Path):
+    import json
+
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy, ignore=shutil.ignore_patterns("report"))
+    info = json.loads((copy / "run.json").read_text())
+    info["invocations"][0]["command"] = ["/usr/local/bin/pgbaselines", "run", "tiny", "--out", str(copy), "--set",
+                                         f"tuned={copy.parent / 'tune' / 'tuned.toml'}"]
+    (copy / "run.json").write_text(json.dumps(info))
+    text = write_report(copy, reps=REPS).read_text()
+    assert "pgbaselines run tiny --out RUN --set tuned=RUN/../tune/tuned.toml    # started" in text
+    assert str(tmp_path) not in text and "/usr/local" not in text
