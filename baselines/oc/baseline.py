@@ -37,7 +37,7 @@ from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, compu
 from pgbaselines.baselines.figures import BaselineFigure, FigureRequest
 from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, ValueConfig
 from pgbaselines.baselines.oc.fit import ValueFunction
-from pgbaselines.baselines.oc.pipeline import build, build_value_function, prepare
+from pgbaselines.baselines.oc.pipeline import build_or_load, build_value_function, problem_and_key
 from pgbaselines.baselines.registry import register_baseline
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
@@ -106,7 +106,7 @@ class OptimalControlBaseline(Baseline):
             return {}
         cfg = config.value_config()
         cfg = dataclasses.replace(cfg, dataset=dataclasses.replace(cfg.dataset, n_workers=max(1, workers)))
-        b = build(task_spec, cfg)
+        b = build_or_load(task_spec, cfg)
         _check_acceptance(config, task_spec, b.stats)
         return {"model": b.choice.model.name, "cache_key": b.key, "cache_hit": b.stats.get("cache_hit"),
                 "seconds": round(float(b.stats.get("wall_time", 0.0)), 1)}
@@ -134,7 +134,7 @@ class OptimalControlBaseline(Baseline):
 
     def build(self, ctx: BaselineContext) -> None:
         cfg = self.config.value_config()
-        _, _, key = prepare(ctx.task_spec, cfg)  # model selection and problem checks, no solving
+        _, _, key = problem_and_key(ctx.task_spec, cfg)  # model selection and problem checks, no solving
         if self.value is not None and self.cache_key == key:
             self.value.attach_task(ctx.task_spec)
             return  # restored by load_state_dict (a reloaded model never solves)
@@ -146,7 +146,7 @@ class OptimalControlBaseline(Baseline):
     def _ensure_value(self) -> ValueFunction:
         if self.value is None:
             assert self.ctx is not None, "setup() first"
-            b = build(self.ctx.task_spec, self.config.value_config())
+            b = build_or_load(self.ctx.task_spec, self.config.value_config())
             _check_acceptance(self.config, self.ctx.task_spec, b.stats)
             self.value, self.stats, self.cache_key = b.value, b.stats, b.key
         return self.value

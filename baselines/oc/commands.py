@@ -68,7 +68,7 @@ def oc_value(
 def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path, as_json: bool = False) -> dict[str, Any]:
     """Build/load V_oc for ``env_id``, print its stats, write ``value_heatmap.png``,
     ``mpc_trajectories.png`` and ``stats.json`` into ``out_dir``."""
-    from pgbaselines.baselines.oc.pipeline import build
+    from pgbaselines.baselines.oc.pipeline import build_or_load
 
     task = _task(env_id)
     overrides = dict(overrides)
@@ -77,7 +77,7 @@ def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path, as_j
         value = plot.get(key, low)
         if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
             raise ConfigError(f"--set {key} must be an integer in [{low}, {high}], got {value!r}")
-    b = build(task, overrides)
+    b = build_or_load(task, overrides)
     out_dir = Path(out_dir)
     make_folder(out_dir)
     with output_root(out_dir):  # no write below --out goes through a link
@@ -201,7 +201,7 @@ def oc_perf_table(env_ids: list[str]) -> list[dict[str, Any]]:
     times; the solvers' CPU time and the machine's load average beside them, since other jobs on
     the 2 cores change the wall-clock speed-up."""
     from pgbaselines.baselines.oc.dataset import build_dataset
-    from pgbaselines.baselines.oc.pipeline import build, prepare, value_config
+    from pgbaselines.baselines.oc.pipeline import build_or_load, problem_and_key, value_config
 
     rows = []
     for env_id in env_ids:
@@ -210,16 +210,16 @@ def oc_perf_table(env_ids: list[str]) -> list[dict[str, Any]]:
             tmp = Path(tmp_name)
             base = {"cache_dir": str(tmp), "progress": False}
             t0 = time.perf_counter()
-            full = build(task, {**base, "n_workers": 2})
+            full = build_or_load(task, {**base, "n_workers": 2})
             t_full = time.perf_counter() - t0
             t0 = time.perf_counter()
-            hit = build(task, {**base, "n_workers": 2})
+            hit = build_or_load(task, {**base, "n_workers": 2})
             t_hit = time.perf_counter() - t0
             assert hit.stats["cache_hit"]
             timings = {}
             for name, over in (("1w_cold", {"n_workers": 1}), ("2w_warm", {"n_workers": 2, "warm_start": True})):
                 cfg = value_config({**base, **over})
-                _, spec, _ = prepare(task, cfg)
+                _, spec, _ = problem_and_key(task, cfg)
                 t0 = time.perf_counter()
                 ds = build_dataset(task, spec, cfg.oc, cfg.dataset)
                 timings[name] = (time.perf_counter() - t0, ds.stats)

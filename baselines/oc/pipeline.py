@@ -82,7 +82,7 @@ def resolve(task: TaskSpec | None, cfg: ValueConfig) -> tuple[ValueConfig, Model
     return dataclasses.replace(cfg, oc=resolve_solver(cfg.oc, choice.model.name)), choice
 
 
-def prepare(task: TaskSpec | None, cfg: ValueConfig) -> tuple[ModelChoice, ProblemSpec, str]:
+def problem_and_key(task: TaskSpec | None, cfg: ValueConfig) -> tuple[ModelChoice, ProblemSpec, str]:
     """Validate and resolve everything that needs no solving: model, problem, cache key."""
     cfg, choice = resolve(task, cfg)
     assert task is not None
@@ -90,11 +90,11 @@ def prepare(task: TaskSpec | None, cfg: ValueConfig) -> tuple[ModelChoice, Probl
     return choice, spec, cache.cache_key(task, cfg)
 
 
-def build(task: TaskSpec | None, config: Mapping[str, Any] | ValueConfig | None = None) -> OCBuild:
+def build_or_load(task: TaskSpec | None, config: Mapping[str, Any] | ValueConfig | None = None) -> OCBuild:
     """Build V_oc for ``task`` or load it from the cache."""
     t0 = time.perf_counter()
     cfg = value_config(config)
-    choice, spec, key = prepare(task, cfg)
+    choice, spec, key = problem_and_key(task, cfg)
     assert task is not None
     cfg, _ = resolve(task, cfg)  # the key above is of this resolved config
     root = cache.cache_root(cfg.cache_dir)
@@ -155,5 +155,5 @@ def build_value_function(task_spec: TaskSpec | None, config: Mapping[str, Any] |
     """V_oc for ``task_spec`` (built or loaded) and its stats: dataset size, starts, solve success
     rate, solve time median/p90 [s], infeasible counts, fit validation RMSE, wall time [s],
     cache key, cache hit."""
-    b = build(task_spec, config)
+    b = build_or_load(task_spec, config)
     return b.value, b.stats

@@ -59,10 +59,10 @@ Candidates = tuple[tuple[str, dict[str, Any]], ...]
 def sweep(task: TaskSpec, cfg: ValueConfig,
           candidates: Candidates = CANDIDATES) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """(one row per candidate with every figure, the dataset's facts) on one dataset of ``task``."""
-    from pgbaselines.baselines.oc.pipeline import acceptance_inputs, prepare, resolve
+    from pgbaselines.baselines.oc.pipeline import acceptance_inputs, problem_and_key, resolve
 
     cfg, _ = resolve(task, cfg)
-    choice, spec, _ = prepare(task, cfg)
+    choice, spec, _ = problem_and_key(task, cfg)
     t0 = time.perf_counter()
     ds = build_dataset(task, spec, cfg.oc, cfg.dataset)
     paths = start_paths(task, spec, cfg.oc, cfg.dataset, choice.model.state_names)

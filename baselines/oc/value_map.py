@@ -116,7 +116,7 @@ def report_heatmap(request: FigureRequest) -> BaselineFigure:
     """The report's V_oc heatmap of one OC baseline of the grid on one env, loaded from the OC
     cache with the trials' config. Never solves: a cache miss is reported, not rebuilt."""
     from pgbaselines.baselines.oc import cache as oc_cache
-    from pgbaselines.baselines.oc.pipeline import prepare
+    from pgbaselines.baselines.oc.pipeline import problem_and_key
 
     title = f"V_oc heatmap ({request.grid_name})"
     key_name = f"voc-{request.grid_name}"
@@ -124,7 +124,7 @@ def report_heatmap(request: FigureRequest) -> BaselineFigure:
     if task is None:
         return BaselineFigure(key_name, title, skipped=f"{request.env_id} has no TaskSpec")
     value_cfg = request.config.value_config()
-    _, _, current = prepare(task, value_cfg)
+    _, _, current = problem_and_key(task, value_cfg)
     used = sorted({str(info["oc_cache_key"]) for info in request.trial_infos if info.get("oc_cache_key")})
     if len(used) > 1:
         return BaselineFigure(key_name, title, skipped=f"the trials used different V_oc ({', '.join(used)})")

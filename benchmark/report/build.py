@@ -31,7 +31,13 @@ from pgbaselines.report.analysis import CellSummary, aggregate_success, summariz
 from pgbaselines.report.cell_curves import CELL_CURVES_FILE, FLOAT_FORMAT, cell_curves
 from pgbaselines.report.claims import check_claims, claimed_rates, claimed_returns
 from pgbaselines.report.diagnostics import diagnostics_frame, own_diagnostics
-from pgbaselines.report.figures import FigureResult, advantage_spread, gradient_variance, learning_curves, outcome_bars
+from pgbaselines.report.figures import (
+    FigureResult,
+    advantage_percentile_figure,
+    gradient_variance,
+    learning_curves,
+    outcome_bars,
+)
 from pgbaselines.report.load import RunData, curves_frame, load_run, trials_frame
 from pgbaselines.report.markdown import render
 from pgbaselines.report.stats import DEFAULT_SEED, PUBLICATION_REPS
@@ -88,7 +94,7 @@ def draw_figures(
         out.append(_safe(
             lambda env=env: outcome_bars(cells, env, fig_dir, colors, _has_trap(run, env, trials), points.get(env)),
             "outcomes", env, "Final outcome rates"))
-        out.append(_safe(lambda env=env: advantage_spread(run, env, fig_dir, colors), "advantage", env,
+        out.append(_safe(lambda env=env: advantage_percentile_figure(run, env, fig_dir, colors), "advantage", env,
                          "Advantage spread"))
         out.append(_safe(lambda env=env: gradient_variance(run, env, fig_dir, colors), "pg_variance", env,
                          "Policy-gradient variance"))

@@ -171,7 +171,7 @@ def _spread_outline(ax: object, blocks: pd.DataFrame, color: str, label: str) ->
     ax.plot(x, blocks["p50"], color=color, linewidth=1.6, label=label)  # type: ignore[attr-defined]
 
 
-def advantage_spread(run: RunData, env: str, out_dir: Path, colors: Mapping[str, str]) -> FigureResult:
+def advantage_percentile_figure(run: RunData, env: str, out_dir: Path, colors: Mapping[str, str]) -> FigureResult:
     """Raw advantage (before PPO's normalisation) percentiles over iterations: ``oc`` against
     ``vpi`` in the first panel (the paper's comparison), then one small panel per baseline."""
     title = "Advantage spread"

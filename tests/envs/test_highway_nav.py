@@ -235,7 +235,7 @@ def test_importing_the_envs_does_not_import_highway_env() -> None:
 
 def test_packaged_highway_experiment_and_its_oc_problem() -> None:
     from pgbaselines.baselines import make_baseline
-    from pgbaselines.baselines.oc.pipeline import prepare
+    from pgbaselines.baselines.oc.pipeline import problem_and_key
     from pgbaselines.run.config import load_experiment
 
     exp = load_experiment("highway")
@@ -245,7 +245,7 @@ def test_packaged_highway_experiment_and_its_oc_problem() -> None:
         make_baseline(t.baseline_class, t.baseline_config)  # every baseline config validates
     oc = next(t for t in trials if t.baseline == "oc")
     cfg = oc.baseline_config.value_config()
-    choice, problem, _ = prepare(envs.task_spec_of(HIGHWAY_NAV_ID), cfg)
+    choice, problem, _ = problem_and_key(envs.task_spec_of(HIGHWAY_NAV_ID), cfg)
     spec = envs.task_spec_of(HIGHWAY_NAV_ID)
     # the speed-and-curvature car: reverse to full speed, full steering at any speed
     assert choice.model.name == "kinematic_car3d"

@@ -8,7 +8,7 @@ import pytest
 from pgbaselines.baselines import available_baselines, make_baseline
 from pgbaselines.baselines.base import BaselineContext, Rollout, compute_gae
 from pgbaselines.baselines.oc.fit import Features, ValueFunction
-from pgbaselines.baselines.oc.pipeline import prepare
+from pgbaselines.baselines.oc.pipeline import problem_and_key
 
 
 def _value_function(obs_size: int = 13) -> ValueFunction:
@@ -102,7 +102,7 @@ def test_oc_bootstrap_is_gae_with_v_oc(lam):
 def test_state_dict_round_trip_skips_solving(car, tmp_path):
     cfg = {"n_starts": 4, "cache_dir": str(tmp_path)}
     b = _loaded(cfg)
-    _, _, key = prepare(car, b.config.value_config())
+    _, _, key = problem_and_key(car, b.config.value_config())
     b.cache_key = key
     state = b.state_dict()
     fresh = make_baseline("oc", cfg)

@@ -12,7 +12,7 @@ from pgbaselines.baselines.base import BaselineContext
 from pgbaselines.baselines.oc.cache import cache_key, cache_root
 from pgbaselines.baselines.oc.config import OCConfig
 from pgbaselines.baselines.oc.dataset import build_dataset
-from pgbaselines.baselines.oc.pipeline import build, build_value_function, value_config
+from pgbaselines.baselines.oc.pipeline import build_or_load, build_value_function, value_config
 from pgbaselines.baselines.oc.problem import problem_from_task
 from pgbaselines.baselines.oc.selection import select_model
 from pgbaselines.core.config_tools import ConfigError
@@ -84,7 +84,7 @@ def test_bad_input_one_line_errors(car, tmp_path):
         value_config({"horizn": 3})
     # every start fails: a hard goal that no 2-step trajectory can reach
     with pytest.raises(ConfigError, match="none of the 6 solved starts gave a usable trajectory") as e:
-        build(car, {**MICRO, "horizon": 2, "goal_constraint": "hard", "cache_dir": str(tmp_path)})
+        build_or_load(car, {**MICRO, "horizon": 2, "goal_constraint": "hard", "cache_dir": str(tmp_path)})
     one_line(e)
 
 

@@ -22,11 +22,11 @@ def test_rays_match_env(module, cls, state):
 
 
 def test_full_observation_build(car, tmp_path):
-    from pgbaselines.baselines.oc.pipeline import build
+    from pgbaselines.baselines.oc.pipeline import build_or_load
 
     if car.ray_heading_index is None:
         pytest.skip("hand-made TaskSpec has no ray convention")
-    b = build(car, {"inputs": "full_observation", "n_starts": 6, "terminal_samples": 50, "steps": 200,
+    b = build_or_load(car, {"inputs": "full_observation", "n_starts": 6, "terminal_samples": 50, "steps": 200,
                     "n_workers": 1, "horizon": 25, "cache_dir": str(tmp_path)})
     obs = observations_from_states(car, ("x", "y", "theta"), np.array([[0.0, -3.0, 1.0], [3.0, 3.0, 0.0]]))
     np.testing.assert_allclose(b.value(obs), b.value.of_states(np.array([[0.0, -3.0, 1.0], [3.0, 3.0, 0.0]])))

@@ -142,11 +142,11 @@ def test_kinematic_car_jacobians_by_hand_and_limits_from_the_highway_task():
 
 def test_the_reversing_guess_backs_up_then_follows_the_path():
     from pgbaselines.baselines.oc.guess import GeodesicField, reverse_guess
-    from pgbaselines.baselines.oc.pipeline import prepare, value_config
+    from pgbaselines.baselines.oc.pipeline import problem_and_key, value_config
     from pgbaselines.envs import task_spec_of
 
     task = task_spec_of("pgbaselines/HighwayNav-v1")
-    _, spec, _ = prepare(task, value_config({"model": "kinematic_car3d", "dt": 0.4, "horizon": 20}))
+    _, spec, _ = problem_and_key(task, value_config({"model": "kinematic_car3d", "dt": 0.4, "horizon": 20}))
     x0 = np.array([0.0, 0.0, 0.5])
     xs, us = reverse_guess(spec, GeodesicField(spec), x0)
     assert xs.shape == (20, 3) and us.shape == (20, 2)
@@ -155,5 +155,5 @@ def test_the_reversing_guess_backs_up_then_follows_the_path():
     step = 0.5 * v_lo * spec.dt  # [m] per OC step, negative: against the heading
     np.testing.assert_allclose(xs[4, :2], [5 * step * math.cos(0.5), 5 * step * math.sin(0.5)])
     # a constant-speed model cannot reverse: no such guess
-    _, dubins, _ = prepare(task, value_config({"model": "dubins3d", "horizon": 20}))
+    _, dubins, _ = problem_and_key(task, value_config({"model": "dubins3d", "horizon": 20}))
     assert reverse_guess(dubins, GeodesicField(dubins), x0) is None

@@ -7,7 +7,7 @@ import pytest
 
 from pgbaselines.baselines.oc.dataset import discounted_values, label_trajectory
 from pgbaselines.baselines.oc.guess import GeodesicField
-from pgbaselines.baselines.oc.pipeline import build
+from pgbaselines.baselines.oc.pipeline import build_or_load
 
 TINY = {"n_starts": 48, "terminal_samples": 800, "steps": 2500, "n_workers": 1, "progress": False,
         "acceptance_paths": 6}
@@ -15,12 +15,12 @@ TINY = {"n_starts": 48, "terminal_samples": 800, "steps": 2500, "n_workers": 1, 
 
 @pytest.fixture(scope="module")
 def car_build(car, tmp_path_factory):
-    return build(car, {**TINY, "cache_dir": str(tmp_path_factory.mktemp("occ"))})
+    return build_or_load(car, {**TINY, "cache_dir": str(tmp_path_factory.mktemp("occ"))})
 
 
 @pytest.fixture(scope="module")
 def quad_build(quad, tmp_path_factory):
-    return build(quad, {**TINY, "cache_dir": str(tmp_path_factory.mktemp("ocq"))})
+    return build_or_load(quad, {**TINY, "cache_dir": str(tmp_path_factory.mktemp("ocq"))})
 
 
 def _grid(task, step=0.25):
@@ -131,10 +131,10 @@ def test_quad_value_is_clipped_beyond_its_support_and_exact_in_terminal_regions(
 
 def test_quad_dataset_has_wide_starts_up_to_the_physical_ranges(quad):
     from pgbaselines.baselines.oc.dataset import sample_starts
-    from pgbaselines.baselines.oc.pipeline import prepare, value_config
+    from pgbaselines.baselines.oc.pipeline import problem_and_key, value_config
 
     cfg = value_config({"n_starts": 400, "terminal_samples": 0, "wide_share": 1.0})
-    _, spec, _ = prepare(quad, cfg)
+    _, spec, _ = problem_and_key(quad, cfg)
     # √(a_up · h) with a_up = 2 · 11 / 1.25 − 9.81, h = 10 m; √(2 α ψ_max), α = 0.3 · 6 / 0.125, ψ_max = 1.4
     v_max, w_max = (7.79 * 10.0) ** 0.5, (2.0 * 14.4 * 1.4) ** 0.5
     assert spec.start_bounds[1] == pytest.approx((-v_max, v_max))
@@ -149,10 +149,10 @@ def test_quad_dataset_has_wide_starts_up_to_the_physical_ranges(quad):
 
 
 def test_a_fast_start_widens_the_state_bounds_of_its_solve(quad):
-    from pgbaselines.baselines.oc.pipeline import prepare, value_config
+    from pgbaselines.baselines.oc.pipeline import problem_and_key, value_config
     from pgbaselines.baselines.oc.solve import OCSolver
 
-    _, spec, _ = prepare(quad, value_config({"horizon": 5}))
+    _, spec, _ = problem_and_key(quad, value_config({"horizon": 5}))
     solver = OCSolver(spec)
     rest = np.array([1.2, 0.0, 2.0, 0.0, 0.0, 0.0])
     lo, hi = solver.variable_bounds(rest)

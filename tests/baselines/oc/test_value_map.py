@@ -34,12 +34,12 @@ def test_heatmap_takes_the_best_heading_where_the_slice_leaves_it_free(tmp_path)
     heading, and equal to the maximum over the sampled headings."""
     import numpy as np
 
-    from pgbaselines.baselines.oc.pipeline import build
+    from pgbaselines.baselines.oc.pipeline import build_or_load
     from pgbaselines.baselines.oc.value_map import HEADING_SAMPLES, slice_caption, value_grid
     from pgbaselines.envs import task_spec_of
 
     task = task_spec_of("pgbaselines/CarNav-v1")
-    b = build(task, {"n_starts": 6, "steps": 200, "n_workers": 1, "horizon": 25, "acceptance_paths": 3,
+    b = build_or_load(task, {"n_starts": 6, "steps": 200, "n_workers": 1, "horizon": 25, "acceptance_paths": 3,
                      "cache_dir": str(tmp_path / "cache"), "progress": False})
     _, _, best = value_grid(b.value, task, cells=9)
     per_heading = [value_grid(b.value, task, {"theta": float(a)}, cells=9)[2]
