@@ -1,6 +1,7 @@
 """The baseline registry: ``@register_baseline("name")``, built-in discovery, entry points.
 
-Built-in baselines are the modules of this package (one file per baseline, plus ``oc/``);
+Built-in baselines are the modules of this package (one file per baseline) and the
+``baseline`` module of each sub-package (``oc/baseline.py``);
 out-of-tree packages register through the entry-point group ``pgbaselines.baselines``: an
 entry point names a module (imported for its ``@register_baseline`` side effect) or a
 ``Baseline`` subclass (registered under the entry point's name if it has none).
@@ -57,7 +58,8 @@ def _discover() -> None:
     package = importlib.import_module("pgbaselines.baselines")
     for info in pkgutil.iter_modules(package.__path__):
         if info.name not in _NOT_BASELINE_MODULES and not info.name.startswith("_"):
-            importlib.import_module(f"pgbaselines.baselines.{info.name}")
+            module = f"pgbaselines.baselines.{info.name}"
+            importlib.import_module(f"{module}.baseline" if info.ispkg else module)
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         obj = ep.load()
         if isinstance(obj, type) and issubclass(obj, Baseline) and obj not in _REGISTRY.values():

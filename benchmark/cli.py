@@ -19,7 +19,8 @@ from pgbaselines.cli_common import out_console, user_errors
 from pgbaselines.cli_errors import OneLineErrorGroup
 from pgbaselines.cli_perf import perf_app
 from pgbaselines.core.atomic_io import output_root
-from pgbaselines.core.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError, describe_fields
+from pgbaselines.envs import check_env_id, env_config_class, env_summaries, task_spec_of
 from pgbaselines.tune.cli import tune_command
 
 app = typer.Typer(
@@ -35,8 +36,7 @@ COMMAND_GROUP = "pgbaselines.commands"
 @user_errors
 def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False) -> None:
     """List the registered environments and baselines (each config key with its type, default and meaning)."""
-    from pgbaselines.baselines import available_baselines
-    from pgbaselines.envs import env_config_class, env_summaries, task_spec_of
+    from pgbaselines.baselines import available_baselines  # lazy: the registry loads every baseline and torch
 
     envs = env_summaries()
     classes = available_baselines()
@@ -90,8 +90,6 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
 
 
 def _fields(config_class: type) -> list[dict[str, Any]]:
-    from pgbaselines.core.config_tools import describe_fields
-
     return [{"name": n, "type": t, "default": d, "doc": doc} for n, t, d, doc in describe_fields(config_class)]
 
 
@@ -113,8 +111,8 @@ def run_command(
         help="Vectorised engine: at most this many seeds of a cell per process (less lost to an interrupt).")] = None,
 ) -> None:
     """Run (or resume) an experiment grid: env × baseline × seed trials."""
-    from pgbaselines.run.config import load_experiment
-    from pgbaselines.run.runner import run_experiment
+    from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
+    from pgbaselines.run.runner import run_experiment  # lazy: torch and stable-baselines3
 
     def split(text: str | None, flag: str = "") -> list[str] | None:
         if text is None:
@@ -148,8 +146,8 @@ def run_command(
 
 
 def _write_report(run_dir: Path, out: Path | None) -> None:
-    from pgbaselines.report.build import write_report
-    from pgbaselines.run.store import RunLock
+    from pgbaselines.report.build import write_report  # lazy: pandas, matplotlib, scipy, rliable
+    from pgbaselines.run.store import RunLock  # lazy: the run store and its writers, 0.4 s
 
     with RunLock(run_dir, ["pgbaselines", *sys.argv[1:]]):  # no run writes the folder meanwhile
         path = write_report(run_dir, out)
@@ -186,7 +184,7 @@ def compare_command(
 ) -> None:
     """Cells of several folders side by side as distributions: difference of means and P(improvement) with
     bootstrap CIs, Welch and Mann–Whitney tests, evaluation curves overlaid."""
-    from pgbaselines.report.compare import write_comparison
+    from pgbaselines.report.compare import write_comparison  # lazy: pandas, matplotlib, scipy, rliable
 
     for folder in folders:
         if not folder.is_dir():
@@ -215,9 +213,9 @@ def calibrate_command(
 ) -> None:
     """Calibrate a task's open choices against the control arm (plain PPO): probe every candidate,
     train the control arm on those meeting the precondition, pick by the plan's rule, report all."""
-    from pgbaselines.run.runner import default_workers
-    from pgbaselines.run.store import git_revision, portable_command
-    from pgbaselines.tools.calibration import calibrate, load_plan, write_calibration_report
+    from pgbaselines.run.runner import default_workers  # lazy: torch and stable-baselines3
+    from pgbaselines.run.store import git_revision, portable_command  # lazy: the run store, 0.4 s
+    from pgbaselines.tools.calibration import calibrate, load_plan, write_calibration_report  # lazy: 0.3 s
 
     n_workers = workers if workers is not None else default_workers()
     if n_workers < 1:
@@ -249,14 +247,12 @@ def show_env_command(
 ) -> None:
     """Draw an env's map: obstacles, start, goal, trap and the lidar rays of a sample state; or,
     with --random-episodes N, the outcome rates of an experiment's initial policy on it."""
-    from pgbaselines.envs import check_env_id
-
     check_env_id(env_id)
     if not 0 <= seed <= 2**32 - 1:  # numpy's and gymnasium's seed range
         raise ConfigError(f"--seed must lie in [0, {2**32 - 1}], got {seed}")
     if random_episodes is not None:
-        from pgbaselines.run.config import load_experiment
-        from pgbaselines.run.probe import OUTCOMES, probe_trial, random_policy_outcomes
+        from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
+        from pgbaselines.run.probe import OUTCOMES, probe_trial, random_policy_outcomes  # lazy: 0.2 s, torch on use
 
         exp = load_experiment(experiment)
         trial = probe_trial(exp, env_id)
@@ -268,7 +264,7 @@ def show_env_command(
             print(f"{env_id}, initial policy of {exp.name!r}, {random_episodes} episodes: {parts}; "
                   f"return {rates['return']:.1f}, length {rates['length']:.1f}")
         return
-    from pgbaselines.envs.maps import save_env_map
+    from pgbaselines.envs.maps import save_env_map  # lazy: matplotlib
 
     save_env_map(env_id, out, seed=seed)
     print(f"wrote {out}", file=sys.stderr)
@@ -283,7 +279,7 @@ def check_estimators_command(
     out: Annotated[Path | None, typer.Option(help="Also write the markdown table here.")] = None,
 ) -> None:
     """Bias and variance of each baseline's gradient estimator on an analytic problem."""
-    from pgbaselines.tools.estimator_check import check_estimators_command as check
+    from pgbaselines.tools.estimator_check import check_estimators_command as check  # lazy: torch
 
     check(batches=batches, batch_size=batch_size, seed=seed, out=out)
 

@@ -8,6 +8,8 @@ import typer
 
 from pgbaselines.cli_common import print_rows, user_errors
 from pgbaselines.core.config_tools import ConfigError
+from pgbaselines.envs import check_env_id
+from pgbaselines.tools.perf_envs import env_perf_table
 
 perf_app = typer.Typer(no_args_is_help=True, help="Speed benchmarks (figures and ratios against a reference).")
 
@@ -16,8 +18,6 @@ perf_app = typer.Typer(no_args_is_help=True, help="Speed benchmarks (figures and
 @user_errors
 def perf_envs(seconds: Annotated[float, typer.Option(help="Seconds per measured row.")] = 1.0) -> None:
     """Env-steps/s: single env, batched env at N=1/16/64, SB3 DummyVecEnv (one process, side by side)."""
-    from pgbaselines.tools.perf_envs import env_perf_table
-
     print_rows("env steps per second", env_perf_table(seconds_per_row=seconds))
 
 
@@ -25,7 +25,7 @@ def perf_envs(seconds: Annotated[float, typer.Option(help="Seconds per measured 
 @user_errors
 def perf_harness(iterations: Annotated[int, typer.Option(help="PPO iterations per measured row.")] = 3) -> None:
     """BaselinePPO(vpi) against stock SB3 PPO; per-iteration cost of each baseline; worker speed-up."""
-    from pgbaselines.tools.perf_harness import harness_perf_tables
+    from pgbaselines.tools.perf_harness import harness_perf_tables  # lazy: torch and stable-baselines3
 
     for title, rows in harness_perf_tables(iterations=iterations):
         print_rows(title, rows)
@@ -38,8 +38,7 @@ def perf_baselines(
     iterations: Annotated[int, typer.Option(help="Interleaved PPO iterations per baseline.")] = 3,
 ) -> None:
     """Wall and CPU time per PPO iteration of stein and qprop against vpi at the paper's settings (targets 1.5×, 2×)."""
-    from pgbaselines.envs import check_env_id
-    from pgbaselines.tools.perf_baselines import baseline_cost_table
+    from pgbaselines.tools.perf_baselines import baseline_cost_table  # lazy: torch
 
     check_env_id(env)
     if iterations < 1:
@@ -55,8 +54,8 @@ def perf_engine(
     seeds: Annotated[str, typer.Option(help="Comma-separated K values (seeds per vectorised cell).")] = "1,10,30",
 ) -> None:
     """The vectorised engine (K seeds in one process) against K stock-SB3 trials' work on one core, paper settings."""
-    from pgbaselines.baselines import available_baselines
-    from pgbaselines.tools.perf_engine import engine_perf_rows, stacking_rows
+    from pgbaselines.baselines import available_baselines  # lazy: the registry loads every baseline and torch
+    from pgbaselines.tools.perf_engine import engine_perf_rows, stacking_rows  # lazy: 0.1 s, torch on use
 
     if iterations < 1:
         raise ConfigError(f"--iterations must be >= 1, got {iterations}")
@@ -81,8 +80,8 @@ def perf_engine(
 @user_errors
 def perf_ray() -> None:
     """Overhead of the Ray backend against the local process pool on this machine."""
-    from pgbaselines.run.ray_backend import import_ray
-    from pgbaselines.tools.perf_harness import ray_rows
+    from pgbaselines.run.ray_backend import import_ray  # lazy: the run store, 0.4 s (ray itself on call)
+    from pgbaselines.tools.perf_harness import ray_rows  # lazy: torch and stable-baselines3
 
     import_ray()
     print_rows("Ray backend against the local pool (same grid, same seeds)", ray_rows())

@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from pgbaselines.envs import make_vec, task_spec_of
+from pgbaselines.envs.maps import draw_env_map
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, TIMEOUT, ended_as
 from pgbaselines.report.figures import FigureResult
 from pgbaselines.report.load import RunData, TrialData
@@ -77,7 +79,6 @@ def rollout_paths(model: Any, venv: Any, position_indices: tuple[int, int], max_
 
 def _policy_paths(trial: TrialData) -> tuple[list[Path2D], Any]:
     """Paths of one trial's final policy from the fixed starts; also the env's TaskSpec."""
-    from pgbaselines.envs import make_vec, task_spec_of
     from pgbaselines.run.config import TrialConfig
     from pgbaselines.run.trial import load_trial_model
 
@@ -107,14 +108,6 @@ def trajectories(run: RunData, env: str, out_dir: Path, colors: Mapping[str, str
     """Final policies' paths over the env map: ``oc`` vs ``vpi`` overlaid first (paper Fig. 8),
     then one panel per baseline."""
     title = "Trajectories of the final policies"
-    try:
-        from pgbaselines.envs.maps import draw_env_map
-    except ImportError as err:
-        return FigureResult("trajectories", env, title, skipped=f"the map drawing is not available ({err})")
-    try:
-        from pgbaselines.envs import task_spec_of
-    except ImportError as err:
-        return FigureResult("trajectories", env, title, skipped=f"the env package is not available ({err})")
     if task_spec_of(env) is None:
         return FigureResult("trajectories", env, title, skipped=f"{env} has no TaskSpec (no map to draw on)")
     paths: dict[str, list[Path2D]] = {}

@@ -150,7 +150,7 @@ def _planned_grid(document: dict[str, Any]) -> tuple[tuple[str, ...], tuple[str,
 
     try:
         exp = experiment_from_document(document)
-    except (ConfigError, ImportError, KeyError, TypeError, ValueError) as err:
+    except (ConfigError, KeyError, TypeError, ValueError) as err:
         envs = tuple(document.get("envs", ()))
         baselines = tuple(document.get("baselines", ()))
         seeds = tuple(document.get("seeds", ()))

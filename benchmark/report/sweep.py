@@ -114,7 +114,7 @@ def sweep_lines(run: RunData, cells: list[CellSummary], fig_dir: Path) -> list[s
     lines = ["## Sweep sensitivity", ""]
     try:
         points = sweep_points(run.document, experiment_from_document(without_sweep(run.document)))
-    except (ConfigError, ImportError) as err:
+    except ConfigError as err:
         return [*lines, f"Not computed: the sweep could not be expanded ({err}).", ""]
     by_key = {(c.env, c.baseline): c for c in cells}
     lines += ["One key at a time: each value of a swept key is a variant of the baseline with only that key "

@@ -1,6 +1,7 @@
 """``pgbaselines tune EXPERIMENT``: equal-budget Optuna tuning of every (env, baseline) cell.
 
-Registered in ``pgbaselines.cli``; imports nothing heavy until it runs.
+Registered in ``pgbaselines.cli``, so it is imported at every start-up: what it needs beyond typer
+is imported when it runs (each import says what it would cost at start-up).
 """
 
 from __future__ import annotations
@@ -10,7 +11,9 @@ import time
 from pathlib import Path
 from typing import Annotated
 
+import tomli_w
 import typer
+from rich.console import Console
 
 from pgbaselines.core.config_tools import ConfigError
 
@@ -30,15 +33,12 @@ def tune_command(
 ) -> None:
     """Tune every (env, baseline) cell with the same trials and env steps (Optuna), resumably, and
     write tuned.toml: each cell's best settings beside the defaults, for `pgbaselines run`."""
-    import tomli_w
-    from rich.console import Console
-
-    from pgbaselines.run.config import load_experiment
-    from pgbaselines.run.runner import check_requirements, default_workers, prepare_shared
-    from pgbaselines.run.store import RunLock, RunStore
-    from pgbaselines.tune import study as studies
-    from pgbaselines.tune.plan import make_plan
-    from pgbaselines.tune.tuned import finish
+    from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
+    from pgbaselines.run.runner import check_requirements, default_workers, prepare_shared  # lazy: torch, SB3
+    from pgbaselines.run.store import RunLock, RunStore  # lazy: the run store, 0.4 s
+    from pgbaselines.tune import study as studies  # lazy: the study runner, 0.6 s (optuna on use)
+    from pgbaselines.tune.plan import make_plan  # lazy: the search spaces, 0.5 s with the run store
+    from pgbaselines.tune.tuned import finish  # lazy: tuned.toml writing, 0.2 s
 
     n_workers = workers if workers is not None else default_workers()
     if n_workers < 1:
