@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 import pytest
 from typer.testing import CliRunner
@@ -121,3 +122,15 @@ def test_paths_that_cannot_be_folders_are_one_line_errors(tmp_path):
         lines = [line for line in result.stderr.splitlines() if line.strip()]
         assert result.exit_code == 2 and len(lines) == 1 and message in lines[0], (args, result.stderr)
     assert a_file.read_text() == "x"
+
+
+def test_start_up_imports_no_heavy_stack():
+    """``pgbaselines --help`` and every user error pay only for the command line: torch, SB3, the
+    report's plotting and statistics stack and optuna load inside the commands that use them (a
+    fresh interpreter: this one has them loaded already)."""
+    import subprocess
+
+    heavy = ("torch", "stable_baselines3", "matplotlib", "pandas", "scipy", "rliable", "optuna", "casadi")
+    code = f"import sys, pgbaselines.cli; print([m for m in {heavy!r} if m in sys.modules])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out
