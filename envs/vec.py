@@ -6,6 +6,10 @@ rewards, dones and infos, including ``terminal_observation``, ``TimeLimit.trunca
 Monitor's ``episode`` = {"r", "l", "t"} at each episode end — but one numpy call handles all copies:
 the single env is the same ``BatchCore`` with N = 1 (``pgbaselines.envs.base``), and each copy owns
 its own ``np.random.Generator``, created and consumed as gymnasium's ``Env.np_random`` would be.
+
+``car_nav_batch`` and ``quad_trap_batch`` are the tasks' registered ``vector_entry_point``s:
+``gymnasium.make_vec(id, n)`` returns this SB3 ``VecEnv`` (the harness is SB3's), not a gymnasium
+``VectorEnv``; ``pgbaselines.envs.make_vec`` adds the per-copy seeds.
 """
 
 from __future__ import annotations
