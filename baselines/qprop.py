@@ -87,7 +87,7 @@ from pgbaselines.baselines.estimators import (
 )
 from pgbaselines.baselines.qprop_batched import QPropSeedGroup
 from pgbaselines.baselines.registry import register_baseline
-from pgbaselines.envs.config_tools import doc_field
+from pgbaselines.core.config_tools import doc_field
 
 EtaMode = Literal["ones", "conservative", "aggressive"]
 

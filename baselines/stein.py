@@ -98,7 +98,7 @@ from pgbaselines.baselines.estimators import (
 )
 from pgbaselines.baselines.registry import register_baseline
 from pgbaselines.baselines.stein_batched import SteinSeedGroup
-from pgbaselines.envs.config_tools import doc_field
+from pgbaselines.core.config_tools import doc_field
 
 
 @dataclass(frozen=True)

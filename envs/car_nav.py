@@ -13,8 +13,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from pgbaselines.core.config_tools import ConfigError, doc_field
+
 from .base import BatchCore, TaskEnv, common_config_problems, common_task_spec_fields, start_region_problems, wrap_angle
-from .config_tools import ConfigError, doc_field
 from .task_spec import Box, CarLimits, StartRegion, TaskSpec
 
 CAR_NAV_ID = "pgbaselines/CarNav-v1"
@@ -207,3 +208,6 @@ class CarNavEnv(TaskEnv[CarNavConfig]):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}  # 1/dt
     config_class = CarNavConfig
     core_class = CarNavCore
+    summary: ClassVar[str] = ("differential-drive car to a goal among 6 boxes; 8-ray lidar; "
+                              "+1000 goal, −400 crash or timeout; 300 steps")
+    spec_of_config = staticmethod(car_task_spec)

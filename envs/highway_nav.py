@@ -24,8 +24,9 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
+from pgbaselines.core.config_tools import ConfigError
+
 from .base import coerce_config, physical_state_from_option, step_infos, wrap_angle
-from .config_tools import ConfigError
 from .geometry import RayCaster
 from .highway_scene import (
     HALF_DIAGONAL,
@@ -148,6 +149,10 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 5}
     state_names: ClassVar[tuple[str, ...]] = ("x", "y", "theta", "v")
+    config_class = HighwayNavConfig
+    summary: ClassVar[str] = ("highway-env's kinematic-bicycle car to a goal pad around a block and 2 pillars; "
+                              "8 rays; +1000 goal, −400 crash or timeout; 150 steps")
+    spec_of_config = staticmethod(highway_task_spec)
 
     def __init__(self, config: Mapping[str, Any] | HighwayNavConfig | None = None,
                  render_mode: str | None = None) -> None:

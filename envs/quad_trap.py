@@ -14,6 +14,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from pgbaselines.core.config_tools import ConfigError, doc_field
+
 from .base import (
     BatchCore,
     StepResult,
@@ -23,7 +25,6 @@ from .base import (
     start_region_problems,
     wrap_angle,
 )
-from .config_tools import ConfigError, doc_field
 from .outcomes import OUTCOME_COLLISION
 from .task_spec import Box, QuadrotorParams, StartRegion, TaskSpec
 
@@ -324,3 +325,6 @@ class QuadTrapEnv(TaskEnv[QuadTrapConfig]):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}  # 1/dt
     config_class = QuadTrapConfig
     core_class = QuadTrapCore
+    summary: ClassVar[str] = ("planar quadrotor climbs through a gap to a goal past a +100 trap beside the start; "
+                              "8 rays; +1000 goal, −400 crash or turnover; 400 steps")
+    spec_of_config = staticmethod(quad_task_spec)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from pgbaselines.envs.config_tools import config_to_dict, describe_fields, doc_field
+from pgbaselines.core.config_tools import config_to_dict, describe_fields, doc_field
 from pgbaselines.run.trial_config import EvalConfig, PPOConfig, TrialConfig
 
 ROOT = Path(__file__).resolve().parents[1]

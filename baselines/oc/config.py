@@ -28,7 +28,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from pgbaselines.envs.config_tools import ConfigError, build_config, doc_field
+from pgbaselines.core.config_tools import ConfigError, build_config, doc_field
 
 # The label discount per robot type when ``label_gamma`` is None: (γ, its time step [s]) of the
 # authors' value iteration — the car's γ = 0.93 per 0.6 s step (``value_iteration_car_3d.py``),

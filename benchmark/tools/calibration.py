@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from pgbaselines.envs.atomic_io import make_folder
-from pgbaselines.envs.config_tools import build_config, doc_field
-from pgbaselines.envs.limits import load_json, load_toml
+from pgbaselines.core.atomic_io import make_folder
+from pgbaselines.core.config_tools import build_config, doc_field
+from pgbaselines.core.limits import load_json, load_toml
 from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
 from pgbaselines.run.config import ConfigError, experiment_from_document, load_document
 from pgbaselines.run.store import atomic_write_json, atomic_write_text, write_csv
@@ -300,7 +300,7 @@ def write_calibration_report(plan: CalibrationPlan, rows: list[dict[str, Any]], 
              f"Control arm: `{plan.control}` of experiment `{plan.experiment}` (its budget and PPO settings), "
              f"seeds {', '.join(map(str, plan.seeds))}; random-policy probe over {plan.random_episodes} episodes "
              "of the untrained policy (same network, log σ and observation normalisation).", "",
-             f"Made by `{command}` at revision `{revision}`.", "",
+             f"Made by `{command}` at revision `{revision}` (`RUN`: the calibration folder).", "",
              "**Rule.** Among the candidates of an env that meet the probe's precondition, have every seed "
              "trained and are not ablations, pick the one whose mean final evaluation (deterministic policy) "
              "minimises |success − target success| + |trap − target trap|; ties go to the first listed. "

@@ -242,15 +242,15 @@ def test_oc_run_draws_the_value_heatmap(oc_run: tuple[Path, Path]):
 
 
 def test_wall_time_counts_interrupted_invocations_up_to_their_last_trial():
-    from pgbaselines.report.markdown import _invocation_timing, _wall_time
+    from pgbaselines.report.markdown import _invocation_timing, wall_time
 
     finished = {"wall_seconds": 600.0, "trials_run": 4}
     interrupted = {"wall_seconds_so_far": 300.0, "trials_done": 2}
     untimed: dict[str, float] = {}
-    assert _wall_time([finished]) == "10.0 min over 1 invocation(s)"
-    assert _wall_time([interrupted, finished]) == (
+    assert wall_time([finished]) == "10.0 min over 1 invocation(s)"
+    assert wall_time([interrupted, finished]) == (
         "15.0 min over 2 invocation(s) (1 interrupted, counted up to its last finished trial)")
-    assert _wall_time([untimed, finished]) == "10.0 min over 2 invocation(s) (1 interrupted and not timed, not counted)"
+    assert wall_time([untimed, finished]) == "10.0 min over 2 invocation(s) (1 interrupted and not timed, not counted)"
     assert _invocation_timing(finished) == "ran 10.0 min, 4 trial(s)"
     assert _invocation_timing(interrupted) == "interrupted after 5.0 min, 2 trial(s) finished"
     assert _invocation_timing(untimed) == "interrupted, not timed"
@@ -302,3 +302,17 @@ def test_a_claim_reads_a_figure_the_oc_trials_recorded(oc_run: tuple[Path, Path]
     copy = _with_tables(folder, tmp_path / "claims", {"claim": [claim]})
     text = write_report(copy, reps=REPS, maps=False).read_text()
     assert "1 agrees, 0 disagrees, 0 inconclusive" in text and "the same in all 1 trial(s)" in text
+
+
+def test_report_names_no_machine_path_in_its_command_lines(run_dir: Path, tmp_path: Path):
+    import json
+
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy, ignore=shutil.ignore_patterns("report"))
+    info = json.loads((copy / "run.json").read_text())
+    info["invocations"][0]["command"] = ["/usr/local/bin/pgbaselines", "run", "tiny", "--out", str(copy), "--set",
+                                         f"tuned={copy.parent / 'tune' / 'tuned.toml'}"]
+    (copy / "run.json").write_text(json.dumps(info))
+    text = write_report(copy, reps=REPS).read_text()
+    assert "pgbaselines run tiny --out RUN --set tuned=RUN/../tune/tuned.toml    # started" in text
+    assert str(tmp_path) not in text and "/usr/local" not in text

@@ -8,8 +8,8 @@ import dataclasses
 import pytest
 import torch as th
 
+from pgbaselines.core.config_tools import doc_field
 from pgbaselines.engine.update import UpdateSettings
-from pgbaselines.envs.config_tools import doc_field
 from pgbaselines.harness.obs_norm import NormalizedObservations
 from pgbaselines.run import config as run_config
 from pgbaselines.run.config import Experiment, experiment_from_document
