@@ -37,8 +37,9 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
     """List the registered environments and baselines (each config key with its type, default and meaning)."""
     from pgbaselines.baselines import available_baselines
     from pgbaselines.envs import env_config_class, env_summaries, task_spec_of
+    from pgbaselines.envs.adapters import adapter_summaries
 
-    envs = env_summaries()
+    envs = env_summaries() | adapter_summaries()
     classes = available_baselines()
     notes: dict[str, dict[str, str]] = {env_id: {} for env_id in envs}
     for env_id in envs:

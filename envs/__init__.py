@@ -8,6 +8,7 @@ from typing import Any, Literal
 
 import gymnasium as gym
 
+from .adapters import adapter_of
 from .base import TaskEnv, coerce_config
 from .car_nav import CAR_NAV_ID, CarNavConfig, CarNavEnv, car_task_spec
 from .config_tools import ConfigError
@@ -72,6 +73,8 @@ def _unknown_id(env_id: str) -> ConfigError:
 
 def make_env(env_id: str, config: Mapping[str, Any] | Any | None = None, **kwargs: Any) -> gym.Env:
     """One gymnasium env; for our ids the TimeLimit is set to the config's ``max_episode_steps``."""
+    if (adapter := adapter_of(env_id)) is not None:  # a third-party env through its adapter (envs/adapters.py)
+        return adapter.make(config, **kwargs)
     if env_id in _ENVS:
         cfg = coerce_config(_ENVS[env_id].config_class, config)
         return gym.make(env_id, max_episode_steps=cfg.max_episode_steps, config=cfg, **kwargs)
@@ -92,7 +95,7 @@ def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, An
     ``Monitor(gymnasium.make(id))`` envs seeded like SB3's ``make_vec_env`` (action space seed + i).
     Both routes give identical trajectories for our ids. Unknown ids raise ``ConfigError``.
     """
-    if env_id not in _ENVS and env_id not in gym.envs.registry:
+    if env_id not in _ENVS and adapter_of(env_id) is None and env_id not in gym.envs.registry:
         raise _unknown_id(env_id)
     if vectorize not in ("batched", "dummy"):
         raise ConfigError(f"vectorize: {vectorize!r} is not valid; choose one of 'batched', 'dummy'")
@@ -130,6 +133,8 @@ def task_spec_of(env_id_or_env: Any) -> TaskSpec | None:
     """The TaskSpec of an env id (default config), a (wrapped) gymnasium env or a VecEnv; None
     for envs that do not provide one."""
     if isinstance(env_id_or_env, str):
+        if (adapter := adapter_of(env_id_or_env)) is not None:  # envs/adapters.py
+            return adapter.task_spec() if adapter.available else None
         entry = _ENVS.get(env_id_or_env)
         if entry is None:
             return None
@@ -141,7 +146,10 @@ def task_spec_of(env_id_or_env: Any) -> TaskSpec | None:
     if isinstance(spec, TaskSpec):
         return spec
     if isinstance(env, gym.Env):
-        spec = getattr(env.unwrapped, "task_spec", None)
+        try:  # a wrapper may carry it (an adapter's, envs/adapters.py), else the env itself
+            spec = env.get_wrapper_attr("task_spec")
+        except AttributeError:
+            spec = None
         return spec if isinstance(spec, TaskSpec) else None
     if hasattr(env, "get_attr"):  # an SB3 VecEnv of single envs
         try:
@@ -154,6 +162,8 @@ def task_spec_of(env_id_or_env: Any) -> TaskSpec | None:
 
 def env_config_class(env_id: str) -> type | None:
     """The config dataclass of a suite env (None for other gymnasium ids, which take none)."""
+    if (adapter := adapter_of(env_id)) is not None:  # envs/adapters.py
+        return adapter.config_class
     entry = _ENVS.get(env_id)
     return entry.config_class if entry is not None else None
 
@@ -170,6 +180,9 @@ def check_env_id(env_id: str) -> None:
     """Our envs and any registered gymnasium id are valid; anything else is a ConfigError."""
     import gymnasium
 
+    if (adapter := adapter_of(env_id)) is not None:  # envs/adapters.py: usable once its extra is installed
+        adapter.check_available()
+        return
     if env_id not in gymnasium.registry:
         ours = sorted(k for k in gymnasium.registry if k.startswith("pgbaselines/"))
         raise ConfigError(

@@ -73,17 +73,19 @@ def draw_env_map(task_spec: TaskSpec, observation: np.ndarray | None = None, ax:
         obs = np.asarray(observation, dtype=np.float64)
         i, j = spec.position_indices
         p = np.array([obs[i], obs[j]])
-        dist = spec.ray_readings(obs)
-        angles = spec.ray_angles(obs)
-        ends = p + dist[:, None] * np.stack((np.cos(angles), np.sin(angles)), axis=-1)
-        for k, end in enumerate(ends):
-            ax.plot([p[0], end[0]], [p[1], end[1]], color=_RAY, lw=1.2 if k else 2.2, label="rays" if k == 0 else None)
-        ax.plot(ends[:, 0], ends[:, 1], "o", color=_RAY, ms=3)
+        if spec.n_rays:  # an env without a range sensor (PointMaze) has none to draw
+            dist = spec.ray_readings(obs)
+            angles = spec.ray_angles(obs)
+            ends = p + dist[:, None] * np.stack((np.cos(angles), np.sin(angles)), axis=-1)
+            for k, end in enumerate(ends):
+                ax.plot([p[0], end[0]], [p[1], end[1]], color=_RAY, lw=1.2 if k else 2.2,
+                        label="rays" if k == 0 else None)
+            ax.plot(ends[:, 0], ends[:, 1], "o", color=_RAY, ms=3)
         if spec.collision_shape == "round":
             ax.add_patch(Circle(p, m, facecolor="none", edgecolor="crimson", lw=1.2))
         else:
             ax.add_patch(Rectangle(p - m, 2 * m, 2 * m, facecolor="none", edgecolor="crimson", lw=1.2))
-        ax.plot(*p, "o", color="crimson", ms=5, label="robot (thick ray: ray 0)")
+        ax.plot(*p, "o", color="crimson", ms=5, label="robot (thick ray: ray 0)" if spec.n_rays else "robot")
     ax.set_xlim(x_lo - 0.3, x_hi + 0.3)
     ax.set_ylim(y_lo - 0.3, y_hi + 0.3)
     ax.set_aspect("equal")

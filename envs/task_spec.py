@@ -30,7 +30,7 @@ from .outcomes import (
     Outcome,
 )
 
-RobotType = Literal["car", "quadrotor"]
+RobotType = Literal["car", "quadrotor", "point_mass"]
 
 
 @dataclass(frozen=True)
@@ -125,6 +125,25 @@ class QuadrotorParams:
 
 
 @dataclass(frozen=True)
+class PointMassParams:
+    """Constants of a force-driven planar point mass (``robot_type = "point_mass"``): per axis
+    m·v̇ = gear·u − damping·v with u ∈ [−1, 1], the speed clipped to ±``speed_max`` before each
+    physics step; what the OC point-mass model reads."""
+
+    mass: float  # [kg]
+    damping: float  # [N s/m] viscous damping of each slide joint
+    gear: float  # [N] force at |u| = 1
+    speed_max: float  # [m/s] per-axis speed clip applied before each step
+    physics_dt: float  # [s] simulator step; the env step is ``frame_skip`` of them
+    frame_skip: int = 1
+
+    def __post_init__(self) -> None:
+        positive = min(self.mass, self.gear, self.speed_max, self.physics_dt) > 0.0
+        if not positive or self.damping < 0.0 or self.frame_skip < 1:
+            raise ValueError("PointMassParams: need mass, gear, speed_max, physics_dt > 0, damping ≥ 0, frame_skip ≥ 1")
+
+
+@dataclass(frozen=True)
 class StartRegion:
     """Start distribution: position uniform in ``center ± half_extents``; other named state
     components uniform in their ``(low, high)`` interval (equal bounds = fixed value)."""
@@ -174,7 +193,7 @@ class TaskSpec:
     ray_heading_sign: Literal[1, -1] = 1  # +1: the fan turns with the heading; −1: against it
     ray_first_index: int | None = None  # observation index of ray 0; None: right after the state components
     observation_size: int = 0
-    dynamics: CarLimits | QuadrotorParams | None = None  # the robot's limits or constants, typed
+    dynamics: CarLimits | QuadrotorParams | PointMassParams | None = None  # the robot's limits or constants, typed
     extra: tuple[tuple[str, float], ...] = field(default=())  # any other env constants (name, value)
 
     def __post_init__(self) -> None:
@@ -194,7 +213,7 @@ class TaskSpec:
         elif self.observation_size and first + self.n_rays > self.observation_size:
             problems.append(f"the rays (indices {first}…{first + self.n_rays - 1}) do not fit in the "
                             f"observation of size {self.observation_size}")
-        wanted = {"car": CarLimits, "quadrotor": QuadrotorParams}.get(self.robot_type)
+        wanted = {"car": CarLimits, "quadrotor": QuadrotorParams, "point_mass": PointMassParams}.get(self.robot_type)
         if self.dynamics is not None and not isinstance(self.dynamics, wanted or ()):
             problems.append(f"dynamics of a {self.robot_type} must be {getattr(wanted, '__name__', 'None')}, "
                             f"got {type(self.dynamics).__name__}")

@@ -18,8 +18,9 @@ fixed threshold:
 4. ``obstacle_contrast_min`` (paper Fig. 4, "square concaves correspond to obstacles"): per
    obstacle, (mean of V_oc on a ring of ``RING_POINTS`` free points at least ``RING_GAP`` m outside its
    collision zone − the largest V_oc at its centre and at the midpoints of its collision margin
-   on both axes) / the label spread (std of the dataset's trajectory labels); the smallest over
-   the obstacles must be ≥ ``MIN_OBSTACLE_CONTRAST``. All at the at-rest state of ``oc_state``.
+   on both axes, those in the goal or trap left out) / the label spread (std of the dataset's
+   trajectory labels); the smallest over the obstacles must be ≥ ``MIN_OBSTACLE_CONTRAST``. All at
+   the at-rest state of ``oc_state``.
 5. coverage, from the states the experiment's initial policy visits (``coverage.probe_states``):
    ``coverage_share``, the share inside the dataset's support (every clipped component within
    its range over the dataset's states), must be ≥ ``MIN_COVERAGE``; and
@@ -41,7 +42,7 @@ from pgbaselines.baselines.oc.config import DatasetConfig, OCConfig
 from pgbaselines.baselines.oc.dataset import GOAL, discounted_values, label_trajectory, solve_starts
 from pgbaselines.baselines.oc.fit import ValueFunction
 from pgbaselines.baselines.oc.problem import ProblemSpec
-from pgbaselines.envs.task_spec import OUTCOME_NONE, TaskSpec
+from pgbaselines.envs.task_spec import OUTCOME_COLLISION, OUTCOME_NONE, TaskSpec
 
 MAX_START_ERROR_RATIO = 0.5
 MIN_PROGRESS_RANK_CORR = 0.7
@@ -105,14 +106,19 @@ def start_paths(task: TaskSpec, spec: ProblemSpec, oc: OCConfig, dataset: Datase
 
 
 def obstacle_points(task: TaskSpec, index: int) -> tuple[np.ndarray, np.ndarray]:
-    """(inside (5, 2): centre and the four collision-margin midpoints on the axes, ring (≤ 16, 2):
-    the free ring points) of obstacle ``index``."""
+    """(inside (≤ 5, 2): centre and the four collision-margin midpoints on the axes that lie in the
+    collision zone, ring (≤ 16, 2): the free ring points) of obstacle ``index``."""
     box = task.obstacles[index]
     c, h = np.asarray(box.center, dtype=np.float64), np.asarray(box.half_extents, dtype=np.float64)
     m = task.collision_margin
     mid = h + 0.5 * m
     offsets = np.array([[0.0, 0.0], [mid[0], 0.0], [-mid[0], 0.0], [0.0, mid[1]], [0.0, -mid[1]]])
     inside = c[None, :] + offsets
+    # a midpoint in the goal or the trap is left out: the env pays that region's reward there (a goal
+    # disc reaching into a wall's margin, PointMaze's), so it is not the obstacle's concave
+    zone = task.classify(inside) == OUTCOME_COLLISION
+    zone[0] = True
+    inside = inside[zone]
     a = np.linspace(0.0, 2.0 * np.pi, RING_POINTS, endpoint=False)
     r = h + m + RING_GAP  # the ring: an ellipse through the gap around the inflated box's edges
     ring = c + np.stack([r[0] * np.sqrt(2.0) * np.cos(a), r[1] * np.sqrt(2.0) * np.sin(a)], axis=1)
@@ -128,7 +134,7 @@ def obstacle_contrast(vf: ValueFunction, task: TaskSpec, state_names: tuple[str,
         inside, ring = obstacle_points(task, k)
         v_in = vf.of_states(np.stack([oc_state(task, state_names, tuple(p)) for p in inside]), task)
         row: dict[str, Any] = {"center": list(box.center), "v_center": float(v_in[0]),
-                               "v_margin_max": float(v_in[1:].max())}
+                               "v_margin_max": float(v_in[1:].max()) if len(v_in) > 1 else math.nan}
         if len(ring):
             v_ring = vf.of_states(np.stack([oc_state(task, state_names, tuple(p)) for p in ring]), task)
             row["v_ring_mean"] = float(v_ring.mean())

@@ -41,7 +41,10 @@ from pgbaselines.envs.config_tools import ConfigError
 # QuadTrap step 0.98^(1/6) = 0.9966, per 0.2 s HighwayNav step 0.93^(1/3) = 0.9761. A goal
 # 10 s away is then worth 1000 · 0.93^(10/0.6) ≈ 298 on the car, where PPO's γ = 0.998 per
 # step (≈ 819) leaves V_oc nearly flat and its fit error larger than its variation.
-LABEL_DISCOUNT_BY_ROBOT: dict[str, tuple[float, float]] = {"car": (0.93, 0.6), "quadrotor": (0.98, 0.3)}
+# The point mass (PointMaze) has no authors' value: its default is the suite's PPO γ = 0.998 per
+# 0.01 s PointMaze step (0.818 per second), so V_oc's labels discount time as the RL returns do.
+LABEL_DISCOUNT_BY_ROBOT: dict[str, tuple[float, float]] = {"car": (0.93, 0.6), "quadrotor": (0.98, 0.3),
+                                                           "point_mass": (0.998, 0.01)}
 
 
 def label_discount_per_second(robot_type: str, label_gamma: float | None, env_dt: float) -> float:
@@ -64,18 +67,25 @@ def label_discount_per_second(robot_type: str, label_gamma: float | None, env_dt
 #   dt 0.5 s, H 50 (25 s), 2 retries     84.4 %
 #   dt 0.4 s, H 50, 3 retries            97.8 % (goal reach 89 %, 23, passed)  ← used
 # Every other model: the module docstring's 0.3 s × 40 steps, no retries.
-SOLVER_DEFAULTS: dict[str, tuple[float, int, int]] = {"kinematic_car3d": (0.4, 50, 3)}
+# point_mass4d (PointMaze's ball, up to 5 m/s, in 1 m corridors): dt 0.05 s (5 env steps), 80 steps
+# (4 s: the medium maze's corner-to-corner path is ≈ 12 m), 1 retry. Knot-only keep-out checks
+# (0.25 m apart at 5 m/s) let 5 of 12 medium-maze solves cut a wall corner's margin between knots;
+# 2 checks per step (≤ 0.125 m apart) let none, at ≈ 2× the solve time (≈ 0.2 s per start).
+SOLVER_DEFAULTS: dict[str, tuple[float, int, int]] = {"kinematic_car3d": (0.4, 50, 3), "point_mass4d": (0.05, 80, 1)}
 DEFAULT_SOLVER: tuple[float, int, int] = (0.3, 40, 0)
+OBSTACLE_CHECKS_DEFAULTS: dict[str, int] = {"point_mass4d": 2}  # when obstacle_checks = 0; else the 0.3 m rule
 
 
 def resolve_solver(cfg: OCConfig, model_name: str) -> OCConfig:
-    """``cfg`` with dt, horizon and retries filled from the model's defaults where None."""
+    """``cfg`` with dt, horizon and retries filled from the model's defaults where None (and the
+    keep-out checks where 0 and the model has a default)."""
     import dataclasses
 
     dt, horizon, retries = SOLVER_DEFAULTS.get(model_name, DEFAULT_SOLVER)
+    checks = cfg.obstacle_checks or OBSTACLE_CHECKS_DEFAULTS.get(model_name, 0)
     return dataclasses.replace(cfg, dt=dt if cfg.dt is None else cfg.dt,
                                horizon=horizon if cfg.horizon is None else cfg.horizon,
-                               retries=retries if cfg.retries is None else cfg.retries)
+                               retries=retries if cfg.retries is None else cfg.retries, obstacle_checks=checks)
 
 
 @dataclass(frozen=True)

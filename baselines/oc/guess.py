@@ -177,8 +177,9 @@ def path_guess(
             a = th[-1] if np.isnan(a) else a
             th.append(th[-1] + math.remainder(a - th[-1], 2 * math.pi))
         X[:, names.index("theta")] = th
-    for comp, axis in (("v_x", 0), ("v_y", 1), ("v_z", 1)):
-        if comp in names and comp != "v_y":
+    for axis, i in enumerate((ix, iy)):  # the velocity of each position axis: v_x, v_y or v_z
+        comp = f"v_{names[i]}"
+        if comp in names:
             X[1:, names.index(comp)] = dP[:, axis]
     if "v" in names:
         X[1:, names.index("v")] = speed

@@ -16,6 +16,9 @@ Models (names are the config values of ``model = "..."``):
   caption; it fails criterion 1 on CarNav (no "delta" in the observation), as it should.
 - ``planar_quad6d``: 6D planar quadrotor (paper eq. "planar quadrotor main"),
   x = (x, v_x, z, v_z, ψ, ω), u = (F1, F2) [N].
+- ``point_mass4d``: planar force-driven point mass, a damped double integrator per axis,
+  x = (x, y, v_x, v_y), u = (u_x, u_y) ∈ [−1, 1]², m·v̇ = gear·u − c·v (PointMaze's ball:
+  ``envs/pointmaze.py``; m [kg], c [N s/m], gear [N] from the TaskSpec's ``PointMassParams``).
 - ``pointmass3d``: 3D kinematic point mass, x = (x, y, z), u = (v_x, v_y, v_z) [m/s] (translation
   only, Table I caption).
 - ``rotation6d``: 6D attitude model, x = (φ, θ, ψ, p, q, r), u = body torques [N m] (no position:
@@ -198,6 +201,14 @@ def _planar_quad6d(ops: Any, x: Sequence[Any], u: Sequence[Any], p: Mapping[str,
     ]
 
 
+def _point_mass4d(ops: Any, x: Sequence[Any], u: Sequence[Any], p: Mapping[str, float]) -> list[Any]:
+    # ṗ = v, m v̇ = gear·u − c·v per axis (a slide joint with viscous damping c driven by a motor).
+    _, _, vx, vy = x
+    ux, uy = u
+    m, c, gear = p["mass"], p["damping"], p["gear"]
+    return [vx, vy, (gear * ux - c * vx) / m, (gear * uy - c * vy) / m]
+
+
 def _pointmass3d(ops: Any, x: Sequence[Any], u: Sequence[Any], p: Mapping[str, float]) -> list[Any]:
     # ṗ = u (velocity-commanded point mass, translation only).
     return [u[0], u[1], u[2]]
@@ -300,6 +311,22 @@ MODELS: dict[str, SystemModel] = {
             sample_bounds=(("v_x", -0.5, 0.5), ("v_z", -0.5, 0.5), ("psi", -0.2, 0.2), ("omega", -0.3, 0.3)),
             nominal_control=(_HOVER, _HOVER),
             description="6D planar quadrotor (x, v_x, z, v_z, ψ, ω), u = (F1, F2)",
+        ),
+        SystemModel(
+            name="point_mass4d",
+            robot_types=("point_mass",),
+            state_names=("x", "y", "v_x", "v_y"),
+            control_names=("u_x", "u_y"),
+            control_bounds=((-1.0, 1.0), (-1.0, 1.0)),  # the env's action box
+            position_names=("x", "y"),
+            rhs=_point_mass4d,
+            # PointMaze's ball (gymnasium-robotics point.xml): sphere r = 0.1 m of density 1000,
+            # slide damping 1, motor gear 100; ``selection.specialise`` reads them from the TaskSpec
+            params=(("mass", 4.0 / 3.0 * math.pi * 0.1**3 * 1000.0), ("damping", 1.0), ("gear", 100.0)),
+            state_bounds=(("v_x", -5.0, 5.0), ("v_y", -5.0, 5.0)),  # [m/s] the env's speed clip
+            sample_bounds=(("v_x", -1.0, 1.0), ("v_y", -1.0, 1.0)),
+            nominal_control=(0.0, 0.0),
+            description="planar point mass (x, y, v_x, v_y), u = force / gear, damped double integrator",
         ),
         SystemModel(
             name="pointmass3d",

@@ -30,12 +30,13 @@ from dataclasses import dataclass
 
 from pgbaselines.baselines.oc.models import MODELS, SystemModel
 from pgbaselines.envs.config_tools import ConfigError
-from pgbaselines.envs.task_spec import CarLimits, QuadrotorParams, TaskSpec
+from pgbaselines.envs.task_spec import CarLimits, PointMassParams, QuadrotorParams, TaskSpec
 
 # Paper Table I, per robot type, in the table's order.
 CANDIDATES: dict[str, tuple[str, ...]] = {
     "car": ("dubins3d", "kinematic_car3d", "ext_dubins5d", "bicycle4d"),
     "quadrotor": ("planar_quad6d", "rotation6d", "pointmass3d"),
+    "point_mass": ("point_mass4d",),  # not in Table I: the force-driven ball of PointMaze
 }
 
 # The constants come from the TaskSpec's typed ``dynamics`` (CarLimits, QuadrotorParams); an env
@@ -192,6 +193,8 @@ def specialise(model: SystemModel, task: TaskSpec | None, overrides: dict[str, f
         hover = model.param("mass") * model.param("gravity") / 2.0
         model = dataclasses.replace(model, nominal_control=(hover, hover),
                                     physical_bounds=quad_physical_bounds(model, task))
+    if task is not None and model.name == "point_mass4d" and isinstance(task.dynamics, PointMassParams):
+        model = _specialise_point_mass(model, task.dynamics)
     if task is not None and model.robot_types == ("car",):
         limits = _car_limits(task)
         if limits is not None:
@@ -202,6 +205,19 @@ def specialise(model: SystemModel, task: TaskSpec | None, overrides: dict[str, f
         except KeyError as err:
             raise ConfigError(f"model_params: {err.args[0]}") from None
     return model
+
+
+def _specialise_point_mass(model: SystemModel, d: PointMassParams) -> SystemModel:
+    """The ball's mass, damping and gear into the model; the MPC's speed bound is the env's clip,
+    and a state the env can show (the clip, then one physics step of full force at the env step:
+    speed_max + gear·dt/m, PointMaze 5.24 m/s) bounds the dataset's wide starts."""
+    import dataclasses
+
+    model = model.with_params(mass=d.mass, damping=d.damping, gear=d.gear)
+    reach = d.speed_max + d.gear * d.physics_dt * d.frame_skip / d.mass  # [m/s]
+    clip = d.speed_max
+    return dataclasses.replace(model, state_bounds=(("v_x", -clip, clip), ("v_y", -clip, clip)),
+                               physical_bounds=(("v_x", -reach, reach), ("v_y", -reach, reach)))
 
 
 def _specialise_car(model: SystemModel, limits: CarLimits) -> SystemModel:

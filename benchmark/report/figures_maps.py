@@ -164,7 +164,7 @@ def trajectories(run: RunData, env: str, out_dir: Path, colors: Mapping[str, str
     handles += [axes[0].plot([], [], color=colors[n], linewidth=2, label=n)[0] for n in paths]
     handles += list(map_handles.values())
     fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), max(3, 2 * ncols)), fontsize=8)
-    axis_names = "x–y" if spec.robot_type == "car" else "x–z"
+    axis_names = "x–z" if spec.robot_type == "quadrotor" else "x–y"
     fig.suptitle(f"{env}: final deterministic policies ({axis_names})\n"
                  f"{TRAJECTORY_STARTS} fixed starts × up to {TRAJECTORY_TRIALS} seeds per baseline", fontsize=10)
     path = save_figure(fig, out_dir / f"trajectories_{env_slug(env)}.png")
