@@ -44,6 +44,8 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
     notes: dict[str, dict[str, str]] = {env_id: {} for env_id in envs}
     for env_id in envs:
         spec = task_spec_of(env_id)
+        if spec is not None:
+            notes[env_id]["TaskSpec (RL info)"] = spec.summary()
         for name, cls in classes.items():
             try:
                 notes[env_id].update(cls.env_notes(spec))

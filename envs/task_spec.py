@@ -261,6 +261,16 @@ class TaskSpec:
                 return value
         raise KeyError(f"unknown constant {name!r}; valid: {', '.join(k for k, _ in self.extra)}")
 
+    def summary(self) -> str:
+        """One line of the RL info, for ``pgbaselines list``."""
+        (x_lo, x_hi), (y_lo, y_hi) = self.map_bounds
+        state = ", ".join(f"{c.name}@{c.index}" for c in self.state_components)
+        (sx, sy), (hx, hy) = self.start.center, self.start.half_extents
+        return (f"{self.robot_type}; state {state} of {self.observation_size}; map [{x_lo:g}, {x_hi:g}] × "
+                f"[{y_lo:g}, {y_hi:g}] m; {len(self.obstacles)} obstacles, margin {self.collision_margin:g} m; "
+                f"start ({sx:g}, {sy:g}) ± ({hx:g}, {hy:g}); goal ({self.goal.center[0]:g}, {self.goal.center[1]:g}) "
+                f"r {self.goal.radius:g} ({self.goal_reward:+g}); dt {self.dt:g} s")
+
     # ---- the reward rule on positions ---------------------------------------------------------
     @cached_property
     def _obstacle_arrays(self) -> tuple[np.ndarray, np.ndarray]:

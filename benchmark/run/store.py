@@ -67,7 +67,7 @@ from pgbaselines.run.trial_files import trial_problem as trial_problem
 
 TRACKED_PACKAGES = (
     "pgbaselines", "stable-baselines3", "torch", "gymnasium", "numpy", "casadi", "highway-env",
-    "pandas", "rliable", "matplotlib", "ray",
+    "pandas", "rliable", "matplotlib", "ray", "gymnasium-robotics", "mujoco",  # the last two: PointMaze (robotics)
 )
 
 
