@@ -26,8 +26,9 @@ the goal and never ends), the sparse-terminal-reward shape of the suite's own ta
 
 Observation: ``gymnasium.wrappers.FlattenObservation`` of the Dict, in the Dict space's key order
 (gymnasium sorts the keys): ``achieved_goal`` (x, y) at 0–1, ``desired_goal`` at 2–3,
-``observation`` (x, y, v_x, v_y) at 4–7. The TaskSpec's state components point into that layout
-(computed from the space, checked by the tests).
+``observation`` (x, y, v_x, v_y) at 4–7, cast to float32 (``TransformObservation``) as the suite's own
+envs observe (the env gives float64; the baselines' networks are float32). The TaskSpec's state
+components point into that layout (computed from the space, checked by the tests).
 
 Outcomes (``PointMazeTask`` adds the suite's ``info`` flags): **success** = the env's own
 ``info["success"]`` on the step that ends the episode; **timeout** = the time limit without it;
@@ -162,7 +163,9 @@ def _raw_env(cfg: PointMazeConfig) -> gym.Env:
 
 
 def build_env(cfg: PointMazeConfig) -> gym.Env:
-    env = gym.wrappers.FlattenObservation(_raw_env(cfg))
+    flat = gym.wrappers.FlattenObservation(_raw_env(cfg))
+    space = gym.spaces.Box(-np.inf, np.inf, flat.observation_space.shape, np.float32)  # the env's bounds: ±inf
+    env = gym.wrappers.TransformObservation(flat, lambda obs: obs.astype(np.float32), space)
     return PointMazeTask(env, task_spec_of_config(cfg), cfg)
 
 

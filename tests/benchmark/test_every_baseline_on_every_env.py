@@ -13,10 +13,13 @@ from rich.console import Console
 
 from pgbaselines.baselines import available_baselines
 from pgbaselines.envs import ENV_IDS
+from pgbaselines.envs.adapters import adapters
 from pgbaselines.run.config import experiment_from_document
 from pgbaselines.run.runner import run_experiment
 
 BUILT_IN = sorted(available_baselines())  # collected before any test registers a plug-in
+# the suite's envs and the adapted third-party ones whose packages are installed (PointMaze with the robotics extra)
+ALL_ENVS = (*ENV_IDS, *(env_id for env_id, a in adapters().items() if a.available))
 # A V_oc from a handful of short MPC solves, kept even where a 10-step horizon misses the goal:
 # enough to exercise the pipeline, not to guide (so it may fail its acceptance check and run anyway).
 TINY_OC = {"n_starts": 6, "terminal_samples": 60, "horizon": 10, "keep_unconverged": True, "steps": 60,
@@ -24,7 +27,7 @@ TINY_OC = {"n_starts": 6, "terminal_samples": 60, "horizon": 10, "keep_unconverg
 
 
 @pytest.mark.parametrize("engine", ["sb3", "vectorized"])
-@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("env_id", ALL_ENVS)
 @pytest.mark.parametrize("baseline", BUILT_IN)
 def test_baseline_trains_on_env_through_the_runner(baseline: str, env_id: str, engine: str, tmp_path: Path) -> None:
     seeds = [0] if engine == "sb3" else [0, 1]  # the vectorised engine stacks two seeds

@@ -51,14 +51,15 @@ def test_the_flat_observation_is_gymnasiums_flatten_in_the_dict_key_order() -> N
     obs, _ = env.reset(seed=3)
     d, _ = raw.reset(seed=3)
     spec = task_spec_of(env)
-    assert spec.observation_size == obs.shape[0] == 8
-    np.testing.assert_array_equal(obs, np.concatenate([d["achieved_goal"], d["desired_goal"], d["observation"]]))
-    np.testing.assert_array_equal(obs[[c.index for c in spec.state_components]], d["observation"])
+    assert spec.observation_size == obs.shape[0] == 8 and obs.dtype == env.observation_space.dtype == np.float32
+    flat = np.concatenate([d["achieved_goal"], d["desired_goal"], d["observation"]]).astype(np.float32)
+    np.testing.assert_array_equal(obs, flat)
+    np.testing.assert_array_equal(obs[[c.index for c in spec.state_components]], d["observation"].astype(np.float32))
     for _ in range(5):
         a = np.array([0.3, -0.2], dtype=np.float32)
         obs, *_ = env.step(a)
         d, *_ = raw.step(a)
-    np.testing.assert_array_equal(obs[4:], d["observation"])
+    np.testing.assert_array_equal(obs[4:], d["observation"].astype(np.float32))
 
 
 def test_the_options_are_the_env_arguments_and_bad_ones_are_config_errors() -> None:
@@ -139,15 +140,16 @@ def test_the_oc_model_is_the_damped_double_integrator_identified_from_the_env_st
             obs = nxt
             if terminated or truncated:
                 break
-    v0, u, v1, dp = map(np.array, (v0, u, v1, dp))
+    v0, u, v1, dp = (np.array(z, dtype=np.float64) for z in (v0, u, v1, dp))  # float32 observations
     assert len(v0) > 200
     fits = [np.linalg.lstsq(np.stack([v0[:, k], u[:, k]], axis=1), v1[:, k], rcond=None)[0] for k in (0, 1)]
     (a, b), (a_y, b_y) = fits
-    assert (a, b) == pytest.approx((a_y, b_y), rel=1e-9)  # the two axes are one system
+    assert (a, b) == pytest.approx((a_y, b_y), rel=1e-5)  # the two axes are one system
     mass = H * 100.0 * a / b
     damping = mass * (1.0 - a) / (a * H)
-    assert mass == pytest.approx(BALL_MASS, rel=1e-6) and damping == pytest.approx(1.0, rel=1e-4)
-    np.testing.assert_allclose(dp, H * v1, atol=1e-12)  # semi-implicit: the new velocity moves the ball
+    # float32 observations limit the fit to ≈ 1e-7 in a (1 − a = 0.0024): 1e-3 on the damping
+    assert mass == pytest.approx(BALL_MASS, rel=1e-5) and damping == pytest.approx(1.0, rel=1e-3)
+    np.testing.assert_allclose(dp, H * v1, atol=1e-6)  # semi-implicit: the new velocity moves the ball
     # the OC model (constants from the TaskSpec) over one env step: ZOH of m v̇ = gear·u − c·v
     model = select_model(task_spec_of(UMAZE)).model
     assert model.name == "point_mass4d"
@@ -156,3 +158,39 @@ def test_the_oc_model_is_the_damped_double_integrator_identified_from_the_env_st
     b_model = model.step(np.zeros(4), np.array([1.0, 0.0]), H)[2]
     assert a_model == pytest.approx(a, abs=1e-5) and b_model == pytest.approx(b, rel=2e-3)
     assert a_model == pytest.approx(math.exp(-H / BALL_MASS), rel=1e-9)
+
+
+def test_list_shows_the_taskspec_and_the_oc_model_and_show_env_draws_the_maze(tmp_path) -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from pgbaselines.cli import app
+
+    runner = CliRunner()
+    result = runner.invoke(app, ["list", "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output[result.output.index("{"):])
+    notes = data["env_notes"][UMAZE]
+    assert notes["OC model (paper §III-B selection)"].startswith("point_mass4d")
+    assert notes["TaskSpec (RL info)"].startswith("point_mass; state x@4, y@5, v_x@6, v_y@7 of 8")
+    assert "2 obstacles, margin 0.1 m" in notes["TaskSpec (RL info)"]
+    assert {f["name"] for f in data["env_config"][MEDIUM]} == {"reset_cell", "goal_cell", "continuing_task",
+                                                               "max_episode_steps"}
+    assert all(f["doc"] for f in data["env_config"][MEDIUM])
+    out = tmp_path / "umaze.png"
+    result = runner.invoke(app, ["show-env", UMAZE, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_pointmaze_experiment_records_the_env_options() -> None:
+    from pgbaselines.run.config import load_experiment
+
+    exp = load_experiment("pointmaze", [], None, None, None)
+    assert exp.envs == (UMAZE, MEDIUM) and exp.baselines == ("vpi", "oc", "stein", "qprop") and len(exp.seeds) >= 30
+    assert exp.engine == "vectorized"
+    trials = {t.env_id: t for t in exp.trials()}
+    assert trials[UMAZE].to_dict()["env_config"] == {"reset_cell": [3, 1], "goal_cell": [1, 1],
+                                                      "continuing_task": False, "max_episode_steps": 300}
+    assert trials[MEDIUM].env_config.goal_cell == (6, 6)
