@@ -131,7 +131,7 @@ class PointMazeTask(gym.Wrapper):
         self._data = point.data
         model = point.model
         self._ball = model.geom("particle_geom").id
-        self._walls = np.array([g for g in range(model.ngeom) if model.geom(g).name.startswith("block_")])
+        self._walls = frozenset(g for g in range(model.ngeom) if model.geom(g).name.startswith("block_"))
         self._contact_steps = 0
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
@@ -140,10 +140,12 @@ class PointMazeTask(gym.Wrapper):
 
     def wall_contact(self) -> bool:
         """MuJoCo has a contact between the ball and a wall box now."""
-        pairs = self._data.contact.geom[: self._data.ncon]
-        hit = ((pairs[:, 0] == self._ball) & np.isin(pairs[:, 1], self._walls)) | (
-            (pairs[:, 1] == self._ball) & np.isin(pairs[:, 0], self._walls))
-        return bool(hit.any())
+        # a plain loop: there are one or two contacts (the floor, a wall), and numpy per call costs more
+        ball, walls = self._ball, self._walls
+        for g1, g2 in self._data.contact.geom[: self._data.ncon].tolist():
+            if (g1 == ball and g2 in walls) or (g2 == ball and g1 in walls):
+                return True
+        return False
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
