@@ -21,6 +21,7 @@ from pgbaselines.cli_perf import perf_app
 from pgbaselines.core.atomic_io import output_root
 from pgbaselines.core.config_tools import ConfigError, describe_fields
 from pgbaselines.envs import check_env_id, env_config_class, env_summaries, task_spec_of
+from pgbaselines.envs.adapters import adapter_summaries
 from pgbaselines.tune.cli import tune_command
 
 app = typer.Typer(
@@ -38,11 +39,13 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
     """List the registered environments and baselines (each config key with its type, default and meaning)."""
     from pgbaselines.baselines import available_baselines  # lazy: the registry loads every baseline and torch
 
-    envs = env_summaries()
+    envs = env_summaries() | adapter_summaries()
     classes = available_baselines()
     notes: dict[str, dict[str, str]] = {env_id: {} for env_id in envs}
     for env_id in envs:
         spec = task_spec_of(env_id)
+        if spec is not None:
+            notes[env_id]["TaskSpec (RL info)"] = spec.summary()
         for name, cls in classes.items():
             try:
                 notes[env_id].update(cls.env_notes(spec))

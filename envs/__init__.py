@@ -21,6 +21,7 @@ from gymnasium.envs.registration import EnvSpec, load_env_creator
 
 from pgbaselines.core.config_tools import ConfigError
 
+from .adapters import adapter_of
 from .base import coerce_config
 from .car_nav import CAR_NAV_ID, CarNavConfig, CarNavEnv
 from .highway_nav import HighwayNavEnv
@@ -68,9 +69,13 @@ register_envs()
 ENV_IDS: tuple[str, ...] = tuple(i for i, s in gym.registry.items() if s.namespace == NAMESPACE)
 
 
-def check_env_id(env_id: str) -> EnvSpec:
-    """The registered spec of ``env_id`` (ours or any gymnasium id); anything else is the one
+def check_env_id(env_id: str) -> EnvSpec | None:
+    """The registered spec of ``env_id`` (ours or any gymnasium id), or None for an id an adapter
+    serves (``envs/adapters.py``; its optional extra must be installed); anything else is the one
     unknown-id ``ConfigError``, naming the close matches."""
+    if isinstance(env_id, str) and (adapter := adapter_of(env_id)) is not None:
+        adapter.check_available()
+        return None
     spec = gym.registry.get(env_id) if isinstance(env_id, str) else None
     if spec is not None:
         return spec
@@ -94,7 +99,8 @@ def suite_env_class(env_id: str) -> type[SuiteEnv] | None:
 
 def _env_kwargs(env_id: str, config: Mapping[str, Any] | Any | None) -> dict[str, Any]:
     """``gym.make``/``gym.make_vec`` keywords: our ids take the config and its time limit."""
-    cls = suite_env_class(check_env_id(env_id).id)
+    spec = check_env_id(env_id)
+    cls = None if spec is None else suite_env_class(spec.id)
     if cls is None:
         if config is not None:
             raise ConfigError(f"config is only accepted for the pgbaselines ids ({', '.join(ENV_IDS)})")
@@ -105,6 +111,8 @@ def _env_kwargs(env_id: str, config: Mapping[str, Any] | Any | None) -> dict[str
 
 def make_env(env_id: str, config: Mapping[str, Any] | Any | None = None, **kwargs: Any) -> gym.Env:
     """One gymnasium env; for our ids the TimeLimit is set to the config's ``max_episode_steps``."""
+    if (adapter := adapter_of(env_id)) is not None:  # a third-party env through its adapter (envs/adapters.py)
+        return adapter.make(config, **kwargs)
     return gym.make(env_id, **_env_kwargs(env_id, config), **kwargs)
 
 
@@ -127,9 +135,10 @@ def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, An
     per_copy = [seed + i for i in range(n_envs)] if seeds is None else [int(s) for s in seeds]
     if len(per_copy) != n_envs or any(s < 0 for s in per_copy):
         raise ConfigError(f"seeds: need {n_envs} seeds >= 0, one per copy, got {len(per_copy)}")
-    kwargs = _env_kwargs(env_id, config)
+    adapted = spec is None  # a third-party env: its adapter builds each copy (make_env)
+    kwargs = {} if adapted else _env_kwargs(env_id, config)
     # other ids' vector entry points (CartPole's) give gymnasium VectorEnvs, which SB3 cannot drive
-    if vectorize == "batched" and spec.namespace == NAMESPACE and spec.vector_entry_point is not None:
+    if vectorize == "batched" and spec is not None and spec.namespace == NAMESPACE and spec.vector_entry_point:
         venv = gym.make_vec(env_id, n_envs, vectorization_mode="vector_entry_point", **kwargs)
         venv.action_space.seed(per_copy[0])
     else:
@@ -138,7 +147,7 @@ def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, An
 
         def factory(rank: int) -> Any:
             def make() -> gym.Env:
-                env = Monitor(gym.make(env_id, **kwargs))
+                env = Monitor(make_env(env_id, config) if adapted else gym.make(env_id, **kwargs))
                 env.action_space.seed(per_copy[rank])
                 return env
 
@@ -154,6 +163,8 @@ def task_spec_of(env_id_or_env: Any) -> TaskSpec | None:
     """The TaskSpec of an env id (default config), a (wrapped) gymnasium env or a VecEnv; None
     for envs that do not provide one."""
     if isinstance(env_id_or_env, str):
+        if (adapter := adapter_of(env_id_or_env)) is not None:  # envs/adapters.py
+            return adapter.task_spec() if adapter.available else None
         cls = suite_env_class(env_id_or_env)
         return None if cls is None else cls.spec_of_config(cls.config_class())
     env = env_id_or_env
@@ -161,7 +172,10 @@ def task_spec_of(env_id_or_env: Any) -> TaskSpec | None:
     if isinstance(spec, TaskSpec):
         return spec
     if isinstance(env, gym.Env):
-        spec = getattr(env.unwrapped, "task_spec", None)
+        try:  # a wrapper may carry it (an adapter's, envs/adapters.py), else the env itself
+            spec = env.get_wrapper_attr("task_spec")
+        except AttributeError:
+            spec = None
         return spec if isinstance(spec, TaskSpec) else None
     if hasattr(env, "get_attr"):  # an SB3 VecEnv of single envs
         try:
@@ -174,6 +188,8 @@ def task_spec_of(env_id_or_env: Any) -> TaskSpec | None:
 
 def env_config_class(env_id: str) -> type | None:
     """The config dataclass of a suite env (None for other gymnasium ids, which take none)."""
+    if (adapter := adapter_of(env_id)) is not None:  # envs/adapters.py
+        return adapter.config_class
     cls = suite_env_class(env_id)
     return None if cls is None else cls.config_class
 
