@@ -53,6 +53,7 @@ import numpy as np
 from pgbaselines.core.config_tools import ConfigError, doc_field
 
 from .adapters import EnvAdapter
+from .outcomes import EPISODE_OUTCOMES, SUCCESS, TIMEOUT
 from .task_spec import Box, Disc, PointMassParams, StartRegion, StateComponent, TaskSpec
 
 SPEED_CLIP = 5.0  # [m/s] per axis, PointEnv._clip_velocity in gymnasium_robotics/envs/maze/point.py
@@ -154,10 +155,12 @@ class PointMazeTask(gym.Wrapper):
         self._contact_steps += contact
         ended = bool(terminated or truncated)
         success = ended and bool(info.get("success", False))
-        info = {**info, "is_success": success, "is_trap": False, "is_collision": False,
-                "is_timeout": bool(truncated) and not success, "reward_goal": float(reward) if success else 0.0,
-                "reward_trap": 0.0, "reward_collision": 0.0, "reward_timeout": 0.0,
-                "wall_contact": contact, "wall_contact_steps": self._contact_steps}
+        hits = {SUCCESS: success, TIMEOUT: bool(truncated) and not success}  # never a trap or a collision
+        info = dict(info)
+        for o in EPISODE_OUTCOMES:  # the suite's outcome keys (envs/outcomes.py)
+            info[o.info_key] = hits.get(o, False)
+            info[o.reward_key] = float(reward) if o is SUCCESS and success else 0.0
+        info |= {"wall_contact": contact, "wall_contact_steps": self._contact_steps}
         return obs, reward, terminated, truncated, info
 
 
