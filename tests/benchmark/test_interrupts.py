@@ -58,7 +58,7 @@ def _no_litter(folder: Path) -> None:
 
 def test_ctrl_c_during_run_with_workers_then_resume(tmp_path):
     exp = tmp_path / "exp.toml"
-    exp.write_text(tomli_w.dumps({"name": "intr", "baselines": ["vpi"], "seeds": [0, 1, 2], **PENDULUM}))
+    exp.write_text(tomli_w.dumps({"name": "intr", "baselines": ["vpi"], "seeds": [0, 1, 2, 3, 4, 5], **PENDULUM}))
     out = tmp_path / "run"
     args = ["run", str(exp), "--out", str(out), "--workers", "2", "--no-report"]
     proc, err = _start(args, tmp_path)
