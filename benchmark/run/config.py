@@ -43,16 +43,17 @@ import copy
 import dataclasses
 import importlib.resources
 import tomllib
+import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pgbaselines.core.config_tools import ConfigError, build_config, doc_field, parse_value
+from pgbaselines.core.config_tools import ConfigError, build_config, check_field_value, doc_field, parse_value
 from pgbaselines.core.limits import load_toml
 from pgbaselines.envs import check_env_id
-from pgbaselines.run.cells import CELL_KEY, cell_settings, check_cell_settings, check_cell_tables
-from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY, parse_claims, parse_excluded
+from pgbaselines.run.cells import cell_settings, check_cell_settings, check_cell_tables
+from pgbaselines.run.claims import parse_claims, parse_excluded
 from pgbaselines.run.sweep import SWEEP_KEY, experiment_with_sweep
 from pgbaselines.run.trial_config import (
     ALIAS_KEY,
@@ -79,29 +80,43 @@ BOOTSTRAP_REPS_KEY = "bootstrap_reps"  # read by the report (pgbaselines.report.
 
 @dataclass(frozen=True)
 class Experiment:
-    """A validated experiment: the grid envs × baselines × seeds and what each trial gets."""
+    """A validated experiment: the grid envs × baselines × seeds and what each trial gets.
+
+    Every field is a top-level key of the experiment file of the same name and type (a list for a
+    tuple, a table for a mapping), unless its metadata says ``document=False``; its default is the
+    key's default. ``experiment_from_document`` reads them by these fields, so a new field is a new
+    key without a second list to edit. The fields are in the order of the run folder's
+    experiment.toml (``raw``).
+    """
 
     name: str = doc_field(doc="experiment name (the run folder's default name)")
-    description: str = doc_field(doc="free text shown in the report")
-    envs: tuple[str, ...] = doc_field(doc="env ids of the grid")
-    baselines: tuple[str, ...] = doc_field(doc="baseline names or aliases of the grid")
-    seeds: tuple[int, ...] = doc_field(doc="trial seeds, shared by every baseline (paired comparison)")
-    iterations: int = doc_field(doc="PPO iterations of n_steps × n_envs env steps each")
-    ppo: Mapping[str, Any] = doc_field(doc="[ppo]: PPOConfig keys of every trial")
-    ppo_overrides: Mapping[str, Mapping[str, Any]] = doc_field(doc="[ppo_overrides.ENV]: PPO keys of one env")
+    description: str = doc_field("", "free text shown in the report")
+    envs: tuple[str, ...] = doc_field(("pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1"), "env ids of the grid")
+    baselines: tuple[str, ...] = doc_field(("vpi",), "baseline names or aliases of the grid")
+    seeds: tuple[int, ...] = doc_field((0,), "trial seeds, shared by every baseline (paired comparison)")
+    iterations: int = doc_field(10, "PPO iterations of n_steps × n_envs env steps each")
+    save_model: bool = doc_field(True, "write each trial's model.zip")
+    tensorboard: bool = doc_field(False, "write TensorBoard event files (sb3 engine only)")
+    # ``omit_at_default``: in the resolved document only when not at the default, so that the run
+    # folders made before these keys existed keep resuming (their experiment.toml is compared as text)
+    engine: str = doc_field("sb3", "see pgbaselines.run.trial_config.ENGINES", omit_at_default=True)
+    env_seeding: str = doc_field("v2", 'per-copy env seeds (pgbaselines.envs.seeding); "v1" = seed + i',
+                                 omit_at_default=True)
+    device: str = doc_field("cpu", "torch device of the vectorized engine's update", omit_at_default=True)
+    ppo: Mapping[str, Any] = doc_field(doc="[ppo]: PPOConfig keys of every trial", factory=dict)
+    ppo_overrides: Mapping[str, Mapping[str, Any]] = doc_field(
+        doc="[ppo_overrides.ENV]: PPO keys of one env", factory=dict)
     baseline: Mapping[str, Mapping[str, Any]] = doc_field(
-        doc="[baseline.NAME]: the baseline's Config keys (``use`` makes an alias)")
-    env: Mapping[str, Mapping[str, Any]] = doc_field(doc="[env.ENV]: the env's Config keys")
-    eval: Mapping[str, Any] = doc_field(doc="[eval]: EvalConfig keys")
-    save_model: bool = doc_field(doc="write each trial's model.zip")
-    tensorboard: bool = doc_field(doc="write TensorBoard event files (sb3 engine only)")
-    raw: Mapping[str, Any] = doc_field(doc="the resolved TOML document, for the run folder")
+        doc="[baseline.NAME]: the baseline's Config keys (``use`` makes an alias)", factory=dict)
+    env: Mapping[str, Mapping[str, Any]] = doc_field(doc="[env.ENV]: the env's Config keys", factory=dict)
+    eval: Mapping[str, Any] = doc_field(doc="[eval]: EvalConfig keys", factory=dict)
+    cell: Mapping[str, Mapping[str, Mapping[str, Any]]] = doc_field(
+        doc="[cell.ENV.NAME]: one cell's baseline keys and ppo table (pgbaselines.run.cells)", factory=dict)
 
-    engine: str = doc_field("sb3", "see pgbaselines.run.trial_config.ENGINES")
-    env_seeding: str = doc_field("v2", 'per-copy env seeds (pgbaselines.envs.seeding); "v1" = seed + i')
-    device: str = doc_field("cpu", "torch device of the vectorized engine's update")
-    selection: Mapping[str, tuple[Any, ...]] = doc_field(doc="run only these (see load_experiment)", factory=dict)
-    cell: Mapping[str, Mapping[str, Mapping[str, Any]]] = doc_field(doc="see pgbaselines.run.cells", factory=dict)
+    raw: Mapping[str, Any] = doc_field(doc="the resolved TOML document, for the run folder", factory=dict,
+                                       document=False)
+    selection: Mapping[str, tuple[Any, ...]] = doc_field(doc="run only these (see load_experiment)", factory=dict,
+                                                         document=False)
 
     def shared_trial_keys(self) -> dict[str, Any]:
         """The ``TrialConfig`` keys every trial of this experiment shares, each from this
@@ -139,30 +154,24 @@ class Experiment:
         return out
 
 
-_TOP_KEYS = {
-    "name": str,
-    "description": str,
-    "envs": list,
-    "baselines": list,
-    "seeds": list,
-    "iterations": int,
-    "ppo": dict,
-    "ppo_overrides": dict,
-    "baseline": dict,
-    "env": dict,
-    "eval": dict,
-    "save_model": bool,
-    "tensorboard": bool,
-    "engine": str,
-    "env_seeding": str,
-    "device": str,
-    BOOTSTRAP_REPS_KEY: int,
-    CELL_KEY: dict,
-    SWEEP_KEY: dict,
-    CLAIM_KEY: list,  # what the report checks (pgbaselines.run.claims)
-    EXCLUDED_KEY: list,  # seeds that chose something and never count
-    **dict.fromkeys(TUNE_KEYS, dict),
-}
+@dataclass(frozen=True)
+class DocumentKeys:
+    """The top-level keys of an experiment file that are not ``Experiment`` fields: tables other
+    readers take from the run folder's document (``Experiment.raw``), checked when the experiment
+    loads. Only their names, types and docs are used (the class is never built)."""
+
+    bootstrap_reps: int = doc_field(50_000, "the report's bootstrap replicates per interval, in [100, 10,000,000] "
+                                            "(pgbaselines.report.build)", omit_at_default=True)
+    tune: Mapping[str, Any] = doc_field(doc="[tune]: the search space of pgbaselines tune (pgbaselines.tune.space)",
+                                        factory=dict)
+    tuned: Mapping[str, Any] = doc_field(doc="[tuned]: the provenance pgbaselines tune writes into tuned.toml",
+                                         factory=dict)
+    excluded_seeds: tuple[Mapping[str, Any], ...] = doc_field(
+        (), "[[excluded_seeds]]: seeds that chose something and never count (pgbaselines.run.claims)")
+    claim: tuple[Mapping[str, Any], ...] = doc_field(
+        (), "[[claim]]: what the report checks (pgbaselines.run.claims)")
+    sweep: Mapping[str, Any] = doc_field(doc="[sweep]: one-at-a-time variants of the baselines (pgbaselines.run.sweep)",
+                                         factory=dict)
 
 
 def apply_overrides(document: dict[str, Any], assignments: list[str]) -> dict[str, Any]:
@@ -191,17 +200,71 @@ def apply_overrides(document: dict[str, Any], assignments: list[str]) -> dict[st
     return doc
 
 
+def _toml_type(annotation: Any, where: str) -> type:
+    """The TOML type of a key whose field has this annotation: a list for a tuple, a table for a mapping."""
+    if _entries(annotation) is not None:
+        return dict
+    origin = typing.get_origin(annotation) or annotation
+    if origin in (str, int, bool):
+        return origin
+    if origin in (tuple, list):
+        return list
+    raise TypeError(f"{where}: no TOML type for {annotation!r}; give the field a str, int, bool, tuple or Mapping type")
+
+
+def _entries(annotation: Any) -> Any:
+    """The value annotation of a ``Mapping[str, V]`` annotation (V), None for any other."""
+    origin = typing.get_origin(annotation) or annotation
+    if not (isinstance(origin, type) and issubclass(origin, Mapping)):
+        return None
+    args = typing.get_args(annotation)
+    return args[1] if len(args) == 2 else Any
+
+
+def document_fields() -> list[tuple[dataclasses.Field[Any], Any]]:
+    """(field, annotation) of every top-level key of an experiment file, in the order of the resolved
+    document: the ``Experiment`` fields that are keys, then ``DocumentKeys``."""
+    out = []
+    for cls in (Experiment, DocumentKeys):
+        hints = typing.get_type_hints(cls)
+        out += [(f, hints[f.name]) for f in dataclasses.fields(cls) if f.metadata.get("document", True)]
+    return out
+
+
+def _fields(cls: type) -> dict[str, dataclasses.Field[Any]]:
+    return {f.name: f for f in dataclasses.fields(cls)}
+
+
+def _default(f: dataclasses.Field[Any]) -> Any:
+    return f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+
+
+def _document_form(value: Any) -> Any:
+    """A field's value as the resolved document holds it: tuples as lists, mappings as plain dicts."""
+    if isinstance(value, Mapping):
+        return {k: _document_form(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_document_form(v) for v in value]
+    return value
+
+
 def _validate_keys(document: Mapping[str, Any]) -> None:
+    """Unknown keys and values of the wrong TOML type, both from the fields (``document_fields``)."""
+    keys = {f.name: annotation for f, annotation in document_fields()}
     for key, value in document.items():
-        if key not in _TOP_KEYS:
-            raise ConfigError(f"unknown experiment key {key!r}; valid keys: {', '.join(sorted(_TOP_KEYS))}")
-        expected = _TOP_KEYS[key]
+        if key not in keys:
+            raise ConfigError(f"unknown experiment key {key!r}; valid keys: {', '.join(sorted(keys))}")
+        expected = _toml_type(keys[key], f"Experiment.{key}")
         if not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
             raise ConfigError(f"experiment key {key!r} must be a {expected.__name__}, got {value!r}")
-    for key in ("ppo_overrides", "env", "baseline"):  # tables of tables
-        for sub, value in document.get(key, {}).items():
-            if not isinstance(value, dict):
-                raise ConfigError(f"[{key}.{sub!r}] must be a table of keys, got {value!r}")
+        entry = _entries(keys[key])
+        if entry is None or _entries(entry) is None:
+            continue
+        # a table of tables ([env.ENV], [cell.ENV.NAME]): each entry is a table too
+        inner = "keys" if _entries(_entries(entry)) is None else "tables"
+        for sub, item in value.items():
+            if not isinstance(item, dict):
+                raise ConfigError(f"[{key}.{sub!r}] must be a table of {inner}, got {item!r}")
 
 
 def _names(value: Any, key: str) -> tuple[str, ...]:
@@ -214,79 +277,58 @@ def _names(value: Any, key: str) -> tuple[str, ...]:
     return tuple(value)
 
 
-_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Experiment)}
-
-
 def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
-    """Validate a TOML document into an ``Experiment`` (every referenced name must exist)."""
+    """Validate a TOML document into an ``Experiment`` (every referenced name must exist). Each
+    key goes to the ``Experiment`` field of its name (``document_fields``), defaults from the fields."""
     if SWEEP_KEY in document:  # expanded into extra named baseline variants (pgbaselines.run.sweep)
         return experiment_with_sweep(document, experiment_from_document)
 
     _validate_keys(document)
     if "name" not in document:
         raise ConfigError("experiment needs a name (top-level key 'name')")
-    check_name(document["name"], "name")
-    envs = _names(document.get("envs", ["pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1"]), "envs")
+    hints = typing.get_type_hints(Experiment)
+    given = {f.name: document[f.name] for f in dataclasses.fields(Experiment) if f.name in document
+             and f.metadata.get("document", True)}
+    # lists as tuples and tables as plain dicts (copies: the document stays the caller's); the
+    # element types are checked below, after the checks that name what a key must hold
+    exp = Experiment(**{k: tuple(v) if isinstance(v, list) else _document_form(v) for k, v in given.items()})
+    check_name(exp.name, "name")
+    envs = _names(list(exp.envs), "envs")
     for env_id in envs:
         check_env_id(env_id)
-    baselines = _names(document.get("baselines", ["vpi"]), "baselines")
+    baselines = _names(list(exp.baselines), "baselines")
     for name in baselines:
         check_name(name, "baselines")
-        registered_baseline(name, document.get("baseline", {}).get(name, {}))
-    seeds = tuple(document.get("seeds", [0]))
+        registered_baseline(name, exp.baseline.get(name, {}))
+    seeds = exp.seeds
     if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s < 2**31 for s in seeds):
         raise ConfigError(f"seeds must be a non-empty list of integers in [0, 2^31), got {list(seeds)}")
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
-    reps = document.get(BOOTSTRAP_REPS_KEY, 50_000)
-    if not isinstance(reps, int) or isinstance(reps, bool) or reps < 100 or reps > 10_000_000:
+    reps = document.get(BOOTSTRAP_REPS_KEY, _default(_fields(DocumentKeys)[BOOTSTRAP_REPS_KEY]))
+    if reps < 100 or reps > 10_000_000:
         raise ConfigError(f"{BOOTSTRAP_REPS_KEY} must be in [100, 10000000], got {reps}")
     if "tuned" in document:
         check_tuned_table(document["tuned"])
-    iterations = document.get("iterations", 10)
-    if not isinstance(iterations, int) or isinstance(iterations, bool) or iterations <= 0:
-        raise ConfigError(f"iterations must be > 0, got {iterations}")
+    if exp.iterations <= 0:
+        raise ConfigError(f"iterations must be > 0, got {exp.iterations}")
     for section, valid in (("ppo_overrides", envs), ("env", envs), ("baseline", baselines)):
-        for key in document.get(section, {}):
+        for key in getattr(exp, section):
             if key not in valid:
                 raise ConfigError(
                     f"[{section}.{key!r}] names something not in this experiment; valid: {', '.join(valid)}"
                 )
-    check_cell_tables(document.get(CELL_KEY, {}), envs, baselines)
+    check_cell_tables(exp.cell, envs, baselines)
     parse_claims(document, envs, baselines)
     parse_excluded(document, envs)
-    exp = Experiment(
-        name=document["name"],
-        description=document.get("description", ""),
-        envs=envs,
-        baselines=baselines,
-        seeds=seeds,
-        iterations=iterations,
-        ppo=dict(document.get("ppo", {})),
-        ppo_overrides={k: dict(v) for k, v in document.get("ppo_overrides", {}).items()},
-        baseline={k: dict(v) for k, v in document.get("baseline", {}).items()},
-        env={k: dict(v) for k, v in document.get("env", {}).items()},
-        eval=dict(document.get("eval", {})),
-        save_model=document.get("save_model", True),
-        tensorboard=document.get("tensorboard", False),
-        engine=document.get("engine", _DEFAULTS["engine"]),
-        env_seeding=document.get("env_seeding", _DEFAULTS["env_seeding"]),
-        device=document.get("device", _DEFAULTS["device"]),
-        raw={},
-        cell={env_id: {k: dict(v) for k, v in row.items()} for env_id, row in document.get(CELL_KEY, {}).items()},
-    )
+    # every field in its typed form (a field added without a check of its own is still typed)
+    exp = dataclasses.replace(exp, **{k: check_field_value(k, getattr(exp, k), hints[k]) for k in given})
     # The resolved document (defaults filled in) is what the run folder records and compares.
-    resolved = {
-        "name": exp.name, "description": exp.description, "envs": list(envs), "baselines": list(baselines),
-        "seeds": list(seeds), "iterations": iterations, "save_model": exp.save_model, "tensorboard": exp.tensorboard,
-        # engine, seeding scheme and device only when not at their defaults, so that the run folders
-        # made before these keys existed keep resuming (their experiment.toml is compared as text)
-        **{k: getattr(exp, k) for k in ("engine", "env_seeding", "device") if getattr(exp, k) != _DEFAULTS[k]},
-        **({BOOTSTRAP_REPS_KEY: reps} if reps != 50_000 else {}),
-        "ppo": exp.ppo, "ppo_overrides": exp.ppo_overrides, "baseline": exp.baseline, "env": exp.env, "eval": exp.eval,
-        CELL_KEY: exp.cell, **{key: document.get(key, {}) for key in TUNE_KEYS},
-        **{key: document.get(key, []) for key in (EXCLUDED_KEY, CLAIM_KEY)},
-    }
+    resolved = {}
+    for f, _ in document_fields():  # an Experiment field (in ``hints``) or a DocumentKeys one
+        value = getattr(exp, f.name) if f.name in hints else document.get(f.name, _default(f))
+        if not (f.metadata.get("omit_at_default") and value == _default(f)):
+            resolved[f.name] = _document_form(value)
     exp = dataclasses.replace(exp, raw={k: v for k, v in resolved.items() if v not in ({}, [])})
     if exp.tensorboard:
         try:

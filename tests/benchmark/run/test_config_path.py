@@ -8,7 +8,7 @@ import dataclasses
 import pytest
 import torch as th
 
-from pgbaselines.core.config_tools import doc_field
+from pgbaselines.core.config_tools import ConfigError, doc_field
 from pgbaselines.engine.update import UpdateSettings
 from pgbaselines.harness.obs_norm import NormalizedObservations
 from pgbaselines.run import config as run_config
@@ -105,16 +105,58 @@ def test_experiment_wide_keys_reach_every_trial():
     assert exp.trials()[0].engine == "vectorized" and exp.trials()[0].iterations == 3
 
 
+def _extended_experiment(annotation: object, default: object) -> type:
+    """Experiment with one more field, as a contributor would add it (nothing else edited)."""
+    return dataclasses.make_dataclass("Experiment", [("probe", annotation, doc_field(default, "a new key"))],
+                                      bases=(Experiment,), frozen=True)
+
+
+def test_a_new_experiment_field_is_a_key_of_the_experiment_file(monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setattr(run_config, "Experiment", _extended_experiment(tuple[int, ...], (1,)))
+    exp = experiment_from_document({**DOC, "probe": [4, 5]})
+    assert exp.probe == (4, 5) and exp.raw["probe"] == [4, 5]  # typed, and in the run folder's document
+    assert experiment_from_document(DOC).probe == (1,)  # the field's default is the key's
+    assert experiment_from_document(DOC).raw["probe"] == [1]
+    for value, message in ((3, "experiment key 'probe' must be a list, got 3"),
+                           ([4, "x"], r"probe\[1\]: expected an integer, got 'x'"),
+                           ([True], r"probe\[0\]: expected an integer, got True")):
+        with pytest.raises(ConfigError, match=message):
+            experiment_from_document({**DOC, "probe": value})
+    with pytest.raises(ConfigError, match=r"unknown experiment key 'prob'; valid keys: .*, probe, "):
+        experiment_from_document({**DOC, "prob": 1})
+
+
+def test_every_experiment_key_is_a_documented_field():
+    keys = {f.name: f for f, _ in run_config.document_fields()}
+    assert set(keys) == {f.name for f in dataclasses.fields(Experiment) if f.name not in ("raw", "selection")} | {
+        f.name for f in dataclasses.fields(run_config.DocumentKeys)}
+    assert all(f.metadata["doc"] for f in keys.values())
+    # the document-only keys are the ones their readers look up
+    from pgbaselines.run.cells import CELL_KEY
+    from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
+    from pgbaselines.run.sweep import SWEEP_KEY
+
+    assert {f.name for f in dataclasses.fields(run_config.DocumentKeys)} == {
+        run_config.BOOTSTRAP_REPS_KEY, *run_config.TUNE_KEYS, CLAIM_KEY, EXCLUDED_KEY, SWEEP_KEY}
+    assert CELL_KEY in keys and not {f.name for f in dataclasses.fields(Experiment)} & {
+        f.name for f in dataclasses.fields(run_config.DocumentKeys)}
+
+
+def test_a_field_of_no_toml_type_fails_at_load(monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setattr(run_config, "Experiment", _extended_experiment(float | None, None))
+    with pytest.raises(TypeError, match=r"Experiment.probe: no TOML type"):
+        experiment_from_document({**DOC, "probe": 1.0})
+
+
 def test_a_new_experiment_wide_key_reaches_every_trial(monkeypatch: pytest.MonkeyPatch):
     trial_class = dataclasses.make_dataclass(
         "TrialConfig", [("probe", int, doc_field(0, "a new key", experiment_wide=True))], bases=(TrialConfig,),
         frozen=True)
-    experiment_class = dataclasses.make_dataclass(
-        "Experiment", [("probe", int, doc_field(0, "a new key"))], bases=(Experiment,), frozen=True)
-    exp = experiment_from_document(DOC)
-    exp = experiment_class(**{f.name: getattr(exp, f.name) for f in dataclasses.fields(Experiment)}, probe=5)
     monkeypatch.setattr(run_config, "TrialConfig", trial_class)
-    assert [t.probe for t in exp.trials()] == [5, 5]
+    monkeypatch.setattr(run_config, "Experiment", _extended_experiment(int, 0))
+    # from the experiment file to every trial, through the fields of the same name only
+    assert [t.probe for t in experiment_from_document({**DOC, "probe": 5}).trials()] == [5, 5]
+    assert [t.probe for t in experiment_from_document(DOC).trials()] == [0, 0]
 
 
 def test_a_trial_of_vpi_trains_as_stock_ppo_with_the_same_settings():
