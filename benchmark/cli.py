@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from pgbaselines.cli_common import out_console, user_errors
@@ -62,9 +63,15 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
         for name, cls in classes.items()
     }
     env_configs = {env_id: _fields(cfg) for env_id in envs if (cfg := env_config_class(env_id)) is not None}
+    from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY, Claim, ExcludedSeeds
+    from pgbaselines.run.config import DocumentKeys, Experiment, document_fields
     from pgbaselines.run.trial_config import EvalConfig, PPOConfig
 
-    trial_configs = {"ppo": _fields(PPOConfig), "eval": _fields(EvalConfig)}  # an experiment's [ppo] and [eval]
+    # an experiment file's top-level keys, its [ppo] and [eval], [[claim]] and [[excluded_seeds]]
+    keys = {f.name for f, _ in document_fields()}
+    top = [row for cls in (Experiment, DocumentKeys) for row in _fields(cls) if row["name"] in keys]
+    trial_configs = {"experiment": top, "ppo": _fields(PPOConfig), "eval": _fields(EvalConfig),
+                     CLAIM_KEY: _fields(Claim), EXCLUDED_KEY: _fields(ExcludedSeeds)}
     if as_json:
         print(json.dumps({"envs": envs, "env_notes": notes, "env_config": env_configs, "baselines": baselines,
                           "trial_config": trial_configs}, indent=2, default=str))
@@ -85,15 +92,25 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
     out_console.print(table)
     for title, fields in [*((f"baseline {n}", i["config"]) for n, i in baselines.items()),
                           *((f"env {e}", f) for e, f in env_configs.items()),
-                          *((f"experiment \\[{t}]", f) for t, f in trial_configs.items())]:
+                          *((_experiment_title(t), f) for t, f in trial_configs.items())]:
         if not fields:
             continue
         table = Table(title=f"{title}: config keys")
         for column in ("key", "type", "default", "meaning"):
             table.add_column(column)
         for f in fields:
-            table.add_row(f["name"], f["type"], repr(f["default"]), f["doc"] or "")
+            # escaped: a meaning such as "[ppo]: …" is text, not rich markup
+            table.add_row(f["name"], f["type"], escape(repr(f["default"])), escape(f["doc"] or ""))
         out_console.print(table)
+
+
+def _experiment_title(table: str) -> str:
+    """The experiment file's part: its top level, a [table] or an [[array of tables]]."""
+    from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
+
+    if table == "experiment":
+        return "experiment file (top level)"
+    return "experiment " + escape(f"[[{table}]]" if table in (CLAIM_KEY, EXCLUDED_KEY) else f"[{table}]")
 
 
 def _fields(config_class: type) -> list[dict[str, Any]]:

@@ -15,8 +15,10 @@ from pgbaselines.run.trial_config import EvalConfig, PPOConfig, TrialConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"benchmark": "pgbaselines", "baselines": "pgbaselines.baselines", "envs": "pgbaselines.envs"}
-# config dataclasses whose names do not end in "Config": the experiment and the calibration plan
-OTHER_CONFIGS = {"Experiment", "CalibrationPlan", "EnvTarget", "Candidate"}
+# config dataclasses whose names do not end in "Config": the experiment file's (its top-level keys,
+# [[claim]], [[excluded_seeds]], [sweep] points, [tune] and its search space) and the calibration plan's
+OTHER_CONFIGS = {"Experiment", "DocumentKeys", "Claim", "ExcludedSeeds", "SweepPoint", "TuneSpec", "Param",
+                 "CalibrationPlan", "EnvTarget", "Candidate"}
 
 
 def _config_classes() -> list[tuple[str, str]]:
@@ -40,6 +42,7 @@ def test_the_config_classes_are_found():
     names = {name for _, name in CONFIG_CLASSES}
     assert {"PPOConfig", "EvalConfig", "TrialConfig", "Experiment", "CarNavConfig", "OCBaselineConfig",
             "OCConfig", "SteinConfig", "QPropConfig", "ValueConfig"} <= names
+    assert OTHER_CONFIGS <= names  # each one found where it is defined
 
 
 @pytest.mark.parametrize(("module", "name"), CONFIG_CLASSES, ids=[n for _, n in CONFIG_CLASSES])

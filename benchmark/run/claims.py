@@ -33,12 +33,13 @@ width rule of a ``value`` claim: default 0.1 for a rate, required otherwise), an
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from pgbaselines.core.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError, doc_field
 
 CLAIM_KEY = "claim"
 EXCLUDED_KEY = "excluded_seeds"
@@ -46,36 +47,34 @@ KINDS = ("value", "below", "above", "greater", "best")
 SOURCES = ("final", "series", "baseline_info")
 RATE_HALF_WIDTH = 0.1  # default width rule of a value claim on a rate: CI half-width ≤ 0.1
 
-_CLAIM_KEYS = {
-    "id": str, "kind": str, "env": str, "baseline": str, "metric": (str, list), "minus": (str, list),
-    "of": str, "than": (str, list), "value": (int, float), "tolerance": (int, float),
-    "max_half_width": (int, float), "iterations": list, "early": (int, float), "late": (int, float),
-    "source": str, "text": str,
-}
-_REQUIRED = ("id", "kind", "env", "baseline", "metric", "source", "text")
-_EXCLUDED_KEYS = {"seeds": list, "envs": list, "reason": str}
-
 
 @dataclass(frozen=True)
 class Claim:
-    """One checkable statement of the paper (see the module docstring for the keys)."""
+    """One checkable statement of the paper (see the module docstring). Each field is a key of a
+    ``[[claim]]`` table; its ``toml`` metadata is the types the table may give (a name or a list
+    of names for a tuple of names), and a field without a default is a required key."""
 
-    id: str
-    kind: str
-    env: str
-    baseline: str
-    metric: tuple[str, ...]
-    source: str
-    text: str
-    of: str = "final"
-    minus: tuple[str, ...] = ()
-    than: tuple[str, ...] = ()
-    value: float = math.nan
-    tolerance: float = 0.0
-    max_half_width: float = math.nan
-    iterations: tuple[int, int] | None = None  # absolute window, inclusive
-    early: float | None = None  # fraction of the run's iterations, from the start
-    late: float | None = None  # fraction of the run's iterations, up to the end
+    id: str = doc_field(doc="unique; names the claim in the tables", toml=str)
+    kind: str = doc_field(doc="value | below | above | greater | best (KINDS)", toml=str)
+    env: str = doc_field(doc="env id of the claim", toml=str)
+    baseline: str = doc_field(doc="the baseline the claim is about", toml=str)
+    metric: tuple[str, ...] = doc_field(doc="a metric name, or a list of names that are summed", toml=(str, list))
+    source: str = doc_field(doc="where the paper says it (e.g. a table or figure)", toml=str)
+    text: str = doc_field(doc="the paper's statement", toml=str)
+    of: str = doc_field("final", "where the metric is read: final | series | baseline_info (SOURCES)", toml=str)
+    minus: tuple[str, ...] = doc_field((), "metric names subtracted from metric", toml=(str, list))
+    than: tuple[str, ...] = doc_field((), "the other baseline(s) of a greater / best claim", toml=(str, list))
+    value: float = doc_field(math.nan, "the paper's number (value, below, above claims)", toml=(int, float))
+    tolerance: float = doc_field(0.0, "the paper's own precision, for numbers read off a curve (value claims)",
+                                 toml=(int, float))
+    max_half_width: float = doc_field(math.nan, "the CI half-width below which a value claim is decided; "
+                                                f"default {RATE_HALF_WIDTH} for a rate", toml=(int, float))
+    iterations: tuple[int, int] | None = doc_field(
+        None, "series claims: the window [first, last] of iterations, inclusive", toml=list)
+    early: float | None = doc_field(None, "series claims: a fraction of the run's iterations from the start",
+                                    toml=(int, float))
+    late: float | None = doc_field(None, "series claims: a fraction of the run's iterations up to the end "
+                                         "(with early: late − early)", toml=(int, float))
 
     @property
     def is_relation(self) -> bool:
@@ -88,14 +87,22 @@ class Claim:
 
 @dataclass(frozen=True)
 class ExcludedSeeds:
-    """Seeds that chose something (calibration, tuning) and so never count on ``envs``."""
+    """Seeds that chose something (calibration, tuning) and so never count on ``envs``; each field
+    is a key of an ``[[excluded_seeds]]`` table (``toml``: the type the table gives)."""
 
-    seeds: tuple[int, ...]
-    envs: tuple[str, ...]  # empty: every env
-    reason: str
+    seeds: tuple[int, ...] = doc_field(doc="the seeds (integers >= 0)", toml=list)
+    envs: tuple[str, ...] = doc_field(doc="env ids the seeds do not count on; empty (the default): every env",
+                                      toml=list)
+    reason: str = doc_field(doc="why these seeds may not count", toml=str)
 
     def covers(self, env: str, seed: int) -> bool:
         return seed in self.seeds and (not self.envs or env in self.envs)
+
+
+# the keys of a table and the TOML types each may take, from the fields
+_CLAIM_KEYS = {f.name: f.metadata["toml"] for f in dataclasses.fields(Claim)}
+_REQUIRED = tuple(f.name for f in dataclasses.fields(Claim) if f.default is dataclasses.MISSING)
+_EXCLUDED_KEYS = {f.name: f.metadata["toml"] for f in dataclasses.fields(ExcludedSeeds)}
 
 
 def excluded_seeds(document: Mapping[str, Any], envs: Sequence[str]) -> tuple[ExcludedSeeds, ...]:

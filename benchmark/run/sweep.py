@@ -26,7 +26,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from pgbaselines.core.config_tools import ConfigError, build_config
+from pgbaselines.core.config_tools import ConfigError, build_config, doc_field
 from pgbaselines.run.cells import PPO_KEY
 from pgbaselines.run.trial_config import ALIAS_KEY, PPOConfig, check_name, registered_baseline, without_alias
 
@@ -45,10 +45,10 @@ class SweepPoint:
     """One value of one swept key for one base baseline; ``name`` is the grid entry that runs it
     (the base itself when the value is its own setting)."""
 
-    key: str  # as written: "ppo.learning_rate" | "baseline.oc.gae_lambda"
-    base: str
-    value: Any
-    name: str
+    key: str = doc_field(doc='the [sweep] key as written: "ppo.<key>" or "baseline.<name>.<key>"')
+    base: str = doc_field(doc="the grid's baseline the variant is made of")
+    value: Any = doc_field(doc="one value of the key's list")
+    name: str = doc_field(doc="the grid entry that runs it: <base>-<key>-<value>, or the base at its own setting")
 
     @property
     def scope(self) -> str:

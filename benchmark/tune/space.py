@@ -32,10 +32,10 @@ import json
 import types
 import typing
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
-from pgbaselines.core.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError, doc_field
 from pgbaselines.run.config import Experiment, PPOConfig, registered_baseline
 
 TUNE_TABLE = "tune"
@@ -44,8 +44,6 @@ METRICS = ("success_auc", "final_success_rate", "return_auc", "final_return")
 PRUNERS = ("none", "median")
 BUDGET_KEYS = ("n_steps", "n_envs")  # with `iterations` the env steps of a run: never searched
 DEFAULT_TUNING_SEEDS = (10_000, 10_001, 10_002)
-SPEC_KEYS = ("trials", "seeds", "iterations", "metric", "pruner", "sampler_seed", "startup_trials", "eval_seeds",
-             "space")
 RANGE_KEYS = ("low", "high", "log", "step")
 
 
@@ -53,14 +51,14 @@ RANGE_KEYS = ("low", "high", "log", "step")
 class Param:
     """One searched key: a range (``low``..``high``, log or stepped) or a list of ``choices``."""
 
-    scope: str  # "ppo" | "baseline"
-    key: str
-    kind: str  # "int" | "float" | "choice"
-    low: float | int | None = None
-    high: float | int | None = None
-    log: bool = False
-    step: float | int | None = None
-    choices: tuple[Any, ...] = ()
+    scope: str = doc_field(doc='"ppo" ([tune.space.ppo]) or "baseline" ([tune.space.baseline.NAME])')
+    key: str = doc_field(doc="the searched PPOConfig or baseline Config key")
+    kind: str = doc_field(doc='"int" | "float" (a range, from the key\'s type) | "choice"')
+    low: float | int | None = doc_field(None, "lower bound of a range, inclusive")
+    high: float | int | None = doc_field(None, "upper bound of a range, inclusive (> low)")
+    log: bool = doc_field(False, "search the range on a log scale (low > 0)")
+    step: float | int | None = doc_field(None, "grid step of the range; None = continuous (not with log)")
+    choices: tuple[Any, ...] = doc_field((), "the values of a choice (numbers, strings or booleans)")
 
     @property
     def name(self) -> str:
@@ -96,20 +94,25 @@ class Param:
         return f"[{self.low}, {self.high}]{extra}" + (" (integers)" if self.kind == "int" else "")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class TuneSpec:
-    """A validated ``[tune]`` table."""
+    """A validated ``[tune]`` table: each field but the two of ``space`` (``of_space``) is its key
+    of the same name (``SPEC_KEYS``), with the field's default; a field without one has a default
+    that depends on the experiment (``parse_tune_spec``)."""
 
-    trials: int
-    seeds: tuple[int, ...]
-    iterations: int
-    metric: str
-    pruner: str
-    sampler_seed: int
-    startup_trials: int
-    eval_seeds: tuple[int, ...]
-    ppo: tuple[Param, ...]
-    baseline: Mapping[str, tuple[Param, ...]] = field(default_factory=dict)
+    trials: int = doc_field(20, "tuning trials per (env, baseline) study, the same for every baseline")
+    seeds: tuple[int, ...] = doc_field(DEFAULT_TUNING_SEEDS, "the tuning seeds, disjoint from the evaluation seeds")
+    iterations: int = doc_field(doc="PPO iterations per tuning run; default the experiment's")
+    metric: str = doc_field("success_auc", "objective: the mean over the tuning seeds of this metric (METRICS, "
+                                           "maximised)")
+    pruner: str = doc_field("none", "none | median (on the running objective after each evaluation)")
+    sampler_seed: int = doc_field(0, "the TPE sampler's seed")
+    startup_trials: int = doc_field(doc="random trials before TPE models the results; default trials // 3 in 1..10")
+    eval_seeds: tuple[int, ...] = doc_field(doc="tuned.toml's evaluation seeds; default the experiment's seeds")
+    ppo: tuple[Param, ...] = doc_field(doc="[tune.space.ppo]: the shared PPO keys, searched for every baseline",
+                                       of_space=True)
+    baseline: Mapping[str, tuple[Param, ...]] = doc_field(
+        doc="[tune.space.baseline.NAME]: a baseline's own Config keys", factory=dict, of_space=True)
 
     def params_for(self, name: str) -> tuple[Param, ...]:
         """The space of one baseline's studies: the shared PPO keys, then its own."""
@@ -121,6 +124,10 @@ class TuneSpec:
                            "pruner": self.pruner, "params": [dataclasses.asdict(p) for p in self.params_for(name)]},
                           sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# the keys of [tune]: TuneSpec's fields of the same name, and the space of the other two
+SPEC_KEYS = (*(f.name for f in dataclasses.fields(TuneSpec) if not f.metadata.get("of_space")), "space")
 
 
 def _numeric_kind(annotation: Any) -> str:
@@ -260,16 +267,17 @@ def parse_tune_spec(exp: Experiment, trials: int | None = None) -> TuneSpec:
     unknown = sorted(set(table) - set(SPEC_KEYS))
     if unknown:
         raise ConfigError(f"unknown key 'tune.{unknown[0]}'; valid keys: {', '.join(SPEC_KEYS)}")
-    n_trials = _int(table.get("trials", 20) if trials is None else trials,
+    default = {f.name: f.default for f in dataclasses.fields(TuneSpec)}
+    n_trials = _int(table.get("trials", default["trials"]) if trials is None else trials,
                     "--trials" if trials is not None else "tune.trials", 1)
     ppo, own = parse_space(_table(table.get("space", {}), "tune.space"), exp)
     return TuneSpec(
         trials=n_trials,
-        seeds=_seed_list(table.get("seeds", list(DEFAULT_TUNING_SEEDS)), "tune.seeds"),
+        seeds=_seed_list(table.get("seeds", list(default["seeds"])), "tune.seeds"),
         iterations=_int(table.get("iterations", exp.iterations), "tune.iterations", 1, 10_000_000),
-        metric=_choice(table.get("metric", "success_auc"), "tune.metric", METRICS),
-        pruner=_choice(table.get("pruner", "none"), "tune.pruner", PRUNERS),
-        sampler_seed=_int(table.get("sampler_seed", 0), "tune.sampler_seed", 0, MAX_SEED),
+        metric=_choice(table.get("metric", default["metric"]), "tune.metric", METRICS),
+        pruner=_choice(table.get("pruner", default["pruner"]), "tune.pruner", PRUNERS),
+        sampler_seed=_int(table.get("sampler_seed", default["sampler_seed"]), "tune.sampler_seed", 0, MAX_SEED),
         startup_trials=_int(table.get("startup_trials", max(1, min(10, n_trials // 3))), "tune.startup_trials", 0),
         eval_seeds=_seed_list(table.get("eval_seeds", list(exp.seeds)), "tune.eval_seeds"),
         ppo=ppo,

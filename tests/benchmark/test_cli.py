@@ -34,6 +34,11 @@ def test_list_json_names_envs_and_baselines_with_config_fields():
     ppo = {f["name"]: f for f in data["trial_config"]["ppo"]}
     assert ppo["gamma"] == {"name": "gamma", "type": "float", "default": 0.998, "doc": "discount per env step"}
     assert all(f["doc"] for f in data["trial_config"]["eval"])
+    # the experiment file's top-level keys (document-only ones too), [[claim]] and [[excluded_seeds]]
+    top = {f["name"]: f for f in data["trial_config"]["experiment"]}
+    assert top["iterations"]["default"] == 10 and top["bootstrap_reps"]["default"] == 50_000
+    assert {"claim", "excluded_seeds", "sweep", "tune", "tuned", "cell"} <= set(top) and "raw" not in top
+    assert all(f["doc"] for part in ("experiment", "claim", "excluded_seeds") for f in data["trial_config"][part])
 
 
 def test_list_table():
