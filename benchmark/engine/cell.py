@@ -16,6 +16,7 @@ share the process.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,7 +29,7 @@ from stable_baselines3.common.utils import explained_variance
 from pgbaselines.baselines import Baseline, Rollout, SeedPolicies, compute_gae
 from pgbaselines.engine.evaluate import evaluate_stacked
 from pgbaselines.engine.optim import StackedAdam
-from pgbaselines.engine.rollout import RolloutCollector, SeedCallbacks, StackedRollout
+from pgbaselines.engine.rollout import RolloutCollector, RolloutSettings, SeedCallbacks, StackedRollout
 from pgbaselines.engine.stacked import StackedActorCritic
 from pgbaselines.engine.update import UpdateBatch, UpdateSettings, ppo_update
 from pgbaselines.envs import copy_seeds, make_vec
@@ -61,8 +62,13 @@ class CellTrainer:
         self.models, self.seeds = list(models), [int(s) for s in seeds]
         self.env_id, self.env_config = env_id, env_config
         first = self.models[0]
-        self.n_envs, self.n_steps = first.n_envs, first.n_steps
-        self.gamma, self.gae_lambda = float(first.gamma), float(first.gae_lambda)
+        # n_steps, n_envs, γ and λ from the PPO config by name; the models were built from it too
+        self.rollout_settings = RolloutSettings.of(ppo)
+        built = {f.name: getattr(m, f.name) for m in self.models for f in dataclasses.fields(RolloutSettings)
+                 if getattr(m, f.name) != getattr(self.rollout_settings, f.name)}
+        if built:
+            raise ValueError(f"the models were built with other PPO settings than the cell's: {built}, "
+                             f"expected {dataclasses.asdict(self.rollout_settings)}")
         self.baselines = [m.baseline for m in self.models]
         self.baseline_class = type(self.baselines[0])
         self.device = th.device(device)
@@ -78,7 +84,7 @@ class CellTrainer:
         for model, baseline in zip(self.models, self.baselines, strict=True):
             own = list(baseline.callbacks())
             callbacks.append(SeedCallbacks(model, own) if own else None)
-        self.collector = RolloutCollector(self.env, self.net, self.n_envs, self.n_steps, self.gamma,
+        self.collector = RolloutCollector(self.env, self.net, self.rollout_settings,
                                           [seed_rng(s, NOISE_STREAM) for s in self.seeds], callbacks)
         self.order_rngs = [seed_rng(s, ORDER_STREAM) for s in self.seeds]
         self.eval_rngs = [seed_rng(s, EVAL_STREAM) for s in self.seeds]
@@ -91,6 +97,22 @@ class CellTrainer:
     @property
     def k(self) -> int:
         return len(self.seeds)
+
+    @property
+    def n_envs(self) -> int:
+        return self.rollout_settings.n_envs
+
+    @property
+    def n_steps(self) -> int:
+        return self.rollout_settings.n_steps
+
+    @property
+    def gamma(self) -> float:
+        return self.rollout_settings.gamma
+
+    @property
+    def gae_lambda(self) -> float:
+        return self.rollout_settings.gae_lambda
 
     @property
     def num_timesteps(self) -> int:

@@ -12,15 +12,36 @@ seed with SB3's ``locals`` (``SeedCallbacks``).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from pgbaselines.baselines.base import TimeLimitEnd
 from pgbaselines.engine.stacked import StackedActorCritic
+
+if TYPE_CHECKING:
+    from pgbaselines.run.trial_config import PPOConfig
+
+
+@dataclass(frozen=True)
+class RolloutSettings:
+    """The PPO keys a rollout and its GAE read: fields of ``PPOConfig`` by the same names (``of``),
+    the one path of γ and λ into the collector's time-limit bootstrap, the GAE and every ``Rollout``."""
+
+    n_steps: int  # env steps per env copy per iteration
+    n_envs: int  # env copies per seed
+    gamma: float  # discount per env step
+    gae_lambda: float  # GAE λ of the critic's advantage
+
+    @classmethod
+    def of(cls, ppo: PPOConfig) -> RolloutSettings:
+        """The settings of a PPO config, every field taken by its name (one that ``PPOConfig``
+        lacks is an AttributeError here, not a silent default)."""
+        return cls(**{f.name: getattr(ppo, f.name) for f in dataclasses.fields(cls)})
 
 
 @dataclass
@@ -51,9 +72,10 @@ class StackedRollout:
 class RolloutCollector:
     """Steps one VecEnv of K · n_envs copies with K stacked policies."""
 
-    def __init__(self, env: Any, net: StackedActorCritic, n_envs: int, n_steps: int, gamma: float,
+    def __init__(self, env: Any, net: StackedActorCritic, settings: RolloutSettings,
                  noise_rngs: Sequence[np.random.Generator], callbacks: Sequence[SeedCallbacks | None]) -> None:
-        self.env, self.net, self.n_envs, self.n_steps, self.gamma = env, net, n_envs, n_steps, gamma
+        self.env, self.net = env, net
+        self.n_envs, self.n_steps, self.gamma = settings.n_envs, settings.n_steps, settings.gamma
         self.k = net.k
         self.noise_rngs = list(noise_rngs)
         self.callbacks = list(callbacks)
@@ -62,7 +84,7 @@ class RolloutCollector:
         self.low, self.high = space.low, space.high
         self.obs_dim = int(np.prod(env.observation_space.shape))
         self.last_obs = np.asarray(env.reset(), dtype=np.float32)
-        self.last_starts = np.ones(self.k * n_envs, dtype=bool)
+        self.last_starts = np.ones(self.k * self.n_envs, dtype=bool)
         self.num_timesteps = 0  # per seed
         self._env_seconds = 0.0  # [s] inside env.step since the last ``pop_env_seconds``
         for entry in self.callbacks:

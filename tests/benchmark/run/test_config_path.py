@@ -92,6 +92,48 @@ def test_the_engine_update_takes_its_settings_from_the_ppo_config():
         wider.of(ppo)
 
 
+def test_the_engine_rollout_takes_gamma_and_lambda_from_the_ppo_config():
+    from pgbaselines.engine.rollout import RolloutSettings
+
+    ppo = PPOConfig(gamma=0.97, gae_lambda=0.8, n_envs=2, **SMALL)
+    settings = RolloutSettings.of(ppo)
+    assert (settings.gamma, settings.gae_lambda, settings.n_steps, settings.n_envs) == (0.97, 0.8, 16, 2)
+    wider = dataclasses.make_dataclass("RolloutSettings", [("not_a_ppo_key", int)], bases=(RolloutSettings,),
+                                       frozen=True)
+    with pytest.raises(AttributeError, match="not_a_ppo_key"):
+        wider.of(ppo)
+
+
+def _cell(ppo: PPOConfig, built_with: PPOConfig | None = None):
+    from pgbaselines.engine.cell import CellTrainer
+
+    trials = [dataclasses.replace(_trial(built_with or ppo), seed=s, engine="vectorized") for s in (0, 1)]
+    return CellTrainer([build_model(t) for t in trials], [0, 1], "Pendulum-v1", None, ppo, "v2")
+
+
+def test_every_rollout_a_baseline_sees_carries_the_ppo_gamma_and_lambda(monkeypatch: pytest.MonkeyPatch):
+    from pgbaselines.baselines import Baseline
+
+    seen = []
+
+    def spy(self, rollout):
+        seen.append((rollout.gamma, rollout.gae_lambda, rollout.n_steps, rollout.n_envs))
+        return {}
+
+    monkeypatch.setattr(Baseline, "fit_before_update", spy)
+    ppo = PPOConfig(gamma=0.97, gae_lambda=0.8, **SMALL)
+    trainer = _cell(ppo)  # the vectorised engine: both seeds' rollouts
+    assert trainer.collector.gamma == 0.97
+    trainer.iterate()
+    build_model(_trial(ppo)).learn(16)  # the sb3 engine: SB3's gamma and gae_lambda, set from the same config
+    assert seen == [(0.97, 0.8, 16, 1)] * 3
+
+
+def test_the_engine_refuses_models_built_with_other_settings():
+    with pytest.raises(ValueError, match=r"other PPO settings than the cell's: \{'gamma': 0\.998\}"):
+        _cell(PPOConfig(gamma=0.97, **SMALL), built_with=PPOConfig(**SMALL))
+
+
 DOC = {"name": "t", "envs": ["Pendulum-v1"], "baselines": ["vpi"], "seeds": [0, 1], "iterations": 3,
        "ppo": {"n_steps": 64, "batch_size": 32}, "engine": "vectorized", "env_seeding": "v1", "save_model": False}
 
