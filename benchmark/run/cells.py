@@ -10,7 +10,10 @@ Two layers refine the experiment's ``[ppo]``, ``[ppo_overrides.ENV]`` and ``[bas
 
 Precedence, later wins: PPOConfig defaults ← ``[ppo]`` ← ``[ppo_overrides.ENV]`` ← the
 baseline's ``ppo`` ← the cell's ``ppo``; baseline Config defaults ← ``[baseline.NAME]`` ← the
-cell's keys. This module works on plain mappings; ``config.py`` builds and checks the configs.
+cell's keys. This module merges plain mappings and ``config.py`` builds the configs once merged:
+a layer alone is often no valid config (``PPOConfig``'s cross-field checks, such as batch_size ≤
+n_steps × n_envs, hold for the merged keys only), so each layer's keys are checked against the typed
+fields under the layer's own name (``check_cell_settings``) and the merge is built once.
 """
 
 from __future__ import annotations
