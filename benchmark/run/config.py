@@ -205,11 +205,11 @@ def _toml_type(annotation: Any, where: str) -> type:
     if _entries(annotation) is not None:
         return dict
     origin = typing.get_origin(annotation) or annotation
-    if origin in (str, int, bool):
+    if origin in (str, int, float, bool):
         return origin
     if origin in (tuple, list):
         return list
-    raise TypeError(f"{where}: no TOML type for {annotation!r}; give the field a str, int, bool, tuple or Mapping type")
+    raise TypeError(f"{where}: no TOML type for {annotation!r}; give it a str, int, float, bool, tuple or Mapping type")
 
 
 def _entries(annotation: Any) -> Any:
@@ -255,7 +255,8 @@ def _validate_keys(document: Mapping[str, Any]) -> None:
         if key not in keys:
             raise ConfigError(f"unknown experiment key {key!r}; valid keys: {', '.join(sorted(keys))}")
         expected = _toml_type(keys[key], f"Experiment.{key}")
-        if not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
+        accepted = (int, float) if expected is float else expected  # TOML's 1 is a number too
+        if not isinstance(value, accepted) or (expected in (int, float) and isinstance(value, bool)):
             raise ConfigError(f"experiment key {key!r} must be a {expected.__name__}, got {value!r}")
         entry = _entries(keys[key])
         if entry is None or _entries(entry) is None:

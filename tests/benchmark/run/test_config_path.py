@@ -184,6 +184,15 @@ def test_every_experiment_key_is_a_documented_field():
         f.name for f in dataclasses.fields(run_config.DocumentKeys)}
 
 
+def test_a_new_float_field_takes_toml_numbers(monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setattr(run_config, "Experiment", _extended_experiment(float, 0.5))
+    exp = experiment_from_document({**DOC, "probe": 2})
+    assert exp.probe == 2.0 and isinstance(exp.probe, float)
+    for value in (True, "2"):
+        with pytest.raises(ConfigError, match="experiment key 'probe' must be a float"):
+            experiment_from_document({**DOC, "probe": value})
+
+
 def test_a_field_of_no_toml_type_fails_at_load(monkeypatch: pytest.MonkeyPatch):
     monkeypatch.setattr(run_config, "Experiment", _extended_experiment(float | None, None))
     with pytest.raises(TypeError, match=r"Experiment.probe: no TOML type"):
