@@ -8,7 +8,7 @@ import dataclasses
 import pytest
 import torch as th
 
-from pgbaselines.core.config_tools import doc_field
+from pgbaselines.core.config_tools import ConfigError, doc_field
 from pgbaselines.engine.update import UpdateSettings
 from pgbaselines.harness.obs_norm import NormalizedObservations
 from pgbaselines.run import config as run_config
@@ -92,6 +92,48 @@ def test_the_engine_update_takes_its_settings_from_the_ppo_config():
         wider.of(ppo)
 
 
+def test_the_engine_rollout_takes_gamma_and_lambda_from_the_ppo_config():
+    from pgbaselines.engine.rollout import RolloutSettings
+
+    ppo = PPOConfig(gamma=0.97, gae_lambda=0.8, n_envs=2, **SMALL)
+    settings = RolloutSettings.of(ppo)
+    assert (settings.gamma, settings.gae_lambda, settings.n_steps, settings.n_envs) == (0.97, 0.8, 16, 2)
+    wider = dataclasses.make_dataclass("RolloutSettings", [("not_a_ppo_key", int)], bases=(RolloutSettings,),
+                                       frozen=True)
+    with pytest.raises(AttributeError, match="not_a_ppo_key"):
+        wider.of(ppo)
+
+
+def _cell(ppo: PPOConfig, built_with: PPOConfig | None = None):
+    from pgbaselines.engine.cell import CellTrainer
+
+    trials = [dataclasses.replace(_trial(built_with or ppo), seed=s, engine="vectorized") for s in (0, 1)]
+    return CellTrainer([build_model(t) for t in trials], [0, 1], "Pendulum-v1", None, ppo, "v2")
+
+
+def test_every_rollout_a_baseline_sees_carries_the_ppo_gamma_and_lambda(monkeypatch: pytest.MonkeyPatch):
+    from pgbaselines.baselines import Baseline
+
+    seen = []
+
+    def spy(self, rollout):
+        seen.append((rollout.gamma, rollout.gae_lambda, rollout.n_steps, rollout.n_envs))
+        return {}
+
+    monkeypatch.setattr(Baseline, "fit_before_update", spy)
+    ppo = PPOConfig(gamma=0.97, gae_lambda=0.8, **SMALL)
+    trainer = _cell(ppo)  # the vectorised engine: both seeds' rollouts
+    assert trainer.collector.gamma == 0.97
+    trainer.iterate()
+    build_model(_trial(ppo)).learn(16)  # the sb3 engine: SB3's gamma and gae_lambda, set from the same config
+    assert seen == [(0.97, 0.8, 16, 1)] * 3
+
+
+def test_the_engine_refuses_models_built_with_other_settings():
+    with pytest.raises(ValueError, match=r"other PPO settings than the cell's: \{'gamma': 0\.998\}"):
+        _cell(PPOConfig(gamma=0.97, **SMALL), built_with=PPOConfig(**SMALL))
+
+
 DOC = {"name": "t", "envs": ["Pendulum-v1"], "baselines": ["vpi"], "seeds": [0, 1], "iterations": 3,
        "ppo": {"n_steps": 64, "batch_size": 32}, "engine": "vectorized", "env_seeding": "v1", "save_model": False}
 
@@ -105,16 +147,67 @@ def test_experiment_wide_keys_reach_every_trial():
     assert exp.trials()[0].engine == "vectorized" and exp.trials()[0].iterations == 3
 
 
+def _extended_experiment(annotation: object, default: object) -> type:
+    """Experiment with one more field, as a contributor would add it (nothing else edited)."""
+    return dataclasses.make_dataclass("Experiment", [("probe", annotation, doc_field(default, "a new key"))],
+                                      bases=(Experiment,), frozen=True)
+
+
+def test_a_new_experiment_field_is_a_key_of_the_experiment_file(monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setattr(run_config, "Experiment", _extended_experiment(tuple[int, ...], (1,)))
+    exp = experiment_from_document({**DOC, "probe": [4, 5]})
+    assert exp.probe == (4, 5) and exp.raw["probe"] == [4, 5]  # typed, and in the run folder's document
+    assert experiment_from_document(DOC).probe == (1,)  # the field's default is the key's
+    assert experiment_from_document(DOC).raw["probe"] == [1]
+    for value, message in ((3, "experiment key 'probe' must be a list, got 3"),
+                           ([4, "x"], r"probe\[1\]: expected an integer, got 'x'"),
+                           ([True], r"probe\[0\]: expected an integer, got True")):
+        with pytest.raises(ConfigError, match=message):
+            experiment_from_document({**DOC, "probe": value})
+    with pytest.raises(ConfigError, match=r"unknown experiment key 'prob'; valid keys: .*, probe, "):
+        experiment_from_document({**DOC, "prob": 1})
+
+
+def test_every_experiment_key_is_a_documented_field():
+    keys = {f.name: f for f, _ in run_config.document_fields()}
+    assert set(keys) == {f.name for f in dataclasses.fields(Experiment) if f.name not in ("raw", "selection")} | {
+        f.name for f in dataclasses.fields(run_config.DocumentKeys)}
+    assert all(f.metadata["doc"] for f in keys.values())
+    # the document-only keys are the ones their readers look up
+    from pgbaselines.run.cells import CELL_KEY
+    from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
+    from pgbaselines.run.sweep import SWEEP_KEY
+
+    assert {f.name for f in dataclasses.fields(run_config.DocumentKeys)} == {
+        run_config.BOOTSTRAP_REPS_KEY, *run_config.TUNE_KEYS, CLAIM_KEY, EXCLUDED_KEY, SWEEP_KEY}
+    assert CELL_KEY in keys and not {f.name for f in dataclasses.fields(Experiment)} & {
+        f.name for f in dataclasses.fields(run_config.DocumentKeys)}
+
+
+def test_a_new_float_field_takes_toml_numbers(monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setattr(run_config, "Experiment", _extended_experiment(float, 0.5))
+    exp = experiment_from_document({**DOC, "probe": 2})
+    assert exp.probe == 2.0 and isinstance(exp.probe, float)
+    for value in (True, "2"):
+        with pytest.raises(ConfigError, match="experiment key 'probe' must be a float"):
+            experiment_from_document({**DOC, "probe": value})
+
+
+def test_a_field_of_no_toml_type_fails_at_load(monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setattr(run_config, "Experiment", _extended_experiment(float | None, None))
+    with pytest.raises(TypeError, match=r"Experiment.probe: no TOML type"):
+        experiment_from_document({**DOC, "probe": 1.0})
+
+
 def test_a_new_experiment_wide_key_reaches_every_trial(monkeypatch: pytest.MonkeyPatch):
     trial_class = dataclasses.make_dataclass(
         "TrialConfig", [("probe", int, doc_field(0, "a new key", experiment_wide=True))], bases=(TrialConfig,),
         frozen=True)
-    experiment_class = dataclasses.make_dataclass(
-        "Experiment", [("probe", int, doc_field(0, "a new key"))], bases=(Experiment,), frozen=True)
-    exp = experiment_from_document(DOC)
-    exp = experiment_class(**{f.name: getattr(exp, f.name) for f in dataclasses.fields(Experiment)}, probe=5)
     monkeypatch.setattr(run_config, "TrialConfig", trial_class)
-    assert [t.probe for t in exp.trials()] == [5, 5]
+    monkeypatch.setattr(run_config, "Experiment", _extended_experiment(int, 0))
+    # from the experiment file to every trial, through the fields of the same name only
+    assert [t.probe for t in experiment_from_document({**DOC, "probe": 5}).trials()] == [5, 5]
+    assert [t.probe for t in experiment_from_document(DOC).trials()] == [0, 0]
 
 
 def test_a_trial_of_vpi_trains_as_stock_ppo_with_the_same_settings():
