@@ -65,7 +65,7 @@ if TYPE_CHECKING:
     from stable_baselines3.common.policies import ActorCriticPolicy
 
 __all__ = ["Baseline", "BaselineContext", "Minibatch", "NoConfig", "Rollout", "SeedGroup", "SeedPolicies",
-           "StackedMinibatch", "TimeLimitEnd", "compute_gae"]
+           "StackedMinibatch", "TimeLimitEnd", "checked_advantages", "checked_diagnostics", "compute_gae"]
 
 
 @dataclass(frozen=True)
@@ -230,3 +230,41 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
 
     def config_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self.config)
+
+
+# ---- what a hook hands back, checked where the harness and the engine take it -------------------
+def checked_advantages(name: str, raw: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """A baseline's ``advantages`` as float32 of ``shape`` (n_steps, n_envs), every entry finite;
+    else a ``ValueError`` naming the baseline (a plug-in's wrong shape or NaN would otherwise
+    surface iterations later as a NaN policy). The values are not changed."""
+    try:
+        out = np.asarray(raw, dtype=np.float32)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"baseline {name!r} returned advantages that are not an array of numbers "
+                         f"({type(raw).__name__}: {' '.join(str(err).split())[:120]})") from None
+    if out.shape != tuple(shape):
+        raise ValueError(f"baseline {name!r} returned advantages of shape {out.shape}, expected {tuple(shape)}")
+    bad = int(out.size - np.count_nonzero(np.isfinite(out)))
+    if bad:
+        raise ValueError(f"baseline {name!r} returned {bad} non-finite advantage(s) (NaN or ±inf) of {out.size}; "
+                         "every advantage must be a finite number")
+    return out
+
+
+def checked_diagnostics(name: str, hook: str, values: Any) -> dict[str, float]:
+    """A ``fit_*`` hook's diagnostics as ``{"baseline/<key>": float}``; NaN is kept (a quantity
+    undefined in that iteration), anything that is not a real number is a ``ValueError`` naming
+    the baseline, the hook and the key."""
+    if values is None:
+        values = {}
+    if not isinstance(values, Mapping):
+        raise ValueError(f"baseline {name!r}: {hook} must return a dict of diagnostics, got {type(values).__name__}")
+    out = {}
+    for key, value in values.items():
+        try:
+            if isinstance(value, complex | str | bytes) or not isinstance(key, str):
+                raise TypeError
+            out[f"baseline/{key}"] = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"baseline {name!r}: {hook} diagnostic {key!r} is {value!r:.60}, not a number") from None
+    return out

@@ -5,12 +5,21 @@ Built-in baselines are the modules of this package (one file per baseline) and t
 out-of-tree packages register through the entry-point group ``pgbaselines.baselines``: an
 entry point names a module (imported for its ``@register_baseline`` side effect) or a
 ``Baseline`` subclass (registered under the entry point's name if it has none).
+
+An entry point is code nobody here wrote: one that fails to import, names something that is not
+a ``Baseline`` subclass with a dataclass ``Config``, or takes a name already registered is left
+out with a warning (the suite and the other baselines keep working), and asking for it by name
+gives the one-line error with the reason it was left out.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import importlib
 import pkgutil
+import types
+import warnings
 from collections.abc import Callable, Mapping
 from importlib.metadata import entry_points
 from typing import Any, TypeVar
@@ -22,6 +31,7 @@ ENTRY_POINT_GROUP = "pgbaselines.baselines"
 _NOT_BASELINE_MODULES = {"base", "registry"}
 
 _REGISTRY: dict[str, type[Baseline]] = {}
+_REJECTED: dict[str, str] = {}  # entry-point name → why it was left out
 _discovered = False
 
 B = TypeVar("B", bound=type[Baseline])
@@ -38,6 +48,13 @@ def register_baseline(name: str) -> Callable[[B], B]:
     def decorator(cls: B) -> B:
         if not (isinstance(cls, type) and issubclass(cls, Baseline)):
             raise TypeError(f"@register_baseline({name!r}) must decorate a Baseline subclass, got {cls!r}")
+        if not (isinstance(name, str) and name):
+            raise TypeError(f"@register_baseline: the name must be a non-empty string, got {name!r}")
+        if not (isinstance(cls.Config, type) and dataclasses.is_dataclass(cls.Config)):
+            raise TypeError(f"baseline {name!r}: Config must be a dataclass (its keys are the experiment's "
+                            f"[baseline.{name}] table), got {cls.Config!r}")
+        if not isinstance(cls.summary, str):
+            raise TypeError(f"baseline {name!r}: summary must be a string, got {cls.summary!r}")
         existing = _REGISTRY.get(name)
         if existing is not None and existing is not cls:
             raise ValueError(
@@ -61,9 +78,16 @@ def _discover() -> None:
             module = f"pgbaselines.baselines.{info.name}"
             importlib.import_module(f"{module}.baseline" if info.ispkg else module)
     for ep in entry_points(group=ENTRY_POINT_GROUP):
-        obj = ep.load()
-        if isinstance(obj, type) and issubclass(obj, Baseline) and obj not in _REGISTRY.values():
-            register_baseline(obj.name or ep.name)(obj)
+        try:
+            obj = ep.load()
+            if isinstance(obj, type) and obj not in _REGISTRY.values():
+                register_baseline(getattr(obj, "name", "") or ep.name)(obj)
+            elif not isinstance(obj, type | types.ModuleType):
+                raise TypeError(f"names a {type(obj).__name__}, not a module or a Baseline subclass")
+        except Exception as err:  # a broken plug-in loses its baseline, not the suite
+            why = " ".join(str(err).split())[:200]
+            _REJECTED[ep.name] = f"entry point {ep.name} = {ep.value} not loaded: {type(err).__name__}: {why}"
+            warnings.warn(f"{ENTRY_POINT_GROUP}: {_REJECTED[ep.name]}", stacklevel=2)
 
 
 def available_baselines() -> dict[str, type[Baseline]]:
@@ -74,9 +98,18 @@ def available_baselines() -> dict[str, type[Baseline]]:
 
 def get_baseline_class(name: str) -> type[Baseline]:
     known = available_baselines()
-    if name not in known:
-        raise UnknownBaselineError(f"unknown baseline {name!r}; known baselines: {', '.join(known)}")
+    if not isinstance(name, str) or name not in known:
+        close = difflib.get_close_matches(str(name), list(known), n=3)
+        hint = f"did you mean {', '.join(close)}? " if close else ""
+        why = f" ({_REJECTED[name]})" if isinstance(name, str) and name in _REJECTED else ""
+        raise UnknownBaselineError(f"unknown baseline {name!r}{why}; {hint}known baselines: {', '.join(known)}")
     return known[name]
+
+
+def rejected_plugins() -> dict[str, str]:
+    """Entry points of ``pgbaselines.baselines`` that were left out, by name, with the reason."""
+    _discover()
+    return dict(sorted(_REJECTED.items()))
 
 
 def make_baseline(name: str, config: Mapping[str, Any] | Any = None) -> Baseline:

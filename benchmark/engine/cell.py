@@ -26,6 +26,7 @@ import torch as th
 from stable_baselines3.common.utils import explained_variance
 
 from pgbaselines.baselines import Baseline, Rollout, SeedPolicies, compute_gae
+from pgbaselines.baselines.base import checked_advantages, checked_diagnostics
 from pgbaselines.engine.evaluate import evaluate_stacked
 from pgbaselines.engine.optim import StackedAdam
 from pgbaselines.engine.rollout import RolloutCollector, SeedCallbacks, StackedRollout
@@ -163,13 +164,14 @@ class CellTrainer:
         else:
             fitted = [b.fit_before_update(ro) for b, ro in zip(self.baselines, rollouts, strict=True)]
             raw = self.baseline_class.advantages_of_seeds(self.baselines, rollouts)
-        metrics = [{f"baseline/{k}": float(v) for k, v in d.items()} for d in fitted]
+        names = [b.name for b in self.baselines]
+        if len(fitted) != len(names) or len(raw) != len(names):
+            raise ValueError(f"baseline {names[0]!r} returned {len(fitted)} diagnostics and {len(raw)} advantages "
+                             f"for {len(names)} seeds")
+        metrics = [checked_diagnostics(n, "fit_before_update", d) for n, d in zip(names, fitted, strict=True)]
         advantages = []
         for i, (a, ro) in enumerate(zip(raw, rollouts, strict=True)):
-            a = np.asarray(a, dtype=np.float32)
-            if a.shape != ro.rewards.shape:
-                raise ValueError(f"baseline {self.baselines[i].name!r} returned advantages of shape {a.shape}, "
-                                 f"expected {ro.rewards.shape}")
+            a = checked_advantages(names[i], a, ro.rewards.shape)
             advantages.append(a)
             metrics[i].update(advantage_metrics(a, ro.returns))
         clock = self._lap("baseline", clock)
@@ -205,7 +207,7 @@ class CellTrainer:
             after = [b.fit_after_update(ro) for b, ro in zip(self.baselines, rollouts, strict=True)]
         for i, ro in enumerate(rollouts):
             m = metrics[i]
-            m.update({f"baseline/{k}": float(v) for k, v in after[i].items()})
+            m.update(checked_diagnostics(self.baselines[i].name, "fit_after_update", after[i]))
             m.update(policy_gradient_variance(log.gradients[i]))
             logged = {
                 "train/entropy_loss": float(np.mean(log.entropy[i])),

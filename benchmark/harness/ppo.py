@@ -38,6 +38,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
+from pgbaselines.baselines.base import checked_advantages, checked_diagnostics
 from pgbaselines.core.atomic_io import atomic_write_bytes
 from pgbaselines.envs.task_spec import TaskSpec
 from pgbaselines.harness.buffer import BaselineRolloutBuffer, TimeLimitRecorder, task_spec_of_vec_env
@@ -164,13 +165,10 @@ class BaselinePPO(PPO):
 
     def _baseline_advantages(self, rollout: Rollout) -> dict[str, float]:
         """The baseline fits on the fresh rollout and its advantages replace the buffer's."""
-        metrics = {f"baseline/{k}": float(v) for k, v in self.baseline.fit_before_update(rollout).items()}
-        advantages_raw = np.asarray(self.baseline.advantages(rollout), dtype=np.float32)
-        if advantages_raw.shape != self.rollout_buffer.advantages.shape:
-            raise ValueError(
-                f"baseline {self.baseline.name!r} returned advantages of shape {advantages_raw.shape}, "
-                f"expected {self.rollout_buffer.advantages.shape}"
-            )
+        name = self.baseline.name
+        metrics = checked_diagnostics(name, "fit_before_update", self.baseline.fit_before_update(rollout))
+        shape = self.rollout_buffer.advantages.shape
+        advantages_raw = checked_advantages(name, self.baseline.advantages(rollout), shape)
         if advantages_raw is not self.rollout_buffer.advantages:
             self.rollout_buffer.advantages[...] = advantages_raw
         metrics.update(advantage_metrics(self.rollout_buffer.advantages, self.rollout_buffer.returns))
@@ -305,7 +303,8 @@ class BaselinePPO(PPO):
         # Observation statistics move after the epochs, so the epochs' ratios start at 1 against
         # the log-probabilities the rollout stored; the next rollout uses the new statistics.
         update_observation_statistics(self.policy, self.rollout_buffer.observations)
-        metrics.update({f"baseline/{k}": float(v) for k, v in self.baseline.fit_after_update(rollout).items()})
+        after = self.baseline.fit_after_update(rollout)
+        metrics.update(checked_diagnostics(self.baseline.name, "fit_after_update", after))
         metrics.update(policy_gradient_variance(first_epoch_gradients))
         metrics.update({RENAMED.get(k, k): v for k, v in logged.items() if k != "train/loss"})
         metrics["train/n_updates"] = float(self._n_updates)

@@ -69,26 +69,46 @@ def prepare_shared(pending: list[TrialConfig], workers: int, console: Console) -
             console.print(f"prepared {trial.baseline} for {trial.env_id}: {described}")
 
 
+# What the harness's MLP policy (SB3 ``MlpPolicy``) takes; anything else (a Dict or Tuple of
+# spaces, text, graphs) needs a wrapper that flattens it, e.g. in an env adapter (envs/adapters.py).
+POLICY_SPACES = ("Box", "Discrete", "MultiDiscrete", "MultiBinary")
+
+
+def _space_problem(env_id: str, kind: str, space: Any) -> str | None:
+    import gymnasium as gym
+
+    valid = tuple(getattr(gym.spaces, name) for name in POLICY_SPACES)
+    if isinstance(space, valid):
+        return None
+    shown = " ".join(repr(space).split())
+    shown = shown if len(shown) <= 80 else shown[:77] + "…"
+    return (f"{env_id} has the {kind} space {shown}; the suite's policy takes {', '.join(POLICY_SPACES)} "
+            "spaces: flatten it (gymnasium.wrappers.FlattenObservation) in an env adapter (envs/adapters.py)")
+
+
 def check_requirements(trials: list[TrialConfig]) -> None:
-    """What each baseline needs from its env (continuous actions, a TaskSpec), checked once per
-    (env, env config, baseline) before anything is written or run."""
+    """What each baseline needs from its env (spaces the policy takes, continuous actions, a
+    TaskSpec), checked once per (env, env config, baseline), and that each baseline can be built
+    from its config, before anything is written or run: a plug-in env or baseline that cannot
+    take part is refused in one line instead of failing in every trial."""
     import gymnasium as gym
 
     from pgbaselines.baselines import get_baseline_class
     from pgbaselines.envs import make_env, task_spec_of
 
     envs: dict[str, tuple[Any, Any]] = {}
+    built: set[str] = set()
     for trial in trials:
         cls = get_baseline_class(trial.baseline_class)
-        vectorized = trial.engine == "vectorized"  # stacks SB3's diagonal-Gaussian policy: Box actions only
-        if not (cls.requires_continuous_actions or cls.requires_task_spec or vectorized):
-            continue
-        key = json.dumps([trial.env_id, trial.to_dict()["env_config"]], sort_keys=True, default=str)
+        d = trial.to_dict()
+        key = json.dumps([trial.env_id, d["env_config"]], sort_keys=True, default=str)
         if key not in envs:
-            env = make_env(trial.env_id, trial.env_config)
-            envs[key] = (env.action_space, task_spec_of(env))
-            env.close()
-        actions, spec = envs[key]
+            envs[key] = _env_spaces(trial, make_env, task_spec_of)
+        observations, actions, spec = envs[key]
+        for kind, space in (("observation", observations), ("action", actions)):
+            if (problem := _space_problem(trial.env_id, kind, space)) is not None:
+                raise ConfigError(problem)
+        vectorized = trial.engine == "vectorized"  # stacks SB3's diagonal-Gaussian policy: Box actions only
         if cls.requires_continuous_actions and not isinstance(actions, gym.spaces.Box):
             raise ConfigError(f"baseline {trial.baseline!r} needs a continuous (Box) action space; "
                               f"{trial.env_id} has {actions}")
@@ -98,6 +118,42 @@ def check_requirements(trials: list[TrialConfig]) -> None:
         if vectorized and not isinstance(actions, gym.spaces.Box):
             raise ConfigError(f"engine = 'vectorized' needs a continuous (Box) action space; {trial.env_id} has "
                               f"{actions}; use engine = 'sb3' for it")
+        config_key = json.dumps([trial.baseline_class, d["baseline_config"]], sort_keys=True, default=str)
+        if config_key not in built:
+            built.add(config_key)
+            _check_constructible(trial, cls)
+
+
+def _env_spaces(trial: TrialConfig, make_env: Callable[..., Any], task_spec_of: Callable[[Any], Any]) -> tuple:
+    """(observation space, action space, TaskSpec) of one env built from the trial's config; an
+    env that cannot be built (a plug-in's) is one ``ConfigError`` line naming it."""
+    try:
+        env = make_env(trial.env_id, trial.env_config)
+    except ConfigError:
+        raise
+    except Exception as err:
+        raise ConfigError(f"env {trial.env_id!r} cannot be built: {_one_line(err)}") from None
+    try:
+        return env.observation_space, env.action_space, task_spec_of(env)
+    finally:
+        env.close()
+
+
+def _check_constructible(trial: TrialConfig, cls: type[Baseline]) -> None:
+    """Build the baseline once from its config (``__init__`` only: no networks, no env) so that
+    one that raises is refused before any trial starts."""
+    try:
+        cls(trial.baseline_config)
+    except ConfigError:
+        raise
+    except Exception as err:
+        raise ConfigError(f"baseline {trial.baseline!r} ({cls.__module__}.{cls.__qualname__}) cannot be built "
+                          f"from its config: {_one_line(err)}") from None
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(f"{type(err).__name__}: {err}".split())
+    return text if len(text) <= 300 else text[:297] + "…"
 
 
 def default_workers() -> int:
@@ -249,8 +305,10 @@ def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: st
                 summary.completed.append(result)
                 display.finished(_label(trial), True, _describe(result))
             else:
-                summary.failed.append((str(store.trial_dir(trial)), error or "unknown error"))
-                display.finished(_label(trial), False, error or "")
+                error = " ".join((error or "unknown error").split())  # one line (a message may span several)
+                error = error if len(error) <= 300 else error[:297] + "…"
+                summary.failed.append((str(store.trial_dir(trial)), error))
+                display.finished(_label(trial), False, error)
             store.record_progress(time.perf_counter() - started, len(summary.completed) + len(summary.failed))
 
         if backend == "ray":
