@@ -196,8 +196,6 @@ def compare_command(
     for folder in folders:
         if not folder.is_dir():
             raise ConfigError(f"{folder} is not a folder; give run folders (`pgbaselines run`) or report folders")
-    if out.resolve() in {f.resolve() for f in folders}:
-        raise ConfigError("--out must not be one of the compared folders")
     labels = list(label or [chr(ord("A") + i) if i < 26 else f"F{i}" for i in range(len(folders))])
     for i, given in ((0, label_a), (1, label_b)):
         if given is not None and i < len(labels):
@@ -309,7 +307,16 @@ def add_plugin_commands() -> None:
             print(f"warning: command {ep.name!r} of {ep.value} not loaded: {type(err).__name__}: {err}",
                   file=sys.stderr)
             continue
-        target.command(name)(user_errors(command))
+        wrapped = user_errors(command, plugin=f"{ep.name!r} ({ep.value})") if callable(command) else command
+        try:  # typer builds every command when the line is parsed: one it cannot build would stop them all
+            trial = typer.Typer()
+            trial.command(name)(wrapped)
+            typer.main.get_command(trial)
+        except Exception as err:
+            print(f"warning: command {ep.name!r} of {ep.value} not loaded: {type(err).__name__}: {err}",
+                  file=sys.stderr)
+            continue
+        target.command(name)(wrapped)
 
 
 add_plugin_commands()

@@ -19,15 +19,21 @@ F = TypeVar("F", bound=Callable[..., Any])
 out_console = Console(width=None if sys.stdout.isatty() else 200)
 
 
-def user_errors(fn: F) -> F:
+def user_errors(fn: F, plugin: str | None = None) -> F:
     """Turn user errors into one line on stderr and exit code 2; Ctrl-C or SIGTERM into the line
-    ``INTERRUPTED`` and exit code 130 (every write is atomic, so nothing is half-written)."""
+    ``INTERRUPTED`` and exit code 130 (every write is atomic, so nothing is half-written).
+
+    ``plugin`` names the entry point of a command another package contributes: any other
+    exception of its code is one line naming that command, exit code 1 (its own failure, not a
+    bad input), instead of a traceback through the suite's command line."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             with sigterm_interrupts():
-                return fn(*args, **kwargs)
+                if plugin is None:
+                    return fn(*args, **kwargs)
+                return _plugin_call(fn, plugin, args, kwargs)
         except KeyboardInterrupt:  # Ctrl-C or SIGTERM: every write is atomic, unfinished trials are removed
             print(INTERRUPTED, file=sys.stderr)
             raise typer.Exit(130) from None
@@ -44,6 +50,23 @@ def user_errors(fn: F) -> F:
 
     return wrapper  # type: ignore[return-value]
 
+
+# What a command may raise on purpose: its exit code, click's usage errors, and the user errors
+# ``user_errors`` turns into one line itself.
+_PASSED_ON = (typer.Exit, typer.Abort, KeyboardInterrupt, ConfigError, FileNotFoundError, NotADirectoryError,
+              FileExistsError, IsADirectoryError, PermissionError,
+              next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException"))
+
+
+def _plugin_call(fn: Callable[..., Any], plugin: str, args: Any, kwargs: Any) -> Any:
+    try:
+        return fn(*args, **kwargs)
+    except _PASSED_ON:
+        raise
+    except Exception as err:
+        text = " ".join(f"{type(err).__name__}: {err}".split())
+        print(f"error: command {plugin} failed: {text[:300]}", file=sys.stderr)
+        raise typer.Exit(1) from None
 
 
 def print_rows(title: str, rows: list[dict[str, Any]]) -> None:

@@ -37,7 +37,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from pgbaselines.core.atomic_io import atomic_write_text, make_folder
+from pgbaselines.core.atomic_io import atomic_write_text, make_folder, replaced_folder
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.report.cell_curves import CELL_CURVES_FILE, cell_curves, cell_series
 from pgbaselines.report.stats import probability_of_improvement
@@ -234,6 +234,7 @@ def write_comparison(folders: list[Path], out: Path, labels: list[str], paired: 
                           f"{len(labels)} label(s)")
     if len(set(labels)) != len(labels):
         raise ConfigError(f"labels must differ, got {', '.join(labels)}")
+    _check_out(folders, out)
     sides = [read_side(f, label) for f, label in zip(folders, labels, strict=True)]
     for folder in (out, out / FIGURES_DIR):  # written only into plain folders, never through a link
         if folder.is_symlink():
@@ -243,6 +244,27 @@ def write_comparison(folders: list[Path], out: Path, labels: list[str], paired: 
     rows = [r for s in sides[1:] for r in compare_rows(ref, s)]
     if not rows:
         raise ConfigError(f"{folders[0]} shares no (env, baseline) cell with ≥ 2 trials on each side with any other")
+    # built beside ``out`` and swapped in whole: an interrupted comparison leaves the earlier one as it
+    # was, and a folder that is not an earlier comparison (no compare.md) is refused, never mixed into
+    with replaced_folder(out, marker="compare.md") as new:
+        _write_into(new, sides, rows, pairs, paired)
+    return out / "compare.md"
+
+
+def _check_out(folders: list[Path], out: Path) -> None:
+    """``out`` may be none of the compared folders, lie inside one (nothing in them is changed) or
+    hold one (it is replaced whole)."""
+    target = Path(out).resolve()
+    for folder in folders:
+        source = Path(folder).resolve()
+        if target == source or target.is_relative_to(source) or source.is_relative_to(target):
+            raise ConfigError(f"--out {out} must not be one of the compared folders, lie inside one or hold one "
+                              f"({folder}); give a folder of its own, e.g. compare/")
+
+
+def _write_into(out: Path, sides: list[Side], rows: list[dict[str, Any]], pairs: dict[str, Any],
+                paired: bool) -> None:
+    ref = sides[0]
     make_folder(out / FIGURES_DIR)
     atomic_write_text(out / "compare.csv", pd.DataFrame(rows).to_csv(index=False, float_format="%.6g"))
     lines = [f"# {', '.join(s.label for s in sides[1:])} against {ref.label}", ""]
@@ -278,6 +300,4 @@ def write_comparison(folders: list[Path], out: Path, labels: list[str], paired: 
         name = f"compare_{env.removeprefix('pgbaselines/')}_{baseline}.png".replace("/", "_")
         if draw_cell(sides, env, baseline, out / FIGURES_DIR / name) is not None:
             lines += [f"![{env} {baseline}]({FIGURES_DIR}/{name})", ""]
-    path = out / "compare.md"
-    atomic_write_text(path, "\n".join(lines) + "\n")
-    return path
+    atomic_write_text(out / "compare.md", "\n".join(lines) + "\n")
