@@ -69,6 +69,13 @@ def _plugin_call(fn: Callable[..., Any], plugin: str, args: Any, kwargs: Any) ->
         raise typer.Exit(1) from None
 
 
+def check_range(flag: str, value: float, low: float, high: float) -> None:
+    """``ConfigError`` unless ``low <= value <= high`` (NaN lies in no range): a count of zero or
+    a negative duration would fail deep inside a measurement, a huge one would never end."""
+    if not (isinstance(value, int | float) and not isinstance(value, bool) and low <= value <= high):
+        raise ConfigError(f"{flag} must lie in [{low:,}, {high:,}], got {value}")
+
+
 def print_rows(title: str, rows: list[dict[str, Any]]) -> None:
     if not rows:
         return

@@ -6,10 +6,13 @@ from typing import Annotated
 
 import typer
 
-from pgbaselines.cli_common import print_rows, user_errors
+from pgbaselines.cli_common import check_range, print_rows, user_errors
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs import check_env_id
 from pgbaselines.tools.perf_envs import env_perf_table
+
+MAX_SECONDS = 3600.0  # per measured row [s]
+MAX_ITERATIONS = 10_000  # PPO iterations per measured row
 
 perf_app = typer.Typer(no_args_is_help=True, help="Speed benchmarks (figures and ratios against a reference).")
 
@@ -18,6 +21,7 @@ perf_app = typer.Typer(no_args_is_help=True, help="Speed benchmarks (figures and
 @user_errors
 def perf_envs(seconds: Annotated[float, typer.Option(help="Seconds per measured row.")] = 1.0) -> None:
     """Env-steps/s: single env, batched env at N=1/16/64, SB3 DummyVecEnv (one process, side by side)."""
+    check_range("--seconds", seconds, 0.01, MAX_SECONDS)
     print_rows("env steps per second", env_perf_table(seconds_per_row=seconds))
 
 
@@ -27,6 +31,7 @@ def perf_harness(iterations: Annotated[int, typer.Option(help="PPO iterations pe
     """BaselinePPO(vpi) against stock SB3 PPO; per-iteration cost of each baseline; worker speed-up."""
     from pgbaselines.tools.perf_harness import harness_perf_tables  # lazy: torch and stable-baselines3
 
+    check_range("--iterations", iterations, 1, MAX_ITERATIONS)
     for title, rows in harness_perf_tables(iterations=iterations):
         print_rows(title, rows)
 
@@ -41,8 +46,7 @@ def perf_baselines(
     from pgbaselines.tools.perf_baselines import baseline_cost_table  # lazy: torch
 
     check_env_id(env)
-    if iterations < 1:
-        raise ConfigError(f"--iterations must be >= 1, got {iterations}")
+    check_range("--iterations", iterations, 1, MAX_ITERATIONS)
     print_rows("seconds per PPO iteration against vpi", baseline_cost_table(env, iterations=iterations))
 
 
@@ -57,8 +61,7 @@ def perf_engine(
     from pgbaselines.baselines import available_baselines  # lazy: the registry loads every baseline and torch
     from pgbaselines.tools.perf_engine import engine_perf_rows, stacking_rows  # lazy: 0.1 s, torch on use
 
-    if iterations < 1:
-        raise ConfigError(f"--iterations must be >= 1, got {iterations}")
+    check_range("--iterations", iterations, 1, MAX_ITERATIONS)
     names = [b.strip() for b in baselines.split(",") if b.strip()]
     unknown = [b for b in names if b not in available_baselines()]
     if not names or unknown:

@@ -249,7 +249,15 @@ def perf_oc(
     from rich.console import Console
     from rich.table import Table
 
-    rows = oc_perf_table([e.strip() for e in envs.split(",") if e.strip()])
+    from pgbaselines.envs import check_env_id
+
+    env_ids = [e.strip() for e in envs.split(",") if e.strip()]
+    if not env_ids:
+        raise ConfigError(f"--envs: {envs!r} names no env; give comma-separated env ids with a TaskSpec")
+    for env_id in env_ids:  # every id checked (close matches named) before any build starts
+        check_env_id(env_id)
+        _task(env_id)
+    rows = oc_perf_table(env_ids)
     table = Table(title="OC value-function build")
     for key in rows[0] if rows else []:
         table.add_column(str(key))

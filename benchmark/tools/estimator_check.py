@@ -276,7 +276,7 @@ def check_estimators(
 ) -> tuple[list[dict[str, Any]], str]:
     """Run the check; write the markdown to ``out`` when given (checked before the run, written
     atomically: a temporary file renamed into place). About 1 min on one core at the defaults."""
-    for name, value, low, high in (("--batches", batches, 2, MAX_BATCHES), ("--batch-size", batch_size, 1, MAX_BATCHES),
+    for name, value, low, high in (("--batches", batches, 2, MAX_BATCHES), ("--batch-size", batch_size, 2, MAX_BATCHES),
                                    ("--seed", seed, 0, 2**32 - 1)):
         if not low <= value <= high:
             raise ConfigError(f"{name} must lie in [{low}, {high}], got {value}")
@@ -284,7 +284,8 @@ def check_estimators(
     if path is not None and path.is_dir():
         raise ConfigError(f"--out {str(path)!r} is a folder; give the path of the markdown file to write")
     if path is not None and not path.parent.is_dir():
-        raise ConfigError(f"out: folder {str(path.parent)!r} does not exist")
+        what = "is a file, not a folder" if path.parent.exists() else "does not exist"
+        raise ConfigError(f"--out: the folder {str(path.parent)!r} {what}; give a file in an existing folder")
     rows, markdown = run_estimator_check(batches=batches, batch_size=batch_size, seed=seed, **kwargs)
     if path is not None:
         atomic_write_text(path, markdown)
