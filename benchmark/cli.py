@@ -218,13 +218,11 @@ def calibrate_command(
 ) -> None:
     """Calibrate a task's open choices against the control arm (plain PPO): probe every candidate,
     train the control arm on those meeting the precondition, pick by the plan's rule, report all."""
-    from pgbaselines.run.runner import default_workers  # lazy: torch and stable-baselines3
+    from pgbaselines.run.runner import checked_workers  # lazy: torch and stable-baselines3
     from pgbaselines.run.store import git_revision, portable_command  # lazy: the run store, 0.4 s
     from pgbaselines.tools.calibration import calibrate, load_plan, write_calibration_report  # lazy: 0.3 s
 
-    n_workers = workers if workers is not None else default_workers()
-    if n_workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {n_workers}")
+    n_workers = checked_workers(workers)
     p = load_plan(plan)
     names = [s.strip() for s in only.split(",") if s.strip()] if only else None
     with output_root(out, *([report] if report else [])):  # no write below them goes through a link

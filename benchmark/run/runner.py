@@ -160,6 +160,18 @@ def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
+MAX_WORKERS = 1024  # processes of one machine's pool (the OS limits a semaphore and open files long before 2**31)
+
+
+def checked_workers(workers: int | None) -> int:
+    """``--workers`` of ``run``, ``tune`` and ``calibrate`` (None: the machine's cores), or one
+    ``ConfigError`` line naming the valid range."""
+    n = default_workers() if workers is None else workers
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_WORKERS:
+        raise ConfigError(f"--workers must be >= 1 and at most {MAX_WORKERS:,}, got {n}")
+    return n
+
+
 def _label(trial: TrialConfig) -> str:
     return f"{trial.env_id.removeprefix('pgbaselines/')}/{trial.baseline}/seed-{trial.seed}"
 
@@ -274,12 +286,10 @@ def run_experiment(
     that many seeds of a vectorised cell per unit of work, ``execute.work_units``)."""
     if backend not in BACKENDS:
         raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    workers = default_workers() if workers is None else workers
-    if workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    workers = checked_workers(workers)
     console = console or Console(stderr=True)
-    if max_cell_seeds is not None and max_cell_seeds < 1:
-        raise ConfigError(f"--max-cell-seeds must be >= 1, got {max_cell_seeds}")
+    if max_cell_seeds is not None and not 1 <= max_cell_seeds <= 2**31 - 1:
+        raise ConfigError(f"--max-cell-seeds must be >= 1 (and below 2**31), got {max_cell_seeds}")
     check_requirements(experiment.trials())  # every trial config resolved and checked before anything is written
     with RunLock(run_dir, command or sys.argv):
         return _run_locked(experiment, run_dir, workers, backend, address, force, command, console, max_cell_seeds)

@@ -34,15 +34,13 @@ def tune_command(
     """Tune every (env, baseline) cell with the same trials and env steps (Optuna), resumably, and
     write tuned.toml: each cell's best settings beside the defaults, for `pgbaselines run`."""
     from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
-    from pgbaselines.run.runner import check_requirements, default_workers, prepare_shared  # lazy: torch, SB3
+    from pgbaselines.run.runner import check_requirements, checked_workers, prepare_shared  # lazy: torch, SB3
     from pgbaselines.run.store import RunLock, RunStore  # lazy: the run store, 0.4 s
     from pgbaselines.tune import study as studies  # lazy: the study runner, 0.6 s (optuna on use)
     from pgbaselines.tune.plan import make_plan  # lazy: the search spaces, 0.5 s with the run store
     from pgbaselines.tune.tuned import finish  # lazy: tuned.toml writing, 0.2 s
 
-    n_workers = workers if workers is not None else default_workers()
-    if n_workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {n_workers}")
+    n_workers = checked_workers(workers)
     exp = load_experiment(experiment, set_ or [])
     plan = make_plan(exp, trials)
     check_requirements([c.base for c in plan.cells])
@@ -53,11 +51,11 @@ def tune_command(
     url = storage or studies.default_storage(run_dir)
     if storage is not None:  # the user's database: checked before the run folder is made
         studies.check_existing(plan, studies.open_storage(url), url)
-    for line in plan.parity_lines():
-        print(line, file=sys.stderr, flush=True)
     command = ["pgbaselines", *sys.argv[1:]]
     started = time.perf_counter()
-    with RunLock(run_dir, command):
+    with RunLock(run_dir, command):  # a --out that cannot be a folder is refused before anything is printed
+        for line in plan.parity_lines():
+            print(line, file=sys.stderr, flush=True)
         backend = studies.open_storage(url)
         studies.check_existing(plan, backend, url)  # before the invocation is recorded
         store = RunStore(run_dir)
