@@ -25,6 +25,7 @@ import pgbaselines.envs.adapters as adapters_module
 from pgbaselines.baselines import registry as registry_module
 from pgbaselines.baselines.base import checked_advantages, checked_diagnostics
 from pgbaselines.cli import app
+from pgbaselines.cli_errors import OneLineErrorGroup
 from pgbaselines.envs.adapters import EnvAdapter, register_adapter
 
 PLUGIN_MODULE = "foreign_plugins_pkg"
@@ -327,7 +328,7 @@ def missing_file() -> None:
     open("/no/such/file/anywhere")
 
 
-def unbuildable(values: set) -> None:
+def unbuildable(values: "NoSuchType") -> None:  # typer resolves it when it builds the command line
     print(values)
 
 
@@ -359,7 +360,7 @@ def plugin_app(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     eps = [importlib.metadata.EntryPoint(name=n, value=f"ext_cmds_pkg:{a}", group=cli.COMMAND_GROUP)
            for n, a in names.items()]
     monkeypatch.setattr(cli, "entry_points", lambda group: eps if group == cli.COMMAND_GROUP else [])
-    fresh = typer.Typer()
+    fresh = typer.Typer(cls=OneLineErrorGroup)  # the suite's root group: usage errors in one line
     fresh.command("list")(lambda: None)
     monkeypatch.setattr(cli, "app", fresh)
     cli.add_plugin_commands()

@@ -119,6 +119,45 @@ def _unknown_experiment(tmp: Path, _: Path) -> list[str]:
     return ["calibrate", str(path), "--out", str(tmp / "cal"), "--probe-only"]
 
 
+GOOD_TRIALS = "env,baseline,seed,final_return,success_rate,counted\nE,vpi,0,1.0,0.5,True\nE,vpi,1,2.0,0.25,True\n"
+
+
+def _reports(trials: str | bytes = GOOD_TRIALS, curves: bytes | None = None,
+             name: str = "a") -> Callable[..., list[str]]:
+    """compare of report folder ``name`` (this ``trials.csv``, ``cell_curves.csv.gz``) against a good one."""
+
+    def setup(tmp: Path, _: Path) -> list[str]:
+        for folder, text, gz in ((tmp / name, trials, curves), (tmp / "good", GOOD_TRIALS, None)):
+            folder.mkdir(parents=True)
+            (folder / "trials.csv").write_bytes(text if isinstance(text, bytes) else text.encode())
+            if gz is not None:
+                (folder / "cell_curves.csv.gz").write_bytes(gz)
+        return ["compare", str(tmp / name), str(tmp / "good"), "--out", str(tmp / "cmp")]
+
+    return setup
+
+
+def _compare_out(where: str) -> Callable[[Path, Path], list[str]]:
+    def setup(tmp: Path, finished: Path) -> list[str]:
+        args = _reports(name="x/a")(tmp, finished)
+        (tmp / "afile").write_text("keep")
+        (tmp / "theirs").mkdir()
+        (tmp / "theirs" / "notes.txt").write_text("keep")
+        out = {"inside": tmp / "x" / "a" / "cmp", "holding": tmp / "x", "file": tmp / "afile",
+               "other folder": tmp / "theirs", "same": tmp / "good"}[where]
+        return [*args[:-1], str(out)]
+
+    return setup
+
+
+def _gz(text: str) -> bytes:
+    import gzip
+
+    return gzip.compress(text.encode())
+
+
+CELL_HEADER = "env,baseline,iteration,timesteps,series,n,mean,std,p5,p25,p50,p75,p95\n"
+
 CASES: dict[str, tuple[Callable[[Path, Path], list[str]], str]] = {
     # run: --set values, experiment files, tuned.toml provenance, links in the run folder
     "run --set 5000-digit int": (lambda t, f: ["run", _exp(t), "--set", f"iterations={BIG_INT}"], "size limits"),
@@ -179,6 +218,47 @@ CASES: dict[str, tuple[Callable[[Path, Path], list[str]], str]] = {
     "tune --storage empty": (lambda t, f: ["tune", "tune-quick", "--storage", ""], "--storage: an empty value"),
     "compare out empty": (lambda t, f: ["compare", str(f / "report"), str(f / "report"), "--out", ""],
                           "--out: an empty value"),
+    # compare: where it writes, and report folders that are damaged or of another program
+    "compare out inside a compared folder": (_compare_out("inside"), "must not be one of the compared folders"),
+    "compare out holds a compared folder": (_compare_out("holding"), "lie inside one or hold one"),
+    "compare out is a compared folder": (_compare_out("same"), "must not be one of the compared folders"),
+    "compare out is a file": (_compare_out("file"), "is not an earlier output of this command"),
+    "compare out holds other files": (_compare_out("other folder"), "(no compare.md); give a new or empty folder"),
+    "compare trials.csv binary": (_reports(trials=b"\xff\xfe\x00\x01garbage\n"), "trials.csv: not a readable CSV"),
+    "compare trials.csv empty": (_reports(trials=""), "trials.csv: not a readable CSV (EmptyDataError)"),
+    "compare trials.csv other columns": (_reports(trials="a,b\n1,2\n"), "lacks column(s) env, baseline, seed"),
+    "compare trials.csv seeds not integers": (
+        _reports(trials=GOOD_TRIALS.replace(",0,", ",x,").replace(",1,", ",1.5,")), "shares no (env, baseline) cell"),
+    "compare trials.csv too many columns": (_reports(trials=",".join(f"c{i}" for i in range(1500)) + "\n"),
+                                            "more than 1,000,000 rows or 1,000 columns"),
+    "compare cell_curves not gzip": (_reports(curves=b"env,baseline\nE,vpi\n"), "not a readable gzip CSV"),
+    "compare cell_curves truncated": (_reports(curves=_gz(CELL_HEADER * 50)[:30]), "not a readable gzip CSV"),
+    "compare cell_curves empty gzip": (_reports(curves=_gz("")), "not a readable gzip CSV (EmptyDataError)"),
+    "compare cell_curves other columns": (_reports(curves=_gz("a,b\n1,2\n")),
+                                          "cell_curves.csv.gz: lacks column(s) env, baseline, iteration"),
+    "compare labels twice": (lambda t, f: [*_reports()(t, f), "--label", "A", "--label", "A"], "labels must differ"),
+    "compare one folder": (lambda t, f: [*_reports()(t, f)[:2], "--out", str(t / "cmp")], "give at least two"),
+    "compare folder missing": (lambda t, f: ["compare", str(t / "nope"), str(f), "--out", str(t / "cmp")],
+                               "is not a folder"),
+    # perf and the worker counts
+    "perf envs seconds NaN": (lambda t, f: ["perf", "envs", "--seconds", "nan"], "--seconds must lie in"),
+    "perf envs seconds negative": (lambda t, f: ["perf", "envs", "--seconds", "-1"], "--seconds must lie in"),
+    "perf harness iterations 0": (lambda t, f: ["perf", "harness", "--iterations", "0"], "--iterations must lie in"),
+    "perf baselines iterations huge": (lambda t, f: ["perf", "baselines", "--iterations", "10000000"],
+                                       "--iterations must lie in"),
+    "perf engine iterations huge": (lambda t, f: ["perf", "engine", "--iterations", "10000000"],
+                                    "--iterations must lie in"),
+    "perf oc unknown env": (lambda t, f: ["perf", "oc", "--envs", "CarNav-v9"], "unknown env id 'CarNav-v9'"),
+    "perf oc no env": (lambda t, f: ["perf", "oc", "--envs", " , "], "--envs: ' , ' names no env"),
+    "run workers huge": (lambda t, f: ["run", _exp(t), "--workers", "100000000000000000000"],
+                         "--workers must be >= 1 and at most"),
+    "tune workers huge": (lambda t, f: ["tune", "tune-quick", "--workers", "5000"], "--workers must be >= 1"),
+    "calibrate workers huge": (lambda t, f: ["calibrate", _plan(t, GOOD_ENV + GOOD_CAND), "--workers", "5000"],
+                               "--workers must be >= 1"),
+    "check-estimators batch-size 1": (lambda t, f: ["check-estimators", "--batch-size", "1"],
+                                      "--batch-size must lie in [2,"),
+    "check-estimators out under a file": (
+        lambda t, f: ["check-estimators", "--out", str(_write(t / "f", "x") / "m.md")], "is a file, not a folder"),
 }
 
 

@@ -39,7 +39,9 @@ from scipy import stats
 
 from pgbaselines.core.atomic_io import atomic_write_text, make_folder, replaced_folder
 from pgbaselines.core.config_tools import ConfigError
+from pgbaselines.core.limits import MAX_CSV_BYTES, MAX_CSV_COLUMNS, MAX_CSV_ROWS
 from pgbaselines.report.cell_curves import CELL_CURVES_FILE, cell_curves, cell_series
+from pgbaselines.report.cell_curves import COLUMNS as CELL_COLUMNS
 from pgbaselines.report.stats import probability_of_improvement
 from pgbaselines.report.style import EXTRA_COLORS, FIGURES_DIR, new_figure, save_figure, style_axes
 from pgbaselines.run.store import git_revision
@@ -69,10 +71,35 @@ class Side:
 
 
 def _read_csv(path: Path, what: str, **kwargs: Any) -> pd.DataFrame:
+    """A CSV of a report folder within the size limits of ``core.limits``, or one ``ConfigError``
+    line naming the file (a report folder is hand-copied input like any other)."""
     try:
-        return pd.read_csv(path, **kwargs)
+        if not path.is_file() or path.stat().st_size > MAX_CSV_BYTES:
+            raise ConfigError(f"{path}: not a {what} file of at most {MAX_CSV_BYTES // 2**20} MiB")
+        frame = pd.read_csv(path, nrows=MAX_CSV_ROWS + 1, **kwargs)
     except _READ_ERRORS as err:
         raise ConfigError(f"{path}: not a readable {what} ({type(err).__name__})") from None
+    if len(frame) > MAX_CSV_ROWS or len(frame.columns) > MAX_CSV_COLUMNS:
+        raise ConfigError(f"{path}: more than {MAX_CSV_ROWS:,} rows or {MAX_CSV_COLUMNS:,} columns; "
+                          "is it the right file?")
+    return frame
+
+
+def _checked_curves(frame: pd.DataFrame, path: Path) -> pd.DataFrame:
+    """A report's per-cell curves with the columns ``cell_curves`` writes; numbers that are not
+    numbers become NaN (never drawn), text keys stay text."""
+    missing = [c for c in CELL_COLUMNS if c not in frame.columns]
+    if missing:
+        raise ConfigError(f"{path}: lacks column(s) {', '.join(missing)}; a report's {CELL_CURVES_FILE} has "
+                          f"{', '.join(CELL_COLUMNS)}")
+    frame = frame.copy()
+    for column in CELL_COLUMNS:
+        if column not in ("env", "baseline", "series"):
+            frame[column] = pd.to_numeric(frame[column], errors="coerce")
+    frame = frame[frame["iteration"].notna() & frame["n"].gt(0)]
+    for column in ("env", "baseline", "series"):
+        frame[column] = frame[column].astype(str)
+    return frame
 
 
 def _run_side(folder: Path, label: str) -> Side:
@@ -96,14 +123,22 @@ def _report_side(folder: Path, label: str) -> Side:
         raise ConfigError(f"{trials_path}: lacks column(s) {', '.join(missing)}; a report's trials.csv has them")
     if "counted" in trials.columns:
         trials = trials[trials["counted"].astype(str).str.lower() == "true"]
-    for column in METRICS:
+    trials = trials.copy()
+    for column in ("seed", *METRICS):
         trials[column] = pd.to_numeric(trials[column], errors="coerce")
+    trials = trials[trials["seed"].notna() & (trials["seed"] % 1 == 0) & (trials["seed"].abs() < 2**32)]
+    trials = trials.astype({"seed": int})  # a seed is an integer (numpy's range)
+    for column in ("env", "baseline"):
+        trials[column] = trials[column].astype(str)
     curves = None
-    if (folder / CELL_CURVES_FILE).is_file():
-        curves = _read_csv(folder / CELL_CURVES_FILE, "gzip CSV")
+    if (folder / CELL_CURVES_FILE).exists():
+        curves = _checked_curves(_read_csv(folder / CELL_CURVES_FILE, "gzip CSV"), folder / CELL_CURVES_FILE)
     elif (folder / "curves.csv.gz").is_file():  # an older report: every trial's series
         wide = _read_csv(folder / "curves.csv.gz", "gzip CSV",
                          usecols=lambda c: c in {"env", "baseline", "seed", "iteration", "timesteps", *CURVES})
+        lacking = [c for c in ("env", "baseline", "seed", *CURVES) if c not in wide]
+        if lacking:
+            raise ConfigError(f"{folder / 'curves.csv.gz'}: lacks column(s) {', '.join(lacking)}")
         if "iteration" not in wide:
             wide["iteration"] = wide.groupby(["env", "baseline", "seed"]).cumcount() + 1
         curves = cell_curves(wide)
