@@ -157,6 +157,16 @@ def machine_facts() -> dict[str, Any]:
 REPORT_ONLY_KEYS = (CLAIM_KEY, EXCLUDED_KEY, BOOTSTRAP_REPS_KEY)
 
 
+def refuse_nested(run_dir: Path) -> None:
+    """A run or tuning folder inside another one (``--out runs/quick/report``) would be mixed into
+    it, and replaced with the report folder it sits in: refused in one line naming the outer one."""
+    target = Path(run_dir).resolve()
+    for outer in target.parents:
+        if (outer / "experiment.toml").is_file() and (outer / "run.json").is_file():  # what prepare writes
+            raise ConfigError(f"--out {run_dir} lies inside the run folder {outer} (it holds experiment.toml and "
+                              "run.json); give a folder of its own, outside any run folder")
+
+
 def _trial_part(text: str) -> dict[str, Any]:
     """An experiment.toml without its report-only keys."""
     return {k: v for k, v in tomllib.loads(text).items() if k not in REPORT_ONLY_KEYS}

@@ -35,7 +35,7 @@ def tune_command(
     write tuned.toml: each cell's best settings beside the defaults, for `pgbaselines run`."""
     from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
     from pgbaselines.run.runner import check_requirements, checked_workers, prepare_shared  # lazy: torch, SB3
-    from pgbaselines.run.store import RunLock, RunStore  # lazy: the run store, 0.4 s
+    from pgbaselines.run.store import RunLock, RunStore, refuse_nested  # lazy: the run store, 0.4 s
     from pgbaselines.tune import study as studies  # lazy: the study runner, 0.6 s (optuna on use)
     from pgbaselines.tune.plan import make_plan  # lazy: the search spaces, 0.5 s with the run store
     from pgbaselines.tune.tuned import finish  # lazy: tuned.toml writing, 0.2 s
@@ -45,6 +45,7 @@ def tune_command(
     plan = make_plan(exp, trials)
     check_requirements([c.base for c in plan.cells])
     run_dir = out or Path("runs") / f"{exp.name}-tune"
+    refuse_nested(run_dir)
     toml_path = run_dir / "experiment.toml"
     if toml_path.is_file() and toml_path.read_text(errors="replace") != tomli_w.dumps(dict(exp.raw)):
         raise ConfigError(f"{run_dir} holds the tuning of a different experiment ({toml_path}); choose another --out")
