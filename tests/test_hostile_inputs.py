@@ -179,6 +179,10 @@ CASES: dict[str, tuple[Callable[[Path, Path], list[str]], str]] = {
     "run tuned pairs list": (lambda t, f: ["run", _tuned(t, {"pairs": [1, 2]})], "[tuned].pairs must be a table"),
     "run tuned seeds text": (lambda t, f: ["run", _tuned(t, {"seeds": "0,1"})], "[tuned].seeds"),
     "run out empty": (lambda t, f: ["run", _exp(t), "--out", ""], "--out: an empty value"),
+    "run out inside a run folder": (lambda t, f: ["run", _exp(t), "--out", str(_run_copy(t, f) / "report" / "r")],
+                                    "lies inside the run folder"),
+    "tune out inside a run folder": (lambda t, f: ["tune", "tune-quick", "--out", str(_run_copy(t, f) / "CarNav-v1")],
+                                     "lies inside the run folder"),
     "run damaged/ is a link": (_damaged_link, "is a symbolic link"),
     "run .lock is a link": (_lock_link("run"), "is a symbolic link"),
     # report: links, damaged files, a folder of another program
