@@ -73,7 +73,7 @@ def refuse_links(path: Path) -> None:
             if stat.S_ISLNK(os.lstat(level).st_mode):
                 raise ConfigError(f"{level} is a symbolic link; the suite never writes through a link: "
                                   "remove it (or make it a plain file or folder) and rerun")
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):  # not there, or below a file: not a link either
             pass
         level = os.path.dirname(level)
 

@@ -262,11 +262,11 @@ class RunStore:
         with output_root(self.run_dir):
             self.check_links(trial)
             if folder.exists():
-                why = trial_problem(folder, trial.digest())
-                if (folder / "result.json").exists():
+                why = trial_problem(folder, trial.digest()) if folder.is_dir() else "a file, not a trial folder"
+                if (folder / "result.json").exists() or not folder.is_dir():  # kept aside, never deleted
                     aside = self.run_dir / "damaged" / folder.relative_to(self.run_dir).parent / (
                         f"{folder.name}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}")
-                    move(folder, aside)
+                    move(folder, aside if folder.is_dir() else aside / folder.name)  # a file: into a folder of its own
                     atomic_write_text(aside / "WHY.txt", f"moved aside by a resume: {why}\n")
                 else:
                     remove_tree(folder)
