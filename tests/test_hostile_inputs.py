@@ -313,16 +313,17 @@ def test_a_damaged_probe_cache_is_replaced(tmp_path):
         assert (folder / "probe.json").stat().st_mtime_ns == stamp
 
 
-def test_a_file_where_a_trial_folder_belongs_is_kept_aside_and_the_trial_rerun(tmp_path, finished):
-    """Not a link, not a trial: a file at ``<env>/<baseline>/seed-0`` is moved into ``damaged/``
+@pytest.mark.parametrize(("level", "why"), [("CarNav-v1/vpi/seed-0", "a file, not a trial folder"),
+                                           ("CarNav-v1", "a file, not a folder of trial folders")])
+def test_a_file_where_a_trial_folder_belongs_is_kept_aside_and_the_trial_rerun(level, why, tmp_path, finished):
+    """Not a link, not a trial: a file where the layout needs a folder is moved into ``damaged/``
     with why (never deleted: the suite did not write it) and the trial runs again."""
     run_dir = _run_copy(tmp_path, finished)
-    seed = run_dir / "CarNav-v1" / "vpi" / "seed-0"
-    shutil.rmtree(seed)
-    seed.write_text("someone's notes")
+    shutil.rmtree(run_dir / level)
+    (run_dir / level).write_text("someone's notes")
     result = CliRunner().invoke(app, ["run", _exp(tmp_path), "--out", str(run_dir), "--no-report", "--workers", "1"])
     assert result.exit_code == 0, result.output
-    assert (seed / "result.json").is_file()
-    (kept,) = (run_dir / "damaged" / "CarNav-v1" / "vpi").iterdir()
-    assert (kept / "seed-0").read_text() == "someone's notes"
-    assert "a file, not a trial folder" in (kept / "WHY.txt").read_text()
+    assert (run_dir / "CarNav-v1" / "vpi" / "seed-0" / "result.json").is_file()
+    (kept,) = (run_dir / "damaged" / Path(level).parent).iterdir()
+    assert (kept / Path(level).name).read_text() == "someone's notes"
+    assert why in (kept / "WHY.txt").read_text()

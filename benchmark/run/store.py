@@ -261,13 +261,14 @@ class RunStore:
         folder = self.trial_dir(trial)
         with output_root(self.run_dir):
             self.check_links(trial)
+            for level in (folder.parent.parent, folder.parent):  # a file where the env or baseline folder goes
+                if level.exists() and not level.is_dir():
+                    self._move_aside(level, "a file, not a folder of trial folders")
             if folder.exists():
-                why = trial_problem(folder, trial.digest()) if folder.is_dir() else "a file, not a trial folder"
-                if (folder / "result.json").exists() or not folder.is_dir():  # kept aside, never deleted
-                    aside = self.run_dir / "damaged" / folder.relative_to(self.run_dir).parent / (
-                        f"{folder.name}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}")
-                    move(folder, aside if folder.is_dir() else aside / folder.name)  # a file: into a folder of its own
-                    atomic_write_text(aside / "WHY.txt", f"moved aside by a resume: {why}\n")
+                if not folder.is_dir():
+                    self._move_aside(folder, "a file, not a trial folder")
+                elif (folder / "result.json").exists():
+                    self._move_aside(folder, trial_problem(folder, trial.digest()))
                 else:
                     remove_tree(folder)
             make_folder(folder)
@@ -275,6 +276,14 @@ class RunStore:
             atomic_write_json(folder / "config.json", {"digest": trial.digest(), "trial": trial.to_dict(),
                                                        "packages": package_versions()})
         return folder
+
+    def _move_aside(self, path: Path, why: str | None) -> None:
+        """``path`` (a trial folder that claimed to be complete, or a file where the layout needs a
+        folder) into ``RUN_DIR/damaged/`` with a note of why: kept, never deleted."""
+        aside = self.run_dir / "damaged" / path.relative_to(self.run_dir).parent / (
+            f"{path.name}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}")
+        move(path, aside if path.is_dir() else aside / path.name)  # a file: into a folder of its own
+        atomic_write_text(aside / "WHY.txt", f"moved aside by a resume: {why}\n")
 
     def check_links(self, trial: TrialConfig) -> None:
         """``ConfigError`` naming a symbolic link where the trial's folder, its files or the
