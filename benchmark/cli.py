@@ -213,8 +213,6 @@ def compare_command(
     for folder in folders:
         if not folder.is_dir():
             raise ConfigError(f"{folder} is not a folder; give run folders (`pgbaselines run`) or report folders")
-    if out.resolve() in {f.resolve() for f in folders}:
-        raise ConfigError("--out must not be one of the compared folders")
     labels = list(label or [chr(ord("A") + i) if i < 26 else f"F{i}" for i in range(len(folders))])
     for i, given in ((0, label_a), (1, label_b)):
         if given is not None and i < len(labels):
@@ -237,13 +235,11 @@ def calibrate_command(
 ) -> None:
     """Calibrate a task's open choices against the control arm (plain PPO): probe every candidate,
     train the control arm on those meeting the precondition, pick by the plan's rule, report all."""
-    from pgbaselines.run.runner import default_workers  # lazy: torch and stable-baselines3
+    from pgbaselines.run.runner import checked_workers  # lazy: torch and stable-baselines3
     from pgbaselines.run.store import git_revision, portable_command  # lazy: the run store, 0.4 s
     from pgbaselines.tools.calibration import calibrate, load_plan, write_calibration_report  # lazy: 0.3 s
 
-    n_workers = workers if workers is not None else default_workers()
-    if n_workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {n_workers}")
+    n_workers = checked_workers(workers)
     p = load_plan(plan)
     names = [s.strip() for s in only.split(",") if s.strip()] if only else None
     with output_root(out, *([report] if report else [])):  # no write below them goes through a link
@@ -326,7 +322,16 @@ def add_plugin_commands() -> None:
             print(f"warning: command {ep.name!r} of {ep.value} not loaded: {type(err).__name__}: {err}",
                   file=sys.stderr)
             continue
-        target.command(name)(user_errors(command))
+        wrapped = user_errors(command, plugin=f"{ep.name!r} ({ep.value})") if callable(command) else command
+        try:  # typer builds every command when the line is parsed: one it cannot build would stop them all
+            trial = typer.Typer()
+            trial.command(name)(wrapped)
+            typer.main.get_command(trial)
+        except Exception as err:
+            print(f"warning: command {ep.name!r} of {ep.value} not loaded: {type(err).__name__}: {err}",
+                  file=sys.stderr)
+            continue
+        target.command(name)(wrapped)
 
 
 add_plugin_commands()

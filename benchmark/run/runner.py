@@ -30,7 +30,7 @@ from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import Experiment, TrialConfig
 from pgbaselines.run.execute import execute_unit, work_units, worker_init
 from pgbaselines.run.processes import terminate_pool, workers_ignore_sigint
-from pgbaselines.run.store import RunLock, RunStore
+from pgbaselines.run.store import RunLock, RunStore, refuse_nested
 
 BACKENDS = ("local", "ray")
 
@@ -69,26 +69,46 @@ def prepare_shared(pending: list[TrialConfig], workers: int, console: Console) -
             console.print(f"prepared {trial.baseline} for {trial.env_id}: {described}")
 
 
+# What the harness's MLP policy (SB3 ``MlpPolicy``) takes; anything else (a Dict or Tuple of
+# spaces, text, graphs) needs a wrapper that flattens it, e.g. in an env adapter (envs/adapters.py).
+POLICY_SPACES = ("Box", "Discrete", "MultiDiscrete", "MultiBinary")
+
+
+def _space_problem(env_id: str, kind: str, space: Any) -> str | None:
+    import gymnasium as gym
+
+    valid = tuple(getattr(gym.spaces, name) for name in POLICY_SPACES)
+    if isinstance(space, valid):
+        return None
+    shown = " ".join(repr(space).split())
+    shown = shown if len(shown) <= 80 else shown[:77] + "…"
+    return (f"{env_id} has the {kind} space {shown}; the suite's policy takes {', '.join(POLICY_SPACES)} "
+            "spaces: flatten it (gymnasium.wrappers.FlattenObservation) in an env adapter (envs/adapters.py)")
+
+
 def check_requirements(trials: list[TrialConfig]) -> None:
-    """What each baseline needs from its env (continuous actions, a TaskSpec), checked once per
-    (env, env config, baseline) before anything is written or run."""
+    """What each baseline needs from its env (spaces the policy takes, continuous actions, a
+    TaskSpec), checked once per (env, env config, baseline), and that each baseline can be built
+    from its config, before anything is written or run: a plug-in env or baseline that cannot
+    take part is refused in one line instead of failing in every trial."""
     import gymnasium as gym
 
     from pgbaselines.baselines import get_baseline_class
     from pgbaselines.envs import make_env, task_spec_of
 
     envs: dict[str, tuple[Any, Any]] = {}
+    built: set[str] = set()
     for trial in trials:
         cls = get_baseline_class(trial.baseline_class)
-        vectorized = trial.engine == "vectorized"  # stacks SB3's diagonal-Gaussian policy: Box actions only
-        if not (cls.requires_continuous_actions or cls.requires_task_spec or vectorized):
-            continue
-        key = json.dumps([trial.env_id, trial.to_dict()["env_config"]], sort_keys=True, default=str)
+        d = trial.to_dict()
+        key = json.dumps([trial.env_id, d["env_config"]], sort_keys=True, default=str)
         if key not in envs:
-            env = make_env(trial.env_id, trial.env_config)
-            envs[key] = (env.action_space, task_spec_of(env))
-            env.close()
-        actions, spec = envs[key]
+            envs[key] = _env_spaces(trial, make_env, task_spec_of)
+        observations, actions, spec = envs[key]
+        for kind, space in (("observation", observations), ("action", actions)):
+            if (problem := _space_problem(trial.env_id, kind, space)) is not None:
+                raise ConfigError(problem)
+        vectorized = trial.engine == "vectorized"  # stacks SB3's diagonal-Gaussian policy: Box actions only
         if cls.requires_continuous_actions and not isinstance(actions, gym.spaces.Box):
             raise ConfigError(f"baseline {trial.baseline!r} needs a continuous (Box) action space; "
                               f"{trial.env_id} has {actions}")
@@ -98,10 +118,58 @@ def check_requirements(trials: list[TrialConfig]) -> None:
         if vectorized and not isinstance(actions, gym.spaces.Box):
             raise ConfigError(f"engine = 'vectorized' needs a continuous (Box) action space; {trial.env_id} has "
                               f"{actions}; use engine = 'sb3' for it")
+        config_key = json.dumps([trial.baseline_class, d["baseline_config"]], sort_keys=True, default=str)
+        if config_key not in built:
+            built.add(config_key)
+            _check_constructible(trial, cls)
+
+
+def _env_spaces(trial: TrialConfig, make_env: Callable[..., Any], task_spec_of: Callable[[Any], Any]) -> tuple:
+    """(observation space, action space, TaskSpec) of one env built from the trial's config; an
+    env that cannot be built (a plug-in's) is one ``ConfigError`` line naming it."""
+    try:
+        env = make_env(trial.env_id, trial.env_config)
+    except ConfigError:
+        raise
+    except Exception as err:
+        raise ConfigError(f"env {trial.env_id!r} cannot be built: {_one_line(err)}") from None
+    try:
+        return env.observation_space, env.action_space, task_spec_of(env)
+    finally:
+        env.close()
+
+
+def _check_constructible(trial: TrialConfig, cls: type[Baseline]) -> None:
+    """Build the baseline once from its config (``__init__`` only: no networks, no env) so that
+    one that raises is refused before any trial starts."""
+    try:
+        cls(trial.baseline_config)
+    except ConfigError:
+        raise
+    except Exception as err:
+        raise ConfigError(f"baseline {trial.baseline!r} ({cls.__module__}.{cls.__qualname__}) cannot be built "
+                          f"from its config: {_one_line(err)}") from None
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(f"{type(err).__name__}: {err}".split())
+    return text if len(text) <= 300 else text[:297] + "…"
 
 
 def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+MAX_WORKERS = 1024  # processes of one machine's pool (the OS limits a semaphore and open files long before 2**31)
+
+
+def checked_workers(workers: int | None) -> int:
+    """``--workers`` of ``run``, ``tune`` and ``calibrate`` (None: the machine's cores), or one
+    ``ConfigError`` line naming the valid range."""
+    n = default_workers() if workers is None else workers
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_WORKERS:
+        raise ConfigError(f"--workers must be >= 1 and at most {MAX_WORKERS:,}, got {n}")
+    return n
 
 
 def _label(trial: TrialConfig) -> str:
@@ -218,13 +286,12 @@ def run_experiment(
     that many seeds of a vectorised cell per unit of work, ``execute.work_units``)."""
     if backend not in BACKENDS:
         raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    workers = default_workers() if workers is None else workers
-    if workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    workers = checked_workers(workers)
     console = console or Console(stderr=True)
-    if max_cell_seeds is not None and max_cell_seeds < 1:
-        raise ConfigError(f"--max-cell-seeds must be >= 1, got {max_cell_seeds}")
+    if max_cell_seeds is not None and not 1 <= max_cell_seeds <= 2**31 - 1:
+        raise ConfigError(f"--max-cell-seeds must be >= 1 (and below 2**31), got {max_cell_seeds}")
     check_requirements(experiment.trials())  # every trial config resolved and checked before anything is written
+    refuse_nested(run_dir)
     with RunLock(run_dir, command or sys.argv):
         return _run_locked(experiment, run_dir, workers, backend, address, force, command, console, max_cell_seeds)
 
@@ -249,8 +316,10 @@ def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: st
                 summary.completed.append(result)
                 display.finished(_label(trial), True, _describe(result))
             else:
-                summary.failed.append((str(store.trial_dir(trial)), error or "unknown error"))
-                display.finished(_label(trial), False, error or "")
+                error = " ".join((error or "unknown error").split())  # one line (a message may span several)
+                error = error if len(error) <= 300 else error[:297] + "…"
+                summary.failed.append((str(store.trial_dir(trial)), error))
+                display.finished(_label(trial), False, error)
             store.record_progress(time.perf_counter() - started, len(summary.completed) + len(summary.failed))
 
         if backend == "ray":

@@ -157,6 +157,16 @@ def machine_facts() -> dict[str, Any]:
 REPORT_ONLY_KEYS = (CLAIM_KEY, EXCLUDED_KEY, BOOTSTRAP_REPS_KEY)
 
 
+def refuse_nested(run_dir: Path) -> None:
+    """A run or tuning folder inside another one (``--out runs/quick/report``) would be mixed into
+    it, and replaced with the report folder it sits in: refused in one line naming the outer one."""
+    target = Path(run_dir).resolve()
+    for outer in target.parents:
+        if (outer / "experiment.toml").is_file() and (outer / "run.json").is_file():  # what prepare writes
+            raise ConfigError(f"--out {run_dir} lies inside the run folder {outer} (it holds experiment.toml and "
+                              "run.json); give a folder of its own, outside any run folder")
+
+
 def _trial_part(text: str) -> dict[str, Any]:
     """An experiment.toml without its report-only keys."""
     return {k: v for k, v in tomllib.loads(text).items() if k not in REPORT_ONLY_KEYS}
@@ -251,13 +261,14 @@ class RunStore:
         folder = self.trial_dir(trial)
         with output_root(self.run_dir):
             self.check_links(trial)
+            for level in (folder.parent.parent, folder.parent):  # a file where the env or baseline folder goes
+                if level.exists() and not level.is_dir():
+                    self._move_aside(level, "a file, not a folder of trial folders")
             if folder.exists():
-                why = trial_problem(folder, trial.digest())
-                if (folder / "result.json").exists():
-                    aside = self.run_dir / "damaged" / folder.relative_to(self.run_dir).parent / (
-                        f"{folder.name}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}")
-                    move(folder, aside)
-                    atomic_write_text(aside / "WHY.txt", f"moved aside by a resume: {why}\n")
+                if not folder.is_dir():
+                    self._move_aside(folder, "a file, not a trial folder")
+                elif (folder / "result.json").exists():
+                    self._move_aside(folder, trial_problem(folder, trial.digest()))
                 else:
                     remove_tree(folder)
             make_folder(folder)
@@ -265,6 +276,14 @@ class RunStore:
             atomic_write_json(folder / "config.json", {"digest": trial.digest(), "trial": trial.to_dict(),
                                                        "packages": package_versions()})
         return folder
+
+    def _move_aside(self, path: Path, why: str | None) -> None:
+        """``path`` (a trial folder that claimed to be complete, or a file where the layout needs a
+        folder) into ``RUN_DIR/damaged/`` with a note of why: kept, never deleted."""
+        aside = self.run_dir / "damaged" / path.relative_to(self.run_dir).parent / (
+            f"{path.name}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}")
+        move(path, aside if path.is_dir() else aside / path.name)  # a file: into a folder of its own
+        atomic_write_text(aside / "WHY.txt", f"moved aside by a resume: {why}\n")
 
     def check_links(self, trial: TrialConfig) -> None:
         """``ConfigError`` naming a symbolic link where the trial's folder, its files or the
