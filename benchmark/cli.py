@@ -259,7 +259,7 @@ def show_env_command(
         raise ConfigError(f"--seed must lie in [0, {2**32 - 1}], got {seed}")
     if random_episodes is not None:
         from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
-        from pgbaselines.run.probe import OUTCOMES, probe_trial, random_policy_outcomes  # lazy: 0.2 s, torch on use
+        from pgbaselines.run.probe import CONTACTS, OUTCOMES, probe_trial, random_policy_outcomes  # lazy: torch on use
 
         exp = load_experiment(experiment)
         trial = probe_trial(exp, env_id)
@@ -268,6 +268,9 @@ def show_env_command(
             print(json.dumps({"env_id": env_id, "experiment": exp.name, **rates}))
         else:
             parts = ", ".join(f"{k} {rates[k]:.3f}" for k in (*OUTCOMES, "other"))
+            if CONTACTS[0] in rates:  # an env that counts wall contacts (PointMaze)
+                parts += (f"; touched a wall {rates[CONTACTS[0]]:.3f} of episodes, "
+                          f"{rates[CONTACTS[1]]:.1f} contact steps per episode")
             print(f"{env_id}, initial policy of {exp.name!r}, {random_episodes} episodes: {parts}; "
                   f"return {rates['return']:.1f}, length {rates['length']:.1f}")
         return

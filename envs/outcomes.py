@@ -75,3 +75,23 @@ def outcome_rates(final_infos: Sequence[Mapping[str, Any]]) -> dict[str, float]:
         return {o.name: math.nan for o in EPISODE_OUTCOMES}
     flags = [ended_as(info) for info in final_infos]
     return {o.name: sum(f[o.name] for f in flags) / n for o in EPISODE_OUTCOMES}
+
+
+# Wall contacts: an event an env may count without it ending anything (PointMaze: the walls stop
+# the ball, there is no crash). Such an env puts into every step's ``info`` whether the robot
+# touches a wall now (``WALL_CONTACT_KEY``) and how many steps of the episode so far it did
+# (``WALL_CONTACT_STEPS_KEY``), so the final info of an episode carries the episode's count.
+WALL_CONTACT_KEY = "wall_contact"
+WALL_CONTACT_STEPS_KEY = "wall_contact_steps"
+
+
+def wall_contact_rates(final_infos: Sequence[Mapping[str, Any]]) -> dict[str, float]:
+    """Over the episodes (one final info each) of an env that counts wall contacts:
+    ``wall_contact``, the fraction that touched a wall on at least one step, and
+    ``wall_contact_steps``, the mean number of such steps per episode. Empty when no episode
+    ended or an info lacks the count (an env that does not count contacts)."""
+    if not final_infos or any(WALL_CONTACT_STEPS_KEY not in info for info in final_infos):
+        return {}
+    steps = [float(info[WALL_CONTACT_STEPS_KEY]) for info in final_infos]
+    return {WALL_CONTACT_KEY: sum(s > 0 for s in steps) / len(steps),
+            WALL_CONTACT_STEPS_KEY: sum(steps) / len(steps)}

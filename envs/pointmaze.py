@@ -53,7 +53,7 @@ import numpy as np
 from pgbaselines.core.config_tools import ConfigError, doc_field
 
 from .adapters import EnvAdapter
-from .outcomes import EPISODE_OUTCOMES, SUCCESS, TIMEOUT
+from .outcomes import EPISODE_OUTCOMES, SUCCESS, TIMEOUT, WALL_CONTACT_KEY, WALL_CONTACT_STEPS_KEY
 from .task_spec import Box, Disc, PointMassParams, StartRegion, StateComponent, TaskSpec
 
 SPEED_CLIP = 5.0  # [m/s] per axis, PointEnv._clip_velocity in gymnasium_robotics/envs/maze/point.py
@@ -160,7 +160,7 @@ class PointMazeTask(gym.Wrapper):
         for o in EPISODE_OUTCOMES:  # the suite's outcome keys (envs/outcomes.py)
             info[o.info_key] = hits.get(o, False)
             info[o.reward_key] = float(reward) if o is SUCCESS and success else 0.0
-        info |= {"wall_contact": contact, "wall_contact_steps": self._contact_steps}
+        info |= {WALL_CONTACT_KEY: contact, WALL_CONTACT_STEPS_KEY: self._contact_steps}
         return obs, reward, terminated, truncated, info
 
 

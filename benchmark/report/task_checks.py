@@ -8,7 +8,7 @@ from typing import Any
 
 import pandas as pd
 
-from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, WALL_CONTACT_KEY, WALL_CONTACT_STEPS_KEY
 from pgbaselines.report.load import RunData
 
 PROBE_EPISODES = 1000
@@ -19,13 +19,14 @@ _ACCEPTANCE = ("passed", "start_error_ratio", "progress_rank_corr", "v_start", "
 def probe_rows(run: RunData, episodes: int = PROBE_EPISODES) -> list[dict[str, Any]]:
     """The untrained policy of the run's experiment on each env (first baseline's network)."""
     from pgbaselines.run.config import experiment_from_document
-    from pgbaselines.run.probe import OUTCOMES, probe_trial, random_policy_outcomes
+    from pgbaselines.run.probe import CONTACTS, OUTCOMES, probe_trial, random_policy_outcomes
 
     exp = experiment_from_document(run.document)
     rows = []
     for env in run.envs:
         rates = random_policy_outcomes(probe_trial(exp, env, baseline="vpi"), episodes)
-        rows.append({"env": env, "episodes": episodes, **{k: rates[k] for k in OUTCOMES}, "return": rates["return"]})
+        rows.append({"env": env, "episodes": episodes, **{k: rates[k] for k in OUTCOMES}, "return": rates["return"],
+                     **{k: rates[k] for k in CONTACTS if k in rates}})  # wall contacts: PointMaze only
     return rows
 
 
@@ -61,7 +62,10 @@ def task_check_lines(run: RunData, probes: list[dict[str, Any]],
                       f"The untrained policy of this experiment (same network, initial log σ and observation "
                       f"normalisation), stochastic, over {p['episodes']} episodes: "
                       + ", ".join(f"{o.label} {p[o.label]:.3f}" for o in EPISODE_OUTCOMES)
-                      + f" (mean return {p['return']:.1f}).", ""]
+                      + f" (mean return {p['return']:.1f})."
+                      + (f" A wall contact ends nothing on this env: {p[WALL_CONTACT_KEY]:.3f} of the episodes touched "
+                         f"a wall on at least one step, {p[WALL_CONTACT_STEPS_KEY]:.1f} steps per episode on average."
+                         if WALL_CONTACT_KEY in p else ""), ""]
         rows = [a for a in accepted if a["env"] == env]
         if rows:
             lines += ["### V_oc acceptance", "",

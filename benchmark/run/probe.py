@@ -4,6 +4,11 @@ The probe builds the untrained ``BaselinePPO`` of a trial exactly as the runner 
 network, same initial log σ, same observation normalisation) and samples its stochastic actions
 for N episodes, one per env copy (seeds ``seed + j``). A task on which the initial policy never
 reaches the goal cannot be learned by any baseline that only reweights what exploration finds.
+
+On an env that counts wall contacts without ending the episode (PointMaze, ``envs/outcomes.py``)
+the probe also gives ``wall_contact``, the fraction of episodes that touched a wall on at least
+one step, and ``wall_contact_steps``, the mean number of such steps per episode; on every other
+env these keys are absent.
 """
 
 from __future__ import annotations
@@ -11,11 +16,12 @@ from __future__ import annotations
 import dataclasses
 
 from pgbaselines.core.config_tools import ConfigError
-from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, WALL_CONTACT_KEY, WALL_CONTACT_STEPS_KEY, wall_contact_rates
 from pgbaselines.run.config import Experiment, TrialConfig
 
 PROBE_SEED = 200_000  # episode seeds of the probe: PROBE_SEED + j, disjoint from training and evaluation
 OUTCOMES = tuple(o.label for o in EPISODE_OUTCOMES)  # the probe's keys: goal, trap, collision, timeout
+CONTACTS = (WALL_CONTACT_KEY, WALL_CONTACT_STEPS_KEY)  # the probe's keys on an env that counts wall contacts
 
 
 def probe_trial(experiment: Experiment, env_id: str, baseline: str = "vpi") -> TrialConfig:
@@ -28,20 +34,28 @@ MAX_EPISODES = 100_000  # the probe runs them as one vectorised env of as many c
 
 
 def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_SEED) -> dict[str, float]:
-    """{goal, trap, collision, timeout, return, length} of the trial's untrained stochastic policy."""
+    """{goal, trap, collision, timeout, other, return, length, episodes} of the trial's untrained
+    stochastic policy, and the wall contacts (``CONTACTS``) on an env that counts them."""
     if not 1 <= episodes <= MAX_EPISODES:  # all episodes run at once, one env copy each
         raise ConfigError(f"--random-episodes (random_episodes) must lie in [1, {MAX_EPISODES}], got {episodes}")
     import torch as th
 
-    from pgbaselines.run.trial import build_model, evaluate_policy_outcomes
+    from pgbaselines.envs import make_vec
+    from pgbaselines.harness.evaluation import evaluation_row, first_episodes
+    from pgbaselines.run.trial import build_model
 
     th.set_num_threads(1)
     model = build_model(dataclasses.replace(trial, tensorboard=False))
-    rates = evaluate_policy_outcomes(model, trial.env_id, episodes, seed, trial.env_config, deterministic=False)
+    # the episodes of run.trial.evaluate_policy_outcomes (same env copies, seeds and actions),
+    # keeping the final infos for the wall contacts
+    env = make_vec(trial.env_id, episodes, seed=seed, config=trial.env_config)
+    returns, lengths, final_infos = first_episodes(env, lambda obs: model.predict(obs, deterministic=False)[0])
+    rates = evaluation_row(returns, lengths, final_infos)
     out = {o.label: rates[f"eval/{o.rate_column}"] for o in EPISODE_OUTCOMES}
     # episodes that ended in none of these (another env's own termination)
     out["other"] = max(0.0, 1.0 - sum(out[k] for k in OUTCOMES))
     out["return"] = rates["eval/return"]
     out["length"] = rates["eval/length"]
     out["episodes"] = float(episodes)
+    out |= wall_contact_rates(final_infos)
     return out

@@ -9,7 +9,7 @@ import numpy as np
 from pgbaselines.envs import outcomes as oc
 from pgbaselines.envs import task_spec_of
 from pgbaselines.envs.base import INFO_KEYS, step_infos
-from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, ended_as, outcome_rates
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, ended_as, outcome_rates, wall_contact_rates
 
 
 def test_the_names_the_stored_files_are_read_by() -> None:
@@ -39,3 +39,13 @@ def test_outcome_rates_count_time_limit_ends_as_timeouts() -> None:
     infos = [{"is_success": True}, {"TimeLimit.truncated": True}, {"is_collision": True}, {}]
     assert outcome_rates(infos) == {"success": 0.25, "trap": 0.0, "collision": 0.25, "timeout": 0.25}
     assert all(math.isnan(v) for v in outcome_rates([]).values())
+
+
+def test_wall_contact_rates_count_episodes_and_steps_only_where_the_env_counts_them() -> None:
+    finals = [{"wall_contact_steps": 0}, {"wall_contact_steps": 3}, {"wall_contact_steps": 1},
+              {"wall_contact_steps": 0, "wall_contact": False}]
+    # 2 of 4 episodes touched a wall; (0 + 3 + 1 + 0) / 4 = 1 contact step per episode
+    assert wall_contact_rates(finals) == {"wall_contact": 0.5, "wall_contact_steps": 1.0}
+    assert wall_contact_rates([{"is_success": True}]) == {}  # an env without wall contacts: no keys
+    assert wall_contact_rates([{"wall_contact_steps": 2}, {}]) == {}  # one episode uncounted: no rate
+    assert wall_contact_rates([]) == {}

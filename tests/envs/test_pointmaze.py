@@ -14,7 +14,7 @@ pytest.importorskip("gymnasium_robotics")
 from pgbaselines.baselines.oc.selection import select_model
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs import env_config_class, make_env, make_vec, task_spec_of
-from pgbaselines.envs.outcomes import ended_as, outcome_rates
+from pgbaselines.envs.outcomes import ended_as, outcome_rates, wall_contact_rates
 from pgbaselines.envs.pointmaze import PointMazeConfig, env_kwargs
 from pgbaselines.envs.task_spec import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_NONE, Box
 
@@ -108,6 +108,7 @@ def test_outcomes_success_from_the_env_timeout_and_walls_are_no_crash() -> None:
     assert truncated and info["is_timeout"] and not info["is_success"] and not info["is_collision"]
     assert contacts == info["wall_contact_steps"] > 200
     infos.append(info)
+    assert wall_contact_rates(infos) == {"wall_contact": 1.0, "wall_contact_steps": float(contacts)}
     assert outcome_rates(infos)["collision"] == 0.0 and outcome_rates(infos)["timeout"] == 1.0
 
 
@@ -182,6 +183,21 @@ def test_list_shows_the_taskspec_and_the_oc_model_and_show_env_draws_the_maze(tm
     result = runner.invoke(app, ["show-env", UMAZE, "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_random_policy_probe_counts_goals_timeouts_and_wall_contacts() -> None:
+    from pgbaselines.run.config import load_experiment
+    from pgbaselines.run.probe import CONTACTS, OUTCOMES, probe_trial, random_policy_outcomes
+
+    trial = probe_trial(load_experiment("pointmaze", [], None, None, None), UMAZE)
+    rates = random_policy_outcomes(trial, 4)
+    assert set(rates) == {*OUTCOMES, "other", "return", "length", "episodes", *CONTACTS}
+    assert rates["goal"] + rates["timeout"] == 1.0 and rates["collision"] == rates["trap"] == rates["other"] == 0.0
+    assert rates["return"] == rates["goal"]  # sparse reward 1 at the goal, the episode's only reward
+    # every episode that touched a wall did so on ≥ 1 step, and on no more steps than it had
+    assert rates["wall_contact"] <= rates["wall_contact_steps"] <= 300.0 * rates["wall_contact"]
+    assert rates["length"] <= 300.0
+    assert rates == random_policy_outcomes(trial, 4)  # seeded: the same episodes again
 
 
 def test_the_pointmaze_experiment_records_the_env_options() -> None:
