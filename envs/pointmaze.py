@@ -35,7 +35,9 @@ Outcomes (``PointMazeTask`` adds the suite's ``info`` flags): **success** = the 
 **collision** never: the env has no crash, so a wall contact is not an outcome and
 ``collision_rate`` is 0 on PointMaze by construction. Each step's ``info["wall_contact"]`` says
 whether MuJoCo has a contact between the ball and a wall box (its own collision test, 2 mm margin),
-and ``info["wall_contact_steps"]`` counts such steps in the episode so far. For the OC baseline the
+and ``info["wall_contact_steps"]`` counts such steps in the episode so far (the key names are
+``envs/outcomes.py``'s; the random-policy probe reports the share of episodes with a contact and the
+contact steps per episode from them). For the OC baseline the
 TaskSpec still lists the walls (interior wall cells as boxes, the map = the border walls' inner
 faces, the ball's radius as margin) with ``collision_reward = 0``: the MPC keeps out of them and
 V_oc is the env's reward (0) there.
