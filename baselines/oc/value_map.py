@@ -103,7 +103,8 @@ def save_value_heatmap(value: Any, task: TaskSpec, path: Path, title: str,
     image = ax.imshow(grid, origin="lower", extent=(xs[0], xs[-1], ys[0], ys[-1]), cmap="RdYlBu_r",
                       interpolation="nearest", aspect="equal", zorder=0)
     ax.contour(xs, ys, grid, levels=8, colors="k", linewidths=0.4, alpha=0.5, zorder=1)
-    fig.colorbar(image, ax=ax, label="V_oc [reward]", shrink=0.85, location="left")
+    # pad in axes fractions: the default 0.05 puts the bar's label over the y axis label
+    fig.colorbar(image, ax=ax, label="V_oc [reward]", shrink=0.85, location="left", pad=0.12)
     draw_env_map(task, ax=ax, overlay=True)
     caption = slice_caption(value, task, slice_)
     ax.set_title(f"{title}\n{caption}", fontsize=9)
