@@ -35,7 +35,9 @@ Outcomes (``PointMazeTask`` adds the suite's ``info`` flags): **success** = the 
 **collision** never: the env has no crash, so a wall contact is not an outcome and
 ``collision_rate`` is 0 on PointMaze by construction. Each step's ``info["wall_contact"]`` says
 whether MuJoCo has a contact between the ball and a wall box (its own collision test, 2 mm margin),
-and ``info["wall_contact_steps"]`` counts such steps in the episode so far. For the OC baseline the
+and ``info["wall_contact_steps"]`` counts such steps in the episode so far (the key names are
+``envs/outcomes.py``'s; the random-policy probe reports the share of episodes with a contact and the
+contact steps per episode from them). For the OC baseline the
 TaskSpec still lists the walls (interior wall cells as boxes, the map = the border walls' inner
 faces, the ball's radius as margin) with ``collision_reward = 0``: the MPC keeps out of them and
 V_oc is the env's reward (0) there.
@@ -53,7 +55,7 @@ import numpy as np
 from pgbaselines.core.config_tools import ConfigError, doc_field
 
 from .adapters import EnvAdapter
-from .outcomes import EPISODE_OUTCOMES, SUCCESS, TIMEOUT
+from .outcomes import EPISODE_OUTCOMES, SUCCESS, TIMEOUT, WALL_CONTACT_KEY, WALL_CONTACT_STEPS_KEY
 from .task_spec import Box, Disc, PointMassParams, StartRegion, StateComponent, TaskSpec
 
 SPEED_CLIP = 5.0  # [m/s] per axis, PointEnv._clip_velocity in gymnasium_robotics/envs/maze/point.py
@@ -160,7 +162,7 @@ class PointMazeTask(gym.Wrapper):
         for o in EPISODE_OUTCOMES:  # the suite's outcome keys (envs/outcomes.py)
             info[o.info_key] = hits.get(o, False)
             info[o.reward_key] = float(reward) if o is SUCCESS and success else 0.0
-        info |= {"wall_contact": contact, "wall_contact_steps": self._contact_steps}
+        info |= {WALL_CONTACT_KEY: contact, WALL_CONTACT_STEPS_KEY: self._contact_steps}
         return obs, reward, terminated, truncated, info
 
 
