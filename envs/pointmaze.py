@@ -45,7 +45,10 @@ V_oc is the env's reward (0) there.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
+import sys
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -103,11 +106,32 @@ class PointMazeMediumConfig(PointMazeConfig):
     max_episode_steps: int = doc_field(600, "the registered TimeLimit of the id")
 
 
+# Printed to stderr by gymnasium-robotics 1.4.2's import (through farama-notifications) on every
+# fresh process: a notice about the Adroit hand envs' rewards, which the suite never makes. It would
+# otherwise open the output of every command that lists or builds PointMaze.
+_UNRELATED_IMPORT_NOTICE = "AdroitHandRelocateDense-v1"
+
+
+@functools.cache
+def _import_robotics() -> bool:
+    """Import gymnasium-robotics (it registers the ids) without its Adroit notice; anything else
+    it prints passes through. False when it is not installed."""
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            import gymnasium_robotics  # noqa: F401
+    except ImportError:
+        return False
+    finally:
+        kept = [line for line in captured.getvalue().splitlines(keepends=True)
+                if not line.startswith(_UNRELATED_IMPORT_NOTICE)]
+        sys.stderr.write("".join(kept))
+    return True
+
+
 def registered_map(env_id: str) -> list[list[Any]] | None:
     """The maze map of the registered id (None without gymnasium-robotics)."""
-    try:
-        import gymnasium_robotics  # noqa: F401  (registers the ids)
-    except ImportError:
+    if not _import_robotics():
         return None
     return [list(row) for row in gym.spec(env_id).kwargs["maze_map"]]
 

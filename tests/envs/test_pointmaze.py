@@ -210,3 +210,15 @@ def test_the_pointmaze_experiment_records_the_env_options() -> None:
     assert trials[UMAZE].to_dict()["env_config"] == {"reset_cell": [3, 1], "goal_cell": [1, 1],
                                                       "continuing_task": False, "max_episode_steps": 300}
     assert trials[MEDIUM].env_config.goal_cell == (6, 6)
+
+
+def test_building_pointmaze_in_a_fresh_process_prints_nothing():
+    """gymnasium-robotics' import notice about the Adroit envs (farama-notifications) is not the
+    suite's output: a fresh process that builds a maze writes nothing to stderr."""
+    import subprocess
+    import sys
+
+    code = "from pgbaselines.envs import make_env; make_env('PointMaze_UMaze-v3').close()"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == ""
