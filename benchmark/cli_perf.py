@@ -76,6 +76,38 @@ def perf_engine(
                stacking_rows([k for k in ks if k > 1] or [10]))
 
 
+@perf_app.command("engine-cost")
+@user_errors
+def perf_engine_cost(
+    iterations: Annotated[int, typer.Option(help="Interleaved PPO iterations per cell (after one warm-up).")] = 3,
+    baselines: Annotated[str, typer.Option(help="Comma-separated baselines (vpi is always added).")] = (
+        "vpi,stein,qprop,oc"),
+    envs: Annotated[str, typer.Option(help="Comma-separated env ids.")] = (
+        "pgbaselines/CarNav-v1,pgbaselines/QuadTrap-v1"),
+    seeds: Annotated[int, typer.Option(help="K, the seeds of each vectorised cell.")] = 8,
+) -> None:
+    """CPU and wall seconds per iteration of each baseline's K-seed vectorised cell against vpi's, interleaved."""
+    from pgbaselines.baselines import available_baselines  # lazy: the registry loads every baseline and torch
+    from pgbaselines.tools.perf_engine import cell_cost_rows  # lazy: torch on use
+
+    if iterations < 1:
+        raise ConfigError(f"--iterations must be >= 1, got {iterations}")
+    if not 1 <= seeds <= 1000:
+        raise ConfigError(f"--seeds must be an integer in [1, 1000], got {seeds}")
+    names = [b.strip() for b in baselines.split(",") if b.strip()]
+    unknown = [b for b in names if b not in available_baselines()]
+    if not names or unknown:
+        raise ConfigError(f"--baselines: {', '.join(unknown) or '(none)'} not registered; "
+                          f"valid: {', '.join(available_baselines())}")
+    env_ids = [e.strip() for e in envs.split(",") if e.strip()]
+    if not env_ids:
+        raise ConfigError("--envs must name at least one env id")
+    for env in env_ids:
+        check_env_id(env)
+    print_rows(f"vectorised cells of K = {seeds} seeds, seconds per PPO iteration against vpi "
+               f"(median of {iterations} interleaved)", cell_cost_rows(names, env_ids, seeds, iterations))
+
+
 @perf_app.command("ray")
 @user_errors
 def perf_ray() -> None:

@@ -14,6 +14,13 @@ and one vectorised cell per K are measured, each in its own spawned process on o
 - peak resident memory of the process (``ru_maxrss``; target ≤ 2 GB at K = 30);
 - where the vectorised time goes: rollout (of which env step), GAE, baseline hooks, PPO
   update, metrics and evaluation, as shares of the iteration.
+
+``cell_cost_rows`` (``pgbaselines perf engine-cost``) compares the baselines with each other
+instead: one vectorised cell of K seeds per (env, baseline), all built in this process, one
+warm-up iteration each, then rounds in which every cell runs one iteration in turn (interleaved,
+so a change of load on a shared machine hits every cell alike). Per cell: the median CPU and
+wall seconds per iteration, their ratios to the same env's ``vpi`` cell, and the shares of the
+wall time spent in the baseline's hooks and in the PPO update (evaluation not included).
 """
 
 from __future__ import annotations
@@ -32,10 +39,10 @@ TARGETS: dict[tuple[str, int], float] = {("vpi", 10): 10.0, ("vpi", 30): 18.0, (
 MEMORY_TARGET_MB = 2048.0  # at K = 30
 
 
-def _trials(baseline: str, k: int, engine: str) -> list[Any]:
+def _trials(baseline: str, k: int, engine: str, env: str = ENV_ID) -> list[Any]:
     from pgbaselines.run.config import load_experiment
 
-    exp = load_experiment("paper", [f"engine={engine}", f"seeds={list(range(k))}"], envs=[ENV_ID],
+    exp = load_experiment("paper", [f"engine={engine}", f"seeds={list(range(k))}"], envs=[env],
                           baselines=[baseline])
     return exp.trials()
 
@@ -94,6 +101,60 @@ def measure_vectorized(baseline: str, k: int, iterations: int) -> dict[str, Any]
     shares["evaluation"] = evaluation / seconds
     trainer.close()
     return {"seconds": seconds, "peak_mb": _peak_mb(), "shares": shares}
+
+
+def cell_cost_rows(baselines: Sequence[str], envs: Sequence[str], k: int, iterations: int) -> list[dict[str, Any]]:
+    """One row per (env, baseline): a K-seed vectorised cell's seconds per iteration against vpi's."""
+    import numpy as np
+    import torch as th
+    from rich.console import Console
+
+    from pgbaselines.engine.cell import CellTrainer
+    from pgbaselines.run.runner import prepare_shared
+    from pgbaselines.run.trial import build_model
+
+    names = ["vpi", *[b for b in baselines if b != "vpi"]]
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    trainers: dict[tuple[str, str], Any] = {}
+    try:
+        for env in envs:
+            for name in names:
+                trials = _trials(name, k, "vectorized", env)
+                prepare_shared(trials[:1], 1, Console(stderr=True, quiet=True))  # V_oc into its cache
+                first = trials[0]
+                trainer = CellTrainer([build_model(t) for t in trials], [t.seed for t in trials], first.env_id,
+                                      first.env_config, first.ppo, first.env_seeding, first.device)
+                trainer.plan(first.iterations)
+                trainer.iterate()  # warm-up: Q-Prop's replay filled, φ and Q_w warm
+                trainer.timings = dict.fromkeys(trainer.timings, 0.0)
+                trainers[(env, name)] = trainer
+        cpu: dict[tuple[str, str], list[float]] = {key: [] for key in trainers}
+        wall: dict[tuple[str, str], list[float]] = {key: [] for key in trainers}
+        for _ in range(iterations):
+            for key, trainer in trainers.items():
+                c0, w0 = time.process_time(), time.perf_counter()
+                trainer.iterate()
+                cpu[key].append(time.process_time() - c0)
+                wall[key].append(time.perf_counter() - w0)
+    finally:
+        for trainer in trainers.values():
+            trainer.close()
+        th.set_num_threads(threads)
+    rows = []
+    for (env, name), trainer in trainers.items():
+        c, w = float(np.median(cpu[(env, name)])), float(np.median(wall[(env, name)]))
+        ref_c, ref_w = float(np.median(cpu[(env, "vpi")])), float(np.median(wall[(env, "vpi")]))
+        total = sum(wall[(env, name)])
+        rows.append({
+            "env": env.removeprefix("pgbaselines/"), "baseline": name, "K": k,
+            "CPU s/iter": round(c, 3), "× vpi (CPU)": round(c / ref_c, 2),
+            "wall s/iter": round(w, 3), "× vpi (wall)": round(w / ref_w, 2),
+            "baseline hooks %": round(100 * trainer.timings["baseline"] / total),
+            "update %": round(100 * trainer.timings["update"] / total),
+            "rollout %": round(100 * trainer.timings["rollout"] / total),
+        })
+    return rows
 
 
 def _in_subprocess(function: Any, *args: Any) -> dict[str, Any]:
