@@ -9,7 +9,10 @@ step together, so their step counts agree). ``write_to`` puts seed i's weights a
 back into its own network and optimiser, which is what gets saved.
 
 Layout: each parameter keeps torch's ``nn.Linear`` layout, stacked — weight (K, out, in), bias
-(K, out) — so a seed's tensors copy to and from its network by position. The 1-wide output layer
+(K, out) — so a seed's tensors copy to and from its network by position. All of them are views
+into one (K, P) leaf, ``flat`` (seed i's row is its ``parameters()`` flattened in order): Adam and
+the soft target update then run a handful of element-wise kernels on one tensor per step instead
+of one set per parameter, with the same arithmetic on every element. The 1-wide output layer
 is a product and a sum rather than a matmul (a matmul with one output column may take a
 different kernel by batch count, which would make a seed's numbers depend on how many seeds
 share the process).
@@ -17,16 +20,19 @@ share the process).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch as th
+from torch.nn.utils import parameters_to_vector
 
 from pgbaselines.baselines._nets import StateActionMLP
 
 
 class StackedStateActionMLP:
-    """K ``StateActionMLP`` of one shape. ``params`` are (K, …) leaves in ``nn.Module.parameters()``
-    order; ``out_mean`` / ``out_std`` (K,) are each seed's output affine map (Pop-Art)."""
+    """K ``StateActionMLP`` of one shape. ``flat`` (K, P) is the one leaf; ``params`` its (K, …)
+    views in ``nn.Module.parameters()`` order; ``out_mean`` / ``out_std`` (K,) are each seed's
+    output affine map (Pop-Art)."""
 
     def __init__(self, nets: Sequence[StateActionMLP], device: th.device | str = "cpu") -> None:
         if not nets:
@@ -34,11 +40,19 @@ class StackedStateActionMLP:
         self.k = len(nets)
         self.act_dim = nets[0].act_dim
         self.device = th.device(device)
-        per_seed = [list(net.parameters()) for net in nets]
-        self.params = [th.stack([p[j].detach() for p in per_seed]).to(self.device).clone().requires_grad_(True)
-                       for j in range(len(per_seed[0]))]
+        self.shapes = [tuple(p.shape) for p in nets[0].parameters()]
+        self.sizes = [math.prod(shape) for shape in self.shapes]
+        rows = [parameters_to_vector([p.detach() for p in net.parameters()]) for net in nets]
+        self.flat = th.stack(rows).to(self.device).clone().requires_grad_(True)
         self.out_mean = th.stack([net.out_mean.detach() for net in nets]).to(self.device).clone()
         self.out_std = th.stack([net.out_std.detach() for net in nets]).to(self.device).clone()
+
+    @property
+    def params(self) -> list[th.Tensor]:
+        """The (K, …) views of ``flat``, one per parameter (differentiable)."""
+        # one split (its backward is one concatenation), not a slice per parameter
+        chunks = th.split(self.flat, self.sizes, dim=1)
+        return [chunk.view(self.k, *shape) for chunk, shape in zip(chunks, self.shapes, strict=True)]
 
     def __call__(self, obs: th.Tensor, actions: th.Tensor | None = None, frozen: bool = False) -> th.Tensor:
         """f(s, a) per seed and sample: obs (K, N, obs_dim), actions (K, N, act_dim) → (K, N).
@@ -58,7 +72,7 @@ class StackedStateActionMLP:
         """``StateActionMLP.set_output_stats`` for every seed at once: (mean, std) are (K,)."""
         std = std.clamp(min=1e-6).to(self.out_std.dtype)
         mean = mean.to(self.out_mean.dtype)
-        w3, b3 = self.params[4], self.params[5]
+        w3, b3 = self.params[4], self.params[5]  # views: the in-place updates write into ``flat``
         fresh = (self.out_mean == 0.0) & (self.out_std == 1.0) & ~w3.flatten(1).any(dim=1) & ~b3.any(dim=1)
         ratio = th.where(fresh, th.ones_like(std), self.out_std / std)
         w3.mul_(ratio.view(-1, 1, 1))
@@ -70,8 +84,7 @@ class StackedStateActionMLP:
     @th.no_grad()
     def soft_update_from(self, source: StackedStateActionMLP, tau: float) -> None:
         """θ′ ← τ θ + (1 − τ) θ′ for every seed (``_nets.soft_update``)."""
-        for t, s in zip(self.params, source.params, strict=True):
-            t.lerp_(s, tau)
+        self.flat.lerp_(source.flat, tau)
         self.out_mean.copy_(source.out_mean)
         self.out_std.copy_(source.out_std)
 
@@ -85,23 +98,27 @@ class StackedStateActionMLP:
 
 
 class StackedAdam:
-    """One ``torch.optim.Adam`` over a stacked network's parameters, started from the seeds' own
-    optimisers (all fresh, or all with state) and written back to them by ``write_to``."""
+    """One ``torch.optim.Adam`` over a stacked network's ``flat`` leaf, started from the seeds' own
+    optimisers (all fresh, or all with state) and written back to them by ``write_to``. Seed i's
+    moments are row i of the flat moments, laid out as its parameters in ``flat``."""
 
-    def __init__(self, params: Sequence[th.Tensor], optimizers: Sequence[th.optim.Adam]) -> None:
+    def __init__(self, net: StackedStateActionMLP, optimizers: Sequence[th.optim.Adam]) -> None:
         group = optimizers[0].param_groups[0]
-        self.optimizer = th.optim.Adam(list(params), lr=group["lr"], betas=group["betas"], eps=group["eps"])
+        self.net = net
+        self.optimizer = th.optim.Adam([net.flat], lr=group["lr"], betas=group["betas"], eps=group["eps"])
         states = [[opt.state.get(p) for p in opt.param_groups[0]["params"]] for opt in optimizers]
         filled = [all(s for s in seed) for seed in states]
         if any(filled) and not all(filled):
             raise ValueError("the seeds' optimisers must all be fresh or all have state")
         if all(filled):
-            for j, p in enumerate(self.optimizer.param_groups[0]["params"]):
-                self.optimizer.state[p] = {
-                    "step": states[0][j]["step"].clone(),
-                    "exp_avg": th.stack([seed[j]["exp_avg"] for seed in states]).to(p.device),
-                    "exp_avg_sq": th.stack([seed[j]["exp_avg_sq"] for seed in states]).to(p.device),
-                }
+            device = net.flat.device
+
+            def moments(key: str) -> th.Tensor:
+                rows = [th.cat([state[key].reshape(-1) for state in seed]) for seed in states]
+                return th.stack(rows).to(device)
+
+            self.optimizer.state[net.flat] = {"step": states[0][0]["step"].clone(), "exp_avg": moments("exp_avg"),
+                                              "exp_avg_sq": moments("exp_avg_sq")}
 
     def step(self, loss: th.Tensor) -> None:
         self.optimizer.zero_grad(set_to_none=True)
@@ -111,12 +128,14 @@ class StackedAdam:
     @th.no_grad()
     def write_to(self, index: int, optimizer: th.optim.Adam) -> None:
         """Seed ``index``'s moments and step count into its own optimiser."""
-        for stacked, p in zip(self.optimizer.param_groups[0]["params"], optimizer.param_groups[0]["params"],
-                              strict=True):
-            state = self.optimizer.state.get(stacked)
-            if not state:
+        state = self.optimizer.state.get(self.net.flat)
+        params = optimizer.param_groups[0]["params"]
+        if not state:
+            for p in params:
                 optimizer.state.pop(p, None)
-                continue
-            optimizer.state[p] = {"step": state["step"].clone(),
-                                  "exp_avg": state["exp_avg"][index].clone().to(p.device),
-                                  "exp_avg_sq": state["exp_avg_sq"][index].clone().to(p.device)}
+            return
+        avg = th.split(state["exp_avg"][index], self.net.sizes)
+        avg_sq = th.split(state["exp_avg_sq"][index], self.net.sizes)
+        for p, m, v in zip(params, avg, avg_sq, strict=True):
+            optimizer.state[p] = {"step": state["step"].clone(), "exp_avg": m.reshape(p.shape).clone().to(p.device),
+                                  "exp_avg_sq": v.reshape(p.shape).clone().to(p.device)}

@@ -29,9 +29,8 @@ class QPropSeedGroup(ActionDependentSeedGroup):
         critics = [b.critic for b in self.baselines]
         self.q = StackedStateActionMLP([c.q for c in critics], self.device)
         self.q_target = StackedStateActionMLP([c.q_target for c in critics], self.device)
-        for p in self.q_target.params:
-            p.requires_grad_(False)
-        self.adam = StackedAdam(self.q.params, [c.optimizer for c in critics])
+        self.q_target.flat.requires_grad_(False)
+        self.adam = StackedAdam(self.q, [c.optimizer for c in critics])
         self.low = critics[0].boxed.low.to(self.device)
         self.high = critics[0].boxed.high.to(self.device)
         self.gamma = critics[0].gamma

@@ -45,7 +45,7 @@ class SteinSeedGroup(ActionDependentSeedGroup):
         super().__init__(baselines, policies)
         self.sample_gradients = sample_gradients
         self.phi = StackedStateActionMLP([b.cv.phi for b in self.baselines], self.device)
-        self.adam = StackedAdam(self.phi.params, [b.cv.optimizer for b in self.baselines])
+        self.adam = StackedAdam(self.phi, [b.cv.optimizer for b in self.baselines])
         self._batch: StackedSteinBatch | None = None
 
     # ---- φ ---------------------------------------------------------------------------------------

@@ -103,8 +103,8 @@ class CellTrainer:
 
     def _distribution(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Every seed's current Gaussian policy on obs (K, N, obs_dim): (μ, σ), no graph."""
-        with th.no_grad():
-            mean, _, log_std = self.net.forward_features(self.net.features(obs))
+        with th.no_grad():  # the policy branch only: Q-Prop asks for μ(s′) of every replay draw
+            mean, log_std = self.net.policy_features(self.net.features(obs))
             return mean, log_std.exp()
 
     def sync_policies(self) -> None:

@@ -182,6 +182,13 @@ class StackedActorCritic:
         """(mean actions (K, B, act_dim), values (K, B), log-std (K, act_dim)) for obs (K, B, obs_dim)."""
         return self.forward_features(self.features(obs))
 
+    def policy_features(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """The Gaussian head alone, (mean actions (K, B, act_dim), log-std (K, act_dim)), for
+        already normalised observations: ``forward_features`` without the critic branch (the
+        same operations on the policy branch, so the same numbers)."""
+        params = self.params
+        return self._linear(params, self._mlp(params, features, self.pi_layers), "action_net"), params["log_std"]
+
     def forward_features(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """``forward`` from already normalised observations (``features``)."""
         params = self.params
