@@ -98,14 +98,28 @@ class StackedStateActionMLP:
 
 
 class StackedAdam:
-    """One ``torch.optim.Adam`` over a stacked network's ``flat`` leaf, started from the seeds' own
-    optimisers (all fresh, or all with state) and written back to them by ``write_to``. Seed i's
-    moments are row i of the flat moments, laid out as its parameters in ``flat``."""
+    """Adam over a stacked network's ``flat`` leaf, started from the seeds' own ``torch.optim.Adam``
+    (all fresh, or all with state) and written back to them by ``write_to``. Seed i's moments are
+    row i of the flat moments, laid out as its parameters in ``flat``.
+
+    ``step`` is torch's single-tensor Adam (``torch.optim.adam._single_tensor_adam``, no weight
+    decay, no AMSGrad) written out: the same in-place operations in the same order, on one tensor,
+    so the same numbers, without ``Optimizer.step``'s per-call bookkeeping (about three times
+    the arithmetic itself on a (K, P) tensor of 10⁵ elements; Q-Prop takes 256 steps per
+    iteration)."""
 
     def __init__(self, net: StackedStateActionMLP, optimizers: Sequence[th.optim.Adam]) -> None:
         group = optimizers[0].param_groups[0]
+        plain = {"weight_decay": 0, "amsgrad": False, "maximize": False}
+        if any(group.get(key, value) != value for key, value in plain.items()):
+            raise ValueError(f"a stacked Adam reproduces Adam with {plain} only")
         self.net = net
-        self.optimizer = th.optim.Adam([net.flat], lr=group["lr"], betas=group["betas"], eps=group["eps"])
+        self.lr, self.eps = float(group["lr"]), float(group["eps"])
+        self.beta1, self.beta2 = (float(b) for b in group["betas"])
+        self.step_count = th.zeros((), dtype=th.float32)  # torch keeps the step as a float32 tensor
+        self.exp_avg = th.zeros_like(net.flat, memory_format=th.preserve_format).detach()
+        self.exp_avg_sq = th.zeros_like(net.flat, memory_format=th.preserve_format).detach()
+        self.started = False
         states = [[opt.state.get(p) for p in opt.param_groups[0]["params"]] for opt in optimizers]
         filled = [all(s for s in seed) for seed in states]
         if any(filled) and not all(filled):
@@ -117,25 +131,42 @@ class StackedAdam:
                 rows = [th.cat([state[key].reshape(-1) for state in seed]) for seed in states]
                 return th.stack(rows).to(device)
 
-            self.optimizer.state[net.flat] = {"step": states[0][0]["step"].clone(), "exp_avg": moments("exp_avg"),
-                                              "exp_avg_sq": moments("exp_avg_sq")}
+            self.step_count = states[0][0]["step"].detach().clone().to(th.float32)
+            self.exp_avg, self.exp_avg_sq = moments("exp_avg"), moments("exp_avg_sq")
+            self.started = True
 
     def step(self, loss: th.Tensor) -> None:
-        self.optimizer.zero_grad(set_to_none=True)
+        self.net.flat.grad = None
         loss.backward()
-        self.optimizer.step()
+        self._update()
+
+    @th.no_grad()
+    def _update(self) -> None:
+        grad = self.net.flat.grad
+        if grad is None:
+            return
+        self.step_count += 1
+        self.started = True
+        self.exp_avg.lerp_(grad, 1 - self.beta1)
+        self.exp_avg_sq.mul_(self.beta2).addcmul_(grad, grad, value=1 - self.beta2)
+        step = self.step_count.item()
+        bias_correction1 = 1 - self.beta1**step
+        bias_correction2 = 1 - self.beta2**step
+        step_size = self.lr / bias_correction1
+        bias_correction2_sqrt = bias_correction2**0.5
+        denom = (self.exp_avg_sq.sqrt() / bias_correction2_sqrt).add_(self.eps)
+        self.net.flat.addcdiv_(self.exp_avg, denom, value=-step_size)
 
     @th.no_grad()
     def write_to(self, index: int, optimizer: th.optim.Adam) -> None:
         """Seed ``index``'s moments and step count into its own optimiser."""
-        state = self.optimizer.state.get(self.net.flat)
         params = optimizer.param_groups[0]["params"]
-        if not state:
+        if not self.started:
             for p in params:
                 optimizer.state.pop(p, None)
             return
-        avg = th.split(state["exp_avg"][index], self.net.sizes)
-        avg_sq = th.split(state["exp_avg_sq"][index], self.net.sizes)
+        avg = th.split(self.exp_avg[index], self.net.sizes)
+        avg_sq = th.split(self.exp_avg_sq[index], self.net.sizes)
         for p, m, v in zip(params, avg, avg_sq, strict=True):
-            optimizer.state[p] = {"step": state["step"].clone(), "exp_avg": m.reshape(p.shape).clone().to(p.device),
+            optimizer.state[p] = {"step": self.step_count.clone(), "exp_avg": m.reshape(p.shape).clone().to(p.device),
                                   "exp_avg_sq": v.reshape(p.shape).clone().to(p.device)}
