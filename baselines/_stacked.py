@@ -68,6 +68,34 @@ class StackedStateActionMLP:
         return self.out_mean.unsqueeze(1) + self.out_std.unsqueeze(1) * raw
 
     @th.no_grad()
+    def mse_gradient(self, obs: th.Tensor, actions: th.Tensor | None, target: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Each seed's mean squared error L_k = mean_n (f(s, a) − y)² (K,) and the gradient of
+        Σ_k L_k with respect to ``flat`` (K, P), by hand: the chain rule through the two ReLU layers
+        (what autograd computes for ``((self(obs, actions) − target) ** 2).mean(dim=1).sum()``, the
+        same products summed in another order, without building and walking the graph of a fit
+        step; Stein's fitq and Q-Prop's TD step take 80 and 256 of them per iteration)."""
+        if self.act_dim and actions is None:
+            raise ValueError("this network takes the action as input")
+        w1, b1, w2, b2, w3, b3 = self.params
+        z1 = th.baddbmm(b1.unsqueeze(1), obs, w1.transpose(1, 2))
+        h1 = th.relu(z1)
+        x2 = th.cat([h1, actions], dim=-1) if self.act_dim else h1
+        z2 = th.baddbmm(b2.unsqueeze(1), x2, w2.transpose(1, 2))
+        h2 = th.relu(z2)
+        raw = (h2 * w3).sum(dim=-1) + b3
+        error = self.out_mean.unsqueeze(1) + self.out_std.unsqueeze(1) * raw - target
+        losses = (error**2).mean(dim=1)
+        # ∂L/∂raw = 2 (f − y) s_out / N; then back through w₃, ReLU, W₂, ReLU, W₁
+        d_raw = (2.0 / error.shape[1]) * error * self.out_std.unsqueeze(1)
+        d_w3 = (d_raw.unsqueeze(-1) * h2).sum(dim=1)  # a product and a sum, as the forward's 1-wide layer
+        d_z2 = (d_raw.unsqueeze(-1) * w3) * (z2 > 0)
+        d_w2 = th.bmm(d_z2.transpose(1, 2), x2)
+        d_z1 = th.bmm(d_z2, w2[:, :, : h1.shape[-1]]) * (z1 > 0)
+        d_w1 = th.bmm(d_z1.transpose(1, 2), obs)
+        parts = (d_w1, d_z1.sum(dim=1), d_w2, d_z2.sum(dim=1), d_w3, d_raw.sum(dim=1))
+        return losses, th.cat([g.reshape(self.k, -1) for g in parts], dim=1)
+
+    @th.no_grad()
     def set_output_stats(self, mean: th.Tensor, std: th.Tensor) -> None:
         """``StateActionMLP.set_output_stats`` for every seed at once: (mean, std) are (K,)."""
         std = std.clamp(min=1e-6).to(self.out_std.dtype)
@@ -138,6 +166,11 @@ class StackedAdam:
     def step(self, loss: th.Tensor) -> None:
         self.net.flat.grad = None
         loss.backward()
+        self._update()
+
+    def step_with_gradient(self, grad: th.Tensor) -> None:
+        """One step with a gradient computed by hand (``StackedStateActionMLP.mse_gradient``)."""
+        self.net.flat.grad = grad
         self._update()
 
     @th.no_grad()

@@ -57,8 +57,9 @@ class QPropSeedGroup(ActionDependentSeedGroup):
             with th.no_grad():
                 target = self._boxed(self.q_target, data["next_obs"][:, sl], next_mu[:, sl])
                 y = scale * data["rewards"][:, sl] + gamma * (1.0 - data["dones"][:, sl]) * target
-            loss = ((self._boxed(self.q, data["obs"][:, sl], data["actions"][:, sl]) - y) ** 2).mean(dim=1)
-            self.adam.step(loss.sum())
+            actions = th.clamp(data["actions"][:, sl], self.low, self.high)  # Q(s, clip(a)), as ``_boxed``
+            loss, grad = self.q.mse_gradient(data["obs"][:, sl], actions, y)  # the TD loss's gradient by hand
+            self.adam.step_with_gradient(grad)
             self.q_target.soft_update_from(self.q, tau)
             losses[step] = loss.detach()
         # each seed's mean over its own contiguous column: a reduction across the seed axis would

@@ -87,10 +87,14 @@ class SteinSeedGroup(ActionDependentSeedGroup):
         b = batch.in_phi_units()
         before = None
         for step in range(steps):
-            losses = self._objective(b)
+            if self.config.objective == "fitq":  # the MSE's gradient by hand (``mse_gradient``)
+                losses, grad = self.phi.mse_gradient(b.obs, b.actions if self.phi.act_dim else None, b.adv)
+                self.adam.step_with_gradient(grad)
+            else:
+                losses = self._objective(b)
+                self.adam.step(losses.sum())
             if step == 0:
                 before = losses.detach().clone()
-            self.adam.step(losses.sum())
         after = self._objective(b, create_graph=False).detach()
         before = after if before is None else before
         return [{"phi_loss_before": float(x), "phi_loss_after": float(y)}

@@ -5,6 +5,7 @@ target update is each seed's lerp."""
 
 from __future__ import annotations
 
+import pytest
 import torch as th
 
 from pgbaselines.baselines._nets import StateActionMLP
@@ -87,3 +88,23 @@ def test_fresh_optimisers_stay_fresh_until_a_step() -> None:
     adam = StackedAdam(stacked, opts)
     adam.write_to(0, opts[0])
     assert not opts[0].state
+
+
+@pytest.mark.parametrize("act_dim", [ACT, 0])
+def test_mse_gradient_by_hand_is_autograds(act_dim: int) -> None:
+    th.manual_seed(2)
+    nets = [StateActionMLP(OBS, act_dim, (8, 6)) for _ in range(K)]
+    for net in nets:
+        th.nn.init.normal_(net.out.weight, std=0.5)
+    stacked = StackedStateActionMLP(nets)
+    stacked.out_mean.copy_(th.tensor([0.0, 1.5, -2.0]))  # a Pop-Art map that is not the identity
+    stacked.out_std.copy_(th.tensor([1.0, 3.0, 0.5]))
+    obs, actions, target = _data()
+    actions = actions[..., :act_dim] if act_dim else None
+    losses, grad = stacked.mse_gradient(obs, actions, target)
+    want = ((stacked(obs, actions) - target) ** 2).mean(dim=1)
+    (want_grad,) = th.autograd.grad(want.sum(), stacked.flat)
+    th.testing.assert_close(losses, want.detach(), rtol=1e-6, atol=1e-6)
+    th.testing.assert_close(grad, want_grad, rtol=1e-5, atol=1e-6)
+    for block in th.split(grad, stacked.sizes, dim=1):  # every parameter reached, in every seed
+        assert bool((block != 0).any(dim=1).all())
