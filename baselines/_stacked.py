@@ -72,8 +72,8 @@ class StackedStateActionMLP:
         """Each seed's mean squared error L_k = mean_n (f(s, a) − y)² (K,) and the gradient of
         Σ_k L_k with respect to ``flat`` (K, P), by hand: the chain rule through the two ReLU layers
         (what autograd computes for ``((self(obs, actions) − target) ** 2).mean(dim=1).sum()``, the
-        same products summed in another order, without building and walking the graph of a fit
-        step; Stein's fitq and Q-Prop's TD step take 80 and 256 of them per iteration)."""
+        same products, without building and walking the graph of a step: Q-Prop's 256 TD steps per
+        iteration on minibatches of 64, where that graph is most of the cost)."""
         if self.act_dim and actions is None:
             raise ValueError("this network takes the action as input")
         w1, b1, w2, b2, w3, b3 = self.params

@@ -87,12 +87,10 @@ class SteinSeedGroup(ActionDependentSeedGroup):
         b = batch.in_phi_units()
         before = None
         for step in range(steps):
-            if self.config.objective == "fitq":  # the MSE's gradient by hand (``mse_gradient``)
-                losses, grad = self.phi.mse_gradient(b.obs, b.actions if self.phi.act_dim else None, b.adv)
-                self.adam.step_with_gradient(grad)
-            else:
-                losses = self._objective(b)
-                self.adam.step(losses.sum())
+            # autograd, not ``mse_gradient``: on the full batch (K × 1024 samples) the fit is the
+            # matmuls' own work, and the hand-written backward measured twice autograd's CPU time
+            losses = self._objective(b)
+            self.adam.step(losses.sum())
             if step == 0:
                 before = losses.detach().clone()
         after = self._objective(b, create_graph=False).detach()
