@@ -45,7 +45,7 @@ class SteinSeedGroup(ActionDependentSeedGroup):
         super().__init__(baselines, policies)
         self.sample_gradients = sample_gradients
         self.phi = StackedStateActionMLP([b.cv.phi for b in self.baselines], self.device)
-        self.adam = StackedAdam(self.phi.params, [b.cv.optimizer for b in self.baselines])
+        self.adam = StackedAdam(self.phi, [b.cv.optimizer for b in self.baselines])
         self._batch: StackedSteinBatch | None = None
 
     # ---- φ ---------------------------------------------------------------------------------------
@@ -87,10 +87,12 @@ class SteinSeedGroup(ActionDependentSeedGroup):
         b = batch.in_phi_units()
         before = None
         for step in range(steps):
+            # autograd, not ``mse_gradient``: on the full batch (K × 1024 samples) the fit is the
+            # matmuls' own work, and the hand-written backward measured twice autograd's CPU time
             losses = self._objective(b)
+            self.adam.step(losses.sum())
             if step == 0:
                 before = losses.detach().clone()
-            self.adam.step(losses.sum())
         after = self._objective(b, create_graph=False).detach()
         before = after if before is None else before
         return [{"phi_loss_before": float(x), "phi_loss_after": float(y)}
