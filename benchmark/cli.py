@@ -171,8 +171,11 @@ def run_command(
 
 def _write_report(run_dir: Path, out: Path | None) -> None:
     from pgbaselines.report.build import write_report  # lazy: pandas, matplotlib, scipy, rliable
+    from pgbaselines.run.out_folders import refuse_report_in_trials  # lazy: with the run store, 0.4 s
     from pgbaselines.run.store import RunLock  # lazy: the run store and its writers, 0.4 s
 
+    if out is not None:
+        refuse_report_in_trials(run_dir, out)
     with RunLock(run_dir, ["pgbaselines", *sys.argv[1:]]):  # no run writes the folder meanwhile
         path = write_report(run_dir, out)
     print(f"report: {path}", file=sys.stderr)

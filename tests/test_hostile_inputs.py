@@ -141,13 +141,19 @@ def _compare_out(where: str) -> Callable[[Path, Path], list[str]]:
     def setup(tmp: Path, finished: Path) -> list[str]:
         args = _reports(name="x/a")(tmp, finished)
         (tmp / "afile").write_text("keep")
-        (tmp / "theirs").mkdir()
-        (tmp / "theirs" / "notes.txt").write_text("keep")
+        _theirs(tmp)
         out = {"inside": tmp / "x" / "a" / "cmp", "holding": tmp / "x", "file": tmp / "afile",
                "other folder": tmp / "theirs", "same": tmp / "good"}[where]
         return [*args[:-1], str(out)]
 
     return setup
+
+
+def _theirs(tmp: Path) -> Path:
+    """A folder of someone else's files."""
+    (tmp / "theirs").mkdir()
+    (tmp / "theirs" / "notes.txt").write_text("keep")
+    return tmp / "theirs"
 
 
 def _gz(text: str) -> bytes:
@@ -183,6 +189,15 @@ CASES: dict[str, tuple[Callable[[Path, Path], list[str]], str]] = {
                                     "lies inside the run folder"),
     "tune out inside a run folder": (lambda t, f: ["tune", "tune-quick", "--out", str(_run_copy(t, f) / "CarNav-v1")],
                                      "lies inside the run folder"),
+    "run out holds other files": (lambda t, f: ["run", _exp(t), "--out", str(_theirs(t))],
+                                  "is a folder of other files (notes.txt) and not a run folder"),
+    "tune out holds other files": (lambda t, f: ["tune", "tune-quick", "--out", str(_theirs(t))],
+                                   "is a folder of other files (notes.txt)"),
+    "report out inside a trial folder": (lambda t, f: ["report", str(run := _run_copy(t, f)), "--out",
+                                                       str(run / "CarNav-v1" / "vpi" / "seed-0" / "r")],
+                                         "lies inside the trials of"),
+    "report out inside damaged/": (lambda t, f: ["report", str(run := _run_copy(t, f)), "--out",
+                                                 str(run / "damaged" / "r")], "lies inside the trials of"),
     "run damaged/ is a link": (_damaged_link, "is a symbolic link"),
     "run .lock is a link": (_lock_link("run"), "is a symbolic link"),
     # report: links, damaged files, a folder of another program
@@ -290,6 +305,18 @@ def test_hostile_input_is_one_line_and_exit_code_2(case, tmp_path, finished, mon
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # no folder or file made where it failed
     if case == "report folder of another program":
         assert sorted(p.name for p in (tmp_path / "theirs").iterdir()) == ["data.bin", "experiment.toml"]
+
+
+def test_a_folder_left_with_only_a_lock_is_run_into(tmp_path):
+    """What a first invocation killed before experiment.toml leaves (the lock files) is no one
+    else's: the folder is still taken as new."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / ".lock").write_text("")
+    (out / ".lock.json").write_text('{"pid": 1}')
+    result = CliRunner().invoke(app, ["run", _exp(tmp_path), "--out", str(out), "--no-report", "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    assert (out / "CarNav-v1" / "vpi" / "seed-0" / "result.json").is_file()
 
 
 def test_a_damaged_probe_cache_is_replaced(tmp_path):

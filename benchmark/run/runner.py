@@ -29,8 +29,9 @@ from pgbaselines.core.atomic_io import output_root, remove_tree
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import Experiment, TrialConfig
 from pgbaselines.run.execute import execute_unit, work_units, worker_init
+from pgbaselines.run.out_folders import refuse_foreign, refuse_nested
 from pgbaselines.run.processes import terminate_pool, workers_ignore_sigint
-from pgbaselines.run.store import RunLock, RunStore, refuse_nested
+from pgbaselines.run.store import RunLock, RunStore
 
 BACKENDS = ("local", "ray")
 
@@ -292,6 +293,7 @@ def run_experiment(
         raise ConfigError(f"--max-cell-seeds must be >= 1 (and below 2**31), got {max_cell_seeds}")
     check_requirements(experiment.trials())  # every trial config resolved and checked before anything is written
     refuse_nested(run_dir)
+    refuse_foreign(run_dir)
     with RunLock(run_dir, command or sys.argv):
         return _run_locked(experiment, run_dir, workers, backend, address, force, command, console, max_cell_seeds)
 

@@ -72,6 +72,8 @@ TRACKED_PACKAGES = (
 )
 
 
+LOCK_NAME = ".lock"  # held (flock: atomic_io.locked_file) while a command writes the folder; removed after
+HOLDER_NAME = ".lock.json"  # who holds it: pid, host, start time, command
 TRIAL_FILES = ("config.json", "progress.csv", "eval.csv", "model.zip", "result.json", "error.txt", "tensorboard")
 
 
@@ -155,16 +157,6 @@ def machine_facts() -> dict[str, Any]:
 # what only the report reads: a run folder whose experiment differs in these alone holds the same
 # trials, resumes, and records the new values (so the report states the current claims)
 REPORT_ONLY_KEYS = (CLAIM_KEY, EXCLUDED_KEY, BOOTSTRAP_REPS_KEY)
-
-
-def refuse_nested(run_dir: Path) -> None:
-    """A run or tuning folder inside another one (``--out runs/quick/report``) would be mixed into
-    it, and replaced with the report folder it sits in: refused in one line naming the outer one."""
-    target = Path(run_dir).resolve()
-    for outer in target.parents:
-        if (outer / "experiment.toml").is_file() and (outer / "run.json").is_file():  # what prepare writes
-            raise ConfigError(f"--out {run_dir} lies inside the run folder {outer} (it holds experiment.toml and "
-                              "run.json); give a folder of its own, outside any run folder")
 
 
 def _trial_part(text: str) -> dict[str, Any]:
@@ -332,8 +324,6 @@ def write_csv(path: Path, rows: Iterable[Mapping[str, Any]], fields: list[str]) 
     atomic_write_text(path, buffer.getvalue())
 
 
-LOCK_NAME = ".lock"  # held (flock: atomic_io.locked_file) while a command writes the folder; removed after
-HOLDER_NAME = ".lock.json"  # who holds it: pid, host, start time, command
 
 
 class RunLock:

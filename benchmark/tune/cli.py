@@ -34,8 +34,9 @@ def tune_command(
     """Tune every (env, baseline) cell with the same trials and env steps (Optuna), resumably, and
     write tuned.toml: each cell's best settings beside the defaults, for `pgbaselines run`."""
     from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
+    from pgbaselines.run.out_folders import refuse_foreign, refuse_nested  # lazy: with the run store, 0.4 s
     from pgbaselines.run.runner import check_requirements, checked_workers, prepare_shared  # lazy: torch, SB3
-    from pgbaselines.run.store import RunLock, RunStore, refuse_nested  # lazy: the run store, 0.4 s
+    from pgbaselines.run.store import RunLock, RunStore  # lazy: the run store, 0.4 s
     from pgbaselines.tune import study as studies  # lazy: the study runner, 0.6 s (optuna on use)
     from pgbaselines.tune.plan import make_plan  # lazy: the search spaces, 0.5 s with the run store
     from pgbaselines.tune.tuned import finish  # lazy: tuned.toml writing, 0.2 s
@@ -46,6 +47,9 @@ def tune_command(
     check_requirements([c.base for c in plan.cells])
     run_dir = out or Path("runs") / f"{exp.name}-tune"
     refuse_nested(run_dir)
+    # the study database is opened before experiment.toml is written: a first invocation killed
+    # in between leaves it (and SQLite's side files) alone in the folder
+    refuse_foreign(run_dir, leftovers=[studies.DEFAULT_DB + suffix for suffix in ("", "-journal", "-wal", "-shm")])
     toml_path = run_dir / "experiment.toml"
     if toml_path.is_file() and toml_path.read_text(errors="replace") != tomli_w.dumps(dict(exp.raw)):
         raise ConfigError(f"{run_dir} holds the tuning of a different experiment ({toml_path}); choose another --out")
