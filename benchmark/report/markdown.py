@@ -12,6 +12,7 @@ from typing import Any
 
 import pandas as pd
 
+from pgbaselines.envs import task_spec_of
 from pgbaselines.report.analysis import POI_METRICS, REFERENCE, Aggregate, CellSummary
 from pgbaselines.report.claims import MIN_SEEDS, ClaimCheck
 from pgbaselines.report.diagnostics import DIAGNOSTIC_METRICS
@@ -196,6 +197,10 @@ def env_lines(env: str, cells: list[CellSummary], figures: list[FigureResult],
               "the final return is the evaluation's, the training return is the mean over the last "
               f"{FINAL_WINDOW} iterations' rollout episodes.", ""]
     lines += markdown_table(header, rows)
+    if task_spec_of(env) is None:  # an env the suite knows no goal, trap or obstacle of
+        lines += [f"`{env}` has no TaskSpec: success, trap and collision count only the env's own "
+                  "`is_success` / `is_trap` / `is_collision` flags in each episode's final info (0 for an env "
+                  "that sets none), timeout its time-limit truncation.", ""]
     lines += ["Interquartile mean (IQM) [95 % CI]:", ""]
     lines += markdown_table(["baseline", "n"] + [label for _, label in TABLE_METRICS], iqm_rows)
     lines += poi_lines(cells)

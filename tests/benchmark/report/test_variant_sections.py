@@ -37,4 +37,12 @@ def test_a_report_without_sweep_or_tuning_has_neither_section(tmp_path):
     run_experiment(experiment_from_document(doc), tmp_path / "run", workers=1, console=QUIET, command=["test"])
     text = write_report(tmp_path / "run", tmp_path / "report", reps=200, maps=False).read_text()
     assert "## Sweep" not in text and "## Default against tuned" not in text
+    assert "`Pendulum-v1` has no TaskSpec: success, trap and collision count only the env's own" in text
     assert text.endswith("\n") and not text.endswith("\n\n")
+
+
+def test_only_an_env_without_a_taskspec_gets_the_note_on_its_outcome_flags():
+    from pgbaselines.report.markdown import env_lines
+
+    assert any("has no TaskSpec" in line for line in env_lines("Pendulum-v1", [], []))
+    assert not any("has no TaskSpec" in line for line in env_lines("pgbaselines/CarNav-v1", [], []))
