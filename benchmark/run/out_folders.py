@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from pgbaselines.core.config_tools import ConfigError
-from pgbaselines.run.store import HOLDER_NAME, LOCK_NAME
+from pgbaselines.run.store import HOLDER_NAME, LOCK_NAME, RunStore
 
 
 def refuse_nested(run_dir: Path) -> None:
@@ -44,7 +44,7 @@ def refuse_report_in_trials(run_dir: Path, out: Path) -> None:
     if not target.is_relative_to(run) or target == run:
         return
     top = run / target.relative_to(run).parts[0]
-    trial_tops = {p.parents[2] for p in run.glob("*/*/seed-*/config.json")}
+    trial_tops = {p.parents[1] for p in RunStore(run).trial_folders()}  # <env>/<baseline>/seed-k → <env>
     if top in trial_tops or top.name == "damaged":
         raise ConfigError(f"--out {out} lies inside the trials of {run_dir} ({top.name}/); give a folder outside "
                           f"the trial layout, e.g. {Path(run_dir) / 'report'}")
