@@ -4,10 +4,13 @@ which stops its workers and leaves nothing half-written.
 A terminal's Ctrl-C goes to every process of the foreground group, so each worker would raise
 ``KeyboardInterrupt`` wherever it happens to be (often while it still imports torch: a
 traceback on stderr, a half-written trial folder). Workers are therefore started with SIGINT
-ignored (``workers_ignore_sigint``: an ignored signal stays ignored across ``exec``, and Python
-installs its Ctrl-C handler only where SIGINT is at its default); the main process turns
-SIGTERM into the same ``KeyboardInterrupt`` (``sigterm_interrupts``), terminates its workers
-and removes the folders of the units they were running, which a resume redoes from scratch.
+blocked (``workers_ignore_sigint``): the signal mask is inherited across ``fork`` and kept
+across ``exec``, so a worker never receives it. A Ctrl-C that reaches the main process while
+it starts them is held back and delivered when the block ends; with SIGINT *ignored* there
+instead, a Ctrl-C landing while the next unit was submitted was lost and the run went on.
+The main process turns SIGTERM into the same ``KeyboardInterrupt`` (``sigterm_interrupts``),
+terminates its workers and removes the folders of the units they were running, which a
+resume redoes from scratch.
 """
 
 from __future__ import annotations
@@ -27,15 +30,23 @@ def _main_thread() -> bool:
 
 @contextlib.contextmanager
 def workers_ignore_sigint() -> Iterator[None]:
-    """Processes started in the block ignore SIGINT (the main process ignores it only meanwhile)."""
+    """Processes started in the block never receive SIGINT (it is blocked for them). The main
+    process only notes a Ctrl-C that comes meanwhile (another of its threads may be the one
+    the kernel hands it to) and receives it, as its handler then says, when the block ends:
+    never lost, and never raised halfway through starting a worker."""
     if not _main_thread():
         yield
         return
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    received: list[int] = []
+    old_handler = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, old)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        signal.signal(signal.SIGINT, old_handler)  # runs a pending handler first: ``received`` is final
+        if received:
+            signal.raise_signal(signal.SIGINT)  # to the restored handler, in this thread, now
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:

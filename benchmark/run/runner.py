@@ -246,7 +246,7 @@ def _run_local(
                     unit = queue.pop(0)
                     with workers_ignore_sigint():  # Ctrl-C is the main process's to handle
                         future = pool.submit(execute_unit, [t.to_dict() for t in unit], str(run_dir))
-                    running[future] = unit
+                        running[future] = unit  # before a held-back Ctrl-C is raised at the block's end
                     for _ in unit:
                         on_start()
                 done, _ = wait(running, return_when=FIRST_COMPLETED)

@@ -339,21 +339,23 @@ def run_workers(plan: TuningPlan, url: str, run_dir: Path, workers: int) -> None
     errors = ctx.SimpleQueue()
     procs = [ctx.Process(target=_worker_main, args=(errors, dict(plan.experiment.raw), plan.spec.trials, url,
                                                     str(run_dir), i, workers)) for i in range(workers)]
-    with workers_ignore_sigint():  # Ctrl-C is the parent's: it stops them with SIGTERM
-        for proc in procs:
-            proc.start()
+    started: list[Any] = []  # a Ctrl-C held back while they start is raised once the last is up
     try:
+        with workers_ignore_sigint():  # Ctrl-C is the parent's: it stops them with SIGTERM
+            for proc in procs:
+                proc.start()
+                started.append(proc)
         while any(p.is_alive() for p in procs) and not any(p.exitcode not in (None, 0) for p in procs):
             time.sleep(0.5)
     except KeyboardInterrupt:
-        for proc in procs:  # each fails its running trial, re-enqueues its parameters and exits
+        for proc in started:  # each fails its running trial, re-enqueues its parameters and exits
             if proc.is_alive():
                 proc.terminate()
-        for proc in procs:
+        for proc in started:
             proc.join(timeout=30)
         raise
     finally:
-        for proc in procs:
+        for proc in started:
             if proc.is_alive():
                 proc.terminate()  # its running trial is failed and retried on resume
             proc.join()
