@@ -45,10 +45,20 @@ def user_errors(fn: F, plugin: str | None = None) -> F:
             raise typer.Exit(2) from None
         except (NotADirectoryError, FileExistsError, IsADirectoryError, PermissionError) as err:
             # a path given on the command line that cannot be a folder or be written
-            print(f"error: cannot use {err.filename or err}: {err.strerror or err}", file=sys.stderr)
+            why = _PATH_PROBLEMS.get(type(err), "")
+            print(f"error: cannot use {err.filename or err}: {err.strerror or err}{why}", file=sys.stderr)
             raise typer.Exit(2) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+# What each of these means for a path given on the command line (``--out`` and the like).
+_PATH_PROBLEMS = {
+    FileExistsError: " (a file is where a folder is needed; give a folder path)",
+    NotADirectoryError: " (a part of the path is a file, not a folder)",
+    IsADirectoryError: " (a folder is where a file is needed)",
+    PermissionError: " (no permission to write there; give a folder you can write)",
+}
 
 
 # What a command may raise on purpose: its exit code, click's usage errors, and the user errors

@@ -125,8 +125,8 @@ def test_paths_that_cannot_be_folders_are_one_line_errors(tmp_path):
     damaged_run.mkdir()
     (damaged_run / "experiment.toml").write_bytes(b"\xff\xfe")
     for args, message in [
-        (["run", "quick", "--out", str(a_file)], "cannot use"),
-        (["run", "quick", "--out", str(a_file / "under")], "cannot use"),
+        (["run", "quick", "--out", str(a_file)], "a file is where a folder is needed"),
+        (["run", "quick", "--out", str(a_file / "under")], "a part of the path is a file"),
         (["run", str(binary), "--out", str(tmp_path / "r")], "invalid TOML"),
         (["report", str(a_file)], "is not a run folder"),
         (["report", str(damaged_run)], "experiment.toml is damaged"),

@@ -14,8 +14,11 @@ import pytest
 
 from pgbaselines.run.processes import sigterm_interrupts, workers_ignore_sigint
 
-# The child sends itself SIGINT: exit 0 and "alive" only if it never receives it.
-CHILD = "import os, signal, time; os.kill(os.getpid(), signal.SIGINT); time.sleep(0.3); print('alive')"
+# The child sends itself SIGINT: exit 0 and "alive" only if it never receives it. It sets
+# Python's Ctrl-C handler itself: a disposition inherited from the test's own parent (a shell's
+# background job has SIGINT ignored) must not decide the outcome.
+CHILD = ("import os, signal, time; signal.signal(signal.SIGINT, signal.default_int_handler); "
+         "os.kill(os.getpid(), signal.SIGINT); time.sleep(0.3); print('alive')")
 
 
 def test_a_ctrl_c_while_workers_start_is_raised_when_the_block_ends():
