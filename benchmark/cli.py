@@ -133,9 +133,13 @@ def run_command(
     report: Annotated[bool, typer.Option(help="Write the report of the run folder at the end.")] = True,
     max_cell_seeds: Annotated[int | None, typer.Option(
         help="Vectorised engine: at most this many seeds of a cell per process (less lost to an interrupt).")] = None,
+    stop_after: Annotated[str | None, typer.Option(
+        help="Start no new unit of work after this wall time (90m, 2h30m, 3600s; each worker's first starts "
+             "anyway); running ones finish and are saved, a rerun resumes. Exit code 3 if trials are left.")] = None,
 ) -> None:
     """Run (or resume) an experiment grid: env × baseline × seed trials."""
     from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
+    from pgbaselines.run.deadline import parse_duration
     from pgbaselines.run.runner import run_experiment  # lazy: torch and stable-baselines3
 
     def split(text: str | None, flag: str = "") -> list[str] | None:
@@ -150,11 +154,12 @@ def run_command(
         seed_list = [int(s) for s in split(seeds, "--seeds") or []] or None
     except ValueError:
         raise ConfigError(f"--seeds must be comma-separated integers, got {seeds!r}") from None
+    budget = None if stop_after is None else parse_duration(stop_after)
     exp = load_experiment(experiment, set_ or [], split(envs, "--envs"), split(baselines, "--baselines"), seed_list)
     run_dir = out or Path("runs") / exp.name
     summary = run_experiment(
         exp, run_dir, workers=workers, backend=backend, address=address, force=force,
-        command=["pgbaselines", *sys.argv[1:]], max_cell_seeds=max_cell_seeds,
+        command=["pgbaselines", *sys.argv[1:]], max_cell_seeds=max_cell_seeds, stop_after=budget,
     )
     print(
         f"{len(summary.completed)} trial(s) run, {summary.skipped} already complete, {len(summary.failed)} failed "
@@ -163,10 +168,15 @@ def run_command(
     )
     for folder, error in summary.failed:
         print(f"failed: {folder}: {error} (see error.txt there)", file=sys.stderr)
+    if summary.left:
+        print(f"stopped: --stop-after {stop_after} had passed with {summary.left} trial(s) not started; "
+              "rerun the same command to resume", file=sys.stderr)
     if report:
         _write_report(run_dir, None)
     if summary.failed:
         raise typer.Exit(1)
+    if summary.left:
+        raise typer.Exit(3)
 
 
 def _write_report(run_dir: Path, out: Path | None) -> None:

@@ -79,7 +79,9 @@ def _invocation_timing(invocation: dict[str, Any]) -> str:
     if seconds is None:
         return "interrupted, not timed"
     if "wall_seconds" in invocation:
-        return f"ran {_hours(seconds)}, {invocation.get('trials_run', '?')} trial(s)"
+        left = invocation.get("trials_left")
+        stopped = f", stopped by --stop-after with {left} not started" if left else ""
+        return f"ran {_hours(seconds)}, {invocation.get('trials_run', '?')} trial(s){stopped}"
     return f"interrupted after {_hours(seconds)}, {invocation.get('trials_done', '?')} trial(s) finished"
 
 

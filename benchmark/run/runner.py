@@ -28,6 +28,7 @@ from pgbaselines.baselines import Baseline
 from pgbaselines.core.atomic_io import output_root, remove_tree
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import Experiment, TrialConfig
+from pgbaselines.run.deadline import Deadline
 from pgbaselines.run.execute import execute_unit, work_units, worker_init
 from pgbaselines.run.out_folders import refuse_foreign, refuse_nested
 from pgbaselines.run.processes import terminate_pool, workers_ignore_sigint
@@ -44,6 +45,7 @@ class RunSummary:
     completed: list[dict[str, Any]] = field(default_factory=list)
     failed: list[tuple[str, str]] = field(default_factory=list)  # (trial folder, error line)
     wall_seconds: float = 0.0
+    left: int = 0  # trials not started because ``stop_after`` had passed (a rerun resumes them)
 
 
 def prepare_shared(pending: list[TrialConfig], workers: int, console: Console) -> None:
@@ -215,14 +217,22 @@ def _describe(result: dict[str, Any]) -> str:
 
 def _run_local(
     units: list[list[TrialConfig]], run_dir: Path, workers: int, on_start: Callable[[], None],
-    on_done: Callable[[TrialConfig, dict[str, Any] | None, str | None], None],
+    on_done: Callable[[TrialConfig, dict[str, Any] | None, str | None], None], deadline: Deadline,
 ) -> None:
+    """Every unit, or those started before ``deadline`` passed (the running ones finish); the
+    first unit of each worker starts whatever the deadline, so every invocation makes progress."""
+
+    def may_start(units_started: int) -> bool:
+        return units_started < workers or not deadline.passed()
+
     def finish(unit: list[TrialConfig], results: list[dict[str, Any]] | None, error: str | None) -> None:
         for i, trial in enumerate(unit):
             on_done(trial, None if results is None else results[i], error)
 
     if workers <= 1:
-        for unit in units:
+        for i, unit in enumerate(units):
+            if not may_start(i):
+                return
             for _ in unit:
                 on_start()
             try:
@@ -241,14 +251,16 @@ def _run_local(
         queue = list(units)
         running: dict[Future[list[dict[str, Any]]], list[TrialConfig]] = {}
         try:
-            while queue or running:
-                while queue and len(running) < workers:
+            while running or (queue and may_start(len(units) - len(queue))):
+                while queue and len(running) < workers and may_start(len(units) - len(queue)):
                     unit = queue.pop(0)
                     with workers_ignore_sigint():  # Ctrl-C is the main process's to handle
                         future = pool.submit(execute_unit, [t.to_dict() for t in unit], str(run_dir))
                         running[future] = unit  # before a held-back Ctrl-C is raised at the block's end
                     for _ in unit:
                         on_start()
+                if not running:
+                    break
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 for future in done:
                     unit = running.pop(future)
@@ -282,11 +294,15 @@ def run_experiment(
     command: list[str] | None = None,
     console: Console | None = None,
     max_cell_seeds: int | None = None,
+    stop_after: float | None = None,
 ) -> RunSummary:
     """Run every missing trial of ``experiment`` into ``run_dir`` (``max_cell_seeds``: at most
-    that many seeds of a vectorised cell per unit of work, ``execute.work_units``)."""
+    that many seeds of a vectorised cell per unit of work, ``execute.work_units``; ``stop_after``
+    [s]: start no unit after that much wall time, ``deadline``)."""
     if backend not in BACKENDS:
         raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    if stop_after is not None and backend == "ray":
+        raise ConfigError("--stop-after works with the local backend only (Ray is handed every unit at once)")
     workers = checked_workers(workers)
     console = console or Console(stderr=True)
     if max_cell_seeds is not None and not 1 <= max_cell_seeds <= 2**31 - 1:
@@ -295,12 +311,13 @@ def run_experiment(
     refuse_nested(run_dir)
     refuse_foreign(run_dir)
     with RunLock(run_dir, command or sys.argv):
-        return _run_locked(experiment, run_dir, workers, backend, address, force, command, console, max_cell_seeds)
+        return _run_locked(experiment, run_dir, workers, backend, address, force, command, console, max_cell_seeds,
+                           Deadline(stop_after))
 
 
 def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: str, address: str | None,
                 force: bool, command: list[str] | None, console: Console,
-                max_cell_seeds: int | None = None) -> RunSummary:
+                max_cell_seeds: int | None = None, deadline: Deadline | None = None) -> RunSummary:
     store = RunStore(run_dir)
     store.prepare(experiment, command or sys.argv, force=force)
     trials = experiment.trials()
@@ -330,8 +347,11 @@ def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: st
             run_on_ray(work_units(pending, workers, max_cell_seeds), run_dir, address=address, on_start=display.started,
                        on_done=on_done)
         else:
-            _run_local(work_units(pending, workers, max_cell_seeds), run_dir, workers, display.started, on_done)
+            _run_local(work_units(pending, workers, max_cell_seeds), run_dir, workers, display.started, on_done,
+                       deadline or Deadline())
 
     summary.wall_seconds = time.perf_counter() - started
-    store.finish_invocation(summary.wall_seconds, len(pending))
+    run = len(summary.completed) + len(summary.failed)
+    summary.left = len(pending) - run
+    store.finish_invocation(summary.wall_seconds, run, summary.left)
     return summary

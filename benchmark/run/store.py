@@ -230,8 +230,12 @@ class RunStore:
         later (Ctrl-C, kill, a lost machine) still tells how long it ran."""
         self._update_invocation({"wall_seconds_so_far": wall_seconds, "trials_done": trials_done})
 
-    def finish_invocation(self, wall_seconds: float, trials_run: int) -> None:
-        self._update_invocation({"wall_seconds": wall_seconds, "trials_run": trials_run})
+    def finish_invocation(self, wall_seconds: float, trials_run: int, trials_left: int = 0) -> None:
+        """``trials_left``: not started because ``run --stop-after`` had passed."""
+        fields: dict[str, Any] = {"wall_seconds": wall_seconds, "trials_run": trials_run}
+        if trials_left:
+            fields["trials_left"] = trials_left
+        self._update_invocation(fields)
 
     def _update_invocation(self, fields: dict[str, Any]) -> None:
         info = self.run_info()

@@ -254,6 +254,8 @@ def test_wall_time_counts_interrupted_invocations_up_to_their_last_trial():
     assert _invocation_timing(finished) == "ran 10.0 min, 4 trial(s)"
     assert _invocation_timing(interrupted) == "interrupted after 5.0 min, 2 trial(s) finished"
     assert _invocation_timing(untimed) == "interrupted, not timed"
+    stopped = {"wall_seconds": 60.0, "trials_run": 1, "trials_left": 3}
+    assert _invocation_timing(stopped) == "ran 60 s, 1 trial(s), stopped by --stop-after with 3 not started"
 
 
 def test_numbers_that_round_to_zero_print_without_a_sign():
