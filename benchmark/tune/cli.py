@@ -30,10 +30,14 @@ def tune_command(
     workers: Annotated[int | None, typer.Option(help="Parallel tuning processes (default: the machine's cores).")
     ] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override, e.g. tune.trials=8.")] = None,
+    stop_after: Annotated[str | None, typer.Option(
+        help="Start no new tuning trial after this wall time (90m, 2h30m, 3600s; each worker's first starts "
+             "anyway); running ones finish, a rerun resumes. Exit code 3 if trials are left.")] = None,
 ) -> None:
     """Tune every (env, baseline) cell with the same trials and env steps (Optuna), resumably, and
     write tuned.toml: each cell's best settings beside the defaults, for `pgbaselines run`."""
     from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
+    from pgbaselines.run.deadline import parse_duration
     from pgbaselines.run.out_folders import refuse_foreign, refuse_nested  # lazy: with the run store, 0.4 s
     from pgbaselines.run.runner import check_requirements, checked_workers, prepare_shared  # lazy: torch, SB3
     from pgbaselines.run.store import RunLock, RunStore  # lazy: the run store, 0.4 s
@@ -42,6 +46,7 @@ def tune_command(
     from pgbaselines.tune.tuned import finish  # lazy: tuned.toml writing, 0.2 s
 
     n_workers = checked_workers(workers)
+    budget = None if stop_after is None else parse_duration(stop_after)
     exp = load_experiment(experiment, set_ or [])
     plan = make_plan(exp, trials)
     check_requirements([c.base for c in plan.cells])
@@ -58,6 +63,7 @@ def tune_command(
         studies.check_existing(plan, studies.open_storage(url), url)
     command = ["pgbaselines", *sys.argv[1:]]
     started = time.perf_counter()
+    stop_at = None if budget is None else time.time() + budget  # [s since the epoch]: the workers' clock
     with RunLock(run_dir, command):  # a --out that cannot be a folder is refused before anything is printed
         for line in plan.parity_lines():
             print(line, file=sys.stderr, flush=True)
@@ -73,7 +79,7 @@ def tune_command(
         print(f"storage: {studies.masked(url)}; {n_workers} worker(s) → {run_dir}", file=sys.stderr, flush=True)
         prepare_shared([c.base for c in plan.cells], n_workers, Console(stderr=True))
         try:
-            studies.run_workers(plan, url, run_dir, n_workers)
+            studies.run_workers(plan, url, run_dir, n_workers, stop_at)
         except RuntimeError as err:
             print(f"error: {err} (tracebacks: error.txt under {run_dir / 'trials'})", file=sys.stderr)
             raise typer.Exit(1) from None
@@ -81,6 +87,10 @@ def tune_command(
         store.finish_invocation(time.perf_counter() - started, 0)
     for line in lines:
         print(line, file=sys.stderr)
+    if path is None and stop_at is not None and time.time() >= stop_at:
+        print(f"stopped: --stop-after {stop_after} had passed with trials left; tuned.toml is written when every "
+              "study has its trials: rerun the same command to resume", file=sys.stderr)
+        raise typer.Exit(3)
     if path is None:
         print("tuned.toml not written: a study still has trials running in another process; rerun this command "
               "once they finish", file=sys.stderr)

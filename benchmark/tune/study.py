@@ -250,9 +250,12 @@ def _line(cell: StudyCell, frozen: Any, state: StudyState, n: int) -> str:
             f"in {took:.0f} s; {len(state.counted)}/{n} counted, best {best}")
 
 
-def work(plan: TuningPlan, url: str, run_dir: Path, worker: int = 0, workers: int = 1) -> None:
-    """Run tuning trials until every study has ``tune.trials`` finished or running ones. Worker
-    ``i`` starts at the i-th study, so parallel workers spread over the studies first."""
+def work(plan: TuningPlan, url: str, run_dir: Path, worker: int = 0, workers: int = 1,
+         stop_at: float | None = None) -> None:
+    """Run tuning trials until every study has ``tune.trials`` finished or running ones, or,
+    after its first trial, until the clock passes ``stop_at`` [s since the epoch] (``tune
+    --stop-after``). Worker ``i`` starts at the i-th study, so parallel workers spread over the
+    studies first."""
     import optuna
     from optuna.trial import TrialState
 
@@ -261,6 +264,7 @@ def work(plan: TuningPlan, url: str, run_dir: Path, worker: int = 0, workers: in
     n = plan.spec.trials
     cells = list(plan.cells)
     order = cells[worker % len(cells):] + cells[:worker % len(cells)]
+    started = 0
     for cell in order:
         study = studies[cell.study_name]
         objective = Objective(plan, cell, run_dir)
@@ -275,6 +279,9 @@ def work(plan: TuningPlan, url: str, run_dir: Path, worker: int = 0, workers: in
             state = study_state(study, n)
             if len(state.counted) + state.running >= n:
                 break
+            if started and stop_at is not None and time.time() >= stop_at:
+                return
+            started += 1
             if state.failed > 2 * n + MAX_RETRIES:  # a setting that always fails would loop forever
                 raise ConfigError(f"{cell.label}: {state.failed} tuning trials failed; see error.txt in "
                                   f"{run_dir / 'trials'} and fix the experiment or the space")
@@ -303,7 +310,7 @@ def _stop(signum: int, frame: Any) -> None:
 
 
 def _worker_main(errors: Any, document: dict[str, Any], trials: int, url: str, run_dir: str, worker: int,
-                 workers: int) -> None:
+                 workers: int, stop_at: float | None) -> None:
     """A spawned worker: rebuilds the plan from the resolved document and works; its error goes
     back to the parent as one line (the parent prints it and stops the other workers)."""
     from pgbaselines.run.config import experiment_from_document
@@ -312,7 +319,7 @@ def _worker_main(errors: Any, document: dict[str, Any], trials: int, url: str, r
     _watch_parent()
     signal.signal(signal.SIGTERM, _stop)  # the parent's way to stop it: handled as Ctrl-C (retry recorded)
     try:
-        work(make_plan(experiment_from_document(document), trials), url, Path(run_dir), worker, workers)
+        work(make_plan(experiment_from_document(document), trials), url, Path(run_dir), worker, workers, stop_at)
     except ConfigError as err:
         errors.put(("config", str(err)))
         sys.exit(2)
@@ -324,12 +331,12 @@ def _worker_main(errors: Any, document: dict[str, Any], trials: int, url: str, r
         sys.exit(1)
 
 
-def run_workers(plan: TuningPlan, url: str, run_dir: Path, workers: int) -> None:
+def run_workers(plan: TuningPlan, url: str, run_dir: Path, workers: int, stop_at: float | None = None) -> None:
     """``workers`` processes (spawned: clean torch state, not daemonic, as the OC dataset build
     starts its own) on the same storage; 1 runs in-process. When one fails the others stop."""
     if workers <= 1:
         try:
-            work(plan, url, run_dir)
+            work(plan, url, run_dir, stop_at=stop_at)
         except ConfigError:
             raise
         except Exception as err:  # as a worker process reports it: one line, the traceback is in error.txt
@@ -338,7 +345,7 @@ def run_workers(plan: TuningPlan, url: str, run_dir: Path, workers: int) -> None
     ctx = get_context("spawn")
     errors = ctx.SimpleQueue()
     procs = [ctx.Process(target=_worker_main, args=(errors, dict(plan.experiment.raw), plan.spec.trials, url,
-                                                    str(run_dir), i, workers)) for i in range(workers)]
+                                                    str(run_dir), i, workers, stop_at)) for i in range(workers)]
     started: list[Any] = []  # a Ctrl-C held back while they start is raised once the last is up
     try:
         with workers_ignore_sigint():  # Ctrl-C is the parent's: it stops them with SIGTERM

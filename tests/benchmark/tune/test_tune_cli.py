@@ -30,6 +30,7 @@ def _space(tiny, **ppo):
     (lambda t: t, ["--workers", "0"], "--workers must be >= 1"),
     (lambda t: t, ["--set", "tune.seeds=[0]"], "tune.seeds: 0 is also an evaluation seed"),
     (lambda t: {k: v for k, v in t.items() if k != "tune"}, [], "has no [tune] table"),
+    (lambda t: t, ["--stop-after", "later"], "--stop-after must be a duration such as 90m"),
 ])
 def test_bad_tuning_input_is_one_line_and_exit_code_2(tmp_path, tiny, change, flags, message):
     exp_file = tmp_path / "exp.toml"
@@ -51,3 +52,14 @@ def test_a_folder_holding_another_tuning_is_refused(tmp_path, tiny):
     result = CliRunner().invoke(app, ["tune", str(exp_file), "--out", str(out)])
     assert result.exit_code == 2 and "holds the tuning of a different experiment" in result.stderr
     assert sorted(p.name for p in out.iterdir()) == ["experiment.toml"]
+
+
+def test_stop_after_runs_a_first_trial_says_what_is_left_and_a_rerun_finishes(tmp_path, tiny):
+    exp_file = tmp_path / "exp.toml"
+    exp_file.write_text(tomli_w.dumps(tiny))
+    args = ["tune", str(exp_file), "--out", str(tmp_path / "out"), "--workers", "1"]
+    result = CliRunner().invoke(app, [*args, "--stop-after", "0.000001s"])
+    assert result.exit_code == 3 and "stopped: --stop-after 0.000001s had passed" in result.stderr, result.stderr
+    assert "Pendulum-v1/vpi: 1/3 trials" in result.stderr and not (tmp_path / "out" / "tuned.toml").exists()
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0 and (tmp_path / "out" / "tuned.toml").is_file(), result.stderr
