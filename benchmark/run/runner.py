@@ -259,8 +259,6 @@ def _run_local(
                         running[future] = unit  # before a held-back Ctrl-C is raised at the block's end
                     for _ in unit:
                         on_start()
-                if not running:
-                    break
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 for future in done:
                     unit = running.pop(future)
