@@ -245,18 +245,24 @@ def calibrate_command(
     only: Annotated[str | None, typer.Option(help="Comma-separated candidates to probe and train.")] = None,
     probe_only: Annotated[bool, typer.Option("--probe-only", help="Probe the candidates, train nothing.")] = False,
     report: Annotated[Path | None, typer.Option(help="Report folder (default OUT/report).")] = None,
+    stop_after: Annotated[str | None, typer.Option(
+        help="Start no new control-arm unit after this wall time (as `run --stop-after`); the report lists "
+             "what is done, a rerun resumes. Exit code 3 if trials are left.")] = None,
 ) -> None:
     """Calibrate a task's open choices against the control arm (plain PPO): probe every candidate,
     train the control arm on those meeting the precondition, pick by the plan's rule, report all."""
+    from pgbaselines.run.deadline import parse_duration
     from pgbaselines.run.runner import checked_workers  # lazy: torch and stable-baselines3
     from pgbaselines.run.store import git_revision, portable_command  # lazy: the run store, 0.4 s
     from pgbaselines.tools.calibration import calibrate, load_plan, write_calibration_report  # lazy: 0.3 s
 
     n_workers = checked_workers(workers)
+    budget = None if stop_after is None else parse_duration(stop_after)
     p = load_plan(plan)
     names = [s.strip() for s in only.split(",") if s.strip()] if only else None
     with output_root(out, *([report] if report else [])):  # no write below them goes through a link
-        rows = calibrate(p, out, n_workers, names, train=not probe_only)
+        done = calibrate(p, out, n_workers, names, train=not probe_only, stop_after=budget)
+        rows = done.rows
         path = write_calibration_report(p, rows, report or out / "report", git_revision(),
                                         portable_command(["pgbaselines", *sys.argv[1:]], out))
     for r in rows:
@@ -265,6 +271,14 @@ def calibrate_command(
               f"success {r.get('success_rate', float('nan')):.2f} trap {r.get('trap_rate', float('nan')):.2f}"
               f"{'  <- picked' if r['picked'] else ''}", file=sys.stderr)
     print(f"report: {path}", file=sys.stderr)
+    if done.failed:
+        print(f"failed: {done.failed} control-arm trial(s) (see error.txt in their folders under {out})",
+              file=sys.stderr)
+        raise typer.Exit(1)
+    if done.left:
+        print(f"stopped: --stop-after {stop_after} had passed with {done.left} trial(s) not started; "
+              "rerun the same command to resume", file=sys.stderr)
+        raise typer.Exit(3)
 
 
 @app.command("show-env")

@@ -44,3 +44,7 @@ class Deadline:
 
     def passed(self) -> bool:
         return self.seconds is not None and time.monotonic() - self.started >= self.seconds
+
+    def remaining(self) -> float | None:
+        """[s] left of the budget, 0 once it has passed (None: no budget)."""
+        return None if self.seconds is None else max(0.0, self.seconds - (time.monotonic() - self.started))

@@ -216,10 +216,24 @@ def _control_results(run_dir: Path, exp: Any) -> list[dict[str, Any]]:
     return out
 
 
+@dataclass(frozen=True)
+class Calibration:
+    """What ``calibrate`` did: one row per candidate of the plan, the control-arm trials that
+    failed in this invocation, and those not started because the ``stop_after`` budget passed."""
+
+    rows: list[dict[str, Any]]
+    failed: int = 0
+    left: int = 0
+
+
 def calibrate(plan: CalibrationPlan, out: Path, workers: int, only: list[str] | None = None,
-              train: bool = True) -> list[dict[str, Any]]:
+              train: bool = True, stop_after: float | None = None) -> Calibration:
     """Probe every candidate (or ``only`` these), train the control arm on those meeting the
-    precondition (resuming), and return one row per candidate of the whole plan."""
+    precondition (resuming), and return one row per candidate of the whole plan. ``stop_after``
+    [s] is one wall-time budget for the whole invocation: the first candidate it trains starts
+    each worker's first unit whatever the budget (``run --stop-after``); once it has passed, no
+    later candidate starts training."""
+    from pgbaselines.run.deadline import Deadline
     from pgbaselines.run.runner import run_experiment
 
     unknown = [n for n in only or [] if n not in {c.name for c in plan.candidates}]
@@ -231,14 +245,23 @@ def calibrate(plan: CalibrationPlan, out: Path, workers: int, only: list[str] | 
                           f"({', '.join(c.name for c in plan.candidates)}) or leave the flag out for all")
     chosen = [c for c in plan.candidates if only is None or c.name in only]
     experiments = {c.name: candidate_experiment(plan, c) for c in chosen}  # every one valid before any is written
+    deadline, trained, failed, left = Deadline(stop_after), False, 0, 0
     for cand in chosen:
         folder = make_folder(out / cand.name)
         rates = probe_candidate(plan, cand, folder)
         ok, _ = precondition(plan.target(cand.env), rates)
-        if ok and train:
-            run_experiment(experiments[cand.name], folder / "run", workers=workers,
-                           command=["pgbaselines", "calibrate", plan.name, "--only", cand.name])
-    return summarize(plan, out)
+        if not (ok and train):
+            continue
+        exp = experiments[cand.name]
+        if trained and deadline.passed():
+            done = len(_control_results(folder / "run", exp)) if (folder / "run").is_dir() else 0
+            left += len(exp.trials()) - done
+            continue
+        summary = run_experiment(exp, folder / "run", workers=workers, stop_after=deadline.remaining(),
+                                 command=["pgbaselines", "calibrate", plan.name, "--only", cand.name])
+        trained = trained or bool(summary.completed or summary.failed)
+        failed, left = failed + len(summary.failed), left + summary.left
+    return Calibration(summarize(plan, out), failed, left)
 
 
 def summarize(plan: CalibrationPlan, out: Path) -> list[dict[str, Any]]:

@@ -39,6 +39,8 @@ def test_bad_durations_are_one_line_naming_the_valid_forms(text):
 def test_deadline():
     assert not Deadline().passed() and not Deadline(3600.0).passed()
     assert Deadline(1e-9, started=0.0).passed()
+    assert Deadline().remaining() is None and Deadline(1e-9, started=0.0).remaining() == 0.0
+    assert 3599.0 < Deadline(3600.0).remaining() <= 3600.0
 
 
 @pytest.mark.parametrize("workers", [1, 2])

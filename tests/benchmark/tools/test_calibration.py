@@ -103,7 +103,9 @@ def test_precondition(rates, ok, why):
 
 def test_calibration_end_to_end_picks_by_the_rule_and_lists_every_candidate(tmp_path):
     plan = load_plan(str(_plan(tmp_path, CANDIDATES)))
-    rows = calibrate(plan, tmp_path / "cal", workers=1)
+    done = calibrate(plan, tmp_path / "cal", workers=1)
+    rows = done.rows
+    assert (done.failed, done.left) == (0, 0)
     by = {r["candidate"]: r for r in rows}
     assert set(by) == {"thrust-5-11", "thrust-7-10", "sigma-1"}
     for r in rows:
@@ -115,7 +117,7 @@ def test_calibration_end_to_end_picks_by_the_rule_and_lists_every_candidate(tmp_
     eligible = [by["thrust-5-11"], by["thrust-7-10"]]
     assert picked == [min(eligible, key=lambda r: r["distance"])] and not by["sigma-1"]["picked"]
     again = calibrate(plan, tmp_path / "cal", workers=1)  # resumes: nothing retrained, same rows
-    assert again == rows
+    assert again.rows == rows
     md = write_calibration_report(plan, rows, tmp_path / "report", "rev", "pgbaselines calibrate t")
     text = md.read_text()
     assert all(f"| {name} |" in text for name in by) and "**picked**" in text and "**Rule.**" in text
@@ -132,3 +134,20 @@ def test_show_env_random_episodes_json():
     assert again == data  # seeded
     bad = CliRunner().invoke(app, ["show-env", QUAD, "--random-episodes", "0"])
     assert bad.exit_code == 2 and "must lie in [1, 100000], got 0" in bad.output
+
+
+def test_calibrate_stop_after_trains_one_unit_then_exits_3_and_a_rerun_finishes(tmp_path):
+    plan = _plan(tmp_path, CANDIDATES)
+    args = ["calibrate", str(plan), "--out", str(tmp_path / "cal"), "--workers", "1"]
+    stopped = CliRunner().invoke(app, [*args, "--stop-after", "0.001s"])
+    assert stopped.exit_code == 3, stopped.output
+    # the first candidate's first unit (one sb3 trial) ran; its second seed and both later candidates' 2 did not
+    assert "with 5 trial(s) not started" in stopped.output
+    rows = {r["candidate"]: r["seeds_done"] for r in calibrate(load_plan(str(plan)), tmp_path / "cal", 1,
+                                                                 train=False).rows}
+    assert rows == {"thrust-5-11": 1, "thrust-7-10": 0, "sigma-1": 0}
+    finished = CliRunner().invoke(app, args)
+    assert finished.exit_code == 0, finished.output
+    assert "not started" not in finished.output and "<- picked" in finished.output
+    bad = CliRunner().invoke(app, [*args, "--stop-after", "soon"])
+    assert bad.exit_code == 2 and "--stop-after must be a duration" in bad.output
