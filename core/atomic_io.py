@@ -119,13 +119,26 @@ def _umask() -> int:
     return mask
 
 
+@contextlib.contextmanager
+def _naming(path: Path) -> Iterator[None]:
+    """An ``OSError`` raised inside names ``path`` (the file or folder being written) instead of
+    the temporary name beside it, so the user's one-line error names what they gave."""
+    try:
+        yield
+    except OSError as err:
+        if err.errno is None:
+            raise
+        raise type(err)(err.errno, err.strerror, str(path)) from None
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temporary file in the same folder, fsync'ed, mode
     0666 & ~umask, then ``os.replace`` (never half a file); creates missing parent folders."""
     path = Path(path)
     make_folder(path.parent)
     refuse_links(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with _naming(path):  # the error names the file asked for, not the temporary one
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -226,7 +239,8 @@ def atomic_folder(final: Path) -> Iterator[Path]:
     final = Path(final)
     make_folder(final.parent)
     refuse_links(final)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
+    with _naming(final):
+        tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
     try:
         with output_root(final.parent):
             yield tmp
@@ -275,7 +289,8 @@ def replaced_folder(final: Path, marker: str) -> Iterator[Path]:
                           "give a new or empty folder")
     make_folder(final.parent)
     _remove_abandoned_builds(final)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.new.{os.getpid()}.", dir=final.parent))
+    with _naming(final):
+        tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.new.{os.getpid()}.", dir=final.parent))
     try:
         with output_root(tmp):
             yield tmp

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -60,3 +61,14 @@ def test_a_report_build_killed_outright_is_cleaned_up_by_the_next(tmp_path) -> N
         atomic_write_text(new / "report.md", "whole\n")
     assert not abandoned.exists() and live.exists()
     assert (tmp_path / "report" / "report.md").read_text() == "whole\n"
+
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux's /proc, where nothing can be created")
+def test_a_failed_write_names_the_target_not_its_temporary() -> None:
+    target = Path("/proc") / "pgbaselines-out"  # exists as a folder, refuses every new entry (root too)
+    for write in (lambda p: atomic_write_text(p, "x"), lambda p: atomic_folder(p).__enter__(),
+                  lambda p: replaced_folder(p, "marker").__enter__()):
+        with pytest.raises(OSError) as err:
+            write(target)
+        assert err.value.filename == str(target)
