@@ -21,6 +21,7 @@ import pandas as pd
 
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, SUCCESS
 from pgbaselines.run.claims import ExcludedSeeds, excluded_seeds
+from pgbaselines.run.invocation_log import read_invocations
 from pgbaselines.run.store import trial_problem
 from pgbaselines.run.trial_files import read_json_file
 
@@ -129,11 +130,10 @@ def _read_json(path: Path) -> dict[str, Any] | None:
 
 
 def _run_info(run_dir: Path) -> dict[str, Any]:
-    """run.json, keeping only invocations that are objects (a damaged log must not stop a report)."""
-    info = _read_json(run_dir / "run.json") or {}
-    invocations = info.get("invocations")
-    info["invocations"] = [i for i in invocations if isinstance(i, dict)] if isinstance(invocations, list) else []
-    return info
+    """run.json's invocations, each with only its well-typed fields, and ``log_problem``: what
+    was missing or left out of it, if anything (a damaged log must not stop a report)."""
+    invocations, problem = read_invocations(run_dir / "run.json")
+    return {"invocations": invocations, "log_problem": problem}
 
 
 def _read_frame(path: Path) -> pd.DataFrame:

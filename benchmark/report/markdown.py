@@ -124,10 +124,14 @@ def header_lines(run: RunData, trial_seconds: float) -> list[str]:
     machine = invocations[-1].get("machine", {}) if invocations else {}
     if machine:
         rows.append(["machine", ", ".join(f"{k} {machine[k]}" for k in sorted(machine))])
+    if run.run_info.get("log_problem"):  # the command lines, revisions and times above are what remains
+        rows.append(["invocation log", f"{run.run_info['log_problem']}: commands, revisions and times are "
+                     "shown as far as they could be read"])
     lines += markdown_table(["", ""], rows)
     if invocations:
         lines += ["Command line(s) (`RUN`: the run folder; other paths relative to the repository):", "", "```"]
-        lines += [f"{portable_command(i.get('command', []), run.run_dir)}    # started {i.get('started', '?')}, "
+        lines += [f"{portable_command(i.get('command', []), run.run_dir) or '(command line not recorded)'}"
+                  f"    # started {i.get('started', '?')}, "
                   + _invocation_timing(i) for i in invocations]
         lines += ["```", ""]
         packages = invocations[-1].get("packages", {})

@@ -18,14 +18,13 @@ import pandas as pd
 from matplotlib.ticker import MaxNLocator
 
 from pgbaselines.core.atomic_io import atomic_write_bytes, remove_file
-from pgbaselines.core.config_tools import ConfigError
-from pgbaselines.core.limits import load_json
 from pgbaselines.report.analysis import CellSummary
 from pgbaselines.report.load import RunData
 from pgbaselines.report.markdown import fmt_est, markdown_table, wall_time
 from pgbaselines.report.power import needed_text, seeds_needed
 from pgbaselines.report.stats import probability_of_improvement
 from pgbaselines.report.style import new_figure, palette, save_figure, style_axes
+from pgbaselines.run.invocation_log import read_invocations
 from pgbaselines.run.store import env_slug, portable_command
 
 METRICS = (("success_rate", "final success rate"), ("final_return", "final return"))
@@ -120,11 +119,7 @@ def _settings(run: RunData, env: str, tuned_name: str) -> str:
 
 def _tuning_invocations(tuned: dict[str, Any]) -> list[str]:
     tune_dir = Path(str(tuned.get("tune_dir", "")))
-    try:
-        info = load_json(tune_dir / "run.json")
-        invocations = [i for i in info.get("invocations", []) if isinstance(i, dict)]
-    except (OSError, ConfigError, AttributeError, TypeError):
-        return []
+    invocations, _ = read_invocations(tune_dir / "run.json")  # a missing or damaged tuning log: no lines
     if not invocations:
         return []
     return ["Tuning command(s), " + wall_time(invocations) + " (`RUN`: the tuning folder):", "", "```",
