@@ -57,6 +57,8 @@ def _snapshot(root) -> dict[str, bytes]:
         (["run", "quick", "--set", "ppo.n_step=3"], "unknown key 'ppo.n_step'"),
         (["run", "quick", "--baselines", "vpi,nope"], "--baselines: 'nope' is not in experiment 'quick'"),
         (["run", "quick", "--envs", "Nope-v0"], "--envs: 'Nope-v0' is not in experiment 'quick'"),
+        (["run", "quick", "--seeds", "1,2,1"], "--seeds: 1 is given twice; name each once"),
+        (["run", "quick", "--baselines", "vpi,oc,vpi"], "--baselines: 'vpi' is given twice; name each once"),
         (["run", "quick", "--set", "baselines=['nope']"], "unknown baseline 'nope'"),
         (["run", "quick", "--set", "envs=['Nope-v0']"], "unknown env id 'Nope-v0'"),
         (["run", "quick", "--seeds", "a,b"], "--seeds must be comma-separated integers"),
