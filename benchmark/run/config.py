@@ -394,8 +394,7 @@ def load_experiment(
                 f"{flag}: {outside[0]!r} is not in experiment {exp.name!r} ({key}: {', '.join(map(str, grid))}); "
                 f"use --set {key}=[...] to change the grid"
             )
-        twice = next((c for i, c in enumerate(chosen) if c in chosen[:i]), None)
-        if twice is not None:
+        if (twice := next((c for i, c in enumerate(chosen) if c in chosen[:i]), None)) is not None:
             raise ConfigError(f"{flag}: {twice!r} is given twice; name each once")
         selection[key] = tuple(chosen)
     return dataclasses.replace(exp, selection=selection)
