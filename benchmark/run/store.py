@@ -144,11 +144,28 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def _cpu_model() -> str:
+    """The CPU's model name (Linux's /proc/cpuinfo), else what `platform` knows."""
+    with contextlib.suppress(OSError), open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+        for line in f.read(1 << 16).splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and value.strip():
+                return value.strip()
+    return platform.processor() or platform.machine()
+
+
 def machine_facts() -> dict[str, Any]:
+    # the CPU and torch's kernel set are recorded because float results (and so a trial's
+    # all-or-nothing outcomes, after enough iterations) can differ between CPUs; the same CPU
+    # and packages reproduce a trial bit for bit
+    import torch  # a run has it loaded already; the report never calls this
+
     return {
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "processor": platform.machine(),
+        "cpu_model": _cpu_model(),
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "cpus": os.cpu_count(),
         "hostname": platform.node(),
     }
