@@ -23,6 +23,7 @@ from pgbaselines.core.atomic_io import output_root
 from pgbaselines.core.config_tools import ConfigError, describe_fields
 from pgbaselines.envs import check_env_id, env_config_class, env_summaries, task_spec_of
 from pgbaselines.envs.adapters import adapter_summaries
+from pgbaselines.run.portable import portable_command
 from pgbaselines.tune.cli import tune_command
 
 app = typer.Typer(
@@ -253,7 +254,7 @@ def calibrate_command(
     train the control arm on those meeting the precondition, pick by the plan's rule, report all."""
     from pgbaselines.run.deadline import parse_duration
     from pgbaselines.run.runner import checked_workers  # lazy: torch and stable-baselines3
-    from pgbaselines.run.store import git_revision, portable_command  # lazy: the run store, 0.4 s
+    from pgbaselines.run.store import git_revision  # lazy: the run store, 0.4 s
     from pgbaselines.tools.calibration import calibrate, load_plan, write_calibration_report  # lazy: 0.3 s
 
     n_workers = checked_workers(workers)

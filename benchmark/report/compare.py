@@ -27,6 +27,7 @@ the compared folders is changed.
 
 from __future__ import annotations
 
+import os
 import warnings
 import zlib
 from dataclasses import dataclass, field
@@ -44,6 +45,7 @@ from pgbaselines.report.cell_curves import CELL_CURVES_FILE, cell_curves, cell_s
 from pgbaselines.report.cell_curves import COLUMNS as CELL_COLUMNS
 from pgbaselines.report.stats import probability_of_improvement
 from pgbaselines.report.style import EXTRA_COLORS, FIGURES_DIR, new_figure, save_figure, style_axes
+from pgbaselines.run.portable import portable_path
 from pgbaselines.run.store import git_revision
 
 BOOTSTRAP_REPS = 10_000
@@ -281,8 +283,10 @@ def write_comparison(folders: list[Path], out: Path, labels: list[str], paired: 
         raise ConfigError(f"{folders[0]} shares no (env, baseline) cell with ≥ 2 trials on each side with any other")
     # built beside ``out`` and swapped in whole: an interrupted comparison leaves the earlier one as it
     # was, and a folder that is not an earlier comparison (no compare.md) is refused, never mixed into
+    # the folders as a reader elsewhere can find them: repository-relative, else from ``out`` (OUT)
+    shown = {s.label: portable_path(os.path.abspath(s.folder), Path(out), "OUT") for s in sides}
     with replaced_folder(out, marker="compare.md") as new:
-        _write_into(new, sides, rows, pairs, paired)
+        _write_into(new, sides, rows, pairs, paired, shown)
     return out / "compare.md"
 
 
@@ -298,13 +302,15 @@ def _check_out(folders: list[Path], out: Path) -> None:
 
 
 def _write_into(out: Path, sides: list[Side], rows: list[dict[str, Any]], pairs: dict[str, Any],
-                paired: bool) -> None:
+                paired: bool, shown: dict[str, str]) -> None:
     ref = sides[0]
     make_folder(out / FIGURES_DIR)
     atomic_write_text(out / "compare.csv", pd.DataFrame(rows).to_csv(index=False, float_format="%.6g"))
     lines = [f"# {', '.join(s.label for s in sides[1:])} against {ref.label}", ""]
-    lines += [f"- {s.label}: `{s.folder}` ({'run folder, code ' + ', '.join(s.revisions) if s.is_run else 'report'}; "
-              f"{len(s.trials)} trials that count)" for s in sides]
+    kinds = {s.label: "run folder, code " + ", ".join(s.revisions) if s.is_run else "report" for s in sides}
+    lines += [f"- {s.label}: `{shown[s.label]}` ({kinds[s.label]}; {len(s.trials)} trials that count)" for s in sides]
+    if any(v.startswith("OUT") for v in shown.values()):
+        lines.append("- `OUT`: this comparison's folder")
     lines += [f"- written by `pgbaselines compare` at git revision `{git_revision()}`",
               f"- difference = mean side − mean {ref.label}, 95 % percentile bootstrap of independent resamples "
               f"({BOOTSTRAP_REPS} replicates); P(side > {ref.label}) over pairs of seeds with rliable's bootstrap "

@@ -23,7 +23,7 @@ from pgbaselines.report.power import LADDER, STUDIES, TARGET_POWER, needed_text
 from pgbaselines.report.stats import Estimate
 from pgbaselines.report.variance import INFLATING, inflating
 from pgbaselines.run.claims import RATE_HALF_WIDTH
-from pgbaselines.run.store import portable_command
+from pgbaselines.run.portable import portable_command
 
 TABLE_METRICS = (
     ("success_rate", "success"), ("trap_rate", "trap"), ("collision_rate", "collision"),

@@ -25,7 +25,8 @@ from pgbaselines.report.power import needed_text, seeds_needed
 from pgbaselines.report.stats import probability_of_improvement
 from pgbaselines.report.style import new_figure, palette, save_figure, style_axes
 from pgbaselines.run.invocation_log import read_invocations
-from pgbaselines.run.store import env_slug, portable_command
+from pgbaselines.run.portable import portable_command
+from pgbaselines.run.store import env_slug
 
 METRICS = (("success_rate", "final success rate"), ("final_return", "final return"))
 NOTHING = ("no counted trials, or (importances) fewer than 2 complete trials per study or an objective that did "

@@ -29,12 +29,11 @@ import io
 import json
 import os
 import platform
-import shlex
 import subprocess
 import sys
 import time
 import tomllib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -79,41 +78,6 @@ TRIAL_FILES = ("config.json", "progress.csv", "eval.csv", "model.zip", "result.j
 
 def trial_dir(run_dir: Path, trial: TrialConfig) -> Path:
     return run_dir / env_slug(trial.env_id) / trial.baseline / f"seed-{trial.seed}"
-
-
-def _repository() -> Path | None:
-    """The checkout holding this source (None for an installed copy)."""
-    root = Path(__file__).resolve().parents[2]  # benchmark/run/store.py → the checkout
-    return root if (root / ".git").exists() else None
-
-
-def portable_command(command: Sequence[Any], run_dir: Path) -> str:
-    """A recorded command line as a report shows it, naming no machine's paths: an absolute path
-    inside the run folder is written ``RUN`` or ``RUN/…``, one inside the repository relative to
-    it (a command run from the checkout), any other relative to the run folder (``RUN/../…``),
-    also after an ``=`` (``--out=PATH``, ``--set key=PATH``); the program is its name alone.
-    Relative arguments are kept as typed."""
-    runs = [Path(os.path.abspath(run_dir)), Path(run_dir).resolve()]
-    repo = _repository()
-
-    def portable(arg: str) -> str:
-        if not arg.startswith("/"):
-            return arg
-        path = Path(os.path.normpath(arg))
-        for run in runs:
-            if path.is_relative_to(run):
-                inside = path.relative_to(run).as_posix()
-                return "RUN" if inside == "." else f"RUN/{inside}"
-        if repo is not None and path.is_relative_to(repo):
-            return path.relative_to(repo).as_posix() or "."
-        return f"RUN/{Path(os.path.relpath(path, runs[0])).as_posix()}"
-
-    parts = [str(a) for a in command]
-    shown = [Path(parts[0]).name] if parts else []
-    for arg in parts[1:]:
-        key, eq, value = arg.partition("=")  # --out=PATH, --set key=PATH
-        shown.append(f"{key}={portable(value)}" if eq and not arg.startswith("/") else portable(arg))
-    return shlex.join(shown)
 
 
 def git_revision() -> str:

@@ -41,6 +41,8 @@ def test_difference_interval_and_tests(tmp_path: Path) -> None:
     # P(vec > sb3): pairs (1 vs 0) win, (1 vs 1) tie; 5 ones and 1 zero against 2 zeros and 2 ones
     assert row["poi"] == pytest.approx((5 * 2 + 0.5 * (5 * 2 + 1 * 2)) / 24, abs=1e-5)
     assert (tmp_path / "out" / "figures" / "compare_E_vpi.png").is_file()
+    text = (tmp_path / "out" / "compare.md").read_text()  # the folders as seen from the output: no machine path
+    assert "- sb3: `OUT/../a` (report" in text and "- vec: `OUT/../b`" in text and str(tmp_path) not in text
     again = tmp_path / "again"
     write_comparison([a, b], again, ["sb3", "vec"])
     assert (again / "compare.csv").read_bytes() == (tmp_path / "out" / "compare.csv").read_bytes()  # seeded

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from pgbaselines.run.store import portable_command
+from pgbaselines.run.portable import portable_command
 
 REPO = Path(__file__).resolve().parents[3]  # this checkout (the tests run from it)
 RUN = Path("/data/runs/paper")
