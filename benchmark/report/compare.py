@@ -281,10 +281,10 @@ def write_comparison(folders: list[Path], out: Path, labels: list[str], paired: 
     rows = [r for s in sides[1:] for r in compare_rows(ref, s)]
     if not rows:
         raise ConfigError(f"{folders[0]} shares no (env, baseline) cell with ≥ 2 trials on each side with any other")
-    # built beside ``out`` and swapped in whole: an interrupted comparison leaves the earlier one as it
-    # was, and a folder that is not an earlier comparison (no compare.md) is refused, never mixed into
     # the folders as a reader elsewhere can find them: repository-relative, else from ``out`` (OUT)
     shown = {s.label: portable_path(os.path.abspath(s.folder), Path(out), "OUT") for s in sides}
+    # built beside ``out`` and swapped in whole: an interrupted comparison leaves the earlier one as it
+    # was, and a folder that is not an earlier comparison (no compare.md) is refused, never mixed into
     with replaced_folder(out, marker="compare.md") as new:
         _write_into(new, sides, rows, pairs, paired, shown)
     return out / "compare.md"
