@@ -119,9 +119,9 @@ def _cpu_model() -> str:
 
 
 def machine_facts() -> dict[str, Any]:
-    # the CPU and torch's kernel set are recorded because float results (and so a trial's
-    # all-or-nothing outcomes, after enough iterations) can differ between CPUs; the same CPU
-    # and packages reproduce a trial bit for bit
+    # the CPU and torch's kernel set are recorded because a trial's float results (and, after
+    # enough iterations, its all-or-nothing outcomes) have been seen to differ between machines
+    # with the same code and packages (README, Run folders)
     import torch  # a run has it loaded already; the report never calls this
 
     return {
