@@ -35,6 +35,7 @@ from pgbaselines.core.config_tools import build_config, doc_field
 from pgbaselines.core.limits import load_json, load_toml
 from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
 from pgbaselines.run.config import ConfigError, experiment_from_document, load_document
+from pgbaselines.run.invocation_log import read_invocations
 from pgbaselines.run.store import atomic_write_json, atomic_write_text, write_csv
 
 PACKAGED_PLANS = "pgbaselines.experiments"
@@ -284,6 +285,7 @@ def summarize(plan: CalibrationPlan, out: Path) -> list[dict[str, Any]]:
         exp = candidate_experiment(plan, cand)
         results = _control_results(out / cand.name / "run", exp) if (out / cand.name / "run").is_dir() else []
         row["seeds_done"] = len(results)
+        row["trained_at"] = trained_at(out / cand.name / "run")
         if results:
             for key in ("success_rate", "trap_rate", "collision_rate", "timeout_rate", "return"):
                 vals = np.array([float(r.get(key, math.nan)) for r in results])
@@ -302,9 +304,20 @@ def summarize(plan: CalibrationPlan, out: Path) -> list[dict[str, Any]]:
     return rows
 
 
+def trained_at(run_dir: Path) -> str:
+    """The short git revisions of the invocations that trained trials in ``run_dir`` (comma-separated,
+    in order; "" if none did): the report is written later, maybe by other code, so it names the
+    code that made each candidate's numbers."""
+    if not run_dir.is_dir():
+        return ""
+    invocations, _ = read_invocations(run_dir / "run.json")
+    revisions = [str(i.get("git_revision", "unknown"))[:7] for i in invocations if i.get("trials_run", 1) > 0]
+    return ", ".join(dict.fromkeys(revisions))
+
+
 COLUMNS = ["env", "candidate", "role", "env_config", "ppo", "random_goal", "random_trap", "random_collision",
-           "random_timeout", "precondition", "seeds_done", "success_rate", "trap_rate", "collision_rate",
-           "timeout_rate", "return", "distance", "picked", "note"]
+           "random_timeout", "precondition", "seeds_done", "trained_at", "success_rate", "trap_rate",
+           "collision_rate", "timeout_rate", "return", "distance", "picked", "note"]
 
 
 def _fmt(v: Any) -> str:
@@ -323,7 +336,8 @@ def write_calibration_report(plan: CalibrationPlan, rows: list[dict[str, Any]], 
              f"Control arm: `{plan.control}` of experiment `{plan.experiment}` (its budget and PPO settings), "
              f"seeds {', '.join(map(str, plan.seeds))}; random-policy probe over {plan.random_episodes} episodes "
              "of the untrained policy (same network, log σ and observation normalisation).", "",
-             f"Made by `{command}` at revision `{revision}` (`RUN`: the calibration folder).", "",
+             f"Made by `{command}` at revision `{revision}` (`RUN`: the calibration folder); the control-arm "
+             "trials of each candidate were trained at the revisions in its `trained_at` column.", "",
              "**Rule.** Among the candidates of an env that meet the probe's precondition, have every seed "
              "trained and are not ablations, pick the one whose mean final evaluation (deterministic policy) "
              "minimises |success − target success| + |trap − target trap|; ties go to the first listed. "
@@ -334,8 +348,8 @@ def write_calibration_report(plan: CalibrationPlan, rows: list[dict[str, Any]], 
                   f"Precondition: random goal ≥ {target.min_random_goal}"
                   + (", random trap > random goal." if target.random_trap_above_goal else "."), ""]
         cols = ["candidate", "role", "env_config", "ppo", "random_goal", "random_trap", "random_collision",
-                "random_timeout", "precondition", "seeds_done", "success_rate", "trap_rate", "collision_rate",
-                "timeout_rate", "return", "distance", "picked"]
+                "random_timeout", "precondition", "seeds_done", "trained_at", "success_rate", "trap_rate",
+                "collision_rate", "timeout_rate", "return", "distance", "picked"]
         lines.append("| " + " | ".join(cols) + " |")
         lines.append("|" + "---|" * len(cols))
         for r in rows:

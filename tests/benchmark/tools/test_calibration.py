@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from pgbaselines.cli import app
 from pgbaselines.core.config_tools import ConfigError
+from pgbaselines.run.store import git_revision
 from pgbaselines.tools.calibration import (
     EnvTarget,
     calibrate,
@@ -110,6 +111,7 @@ def test_calibration_end_to_end_picks_by_the_rule_and_lists_every_candidate(tmp_
     assert set(by) == {"thrust-5-11", "thrust-7-10", "sigma-1"}
     for r in rows:
         assert r["precondition"] == "met" and r["seeds_done"] == 2
+        assert r["trained_at"] == git_revision()[:7]  # the code that trained it, whatever writes the report
         assert math.isclose(sum(r[f"random_{k}"] for k in ("goal", "trap", "collision", "timeout")), 1.0)
         assert r["distance"] == pytest.approx(abs(r["success_rate"] - 0.13) + abs(r["trap_rate"] - 0.65))
     assert json.loads(by["sigma-1"]["env_config"]) == {"thrust_max": 10.0, "thrust_min": 7.0}  # from its base
@@ -146,6 +148,9 @@ def test_calibrate_stop_after_trains_one_unit_then_exits_3_and_a_rerun_finishes(
     rows = {r["candidate"]: r["seeds_done"] for r in calibrate(load_plan(str(plan)), tmp_path / "cal", 1,
                                                                  train=False).rows}
     assert rows == {"thrust-5-11": 1, "thrust-7-10": 0, "sigma-1": 0}
+    untrained = [r for r in calibrate(load_plan(str(plan)), tmp_path / "cal", 1, train=False).rows
+                 if r["seeds_done"] == 0]
+    assert untrained and all(r["trained_at"] == "" for r in untrained)
     finished = CliRunner().invoke(app, args)
     assert finished.exit_code == 0, finished.output
     assert "not started" not in finished.output and "<- picked" in finished.output
