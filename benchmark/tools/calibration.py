@@ -306,13 +306,13 @@ def summarize(plan: CalibrationPlan, out: Path) -> list[dict[str, Any]]:
 
 def trained_at(run_dir: Path) -> str:
     """The short git revisions of the invocations that trained trials in ``run_dir`` (comma-separated,
-    in order; "" if none did): the report is written later, maybe by other code, so it names the
-    code that made each candidate's numbers."""
+    in order; "" if none did; "unknown" if its run.json is unreadable): the report is written later,
+    maybe by other code, so it names the code that made each candidate's numbers."""
     if not run_dir.is_dir():
         return ""
-    invocations, _ = read_invocations(run_dir / "run.json")
+    invocations, problem = read_invocations(run_dir / "run.json")
     revisions = [str(i.get("git_revision", "unknown"))[:7] for i in invocations if i.get("trials_run", 1) > 0]
-    return ", ".join(dict.fromkeys(revisions))
+    return ", ".join(dict.fromkeys(revisions)) or ("unknown" if problem else "")
 
 
 COLUMNS = ["env", "candidate", "role", "env_config", "ppo", "random_goal", "random_trap", "random_collision",

@@ -120,6 +120,9 @@ def test_calibration_end_to_end_picks_by_the_rule_and_lists_every_candidate(tmp_
     assert picked == [min(eligible, key=lambda r: r["distance"])] and not by["sigma-1"]["picked"]
     again = calibrate(plan, tmp_path / "cal", workers=1)  # resumes: nothing retrained, same rows
     assert again.rows == rows
+    (tmp_path / "cal" / "sigma-1" / "run" / "run.json").write_text("{damaged")
+    damaged = {r["candidate"]: r for r in calibrate(plan, tmp_path / "cal", 1, train=False).rows}
+    assert damaged["sigma-1"]["trained_at"] == "unknown" and damaged["sigma-1"]["seeds_done"] == 2
     md = write_calibration_report(plan, rows, tmp_path / "report", "rev", "pgbaselines calibrate t")
     text = md.read_text()
     assert all(f"| {name} |" in text for name in by) and "**picked**" in text and "**Rule.**" in text
