@@ -33,7 +33,8 @@ from .task_spec import TaskSpec
 __all__ = [
     "ENV_IDS", "ENV_SEEDING_SCHEMES", "NAMESPACE", "CarNavConfig", "CarNavEnv", "HighwayNavConfig", "HighwayNavEnv",
     "QuadTrapConfig", "QuadTrapEnv", "SuiteEnv",
-    "check_env_id", "copy_seeds", "env_config_class", "env_summaries", "make_env", "make_vec", "register_envs",
+    "check_env_id", "copy_seeds", "env_config_class", "env_summaries", "has_batched_core", "make_env", "make_vec",
+    "register_envs",
     "suite_env_class", "task_spec_of",
 ]  # fmt: skip
 
@@ -116,6 +117,14 @@ def make_env(env_id: str, config: Mapping[str, Any] | Any | None = None, **kwarg
     return gym.make(env_id, **_env_kwargs(env_id, config), **kwargs)
 
 
+def has_batched_core(env_id: str) -> bool:
+    """Whether ``make_vec`` steps all copies of ``env_id`` as one array (the suite's numpy tasks)
+    rather than building one env per copy. Other ids' vector entry points (CartPole's) give
+    gymnasium VectorEnvs, which SB3 cannot drive, so they count as copy by copy."""
+    spec = check_env_id(env_id)
+    return spec is not None and spec.namespace == NAMESPACE and bool(spec.vector_entry_point)
+
+
 def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, Any] | Any | None = None,
              vectorize: Literal["batched", "dummy"] = "batched", seeds: Sequence[int] | None = None) -> Any:
     """An SB3 ``VecEnv`` of ``n_envs`` copies, copy i seeded ``seed + i`` at the first reset, or
@@ -137,8 +146,7 @@ def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, An
         raise ConfigError(f"seeds: need {n_envs} seeds >= 0, one per copy, got {len(per_copy)}")
     adapted = spec is None  # a third-party env: its adapter builds each copy (make_env)
     kwargs = {} if adapted else _env_kwargs(env_id, config)
-    # other ids' vector entry points (CartPole's) give gymnasium VectorEnvs, which SB3 cannot drive
-    if vectorize == "batched" and spec is not None and spec.namespace == NAMESPACE and spec.vector_entry_point:
+    if vectorize == "batched" and has_batched_core(env_id):
         venv = gym.make_vec(env_id, n_envs, vectorization_mode="vector_entry_point", **kwargs)
         venv.action_space.seed(per_copy[0])
     else:

@@ -98,6 +98,19 @@ def wall_time(invocations: list[dict[str, Any]]) -> str:
     return text + (f" ({'; '.join(notes)})" if notes else "")
 
 
+def machine_changes(invocations: list[dict[str, Any]]) -> str:
+    """The machine facts that differ between invocations, each with its values in order, e.g.
+    ``torch_cpu_capability AVX2 → AVX512``; empty when every invocation ran on alike machines."""
+    machines = [i.get("machine") for i in invocations if isinstance(i.get("machine"), dict)]
+    keys = sorted({k for m in machines for k in m})
+    changes = []
+    for key in keys:
+        values = list(dict.fromkeys(str(m.get(key, "unrecorded")) for m in machines))
+        if len(values) > 1:
+            changes.append(f"{key} {' → '.join(values)}")
+    return "; ".join(changes)
+
+
 def header_lines(run: RunData, trial_seconds: float) -> list[str]:
     lines = [f"# Report: `{run.name}`", ""]
     if run.partial:
@@ -124,6 +137,9 @@ def header_lines(run: RunData, trial_seconds: float) -> list[str]:
     machine = invocations[-1].get("machine", {}) if invocations else {}
     if machine:
         rows.append(["machine", ", ".join(f"{k} {machine[k]}" for k in sorted(machine))])
+    if drift := machine_changes(invocations):  # float results can drift apart across machines
+        rows.append(["machine changed", f"{drift} between invocations: trials from different machines "
+                     "need not agree bit for bit (README, Run folders)"])
     if run.run_info.get("log_problem"):  # the command lines, revisions and times above are what remains
         rows.append(["invocation log", f"{run.run_info['log_problem']}: commands, revisions and times are "
                      "shown as far as they could be read"])

@@ -4,6 +4,9 @@ The probe builds the untrained ``BaselinePPO`` of a trial exactly as the runner 
 network, same initial log σ, same observation normalisation) and samples its stochastic actions
 for N episodes, one per env copy (seeds ``seed + j``). A task on which the initial policy never
 reaches the goal cannot be learned by any baseline that only reweights what exploration finds.
+A task with a batched core runs all N copies as one array; an env built copy by copy runs them
+``PROBE_CHUNK`` copies at a time, so that memory stays bounded (one PointMaze copy holds ≈ 12 MB:
+1,000 at once would need ≈ 12 GB).
 
 On an env that counts wall contacts without ending the episode (PointMaze, ``envs/outcomes.py``)
 the probe also gives ``wall_contact``, the fraction of episodes that touched a wall on at least
@@ -14,6 +17,8 @@ env these keys are absent.
 from __future__ import annotations
 
 import dataclasses
+
+import numpy as np
 
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, WALL_CONTACT_KEY, WALL_CONTACT_STEPS_KEY, wall_contact_rates
@@ -30,7 +35,8 @@ def probe_trial(experiment: Experiment, env_id: str, baseline: str = "vpi") -> T
     return base.trials()[0]
 
 
-MAX_EPISODES = 100_000  # the probe runs them as one vectorised env of as many copies
+MAX_EPISODES = 100_000  # the probe runs them as vectorised envs of one copy per episode
+PROBE_CHUNK = 100  # copies built at once for an env without a batched core
 
 
 def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_SEED) -> dict[str, float]:
@@ -40,7 +46,7 @@ def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_
         raise ConfigError(f"--random-episodes (random_episodes) must lie in [1, {MAX_EPISODES}], got {episodes}")
     import torch as th
 
-    from pgbaselines.envs import make_vec
+    from pgbaselines.envs import has_batched_core, make_vec
     from pgbaselines.harness.evaluation import evaluation_row, first_episodes
     from pgbaselines.run.trial import build_model
 
@@ -48,9 +54,15 @@ def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_
     model = build_model(dataclasses.replace(trial, tensorboard=False))
     # the episodes of run.trial.evaluate_policy_outcomes (same env copies, seeds and actions),
     # keeping the final infos for the wall contacts
-    env = make_vec(trial.env_id, episodes, seed=seed, config=trial.env_config)
-    returns, lengths, final_infos = first_episodes(env, lambda obs: model.predict(obs, deterministic=False)[0])
-    rates = evaluation_row(returns, lengths, final_infos)
+    size = episodes if has_batched_core(trial.env_id) else PROBE_CHUNK
+    returns, lengths, final_infos = [], [], []
+    for start in range(0, episodes, size):  # copy j keeps seed + j whatever the chunk
+        env = make_vec(trial.env_id, min(size, episodes - start), seed=seed + start, config=trial.env_config)
+        chunk = first_episodes(env, lambda obs: model.predict(obs, deterministic=False)[0])
+        returns.append(chunk[0])
+        lengths.append(chunk[1])
+        final_infos += chunk[2]
+    rates = evaluation_row(np.concatenate(returns), np.concatenate(lengths), final_infos)
     out = {o.label: rates[f"eval/{o.rate_column}"] for o in EPISODE_OUTCOMES}
     # episodes that ended in none of these (another env's own termination)
     out["other"] = max(0.0, 1.0 - sum(out[k] for k in OUTCOMES))

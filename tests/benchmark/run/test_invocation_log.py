@@ -44,3 +44,17 @@ def test_a_report_header_of_a_damaged_log_says_so_and_shows_what_remains(tmp_pat
     assert "| invocation log | run.json: 1 entry is not an object, 3 field(s) unknown or of the wrong type" in text
     assert "`abc`" in text and "62 s over 1 invocation(s)" in text and "| machine |" not in text
     assert "(command line not recorded)    # started 2026-12-21T03:00:00+0000, ran 62 s, 4 trial(s)" in text
+
+
+@pytest.mark.parametrize(("second", "row"), [
+    ({"cpus": 2, "torch_cpu_capability": "AVX2"}, None),
+    ({"cpus": 2, "torch_cpu_capability": "AVX512"}, "| machine changed | torch_cpu_capability AVX2 → AVX512 between"),
+    ({"cpus": 4}, "cpus 2 → 4; torch_cpu_capability AVX2 → unrecorded between"),
+])
+def test_a_report_header_says_when_trials_come_from_different_machines(tmp_path, second, row):
+    (tmp_path / "experiment.toml").write_text('name = "x"\nenvs = ["pgbaselines/CarNav-v1"]\nbaselines = ["vpi"]\n'
+                                              'seeds = [0]\niterations = 1\n')
+    first = {**GOOD, "machine": {"cpus": 2, "torch_cpu_capability": "AVX2"}}
+    (tmp_path / "run.json").write_text(json.dumps({"invocations": [first, {**GOOD, "machine": second}]}))
+    text = "\n".join(header_lines(load_run(tmp_path), 0.0))
+    assert ("machine changed" not in text) if row is None else (row in text)
