@@ -11,9 +11,11 @@ import numpy as np
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, outcome_rates
 
 
-def first_episodes(env: Any, act: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+def first_episodes(env: Any, act: Callable[[np.ndarray], np.ndarray],
+                   close: bool = True) -> tuple[np.ndarray, np.ndarray, list[dict]]:
     """Step every copy of ``env`` with ``act(observations)`` until each has ended one episode;
-    (returns, lengths, final infos) of those first episodes. Closes the env."""
+    (returns, lengths, final infos) of those first episodes. Closes the env unless ``close`` is
+    False (a caller that reseeds it for more episodes)."""
     n = env.num_envs
     obs = env.reset()
     finished = np.zeros(n, dtype=bool)
@@ -28,7 +30,8 @@ def first_episodes(env: Any, act: Callable[[np.ndarray], np.ndarray]) -> tuple[n
         for i in np.flatnonzero(active & dones):
             final_infos[i] = infos[i]
             finished[i] = True
-    env.close()
+    if close:
+        env.close()
     return returns, lengths, final_infos
 
 

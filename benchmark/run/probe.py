@@ -6,7 +6,9 @@ for N episodes, one per env copy (seeds ``seed + j``). A task on which the initi
 reaches the goal cannot be learned by any baseline that only reweights what exploration finds.
 A task with a batched core runs all N copies as one array; an env built copy by copy runs them
 ``PROBE_CHUNK`` copies at a time, so that memory stays bounded (one PointMaze copy holds ≈ 12 MB:
-1,000 at once would need ≈ 12 GB).
+1,000 at once would need ≈ 12 GB). The chunk's copies are built once and reseeded for the next
+chunk (a reset with a seed starts an episode afresh: gymnasium's ``Env.reset`` contract), since
+building a MuJoCo copy costs far more than its 300-step episode.
 
 On an env that counts wall contacts without ending the episode (PointMaze, ``envs/outcomes.py``)
 the probe also gives ``wall_contact``, the fraction of episodes that touched a wall on at least
@@ -42,7 +44,7 @@ PROBE_CHUNK = 100  # copies built at once for an env without a batched core
 def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_SEED) -> dict[str, float]:
     """{goal, trap, collision, timeout, other, return, length, episodes} of the trial's untrained
     stochastic policy, and the wall contacts (``CONTACTS``) on an env that counts them."""
-    if not 1 <= episodes <= MAX_EPISODES:  # all episodes run at once, one env copy each
+    if not 1 <= episodes <= MAX_EPISODES:
         raise ConfigError(f"--random-episodes (random_episodes) must lie in [1, {MAX_EPISODES}], got {episodes}")
     import torch as th
 
@@ -52,16 +54,24 @@ def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_
 
     th.set_num_threads(1)
     model = build_model(dataclasses.replace(trial, tensorboard=False))
-    # the episodes of run.trial.evaluate_policy_outcomes (same env copies, seeds and actions),
-    # keeping the final infos for the wall contacts
+    # episodes as in run.trial.evaluate_policy_outcomes (one copy each, seeded seed + j), keeping
+    # the final infos for the wall contacts
     size = episodes if has_batched_core(trial.env_id) else PROBE_CHUNK
     returns, lengths, final_infos = [], [], []
+    env = None
     for start in range(0, episodes, size):  # copy j keeps seed + j whatever the chunk
-        env = make_vec(trial.env_id, min(size, episodes - start), seed=seed + start, config=trial.env_config)
-        chunk = first_episodes(env, lambda obs: model.predict(obs, deterministic=False)[0])
+        n = min(size, episodes - start)
+        if env is not None and env.num_envs == n:
+            env.seed(seed + start)  # VecEnv.seed: copy i is reset with seed + start + i
+        else:
+            if env is not None:
+                env.close()
+            env = make_vec(trial.env_id, n, seed=seed + start, config=trial.env_config)
+        chunk = first_episodes(env, lambda obs: model.predict(obs, deterministic=False)[0], close=False)
         returns.append(chunk[0])
         lengths.append(chunk[1])
         final_infos += chunk[2]
+    env.close()
     rates = evaluation_row(np.concatenate(returns), np.concatenate(lengths), final_infos)
     out = {o.label: rates[f"eval/{o.rate_column}"] for o in EPISODE_OUTCOMES}
     # episodes that ended in none of these (another env's own termination)
