@@ -200,9 +200,8 @@ def report_command(
 ) -> None:
     """Write trials.csv, curves.csv.gz, summary.csv, report.md and figures for a run folder."""
     if not (run_dir / "experiment.toml").is_file():
-        raise ConfigError(
-            f"{run_dir} is not a run folder (no experiment.toml); give a folder written by `pgbaselines run`"
-        )
+        why = "experiment.toml is not a file" if (run_dir / "experiment.toml").exists() else "no experiment.toml"
+        raise ConfigError(f"{run_dir} is not a run folder ({why}); give a folder written by `pgbaselines run`")
     _write_report(run_dir, out)
 
 

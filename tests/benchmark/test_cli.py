@@ -126,12 +126,15 @@ def test_paths_that_cannot_be_folders_are_one_line_errors(tmp_path):
     damaged_run = tmp_path / "damaged_run"
     damaged_run.mkdir()
     (damaged_run / "experiment.toml").write_bytes(b"\xff\xfe")
+    folder_toml = tmp_path / "folder_toml"
+    (folder_toml / "experiment.toml").mkdir(parents=True)
     for args, message in [
         (["run", "quick", "--out", str(a_file)], "a file is where a folder is needed"),
         (["run", "quick", "--out", str(a_file / "under")], "a part of the path is a file"),
         (["run", str(binary), "--out", str(tmp_path / "r")], "invalid TOML"),
         (["report", str(a_file)], "is not a run folder"),
         (["report", str(damaged_run)], "experiment.toml is damaged"),
+        (["report", str(folder_toml)], "is not a run folder (experiment.toml is not a file)"),
     ]:
         result = runner.invoke(app, args)
         lines = [line for line in result.stderr.splitlines() if line.strip()]
