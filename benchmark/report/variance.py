@@ -11,7 +11,9 @@ of its early value). The cell's figure is the mean over seeds, with the seeds ab
 
 Status (a fixed rule, not tuned to any result): *inflating variance* when the last third's mean
 exceeds 1 (the report marks the baseline so beside its results); *no reduction early* when the
-first third's mean is ≥ 1; else *reduces variance*.
+first third's mean is ≥ 1; *no measurable reduction* when the last third's mean lies within
+``NEGLIGIBLE`` (1 %) below 1 (a ratio printed as 1.000 is no reduction: Q-Prop's critic on a task
+whose rollouts never find the reward learns Q ≡ 0, its control variate 0); else *reduces variance*.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from pgbaselines.report.load import RunData, series
 RATIO_KEY = "var_ratio"
 THIRDS = ("first", "last")
 INFLATING = "inflating variance"
+NEGLIGIBLE = 0.01  # a last-third ratio in (1 − NEGLIGIBLE, 1] reduces nothing worth the name
 COLUMNS = ["env", "baseline", "n_trials", "first_iterations", "first_ratio", "first_seeds_above_1",
            "last_iterations", "last_ratio", "last_seeds_above_1", "status"]
 
@@ -54,6 +57,8 @@ def status_of(first: float, last: float) -> str:
         return "no reduction early"
     if math.isnan(first) or math.isnan(last):
         return "not logged"
+    if last > 1 - NEGLIGIBLE:
+        return "no measurable reduction"
     return "reduces variance"
 
 

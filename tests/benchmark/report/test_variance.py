@@ -36,6 +36,8 @@ def test_thirds_and_status_rule():
     assert status_of(0.4, 1.2) == INFLATING
     assert status_of(1.0, 0.9) == "no reduction early"
     assert status_of(0.4, 0.9) == "reduces variance"
+    assert status_of(0.4, 0.989) == "reduces variance"
+    assert status_of(0.9999, 0.9999) == status_of(0.4, 0.995) == "no measurable reduction"
     assert status_of(math.nan, math.nan) == "not logged"
 
 
