@@ -199,8 +199,8 @@ def report_command(
     out: Annotated[Path | None, typer.Option(help="Report folder (default RUN_DIR/report).")] = None,
 ) -> None:
     """Write trials.csv, curves.csv.gz, summary.csv, report.md and figures for a run folder."""
-    if not (run_dir / "experiment.toml").is_file():
-        why = "experiment.toml is not a file" if (run_dir / "experiment.toml").exists() else "no experiment.toml"
+    if not (experiment := run_dir / "experiment.toml").is_file():
+        why = "experiment.toml is not a file" if experiment.exists() else "no experiment.toml"
         raise ConfigError(f"{run_dir} is not a run folder ({why}); give a folder written by `pgbaselines run`")
     _write_report(run_dir, out)
 

@@ -58,15 +58,13 @@ def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_
     # the final infos for the wall contacts
     size = episodes if has_batched_core(trial.env_id) else PROBE_CHUNK
     returns, lengths, final_infos = [], [], []
-    env = None
+    env = make_vec(trial.env_id, min(size, episodes), seed=seed, config=trial.env_config)
     for start in range(0, episodes, size):  # copy j keeps seed + j whatever the chunk
         n = min(size, episodes - start)
-        if env is not None and env.num_envs == n:
-            env.seed(seed + start)  # VecEnv.seed: copy i is reset with seed + start + i
-        else:
-            if env is not None:
-                env.close()
+        if env.num_envs != n:  # the shorter last chunk
+            env.close()
             env = make_vec(trial.env_id, n, seed=seed + start, config=trial.env_config)
+        env.seed(seed + start)  # VecEnv.seed: copy i is reset with seed + start + i
         chunk = first_episodes(env, lambda obs: model.predict(obs, deterministic=False)[0], close=False)
         returns.append(chunk[0])
         lengths.append(chunk[1])

@@ -347,9 +347,7 @@ def write_calibration_report(plan: CalibrationPlan, rows: list[dict[str, Any]], 
                   f"Targets: success {target.target_success}, trap {target.target_trap} ({target.source}). "
                   f"Precondition: random goal ≥ {target.min_random_goal}"
                   + (", random trap > random goal." if target.random_trap_above_goal else "."), ""]
-        cols = ["candidate", "role", "env_config", "ppo", "random_goal", "random_trap", "random_collision",
-                "random_timeout", "precondition", "seeds_done", "trained_at", "success_rate", "trap_rate",
-                "collision_rate", "timeout_rate", "return", "distance", "picked"]
+        cols = [c for c in COLUMNS if c not in ("env", "note")]  # one table per env; notes below it
         lines.append("| " + " | ".join(cols) + " |")
         lines.append("|" + "---|" * len(cols))
         for r in rows:

@@ -148,11 +148,10 @@ def test_calibrate_stop_after_trains_one_unit_then_exits_3_and_a_rerun_finishes(
     assert stopped.exit_code == 3, stopped.output
     # the first candidate's first unit (one sb3 trial) ran; its second seed and both later candidates' 2 did not
     assert "with 5 trial(s) not started" in stopped.output
-    rows = {r["candidate"]: r["seeds_done"] for r in calibrate(load_plan(str(plan)), tmp_path / "cal", 1,
-                                                                 train=False).rows}
+    summary = calibrate(load_plan(str(plan)), tmp_path / "cal", 1, train=False).rows
+    rows = {r["candidate"]: r["seeds_done"] for r in summary}
     assert rows == {"thrust-5-11": 1, "thrust-7-10": 0, "sigma-1": 0}
-    untrained = [r for r in calibrate(load_plan(str(plan)), tmp_path / "cal", 1, train=False).rows
-                 if r["seeds_done"] == 0]
+    untrained = [r for r in summary if r["seeds_done"] == 0]
     assert untrained and all(r["trained_at"] == "" for r in untrained)
     finished = CliRunner().invoke(app, args)
     assert finished.exit_code == 0, finished.output
