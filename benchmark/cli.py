@@ -20,7 +20,7 @@ from pgbaselines.cli_common import out_console, user_errors
 from pgbaselines.cli_errors import OneLineErrorGroup
 from pgbaselines.cli_perf import perf_app
 from pgbaselines.core.atomic_io import output_root
-from pgbaselines.core.config_tools import ConfigError, describe_fields
+from pgbaselines.core.config_tools import ConfigError, comma_items, describe_fields
 from pgbaselines.envs import check_env_id, env_config_class, env_summaries, task_spec_of
 from pgbaselines.envs.adapters import adapter_summaries
 from pgbaselines.run.portable import portable_command
@@ -143,16 +143,12 @@ def run_command(
     from pgbaselines.run.deadline import parse_duration
     from pgbaselines.run.runner import run_experiment  # lazy: torch and stable-baselines3
 
-    def split(text: str | None, flag: str = "") -> list[str] | None:
-        if text is None:
-            return None
-        items = [s.strip() for s in text.split(",") if s.strip()]
-        if not items:
-            raise ConfigError(f"{flag}: {text!r} names nothing; give comma-separated values or leave the flag out")
-        return items
+    def split(text: str | None, flag: str) -> list[str] | None:
+        return None if text is None else comma_items(text, flag)
 
+    seed_items = split(seeds, "--seeds") or []
     try:
-        seed_list = [int(s) for s in split(seeds, "--seeds") or []] or None
+        seed_list = [int(s) for s in seed_items] or None
     except ValueError:
         raise ConfigError(f"--seeds must be comma-separated integers, got {seeds!r}") from None
     budget = None if stop_after is None else parse_duration(stop_after)
@@ -259,7 +255,7 @@ def calibrate_command(
     n_workers = checked_workers(workers)
     budget = None if stop_after is None else parse_duration(stop_after)
     p = load_plan(plan)
-    names = [s.strip() for s in only.split(",") if s.strip()] if only else None
+    names = comma_items(only, "--only") if only else None
     with output_root(out, *([report] if report else [])):  # no write below them goes through a link
         done = calibrate(p, out, n_workers, names, train=not probe_only, stop_after=budget)
         rows = done.rows

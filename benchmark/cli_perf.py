@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from pgbaselines.cli_common import check_range, print_rows, user_errors
-from pgbaselines.core.config_tools import ConfigError
+from pgbaselines.core.config_tools import ConfigError, comma_items
 from pgbaselines.envs import check_env_id
 from pgbaselines.tools.perf_envs import env_perf_table
 
@@ -62,13 +62,14 @@ def perf_engine(
     from pgbaselines.tools.perf_engine import engine_perf_rows, stacking_rows  # lazy: 0.1 s, torch on use
 
     check_range("--iterations", iterations, 1, MAX_ITERATIONS)
-    names = [b.strip() for b in baselines.split(",") if b.strip()]
+    names = comma_items(baselines, "--baselines")
     unknown = [b for b in names if b not in available_baselines()]
-    if not names or unknown:
-        raise ConfigError(f"--baselines: {', '.join(unknown) or '(none)'} not registered; "
+    if unknown:
+        raise ConfigError(f"--baselines: {', '.join(unknown)} not registered; "
                           f"valid: {', '.join(available_baselines())}")
+    seed_items = comma_items(seeds, "--seeds")
     try:
-        ks = [int(k) for k in seeds.split(",")]
+        ks = [int(k) for k in seed_items]
     except ValueError:
         raise ConfigError(f"--seeds must be comma-separated integers >= 1, got {seeds!r}") from None
     if not ks or any(k < 1 or k > 1000 for k in ks):
@@ -97,14 +98,12 @@ def perf_engine_cost(
         raise ConfigError(f"--iterations must be >= 1, got {iterations}")
     if not 1 <= seeds <= 1000:
         raise ConfigError(f"--seeds must be an integer in [1, 1000], got {seeds}")
-    names = [b.strip() for b in baselines.split(",") if b.strip()]
+    names = comma_items(baselines, "--baselines")
     unknown = [b for b in names if b not in available_baselines()]
-    if not names or unknown:
-        raise ConfigError(f"--baselines: {', '.join(unknown) or '(none)'} not registered; "
+    if unknown:
+        raise ConfigError(f"--baselines: {', '.join(unknown)} not registered; "
                           f"valid: {', '.join(available_baselines())}")
-    env_ids = [e.strip() for e in envs.split(",") if e.strip()]
-    if not env_ids:
-        raise ConfigError("--envs must name at least one env id")
+    env_ids = comma_items(envs, "--envs")
     for env in env_ids:
         check_env_id(env)
     print_rows(f"vectorised cells of K = {seeds} seeds, seconds per PPO iteration against vpi "

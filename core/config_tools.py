@@ -157,3 +157,16 @@ def parse_assignments(assignments: list[str]) -> dict[str, Any]:
         out[key.strip()] = parse_value(value.strip())
     return out
 
+
+
+def comma_items(text: str, flag: str) -> list[str]:
+    """The items of a comma-separated command-line value (``--seeds 0,1,2``), stripped. An empty
+    item (``0,,2``, a trailing comma) is an error rather than skipped: it is a typo or an unset
+    shell variable, and silently running fewer cells than were typed hides it."""
+    items = [s.strip() for s in text.split(",")]
+    if not any(items):
+        raise ConfigError(f"{flag}: {text!r} names nothing; give comma-separated values or leave the flag out")
+    if "" in items:
+        raise ConfigError(f"{flag}: {text!r} has an empty item (item {items.index('') + 1}); "
+                          "give comma-separated values with none empty")
+    return items

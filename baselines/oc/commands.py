@@ -19,7 +19,7 @@ import typer
 
 from pgbaselines.baselines.oc.value_map import parse_slice, save_value_heatmap
 from pgbaselines.core.atomic_io import atomic_write_text, make_folder, output_root, save_png
-from pgbaselines.core.config_tools import ConfigError, parse_assignments
+from pgbaselines.core.config_tools import ConfigError, comma_items, parse_assignments
 from pgbaselines.envs.task_spec import TaskSpec
 
 DEFAULT_OC_ENVS = ("pgbaselines/CarNav-v1", "pgbaselines/QuadTrap-v1")
@@ -77,6 +77,7 @@ def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path, as_j
         value = plot.get(key, low)
         if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
             raise ConfigError(f"--set {key} must be an integer in [{low}, {high}], got {value!r}")
+    plot["slice"] = parse_slice(plot.get("slice"))  # checked before a build of minutes, not after
     b = build_or_load(task, overrides)
     out_dir = Path(out_dir)
     make_folder(out_dir)
@@ -85,7 +86,7 @@ def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path, as_j
 
 
 def _draw(b: Any, task: TaskSpec, plot: dict[str, Any], out_dir: Path, as_json: bool) -> dict[str, Any]:
-    slice_ = parse_slice(plot.get("slice"))
+    slice_ = plot["slice"]
     heat = out_dir / "value_heatmap.png"
     caption = save_value_heatmap(b.value, task, heat, f"V_oc {task.env_id} ({b.choice.model.name} model)", slice_,
                                  int(plot.get("resolution", 121)))
@@ -251,9 +252,7 @@ def perf_oc(
 
     from pgbaselines.envs import check_env_id
 
-    env_ids = [e.strip() for e in envs.split(",") if e.strip()]
-    if not env_ids:
-        raise ConfigError(f"--envs: {envs!r} names no env; give comma-separated env ids with a TaskSpec")
+    env_ids = comma_items(envs, "--envs")
     for env_id in env_ids:  # every id checked (close matches named) before any build starts
         check_env_id(env_id)
         _task(env_id)

@@ -9,6 +9,7 @@ caption states the slice of each picture.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -33,17 +34,29 @@ def _angle_names(value: Any, task: TaskSpec) -> set[str]:
 
 
 def parse_slice(value: Any) -> dict[str, float]:
-    """A slice given as a mapping or as ``"name=value[,name=value]"``."""
+    """A slice given as a mapping or as ``"name=value[,name=value]"``: each name once, each value
+    a finite number (a NaN or infinite state would draw an empty or meaningless map)."""
     if value is None:
         return {}
+    usage = "give slice=name=value[,name=value] with finite numbers, e.g. slice=v_x=0.5"
     if isinstance(value, Mapping):
-        return {str(k): float(v) for k, v in value.items()}
-    out = {}
-    for part in str(value).split(","):
-        if "=" not in part:
-            raise ConfigError(f"slice: expected name=value[,name=value], got {value!r}")
-        k, v = part.split("=", 1)
-        out[k.strip()] = float(v)
+        pairs = [(str(k), v) for k, v in value.items()]
+    else:
+        parts = [part.split("=", 1) for part in str(value).split(",")]
+        if any(len(part) != 2 or not part[0].strip() for part in parts):
+            raise ConfigError(f"slice: {value!r} is not name=value[,name=value]; {usage}")
+        pairs = [(k.strip(), v.strip()) for k, v in parts]
+    out: dict[str, float] = {}
+    for name, text in pairs:
+        try:
+            number = float(text) if not isinstance(text, bool) else math.nan
+        except (TypeError, ValueError):
+            number = math.nan
+        if not math.isfinite(number):
+            raise ConfigError(f"slice: {name}={text!r} is not a finite number; {usage}")
+        if name in out:
+            raise ConfigError(f"slice: {name!r} is given twice; name each state once")
+        out[name] = number
     return out
 
 
