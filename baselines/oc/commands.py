@@ -17,7 +17,7 @@ from typing import Annotated, Any
 import numpy as np
 import typer
 
-from pgbaselines.baselines.oc.value_map import parse_slice, save_value_heatmap
+from pgbaselines.baselines.oc.value_map import check_slice_names, parse_slice, save_value_heatmap
 from pgbaselines.core.atomic_io import atomic_write_text, make_folder, output_root, save_png
 from pgbaselines.core.config_tools import ConfigError, comma_items, parse_assignments
 from pgbaselines.envs.task_spec import TaskSpec
@@ -79,6 +79,7 @@ def oc_value_command(env_id: str, overrides: dict[str, Any], out_dir: Path, as_j
             raise ConfigError(f"--set {key} must be an integer in [{low}, {high}], got {value!r}")
     plot["slice"] = parse_slice(plot.get("slice"))  # checked before a build of minutes, not after
     b = build_or_load(task, overrides)
+    check_slice_names(b.value, task, plot["slice"])  # before --out is made: a bad name leaves no folder
     out_dir = Path(out_dir)
     make_folder(out_dir)
     with output_root(out_dir):  # no write below --out goes through a link

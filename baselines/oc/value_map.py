@@ -60,15 +60,21 @@ def parse_slice(value: Any) -> dict[str, float]:
     return out
 
 
+def check_slice_names(value: Any, task: TaskSpec, slice_: Mapping[str, float]) -> None:
+    """Every name of the slice is a non-position state of this V_oc."""
+    names = tuple(value.state_names)
+    for n in slice_:
+        if n not in names or n in task.position_names:
+            valid = ", ".join(x for x in names if x not in task.position_names)
+            raise ConfigError(f"slice: {n!r} is not a non-position state of this V_oc; valid: {valid}")
+
+
 def value_grid(value: Any, task: TaskSpec, slice_: Mapping[str, float] | None = None,
                cells: int = HEATMAP_CELLS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(xs, ys, V) with V[j, i] = V_oc at (xs[i], ys[j]) under the slice (module docstring)."""
     names = tuple(value.state_names)
     slice_ = dict(slice_ or {})
-    for n in slice_:
-        if n not in names or n in task.position_names:
-            valid = ", ".join(x for x in names if x not in task.position_names)
-            raise ConfigError(f"slice: {n!r} is not a non-position state of this V_oc; valid: {valid}")
+    check_slice_names(value, task, slice_)
     px, py = task.position_names
     (x_lo, x_hi), (y_lo, y_hi) = task.map_bounds
     xs, ys = np.linspace(x_lo, x_hi, cells), np.linspace(y_lo, y_hi, cells)

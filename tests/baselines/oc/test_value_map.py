@@ -26,7 +26,8 @@ def test_oc_value_command_writes_plots(tmp_path):
     assert check["passed"] == (not check["failing"])
     assert stats["slice_caption"] == "theta = 0.5"
     with pytest.raises(ConfigError, match="slice: 'v' is not a non-position state of this V_oc; valid: theta"):
-        oc_value_command("pgbaselines/CarNav-v1", {**over, "slice": "v=1"}, tmp_path / "out")
+        oc_value_command("pgbaselines/CarNav-v1", {**over, "slice": "v=1"}, tmp_path / "out2")
+    assert not (tmp_path / "out2").exists()  # the name is checked before --out is made
 
 
 def test_heatmap_takes_the_best_heading_where_the_slice_leaves_it_free(tmp_path):
