@@ -13,6 +13,7 @@ suite's ``BatchedVecEnv``, an SB3 ``VecEnv`` (SB3-style same-step auto-reset), n
 from __future__ import annotations
 
 import difflib
+import importlib
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar, Literal, Protocol
 
@@ -77,18 +78,32 @@ def check_env_id(env_id: str) -> EnvSpec | None:
     if isinstance(env_id, str) and (adapter := adapter_of(env_id)) is not None:
         adapter.check_available()
         return None
-    spec = gym.registry.get(env_id) if isinstance(env_id, str) else None
+    spec = _registered_spec(env_id) if isinstance(env_id, str) else None
     if spec is not None:
         return spec
-    close = difflib.get_close_matches(str(env_id), list(gym.registry), n=3)
+    close = difflib.get_close_matches(str(env_id).rpartition(":")[2], list(gym.registry), n=3)
     hint = f"did you mean {', '.join(close)}? " if close else ""
     raise ConfigError(f"unknown env id {env_id!r}; {hint}pgbaselines ids: {', '.join(ENV_IDS)} "
-                      "(any registered gymnasium id is also accepted)")
+                      "(any registered gymnasium id is also accepted, and module:EnvId imports the module "
+                      "that registers EnvId, as gymnasium.make does)")
+
+
+def _registered_spec(env_id: str) -> EnvSpec | None:
+    """gymnasium's spec of ``env_id``; in gymnasium's ``module:EnvId`` form the module is imported
+    first (it registers ``EnvId`` on import: a package's envs that nobody imported yet)."""
+    module, _, name = env_id.rpartition(":")
+    if module:
+        try:
+            importlib.import_module(module)
+        except ImportError as err:
+            raise ConfigError(f"env id {env_id!r}: cannot import module {module!r} ({err}); "
+                              "give module:EnvId with an installed module that registers EnvId") from None
+    return gym.registry.get(name)
 
 
 def suite_env_class(env_id: str) -> type[SuiteEnv] | None:
     """The class a ``pgbaselines/`` id is registered with (None for other or unknown ids)."""
-    spec = gym.registry.get(env_id)
+    spec = _registered_spec(env_id)
     if spec is None or spec.namespace != NAMESPACE:
         return None
     creator = spec.entry_point if callable(spec.entry_point) else load_env_creator(str(spec.entry_point))

@@ -176,6 +176,29 @@ def test_one_unknown_id_error_names_close_matches(env_id: str, suggested: str | 
         assert (suggested in msg) if suggested else "did you mean" not in msg
 
 
+def test_module_colon_id_imports_the_module_that_registers_the_env(tmp_path, monkeypatch) -> None:
+    """gymnasium's ``module:EnvId`` form: a package nobody imported yet registers its env on import
+    (here a module written for the test), and every entry point builds it; a module that cannot be
+    imported is one ConfigError naming it, and a wrong id after the module names close matches."""
+    (tmp_path / "third_party_envs.py").write_text(
+        "import gymnasium as gym\n"
+        "gym.register(id='ThirdPartyPendulum-v0', entry_point='gymnasium.envs.classic_control:PendulumEnv',\n"
+        "             max_episode_steps=7)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    env_id = "third_party_envs:ThirdPartyPendulum-v0"
+    assert envs.check_env_id(env_id).id == "ThirdPartyPendulum-v0"
+    assert envs.suite_env_class(env_id) is None and not envs.has_batched_core(env_id)
+    venv = make_vec(env_id, 2, seed=3)
+    assert venv.reset().shape == (2, 3)
+    venv.close()
+    with pytest.raises(ConfigError, match="'no_such_module_x:Pendulum-v1': cannot import module 'no_such_module_x'"):
+        envs.check_env_id("no_such_module_x:Pendulum-v1")
+    with pytest.raises(ConfigError, match="unknown env id 'third_party_envs:ThirdPartyPendulm-v0'; did you mean "
+                                          "ThirdPartyPendulum-v0"):
+        envs.check_env_id("third_party_envs:ThirdPartyPendulm-v0")
+    gym.registry.pop("ThirdPartyPendulum-v0")
+
+
 def test_env_map_png_and_perf_table(tmp_path) -> None:
     from pgbaselines.envs.maps import save_env_map
     from pgbaselines.tools.perf_envs import env_perf_table, format_perf_table
