@@ -119,3 +119,23 @@ def perf_ray() -> None:
 
     import_ray()
     print_rows("Ray backend against the local pool (same grid, same seeds)", ray_rows())
+
+
+@perf_app.command("evaluation")
+@user_errors
+def perf_evaluation(
+    envs: Annotated[str, typer.Option(help="Comma-separated env ids.")] = "PointMaze_UMaze-v3,pgbaselines/CarNav-v1",
+    episodes: Annotated[int, typer.Option(help="Env copies (episodes) per evaluation.")] = 100,
+    evaluations: Annotated[int, typer.Option(help="Evaluations per route (the first builds the copies).")] = 3,
+) -> None:
+    """Evaluation copies built anew each evaluation against one evaluation env reseeded for each (CPU s)."""
+    from pgbaselines.tools.perf_evaluation import evaluation_perf_rows  # lazy: the envs' packages
+
+    env_ids = comma_items(envs, "--envs")
+    for env_id in env_ids:
+        check_env_id(env_id)
+    check_range("--episodes", episodes, 1, 10_000)
+    check_range("--evaluations", evaluations, 2, 1000)
+    print_rows("CPU seconds per evaluation: copies rebuilt vs reused (reseeded)",
+               evaluation_perf_rows(env_ids, episodes, evaluations))
+

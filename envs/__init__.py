@@ -35,7 +35,7 @@ __all__ = [
     "ENV_IDS", "ENV_SEEDING_SCHEMES", "NAMESPACE", "CarNavConfig", "CarNavEnv", "HighwayNavConfig", "HighwayNavEnv",
     "QuadTrapConfig", "QuadTrapEnv", "SuiteEnv",
     "check_env_id", "copy_seeds", "env_config_class", "env_summaries", "has_batched_core", "make_env", "make_vec",
-    "register_envs",
+    "register_envs", "reseed_copies",
     "suite_env_class", "task_spec_of",
 ]  # fmt: skip
 
@@ -178,8 +178,17 @@ def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, An
 
         venv = DummyVecEnv([factory(i) for i in range(n_envs)])
     venv.seed(per_copy[0])
-    venv._seeds = list(per_copy)  # VecEnv.seed's list, applied at the next reset: one seed per copy
+    reseed_copies(venv, per_copy)
     return venv
+
+
+def reseed_copies(venv: Any, seeds: Sequence[int]) -> None:
+    """Copy i of the SB3 ``VecEnv`` is reset with ``seeds[i]`` at its next reset: ``VecEnv.seed``'s
+    list, set per copy (``seed`` gives only consecutive seeds). A reseeded copy starts the episode
+    a freshly built copy with that seed would (``tests/benchmark/harness/test_evaluation.py``)."""
+    if len(seeds) != venv.num_envs:
+        raise ConfigError(f"seeds: need {venv.num_envs}, one per copy, got {len(seeds)}")
+    venv._seeds = [int(s) for s in seeds]
 
 
 def task_spec_of(env_id_or_env: Any) -> TaskSpec | None:

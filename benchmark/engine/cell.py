@@ -34,6 +34,7 @@ from pgbaselines.engine.rollout import RolloutCollector, RolloutSettings, SeedCa
 from pgbaselines.engine.stacked import StackedActorCritic
 from pgbaselines.engine.update import UpdateBatch, UpdateSettings, ppo_update
 from pgbaselines.envs import copy_seeds, make_vec
+from pgbaselines.harness.evaluation import EvaluationEnv
 from pgbaselines.harness.metrics import advantage_metrics, policy_gradient_variance, summarize_outcomes
 from pgbaselines.harness.ppo import RENAMED, BaselinePPO
 
@@ -81,6 +82,7 @@ class CellTrainer:
         self.batched = self.group is not None or self.baseline_class.needs_nothing_per_seed()
         copies = [s for seed in self.seeds for s in copy_seeds(seed, self.n_envs, env_seeding)]
         self.env = make_vec(env_id, len(copies), config=env_config, seeds=copies)
+        self.eval_env = EvaluationEnv(env_id, env_config)
         callbacks = []
         for model, baseline in zip(self.models, self.baselines, strict=True):
             own = list(baseline.callbacks())
@@ -255,7 +257,7 @@ class CellTrainer:
 
     def evaluate(self, episodes: int, seed_offset: int, deterministic: bool) -> list[dict[str, float]]:
         """Every seed's evaluation (SB3 path: ``evaluate_policy_outcomes``), in one batched env."""
-        return evaluate_stacked(self.net, self.env_id, self.env_config, [s + seed_offset for s in self.seeds],
+        return evaluate_stacked(self.net, self.eval_env, self.env.action_space, [s + seed_offset for s in self.seeds],
                                 episodes, deterministic, self.eval_rngs)
 
     def save(self, index: int, path: Path) -> None:
@@ -267,6 +269,7 @@ class CellTrainer:
 
     def close(self) -> None:
         self.env.close()
+        self.eval_env.close()
 
 
 def _explained_variance(rollout: Rollout) -> float:

@@ -14,16 +14,17 @@ from typing import Any
 import numpy as np
 
 from pgbaselines.engine.stacked import StackedActorCritic
-from pgbaselines.envs import make_vec
-from pgbaselines.harness.evaluation import evaluation_row, first_episodes
+from pgbaselines.harness.evaluation import EvaluationEnv, evaluation_row
 
 
-def evaluate_stacked(net: StackedActorCritic, env_id: str, env_config: Any, eval_seeds: Sequence[int], episodes: int,
-                     deterministic: bool, rngs: Sequence[np.random.Generator]) -> list[dict[str, float]]:
+def evaluate_stacked(net: StackedActorCritic, env: EvaluationEnv, action_space: Any, eval_seeds: Sequence[int],
+                     episodes: int, deterministic: bool,
+                     rngs: Sequence[np.random.Generator]) -> list[dict[str, float]]:
+    """Every seed's evaluation row. ``env`` is the cell's evaluation env, reused across its
+    evaluations; ``action_space`` the env's (a Box: actions are clipped to it)."""
     k = len(eval_seeds)
     seeds = [s + j for s in eval_seeds for j in range(episodes)]
-    env = make_vec(env_id, len(seeds), config=env_config, seeds=seeds)
-    low, high = env.action_space.low, env.action_space.high
+    low, high = action_space.low, action_space.high
     std = np.exp(net.params["log_std"].detach().cpu().numpy()[:, None, :])
 
     def act(obs: np.ndarray) -> np.ndarray:
@@ -33,6 +34,6 @@ def evaluate_stacked(net: StackedActorCritic, env_id: str, env_config: Any, eval
             actions = actions + std * noise
         return np.clip(actions.reshape(len(seeds), -1), low, high)
 
-    returns, lengths, final_infos = first_episodes(env, act)
+    returns, lengths, final_infos = env.episodes(seeds, act)
     part = [slice(i * episodes, (i + 1) * episodes) for i in range(k)]
     return [evaluation_row(returns[p], lengths[p], final_infos[p]) for p in part]

@@ -1,5 +1,6 @@
 """Evaluation episodes, the same for both engines: each env copy's first episode counts, and its
-final ``info`` gives the outcome rates (``pgbaselines.envs.outcomes``)."""
+final ``info`` gives the outcome rates (``pgbaselines.envs.outcomes``). ``EvaluationEnv`` keeps
+one env for every evaluation of a trial or cell and reseeds its copies."""
 
 from __future__ import annotations
 
@@ -33,6 +34,35 @@ def first_episodes(env: Any, act: Callable[[np.ndarray], np.ndarray],
     if close:
         env.close()
     return returns, lengths, final_infos
+
+
+class EvaluationEnv:
+    """The env copies of a trial's (or cell's) evaluations, built at the first and reseeded for each
+    later one (copy j reset with ``seeds[j]``) instead of built anew: building a MuJoCo copy parses
+    its XML model, ≈ 0.3 s a PointMaze copy, which made rebuilding 100 copies every 10 iterations
+    about a third of a PointMaze cell's time. A reseeded copy plays the episode a fresh one would
+    (``tests/benchmark/harness/test_evaluation.py``), so the numbers are those of fresh copies."""
+
+    def __init__(self, env_id: str, env_config: Any) -> None:
+        self.env_id, self.env_config = env_id, env_config
+        self._env: Any = None
+
+    def episodes(self, seeds: Sequence[int], act: Callable[[np.ndarray], np.ndarray],
+                 ) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+        """``first_episodes`` of one copy per seed (copy j seeded ``seeds[j]``)."""
+        from pgbaselines.envs import make_vec, reseed_copies
+
+        if self._env is not None and self._env.num_envs == len(seeds):
+            reseed_copies(self._env, seeds)
+        else:
+            self.close()
+            self._env = make_vec(self.env_id, len(seeds), config=self.env_config, seeds=seeds)
+        return first_episodes(self._env, act, close=False)
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+            self._env = None
 
 
 def evaluation_row(returns: np.ndarray, lengths: np.ndarray, final_infos: Sequence[dict]) -> dict[str, float]:

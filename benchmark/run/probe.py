@@ -48,8 +48,8 @@ def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_
         raise ConfigError(f"--random-episodes (random_episodes) must lie in [1, {MAX_EPISODES}], got {episodes}")
     import torch as th
 
-    from pgbaselines.envs import has_batched_core, make_vec
-    from pgbaselines.harness.evaluation import evaluation_row, first_episodes
+    from pgbaselines.envs import has_batched_core
+    from pgbaselines.harness.evaluation import EvaluationEnv, evaluation_row
     from pgbaselines.run.trial import build_model
 
     th.set_num_threads(1)
@@ -58,18 +58,16 @@ def random_policy_outcomes(trial: TrialConfig, episodes: int, seed: int = PROBE_
     # the final infos for the wall contacts
     size = episodes if has_batched_core(trial.env_id) else PROBE_CHUNK
     returns, lengths, final_infos = [], [], []
-    env = make_vec(trial.env_id, min(size, episodes), seed=seed, config=trial.env_config)
-    for start in range(0, episodes, size):  # copy j keeps seed + j whatever the chunk
-        n = min(size, episodes - start)
-        if env.num_envs != n:  # the shorter last chunk
-            env.close()
-            env = make_vec(trial.env_id, n, seed=seed + start, config=trial.env_config)
-        env.seed(seed + start)  # VecEnv.seed: copy i is reset with seed + start + i
-        chunk = first_episodes(env, lambda obs: model.predict(obs, deterministic=False)[0], close=False)
-        returns.append(chunk[0])
-        lengths.append(chunk[1])
-        final_infos += chunk[2]
-    env.close()
+    env = EvaluationEnv(trial.env_id, trial.env_config)  # a chunk's copies are reseeded for the next
+    try:
+        for start in range(0, episodes, size):  # episode j is seeded seed + j whatever the chunk
+            chunk = env.episodes(range(seed + start, seed + min(start + size, episodes)),
+                                 lambda obs: model.predict(obs, deterministic=False)[0])
+            returns.append(chunk[0])
+            lengths.append(chunk[1])
+            final_infos += chunk[2]
+    finally:
+        env.close()
     rates = evaluation_row(np.concatenate(returns), np.concatenate(lengths), final_infos)
     out = {o.label: rates[f"eval/{o.rate_column}"] for o in EPISODE_OUTCOMES}
     # episodes that ended in none of these (another env's own termination)

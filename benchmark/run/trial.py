@@ -21,7 +21,7 @@ import torch as th
 
 from pgbaselines.baselines import make_baseline
 from pgbaselines.envs import copy_seeds, make_vec
-from pgbaselines.harness.evaluation import evaluation_row, first_episodes
+from pgbaselines.harness.evaluation import EvaluationEnv, evaluation_row
 from pgbaselines.harness.obs_norm import NormalizedObservations
 from pgbaselines.harness.ppo import BaselinePPO
 from pgbaselines.run.config import PPOConfig, TrialConfig
@@ -32,12 +32,20 @@ WALL_TIME_COLUMNS = ("time/wall_seconds", "train/update_seconds")
 
 
 def evaluate_policy_outcomes(
-    model: BaselinePPO, env_id: str, episodes: int, seed: int, env_config: Any, deterministic: bool = True
+    model: BaselinePPO, env_id: str, episodes: int, seed: int, env_config: Any, deterministic: bool = True,
+    env: EvaluationEnv | None = None,
 ) -> dict[str, float]:
     """Run ``episodes`` episodes (one per env copy, seeds ``seed + j``) with the policy and
-    return outcome rates and the mean return. Uses no training RNG (deterministic actions)."""
-    env = make_vec(env_id, episodes, seed=seed, config=env_config)
-    returns, lengths, final_infos = first_episodes(env, lambda obs: model.predict(obs, deterministic=deterministic)[0])
+    return outcome rates and the mean return. Uses no training RNG (deterministic actions).
+    ``env``: the trial's evaluation env, reused across its evaluations (else one built and closed)."""
+    own = env is None
+    evaluation = EvaluationEnv(env_id, env_config) if env is None else env
+    try:
+        returns, lengths, final_infos = evaluation.episodes(
+            range(seed, seed + episodes), lambda obs: model.predict(obs, deterministic=deterministic)[0])
+    finally:
+        if own:
+            evaluation.close()
     return evaluation_row(returns, lengths, final_infos)
 
 
@@ -153,18 +161,22 @@ def run_trial(
     th.set_num_threads(1)
     recorder = TrialRecorder(trial, folder, time.perf_counter(), on_evaluation)
     model = build_model(trial, folder / "tensorboard" if trial.tensorboard else None)
+    evaluation = EvaluationEnv(trial.env_id, trial.env_config)
 
     def on_iteration(metrics: dict[str, float]) -> None:
         recorder.record_iteration(metrics)
         if recorder.evaluation_due():
             result = evaluate_policy_outcomes(
                 model, trial.env_id, trial.eval.episodes, trial.seed + trial.eval.seed_offset,
-                trial.env_config, trial.eval.deterministic,
+                trial.env_config, trial.eval.deterministic, evaluation,
             )
             recorder.record_evaluation(result, model.num_timesteps)
 
     model.iteration_listeners.append(on_iteration)
-    model.learn(total_timesteps=trial.total_timesteps, tb_log_name="ppo", progress_bar=False)
+    try:
+        model.learn(total_timesteps=trial.total_timesteps, tb_log_name="ppo", progress_bar=False)
+    finally:
+        evaluation.close()
     if trial.save_model:
         model.save(folder / "model.zip")
     return recorder.finish(model.num_timesteps, model.baseline.trial_info())
