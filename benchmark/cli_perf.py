@@ -14,6 +14,18 @@ from pgbaselines.tools.perf_envs import env_perf_table
 MAX_SECONDS = 3600.0  # per measured row [s]
 MAX_ITERATIONS = 10_000  # PPO iterations per measured row
 
+def _registered(baselines: str) -> list[str]:
+    """The names of ``--baselines``, each a registered baseline."""
+    from pgbaselines.baselines import available_baselines  # lazy: the registry loads every baseline and torch
+
+    names = comma_items(baselines, "--baselines")
+    unknown = [b for b in names if b not in available_baselines()]
+    if unknown:
+        raise ConfigError(f"--baselines: {', '.join(unknown)} not registered; "
+                          f"valid: {', '.join(available_baselines())}")
+    return names
+
+
 perf_app = typer.Typer(no_args_is_help=True, help="Speed benchmarks (figures and ratios against a reference).")
 
 
@@ -58,15 +70,10 @@ def perf_engine(
     seeds: Annotated[str, typer.Option(help="Comma-separated K values (seeds per vectorised cell).")] = "1,10,30",
 ) -> None:
     """The vectorised engine (K seeds in one process) against K stock-SB3 trials' work on one core, paper settings."""
-    from pgbaselines.baselines import available_baselines  # lazy: the registry loads every baseline and torch
     from pgbaselines.tools.perf_engine import engine_perf_rows, stacking_rows  # lazy: 0.1 s, torch on use
 
     check_range("--iterations", iterations, 1, MAX_ITERATIONS)
-    names = comma_items(baselines, "--baselines")
-    unknown = [b for b in names if b not in available_baselines()]
-    if unknown:
-        raise ConfigError(f"--baselines: {', '.join(unknown)} not registered; "
-                          f"valid: {', '.join(available_baselines())}")
+    names = _registered(baselines)
     seed_items = comma_items(seeds, "--seeds")
     try:
         ks = [int(k) for k in seed_items]
@@ -91,18 +98,13 @@ def perf_engine_cost(
     seeds: Annotated[int, typer.Option(help="K, the seeds of each vectorised cell.")] = 8,
 ) -> None:
     """CPU and wall seconds per iteration of each baseline's K-seed vectorised cell against vpi's, interleaved."""
-    from pgbaselines.baselines import available_baselines  # lazy: the registry loads every baseline and torch
     from pgbaselines.tools.perf_engine import cell_cost_rows  # lazy: torch on use
 
     if iterations < 1:
         raise ConfigError(f"--iterations must be >= 1, got {iterations}")
     if not 1 <= seeds <= 1000:
         raise ConfigError(f"--seeds must be an integer in [1, 1000], got {seeds}")
-    names = comma_items(baselines, "--baselines")
-    unknown = [b for b in names if b not in available_baselines()]
-    if unknown:
-        raise ConfigError(f"--baselines: {', '.join(unknown)} not registered; "
-                          f"valid: {', '.join(available_baselines())}")
+    names = _registered(baselines)
     env_ids = comma_items(envs, "--envs")
     for env in env_ids:
         check_env_id(env)
