@@ -18,6 +18,7 @@ from pgbaselines.report.claims import MIN_SEEDS, ClaimCheck
 from pgbaselines.report.diagnostics import DIAGNOSTIC_METRICS
 from pgbaselines.report.figures import FigureResult
 from pgbaselines.report.load import FINAL_WINDOW, SUCCESS_THRESHOLD, RunData
+from pgbaselines.report.numbers import fmt, fmt_interval
 from pgbaselines.report.power import BOOTSTRAP as POWER_BOOTSTRAP
 from pgbaselines.report.power import LADDER, STUDIES, TARGET_POWER, needed_text
 from pgbaselines.report.stats import Estimate
@@ -32,13 +33,6 @@ TABLE_METRICS = (
 )
 
 
-def fmt(x: float, metric: str) -> str:
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return "–"
-    text = f"{x:.2f}" if metric.endswith("_rate") or metric.startswith("poi") else f"{x:.0f}"
-    return text[1:] if text.startswith("-") and not text.strip("-0.") else text  # "-0" → "0"
-
-
 def _fmt_g(x: float) -> str:
     """Three significant digits (a baseline's own diagnostics have any scale)."""
     return "–" if x is None or not math.isfinite(x) else f"{x:.3g}"
@@ -47,7 +41,7 @@ def _fmt_g(x: float) -> str:
 def fmt_est(e: Estimate | None, metric: str) -> str:
     if e is None or math.isnan(e.value):
         return "–"
-    return f"{fmt(e.value, metric)} [{fmt(e.low, metric)}, {fmt(e.high, metric)}]"
+    return fmt_interval(e.value, e.low, e.high, metric)
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:

@@ -18,6 +18,7 @@ from rich.console import Console
 from rich.table import Table
 
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
+from pgbaselines.report.numbers import fmt
 
 RATE_KEYS = tuple(o.rate_column for o in EPISODE_OUTCOMES)
 
@@ -63,6 +64,6 @@ def print_summary(run_dir: Path, console: Console) -> None:
         table.add_column(name, justify="left" if name in ("env", "baseline") else "right")
     for row in rows:
         cells = [f"{row[k]:.2f}" if not math.isnan(row[k]) else "–" for k in RATE_KEYS]
-        ret = f"{row['return']:.0f}" if not math.isnan(row["return"]) else "–"
+        ret = fmt(row["return"], "final_return")
         table.add_row(row["env"], row["baseline"], str(row["trials"]), *cells, ret)
     console.print(table)

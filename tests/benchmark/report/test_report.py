@@ -258,13 +258,6 @@ def test_wall_time_counts_interrupted_invocations_up_to_their_last_trial():
     assert _invocation_timing(stopped) == "ran 60 s, 1 trial(s), stopped by --stop-after with 3 not started"
 
 
-def test_numbers_that_round_to_zero_print_without_a_sign():
-    from pgbaselines.report.markdown import fmt
-
-    assert [fmt(-0.3, "final_return"), fmt(-0.004, "success_rate"), fmt(-0.6, "final_return")] == ["0", "0.00", "-1"]
-    assert fmt(-400.0, "final_return") == "-400" and fmt(-0.01, "trap_rate") == "-0.01"
-
-
 # ---- claims and excluded seeds in a real run folder ---------------------------------------------------
 def _with_tables(source: Path, target: Path, tables: dict[str, list[dict]]) -> Path:
     """A copy of a run folder whose experiment.toml also declares ``tables`` (claims and excluded
