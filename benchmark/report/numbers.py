@@ -40,4 +40,4 @@ def fmt_interval(value: float, low: float, high: float, metric: str) -> str:
     that the ends line up with the value."""
     scale = max((abs(v) for v in (value, low, high) if math.isfinite(v)), default=math.nan)
     places = decimals(metric, scale)
-    return " ".join((_fixed(value, places), f"[{_fixed(low, places)},", f"{_fixed(high, places)}]"))
+    return f"{_fixed(value, places)} [{_fixed(low, places)}, {_fixed(high, places)}]"
