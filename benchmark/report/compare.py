@@ -43,6 +43,7 @@ from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.core.limits import MAX_CSV_BYTES, MAX_CSV_COLUMNS, MAX_CSV_ROWS
 from pgbaselines.report.cell_curves import CELL_CURVES_FILE, cell_curves, cell_series
 from pgbaselines.report.cell_curves import COLUMNS as CELL_COLUMNS
+from pgbaselines.report.numbers import significant
 from pgbaselines.report.stats import probability_of_improvement
 from pgbaselines.report.style import EXTRA_COLORS, FIGURES_DIR, new_figure, save_figure, style_axes
 from pgbaselines.run.portable import portable_path
@@ -260,10 +261,6 @@ def draw_cell(sides: list[Side], env: str, baseline: str, path: Path) -> Path | 
     return save_figure(fig, path)
 
 
-def _fmt(x: float) -> str:
-    return "–" if not np.isfinite(x) else (f"{x:.3g}" if abs(x) < 1e4 else f"{x:.0f}")
-
-
 def write_comparison(folders: list[Path], out: Path, labels: list[str], paired: bool = False) -> Path:
     """Compare ``folders`` (the first is the reference) into ``out``; returns ``out / "compare.md"``."""
     if len(folders) < 2 or len(labels) != len(folders):
@@ -323,18 +320,18 @@ def _write_into(out: Path, sides: list[Side], rows: list[dict[str, Any]], pairs:
     for r in rows:
         lines.append("| " + " | ".join([
             r["env"].removeprefix("pgbaselines/"), r["baseline"], METRICS[r["metric"]], r["side"],
-            f"{_fmt(r['mean_reference'])} ± {_fmt(r['std_reference'])} ({r['n_reference']})",
-            f"{_fmt(r['mean_side'])} ± {_fmt(r['std_side'])} ({r['n_side']})",
-            f"{_fmt(r['difference'])} [{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}]",
+            f"{significant(r['mean_reference'])} ± {significant(r['std_reference'])} ({r['n_reference']})",
+            f"{significant(r['mean_side'])} ± {significant(r['std_side'])} ({r['n_side']})",
+            f"{significant(r['difference'])} [{significant(r['ci_low'])}, {significant(r['ci_high'])}]",
             f"{r['poi']:.2f} [{r['poi_ci_low']:.2f}, {r['poi_ci_high']:.2f}]",
-            _fmt(r["welch_p"]), _fmt(r["mannwhitney_p"])]) + " |")
+            significant(r["welch_p"]), significant(r["mannwhitney_p"])]) + " |")
     if paired:
         paired_table = [r for s in sides[1:] for r in paired_rows(ref, s, pairs[s.label])]
         lines += ["", "## The same trials, seed by seed", "",
                   "| env | baseline | metric | side | paired seeds | identical | max |difference| |",
                   "|---|---|---|---|---|---|---|"]
         lines += [f"| {r['env'].removeprefix('pgbaselines/')} | {r['baseline']} | {METRICS[r['metric']]} | "
-                  f"{r['side']} | {r['paired_seeds']} | {r['identical']} | {_fmt(r['max_abs_difference'])} |"
+                  f"{r['side']} | {r['paired_seeds']} | {r['identical']} | {significant(r['max_abs_difference'])} |"
                   for r in paired_table]
     lines += ["", "## Learning curves", ""]
     for env, baseline in dict.fromkeys((r["env"], r["baseline"]) for r in rows):

@@ -18,7 +18,7 @@ from pgbaselines.report.claims import MIN_SEEDS, ClaimCheck
 from pgbaselines.report.diagnostics import DIAGNOSTIC_METRICS
 from pgbaselines.report.figures import FigureResult
 from pgbaselines.report.load import FINAL_WINDOW, SUCCESS_THRESHOLD, RunData
-from pgbaselines.report.numbers import fmt, fmt_interval
+from pgbaselines.report.numbers import fmt, fmt_interval, significant
 from pgbaselines.report.power import BOOTSTRAP as POWER_BOOTSTRAP
 from pgbaselines.report.power import LADDER, STUDIES, TARGET_POWER, needed_text
 from pgbaselines.report.stats import Estimate
@@ -31,11 +31,6 @@ TABLE_METRICS = (
     ("timeout_rate", "timeout"), ("final_return", "final return"),
     ("final_training_return", f"training return (last {FINAL_WINDOW} it.)"),
 )
-
-
-def _fmt_g(x: float) -> str:
-    """Three significant digits (a baseline's own diagnostics have any scale)."""
-    return "–" if x is None or not math.isfinite(x) else f"{x:.3g}"
 
 
 def fmt_est(e: Estimate | None, metric: str) -> str:
@@ -276,7 +271,7 @@ def diagnostic_lines(env: str, diagnostics: pd.DataFrame | None,
             continue
         lines += [f"Own diagnostics of **{baseline}**:", ""]
         lines += markdown_table(["iterations", *keys.values()],
-                        [[f"{r['window']} ({r['iterations']})", *(_fmt_g(r[k]) for k in keys)]
+                        [[f"{r['window']} ({r['iterations']})", *(significant(r[k]) for k in keys)]
                          for _, r in mine.iterrows()])
     return lines
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 MAX_DECIMALS = 6
+FIXED_RANGE = (1e-4, 1e6)  # |x| printed in fixed point inside, in scientific notation outside
 
 
 def decimals(metric: str, scale: float) -> int:
@@ -41,3 +42,16 @@ def fmt_interval(value: float, low: float, high: float, metric: str) -> str:
     scale = max((abs(v) for v in (value, low, high) if math.isfinite(v)), default=math.nan)
     places = decimals(metric, scale)
     return f"{_fixed(value, places)} [{_fixed(low, places)}, {_fixed(high, places)}]"
+
+
+def significant(x: float | None) -> str:
+    """A number of any scale (a critic's TD loss of 1e-7, an acceptance contrast, a p-value) at
+    3 significant digits with its trailing zeros kept: 0.9996 prints as "1.000" beside a table's
+    other "1.000", not as ``.3g``'s bare "1"; scientific notation outside ``FIXED_RANGE``."""
+    if x is None or not math.isfinite(x):
+        return "–"
+    if x == 0:
+        return "0"
+    if FIXED_RANGE[0] <= abs(x) < FIXED_RANGE[1]:
+        return _fixed(x, decimals("", abs(x)))
+    return f"{x:.2e}"

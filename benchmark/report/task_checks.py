@@ -10,6 +10,7 @@ import pandas as pd
 
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, WALL_CONTACT_KEY, WALL_CONTACT_STEPS_KEY
 from pgbaselines.report.load import RunData
+from pgbaselines.report.numbers import significant
 
 PROBE_EPISODES = 1000
 _ACCEPTANCE = ("passed", "start_error_ratio", "progress_rank_corr", "v_start", "v_trap", "v_trap_approach",
@@ -47,7 +48,7 @@ def _f(v: Any) -> str:
     if isinstance(v, bool):
         return "yes" if v else "**no**"
     if isinstance(v, float):
-        return "–" if math.isnan(v) else f"{v:.3g}"
+        return significant(v)
     return str(v)
 
 

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from pgbaselines.report.numbers import fmt, fmt_interval
+from pgbaselines.report.numbers import fmt, fmt_interval, significant
 
 
 @pytest.mark.parametrize(("x", "metric", "text"), [
@@ -43,3 +43,22 @@ def test_one_value(x, metric, text):
 ])
 def test_an_interval_shares_its_decimals(triple, metric, text):
     assert fmt_interval(*triple, metric) == text
+
+
+@pytest.mark.parametrize(("x", "text"), [
+    (0.9996, "1.000"),        # not .3g's bare "1" beside a table's "1.000"
+    (0.85, "0.850"),           # trailing zero kept
+    (0.000154, "0.000154"),    # the fixed-point range starts at 1e-4
+    (7.86e-08, "7.86e-08"),    # a critic's TD loss: scientific below it
+    (-3.14e-06, "-3.14e-06"),
+    (35.24, "35.2"),
+    (1234.5, "1234"),          # no decimals from 100 up (round half to even)
+    (2.5e7, "2.50e+07"),       # scientific from 1e6 up
+    (0.0, "0"),
+    (-0.0, "0"),
+    (math.nan, "–"),
+    (math.inf, "–"),
+    (None, "–"),
+])
+def test_significant_digits_of_any_scale(x, text):
+    assert significant(x) == text
