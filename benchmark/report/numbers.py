@@ -19,7 +19,10 @@ def decimals(metric: str, scale: float) -> int:
     """Digits after the point for ``metric`` at magnitude ``scale``."""
     if metric.endswith("_rate") or metric.startswith("poi"):
         return 2
-    if not math.isfinite(scale) or scale == 0 or scale >= 100:
+    if not math.isfinite(scale):
+        return 0
+    scale = float(f"{scale:.3g}")  # the magnitude after rounding: 0.9996 is "1.00", 99.96 is "100"
+    if scale == 0 or scale >= 100:
         return 0
     return min(MAX_DECIMALS, max(0, 2 - math.floor(math.log10(scale))))
 
@@ -46,8 +49,8 @@ def fmt_interval(value: float, low: float, high: float, metric: str) -> str:
 
 def significant(x: float | None) -> str:
     """A number of any scale (a critic's TD loss of 1e-7, an acceptance contrast, a p-value) at
-    3 significant digits with its trailing zeros kept: 0.9996 prints as "1.000" beside a table's
-    other "1.000", not as ``.3g``'s bare "1"; scientific notation outside ``FIXED_RANGE``."""
+    3 significant digits with its trailing zeros kept: 0.9996 prints as "1.00", not as ``.3g``'s
+    bare "1" beside a column of "0.998"; scientific notation outside ``FIXED_RANGE``."""
     if x is None or not math.isfinite(x):
         return "–"
     if x == 0:

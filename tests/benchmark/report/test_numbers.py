@@ -18,6 +18,8 @@ from pgbaselines.report.numbers import fmt, fmt_interval, significant
     (1234.56, "final_return", "1235"),
     (100.0, "final_return", "100"),
     (99.94, "final_return", "99.9"),
+    (99.96, "final_return", "100"),          # 3 digits of the rounded value, not "100.0"
+    (0.09996, "final_return", "0.100"),
     (35.24, "final_return", "35.2"),
     (3.14159, "advantage_std", "3.14"),
     (0.1333, "final_return", "0.133"),       # a PointMaze return: not "0"
@@ -46,7 +48,7 @@ def test_an_interval_shares_its_decimals(triple, metric, text):
 
 
 @pytest.mark.parametrize(("x", "text"), [
-    (0.9996, "1.000"),        # not .3g's bare "1" beside a table's "1.000"
+    (0.9996, "1.00"),         # not .3g's bare "1": 3 digits of the rounded value
     (0.85, "0.850"),           # trailing zero kept
     (0.000154, "0.000154"),    # the fixed-point range starts at 1e-4
     (7.86e-08, "7.86e-08"),    # a critic's TD loss: scientific below it
