@@ -308,23 +308,30 @@ def run_experiment(
     check_requirements(experiment.trials())  # every trial config resolved and checked before anything is written
     refuse_nested(run_dir)
     refuse_foreign(run_dir)
-    with RunLock(run_dir, command or sys.argv):
-        return _run_locked(experiment, run_dir, workers, backend, address, force, command, console, max_cell_seeds,
-                           Deadline(stop_after))
+    fresh = not run_dir.exists()
+    try:
+        with RunLock(run_dir, command or sys.argv):
+            return _run_locked(experiment, run_dir, workers, backend, address, force, command, console,
+                               max_cell_seeds, Deadline(stop_after))
+    except ConfigError:
+        if fresh and run_dir.is_dir() and not any(run_dir.iterdir()):
+            run_dir.rmdir()  # refused before anything was written: no empty folder left behind
+        raise
 
 
 def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: str, address: str | None,
                 force: bool, command: list[str] | None, console: Console,
                 max_cell_seeds: int | None = None, deadline: Deadline | None = None) -> RunSummary:
     store = RunStore(run_dir)
-    store.prepare(experiment, command or sys.argv, force=force)
+    store.check_experiment(experiment, force=force)
     trials = experiment.trials()
     pending = [t for t in trials if not store.is_complete(t)]
     for trial in pending:  # a link placed in the folder is refused before any trial runs
         store.check_links(trial)
+    started, started_at = time.perf_counter(), time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    prepare_shared(pending, workers, console)  # may refuse (a V_oc failing acceptance): nothing written yet
+    store.record_invocation(experiment, command or sys.argv, started_at)
     summary = RunSummary(run_dir=run_dir, total=len(trials), skipped=len(trials) - len(pending))
-    started = time.perf_counter()
-    prepare_shared(pending, workers, console)
 
     with _Display(len(pending), console) as display:
 

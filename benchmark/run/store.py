@@ -154,6 +154,12 @@ class RunStore:
     # ---- the run as a whole ------------------------------------------------------------------
     def prepare(self, experiment: Experiment, command: list[str], force: bool = False) -> None:
         """Create the folder, or check that it holds the same experiment (resume)."""
+        self.check_experiment(experiment, force=force)
+        self.record_invocation(experiment, command, time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+
+    def check_experiment(self, experiment: Experiment, force: bool = False) -> None:
+        """Refuse a folder that holds another experiment (unless ``force``); writes nothing, so a
+        run refused after this check (a V_oc that fails acceptance) leaves the folder as it was."""
         toml_path = self.run_dir / "experiment.toml"
         new_toml = tomli_w.dumps(dict(experiment.raw))
         if toml_path.exists():
@@ -176,12 +182,15 @@ class RunStore:
                 print(f"--force: {len(done)} finished trial folder(s) of the other experiment will be moved to "
                       f"{self.run_dir / 'damaged'} when their cells rerun" + (f": {', '.join(done)}" if done else ""),
                       file=sys.stderr)
-        atomic_write_text(toml_path, new_toml)
+
+    def record_invocation(self, experiment: Experiment, command: list[str], started: str) -> None:
+        """Write ``experiment.toml`` and append this invocation (begun at ``started``) to ``run.json``."""
+        atomic_write_text(self.run_dir / "experiment.toml", tomli_w.dumps(dict(experiment.raw)))
         run_info = self.run_info()
         run_info.setdefault("invocations", []).append(
             {
                 "command": command,
-                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "started": started,
                 "git_revision": git_revision(),
                 "packages": package_versions(),
                 "machine": machine_facts(),

@@ -7,6 +7,7 @@ from __future__ import annotations
 import importlib.metadata
 import io
 import json
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -141,3 +142,48 @@ def test_a_package_adds_a_command_through_the_entry_point_group(tmp_path: Path, 
     assert runner.invoke(app, ["hello", "world"]).output == "hello world\n"
     bad = runner.invoke(app, ["hello", "bad"])
     assert bad.exit_code == 2 and "error: name: bad is not allowed" in bad.output
+
+
+def test_a_prepare_that_refuses_leaves_the_run_folder_as_it_was(plugin: type[Baseline], tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch):
+    """``prepare`` runs before the folder is written (a V_oc that fails its acceptance check is
+    refused this way): a new folder is not created, a run folder keeps its files byte for byte,
+    and the fixed rerun into it resumes instead of being refused as "a different experiment"."""
+    from pgbaselines.core.config_tools import ConfigError
+    from pgbaselines.run.config import experiment_from_document
+    from pgbaselines.run.runner import run_experiment
+
+    refusing = {"on": True}
+
+    def prepare(cls: type, config: Any, task_spec: Any, workers: int) -> dict[str, Any]:
+        if refusing["on"]:
+            raise ConfigError("shrink: refused by prepare")
+        return {}
+
+    doc = {"name": "plug", "envs": ["pgbaselines/CarNav-v1"], "baselines": ["shrink"], "seeds": [0],
+           "iterations": 1, "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 1},
+           "eval": {"every_iterations": 1, "episodes": 1}}
+    quiet = Console(file=io.StringIO())
+    monkeypatch.setattr(plugin, "prepare", classmethod(prepare))
+
+    def run(folder: Path, seeds: list[int]) -> Any:
+        return run_experiment(experiment_from_document({**doc, "seeds": seeds}), folder, workers=1,
+                              command=["test"], console=quiet)
+
+    fresh = tmp_path / "new"
+    with pytest.raises(ConfigError, match="refused by prepare"):
+        run(fresh, [0])
+    assert not fresh.exists()
+
+    folder = tmp_path / "run"
+    refusing["on"] = False
+    assert len(run(folder, [0, 1]).completed) == 2
+    shutil.rmtree(next(folder.rglob("seed-1")))  # one trial to redo: prepare runs again
+    before = {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+    refusing["on"] = True
+    with pytest.raises(ConfigError, match="refused by prepare"):
+        run(folder, [0, 1])
+    assert {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()} == before
+    refusing["on"] = False
+    resumed = run(folder, [0, 1])
+    assert (resumed.skipped, len(resumed.completed), resumed.failed) == (1, 1, [])
