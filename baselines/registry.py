@@ -25,7 +25,7 @@ from importlib.metadata import entry_points
 from typing import Any, TypeVar
 
 from pgbaselines.baselines.base import Baseline
-from pgbaselines.core.config_tools import ConfigError, build_config
+from pgbaselines.core.config_tools import ConfigError, build_config, check_name
 
 ENTRY_POINT_GROUP = "pgbaselines.baselines"
 _NOT_BASELINE_MODULES = {"base", "registry"}
@@ -50,6 +50,7 @@ def register_baseline(name: str) -> Callable[[B], B]:
             raise TypeError(f"@register_baseline({name!r}) must decorate a Baseline subclass, got {cls!r}")
         if not (isinstance(name, str) and name):
             raise TypeError(f"@register_baseline: the name must be a non-empty string, got {name!r}")
+        check_name(name, "@register_baseline")  # a baseline's name is a folder of every run: "../x" never is
         if not (isinstance(cls.Config, type) and dataclasses.is_dataclass(cls.Config)):
             raise TypeError(f"baseline {name!r}: Config must be a dataclass (its keys are the experiment's "
                             f"[baseline.{name}] table), got {cls.Config!r}")

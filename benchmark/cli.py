@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
+import warnings
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Annotated, Any
@@ -45,7 +46,10 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
     classes = available_baselines()
     notes: dict[str, dict[str, str]] = {env_id: {} for env_id in envs}
     for env_id in envs:
-        spec = task_spec_of(env_id)
+        try:
+            spec = task_spec_of(env_id)
+        except ConfigError as err:  # a plug-in adapter's broken TaskSpec must not take the listing down
+            spec, notes[env_id]["TaskSpec (RL info)"] = None, f"error: {err}"
         if spec is not None:
             notes[env_id]["TaskSpec (RL info)"] = spec.summary()
         for name, cls in classes.items():
@@ -366,7 +370,14 @@ add_plugin_commands()
 app.command("tune")(user_errors(tune_command))  # pgbaselines.tune: equal-budget tuning (Optuna)
 
 
+def _warning_line(message: Warning | str, category: type[Warning], *_: object, **__: object) -> str:
+    """A warning on the command line is one line (a rejected plug-in, a library's notice), without
+    the source line Python's default format echoes after it."""
+    return f"warning: {' '.join(str(message).split())}\n"
+
+
 def main() -> None:
+    warnings.formatwarning = _warning_line
     app(prog_name="pgbaselines")
 
 

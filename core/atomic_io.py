@@ -185,6 +185,15 @@ def remove_tree(path: Path) -> None:
     shutil.rmtree(path)
 
 
+def remove_empty_folder(path: Path) -> None:
+    """Remove ``path`` if it is an empty folder (a link is refused); anything in it keeps it."""
+    refuse_links(path)
+    _check_parent()
+    path = Path(path)
+    if path.is_dir() and not any(path.iterdir()):
+        path.rmdir()
+
+
 def remove_file(path: Path) -> None:
     """Remove a file if it is there (a link is refused)."""
     refuse_links(path)

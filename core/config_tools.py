@@ -170,3 +170,16 @@ def comma_items(text: str, flag: str) -> list[str]:
         raise ConfigError(f"{flag}: {text!r} has an empty item (item {items.index('') + 1}); "
                           "give comma-separated values with none empty")
     return items
+
+
+# Experiment names, baseline names and aliases become folder names: one path component of these
+# characters, not starting with a dot (no "..", no "/", no absolute paths, no hidden folders).
+_NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_.+")
+
+
+def check_name(name: Any, key: str) -> str:
+    """A name that is safe as one folder name, else ``ConfigError`` naming ``key``."""
+    if not isinstance(name, str) or not name or name[0] == "." or not set(name) <= _NAME_CHARS or len(name) > 100:
+        raise ConfigError(f"{key}: {name!r} is not a valid name; use 1–100 letters, digits, '-', '_', '.', '+' "
+                          "(not starting with '.')")
+    return name

@@ -22,7 +22,8 @@ from gymnasium.envs.registration import EnvSpec, load_env_creator
 
 from pgbaselines.core.config_tools import ConfigError
 
-from .adapters import adapter_of
+from . import adapters as _adapter_registry
+from .adapters import SUITE_NAMESPACE, adapter_of
 from .base import coerce_config
 from .car_nav import CAR_NAV_ID, CarNavConfig, CarNavEnv
 from .highway_nav import HighwayNavEnv
@@ -39,7 +40,7 @@ __all__ = [
     "suite_env_class", "task_spec_of",
 ]  # fmt: skip
 
-NAMESPACE = "pgbaselines"  # gymnasium namespace of the suite's ids: "pgbaselines/CarNav-v1"
+NAMESPACE = SUITE_NAMESPACE  # gymnasium namespace of the suite's ids: "pgbaselines/CarNav-v1"
 
 
 class SuiteEnv(Protocol):
@@ -81,11 +82,12 @@ def check_env_id(env_id: str) -> EnvSpec | None:
     spec = _registered_spec(env_id) if isinstance(env_id, str) else None
     if spec is not None:
         return spec
-    close = difflib.get_close_matches(str(env_id).rpartition(":")[2], list(gym.registry), n=3)
+    adapted = list(_adapter_registry.adapters())
+    close = difflib.get_close_matches(str(env_id).rpartition(":")[2], [*adapted, *gym.registry], n=3)
     hint = f"did you mean {', '.join(close)}? " if close else ""
-    raise ConfigError(f"unknown env id {env_id!r}; {hint}pgbaselines ids: {', '.join(ENV_IDS)} "
-                      "(any registered gymnasium id is also accepted, and module:EnvId imports the module "
-                      "that registers EnvId, as gymnasium.make does)")
+    raise ConfigError(f"unknown env id {env_id!r}; {hint}pgbaselines ids: {', '.join(ENV_IDS)}; "
+                      f"adapted ids: {', '.join(adapted) or 'none'} (any registered gymnasium id is also accepted, "
+                      "and module:EnvId imports the module that registers EnvId, as gymnasium.make does)")
 
 
 def _registered_spec(env_id: str) -> EnvSpec | None:

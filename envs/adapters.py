@@ -34,11 +34,13 @@ from typing import Any
 import gymnasium as gym
 
 from pgbaselines.core.config_tools import ConfigError
+from pgbaselines.core.errors import one_line
 
 from .base import coerce_config
 from .task_spec import TaskSpec
 
 ENTRY_POINT_GROUP = "pgbaselines.env_adapters"
+SUITE_NAMESPACE = "pgbaselines"  # gymnasium namespace of the suite's own envs (envs/__init__.py)
 BUILTIN: tuple[str, ...] = ("pgbaselines.envs.pointmaze:ADAPTERS",)
 
 
@@ -81,8 +83,20 @@ class EnvAdapter:
         return self.build(self.config(config))
 
     def task_spec(self, config: Mapping[str, Any] | Any | None = None) -> TaskSpec:
+        """``spec_of_config`` of the typed config; a plug-in's that raises or returns something
+        else is one ``ConfigError`` naming the adapter."""
         self.check_available()
-        return self.spec_of_config(self.config(config))
+        typed = self.config(config)
+        try:
+            spec = self.spec_of_config(typed)
+        except ConfigError:
+            raise
+        except Exception as err:
+            raise ConfigError(f"env adapter {self.env_id!r}: spec_of_config failed: {one_line(err)}") from None
+        if not isinstance(spec, TaskSpec):
+            raise ConfigError(f"env adapter {self.env_id!r}: spec_of_config must return a TaskSpec, "
+                              f"got {type(spec).__name__}")
+        return spec
 
 
 def _field_names(adapter: EnvAdapter) -> list[str]:
@@ -100,6 +114,9 @@ def register_adapter(adapter: EnvAdapter, replace: bool = False) -> None:
     unless ``replace``."""
     if not isinstance(adapter, EnvAdapter):
         raise TypeError(f"register_adapter: expected an EnvAdapter, got {type(adapter).__name__}")
+    if adapter.env_id.startswith(f"{SUITE_NAMESPACE}/"):  # the suite's own envs are not adapted
+        raise ConfigError(f"env adapter {adapter.env_id!r}: the {SUITE_NAMESPACE}/ ids are the suite's own envs; "
+                          "give the adapter its own id")
     known = _ADAPTERS.get(adapter.env_id)
     if known is not None and known is not adapter and not replace:
         raise ConfigError(f"env adapter {adapter.env_id!r} is already registered")
@@ -131,13 +148,19 @@ def _ensure_loaded() -> None:
     sources += [(f"{ep.name} = {ep.value}", ep.load) for ep in entry_points(group=ENTRY_POINT_GROUP)]
     for name, load in sources:
         try:
-            for adapter in _adapters_of(load()):
-                if adapter.env_id in _ADAPTERS and _ADAPTERS[adapter.env_id] == adapter:
-                    continue  # the suite's own adapters may also be declared as entry points
-                register_adapter(adapter)
+            found = _adapters_of(load())
         except Exception as err:  # a broken plug-in must not take the suite down
             warnings.warn(f"env adapter entry point {name!r} ({ENTRY_POINT_GROUP}) could not be loaded: "
-                          f"{type(err).__name__}: {err}", stacklevel=2)
+                          f"{one_line(err)}", stacklevel=2)
+            continue
+        for adapter in found:  # one refused adapter (an id the suite owns) does not cost the others
+            if adapter.env_id in _ADAPTERS and _ADAPTERS[adapter.env_id] == adapter:
+                continue  # the suite's own adapters may also be declared as entry points
+            try:
+                register_adapter(adapter)
+            except Exception as err:
+                warnings.warn(f"env adapter {adapter.env_id!r} of entry point {name!r} ({ENTRY_POINT_GROUP}) "
+                              f"not registered: {one_line(err)}", stacklevel=2)
 
 
 def adapters() -> dict[str, EnvAdapter]:

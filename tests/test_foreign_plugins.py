@@ -22,6 +22,7 @@ import tomli_w
 from typer.testing import CliRunner
 
 import pgbaselines.envs.adapters as adapters_module
+from pgbaselines.baselines import Baseline
 from pgbaselines.baselines import registry as registry_module
 from pgbaselines.baselines.base import checked_advantages, checked_diagnostics
 from pgbaselines.cli import app
@@ -403,3 +404,146 @@ def test_skipped_commands_name_why(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     assert "warning: command 'unbuildable' of ext_cmds_pkg2:unbuildable not loaded" in err, err
     assert "warning: command 'not-callable' of ext_cmds_pkg2:NOT_CALLABLE not loaded" in err, err
     sys.modules.pop("ext_cmds_pkg2", None)
+
+
+# ---- envs that break gymnasium's API or whose TaskSpec does not fit --------------------------------------------
+class BadApiEnv(gym.Env):
+    """A Box env of "another package" that breaks gymnasium's API in the way ``mode`` names."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def __init__(self, mode: str) -> None:
+        self.mode = mode
+
+    def reset(self, *, seed=None, options=None):
+        obs = np.zeros(5 if self.mode == "wrong shape" else 4, np.float32)
+        return obs if self.mode == "old reset" else (obs, {})
+
+    def step(self, action):
+        obs = np.zeros(4, np.float32)
+        return (obs, 0.0, False, {}) if self.mode == "old step" else (obs, 0.0, False, False, {})
+
+
+BAD_API = {
+    "old reset": "reset must return (observation, info dict)",
+    "wrong shape": "reset's observation has shape (5,), its observation space Box(",
+    "old step": "step returns (observation, reward, terminated, truncated, info dict)",  # gymnasium's wrapper raises
+}
+
+
+@pytest.mark.parametrize("mode", sorted(BAD_API))
+def test_an_env_that_breaks_the_gymnasium_api_is_refused_before_any_trial(mode, tmp_path):
+    env_id = f"foreign/BadApi{mode.title().replace(' ', '')}-v0"
+    gym.register(env_id, entry_point=BadApiEnv, kwargs={"mode": mode}, max_episode_steps=5)
+    try:
+        line = _one_line_error(["run", _experiment(tmp_path, envs=[env_id]), "--out", str(tmp_path / "run")])
+    finally:
+        gym.registry.pop(env_id, None)
+    assert f"env '{env_id}'" in line and BAD_API[mode] in line, line
+    assert not (tmp_path / "run").exists()
+
+
+def _point_spec(env_id: str, **change: object) -> object:
+    from pgbaselines.envs.task_spec import Box, Disc, StartRegion, StateComponent, TaskSpec
+
+    fields = dict(env_id=env_id, robot_type="point_mass",
+                  state_components=tuple(StateComponent(n, i, u) for i, (n, u) in
+                                         enumerate((("x", "m"), ("y", "m"), ("v_x", "m/s"), ("v_y", "m/s")))),
+                  position_names=("x", "y"), map_bounds=((-2.0, 2.0), (-2.0, 2.0)),
+                  obstacles=(Box((0.0, 0.0), (0.3, 0.3)),), collision_margin=0.1, collision_shape="round",
+                  start=StartRegion((-1.5, -1.5), (0.1, 0.1)), goal=Disc((1.5, 1.5), 0.3), goal_reward=1.0,
+                  collision_reward=0.0, n_rays=0, observation_size=4)
+    return TaskSpec(**{**fields, **change})
+
+
+class SpecEnv(BadApiEnv):
+    def __init__(self, spec: object) -> None:
+        super().__init__("fine")
+        self.task_spec = spec
+
+
+ADAPTER_SPECS = {  # what the built env carries, what spec_of_config says, the line's words
+    "built and declared differ": ({"goal": "moved"}, {}, "differs from its adapter's spec_of_config(config) in goal"),
+    "observation size": ({"observation_size": 6}, {"observation_size": 6}, "observation_size 6, the observation "
+                                                                           "space has 4 entries"),
+    "index outside": ({"observation_size": 0, "n_rays": 2}, {"observation_size": 0, "n_rays": 2},
+                      "TaskSpec indices last ray@5 are outside its observation of 4 entries"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(ADAPTER_SPECS))
+def test_an_adapted_envs_task_spec_that_does_not_fit_is_refused_in_one_line(case, monkeypatch, tmp_path):
+    from pgbaselines.envs.task_spec import Disc
+
+    built, declared, words = ADAPTER_SPECS[case]
+    env_id = "foreign/Spec-v0"
+    built = {k: (Disc((-1.0, -1.0), 0.3) if v == "moved" else v) for k, v in built.items()}
+    monkeypatch.setattr(adapters_module, "_ADAPTERS", dict(adapters_module.adapters()))
+    register_adapter(EnvAdapter(env_id, "an adapter whose TaskSpec does not fit", NoKnobs,
+                                lambda cfg: SpecEnv(_point_spec(env_id, **built)),
+                                lambda cfg: _point_spec(env_id, **declared)))
+    line = _one_line_error(["run", _experiment(tmp_path, envs=[env_id]), "--out", str(tmp_path / "r")])
+    assert f"env '{env_id}'" in line and words in line, line
+    assert not (tmp_path / "r").exists()
+
+
+def test_an_adapter_cannot_take_a_suite_id_and_a_refused_one_costs_no_other(monkeypatch):
+    own = EnvAdapter("pgbaselines/CarNav-v1", "HIJACKED", NoKnobs, _adapter_build, lambda cfg: None)
+    with pytest.raises(ValueError, match="the pgbaselines/ ids are the suite's own envs"):
+        register_adapter(own)
+    fine = EnvAdapter("foreign/Fine-v0", "a fine adapter", NoKnobs, _adapter_build, lambda cfg: None)
+    point = importlib.metadata.EntryPoint(name="two", value="x:y", group=adapters_module.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(point.__class__, "load", lambda self: [own, fine])
+    monkeypatch.setattr(adapters_module, "entry_points", lambda group: [point])
+    monkeypatch.setattr(adapters_module, "_ADAPTERS", {})
+    monkeypatch.setattr(adapters_module, "_LOADED", False)
+    with pytest.warns(UserWarning, match="'pgbaselines/CarNav-v1' of entry point 'two = x:y'.*not registered"):
+        known = adapters_module.adapters()
+    assert "foreign/Fine-v0" in known and "pgbaselines/CarNav-v1" not in known
+
+
+def test_an_adapter_whose_task_spec_raises_is_one_line_and_list_keeps_working(monkeypatch):
+    def broken_spec(cfg: NoKnobs) -> object:
+        raise KeyError("maze map")
+
+    monkeypatch.setattr(adapters_module, "_ADAPTERS", dict(adapters_module.adapters()))
+    register_adapter(EnvAdapter("foreign/BadSpec-v0", "spec raises", NoKnobs, _adapter_build, broken_spec))
+    with pytest.raises(ValueError, match="env adapter 'foreign/BadSpec-v0': spec_of_config failed: KeyError"):
+        adapters_module.adapter_of("foreign/BadSpec-v0").task_spec()
+    listing = CliRunner().invoke(app, ["list", "--json"])
+    assert listing.exit_code == 0, listing.output
+    import json
+
+    notes = json.loads(listing.output)["env_notes"]
+    assert notes["foreign/BadSpec-v0"]["TaskSpec (RL info)"].startswith("error: env adapter 'foreign/BadSpec-v0'")
+    assert notes["pgbaselines/CarNav-v1"]["TaskSpec (RL info)"].startswith("car;")
+
+
+def test_a_baseline_name_that_is_not_one_folder_name_is_refused():
+    class Escape(Baseline):
+        pass
+
+    for name in ("../escape", "sub/dir", ".hidden"):
+        with pytest.raises(ValueError, match="is not a valid name"):
+            registry_module.register_baseline(name)(Escape)
+
+
+def test_the_v_oc_coverage_probe_runs_on_an_adapter_only_id(monkeypatch):
+    from pgbaselines.baselines.oc.coverage import probe_states
+
+    env_id = "foreign/Probe-v0"
+    spec = _point_spec(env_id)
+    monkeypatch.setattr(adapters_module, "_ADAPTERS", dict(adapters_module.adapters()))
+    register_adapter(EnvAdapter(env_id, "an adapted env gymnasium does not know", NoKnobs,
+                                lambda cfg: gym.wrappers.TimeLimit(SpecEnv(spec), 5), lambda cfg: spec))
+    assert env_id not in gym.registry
+    states = probe_states(spec, (0, 1), episodes=2, sigma=1.0)
+    assert states is not None and states.shape == (2 * 5, 2)  # reset + 4 non-final steps, per episode
+
+
+def test_a_warning_on_the_command_line_is_one_line():
+    from pgbaselines.cli import _warning_line
+
+    text = _warning_line(UserWarning("entry point x\n  not loaded"), UserWarning, "f.py", 3, "_discover()")
+    assert text == "warning: entry point x not loaded\n"

@@ -24,15 +24,17 @@ PROBE_SEED = 200_000  # the random-policy probe's episode seeds: PROBE_SEED + j
 def probe_states(task: TaskSpec, obs_indices: tuple[int, ...], episodes: int, sigma: float,
                  seed: int = PROBE_SEED) -> np.ndarray | None:
     """OC states (N, len(obs_indices)) visited by ``episodes`` episodes of the N(0, σ²) policy
-    (actions clipped to [−1, 1]), or None when ``task.env_id`` is not a registered env or its
-    default TaskSpec is not ``task``."""
-    import gymnasium as gym
-
+    (actions clipped to [−1, 1]), or None when ``task.env_id`` is neither a registered env nor an
+    adapted one (``envs/adapters.py``) or its default TaskSpec is not ``task``."""
+    from pgbaselines.core.config_tools import ConfigError
     from pgbaselines.envs import make_env, task_spec_of
 
-    if episodes <= 0 or task.env_id not in gym.envs.registry:
+    if episodes <= 0:
         return None
-    env = make_env(task.env_id)
+    try:
+        env = make_env(task.env_id)
+    except ConfigError:  # an unknown id: a hand-made TaskSpec of no env
+        return None
     try:
         if task_spec_of(env) != task:
             return None

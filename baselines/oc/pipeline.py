@@ -99,8 +99,8 @@ def acceptance_inputs(ds: Dataset, task: TaskSpec, choice: ModelChoice, feats: A
     note = ""
     if probe is None:
         note = ("coverage_episodes = 0" if cfg.dataset.coverage_episodes == 0 else
-                f"{task.env_id} is not a registered env or its default config has another TaskSpec: "
-                "no probe of this task")
+                f"{task.env_id} is neither a registered nor an adapted env, or its default config has another "
+                "TaskSpec: no probe of this task")
     return {"label_spread": float(np.std(ds.values[free])) if free.any() else 0.0, "probe": probe,
             "support": support_box(ds, task, choice.model.state_names, feats, cfg.fit), "probe_note": note}
 

@@ -190,6 +190,25 @@ def excluded_lines(run: RunData) -> list[str]:
 
 
 # ---- per env ------------------------------------------------------------------------------------
+OUTCOME_RATES = ("success_rate", "trap_rate", "collision_rate", "timeout_rate")
+UNFLAGGED_TOLERANCE = 0.005  # float rounding of four means of per-trial rates
+
+
+def _unflagged_lines(cells: list[CellSummary]) -> list[str]:
+    """A note where the four outcome rates of a cell do not add up to 1: its episodes ended (an
+    env's own termination) with none of the outcome flags set, e.g. a plug-in env whose adapter
+    does not write them (``envs/outcomes.py``), so no column above counts them."""
+    shares = {c.baseline: 1.0 - sum(c.mean[m].value for m in OUTCOME_RATES if c.mean.get(m) is not None)
+              for c in cells if c.n_trials and all(c.mean.get(m) is not None for m in OUTCOME_RATES)}
+    shown = [f"**{b}** {share:.2f}" for b, share in shares.items() if share > UNFLAGGED_TOLERANCE]
+    if not shown:
+        return []
+    return ["Outcome flags missing: a share of the evaluation episodes ended with no outcome flag "
+            "(success, trap, collision, timeout) and is counted in none of those columns: "
+            + ", ".join(shown) + ". The env terminates episodes the suite cannot classify; an adapted env's "
+            "`info` should carry the flags of `envs/outcomes.py`.", ""]
+
+
 def env_lines(env: str, cells: list[CellSummary], figures: list[FigureResult],
               diagnostics: pd.DataFrame | None = None, own: Mapping[str, Mapping[str, str]] | None = None,
               variance: pd.DataFrame | None = None) -> list[str]:
@@ -208,6 +227,7 @@ def env_lines(env: str, cells: list[CellSummary], figures: list[FigureResult],
               "the final return is the evaluation's, the training return is the mean over the last "
               f"{FINAL_WINDOW} iterations' rollout episodes.", ""]
     lines += markdown_table(header, rows)
+    lines += _unflagged_lines(cells)
     if task_spec_of(env) is None:  # an env the suite knows no goal, trap or obstacle of
         lines += [f"`{env}` has no TaskSpec: success, trap and collision count only the env's own "
                   "`is_success` / `is_trap` / `is_collision` flags in each episode's final info (0 for an env "

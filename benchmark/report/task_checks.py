@@ -8,6 +8,7 @@ from typing import Any
 
 import pandas as pd
 
+from pgbaselines.core.errors import one_line
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES, WALL_CONTACT_KEY, WALL_CONTACT_STEPS_KEY
 from pgbaselines.report.load import RunData
 from pgbaselines.report.numbers import significant
@@ -25,7 +26,11 @@ def probe_rows(run: RunData, episodes: int = PROBE_EPISODES) -> list[dict[str, A
     exp = experiment_from_document(run.document)
     rows = []
     for env in run.envs:
-        rates = random_policy_outcomes(probe_trial(exp, env, baseline="vpi"), episodes)
+        try:
+            rates = random_policy_outcomes(probe_trial(exp, env, baseline="vpi"), episodes)
+        except Exception as err:  # an env that cannot be built or reset now (a plug-in's): the rest is reported
+            rows.append({"env": env, "episodes": 0, "error": one_line(err)})
+            continue
         rows.append({"env": env, "episodes": episodes, **{k: rates[k] for k in OUTCOMES}, "return": rates["return"],
                      **{k: rates[k] for k in CONTACTS if k in rates}})  # wall contacts: PointMaze only
     return rows
@@ -59,6 +64,10 @@ def task_check_lines(run: RunData, probes: list[dict[str, Any]],
     for env in run.envs:
         lines: list[str] = []
         for p in (p for p in probes if p["env"] == env):
+            if "error" in p:
+                lines += ["### What exploration finds: the initial policy", "",
+                          f"Not measured: the env could not run the probe ({p['error']}).", ""]
+                continue
             lines += ["### What exploration finds: the initial policy", "",
                       f"The untrained policy of this experiment (same network, initial log σ and observation "
                       f"normalisation), stochastic, over {p['episodes']} episodes: "

@@ -25,10 +25,12 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from pgbaselines.baselines import Baseline
-from pgbaselines.core.atomic_io import output_root, remove_tree
+from pgbaselines.core.atomic_io import output_root, remove_empty_folder, remove_tree
 from pgbaselines.core.config_tools import ConfigError
+from pgbaselines.core.errors import one_line
 from pgbaselines.run.config import Experiment, TrialConfig
 from pgbaselines.run.deadline import Deadline
+from pgbaselines.run.env_contract import check_api, check_task_spec
 from pgbaselines.run.execute import execute_unit, work_units, worker_init
 from pgbaselines.run.out_folders import refuse_foreign, refuse_nested
 from pgbaselines.run.processes import terminate_pool, workers_ignore_sigint
@@ -128,16 +130,26 @@ def check_requirements(trials: list[TrialConfig]) -> None:
 
 
 def _env_spaces(trial: TrialConfig, make_env: Callable[..., Any], task_spec_of: Callable[[Any], Any]) -> tuple:
-    """(observation space, action space, TaskSpec) of one env built from the trial's config; an
-    env that cannot be built (a plug-in's) is one ``ConfigError`` line naming it."""
+    """(observation space, action space, TaskSpec) of one env built from the trial's config, its
+    API and TaskSpec checked (``env_contract``); an env that cannot be built or breaks the
+    contract (a plug-in's) is one ``ConfigError`` line naming it."""
+    from pgbaselines.envs.adapters import adapter_of
+
     try:
         env = make_env(trial.env_id, trial.env_config)
     except ConfigError:
         raise
     except Exception as err:
-        raise ConfigError(f"env {trial.env_id!r} cannot be built: {_one_line(err)}") from None
+        raise ConfigError(f"env {trial.env_id!r} cannot be built: {one_line(err)}") from None
     try:
-        return env.observation_space, env.action_space, task_spec_of(env)
+        spec = task_spec_of(env)
+        if _space_problem(trial.env_id, "observation", env.observation_space) is None:
+            check_api(trial.env_id, env)  # a Dict observation is refused by the caller, in its own words
+        if spec is not None:
+            adapter = adapter_of(trial.env_id)
+            declared = None if adapter is None else adapter.task_spec(trial.env_config)
+            check_task_spec(trial.env_id, spec, env.observation_space, declared)
+        return env.observation_space, env.action_space, spec
     finally:
         env.close()
 
@@ -151,12 +163,7 @@ def _check_constructible(trial: TrialConfig, cls: type[Baseline]) -> None:
         raise
     except Exception as err:
         raise ConfigError(f"baseline {trial.baseline!r} ({cls.__module__}.{cls.__qualname__}) cannot be built "
-                          f"from its config: {_one_line(err)}") from None
-
-
-def _one_line(err: BaseException) -> str:
-    text = " ".join(f"{type(err).__name__}: {err}".split())
-    return text if len(text) <= 300 else text[:297] + "…"
+                          f"from its config: {one_line(err)}") from None
 
 
 def default_workers() -> int:
@@ -314,8 +321,8 @@ def run_experiment(
             return _run_locked(experiment, run_dir, workers, backend, address, force, command, console,
                                max_cell_seeds, Deadline(stop_after))
     except ConfigError:
-        if fresh and run_dir.is_dir() and not any(run_dir.iterdir()):
-            run_dir.rmdir()  # refused before anything was written: no empty folder left behind
+        if fresh:
+            remove_empty_folder(run_dir)  # refused before anything was written: no empty folder left behind
         raise
 
 

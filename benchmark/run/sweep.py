@@ -26,9 +26,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from pgbaselines.core.config_tools import ConfigError, build_config, doc_field
+from pgbaselines.core.config_tools import ConfigError, build_config, check_name, doc_field
 from pgbaselines.run.cells import PPO_KEY
-from pgbaselines.run.trial_config import ALIAS_KEY, PPOConfig, check_name, registered_baseline, without_alias
+from pgbaselines.run.trial_config import ALIAS_KEY, PPOConfig, registered_baseline, without_alias
 
 SWEEP_KEY = "sweep"  # [sweep]: one-at-a-time variants of the grid's baselines
 # An ``Experiment`` of ``pgbaselines.run.config``, which builds experiments (and calls this module

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from pgbaselines.core.config_tools import ConfigError, build_config, config_to_dict, doc_field
+from pgbaselines.core.config_tools import check_name as check_name  # re-exported: run.config and its callers
 from pgbaselines.envs.seeding import ENV_SEEDING_SCHEMES
 from pgbaselines.run.json_files import content_digest
 
@@ -275,16 +276,3 @@ def registered_baseline(name: str, section: Mapping[str, Any]) -> type:
             f"known baselines: {', '.join(available_baselines())}"
         )
     return get_baseline_class(target)
-
-
-# Experiment names and baseline aliases become folder names: one path component of these
-# characters, not starting with a dot (no "..", no "/", no absolute paths, no hidden folders).
-_NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_.+")
-
-
-def check_name(name: Any, key: str) -> str:
-    """A name that is safe as one folder name, else ``ConfigError`` naming ``key``."""
-    if not isinstance(name, str) or not name or name[0] == "." or not set(name) <= _NAME_CHARS or len(name) > 100:
-        raise ConfigError(f"{key}: {name!r} is not a valid name; use 1–100 letters, digits, '-', '_', '.', '+' "
-                          "(not starting with '.')")
-    return name

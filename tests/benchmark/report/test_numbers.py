@@ -64,3 +64,4 @@ def test_an_interval_shares_its_decimals(triple, metric, text):
 ])
 def test_significant_digits_of_any_scale(x, text):
     assert significant(x) == text
+

@@ -311,3 +311,19 @@ def test_report_names_no_machine_path_in_its_command_lines(run_dir: Path, tmp_pa
     text = write_report(copy, reps=REPS).read_text()
     assert "pgbaselines run tiny --out RUN --set tuned=RUN/../tune/tuned.toml    # started" in text
     assert str(tmp_path) not in text and "/usr/local" not in text
+
+
+def test_a_cell_whose_outcome_rates_do_not_add_up_to_one_gets_a_note():
+    from types import SimpleNamespace
+
+    from pgbaselines.report.markdown import _unflagged_lines
+
+    def cell(baseline: str, *rates: float) -> SimpleNamespace:
+        names = ("success_rate", "trap_rate", "collision_rate", "timeout_rate")
+        return SimpleNamespace(baseline=baseline, n_trials=3,
+                               mean={m: SimpleNamespace(value=r) for m, r in zip(names, rates, strict=True)})
+
+    flagged = [cell("vpi", 0.25, 0.0, 0.25, 0.5), cell("oc", 0.5, 0.0, 0.0, 0.5 - 1e-9)]
+    assert _unflagged_lines(flagged) == []  # rounding is not a missing flag
+    lines = _unflagged_lines([*flagged, cell("zero", 0.0, 0.0, 0.0, 0.38)])
+    assert len(lines) == 2 and "no outcome flag" in lines[0] and "**zero** 0.62" in lines[0] and "vpi" not in lines[0]

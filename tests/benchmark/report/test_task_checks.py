@@ -21,3 +21,20 @@ def test_the_probe_line_gives_the_wall_contacts_only_where_the_env_counts_them()
     assert "timeout 0.750 (mean return 0.2)." in car and "wall" not in car
     frame = task_checks_frame(probes, [])
     assert frame["wall_contact"].tolist()[0] == 0.375 and frame["wall_contact"].isna().tolist() == [False, True]
+
+
+def test_a_probe_that_fails_is_a_line_of_its_env_not_a_crash(monkeypatch):
+    from pgbaselines.report import task_checks
+
+    run = SimpleNamespace(envs=["A-v0"], document={})
+    monkeypatch.setattr("pgbaselines.run.config.experiment_from_document", lambda doc: None)
+    monkeypatch.setattr("pgbaselines.run.probe.probe_trial", lambda exp, env, baseline: None)
+
+    def fails(trial, episodes):
+        raise ValueError("too many values to unpack (expected 2)")
+
+    monkeypatch.setattr("pgbaselines.run.probe.random_policy_outcomes", fails)
+    rows = task_checks.probe_rows(run, episodes=3)
+    assert rows == [{"env": "A-v0", "episodes": 0, "error": "ValueError: too many values to unpack (expected 2)"}]
+    lines = task_checks.task_check_lines(run, rows, [])["A-v0"]
+    assert "Not measured: the env could not run the probe (ValueError: too many values to unpack" in "\n".join(lines)
