@@ -300,9 +300,11 @@ def show_env_command(
     if random_episodes is not None:
         from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
         from pgbaselines.run.probe import CONTACTS, OUTCOMES, probe_trial, random_policy_outcomes  # lazy: torch on use
+        from pgbaselines.run.runner import check_requirements  # lazy: torch, SB3
 
         exp = load_experiment(experiment)
         trial = probe_trial(exp, env_id)
+        check_requirements([trial])  # spaces the policy takes, gymnasium's API: one line, as for `run`
         rates = random_policy_outcomes(trial, random_episodes)
         if as_json:
             print(json.dumps({"env_id": env_id, "experiment": exp.name, **rates}))

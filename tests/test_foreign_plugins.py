@@ -547,3 +547,8 @@ def test_a_warning_on_the_command_line_is_one_line():
 
     text = _warning_line(UserWarning("entry point x\n  not loaded"), UserWarning, "f.py", 3, "_discover()")
     assert text == "warning: entry point x not loaded\n"
+
+
+def test_show_env_random_episodes_refuses_what_run_refuses_in_one_line(foreign_envs):
+    line = _one_line_error(["show-env", "foreign/DictObs-v0", "--random-episodes", "3"])
+    assert "observation space Dict(" in line and "flatten it" in line, line

@@ -213,7 +213,8 @@ def compare_rows(ref: Side, other: Side) -> list[dict[str, Any]]:
                 "std_side": float(xb.std(ddof=1)),
                 "difference": float(xb.mean() - xa.mean()), "ci_low": low, "ci_high": high,
                 "poi": poi.value, "poi_ci_low": poi.low, "poi_ci_high": poi.high,
-                "welch_p": float(welch.pvalue) if np.isfinite(welch.pvalue) else float("nan"),
+                # two constant sides: Welch's t is ±inf and scipy's p 0 whatever n is; no test, "–"
+                "welch_p": float(welch.pvalue) if np.isfinite(welch.statistic) else float("nan"),
                 "mannwhitney_p": float(mwu.pvalue),
             })
     return rows

@@ -48,6 +48,16 @@ def test_difference_interval_and_tests(tmp_path: Path) -> None:
     assert (again / "compare.csv").read_bytes() == (tmp_path / "out" / "compare.csv").read_bytes()  # seeded
 
 
+def test_two_constant_sides_have_no_welch_p(tmp_path: Path) -> None:
+    """Both sides constant (all-or-nothing seeds that all agree): Welch's t is infinite and scipy's
+    p 0 at any n; the row says "no test" instead of "significant"."""
+    a = _report(tmp_path / "a", [0.0, 0.0])
+    b = _report(tmp_path / "b", [1.0, 1.0])
+    write_comparison([a, b], tmp_path / "out", ["a", "b"])
+    row = pd.read_csv(tmp_path / "out" / "compare.csv").query("metric == 'success_rate'").iloc[0]
+    assert pd.isna(row["welch_p"]) and 0.0 < row["mannwhitney_p"] < 1.0
+
+
 @pytest.mark.parametrize(("damage", "message"), [
     (lambda f: (f / "trials.csv").write_text("a,b\n1,2\n"), "lacks column(s) env, baseline, seed"),
     (lambda f: (f / "trials.csv").unlink(), "neither a run folder (experiment.toml) nor a report folder"),
