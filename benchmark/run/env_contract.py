@@ -27,29 +27,29 @@ def _fits(space: Any, obs: Any) -> bool:
     return np.shape(obs) == tuple(shape)
 
 
+# gymnasium ≥ 1.0: what each call returns, as text and as a tuple length (observation first, info dict last)
+_RETURNS = {"reset": ("(observation, info dict)", 2), "step": ("(observation, reward, terminated, truncated, "
+                                                                "info dict)", 5)}
+
+
 def check_api(env_id: str, env: Any) -> None:
     """One seeded ``reset`` and one ``step`` of a sampled action, checked against gymnasium's API."""
+    _checked_call(env_id, env, "reset", lambda: env.reset(seed=CHECK_SEED))
+    _checked_call(env_id, env, "step", lambda: env.step(env.action_space.sample()))
+
+
+def _checked_call(env_id: str, env: Any, name: str, call: Any) -> None:
+    returns, size = _RETURNS[name]
     try:
-        out = env.reset(seed=CHECK_SEED)
+        out = call()
     except Exception as err:
-        raise ConfigError(f"env {env_id!r}: reset(seed=...) raised {one_line(err)} (gymnasium ≥ 1.0: reset "
-                          "returns (observation, info dict))") from None
-    if not (isinstance(out, tuple) and len(out) == 2 and isinstance(out[1], dict)):
-        raise ConfigError(f"env {env_id!r}: reset must return (observation, info dict) as gymnasium ≥ 1.0 does, "
+        raise ConfigError(f"env {env_id!r}: {name} raised {one_line(err)} (gymnasium ≥ 1.0: {name} returns "
+                          f"{returns})") from None
+    if not (isinstance(out, tuple) and len(out) == size and isinstance(out[-1], dict)):
+        raise ConfigError(f"env {env_id!r}: {name} must return {returns} as gymnasium ≥ 1.0 does, "
                           f"got {_shape_of(out)}")
     if not _fits(env.observation_space, out[0]):
-        raise ConfigError(f"env {env_id!r}: reset's observation has shape {np.shape(out[0])}, "
-                          f"its observation space {env.observation_space}")
-    try:
-        step = env.step(env.action_space.sample())
-    except Exception as err:
-        raise ConfigError(f"env {env_id!r}: step(action) raised {one_line(err)} (gymnasium ≥ 1.0: step returns "
-                          "(observation, reward, terminated, truncated, info dict))") from None
-    if not (isinstance(step, tuple) and len(step) == 5 and isinstance(step[4], dict)):
-        raise ConfigError(f"env {env_id!r}: step must return (observation, reward, terminated, truncated, "
-                          f"info dict) as gymnasium ≥ 1.0 does, got {_shape_of(step)}")
-    if not _fits(env.observation_space, step[0]):
-        raise ConfigError(f"env {env_id!r}: step's observation has shape {np.shape(step[0])}, "
+        raise ConfigError(f"env {env_id!r}: {name}'s observation has shape {np.shape(out[0])}, "
                           f"its observation space {env.observation_space}")
 
 
