@@ -433,6 +433,7 @@ BAD_API = {
 
 
 @pytest.mark.parametrize("mode", sorted(BAD_API))
+@pytest.mark.filterwarnings("ignore:.*WARN:")  # gymnasium's env checker sees the same breakage first
 def test_an_env_that_breaks_the_gymnasium_api_is_refused_before_any_trial(mode, tmp_path):
     env_id = f"foreign/BadApi{mode.title().replace(' ', '')}-v0"
     gym.register(env_id, entry_point=BadApiEnv, kwargs={"mode": mode}, max_episode_steps=5)
