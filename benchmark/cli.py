@@ -226,6 +226,8 @@ def compare_command(
     for folder in folders:
         if not folder.is_dir():
             raise ConfigError(f"{folder} is not a folder; give run folders (`pgbaselines run`) or report folders")
+    if label and (label_a is not None or label_b is not None):
+        raise ConfigError("give the labels either as --label (one per folder) or as --label-a/--label-b, not both")
     labels = list(label or [chr(ord("A") + i) if i < 26 else f"F{i}" for i in range(len(folders))])
     for i, given in ((0, label_a), (1, label_b)):
         if given is not None and i < len(labels):
@@ -254,12 +256,13 @@ def calibrate_command(
     from pgbaselines.run.deadline import parse_duration
     from pgbaselines.run.runner import checked_workers  # lazy: torch and stable-baselines3
     from pgbaselines.run.store import git_revision  # lazy: the run store, 0.4 s
-    from pgbaselines.tools.calibration import calibrate, load_plan, write_calibration_report  # lazy: 0.3 s
+    from pgbaselines.tools.calibration import calibrate, check_outputs, load_plan, write_calibration_report
 
     n_workers = checked_workers(workers)
     budget = None if stop_after is None else parse_duration(stop_after)
     p = load_plan(plan)
     names = comma_items(only, "--only") if only else None
+    check_outputs(p, out, report)  # before the probes and the training: a bad folder fails at once
     with output_root(out, *([report] if report else [])):  # no write below them goes through a link
         done = calibrate(p, out, n_workers, names, train=not probe_only, stop_after=budget)
         rows = done.rows

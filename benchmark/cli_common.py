@@ -3,6 +3,7 @@ handling of user errors (exit code 2) and the table printer of the benchmarks.""
 
 from __future__ import annotations
 
+import errno
 import functools
 import sys
 from collections.abc import Callable
@@ -16,7 +17,7 @@ from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.processes import INTERRUPTED, sigterm_interrupts
 
 F = TypeVar("F", bound=Callable[..., Any])
-out_console = Console(width=None if sys.stdout.isatty() else 200)
+out_console = Console(width=None if sys.stdout is not None and sys.stdout.isatty() else 200)  # None: stdout closed
 
 
 def user_errors(fn: F, plugin: str | None = None) -> F:
@@ -48,6 +49,11 @@ def user_errors(fn: F, plugin: str | None = None) -> F:
             why = _PATH_PROBLEMS.get(type(err), "")
             print(f"error: cannot use {err.filename or err}: {err.strerror or err}{why}", file=sys.stderr)
             raise typer.Exit(2) from None
+        except OSError as err:  # the machine refuses (read-only file system, disk full, a mount point)
+            where = err.filename or "the output"
+            why = _ERRNO_PROBLEMS.get(err.errno or 0, "")
+            print(f"error: cannot write {where}: {err.strerror or err}{why}", file=sys.stderr)
+            raise typer.Exit(2) from None
 
     return wrapper  # type: ignore[return-value]
 
@@ -61,10 +67,18 @@ _PATH_PROBLEMS = {
 }
 
 
+_ERRNO_PROBLEMS = {
+    errno.EROFS: " (a read-only file system; give a folder you can write)",
+    errno.ENOSPC: " (the disk is full; free space or give a folder on another disk)",
+    errno.EDQUOT: " (the disk quota is used up; free space or give a folder on another disk)",
+    errno.EBUSY: " (a mount point or a folder in use cannot be replaced; give a folder inside it)",
+}
+
+
 # What a command may raise on purpose: its exit code, click's usage errors, and the user errors
 # ``user_errors`` turns into one line itself.
 _PASSED_ON = (typer.Exit, typer.Abort, KeyboardInterrupt, ConfigError, FileNotFoundError, NotADirectoryError,
-              FileExistsError, IsADirectoryError, PermissionError,
+              FileExistsError, IsADirectoryError, PermissionError, OSError,
               next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException"))
 
 

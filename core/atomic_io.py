@@ -86,6 +86,22 @@ def make_folder(path: Path) -> Path:
     return Path(path)
 
 
+def check_folder_target(path: Path, flag: str = "--out") -> None:
+    """Refuse, before any work, a ``path`` that cannot become a folder of ours: a file there or
+    on the way, or a nearest existing folder that is not writable (a long command fails at once,
+    not after its work). Creates nothing."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{flag} {path} is a file; give a folder path")
+    existing = path
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ConfigError(f"{flag} {path}: {existing} is a file, not a folder; give a folder path")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigError(f"{flag} {path}: {existing} is not writable; give a folder you can write")
+
+
 # ---- workers that die with their parent -----------------------------------------------------
 def exit_with_parent(parent_pid: int) -> None:
     """Call first in a worker process started by ``parent_pid``: the worker ends when the parent

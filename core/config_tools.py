@@ -84,6 +84,10 @@ def build_config(cls: type[T], values: Mapping[str, Any] | None = None, where: s
         raise ConfigError(
             f"unknown key {prefix + unknown[0]!r}; valid keys: {', '.join(sorted(fields)) or '(none)'}"
         )
+    required = [name for name, f in fields.items() if f.init and f.default is dataclasses.MISSING
+                and f.default_factory is dataclasses.MISSING and name not in values]
+    if required:  # not Python's "__init__() missing 2 required positional arguments"
+        raise ConfigError(f"{where or cls.__name__}: missing required key(s) {', '.join(prefix + k for k in required)}")
     checked = {k: check_field_value(f"{prefix}{k}", v, hints[k]) for k, v in values.items()}
     try:
         return cls(**checked)

@@ -97,6 +97,32 @@ def _run_folder_file(name: str, content: bytes) -> Callable[[Path, Path], list[s
     return setup
 
 
+def _edited_experiment(line: str) -> Callable[[Path, Path], list[str]]:
+    def setup(tmp: Path, finished: Path) -> list[str]:
+        run_dir = _run_copy(tmp, finished)
+        toml = run_dir / "experiment.toml"
+        toml.write_text(line + "\n" + toml.read_text())
+        return ["report", str(run_dir)]
+
+    return setup
+
+
+def _tune_folder(toml: bytes | None) -> Callable[[Path, Path], list[str]]:
+    """A tuning folder of tune-quick (``toml`` None: its own experiment.toml) with a garbage study
+    database, or with the experiment.toml ``toml``."""
+    def setup(tmp: Path, finished: Path) -> list[str]:
+        from pgbaselines.run.config import load_experiment
+
+        folder = tmp / "tuning"
+        folder.mkdir()
+        (folder / "studies.db").write_bytes(b"not a database" * 100)
+        (folder / "experiment.toml").write_bytes(toml if toml is not None else
+                                                  tomli_w.dumps(dict(load_experiment("tune-quick").raw)).encode())
+        return ["tune", "tune-quick", "--out", str(folder)]
+
+    return setup
+
+
 def _other_program(tmp: Path, finished: Path) -> list[str]:
     folder = tmp / "theirs"
     folder.mkdir()
@@ -193,6 +219,10 @@ CASES: dict[str, tuple[Callable[[Path, Path], list[str]], str]] = {
                                   "is a folder of other files (notes.txt) and not a run folder"),
     "tune out holds other files": (lambda t, f: ["tune", "tune-quick", "--out", str(_theirs(t))],
                                    "is a folder of other files (notes.txt)"),
+    "tune out is a run folder": (lambda t, f: ["tune", "tune-quick", "--out", str(_run_copy(t, f))],
+                                 "holds a run folder, not a tuning (no study database)"),
+    "tune out experiment.toml damaged": (_tune_folder(b"name = [\n"), "holds a damaged experiment.toml"),
+    "tune out studies.db damaged": (_tune_folder(None), "studies.db cannot be opened as the tuning's study database"),
     "report out inside a trial folder": (lambda t, f: ["report", str(run := _run_copy(t, f)), "--out",
                                                        str(run / "CarNav-v1" / "vpi" / "seed-0" / "r")],
                                          "lies inside the trials of"),
@@ -206,6 +236,15 @@ CASES: dict[str, tuple[Callable[[Path, Path], list[str]], str]] = {
     "report experiment.toml binary": (_run_folder_file("experiment.toml", b"\xff\xfe\0"), "is damaged"),
     "report experiment.toml nested": (_run_folder_file("experiment.toml", f"x = {NESTED}".encode()), "is damaged"),
     "report folder of another program": (_other_program, "unknown experiment key"),
+    "report bootstrap_reps edited huge": (_edited_experiment("bootstrap_reps = 1000000000000"),
+                                          "bootstrap_reps must be an integer in [100, 10000000]"),
+    # calibrate: where it writes, checked before any probe
+    "calibrate out of another program": (lambda t, f: ["calibrate", "--out", str(_theirs(t)), "--probe-only"],
+                                         "which are not candidates of 'paper-tasks'"),
+    "calibrate report in a run folder": (lambda t, f: ["calibrate", "--out", str(t / "c"), "--probe-only",
+                                                       "--report", str(f)], "not a calibration report"),
+    "calibrate report is a file": (lambda t, f: ["calibrate", "--out", str(t / "c"), "--report",
+                                                 str(f / "experiment.toml")], "--report"),
     "report out empty": (lambda t, f: ["report", str(f), "--out", ""], "--out: an empty value"),
     # calibrate: plan tables of the wrong shape, empty selections, unknown experiment
     "calibrate env not tables": (lambda t, f: ["calibrate", _plan(t, "env = 5\n" + GOOD_CAND)],

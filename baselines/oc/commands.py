@@ -18,7 +18,7 @@ import numpy as np
 import typer
 
 from pgbaselines.baselines.oc.value_map import check_slice_names, parse_slice, save_value_heatmap
-from pgbaselines.core.atomic_io import atomic_write_text, make_folder, output_root, save_png
+from pgbaselines.core.atomic_io import atomic_write_text, check_folder_target, make_folder, output_root, save_png
 from pgbaselines.core.config_tools import ConfigError, comma_items, parse_assignments
 from pgbaselines.envs.task_spec import TaskSpec
 
@@ -109,6 +109,7 @@ def oc_sweep_command(env_id: str, overrides: dict[str, Any], out_dir: Path) -> P
 
     task = _task(env_id)
     cfg = value_config({k: v for k, v in overrides.items() if k not in _PLOT_KEYS})
+    check_folder_target(out_dir)  # the sweep takes minutes: a bad --out is refused before it
     rows, facts = run_sweep(task, cfg)
     sets = "".join(f" --set {k}={v}" for k, v in overrides.items())
     shown = Path(os.path.relpath(out_dir)) if Path(out_dir).resolve().is_relative_to(Path.cwd()) else out_dir

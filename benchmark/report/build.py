@@ -26,6 +26,7 @@ from typing import Any
 import pandas as pd
 
 from pgbaselines.core.atomic_io import make_folder, replaced_folder
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs import task_spec_of
 from pgbaselines.report.analysis import CellSummary, aggregate_success, summarize, summary_frame
 from pgbaselines.report.cell_curves import CELL_CURVES_FILE, FLOAT_FORMAT, cell_curves
@@ -45,7 +46,7 @@ from pgbaselines.report.style import FIGURES_DIR, palette
 from pgbaselines.report.task_checks import acceptance_rows, probe_rows, task_check_lines, task_checks_frame
 from pgbaselines.report.tuning import variant_sections
 from pgbaselines.report.variance import variance_frame
-from pgbaselines.run.config import BOOTSTRAP_REPS_KEY
+from pgbaselines.run.config import BOOTSTRAP_REPS_KEY, BOOTSTRAP_REPS_RANGE
 from pgbaselines.run.store import atomic_write_bytes, atomic_write_text
 
 
@@ -108,9 +109,13 @@ def draw_figures(
 
 
 def bootstrap_reps_of(document: dict) -> int:
-    """The experiment's ``bootstrap_reps`` (validated when the experiment loaded), else 50,000."""
+    """The experiment's ``bootstrap_reps``, else 50,000; a hand-edited value outside its range
+    (1e12 replicates would ask for terabytes) is the one-line error the experiment file gives."""
     value = document.get(BOOTSTRAP_REPS_KEY, PUBLICATION_REPS)
-    return value if isinstance(value, int) and not isinstance(value, bool) and value >= 100 else PUBLICATION_REPS
+    low, high = BOOTSTRAP_REPS_RANGE
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ConfigError(f"{BOOTSTRAP_REPS_KEY} must be an integer in [{low}, {high}], got {value!r}")
+    return value
 
 
 def write_report(

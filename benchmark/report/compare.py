@@ -116,6 +116,31 @@ def _run_side(folder: Path, label: str) -> Side:
     return Side(label, folder, trials, cell_curves(curves_frame(run)), digests, revisions or ("unknown",))
 
 
+def _checked_trials(trials: pd.DataFrame, path: Path) -> pd.DataFrame:
+    """A report's trials with numeric seeds and metrics, each cell checked: a hand-edited row
+    (a seed that is not an integer, a rate outside [0, 1], a return that is text or infinite) is a
+    ``ConfigError`` naming the file, line and value, never a row dropped or a mean of 3.5."""
+    for column in ("seed", *METRICS):
+        raw = trials[column]
+        values = pd.to_numeric(raw, errors="coerce")
+        if column == "seed":
+            bad = values.isna() | (values % 1 != 0) | (values < 0) | (values >= 2**32)
+            valid = "an integer in [0, 2**32)"
+        elif column.endswith("_rate"):
+            bad = (raw.notna() & values.isna()) | ~values.between(0.0, 1.0) & values.notna()
+            valid = "a fraction in [0, 1] or empty"
+        else:
+            bad = (raw.notna() & values.isna()) | values.isin([np.inf, -np.inf])
+            valid = "a finite number or empty"
+        if bad.any():
+            row = int(np.flatnonzero(bad.to_numpy())[0])
+            value = raw.iloc[row]
+            shown = repr(value) if isinstance(value, str) else f"{float(value):g}"
+            raise ConfigError(f"{path} line {row + 2}: {column} {shown} is not {valid}")
+        trials[column] = values
+    return trials.astype({"seed": int})
+
+
 def _report_side(folder: Path, label: str) -> Side:
     trials_path = folder / "trials.csv"
     if not trials_path.is_file():
@@ -126,11 +151,7 @@ def _report_side(folder: Path, label: str) -> Side:
         raise ConfigError(f"{trials_path}: lacks column(s) {', '.join(missing)}; a report's trials.csv has them")
     if "counted" in trials.columns:
         trials = trials[trials["counted"].astype(str).str.lower() == "true"]
-    trials = trials.copy()
-    for column in ("seed", *METRICS):
-        trials[column] = pd.to_numeric(trials[column], errors="coerce")
-    trials = trials[trials["seed"].notna() & (trials["seed"] % 1 == 0) & (trials["seed"].abs() < 2**32)]
-    trials = trials.astype({"seed": int})  # a seed is an integer (numpy's range)
+    trials = _checked_trials(trials.copy(), trials_path)
     for column in ("env", "baseline"):
         trials[column] = trials[column].astype(str)
     curves = None
@@ -269,6 +290,9 @@ def write_comparison(folders: list[Path], out: Path, labels: list[str], paired: 
                           f"{len(labels)} label(s)")
     if len(set(labels)) != len(labels):
         raise ConfigError(f"labels must differ, got {', '.join(labels)}")
+    bad = [label for label in labels if not label.strip() or not label.isprintable() or "|" in label]
+    if bad:  # a label is a table cell and a legend entry of compare.md
+        raise ConfigError(f"label {bad[0]!r} is not valid; give printable text on one line, without '|'")
     _check_out(folders, out)
     sides = [read_side(f, label) for f, label in zip(folders, labels, strict=True)]
     for folder in (out, out / FIGURES_DIR):  # written only into plain folders, never through a link
@@ -278,7 +302,9 @@ def write_comparison(folders: list[Path], out: Path, labels: list[str], paired: 
     pairs = {s.label: check_pairable(ref, s) for s in sides[1:]} if paired else {}
     rows = [r for s in sides[1:] for r in compare_rows(ref, s)]
     if not rows:
-        raise ConfigError(f"{folders[0]} shares no (env, baseline) cell with ≥ 2 trials on each side with any other")
+        counts = "; ".join(f"{side.folder}: {len(side.trials)} trial(s)" for side in sides)
+        raise ConfigError(f"{folders[0]} shares no (env, baseline) cell with ≥ 2 trials on each side with any other "
+                          f"({counts})")
     # the folders as a reader elsewhere can find them: repository-relative, else from ``out`` (OUT)
     shown = {s.label: portable_path(os.path.abspath(s.folder), Path(out), "OUT") for s in sides}
     # built beside ``out`` and swapped in whole: an interrupted comparison leaves the earlier one as it

@@ -75,7 +75,7 @@ __all__ = ["ALIAS_KEY", "SWEEP_KEY", "TUNE_KEYS", "EvalConfig", "Experiment", "P
 PACKAGED_EXPERIMENTS = "pgbaselines.experiments"
 # Tables read by other commands (`pgbaselines tune`, the report), kept in the run folder's document.
 TUNE_KEYS = ("tune", "tuned")  # the search space (pgbaselines.tune.space) and tuned.toml's provenance
-BOOTSTRAP_REPS_KEY = "bootstrap_reps"  # read by the report (pgbaselines.report.build); 50,000 by default
+BOOTSTRAP_REPS_KEY, BOOTSTRAP_REPS_RANGE = "bootstrap_reps", (100, 10_000_000)  # read by report.build too
 
 
 @dataclass(frozen=True)
@@ -307,7 +307,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"seeds must be distinct, got {list(seeds)}")
     reps = document.get(BOOTSTRAP_REPS_KEY, _default(_fields(DocumentKeys)[BOOTSTRAP_REPS_KEY]))
-    if reps < 100 or reps > 10_000_000:
+    if not BOOTSTRAP_REPS_RANGE[0] <= reps <= BOOTSTRAP_REPS_RANGE[1]:
         raise ConfigError(f"{BOOTSTRAP_REPS_KEY} must be in [100, 10000000], got {reps}")
     if "tuned" in document:
         check_tuned_table(document["tuned"])

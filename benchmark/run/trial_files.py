@@ -117,9 +117,18 @@ def _number(cell: str) -> float | None:
         return None
 
 
-def csv_problem(path: Path, iterations: list[int], name: str, fractions: tuple[str, ...] = ()) -> str | None:
+MAX_STEP_COUNT = 2**53  # env steps of a trial: exact as a float, far above any budget
+
+
+def _step_count(v: float) -> bool:
+    """An empty cell (NaN) or a whole number of env steps in [0, 2**53)."""
+    return math.isnan(v) or (0.0 <= v < MAX_STEP_COUNT and v == int(v))
+
+
+def csv_problem(path: Path, iterations: list[int], name: str, fractions: tuple[str, ...] = (),
+                counts: tuple[str, ...] = ()) -> str | None:
     """Why ``path`` is not a numeric table with one row per iteration in ``iterations`` (columns
-    ``fractions`` in [0, 1]), or None."""
+    ``fractions`` in [0, 1], columns ``counts`` whole step counts in [0, 2**53)), or None."""
     try:
         if path.stat().st_size > MAX_CSV_BYTES:
             return f"{name} is larger than {MAX_CSV_BYTES // 2**20} MiB"
@@ -139,12 +148,15 @@ def csv_problem(path: Path, iterations: list[int], name: str, fractions: tuple[s
     if [r[0] for r in body] != [str(it) for it in iterations]:
         return f"{name} does not hold iterations {iterations[0]}..{iterations[-1]} in order"
     bounded = [i for i, column in enumerate(header) if column.removeprefix("eval/") in fractions]
+    steps = [i for i, column in enumerate(header) if column in counts]
     for row_number, row in enumerate(body, start=2):
         values = [_number(cell) for cell in row]
         if any(v is None for v in values):
             return f"{name} line {row_number} holds a value that is not a number"
         if any(not (0.0 <= values[i] <= 1.0) for i in bounded):  # type: ignore[operator]
             return f"{name} line {row_number} holds a rate outside [0, 1]"
+        if any(not _step_count(values[i]) for i in steps):  # type: ignore[arg-type]
+            return f"{name} line {row_number} holds a step count that is not a whole number in [0, 2**53)"
     return None
 
 
@@ -168,6 +180,7 @@ def trial_problem(folder: Path, digest: str | None = None, layout: bool = True) 
     if problem is not None:
         return problem
     iterations = trial["iterations"]
-    return (csv_problem(folder / "progress.csv", list(range(1, iterations + 1)), "progress.csv")
+    return (csv_problem(folder / "progress.csv", list(range(1, iterations + 1)), "progress.csv",
+                        counts=("time/total_timesteps",))
             or csv_problem(folder / "eval.csv", expected_eval_iterations(iterations, trial["eval"]["every_iterations"]),
-                           "eval.csv", fractions=RATE_KEYS))
+                           "eval.csv", fractions=RATE_KEYS, counts=("timesteps",)))

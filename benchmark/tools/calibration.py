@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from pgbaselines.core.atomic_io import make_folder
+from pgbaselines.core.atomic_io import check_folder_target, make_folder
 from pgbaselines.core.config_tools import build_config, doc_field
 from pgbaselines.core.limits import load_json, load_toml
 from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
@@ -225,6 +225,28 @@ class Calibration:
     rows: list[dict[str, Any]]
     failed: int = 0
     left: int = 0
+
+
+REPORT_FILES = ("calibration.md", "candidates.csv")  # what write_calibration_report writes
+
+
+def check_outputs(plan: CalibrationPlan, out: Path, report: Path | None) -> None:
+    """Before any probe or training: ``out`` holds nothing but this plan's candidate folders and
+    its default ``report/`` (a folder of other files, or a run folder, would get the calibration
+    mixed among them), and ``report`` is a new or empty folder or an earlier calibration report."""
+    check_folder_target(out)
+    if out.is_dir():
+        mine = {c.name for c in plan.candidates} | {"report"}
+        others = sorted(p.name for p in out.iterdir() if p.name not in mine)
+        if others:
+            raise ConfigError(f"--out {out} holds {', '.join(others[:3])}, which are not candidates of "
+                              f"{plan.name!r}; give a new or empty folder, or this plan's calibration folder")
+    target = report if report is not None else out / "report"
+    check_folder_target(target, "--report")
+    foreign = (target / "experiment.toml").exists() or not any((target / f).is_file() for f in REPORT_FILES)
+    if target.is_dir() and any(target.iterdir()) and foreign:
+        raise ConfigError(f"--report {target} is a folder of other files (or a run folder), not a calibration "
+                          "report; give a new or empty folder")
 
 
 def calibrate(plan: CalibrationPlan, out: Path, workers: int, only: list[str] | None = None,

@@ -57,7 +57,7 @@ def tune_command(
     refuse_foreign(run_dir, leftovers=[studies.DEFAULT_DB + suffix for suffix in ("", "-journal", "-wal", "-shm")])
     toml_path = run_dir / "experiment.toml"
     if toml_path.is_file() and toml_path.read_text(errors="replace") != tomli_w.dumps(dict(exp.raw)):
-        raise ConfigError(f"{run_dir} holds the tuning of a different experiment ({toml_path}); choose another --out")
+        raise ConfigError(f"{run_dir} holds {_what_folder(run_dir)} ({toml_path}); choose another --out")
     url = storage or studies.default_storage(run_dir)
     if storage is not None:  # the user's database: checked before the run folder is made
         studies.check_existing(plan, studies.open_storage(url), url)
@@ -65,9 +65,9 @@ def tune_command(
     started = time.perf_counter()
     stop_at = None if budget is None else time.time() + budget  # [s since the epoch]: the workers' clock
     with RunLock(run_dir, command):  # a --out that cannot be a folder is refused before anything is printed
+        backend = _open(url, run_dir if storage is None else None)
         for line in plan.parity_lines():
             print(line, file=sys.stderr, flush=True)
-        backend = studies.open_storage(url)
         studies.check_existing(plan, backend, url)  # before the invocation is recorded
         store = RunStore(run_dir)
         store.prepare(exp, command)
@@ -96,3 +96,32 @@ def tune_command(
               "once they finish", file=sys.stderr)
         raise typer.Exit(1)
     print(f"tuned: {path} (evaluate: pgbaselines run {path})", file=sys.stderr)
+
+
+def _what_folder(run_dir: Path) -> str:
+    """What an ``--out`` that is not this experiment's tuning holds, in the refusal's words."""
+    from pgbaselines.core.limits import load_toml
+    from pgbaselines.tune import study as studies
+
+    try:
+        load_toml(run_dir / "experiment.toml")
+    except (ConfigError, OSError):
+        return "a damaged experiment.toml (unreadable or not TOML)"
+    if not (run_dir / studies.DEFAULT_DB).exists():
+        return "a run folder, not a tuning (no study database)"
+    return "the tuning of a different experiment"
+
+
+def _open(url: str, default_in: Path | None) -> object:
+    """The study storage; the default database inside ``--out`` (``default_in``) that cannot be
+    opened is named as that file, not as a ``--storage`` the user never gave."""
+    from pgbaselines.tune import study as studies
+
+    try:
+        return studies.open_storage(url)
+    except ConfigError as err:
+        if default_in is None:
+            raise
+        why = str(err).partition(" cannot be opened ")[2].partition("; ")[0] or str(err)
+        raise ConfigError(f"{default_in / studies.DEFAULT_DB} cannot be opened as the tuning's study database {why}; "
+                          "move it aside or choose another --out") from None

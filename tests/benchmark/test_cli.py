@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import sys
 
 import pytest
+import typer
 from typer.testing import CliRunner
 
 from pgbaselines.cli import app
@@ -150,6 +153,43 @@ def test_paths_that_cannot_be_folders_are_one_line_errors(tmp_path):
         lines = [line for line in result.stderr.splitlines() if line.strip()]
         assert result.exit_code == 2 and len(lines) == 1 and message in lines[0], (args, result.stderr)
     assert a_file.read_text() == "x"
+
+
+@pytest.mark.parametrize(("code", "words"), [
+    (errno.EROFS, "cannot write ro/out: Read-only file system (a read-only file system; give a folder you can"),
+    (errno.ENOSPC, "cannot write ro/out: No space left on device (the disk is full"),
+    (errno.EBUSY, "cannot write ro/out: Device or resource busy (a mount point"),
+])
+def test_the_machine_refusing_a_write_is_one_line_and_exit_code_2(code, words, capsys):
+    """A read-only file system, a full disk or a mount point raise plain OSErrors; each command
+    ends with one line naming the path, not a traceback."""
+    from pgbaselines.cli_common import user_errors
+
+    def writes() -> None:
+        raise OSError(code, os.strerror(code), "ro/out")
+
+    with pytest.raises(typer.Exit) as info:
+        user_errors(writes)()
+    err = capsys.readouterr().err
+    assert info.value.exit_code == 2 and err.count("\n") == 1 and err.startswith(f"error: {words}"), err
+
+
+def test_folder_targets_are_checked_before_the_work(tmp_path):
+    from pgbaselines.core.atomic_io import check_folder_target
+
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    check_folder_target(tmp_path / "new" / "deeper")  # missing parents are fine, and nothing is made
+    assert not (tmp_path / "new").exists()
+    for path, words in [(a_file, "is a file; give a folder path"), (a_file / "under", "is a file, not a folder")]:
+        with pytest.raises(ValueError, match=words):
+            check_folder_target(path)
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    if os.access(locked, os.W_OK):  # root writes anywhere: the permission case cannot be seen here
+        return
+    with pytest.raises(ValueError, match="is not writable"):
+        check_folder_target(locked / "out")
 
 
 def test_start_up_imports_no_heavy_stack():

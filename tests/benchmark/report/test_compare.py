@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -58,17 +59,28 @@ def test_two_constant_sides_have_no_welch_p(tmp_path: Path) -> None:
     assert pd.isna(row["welch_p"]) and 0.0 < row["mannwhitney_p"] < 1.0
 
 
+def _edit_cell(folder: Path, row: int, column: str, text: str) -> None:
+    trials = pd.read_csv(folder / "trials.csv", dtype=str)
+    trials.loc[row, column] = text
+    trials.to_csv(folder / "trials.csv", index=False)
+
+
 @pytest.mark.parametrize(("damage", "message"), [
     (lambda f: (f / "trials.csv").write_text("a,b\n1,2\n"), "lacks column(s) env, baseline, seed"),
     (lambda f: (f / "trials.csv").unlink(), "neither a run folder (experiment.toml) nor a report folder"),
     (lambda f: (f / "curves.csv.gz").write_bytes(b"not gzip"), "not a readable gzip CSV"),
     (lambda f: (f / "curves.csv.gz").write_bytes((f / "curves.csv.gz").read_bytes()[:20]), "not a readable gzip CSV"),
+    (lambda f: _edit_cell(f, 1, "success_rate", "7"), "trials.csv line 3: success_rate 7 is not a fraction in [0, 1]"),
+    (lambda f: _edit_cell(f, 0, "final_return", "-inf"), "trials.csv line 2: final_return -inf is not a finite"),
+    (lambda f: _edit_cell(f, 0, "final_return", "abc"), "trials.csv line 2: final_return 'abc' is not a finite"),
+    (lambda f: _edit_cell(f, 1, "seed", "x"), "trials.csv line 3: seed 'x' is not an integer in [0, 2**32)"),
+    (lambda f: _edit_cell(f, 0, "seed", "1.5"), "trials.csv line 2: seed 1.5 is not an integer"),
 ])
 def test_damaged_reports_are_named(tmp_path: Path, damage, message: str) -> None:
     a = _report(tmp_path / "a", [0.0, 1.0])
     b = _report(tmp_path / "b", [1.0, 1.0])
     damage(a)
-    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ConfigError, match=re.escape(message)):
         write_comparison([a, b], tmp_path / "out", ["A", "B"])
     assert not (tmp_path / "out").exists()
 
@@ -82,6 +94,9 @@ def test_command_line_errors_are_one_line(tmp_path: Path) -> None:
         ([str(tmp_path / "nope"), str(a)], "is not a folder"),
         ([str(a), str(a), "--out", str(a)], "must not be one of the compared"),
         ([str(a), str(a), "--label-a", "x", "--label-b", "x"], "labels must differ"),
+        ([str(a), str(a), "--label", "a|b", "--label", "c"], "without '|'"),
+        ([str(a), str(a), "--label", "x\ny", "--label", "c"], "printable text on one line"),
+        ([str(a), str(a), "--label", "x", "--label-a", "z"], "not both"),
         ([str(a)], "at least two folders"),
         ([str(a), str(a), "--paired"], "pairing needs run folders"),
         ([str(a), str(a), "--out", str(tmp_path / "link")], "symbolic link"),
