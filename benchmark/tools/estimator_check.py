@@ -49,6 +49,7 @@ from pgbaselines.baselines.estimators import (
     EstimatorVariants,
     PolicyAtTheta,
 )
+from pgbaselines.core.atomic_io import check_folder_target
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.store import atomic_write_text
 
@@ -271,12 +272,18 @@ def markdown_report(rows: Sequence[dict[str, Any]], batches: int, batch_size: in
 MAX_BATCHES = 1_000_000  # batches (and samples per batch) of the check; all are held in memory at once
 
 
+# The verdict's z uses each coordinate's spread over the batches: from fewer, its heavy tails
+# flag unbiased estimators as biased (at 2 batches every variant, plain GAE included, was).
+MIN_VERDICT_BATCHES = 30
+
+
 def check_estimators(
     batches: int = 400, batch_size: int = 64, seed: int = 0, out: str | os.PathLike[str] | None = None, **kwargs: Any
 ) -> tuple[list[dict[str, Any]], str]:
     """Run the check; write the markdown to ``out`` when given (checked before the run, written
     atomically: a temporary file renamed into place). About 1 min on one core at the defaults."""
-    for name, value, low, high in (("--batches", batches, 2, MAX_BATCHES), ("--batch-size", batch_size, 2, MAX_BATCHES),
+    for name, value, low, high in (("--batches", batches, MIN_VERDICT_BATCHES, MAX_BATCHES),
+                                   ("--batch-size", batch_size, 2, MAX_BATCHES),
                                    ("--seed", seed, 0, 2**32 - 1)):
         if not low <= value <= high:
             raise ConfigError(f"{name} must lie in [{low}, {high}], got {value}")
@@ -286,6 +293,8 @@ def check_estimators(
     if path is not None and not path.parent.is_dir():
         what = "is a file, not a folder" if path.parent.exists() else "does not exist"
         raise ConfigError(f"--out: the folder {str(path.parent)!r} {what}; give a file in an existing folder")
+    if path is not None:
+        check_folder_target(path.parent, "--out")  # a read-only folder fails now, not after the check's minute
     rows, markdown = run_estimator_check(batches=batches, batch_size=batch_size, seed=seed, **kwargs)
     if path is not None:
         atomic_write_text(path, markdown)
