@@ -298,6 +298,9 @@ def show_env_command(
     """Draw an env's map: obstacles, start, goal, trap and the lidar rays of a sample state; or,
     with --random-episodes N, the outcome rates of an experiment's initial policy on it."""
     check_env_id(env_id)
+    if as_json and random_episodes is None:
+        raise ConfigError("--json prints the outcome rates of --random-episodes N; give both, or leave --json out "
+                          "to draw the map")
     if not 0 <= seed <= 2**32 - 1:  # numpy's and gymnasium's seed range
         raise ConfigError(f"--seed must lie in [0, {2**32 - 1}], got {seed}")
     if random_episodes is not None:

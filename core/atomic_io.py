@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import errno
 import fcntl
 import os
 import shutil
@@ -231,7 +232,9 @@ def locked_file(path: Path, blocking: bool = True, remove: bool = False) -> Iter
             fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666 & ~_umask())
         except OSError as err:
             refuse_links(path)
-            raise ConfigError(f"cannot open the lock file {path}: {err.strerror or err}") from None
+            hint = ("; the folder is read-only: copy it somewhere writable (every command that reads a run "
+                    "folder takes its lock)" if err.errno in (errno.EROFS, errno.EACCES) else "")
+            raise ConfigError(f"cannot open the lock file {path}: {err.strerror or err}{hint}") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
             try:

@@ -317,6 +317,8 @@ CASES: dict[str, tuple[Callable[[Path, Path], list[str]], str]] = {
     "tune workers huge": (lambda t, f: ["tune", "tune-quick", "--workers", "5000"], "--workers must be >= 1"),
     "calibrate workers huge": (lambda t, f: ["calibrate", _plan(t, GOOD_ENV + GOOD_CAND), "--workers", "5000"],
                                "--workers must be >= 1"),
+    "show-env --json without episodes": (lambda t, f: ["show-env", "pgbaselines/CarNav-v1", "--json"],
+                                         "--json prints the outcome rates of --random-episodes N"),
     "check-estimators too few batches": (lambda t, f: ["check-estimators", "--batches", "2"],
                                          "--batches must lie in [30, "),
     "check-estimators batch-size 1": (lambda t, f: ["check-estimators", "--batch-size", "1"],
