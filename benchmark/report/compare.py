@@ -127,7 +127,7 @@ def _checked_trials(trials: pd.DataFrame, path: Path) -> pd.DataFrame:
             bad = values.isna() | (values % 1 != 0) | (values < 0) | (values >= 2**32)
             valid = "an integer in [0, 2**32)"
         elif column.endswith("_rate"):
-            bad = (raw.notna() & values.isna()) | ~values.between(0.0, 1.0) & values.notna()
+            bad = (raw.notna() & values.isna()) | (values.notna() & ~values.between(0.0, 1.0))
             valid = "a fraction in [0, 1] or empty"
         else:
             bad = (raw.notna() & values.isna()) | values.isin([np.inf, -np.inf])
