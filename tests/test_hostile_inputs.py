@@ -286,7 +286,7 @@ CASES: dict[str, tuple[Callable[[Path, Path], list[str]], str]] = {
     "compare trials.csv empty": (_reports(trials=""), "trials.csv: not a readable CSV (EmptyDataError)"),
     "compare trials.csv other columns": (_reports(trials="a,b\n1,2\n"), "lacks column(s) env, baseline, seed"),
     "compare trials.csv seeds not integers": (
-        _reports(trials=GOOD_TRIALS.replace(",0,", ",x,").replace(",1,", ",1.5,")), "shares no (env, baseline) cell"),
+        _reports(trials=GOOD_TRIALS.replace(",0,", ",x,").replace(",1,", ",1.5,")), "seed 'x' is not an integer"),
     "compare trials.csv too many columns": (_reports(trials=",".join(f"c{i}" for i in range(1500)) + "\n"),
                                             "more than 1,000,000 rows or 1,000 columns"),
     "compare cell_curves not gzip": (_reports(curves=b"env,baseline\nE,vpi\n"), "not a readable gzip CSV"),

@@ -49,9 +49,11 @@ def test_a_folder_holding_another_tuning_is_refused(tmp_path, tiny):
     out = tmp_path / "out"
     out.mkdir()
     (out / "experiment.toml").write_text('name = "other"\n')
+    (out / "studies.db").write_bytes(b"")  # a tuning folder has its study database
     result = CliRunner().invoke(app, ["tune", str(exp_file), "--out", str(out)])
     assert result.exit_code == 2 and "holds the tuning of a different experiment" in result.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["experiment.toml"]
+    assert sorted(p.name for p in out.iterdir()) == ["experiment.toml", "studies.db"]
+    assert (out / "studies.db").read_bytes() == b""
 
 
 def test_stop_after_runs_a_first_trial_says_what_is_left_and_a_rerun_finishes(tmp_path, tiny):
