@@ -154,9 +154,10 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     make_folder(path.parent)
     refuse_links(path)
-    with _naming(path):  # the error names the file asked for, not the temporary one
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
+    tmp: str | None = None
+    try:  # from the temporary's creation on: a Ctrl-C in _naming's exit (Python code) leaves no litter
+        with _naming(path):  # the error names the file asked for, not the temporary one
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -165,7 +166,8 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         _check_parent()
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
         raise
 
 
