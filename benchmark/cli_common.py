@@ -77,8 +77,7 @@ _ERRNO_PROBLEMS = {
 
 # What a command may raise on purpose: its exit code, click's usage errors, and the user errors
 # ``user_errors`` turns into one line itself.
-_PASSED_ON = (typer.Exit, typer.Abort, KeyboardInterrupt, ConfigError, FileNotFoundError, NotADirectoryError,
-              FileExistsError, IsADirectoryError, PermissionError, OSError,
+_PASSED_ON = (typer.Exit, typer.Abort, KeyboardInterrupt, ConfigError, OSError,  # OSError: every path problem
               next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException"))
 
 

@@ -13,6 +13,7 @@ from typing import Any
 import pandas as pd
 
 from pgbaselines.envs import task_spec_of
+from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
 from pgbaselines.report.analysis import POI_METRICS, REFERENCE, Aggregate, CellSummary
 from pgbaselines.report.claims import MIN_SEEDS, ClaimCheck
 from pgbaselines.report.diagnostics import DIAGNOSTIC_METRICS
@@ -190,7 +191,7 @@ def excluded_lines(run: RunData) -> list[str]:
 
 
 # ---- per env ------------------------------------------------------------------------------------
-OUTCOME_RATES = ("success_rate", "trap_rate", "collision_rate", "timeout_rate")
+OUTCOME_RATES = tuple(o.rate_column for o in EPISODE_OUTCOMES)  # success, trap, collision, timeout
 UNFLAGGED_TOLERANCE = 0.005  # float rounding of four means of per-trial rates
 
 

@@ -119,9 +119,8 @@ def _open(url: str, default_in: Path | None) -> object:
 
     try:
         return studies.open_storage(url)
-    except ConfigError as err:
+    except studies.StorageUnopenable as err:
         if default_in is None:
             raise
-        why = str(err).partition(" cannot be opened ")[2].partition("; ")[0] or str(err)
-        raise ConfigError(f"{default_in / studies.DEFAULT_DB} cannot be opened as the tuning's study database {why}; "
-                          "move it aside or choose another --out") from None
+        raise ConfigError(f"{default_in / studies.DEFAULT_DB} cannot be opened as the tuning's study database "
+                          f"({err.reason}); move it aside or choose another --out") from None

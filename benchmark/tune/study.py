@@ -104,6 +104,15 @@ class _NoInterrupts(logging.Filter):
         return True
 
 
+class StorageUnopenable(ConfigError):
+    """A study database that exists (or is named) but cannot be opened; ``reason`` is the
+    driver's one line, for a caller that names the database its own way."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
 def open_storage(url: str) -> Any:
     """An ``optuna.storages.RDBStorage`` with heartbeats and retries, or a ConfigError."""
     import optuna
@@ -136,9 +145,9 @@ def open_storage(url: str) -> Any:
             if attempt + 1 < OPEN_ATTEMPTS and isinstance(err, IntegrityError | ProgrammingError):
                 time.sleep(0.5 * (attempt + 1))
                 continue
-            reason = (str(err).splitlines() or [type(err).__name__])[0]
-            raise ConfigError(f"--storage {masked(url)!r} cannot be opened ({type(err).__name__}: {reason}); "
-                              f"{hint}") from None
+            reason = f"{type(err).__name__}: {(str(err).splitlines() or [type(err).__name__])[0]}"
+            raise StorageUnopenable(f"--storage {masked(url)!r} cannot be opened ({reason}); {hint}",
+                                    reason) from None
     raise AssertionError("unreachable")
 
 
