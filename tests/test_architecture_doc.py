@@ -12,16 +12,16 @@ from pgbaselines.cli import COMMAND_GROUP
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "architecture.md"
-FOLDERS = ("envs", "baselines", "benchmark")
+FOLDERS = ("pgbaselines",)
 
 
 def _modules() -> set[str]:
-    """Every module as its repository path (``envs/geometry.py``), every package as its folder
-    (``baselines/oc/``)."""
+    """Every module as its path under ``src/`` (``pgbaselines/envs/geometry.py``), every package as
+    its folder (``pgbaselines/baselines/oc/``)."""
     out = set()
     for folder in FOLDERS:
-        for path in (ROOT / folder).rglob("*.py"):
-            rel = path.relative_to(ROOT)
+        for path in (ROOT / "src" / folder).rglob("*.py"):
+            rel = path.relative_to(ROOT / "src")
             out.add(f"{rel.parent.as_posix()}/" if path.name == "__init__.py" else rel.as_posix())
     return out
 
@@ -59,6 +59,6 @@ def test_the_entry_point_groups_are_named():
 
 
 def test_the_checks_see_what_they_check():
-    assert "envs/geometry.py" in _modules() and "baselines/oc/" in _modules()
-    assert _named("`envs/x.py`, `run/y.py`, `baselines/oc/`, `envs`, `envs/__init__.py`") == {
-        "envs/x.py", "baselines/oc/", "envs/"}
+    assert "pgbaselines/envs/geometry.py" in _modules() and "pgbaselines/baselines/oc/" in _modules()
+    assert _named("`pgbaselines/x.py`, `run/y.py`, `pgbaselines/oc/`, `pgbaselines`, `pgbaselines/__init__.py`") == {
+        "pgbaselines/x.py", "pgbaselines/oc/", "pgbaselines/"}

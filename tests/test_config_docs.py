@@ -14,7 +14,7 @@ from pgbaselines.core.config_tools import config_to_dict, describe_fields, doc_f
 from pgbaselines.run.trial_config import EvalConfig, PPOConfig, TrialConfig
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = {"benchmark": "pgbaselines", "baselines": "pgbaselines.baselines", "envs": "pgbaselines.envs"}
+PACKAGES = {"src/pgbaselines": "pgbaselines"}
 # config dataclasses whose names do not end in "Config": the experiment file's (its top-level keys,
 # [[claim]], [[excluded_seeds]], [sweep] points, [tune] and its search space) and the calibration plan's
 OTHER_CONFIGS = {"Experiment", "DocumentKeys", "Claim", "ExcludedSeeds", "SweepPoint", "TuneSpec", "Param",

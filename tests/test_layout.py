@@ -12,8 +12,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = {"benchmark": "pgbaselines", "baselines": "pgbaselines.baselines", "envs": "pgbaselines.envs",
-            "core": "pgbaselines.core"}
+PACKAGES = {"src/pgbaselines": "pgbaselines"}
 MAX_LINES = 400
 
 
@@ -153,7 +152,7 @@ def test_module_size(module: str):
 
 
 # ---- one write path: every file the suite writes goes through core/atomic_io.py ----------------
-WRITE_PATH = ROOT / "core" / "atomic_io.py"
+WRITE_PATH = ROOT / "src" / "pgbaselines" / "core" / "atomic_io.py"
 WRITE_MODES = set("wax+")
 # calls that write, move or delete files: attribute names (on any object) and module functions
 WRITING_METHODS = {"write_text", "write_bytes", "mkdir", "touch", "symlink_to", "hardlink_to", "unlink", "rmdir",

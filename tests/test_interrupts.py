@@ -89,7 +89,7 @@ def test_sigterm_during_report_keeps_the_old_report(tmp_path):
 
 
 def test_ctrl_c_during_tune_with_workers(tmp_path):
-    from tests.benchmark.tune.conftest import TINY
+    from tests.tune.conftest import TINY
 
     exp = tmp_path / "tune.toml"
     exp.write_text(tomli_w.dumps({**TINY, "tune": {**TINY["tune"], "trials": 6}}))
@@ -120,7 +120,7 @@ def test_ctrl_c_during_an_oc_value_build_leaves_no_cache_entry(tmp_path):
 def test_ctrl_c_during_calibrate_with_workers_then_resume(tmp_path):
     """Ctrl-C to the process group while the control arm trains: one line, exit 130, no trial
     folder without its result.json, no lock; the same command then finishes the calibration."""
-    from tests.benchmark.tools.test_calibration import CANDIDATES, TINY_EXPERIMENT, _plan
+    from tests.tools.test_calibration import CANDIDATES, TINY_EXPERIMENT, _plan
 
     plan = _plan(tmp_path, CANDIDATES)
     (tmp_path / "tiny.toml").write_text(TINY_EXPERIMENT.replace("iterations = 1", "iterations = 30"))

@@ -1,4 +1,4 @@
-"""The report's task checks (benchmark/report/task_checks.py): the random-policy probe's line per
+"""The report's task checks (report/task_checks.py): the random-policy probe's line per
 env, with the wall contacts on an env that counts them."""
 
 from __future__ import annotations

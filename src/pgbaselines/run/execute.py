@@ -3,7 +3,7 @@ vectorised cell (or a chunk of them), run from scratch in their folders.
 
 The local pool and Ray both call ``execute_unit`` with the trials' plain dicts (picklable,
 nothing executable), so a trial's result does not depend on where it ran; a vectorised seed's
-result does not depend on which other seeds shared its unit (``tests/benchmark/engine``).
+result does not depend on which other seeds shared its unit (``tests/engine``).
 """
 
 from __future__ import annotations

@@ -187,7 +187,7 @@ def make_vec(env_id: str, n_envs: int, seed: int = 0, *, config: Mapping[str, An
 def reseed_copies(venv: Any, seeds: Sequence[int]) -> None:
     """Copy i of the SB3 ``VecEnv`` is reset with ``seeds[i]`` at its next reset: ``VecEnv.seed``'s
     list, set per copy (``seed`` gives only consecutive seeds). A reseeded copy starts the episode
-    a freshly built copy with that seed would (``tests/benchmark/harness/test_evaluation.py``)."""
+    a freshly built copy with that seed would (``tests/harness/test_evaluation.py``)."""
     if len(seeds) != venv.num_envs:
         raise ConfigError(f"seeds: need {venv.num_envs}, one per copy, got {len(seeds)}")
     venv._seeds = [int(s) for s in seeds]

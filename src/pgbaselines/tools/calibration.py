@@ -1,6 +1,6 @@
 """Calibration of a task's open choices against the control arm (plain PPO), never against OC.
 
-A plan (TOML, ``benchmark/experiments/calibration/``) names the experiment whose budget and PPO
+A plan (TOML, ``experiments/calibration/``) names the experiment whose budget and PPO
 settings the control arm uses, the control baseline, its seeds, per env the paper's own figures
 for the control arm, and the candidates: env configs that differ only in choices the paper and
 the authors' code leave open. For every candidate:

@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 import tomli_w
 
-from tests.benchmark.tune.conftest import TINY
+from tests.tune.conftest import TINY
 
 GRACE = 4  # [s] heartbeat grace period of this test's processes (the default is 90 s)
 

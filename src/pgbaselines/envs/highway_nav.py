@@ -97,7 +97,7 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
     the 4D bicycle (needs δ) by criterion 1 and picks the **3D Dubins car** (x, y, θ) — an
     abstraction at constant speed whose turn rate bound is ``turn_rate_per_speed`` × v (0.179 rad/m
     × v, in the TaskSpec's ``extra``), to be set with the OC baseline's ``model_params`` and
-    ``control_bounds`` (see ``benchmark/experiments/highway.toml``).
+    ``control_bounds`` (see ``experiments/highway.toml``).
 
     ## Rewards
 

@@ -16,7 +16,7 @@ from typing import Any
 
 def repository() -> Path | None:
     """The checkout holding this source (None for an installed copy)."""
-    root = Path(__file__).resolve().parents[2]  # benchmark/run/portable.py → the checkout
+    root = Path(__file__).resolve().parents[3]  # src/pgbaselines/run/portable.py → the checkout
     return root if (root / ".git").exists() else None
 
 

@@ -11,7 +11,7 @@ clipped surrogate stay SB3's; the advantage and the actor loss of each minibatch
 - one ``train()`` override (SB3's loop, with the two delegation points and the metrics).
 
 With ``baseline="vpi"`` every delegation returns SB3's own tensor, so training is bit-identical
-to stock ``PPO`` with the same seed (``tests/benchmark/harness/test_ppo.py``).
+to stock ``PPO`` with the same seed (``tests/harness/test_ppo.py``).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ import pytest
 
 from pgbaselines.run.portable import portable_command
 
-REPO = Path(__file__).resolve().parents[3]  # this checkout (the tests run from it)
+REPO = Path(__file__).resolve().parents[2]  # this checkout (the tests run from it)
 RUN = Path("/data/runs/paper")
 
 

@@ -41,7 +41,7 @@ class EvaluationEnv:
     later one (copy j reset with ``seeds[j]``) instead of built anew: building a MuJoCo copy parses
     its XML model, ≈ 0.1 CPU s a PointMaze copy, ¾ of an evaluation of 100 copies, and a 5-seed
     PointMaze cell evaluates 31 times (``pgbaselines perf evaluation``). A reseeded copy plays the
-    episode a fresh one would (``tests/benchmark/harness/test_evaluation.py``), so the numbers are
+    episode a fresh one would (``tests/harness/test_evaluation.py``), so the numbers are
     those of fresh copies."""
 
     def __init__(self, env_id: str, env_config: Any) -> None:
