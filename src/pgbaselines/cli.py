@@ -1,8 +1,7 @@
 """The ``pgbaselines`` command line (also ``python -m pgbaselines``).
 
-Every user error (unknown name, bad key or value, missing file) prints one line naming the
-problem and the valid choices and exits with code 2; nothing is half-written.
-"""
+Every user error (unknown name, bad key or value, missing file) prints one line naming the problem
+and the valid choices and exits with code 2; nothing is half-written."""
 
 from __future__ import annotations
 
@@ -20,6 +19,7 @@ from rich.table import Table
 from pgbaselines.cli_common import out_console, user_errors
 from pgbaselines.cli_errors import OneLineErrorGroup
 from pgbaselines.cli_perf import perf_app
+from pgbaselines.cli_until_decided import MAX_SEEDS_HELP, ROUND_HELP, UNTIL_DECIDED_HELP, until_decided_command
 from pgbaselines.core.atomic_io import output_root
 from pgbaselines.core.config_tools import ConfigError, comma_items, describe_fields
 from pgbaselines.envs import check_env_id, env_config_class, env_summaries, task_spec_of
@@ -141,6 +141,9 @@ def run_command(
     stop_after: Annotated[str | None, typer.Option(
         help="Start no new unit of work after this wall time (90m, 2h30m, 3600s; each worker's first starts "
              "anyway); running ones finish and are saved, a rerun resumes. Exit code 3 if trials are left.")] = None,
+    until_decided: Annotated[bool, typer.Option("--until-decided", help=UNTIL_DECIDED_HELP)] = False,
+    max_seeds: Annotated[int | None, typer.Option(help=MAX_SEEDS_HELP)] = None,
+    round_: Annotated[int | None, typer.Option("--round", help=ROUND_HELP)] = None,
 ) -> None:
     """Run (or resume) an experiment grid: env × baseline × seed trials."""
     from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
@@ -158,6 +161,10 @@ def run_command(
     budget = None if stop_after is None else parse_duration(stop_after)
     exp = load_experiment(experiment, set_ or [], split(envs, "--envs"), split(baselines, "--baselines"), seed_list)
     run_dir = out or Path("runs") / exp.name
+    if until_decided or max_seeds is not None or round_ is not None:
+        return until_decided_command(exp, run_dir, until_decided, max_seeds, round_, stop_after,
+                                     report and _write_report, workers=workers, backend=backend,
+                                     address=address, force=force, max_cell_seeds=max_cell_seeds)
     summary = run_experiment(
         exp, run_dir, workers=workers, backend=backend, address=address, force=force,
         command=["pgbaselines", *sys.argv[1:]], max_cell_seeds=max_cell_seeds, stop_after=budget,

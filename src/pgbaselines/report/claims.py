@@ -85,7 +85,7 @@ def _label(claim: Claim) -> str:
 
 
 # ---- per-seed values -----------------------------------------------------------------------------
-def _final_values(trials: pd.DataFrame, claim: Claim, baseline: str) -> np.ndarray:
+def _final_values(trials: pd.DataFrame, claim: Claim, baseline: str) -> pd.Series:
     rows = trials[(trials["env"] == claim.env) & (trials["baseline"] == baseline)].sort_values("seed")
     for name in (*claim.metric, *claim.minus):
         if name not in rows.columns:
@@ -93,10 +93,10 @@ def _final_values(trials: pd.DataFrame, claim: Claim, baseline: str) -> np.ndarr
     total = sum(rows[m].to_numpy(np.float64) for m in claim.metric)
     for m in claim.minus:
         total = total - rows[m].to_numpy(np.float64)
-    return np.asarray(total, dtype=np.float64)
+    return pd.Series(np.asarray(total, dtype=np.float64), index=rows["seed"].to_numpy(), dtype=np.float64)
 
 
-def _series_values(run: RunData, claim: Claim, baseline: str) -> tuple[np.ndarray, str]:
+def _series_values(run: RunData, claim: Claim, baseline: str) -> tuple[pd.Series, str]:
     trials = run.complete_trials(claim.env, baseline)
     tables = []
     for name, sign in [(m, 1.0) for m in claim.metric] + [(m, -1.0) for m in claim.minus]:
@@ -112,7 +112,7 @@ def _series_values(run: RunData, claim: Claim, baseline: str) -> tuple[np.ndarra
         first, end = claim.iterations
         if last < end:
             raise NotRecorded(f"the run stops at iteration {last} < {end}")
-        return total.loc[(total.index >= first) & (total.index <= end)].mean(axis=0).to_numpy(np.float64), ""
+        return total.loc[(total.index >= first) & (total.index <= end)].mean(axis=0).astype(np.float64), ""
     windows = {}
     for key in ("early", "late"):
         fraction = getattr(claim, key)
@@ -124,14 +124,15 @@ def _series_values(run: RunData, claim: Claim, baseline: str) -> tuple[np.ndarra
     note = "; ".join(f"{key}: {'first' if key == 'early' else 'last'} {k} of {last} iterations"
                      for key, (_, k) in windows.items())
     if len(windows) == 2:
-        return (windows["late"][0] - windows["early"][0]).to_numpy(np.float64), note
+        return (windows["late"][0] - windows["early"][0]).astype(np.float64), note
     (values, _), = windows.values()
-    return values.to_numpy(np.float64), note
+    return values.astype(np.float64), note
 
 
-def _info_values(run: RunData, claim: Claim, baseline: str) -> np.ndarray:
-    values = []
+def _info_values(run: RunData, claim: Claim, baseline: str) -> pd.Series:
+    values, seeds = [], []
     for t in run.complete_trials(claim.env, baseline):
+        seeds.append(t.seed)
         info = (t.result or {}).get("baseline_info") or {}
         total = 0.0
         for name, sign in [(m, 1.0) for m in claim.metric] + [(m, -1.0) for m in claim.minus]:
@@ -140,12 +141,18 @@ def _info_values(run: RunData, claim: Claim, baseline: str) -> np.ndarray:
                 raise NotRecorded(f"the trials' baseline_info has no figure {name!r}")
             total += sign * float(value)
         values.append(total)
-    return np.array(values, dtype=np.float64)
+    return pd.Series(values, index=seeds, dtype=np.float64)
 
 
 def claim_values(run: RunData, trials: pd.DataFrame, claim: Claim, baseline: str) -> tuple[np.ndarray, str]:
     """Per-seed values of ``claim``'s quantity for ``baseline`` (finite ones, seed order) and a
     note on the window used; raises ``NotRecorded``."""
+    values, note = claim_values_by_seed(run, trials, claim, baseline)
+    return values.to_numpy(np.float64), note
+
+
+def claim_values_by_seed(run: RunData, trials: pd.DataFrame, claim: Claim, baseline: str) -> tuple[pd.Series, str]:
+    """``claim_values`` as a Series indexed by seed (ascending)."""
     note = ""
     if claim.of == "final":
         values = _final_values(trials, claim, baseline)
@@ -155,7 +162,8 @@ def claim_values(run: RunData, trials: pd.DataFrame, claim: Claim, baseline: str
         values = _info_values(run, claim, baseline)
     if not len(values):
         raise NotRecorded(f"the run has no complete {baseline} trials on {claim.env} that count")
-    finite = values[np.isfinite(values)]
+    values = values.sort_index()
+    finite = values[np.isfinite(values.to_numpy(np.float64))]
     if len(finite) < len(values):
         note = "; ".join(filter(None, [note, f"{len(values) - len(finite)} seed(s) without a value left out"]))
     if not len(finite):

@@ -23,7 +23,16 @@ default; ``series`` — a progress.csv / eval.csv series averaged over an iterat
 subtracted from ``metric``), ``than`` (the other baseline(s) of ``greater`` / ``best``),
 ``tolerance`` (the paper's own precision, for numbers read off a curve), ``max_half_width`` (the
 width rule of a ``value`` claim: default 0.1 for a rate, required otherwise), and for series
-``iterations = [first, last]`` or ``early`` / ``late`` (fractions of the run; both → late − early).
+``iterations = [first, last]`` or ``early`` / ``late`` (fractions of the run; both → late − early),
+and ``bounds = [low, high]`` (what one seed's value can be, for the anytime-valid intervals of
+``run --until-decided`` when the metric's own bounds are not known: ``pgbaselines.report.sequential``).
+
+A ``[sequential]`` table sets the error rate and the equivalence band of those intervals
+(``SequentialConfig``)::
+
+    [sequential]
+    alpha = 0.05                      # each claim's and comparison's error rate over all looks
+    equivalence_band = [0.45, 0.55]   # P(X > Y) inside it: practically equivalent
 
     [[excluded_seeds]]
     seeds = [0, 1, 2, 3, 4]
@@ -39,9 +48,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from pgbaselines.core.config_tools import ConfigError, doc_field
+from pgbaselines.core.config_tools import ConfigError, build_config, doc_field
 
 CLAIM_KEY = "claim"
+SEQUENTIAL_KEY = "sequential"
 EXCLUDED_KEY = "excluded_seeds"
 KINDS = ("value", "below", "above", "greater", "best")
 SOURCES = ("final", "series", "baseline_info")
@@ -75,6 +85,9 @@ class Claim:
                                     toml=(int, float))
     late: float | None = doc_field(None, "series claims: a fraction of the run's iterations up to the end "
                                          "(with early: late − early)", toml=(int, float))
+    bounds: tuple[float, float] | None = doc_field(
+        None, "[low, high] of one seed's value, for run --until-decided when the metric's bounds are not known "
+              "(rates: [0, 1]; returns: from the env's TaskSpec)", toml=list)
 
     @property
     def is_relation(self) -> bool:
@@ -176,6 +189,8 @@ def parse_claim(table: Any, where: str, envs: Sequence[str], baselines: Sequence
     if tolerance < 0 or (tolerance and kind != "value"):
         raise ConfigError(f"{where}: tolerance must be ≥ 0 and belongs to value claims only, got {tolerance}")
     window = _window(table, of, where)
+    if "bounds" in table:
+        window["bounds"] = _bounds(table["bounds"], f"{where}: bounds")
     half = float(table.get("max_half_width", math.nan))
     if "max_half_width" in table and (kind != "value" or not half > 0):
         raise ConfigError(f"{where}: max_half_width must be > 0 and belongs to value claims only, got {half}")
@@ -188,6 +203,39 @@ def parse_claim(table: Any, where: str, envs: Sequence[str], baselines: Sequence
                               "(the CI half-width below which agreement means something)")
         claim = Claim(**{**claim.__dict__, "max_half_width": RATE_HALF_WIDTH})
     return claim
+
+
+def _bounds(value: Any, where: str) -> tuple[float, float]:
+    numbers = [v for v in value if isinstance(v, int | float) and not isinstance(v, bool)]
+    if len(value) != 2 or len(numbers) != 2 or not all(map(math.isfinite, numbers)) or not value[0] < value[1]:
+        raise ConfigError(f"{where} must be [low, high], two finite numbers with low < high, got {value!r}")
+    return float(value[0]), float(value[1])
+
+
+@dataclass(frozen=True)
+class SequentialConfig:
+    """The ``[sequential]`` table: the anytime-valid intervals of ``run --until-decided``."""
+
+    alpha: float = doc_field(0.05, "error rate of each claim's and comparison's confidence sequence, over all "
+                                   "looks, in (0, 0.5]")
+    equivalence_band: tuple[float, float] = doc_field(
+        (0.45, 0.55), "[low, high] around 0.5: a comparison whose P(X > Y) interval lies inside is practically "
+                      "equivalent")
+
+    def __post_init__(self) -> None:
+        if not 0 < self.alpha <= 0.5:
+            raise ValueError(f"alpha must lie in (0, 0.5], got {self.alpha}")
+        band = tuple(self.equivalence_band)
+        if len(band) != 2 or not 0 <= band[0] < 0.5 < band[1] <= 1:
+            raise ValueError(f"equivalence_band must be [low, high], 0 ≤ low < 0.5 < high ≤ 1, got {list(band)}")
+
+
+def parse_sequential(document: Mapping[str, Any]) -> SequentialConfig:
+    """The experiment's ``[sequential]`` table (defaults when absent); a bad key is one ``ConfigError`` line."""
+    table = document.get(SEQUENTIAL_KEY, {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{SEQUENTIAL_KEY}] must be a table, got {table!r}")
+    return build_config(SequentialConfig, table, where=SEQUENTIAL_KEY)
 
 
 def _window(table: Mapping[str, Any], of: str, where: str) -> dict[str, Any]:

@@ -33,8 +33,7 @@ the valid choices.
 Also: ``ppo = {...}`` in a [baseline.<name>] section and ``[cell."<env>".<name>]`` tables give one
 baseline or one (env, baseline) cell its own keys (``pgbaselines.run.cells``); ``[sweep]`` adds
 one-at-a-time variants of the baselines (``pgbaselines.run.sweep``); ``[tune]`` is the search
-space of ``pgbaselines tune`` and ``[tuned]`` the provenance it writes into tuned.toml
-(``pgbaselines.tune``).
+space of ``pgbaselines tune`` and ``[tuned]`` the provenance it writes into tuned.toml (``pgbaselines.tune``).
 """
 
 from __future__ import annotations
@@ -53,7 +52,7 @@ from pgbaselines.core.config_tools import ConfigError, build_config, check_field
 from pgbaselines.core.limits import load_toml
 from pgbaselines.envs import check_env_id
 from pgbaselines.run.cells import cell_settings, check_cell_settings, check_cell_tables
-from pgbaselines.run.claims import parse_claims, parse_excluded
+from pgbaselines.run.claims import parse_claims, parse_excluded, parse_sequential
 from pgbaselines.run.sweep import SWEEP_KEY, experiment_with_sweep
 from pgbaselines.run.trial_config import (
     ALIAS_KEY,
@@ -172,6 +171,8 @@ class DocumentKeys:
         (), "[[claim]]: what the report checks (pgbaselines.run.claims)")
     sweep: Mapping[str, Any] = doc_field(doc="[sweep]: one-at-a-time variants of the baselines (pgbaselines.run.sweep)",
                                          factory=dict)
+    sequential: Mapping[str, Any] = doc_field(doc="[sequential]: run --until-decided's error rate and equivalence "
+                                                  "band (pgbaselines.run.claims.SequentialConfig)", factory=dict)
 
 
 def apply_overrides(document: dict[str, Any], assignments: list[str]) -> dict[str, Any]:
@@ -320,8 +321,7 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
                     f"[{section}.{key!r}] names something not in this experiment; valid: {', '.join(valid)}"
                 )
     check_cell_tables(exp.cell, envs, baselines)
-    parse_claims(document, envs, baselines)
-    parse_excluded(document, envs)
+    parse_claims(document, envs, baselines), parse_excluded(document, envs), parse_sequential(document)
     # every field in its typed form (a field added without a check of its own is still typed)
     exp = dataclasses.replace(exp, **{k: check_field_value(k, getattr(exp, k), hints[k]) for k in given})
     # The resolved document (defaults filled in) is what the run folder records and compares.

@@ -300,10 +300,12 @@ def run_experiment(
     console: Console | None = None,
     max_cell_seeds: int | None = None,
     stop_after: float | None = None,
+    only: Callable[[TrialConfig], bool] | None = None,
 ) -> RunSummary:
     """Run every missing trial of ``experiment`` into ``run_dir`` (``max_cell_seeds``: at most
     that many seeds of a vectorised cell per unit of work, ``execute.work_units``; ``stop_after``
-    [s]: start no unit after that much wall time, ``deadline``)."""
+    [s]: start no unit after that much wall time, ``deadline``; ``only``: the trials of the grid
+    to run now, e.g. a round of ``until_decided``; the folder records the whole grid)."""
     if backend not in BACKENDS:
         raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
     if stop_after is not None and backend == "ray":
@@ -319,7 +321,7 @@ def run_experiment(
     try:
         with RunLock(run_dir, command or sys.argv):
             return _run_locked(experiment, run_dir, workers, backend, address, force, command, console,
-                               max_cell_seeds, Deadline(stop_after))
+                               max_cell_seeds, Deadline(stop_after), only)
     except ConfigError:
         if fresh:
             remove_empty_folder(run_dir)  # refused before anything was written: no empty folder left behind
@@ -328,10 +330,11 @@ def run_experiment(
 
 def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: str, address: str | None,
                 force: bool, command: list[str] | None, console: Console,
-                max_cell_seeds: int | None = None, deadline: Deadline | None = None) -> RunSummary:
+                max_cell_seeds: int | None = None, deadline: Deadline | None = None,
+                only: Callable[[TrialConfig], bool] | None = None) -> RunSummary:
     store = RunStore(run_dir)
     store.check_experiment(experiment, force=force)
-    trials = experiment.trials()
+    trials = [t for t in experiment.trials() if only is None or only(t)]
     pending = [t for t in trials if not store.is_complete(t)]
     for trial in pending:  # a link placed in the folder is refused before any trial runs
         store.check_links(trial)
