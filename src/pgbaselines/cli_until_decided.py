@@ -13,7 +13,7 @@ import typer
 from pgbaselines.core.config_tools import ConfigError
 
 UNTIL_DECIDED_HELP = ("Add seeds in rounds until every claim and comparison is decided (anytime-valid confidence "
-                      "sequences; every look in RUN/looks.json; README, Statistics).")
+                      "sequences; every look in RUN/looks.json; README, Until decided).")
 DEFAULT_MAX_SEEDS, DEFAULT_ROUND = 300, 10
 MAX_SEEDS_HELP = f"--until-decided: the cap of seeds per cell (default {DEFAULT_MAX_SEEDS})."
 ROUND_HELP = f"--until-decided: seeds added per arm and round (default {DEFAULT_ROUND})."

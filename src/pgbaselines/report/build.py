@@ -41,6 +41,7 @@ from pgbaselines.report.figures import (
 )
 from pgbaselines.report.load import RunData, curves_frame, load_run, trials_frame
 from pgbaselines.report.markdown import render
+from pgbaselines.report.sequential_report import looks_of, sequential_lines, with_rounds
 from pgbaselines.report.stats import DEFAULT_SEED, PUBLICATION_REPS
 from pgbaselines.report.style import FIGURES_DIR, palette
 from pgbaselines.report.task_checks import acceptance_rows, probe_rows, task_check_lines, task_checks_frame
@@ -139,7 +140,8 @@ def write_report(
 
 def _write_into(run: Any, out: Path, reps: int, seed: int, maps: bool) -> None:
     fig_dir = make_folder(out / FIGURES_DIR)
-    every = trials_frame(run)
+    record, problem = looks_of(run)  # run --until-decided's looks, if any
+    every = with_rounds(trials_frame(run), run, record)
     write_frame(every.astype({"steps_to_80pct_success": "Int64"}) if len(every) else every, out / "trials.csv")
     trials = every[every["counted"].astype(bool)] if len(every) else every  # the seeds that count
     # the series summarised per cell (size independent of the seeds); every trial's series, every
@@ -163,4 +165,5 @@ def _write_into(run: Any, out: Path, reps: int, seed: int, maps: bool) -> None:
                   extra=task_check_lines(run, probes, accepted), diagnostics=diagnostics,
                   own_diagnostics=own, variance=variance)
     text += variant_sections(run, cells, out, reps=reps, seed=seed)  # [sweep] and tuned.toml's [tuned]
+    text += "".join(line + "\n" for line in sequential_lines(run, record, problem, out))
     atomic_write_text(out / "report.md", text)

@@ -1,0 +1,139 @@
+"""The confidence sequences of ``run --until-decided``: hand-computed bets and stopping points,
+and simulations of the stopping rule with many looks (all-or-nothing per-seed outcomes at the
+paper grid's rates) — the anytime-valid rule keeps its error rate, a fixed-n Wald rule with the
+same looks does not, and a known effect is found."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pgbaselines.report.sequential import (
+    ALPHA,
+    bound_verdict,
+    comparison_verdicts,
+    confidence_sequence,
+    first_decided,
+    mean_sequence,
+    naive_wald,
+    paired_statistic,
+    plugin_bets,
+    relation_verdict,
+    to_unit,
+    value_verdict,
+)
+from pgbaselines.report.sequential_claims import Item, needed_cells
+
+STUDIES = 600  # simulated studies per scenario
+SEEDS = 300  # seeds per arm at the cap
+LOOKS = np.arange(4, SEEDS, 5)  # a look every 5 seeds: 60 looks
+SIM_GRID = 101  # coarser grid of candidate means in the simulations (wider, so still valid)
+
+
+def _tolerance(rate: float, n: int = STUDIES) -> float:
+    """Three binomial standard errors of a simulated rate."""
+    return 3.0 * math.sqrt(rate * (1.0 - rate) / n)
+
+
+def test_plugin_bets_by_hand():
+    lam = plugin_bets(np.array([1.0, 0.0]), alpha=0.05)
+    c = 2.0 * math.log(2.0 / 0.05)
+    mu1 = (0.5 + 1.0) / 2.0
+    var1 = (0.25 + (1.0 - mu1) ** 2) / 2.0
+    assert lam[0] == pytest.approx(math.sqrt(c / (0.25 * 1 * math.log(2.0))))
+    assert lam[1] == pytest.approx(math.sqrt(c / (var1 * 2 * math.log(3.0))))
+
+
+def test_all_zeros_clear_one_half_at_the_tenth_value():
+    # at m = ½ the bet on "below" is capped at c/(1 − m) = 1, each zero multiplies its capital by
+    # 1 + ½ = 1.5 and the hedge halves it: ½ · 1.5^n ≥ 1/α = 20 first at n = 10
+    low, high = confidence_sequence(np.zeros(12), alpha=0.05)
+    assert high[8] >= 0.5 > high[9]
+    assert np.all(np.diff(high) <= 0) and np.all(low == 0.0)  # the running intersection only shrinks
+
+
+def test_mean_sequence_maps_bounds_and_refuses_values_outside():
+    low, high = mean_sequence(np.full(40, 500.0), (-400.0, 1000.0))
+    assert -400 <= low[-1] <= 500 <= high[-1] <= 1000 and high[-1] - low[-1] < 300
+    with pytest.raises(ValueError, match="outside the bounds"):
+        to_unit(np.array([1.5]), (0.0, 1.0))
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        confidence_sequence(np.array([2.0]))
+
+
+@pytest.mark.parametrize(("low", "high", "verdict"), [
+    (0.51, 0.9, "better"), (0.1, 0.49, "worse"), (0.46, 0.54, "equivalent"), (0.45, 0.55, "equivalent"),
+    (0.44, 0.54, "undecided"), (0.3, 0.7, "undecided")])
+def test_comparison_verdicts(low, high, verdict):
+    assert str(comparison_verdicts(low, high, (0.45, 0.55))) == verdict
+
+
+def test_claim_verdicts_by_rule():
+    assert value_verdict(0.2, 0.3, (0.35, 0.4), 0.1)[0] == "disagrees"
+    assert value_verdict(0.3, 0.45, (0.35, 0.4), 0.1)[0] == "agrees"
+    assert value_verdict(0.1, 0.6, (0.35, 0.4), 0.1)[0] == "inconclusive"
+    assert bound_verdict(0.0, 0.1, 0.11, below=True)[0] == "agrees"
+    assert bound_verdict(0.2, 0.3, 0.11, below=True)[0] == "disagrees"
+    assert bound_verdict(0.05, 0.3, 0.11, below=False)[0] == "inconclusive"
+    assert relation_verdict({"vpi": (0.6, 0.9), "stein": (0.55, 0.8)}, (0.45, 0.55))[0] == "agrees"
+    assert relation_verdict({"vpi": (0.6, 0.9), "stein": (0.46, 0.54)}, (0.45, 0.55))[0] == "disagrees"
+    assert relation_verdict({"vpi": (0.4, 0.9)}, (0.45, 0.55))[0] == "inconclusive"
+
+
+def _paired_outcomes(p_x: float, p_y: float, seed: int) -> np.ndarray:
+    """d of STUDIES × SEEDS simulated seed pairs of all-or-nothing outcomes (Bernoulli rates)."""
+    rng = np.random.default_rng(seed)
+    x = rng.random((STUDIES, SEEDS)) < p_x
+    y = rng.random((STUDIES, SEEDS)) < p_y
+    return paired_statistic(x, y)
+
+
+def _decisions(low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The verdict each study stops with: the first decided look's (decisions are kept), else undecided."""
+    verdicts = comparison_verdicts(low[:, LOOKS], high[:, LOOKS])
+    first = first_decided(verdicts)
+    return np.where(first >= 0, verdicts[np.arange(len(first)), np.maximum(first, 0)], "undecided")
+
+
+@pytest.mark.parametrize("rate", [0.26, 0.33, 0.9])
+def test_under_the_null_the_stopping_rule_keeps_its_error_rate(rate):
+    d = _paired_outcomes(rate, rate, seed=int(rate * 100))
+    low, high = confidence_sequence(d, ALPHA, SIM_GRID)
+    wrong = np.isin(_decisions(low, high), ["better", "worse"]).mean()  # equal rates: any direction is an error
+    assert wrong <= ALPHA + _tolerance(ALPHA)
+
+
+def test_a_value_claim_at_the_true_rate_is_seldom_refuted():
+    rng = np.random.default_rng(7)
+    x = (rng.random((STUDIES, SEEDS)) < 0.26).astype(float)
+    low, high = confidence_sequence(x, ALPHA, SIM_GRID)
+    missed = ((low[:, LOOKS] > 0.26) | (high[:, LOOKS] < 0.26)).any(axis=1).mean()  # "disagrees" at any look
+    assert missed <= ALPHA + _tolerance(ALPHA)
+
+
+def test_a_fixed_n_interval_looked_at_every_round_exceeds_its_error_rate():
+    d = _paired_outcomes(0.26, 0.26, seed=3)
+    low, high = naive_wald(d)
+    wrong = np.isin(_decisions(low, high), ["better", "worse"]).mean()
+    assert wrong > ALPHA + _tolerance(ALPHA)  # the same looks, a fixed-n 95 % CI: far above 5 %
+
+
+def test_a_known_effect_is_found_and_a_small_one_goes_the_right_way():
+    low, high = confidence_sequence(_paired_outcomes(0.6, 0.2, seed=11), ALPHA, SIM_GRID)
+    found = _decisions(low, high)
+    assert (found == "better").mean() >= 0.95 and not np.isin(found, ["worse"]).any()
+    low, high = confidence_sequence(_paired_outcomes(0.26, 0.33, seed=12), ALPHA, SIM_GRID)
+    small = _decisions(low, high)
+    assert (small == "better").mean() <= ALPHA + _tolerance(ALPHA)  # 0.26 < 0.33: "better" is an error
+
+
+def test_needed_cells_grow_paired_arms_together_and_stop_at_the_cap():
+    a, b, c = ("E", "oc"), ("E", "vpi"), ("E", "stein")
+    items = [Item("rel", "claim", (a, b), "inconclusive", ""), Item("done", "claim", (c,), "agrees", ""),
+             Item("info", "claim", (c,), "inconclusive", "", sequential=False)]
+    targets, capped = needed_cells(items, {a: 20, b: 50, c: 10}, round_size=10, cap=60)
+    assert targets == {a: 30, b: 50, c: 10} and not capped
+    targets, capped = needed_cells(items, {a: 60, b: 60, c: 10}, round_size=10, cap=60)
+    assert targets == {a: 60, b: 60, c: 10} and capped == {"rel"}
