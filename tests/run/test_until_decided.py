@@ -50,8 +50,13 @@ def test_two_rounds_are_looked_at_recorded_and_resumed(tmp_path):
     out = tmp_path / "run"
     args = ["run", str(path), "--out", str(out), "--until-decided", "--round", "2", "--max-seeds", "4",
             "--workers", "1"]
-    result = runner.invoke(app, args)
+    plain = runner.invoke(app, ["run", str(path), "--out", str(out), "--workers", "1", "--no-report"])
+    assert plain.exit_code == 0, plain.output  # a plain run of the experiment's own seeds first
+    refused = runner.invoke(app, args)
+    assert refused.exit_code == 2 and "holds a different experiment" in refused.output
+    result = runner.invoke(app, [*args, "--force"])  # taken over: its trials are the same and are kept
     assert result.exit_code == 0, result.output
+    assert "2 already complete" in result.output
     record = read_looks(out)
     assert record["plan"] == [0, 1, 2, 4]  # 3 is excluded: never in the list
     looks = record["looks"]

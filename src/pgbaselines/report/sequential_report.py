@@ -41,12 +41,15 @@ def with_rounds(every: pd.DataFrame, run: RunData, record: dict[str, Any] | None
 
 
 def _decided_at(item_id: str, looks: list[dict[str, Any]]) -> tuple[int, int] | None:
-    """(look, seeds) of the first look at which the item was decided, None if never."""
-    for look in looks:
-        for item in look["items"]:
-            if item["id"] == item_id and item["verdict"] not in UNDECIDED:
-                return int(look["look"]), int(item["n"])
-    return None
+    """(look, seeds) of the first look from which on the item has had its last verdict, None if
+    that verdict is undecided (a value claim that agreed may disagree later, never the reverse)."""
+    path = [(int(look["look"]), i) for look in looks for i in look["items"] if i["id"] == item_id]
+    if not path or path[-1][1]["verdict"] in UNDECIDED:
+        return None
+    since = len(path) - 1
+    while since > 0 and path[since - 1][1]["verdict"] == path[-1][1]["verdict"]:
+        since -= 1
+    return path[since][0], int(path[since][1]["n"])
 
 
 def _interval_text(item: dict[str, Any]) -> str:
