@@ -68,15 +68,15 @@ def list_command(as_json: Annotated[bool, typer.Option("--json", help="Machine-r
         for name, cls in classes.items()
     }
     env_configs = {env_id: _fields(cfg) for env_id in envs if (cfg := env_config_class(env_id)) is not None}
-    from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY, Claim, ExcludedSeeds
+    from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY, SEQUENTIAL_KEY, Claim, ExcludedSeeds, SequentialConfig
     from pgbaselines.run.config import DocumentKeys, Experiment, document_fields
     from pgbaselines.run.trial_config import EvalConfig, PPOConfig
 
-    # an experiment file's top-level keys, its [ppo] and [eval], [[claim]] and [[excluded_seeds]]
+    # an experiment file's top-level keys, its [ppo] and [eval], [[claim]], [[excluded_seeds]] and [sequential]
     keys = {f.name for f, _ in document_fields()}
     top = [row for cls in (Experiment, DocumentKeys) for row in _fields(cls) if row["name"] in keys]
-    trial_configs = {"experiment": top, "ppo": _fields(PPOConfig), "eval": _fields(EvalConfig),
-                     CLAIM_KEY: _fields(Claim), EXCLUDED_KEY: _fields(ExcludedSeeds)}
+    trial_configs = {"experiment": top, "ppo": _fields(PPOConfig), "eval": _fields(EvalConfig), CLAIM_KEY: _fields(
+        Claim), EXCLUDED_KEY: _fields(ExcludedSeeds), SEQUENTIAL_KEY: _fields(SequentialConfig)}
     if as_json:
         print(json.dumps({"envs": envs, "env_notes": notes, "env_config": env_configs, "baselines": baselines,
                           "trial_config": trial_configs}, indent=2, default=str))

@@ -87,6 +87,13 @@ def test_two_rounds_are_looked_at_recorded_and_resumed(tmp_path):
     resumed = runner.invoke(app, [*args, "--no-report"])
     assert resumed.exit_code == 0 and "0 trial(s) run" in resumed.output, resumed.output
     assert json.loads((out / "looks.json").read_text())["looks"] == looks
+    # a claim edited between looks, or other settings: refused, naming what changed
+    path.write_text(TINY.replace("value = 0.5", "value = 0.9"))
+    edited_claim = runner.invoke(app, [*args, "--no-report"])
+    assert edited_claim.exit_code == 2 and "changed: claims_digest" in edited_claim.output, edited_claim.output
+    path.write_text(TINY)
+    other_round = runner.invoke(app, [*args[:-6], "--round", "3", "--max-seeds", "4", "--no-report"])
+    assert other_round.exit_code == 2 and "changed: round" in other_round.output, other_round.output
     # an edited record is refused in one line
     edited = json.loads((out / "looks.json").read_text())
     edited["looks"][0]["items"][0]["verdict"] = "agrees"

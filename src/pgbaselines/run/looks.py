@@ -6,7 +6,8 @@ new look is appended to what was read and verified. The file carries a digest of
 the command wrote, and refuses it in one line. Layout::
 
     {"format": 1, "experiment": "paper",
-     "settings": {"alpha": 0.05, "equivalence_band": [0.45, 0.55], "round": 10, "max_seeds": 300},
+     "settings": {"alpha": 0.05, "equivalence_band": [0.45, 0.55], "round": 10, "max_seeds": 300,
+                  "claims_digest": "…"},  # the [[claim]] tables the looks were made with
      "plan": [5, 6, …],            # the seed list, fixed before the first trial: the experiment's
                                    # seeds, then fresh ones (no excluded, calibration or tuning seed)
      "initial_seeds": [5, …],      # the experiment's own seeds (round 0)

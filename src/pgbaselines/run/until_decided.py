@@ -30,9 +30,10 @@ from pathlib import Path
 from typing import Any
 
 from pgbaselines.core.config_tools import ConfigError
-from pgbaselines.run.claims import SequentialConfig, excluded_seeds, parse_sequential
+from pgbaselines.run.claims import CLAIM_KEY, SequentialConfig, excluded_seeds, parse_sequential
 from pgbaselines.run.config import Experiment, TrialConfig, experiment_from_document
 from pgbaselines.run.deadline import Deadline
+from pgbaselines.run.json_files import content_digest
 from pgbaselines.run.looks import FORMAT, Cells, cells_json, cells_of, read_looks, write_looks
 from pgbaselines.run.store import RunLock
 
@@ -69,9 +70,12 @@ def seed_plan(experiment: Experiment, max_seeds: int) -> list[int]:
     return plan
 
 
-def _settings(sequential: SequentialConfig, round_size: int, max_seeds: int) -> dict[str, Any]:
+def _settings(experiment: Experiment, sequential: SequentialConfig, round_size: int, max_seeds: int) -> dict[str, Any]:
+    """What the looks depend on besides the trials; a resume with other settings is refused (a claim
+    edited between looks would let its verdict be chosen)."""
     return {"alpha": sequential.alpha, "equivalence_band": list(sequential.equivalence_band),
-            "round": round_size, "max_seeds": max_seeds}
+            "round": round_size, "max_seeds": max_seeds,
+            "claims_digest": content_digest(experiment.raw.get(CLAIM_KEY, []))}
 
 
 def _check_arguments(experiment: Experiment, max_seeds: int, round_size: int) -> None:
@@ -137,13 +141,14 @@ def run_until_decided(experiment: Experiment, run_dir: Path, max_seeds: int, rou
     seeds = seed_plan(experiment, max_seeds)
     planned = experiment_from_document({**experiment.raw, "seeds": seeds})
     plan = Plan(experiment, seeds)
-    settings = _settings(sequential, round_size, max_seeds)
+    settings = _settings(experiment, sequential, round_size, max_seeds)
     record = read_looks(run_dir) if Path(run_dir).is_dir() else None
     if record is not None and (record["settings"] != settings or record["plan"] != seeds):
         was = record["settings"]
+        changed = [k for k in settings if was.get(k) != settings[k]] or ["the seed list (the excluded seeds)"]
         raise ConfigError(f"{run_dir} holds looks of --round {was.get('round')} --max-seeds {was.get('max_seeds')} "
-                          f"(alpha {was.get('alpha')}, band {was.get('equivalence_band')}); rerun with those to "
-                          "resume, or give another --out")
+                          f"(alpha {was.get('alpha')}, band {was.get('equivalence_band')}); changed: "
+                          f"{', '.join(changed)}; rerun with the looks' settings to resume, or give another --out")
     record = record or {"format": FORMAT, "experiment": experiment.name, "settings": settings, "plan": seeds,
                         "initial_seeds": list(experiment.seeds), "looks": []}
     outcome = Outcome(looks=record["looks"])
