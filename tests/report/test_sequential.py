@@ -137,3 +137,68 @@ def test_needed_cells_grow_paired_arms_together_and_stop_at_the_cap():
     assert targets == {a: 30, b: 50, c: 10} and not capped
     targets, capped = needed_cells(items, {a: 60, b: 60, c: 10}, round_size=10, cap=60)
     assert targets == {a: 60, b: 60, c: 10} and capped == {"rel"}
+
+
+def _run_of(claims: list[dict]) -> object:
+    from pathlib import Path
+
+    from pgbaselines.report.load import RunData
+
+    doc = {"name": "t", "envs": ["pgbaselines/CarNav-v1"], "baselines": ["vpi", "oc"], "claim": claims}
+    return RunData(run_dir=Path("."), document=doc, run_info={}, name="t", description="", envs=tuple(doc["envs"]),
+                   baselines=("vpi", "oc"), seeds=(0,), planned={}, trials=[])
+
+
+def _claim(**keys: object) -> object:
+    from pgbaselines.run.claims import parse_claim
+
+    table = {"id": "c", "kind": "above", "env": "pgbaselines/CarNav-v1", "baseline": "vpi", "metric": "success_rate",
+             "value": 0.0, "source": "s", "text": "t", **keys}
+    return parse_claim(table, "[[claim]] #1", ["pgbaselines/CarNav-v1"], ["vpi", "oc"])
+
+
+@pytest.mark.parametrize(("keys", "bounds"), [
+    ({}, (0.0, 1.0)),
+    ({"metric": ["collision_rate", "timeout_rate"]}, (0.0, 2.0)),
+    ({"metric": "trap_rate", "minus": "success_rate"}, (-1.0, 1.0)),
+    ({"of": "series", "metric": "rollout/outcome_success_rate", "early": 0.1, "late": 0.1}, (-1.0, 1.0)),
+    # CarNav: 300 steps of reward 0, one terminal reward in {+1000, −400}, a timeout penalty of −400
+    ({"metric": "final_training_return"}, (-800.0, 1000.0)),
+    ({"metric": "final_training_return", "bounds": [-400, 1000]}, (-400.0, 1000.0)),
+    ({"of": "series", "metric": "advantage/p95", "early": 0.1}, None),
+])
+def test_claim_bounds_from_rates_the_task_spec_or_the_claim(keys, bounds):
+    from pgbaselines.report.sequential_claims import claim_bounds
+
+    found, source = claim_bounds(_run_of([]), _claim(**keys))
+    assert found == bounds, source
+    if bounds is None:
+        assert "give the claim bounds" in source
+
+
+@pytest.mark.parametrize(("bounds", "message"), [
+    ([1, 0], "low < high"), ([0], "two finite numbers"), ([0, "x"], "two finite numbers"), ([0, math.inf], "finite")])
+def test_bad_claim_bounds_are_one_line(bounds, message):
+    from pgbaselines.core.config_tools import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        _claim(bounds=bounds)
+
+
+def test_comparisons_pair_seeds_in_the_list_order():
+    import pandas as pd
+
+    from pgbaselines.report.sequential_claims import comparison_items
+    from pgbaselines.run.claims import SequentialConfig
+
+    seeds = list(range(60))
+    rows = [{"env": "E", "baseline": b, "seed": s, "success_rate": float(b == "oc" or s % 10 == 0),
+             "final_return": 0.0} for b in ("vpi", "oc") for s in seeds]
+    items = comparison_items(pd.DataFrame(rows), ["E"], ["vpi", "oc"], seeds, SequentialConfig())
+    success, ret = items
+    assert success.verdict == "better" and success.n == 60 and success.cells == (("E", "oc"), ("E", "vpi"))
+    # every pair tied: d = ½ for all 60 seeds; the interval narrows around ½ but not yet into the band
+    low, high = ret.intervals["vs vpi"]
+    assert ret.verdict == "undecided" and low < 0.45 < 0.5 < 0.55 < high
+    shorter = comparison_items(pd.DataFrame(rows), ["E"], ["vpi", "oc"], seeds[:8], SequentialConfig())
+    assert shorter[0].n == 8  # only the seeds of the list count, in its order
