@@ -202,3 +202,34 @@ def test_comparisons_pair_seeds_in_the_list_order():
     assert ret.verdict == "undecided" and low < 0.45 < 0.5 < 0.55 < high
     shorter = comparison_items(pd.DataFrame(rows), ["E"], ["vpi", "oc"], seeds[:8], SequentialConfig())
     assert shorter[0].n == 8  # only the seeds of the list count, in its order
+
+
+def _driver_stops(low: np.ndarray, high: np.ndarray, first: int = 5, round_size: int = 5) -> tuple[np.ndarray, ...]:
+    """Each simulated study run through the driver's own rule (``needed_cells``): start at ``first``
+    seeds per arm, look, add ``round_size`` to both arms while undecided, stop at the cap. The CS at
+    n seeds depends on the first n only (running intersection), so it is read off the full path.
+    Returns the verdict each study stops with and its seeds per arm."""
+    arms = (("E", "x"), ("E", "y"))
+    verdicts, seeds = [], []
+    for path in comparison_verdicts(low, high):  # the verdict at every n, all studies at once
+        counts = dict.fromkeys(arms, first)
+        while True:
+            n = counts[arms[0]]
+            verdict = str(path[n - 1])
+            following, _ = needed_cells([Item("c", "comparison", arms, verdict, "")], counts, round_size, SEEDS)
+            if following == counts:
+                break
+            counts = following
+        verdicts.append(verdict)
+        seeds.append(n)
+    return np.array(verdicts), np.array(seeds)
+
+
+def test_the_drivers_stopping_rule_keeps_its_error_rate_and_stops_early_on_an_effect():
+    low, high = confidence_sequence(_paired_outcomes(0.33, 0.33, seed=21), ALPHA, SIM_GRID)
+    verdicts, seeds = _driver_stops(low, high)
+    assert np.isin(verdicts, ["better", "worse"]).mean() <= ALPHA + _tolerance(ALPHA)
+    assert (seeds[verdicts == "undecided"] == SEEDS).all()  # undecided studies ran to the cap
+    low, high = confidence_sequence(_paired_outcomes(0.6, 0.2, seed=22), ALPHA, SIM_GRID)
+    verdicts, seeds = _driver_stops(low, high)
+    assert (verdicts == "better").mean() >= 0.95 and np.median(seeds) <= 60  # decided long before the cap
