@@ -3,8 +3,8 @@
 A confidence sequence (CS) is a sequence of intervals C_1, C_2, … with P(∀t: μ ∈ C_t) ≥ 1 − α:
 it covers the mean at every sample size at once, so it may be looked at after every round of
 seeds, and seeds may be added because it is still wide, without the error rate growing (a fixed-n
-confidence interval recomputed after each round does not have this property: with 60 looks a
-95 % Wald interval excludes a true null in about a quarter of the studies).
+confidence interval recomputed after each round does not have this property: its error rate grows
+with the number of looks; ``naive_wald`` and the tests show it).
 
 Construction — Waudby-Smith & Ramdas (2023), "Estimating means of bounded random variables by
 betting", JRSS-B 86(1), §4 (hedged capital, Theorem 3) with the predictable plug-in bets of their
