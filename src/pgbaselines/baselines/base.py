@@ -14,6 +14,7 @@ Lifecycle, in the order the harness calls it::
     per PPO iteration:
         fit_before_update(rollout)  fit own networks on the fresh batch (Stein φ, Q-Prop Q_w)
         advantages(rollout)         raw advantages (n_steps, n_envs), before PPO's normalisation
+        value_estimates(rollout)    the values those advantages compare returns with (diagnostics)
         policy_loss(mb)             per minibatch, every epoch: the actor loss to minimise
         fit_after_update(rollout)   fitting that must not see this batch's update (Stein `unbiased`)
     state_dict() / load_state_dict(state)   own networks, optimisers, replay buffer
@@ -29,7 +30,8 @@ A baseline never touches the critic or the policy optimiser.
 What the suite asks a baseline *class* (so that the suite never imports a specific baseline):
 ``summary`` and ``Config`` for ``pgbaselines list``, ``env_notes`` (per-env facts for the same
 listing), ``diagnostics``, ``report_figures`` (figures of its own for the report, e.g. OC's V_oc
-heatmap), ``estimator_variants`` (its variants for the estimator-correctness check) and
+heatmap), ``report_facts`` (text beside its cell in the report, e.g. OC's MPC ceiling),
+``estimator_variants`` (its variants for the estimator-correctness check) and
 ``prepare`` (work shared by all trials of a grid cell). Command-line tools of a baseline are
 entry points of the group ``pgbaselines.commands``.
 """
@@ -138,6 +140,13 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
         return []
 
     @classmethod
+    def report_facts(cls, request: FigureRequest) -> dict[str, str]:
+        """Facts of this baseline's own on one env of a report (column title → text), shown
+        beside its cell in the task checks (e.g. the OC baseline's MPC closed-loop ceiling).
+        Must be cheap: read what is stored, never solve or train."""
+        return {}
+
+    @classmethod
     def estimator_variants(cls, setting: EstimatorSetting) -> list[EstimatorVariants]:
         """This baseline's estimators for the estimator-correctness check (one-step problem with
         a closed-form gradient, ``pgbaselines check-estimators``)."""
@@ -203,6 +212,13 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
     def policy_loss(self, mb: Minibatch) -> th.Tensor:
         """Actor loss of one minibatch; default: SB3's clipped surrogate."""
         return mb.clipped_surrogate
+
+    def value_estimates(self, rollout: Rollout) -> np.ndarray:
+        """The state values (n_steps, n_envs) the advantage of this rollout compares its returns
+        with — called after ``advantages`` of the same rollout, for the value-against-return
+        diagnostics (``harness.metrics.value_return_gaps``). Default: the critic V^π the buffer
+        holds (vpi, Stein, Q-Prop); the OC baseline returns V_oc."""
+        return rollout.values
 
     def fit_after_update(self, rollout: Rollout) -> dict[str, float]:
         return {}

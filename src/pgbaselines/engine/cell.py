@@ -35,7 +35,12 @@ from pgbaselines.engine.stacked import StackedActorCritic
 from pgbaselines.engine.update import UpdateBatch, UpdateSettings, ppo_update
 from pgbaselines.envs import copy_seeds, make_vec
 from pgbaselines.harness.evaluation import EvaluationEnv
-from pgbaselines.harness.metrics import advantage_metrics, policy_gradient_variance, summarize_outcomes
+from pgbaselines.harness.metrics import (
+    advantage_metrics,
+    policy_gradient_variance,
+    summarize_outcomes,
+    value_return_gaps,
+)
 from pgbaselines.harness.ppo import RENAMED, BaselinePPO
 
 if TYPE_CHECKING:
@@ -155,7 +160,7 @@ class CellTrainer:
                 returns=returns[:, part], critic_advantages=advantages[:, part].copy(),
                 last_observations=r.last_observations[part], last_values=r.last_values[part],
                 last_dones=r.last_dones[part], gamma=self.gamma, gae_lambda=self.gae_lambda, buffer=None,
-                truncations=r.truncations[i]))
+                truncations=r.truncations[i], episode_ends=r.episode_ends[i]))
         return out
 
     def _stacked(self, arrays: Sequence[np.ndarray]) -> th.Tensor:
@@ -198,6 +203,7 @@ class CellTrainer:
             a = checked_advantages(names[i], a, ro.rewards.shape)
             advantages.append(a)
             metrics[i].update(advantage_metrics(a, ro.returns))
+            metrics[i].update(value_return_gaps(ro, self.baselines[i].value_estimates(ro)))
         clock = self._lap("baseline", clock)
         # SB3's progress remaining, for the learning-rate schedule
         progress = 1.0 - self.num_timesteps / max(self.total_timesteps, 1)

@@ -5,7 +5,8 @@ actions a = μ + σ ε with ε drawn from each seed's own generator (the whole r
 its start), clipped to the action bounds for the env and stored unclipped (as SB3 does); at a
 time-limit truncation the reward gets SB3's bootstrap γ V^π(final observation). Per seed the
 rollout records what the harness's callbacks record: the final ``info`` of each ended episode
-(outcome rates) and each truncation's final observation and raw reward (``Rollout.truncations``).
+(outcome rates; its label at (step, env), ``Rollout.episode_ends``) and each truncation's final
+observation and raw reward (``Rollout.truncations``).
 Baselines that need SB3 callbacks during the rollout (Q-Prop's replay feed) get them called per
 seed with SB3's ``locals`` (``SeedCallbacks``).
 """
@@ -22,6 +23,7 @@ import numpy as np
 
 from pgbaselines.baselines.base import TimeLimitEnd
 from pgbaselines.engine.stacked import StackedActorCritic
+from pgbaselines.harness.metrics import episode_label
 
 if TYPE_CHECKING:
     from pgbaselines.run.trial_config import PPOConfig
@@ -67,6 +69,7 @@ class StackedRollout:
     last_dones: np.ndarray = field(default_factory=lambda: np.zeros(0))
     ended: list[list[dict[str, Any]]] = field(default_factory=list)  # per seed: final infos
     truncations: list[dict[tuple[int, int], TimeLimitEnd]] = field(default_factory=list)  # per seed
+    episode_ends: list[dict[tuple[int, int], str]] = field(default_factory=list)  # per seed: outcome labels
 
 
 class RolloutCollector:
@@ -104,7 +107,7 @@ class RolloutCollector:
             episode_starts=np.zeros((steps, copies), dtype=np.float32),
             values=np.zeros((steps, copies), dtype=np.float32),
             log_probs=np.zeros((steps, copies), dtype=np.float32),
-            ended=[[] for _ in range(k)], truncations=[{} for _ in range(k)],
+            ended=[[] for _ in range(k)], truncations=[{} for _ in range(k)], episode_ends=[{} for _ in range(k)],
         )
         noise = np.stack([rng.standard_normal((steps, n, self.act_dim), dtype=np.float32) for rng in self.noise_rngs])
         self._each_callback("on_rollout_start")
@@ -124,6 +127,7 @@ class RolloutCollector:
                          and infos[c].get("terminal_observation") is not None]
             for c in ended.tolist():
                 out.ended[c // n].append(dict(infos[c]))
+                out.episode_ends[c // n][(step, c % n)] = episode_label(infos[c])
             for c in truncated:
                 final = np.array(infos[c]["terminal_observation"], dtype=np.float32, copy=True)
                 out.truncations[c // n][(step, c % n)] = TimeLimitEnd(final, float(rewards[c]))

@@ -42,7 +42,12 @@ from pgbaselines.baselines.base import checked_advantages, checked_diagnostics
 from pgbaselines.core.atomic_io import atomic_write_bytes
 from pgbaselines.envs.task_spec import TaskSpec
 from pgbaselines.harness.buffer import BaselineRolloutBuffer, TimeLimitRecorder, task_spec_of_vec_env
-from pgbaselines.harness.metrics import EpisodeOutcomeCallback, advantage_metrics, policy_gradient_variance
+from pgbaselines.harness.metrics import (
+    EpisodeOutcomeCallback,
+    advantage_metrics,
+    policy_gradient_variance,
+    value_return_gaps,
+)
 from pgbaselines.harness.obs_norm import update_observation_statistics
 
 # numpy arrays inside a baseline's state (OC's value weights, Q-Prop's replay): their reconstruct
@@ -161,6 +166,7 @@ class BaselinePPO(PPO):
             gae_lambda=self.gae_lambda,
             buffer=buf,
             truncations=dict(self._time_limits.ends),
+            episode_ends=dict(self._outcomes.ends),
         )
 
     def _baseline_advantages(self, rollout: Rollout) -> dict[str, float]:
@@ -172,6 +178,7 @@ class BaselinePPO(PPO):
         if advantages_raw is not self.rollout_buffer.advantages:
             self.rollout_buffer.advantages[...] = advantages_raw
         metrics.update(advantage_metrics(self.rollout_buffer.advantages, self.rollout_buffer.returns))
+        metrics.update(value_return_gaps(rollout, self.baseline.value_estimates(rollout)))
         return metrics
 
     def train(self) -> None:

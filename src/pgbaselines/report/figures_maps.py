@@ -169,30 +169,39 @@ def trajectories(run: RunData, env: str, out_dir: Path, colors: Mapping[str, str
     return FigureResult("trajectories", env, title, path.name, caption=caption)
 
 
-def baseline_figures(run: RunData, env: str, out_dir: Path) -> list[FigureResult]:
-    """Each grid baseline's own figures on ``env`` (``Baseline.report_figures``, e.g. the OC
-    baseline's V_oc heatmap), in grid order; a file two baselines both draw (the same V_oc) is
-    shown once. A baseline that fails to draw gives a skipped figure naming the error."""
+def baseline_request(run: RunData, env: str, name: str, out_dir: Path) -> tuple[Any, Any] | None:
+    """(the class, the ``FigureRequest``) of grid baseline ``name`` on ``env``: what the report asks
+    a baseline's own hooks (``report_figures``, ``report_facts``) with; None without complete
+    trials or when the class is no longer installed."""
     from pgbaselines.baselines import available_baselines
     from pgbaselines.baselines.figures import FigureRequest
     from pgbaselines.run.config import TrialConfig
 
-    classes = available_baselines()
+    trials = run.complete_trials(env, name)
+    if not trials:
+        return None
+    trial = TrialConfig.from_dict(trials[0].config)
+    cls = available_baselines().get(trial.baseline_class)
+    if cls is None:
+        return None
+    return cls, FigureRequest(
+        env_id=env, grid_name=name, config=trial.baseline_config, env_config=trial.env_config,
+        trial_infos=tuple(dict((t.result or {}).get("baseline_info") or {}) for t in trials),
+        out_dir=out_dir, file_slug=env_slug(env))
+
+
+def baseline_figures(run: RunData, env: str, out_dir: Path) -> list[FigureResult]:
+    """Each grid baseline's own figures on ``env`` (``Baseline.report_figures``, e.g. the OC
+    baseline's V_oc heatmap), in grid order; a file two baselines both draw (the same V_oc) is
+    shown once. A baseline that fails to draw gives a skipped figure naming the error."""
     out: list[FigureResult] = []
     seen: set[str] = set()
     for name in run.baselines:
-        trials = run.complete_trials(env, name)
-        if not trials:
-            continue
         try:
-            trial = TrialConfig.from_dict(trials[0].config)
-            cls = classes.get(trial.baseline_class)
-            if cls is None:
+            asked = baseline_request(run, env, name, out_dir)
+            if asked is None:
                 continue
-            request = FigureRequest(
-                env_id=env, grid_name=name, config=trial.baseline_config, env_config=trial.env_config,
-                trial_infos=tuple(dict((t.result or {}).get("baseline_info") or {}) for t in trials),
-                out_dir=out_dir, file_slug=env_slug(env))
+            cls, request = asked
             drawn = cls.report_figures(request)
         except Exception as err:
             out.append(FigureResult(f"{name}-figures", env, f"Figures of {name}",

@@ -16,7 +16,7 @@ from pgbaselines.envs import task_spec_of
 from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
 from pgbaselines.report.analysis import POI_METRICS, REFERENCE, Aggregate, CellSummary
 from pgbaselines.report.claims import MIN_SEEDS, ClaimCheck
-from pgbaselines.report.diagnostics import DIAGNOSTIC_METRICS
+from pgbaselines.report.diagnostics import DIAGNOSTIC_METRICS, value_gap_lines
 from pgbaselines.report.figures import FigureResult
 from pgbaselines.report.load import FINAL_WINDOW, SUCCESS_THRESHOLD, RunData
 from pgbaselines.report.numbers import fmt, fmt_interval, significant
@@ -294,7 +294,7 @@ def diagnostic_lines(env: str, diagnostics: pd.DataFrame | None,
         lines += markdown_table(["iterations", *keys.values()],
                         [[f"{r['window']} ({r['iterations']})", *(significant(r[k]) for k in keys)]
                          for _, r in mine.iterrows()])
-    return lines
+    return lines + value_gap_lines(rows)
 
 
 def variance_lines(env: str, frame: pd.DataFrame | None) -> list[str]:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -36,16 +37,38 @@ def probe_rows(run: RunData, episodes: int = PROBE_EPISODES) -> list[dict[str, A
     return rows
 
 
+def cell_facts(run: RunData, env: str, baseline: str) -> dict[str, str]:
+    """The facts grid baseline ``baseline`` states of its own on ``env`` (``Baseline.report_facts``,
+    e.g. the OC baseline's MPC closed-loop ceiling); a hook that fails gives its error as the text."""
+    from pgbaselines.report.figures_maps import baseline_request
+
+    try:
+        asked = baseline_request(run, env, baseline, Path("."))
+        if asked is None:
+            return {}
+        cls, request = asked
+        facts = cls.report_facts(request)
+        return {str(k): str(v) for k, v in (facts or {}).items()}
+    except Exception as err:  # a plug-in's hook: the rest of the report is still written
+        return {"facts": f"could not be read: {one_line(err)}"}
+
+
 def acceptance_rows(run: RunData) -> list[dict[str, Any]]:
-    """One row per (env, baseline, V_oc cache key) among the complete trials that report one."""
+    """One row per (env, baseline, V_oc cache key) among the complete trials that report one,
+    with the cell's own facts (``cell_facts``) beside it."""
     seen: dict[tuple[str, str, str], dict[str, Any]] = {}
+    facts: dict[tuple[str, str], dict[str, str]] = {}
     for t in run.complete_trials():
         info = (t.result or {}).get("baseline_info") or {}
         if "oc_acceptance_passed" not in info:
             continue
         key = (t.env_id, t.baseline, str(info.get("oc_cache_key")))
-        seen.setdefault(key, {"env": t.env_id, "baseline": t.baseline, "cache_key": key[2],
-                              **{k: info.get(f"oc_acceptance_{k}", math.nan) for k in _ACCEPTANCE}})
+        if key not in seen:
+            cell = (t.env_id, t.baseline)
+            if cell not in facts:
+                facts[cell] = cell_facts(run, *cell)
+            seen[key] = {"env": t.env_id, "baseline": t.baseline, "cache_key": key[2],
+                         **{k: info.get(f"oc_acceptance_{k}", math.nan) for k in _ACCEPTANCE}, **facts[cell]}
     return list(seen.values())
 
 
@@ -77,6 +100,7 @@ def task_check_lines(run: RunData, probes: list[dict[str, Any]],
                          f"a wall on at least one step, {p[WALL_CONTACT_STEPS_KEY]:.1f} steps per episode on average."
                          if WALL_CONTACT_KEY in p else ""), ""]
         rows = [a for a in accepted if a["env"] == env]
+        extra = list(dict.fromkeys(k for a in rows for k in a if k not in _FIXED))
         if rows:
             lines += ["### V_oc acceptance", "",
                       "Computed when V_oc was built, on held-out MPC paths from the start region: fit error at the "
@@ -85,14 +109,31 @@ def task_check_lines(run: RunData, probes: list[dict[str, Any]],
                       "(ring mean − V_oc at the obstacle and in its margin, over the label spread, ≥ 0.5), the share "
                       "of the initial policy's states inside the dataset's support (≥ 0.9) and V_oc's largest rise "
                       "beyond it (≤ 0.01 label spreads).", "",
+                      *_fact_note(extra),
                       "| baseline | cache key | passed | start error ratio | progress rank corr | V start | "
-                      "V trap | V trap approach | obstacle contrast | coverage | rise beyond support |",
-                      "|---|---|---|---|---|---|---|---|---|---|---|"]
+                      "V trap | V trap approach | obstacle contrast | coverage | rise beyond support |"
+                      + "".join(f" {c} |" for c in extra),
+                      "|---|---|---|---|---|---|---|---|---|---|---|" + "---|" * len(extra)]
             lines += [f"| {a['baseline']} | `{a['cache_key']}` | " + " | ".join(_f(a[k]) for k in _ACCEPTANCE) + " |"
-                      for a in rows]
+                      + "".join(f" {a.get(c, '–')} |" for c in extra) for a in rows]
             lines.append("")
         out[env] = lines
     return out
+
+
+_FIXED = {"env", "baseline", "cache_key", *_ACCEPTANCE}
+
+
+def _fact_note(columns: list[str]) -> list[str]:
+    """What the cells' own columns mean (the MPC ceiling's, when a cell shows one)."""
+    if "MPC closed-loop ceiling" not in columns:
+        return []
+    return ["The MPC closed-loop ceiling: the suite's MPC (the problem V_oc's labels come from) flown as the "
+            "controller in the env from the env's own reset states (seeds 300000 + j), re-planning at the interval "
+            "shown; outcome "
+            "counts with 95 % Wilson intervals (`pgbaselines oc-value ENV --closed-loop N`, stored in the OC cache). "
+            "It bounds what the OC information can teach: a policy trained on V_oc reaching less has lost it on the "
+            "way.", ""]
 
 
 def task_checks_frame(probes: list[dict[str, Any]], accepted: list[dict[str, Any]]) -> pd.DataFrame:

@@ -97,6 +97,7 @@ class OptimalControlBaseline(Baseline):
         self.cache_key: str | None = None
         self.stats: dict[str, Any] = {}
         self._diag: dict[str, float] = {}
+        self._values: np.ndarray | None = None  # V_oc of the last rollout's states
 
     # ---- lifecycle ---------------------------------------------------------------------------
     @classmethod
@@ -132,6 +133,14 @@ class OptimalControlBaseline(Baseline):
         from pgbaselines.baselines.oc.value_map import report_heatmap
 
         return [report_heatmap(request)]
+
+    @classmethod
+    def report_facts(cls, request: FigureRequest) -> dict[str, str]:
+        """The MPC's closed-loop ceiling on this env (``closed_loop.py``), read from the OC cache."""
+        from pgbaselines.baselines.oc.closed_loop import ceiling_facts
+        from pgbaselines.baselines.oc.value_map import task_with_config
+
+        return ceiling_facts(task_with_config(request), request.config.value_config(), request.env_id)
 
     def build(self, ctx: BaselineContext) -> None:
         cfg = self.config.value_config()
@@ -177,7 +186,14 @@ class OptimalControlBaseline(Baseline):
         """b(s_t) = V_oc(x_t) of observations (n_steps, n_envs, …); records its diagnostics."""
         v = self._ensure_value()(observations).astype(np.float32)
         self._diag = {"v_oc_mean": float(v.mean()), "v_oc_std": float(v.std())}
+        self._values = v
         return v
+
+    def value_estimates(self, rollout: Rollout) -> np.ndarray:
+        """V_oc of the rollout's states, what both forms compare the returns with (computed by
+        ``advantages`` just before)."""
+        v = self._values
+        return v if v is not None and v.shape == rollout.rewards.shape else self._v_oc(rollout.observations)
 
     @staticmethod
     def _gae_with_v_oc(ocs: Sequence[OptimalControlBaseline], rollouts: Sequence[Rollout]) -> list[np.ndarray]:

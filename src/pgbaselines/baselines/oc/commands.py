@@ -1,7 +1,7 @@
 """The OC baseline's command-line tools, entry points of the group ``pgbaselines.commands``
 (``pyproject.toml``): ``pgbaselines oc-value`` (build or load V_oc, print its stats and
-acceptance check, draw its heatmap and a sample of the MPC paths) and ``pgbaselines perf oc``
-(time the V_oc build).
+acceptance check, draw its heatmap and a sample of the MPC paths; with ``--closed-loop N`` fly
+the MPC in the env instead, ``closed_loop.py``) and ``pgbaselines perf oc`` (time the V_oc build).
 """
 
 from __future__ import annotations
@@ -47,13 +47,27 @@ def oc_value(
     as_json: Annotated[bool, typer.Option("--json", help="Print the stats (with acceptance) as JSON.")] = False,
     sweep: Annotated[bool, typer.Option("--sweep", help="Fit every candidate fit setting (baselines/oc/sweep.py) on "
                                         "one dataset, write <out>/<env>.csv/.md and <out>/README.md.")] = False,
+    closed_loop: Annotated[int | None, typer.Option(
+        "--closed-loop", help="Fly the MPC in the env from N reset states (seeds 300000+j) instead; report its "
+        "goal/collision/trap/timeout rates (the ceiling of the OC information).")] = None,
+    replan: Annotated[float | None, typer.Option(
+        help="With --closed-loop: seconds between re-plans, a multiple of the env's step (default: the OC step "
+        "dt, 0.3 s at the defaults).")] = None,
 ) -> None:
     """Build (or load from cache) V_oc for an env, print its acceptance check and draw its value
     heatmap (paper Fig. 4). Exits 1 when V_oc fails the acceptance check. With ``--sweep``: the
-    offline selection of the fit settings instead (no cache entry is written)."""
+    offline selection of the fit settings instead (no cache entry is written). With
+    ``--closed-loop N``: the MPC flown as the controller (no V_oc is built)."""
     from pgbaselines.envs import check_env_id
 
     check_env_id(env_id)
+    if replan is not None and closed_loop is None:
+        raise ConfigError("--replan sets the re-plan interval of --closed-loop N; give both, or leave --replan out")
+    if closed_loop is not None:
+        if sweep:
+            raise ConfigError("--closed-loop and --sweep are two different runs; give one of them")
+        closed_loop_command(env_id, parse_assignments(set_ or []), closed_loop, replan, out, as_json)
+        return
     if sweep:
         oc_sweep_command(env_id, parse_assignments(set_ or []), out)
         return
@@ -99,6 +113,44 @@ def _draw(b: Any, task: TaskSpec, plot: dict[str, Any], out_dir: Path, as_json: 
     else:
         _print_stats(stats)
     return stats
+
+
+def closed_loop_command(env_id: str, overrides: dict[str, Any], episodes: int, replan: float | None,
+                        out_dir: Path, as_json: bool = False) -> dict[str, Any]:
+    """``oc-value --closed-loop N``: fly the MPC (``closed_loop.fly``), print its outcome rates,
+    store the result under the OC cache and in ``out_dir``."""
+    from pgbaselines.baselines.oc.cache import cache_root
+    from pgbaselines.baselines.oc.closed_loop import LABELS, check_episodes, fly, save_ceiling
+    from pgbaselines.baselines.oc.pipeline import value_config
+
+    check_episodes(episodes)
+    task = _task(env_id)
+    cfg = value_config({k: v for k, v in overrides.items() if k not in _PLOT_KEYS})
+    check_folder_target(out_dir)  # the flight takes minutes: a bad --out is refused before it
+    result = fly(task, cfg, episodes, replan)
+    make_folder(out_dir)
+    with output_root(out_dir):
+        paths = save_ceiling(result, cache_root(cfg.cache_dir) if cfg.use_cache else None, out_dir)
+    result = dict(result, files=[str(p) for p in paths])
+    if as_json:
+        print(json.dumps(result, indent=1))
+        return result
+    from rich.console import Console
+    from rich.table import Table
+
+    n = result["episodes"]
+    table = Table(title=f"MPC closed loop on {env_id}: {n} episodes, re-plan every {result['replan']:g} s "
+                        f"({result['replan_steps']} env steps), {result['model']} model")
+    for col in ("outcome", "episodes", "rate", "95 % interval (Wilson)"):
+        table.add_column(col)
+    for lab in LABELS:
+        lo, hi = result["intervals"][lab]
+        table.add_row(lab, f"{result['counts'][lab]}/{n}", f"{result['rates'][lab]:.2f}", f"[{lo:.2f}, {hi:.2f}]")
+    Console(stderr=True).print(table)
+    print(f"mean return {result['mean_return']:.1f}, {result['solves']} solves ({result['failed_solves']} failed, "
+          f"median {1e3 * result['solve_time_median']:.0f} ms), wall time {result['wall_time']:.1f} s; wrote "
+          + ", ".join(result["files"]), file=sys.stderr)
+    return result
 
 
 def oc_sweep_command(env_id: str, overrides: dict[str, Any], out_dir: Path) -> Path:

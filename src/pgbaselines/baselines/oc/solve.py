@@ -157,15 +157,30 @@ class OCSolver:
         """The previous converged solution (the warm start), None after ``reset``."""
         return self._last
 
-    def solve(self, x0: np.ndarray, guess: int | None = None) -> Solution:
+    def shifted_last(self, steps: int) -> np.ndarray | None:
+        """The previous converged solution's decision vector moved ``steps`` OC steps on (its
+        last knot and control repeated at the end): the warm start of a receding-horizon re-plan
+        ``steps`` OC steps later (``closed_loop.py``). None after ``reset``."""
+        if self._last is None:
+            return None
+        s = min(max(int(steps), 0), self._H)
+        X, U = self._last.states[1:], self._last.controls
+        X = np.concatenate([X[s:], np.repeat(X[-1:], s, axis=0)])
+        U = np.concatenate([U[s:], np.repeat(U[-1:], s, axis=0)])
+        return np.concatenate([X.reshape(-1), U.reshape(-1), self._last.w[self._n * self._H + self._m * self._H:]])
+
+    def solve(self, x0: np.ndarray, guess: int | None = None, w0: np.ndarray | None = None) -> Solution:
         """Solve from start ``x0``. ``guess``: −1 = warm start from the previous converged
         solution, 0 = geodesic path, 1 = mirrored path (first turn the other way), 2 = nominal
         rollout, 3 = back up first, then the path (speed-controlled cars; else the rollout);
-        None = warm if the config's ``warm_start`` and there is a previous solution."""
+        None = warm if the config's ``warm_start`` and there is a previous solution. ``w0``, a
+        decision vector (e.g. ``shifted_last``), is the initial guess instead when given."""
         x0 = np.asarray(x0, dtype=float).reshape(-1)
         if guess is None:
             guess = -1 if (self.cfg.warm_start and self._last is not None) else 0
-        if guess == -1 and self._last is not None:
+        if w0 is not None:
+            w0 = np.asarray(w0, dtype=float).reshape(-1)
+        elif guess == -1 and self._last is not None:
             w0 = self._last.w
         else:
             w0 = self.initial_guess(x0, max(guess, 0))

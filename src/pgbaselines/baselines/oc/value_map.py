@@ -140,7 +140,7 @@ def report_heatmap(request: FigureRequest) -> BaselineFigure:
 
     title = f"V_oc heatmap ({request.grid_name})"
     key_name = f"voc-{request.grid_name}"
-    task = _task_with_config(request)
+    task = task_with_config(request)
     if task is None:
         return BaselineFigure(key_name, title, skipped=f"{request.env_id} has no TaskSpec")
     value_cfg = request.config.value_config()
@@ -169,7 +169,7 @@ def report_heatmap(request: FigureRequest) -> BaselineFigure:
         f"start region on top.{changed}"))
 
 
-def _task_with_config(request: FigureRequest) -> TaskSpec | None:
+def task_with_config(request: FigureRequest) -> TaskSpec | None:
     """The TaskSpec of the env built with the trials' config (None: the env's defaults)."""
     from pgbaselines.envs import make_env, task_spec_of
 
