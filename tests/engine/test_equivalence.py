@@ -22,10 +22,15 @@ PPO = PPOConfig(n_steps=64, batch_size=16, n_epochs=3, log_std_init=-1.386294361
                 normalize_observations=True)
 
 
-def _trial(seed: int = 0, env_id: str = "pgbaselines/CarNav-v1", baseline: str = "vpi", **ppo: object) -> TrialConfig:
+def _trial(seed: int = 0, env_id: str = "pgbaselines/CarNav-v1", baseline: str = "vpi",
+           baseline_config: dict | None = None, **ppo: object) -> TrialConfig:
     return TrialConfig(experiment="t", env_id=env_id, baseline=baseline, seed=seed, iterations=2,
                        ppo=dataclasses.replace(PPO, **ppo), eval=EvalConfig(every_iterations=1, episodes=3),
-                       engine="vectorized", save_model=False)
+                       baseline_config=baseline_config or {}, engine="vectorized", save_model=False)
+
+
+TINY_OC = {"n_starts": 6, "terminal_samples": 60, "horizon": 10, "keep_unconverged": True, "steps": 60,
+           "n_workers": 1, "progress": False, "acceptance_paths": 2, "require_acceptance": False}
 
 
 class _FixedOrders:
@@ -42,9 +47,12 @@ def _sb3_params(policy) -> th.Tensor:
     return th.cat([p.detach().reshape(-1) for _, p in policy.named_parameters()])
 
 
-@pytest.mark.parametrize("ppo", [{}, {"target_kl": 0.002}, {"n_envs": 2, "batch_size": 20}],
-                         ids=["paper-settings", "target-kl", "two-envs-partial-minibatch"])
-def test_one_iteration_matches_sb3(monkeypatch: pytest.MonkeyPatch, ppo: dict) -> None:
+@pytest.mark.parametrize("ppo", [{}, {"target_kl": 0.002}, {"n_envs": 2, "batch_size": 20},
+                                 {"baseline": "oc", "env_id": "pgbaselines/QuadTrap-v1", "n_envs": 2}],
+                         ids=["paper-settings", "target-kl", "two-envs-partial-minibatch", "oc-quadtrap"])
+def test_one_iteration_matches_sb3(monkeypatch: pytest.MonkeyPatch, ppo: dict, tmp_path: Path) -> None:
+    if ppo.get("baseline") == "oc":
+        ppo = {**ppo, "baseline_config": {**TINY_OC, "cache_dir": str(tmp_path / "oc")}}
     trial = _trial(**ppo)
     sb3 = build_model(trial)
     trainer = CellTrainer([build_model(trial)], [trial.seed], trial.env_id, trial.env_config, trial.ppo, "v2")
@@ -59,6 +67,8 @@ def test_one_iteration_matches_sb3(monkeypatch: pytest.MonkeyPatch, ppo: dict) -
                 th.as_tensor(rollout.log_probs[step]))
     buf.compute_returns_and_advantage(th.as_tensor(rollout.last_values), rollout.last_dones)
     sb3._last_obs = rollout.last_observations
+    sb3._outcomes.ends = dict(rollout.episode_ends[0])  # what SB3's callbacks saw during the rollout
+    sb3._time_limits.ends = dict(rollout.truncations[0])
     sb3.set_logger(configure(None, [""]))
     n = trial.ppo.n_steps * trial.ppo.n_envs
     rng = np.random.default_rng(5)
@@ -76,6 +86,13 @@ def test_one_iteration_matches_sb3(monkeypatch: pytest.MonkeyPatch, ppo: dict) -
     for key in ("train/value_loss", "train/approx_kl", "train/clip_fraction", "train/n_updates",
                 "advantage/mean", "pg/variance"):
         np.testing.assert_allclose(engine_metrics[key], sb3.last_iteration_metrics[key], rtol=1e-4, err_msg=key)
+    gaps = [k for k in engine_metrics if k.startswith("value_gap/")]
+    assert len(gaps) == 16 and list(sb3.last_iteration_metrics).index(gaps[0]) == list(engine_metrics).index(gaps[0])
+    assert sum(engine_metrics[k] for k in gaps if k.endswith("_episodes")) == len(rollout.episode_ends[0])
+    assert rollout.episode_ends[0] or "QuadTrap" not in trial.env_id  # the untrained quadrotor ends episodes
+    for key in gaps:  # the value the advantage used against the return, the same numbers on both engines
+        assert engine_metrics[key] == sb3.last_iteration_metrics[key] or (
+            np.isnan(engine_metrics[key]) and np.isnan(sb3.last_iteration_metrics[key])), key
     extractor = sb3.policy.features_extractor
     np.testing.assert_array_equal(trainer.net.obs_mean[0], extractor.mean.numpy())
     np.testing.assert_array_equal(trainer.net.obs_var[0], extractor.var.numpy())
