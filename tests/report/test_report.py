@@ -14,7 +14,7 @@ from rliable import metrics as rly_metrics
 
 from pgbaselines.report import stats
 from pgbaselines.report.build import write_report
-from pgbaselines.report.diagnostics import BASE_COLUMNS, DIAGNOSTIC_METRICS
+from pgbaselines.report.diagnostics import BASE_COLUMNS, DIAGNOSTIC_METRICS, VALUE_GAP_METRICS
 from pgbaselines.report.style import BASELINE_COLORS, EXTRA_COLORS, palette
 from pgbaselines.report.summary import print_summary
 from pgbaselines.run.config import experiment_from_document
@@ -138,8 +138,9 @@ def test_csv_schemas(report: Path, run_dir: Path):
     assert summary[["n_trials", "n_planned"]].values.tolist() == [[2, 2]]
     assert summary["success_rate_ci_low"].iloc[0] <= summary["success_rate_mean"].iloc[0]
     diagnostics = pd.read_csv(report.parent / "diagnostics.csv")
-    # vpi declares no diagnostics of its own: the common columns only
-    assert list(diagnostics.columns) == [*BASE_COLUMNS, *(column for _, column, _ in DIAGNOSTIC_METRICS)]
+    # vpi declares no diagnostics of its own: the common columns and the value against the return only
+    assert list(diagnostics.columns) == [*BASE_COLUMNS, *(column for _, column, _ in DIAGNOSTIC_METRICS),
+                                         *(column for _, column in VALUE_GAP_METRICS)]
     assert diagnostics[["baseline", "window", "iterations"]].values.tolist() == [["vpi", "first", "1–1"],
                                                                                  ["vpi", "last", "2–2"]]
 
@@ -219,6 +220,27 @@ def oc_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
                              console=Console(file=io.StringIO()))
     assert not summary.failed, summary.failed
     return folder, cache
+
+
+def test_oc_cells_show_the_mpc_ceiling_and_the_value_against_return(oc_run: tuple[Path, Path]):
+    from pgbaselines.baselines.oc.closed_loop import fly, save_ceiling
+    from pgbaselines.baselines.oc.pipeline import value_config
+    from pgbaselines.envs import task_spec_of
+
+    folder, cache = oc_run
+    text = write_report(folder, reps=REPS, maps=False).read_text()
+    assert f"| not computed (`pgbaselines oc-value {ENV} --closed-loop 30`) |" in text
+    # the value the advantage used against the return before each outcome: in diagnostics.csv and a table
+    diagnostics = pd.read_csv(folder / "report" / "diagnostics.csv")
+    assert {f"value_gap_{lab}{part}" for lab in ("goal", "trap", "collision", "timeout")
+            for part in ("", "_value", "_return", "_episodes")} <= set(diagnostics.columns)
+    assert (diagnostics["value_gap_goal_episodes"] >= 0).all()
+    # a ceiling flown with the grid's OC config is read from the OC cache and shown beside the cell
+    result = fly(task_spec_of(ENV), value_config({"cache_dir": str(cache)}), 1)
+    save_ceiling(result, cache, None)
+    text = write_report(folder, reps=REPS, maps=False).read_text()
+    assert "MPC closed-loop ceiling |" in text and f"goal {result['counts']['goal']}/1 [" in text
+    assert "(re-plan 0.3 s) |" in text and "seeds 300000 + j" in text
 
 
 def test_oc_run_draws_the_value_heatmap(oc_run: tuple[Path, Path]):

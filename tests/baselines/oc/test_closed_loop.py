@@ -86,6 +86,7 @@ def test_flight_reaches_the_goal_and_the_report_reads_the_stored_result(tmp_path
     assert sum(data["counts"].values()) == 2 and set(data["counts"]) == set(LABELS)
     assert [r["seed"] for r in data["per_episode"]] == [300_000, 300_001]
     assert data["counts"]["goal"] == 2  # the MPC reaches CarNav's goal from its reset states
+    assert data["files"][1].endswith("out/closed_loop_pgbaselines_CarNav-v1_n2_replan0.3s.json")
     for path in data["files"]:
         assert json.loads(open(path).read())["rates"] == data["rates"]
     cfg = value_config({"cache_dir": str(cache)})

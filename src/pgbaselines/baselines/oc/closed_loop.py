@@ -237,8 +237,9 @@ def save_ceiling(result: dict[str, Any], root: Path | None, out_dir: Path | None
     text = json.dumps(result, indent=1)
     name = ceiling_name(result["episodes"], result["replan"])
     paths = [] if root is None else [ceiling_folder(root, result["mpc_key"]) / name]
-    if out_dir is not None:
-        paths.append(Path(out_dir) / f"closed_loop_{name}")
+    if out_dir is not None:  # one folder may hold the ceilings of several envs
+        slug = "".join(c if c.isalnum() or c in "-_." else "_" for c in result["env_id"])
+        paths.append(Path(out_dir) / f"closed_loop_{slug}_{name}")
     for path in paths:
         atomic_write_text(path, text)
     return paths
