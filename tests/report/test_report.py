@@ -235,6 +235,7 @@ def test_oc_cells_show_the_mpc_ceiling_and_the_value_against_return(oc_run: tupl
     assert {f"value_gap_{lab}{part}" for lab in ("goal", "trap", "collision", "timeout")
             for part in ("", "_value", "_return", "_episodes")} <= set(diagnostics.columns)
     assert (diagnostics["value_gap_goal_episodes"] >= 0).all()
+    assert "### Value against return before each outcome" in text  # the figure, or why it is not drawn
     # a ceiling flown with the grid's OC config is read from the OC cache and shown beside the cell
     result = fly(task_spec_of(ENV), value_config({"cache_dir": str(cache)}), 1)
     save_ceiling(result, cache, None)

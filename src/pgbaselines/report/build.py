@@ -38,6 +38,7 @@ from pgbaselines.report.figures import (
     gradient_variance,
     learning_curves,
     outcome_bars,
+    value_gap_figure,
 )
 from pgbaselines.report.load import RunData, curves_frame, load_run, trials_frame
 from pgbaselines.report.markdown import render
@@ -99,6 +100,8 @@ def draw_figures(
                          "Advantage spread"))
         out.append(_safe(lambda env=env: gradient_variance(run, env, fig_dir, colors), "pg_variance", env,
                          "Policy-gradient variance"))
+        out.append(_safe(lambda env=env: value_gap_figure(run, env, fig_dir, colors), "value_gap", env,
+                         "Value against return before each outcome"))
         if maps:
             from pgbaselines.report.figures_maps import baseline_figures, trajectories
 

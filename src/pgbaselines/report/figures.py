@@ -258,6 +258,46 @@ def gradient_variance(run: RunData, env: str, out_dir: Path, colors: Mapping[str
     )
 
 
+def value_gap_figure(run: RunData, env: str, out_dir: Path, colors: Mapping[str, str]) -> FigureResult:
+    """Per outcome with episodes, the baseline's value minus the Monte-Carlo return over the last
+    steps before it (``value_gap/<outcome>``, harness/metrics.py) per iteration, mean over seeds."""
+    from pgbaselines.envs.outcomes import EPISODE_OUTCOMES
+    from pgbaselines.harness.metrics import VALUE_GAP_STEPS
+
+    title = "Value against return before each outcome"
+    by_label = {o.label: {name: series(trials, f"value_gap/{o.label}")
+                          for name, trials in _by_baseline(run, env).items()} for o in EPISODE_OUTCOMES}
+    shown = [lab for lab, tables in by_label.items()
+             if any(t.notna().any().any() for t in tables.values() if not t.empty)]
+    if not shown:
+        return FigureResult("value_gap", env, title,
+                            skipped="no value_gap/… values (no episode ended, or an older run)")
+    fig = new_figure(4.0 * len(shown), 3.6)
+    axes = np.atleast_1d(fig.subplots(1, len(shown), squeeze=False)[0])
+    for ax, label in zip(axes, shown, strict=True):
+        for name, table in by_label[label].items():
+            if table.empty or not table.notna().any().any():
+                continue
+            mean = table.mean(axis=1, skipna=True)
+            ax.plot(mean.index.to_numpy(dtype=float), mean.to_numpy(), ".-", color=colors[name], linewidth=1.2,
+                    markersize=3, label=name)
+        ax.axhline(0.0, color="black", linewidth=0.8)
+        ax.set_title(f"before {label}", fontsize=10)
+        ax.set_xlabel("PPO iteration")
+        style_axes(ax)
+    axes[0].set_ylabel("V(s_t) − G_t")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{env}: baseline value minus Monte-Carlo return, last {VALUE_GAP_STEPS} steps (mean over seeds)",
+                 fontsize=10)
+    path = save_figure(fig, out_dir / f"value_gap_{env_slug(env)}.png")
+    return FigureResult(
+        "value_gap", env, title, path.name,
+        caption=f"Over the last {VALUE_GAP_STEPS} steps of the rollout episodes that ended with each outcome: the "
+        "value the baseline's advantage compares returns with (V^π; V_oc for OC) minus the discounted return-to-go "
+        "within the episode, per iteration, mean over seeds (iterations without such an episode are gaps). Far above 0 "
+        "before collisions: the baseline rates states about to crash as good ones.")
+
+
 # ---- final outcome rates -------------------------------------------------------------------------
 def outcome_bars(
     cells: list[CellSummary], env: str, out_dir: Path, colors: Mapping[str, str],
