@@ -271,7 +271,8 @@ def value_gap_figure(run: RunData, env: str, out_dir: Path, colors: Mapping[str,
              if any(t.notna().any().any() for t in tables.values() if not t.empty)]
     if not shown:
         return FigureResult("value_gap", env, title,
-                            skipped="no value_gap/… values (no episode ended, or an older run)")
+                            skipped="no trial recorded value_gap/… (no trials here, no episode ended, or a run "
+                            "older than these diagnostics)")
     fig = new_figure(4.0 * len(shown), 3.6)
     axes = np.atleast_1d(fig.subplots(1, len(shown), squeeze=False)[0])
     for ax, label in zip(axes, shown, strict=True):
