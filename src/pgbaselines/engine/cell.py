@@ -12,6 +12,9 @@ seed's instance before that seed is saved.
 Random streams are per seed and named: env copies by ``copy_seeds``, action noise and
 minibatch orders by ``SeedSequence([seed, stream])``; no stream depends on which other seeds
 share the process.
+
+One seed's fault stops that seed alone (``engine.faults``): ``iterate`` returns None for a dead
+seed, and ``faults`` says why each died; a batched hook that raises is a ``GroupFault``.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from stable_baselines3.common.utils import explained_variance
 from pgbaselines.baselines import Baseline, Rollout, SeedPolicies, compute_gae
 from pgbaselines.baselines.base import checked_advantages, checked_diagnostics
 from pgbaselines.engine.evaluate import evaluate_stacked
+from pgbaselines.engine.faults import GroupFault, SeedFaults
 from pgbaselines.engine.optim import StackedAdam
 from pgbaselines.engine.rollout import RolloutCollector, RolloutSettings, SeedCallbacks, StackedRollout
 from pgbaselines.engine.stacked import StackedActorCritic
@@ -87,8 +91,10 @@ class CellTrainer:
         for model, baseline in zip(self.models, self.baselines, strict=True):
             own = list(baseline.callbacks())
             callbacks.append(SeedCallbacks(model, own) if own else None)
+        self.faults = SeedFaults(len(self.seeds))
+        self.iteration = 0
         self.collector = RolloutCollector(self.env, self.net, self.rollout_settings,
-                                          [seed_rng(s, NOISE_STREAM) for s in self.seeds], callbacks)
+                                          [seed_rng(s, NOISE_STREAM) for s in self.seeds], callbacks, self.faults)
         self.order_rngs = [seed_rng(s, ORDER_STREAM) for s in self.seeds]
         self.eval_rngs = [seed_rng(s, EVAL_STREAM) for s in self.seeds]
         self.settings = UpdateSettings.of(ppo)
@@ -133,8 +139,8 @@ class CellTrainer:
             return mean, log_std.exp()
 
     def sync_policies(self) -> None:
-        """Every seed's trained weights and observation statistics into its SB3 policy."""
-        for i in range(self.k):
+        """Every alive seed's trained weights and observation statistics into its SB3 policy."""
+        for i in self.faults.alive_indices():
             self._sync(i)
 
     def _sync(self, index: int) -> None:
@@ -166,15 +172,20 @@ class CellTrainer:
         """Collect one rollout, update every seed; returns each seed's metrics of the iteration
         (the keys and order of the sb3 engine's ``BaselinePPO.last_iteration_metrics``)."""
         started = time.perf_counter()
+        self.faults.iteration = self.iteration + 1  # a rollout callback's fault is this iteration's
         rollout = self.collector.collect()
         self.timings["rollout"] += time.perf_counter() - started
         self.timings["env_step"] += self.collector.pop_env_seconds()
         return self.update(rollout, started)
 
-    def update(self, r: StackedRollout, started: float | None = None) -> list[dict[str, float]]:
-        """The update of one collected rollout (``iterate`` without the collection)."""
+    def update(self, r: StackedRollout, started: float | None = None) -> list[dict[str, float] | None]:
+        """The update of one collected rollout (``iterate`` without the collection); a dead
+        seed's entry is None."""
         started = time.perf_counter() if started is None else started
+        self.iteration += 1
+        self.faults.iteration = self.iteration
         clock = time.perf_counter()
+        faults = self.faults
         critic_adv = compute_gae(r.rewards, r.values, r.episode_starts, r.last_values, r.last_dones,
                                  self.gamma, self.gae_lambda)
         returns = critic_adv + r.values
@@ -182,22 +193,26 @@ class CellTrainer:
         clock = self._lap("gae", clock)
         if not self.batched:
             self.sync_policies()
-        if self.group is not None:
-            fitted = self.group.fit_before_update(rollouts)
-            raw = self.group.advantages(rollouts)
-        else:
-            fitted = [b.fit_before_update(ro) for b, ro in zip(self.baselines, rollouts, strict=True)]
-            raw = self.baseline_class.advantages_of_seeds(self.baselines, rollouts)
         names = [b.name for b in self.baselines]
-        if len(fitted) != len(names) or len(raw) != len(names):
-            raise ValueError(f"baseline {names[0]!r} returned {len(fitted)} diagnostics and {len(raw)} advantages "
-                             f"for {len(names)} seeds")
-        metrics = [checked_diagnostics(n, "fit_before_update", d) for n, d in zip(names, fitted, strict=True)]
-        advantages = []
-        for i, (a, ro) in enumerate(zip(raw, rollouts, strict=True)):
-            a = checked_advantages(names[i], a, ro.rewards.shape)
-            advantages.append(a)
-            metrics[i].update(advantage_metrics(a, ro.returns))
+        if self.group is not None:
+            fitted = _group_call("fit_before_update", self.group.fit_before_update, rollouts)
+            raw = _group_call("advantages", self.group.advantages, rollouts)
+            if len(fitted) != len(names) or len(raw) != len(names):
+                raise ValueError(f"baseline {names[0]!r} returned {len(fitted)} diagnostics and {len(raw)} "
+                                 f"advantages for {len(names)} seeds")
+        else:
+            fitted = self._each_seed("fit_before_update", lambda b, ro: b.fit_before_update(ro), rollouts)
+            raw = self._seed_advantages(rollouts)
+        metrics: list[dict[str, float]] = [{} for _ in names]
+        advantages = [np.zeros(ro.rewards.shape, dtype=np.float32) for ro in rollouts]  # a dead seed's
+        for i in faults.alive_indices():
+            try:
+                metrics[i] = checked_diagnostics(names[i], "fit_before_update", fitted[i])
+                advantages[i] = checked_advantages(names[i], raw[i], rollouts[i].rewards.shape)
+            except ValueError as err:
+                faults.fail(i, str(err))
+                continue
+            metrics[i].update(advantage_metrics(advantages[i], rollouts[i].returns))
         clock = self._lap("baseline", clock)
         # SB3's progress remaining, for the learning-rate schedule
         progress = 1.0 - self.num_timesteps / max(self.total_timesteps, 1)
@@ -215,23 +230,32 @@ class CellTrainer:
 
         own_loss = self.group is None and self.baseline_class.policy_loss is not Baseline.policy_loss
         hook = (lambda i, mb: self.baselines[i].policy_loss(mb)) if own_loss else None
+        group = self.group
+        stacked_loss = (lambda mb: _group_call("policy_loss", group.policy_loss, mb)) if group is not None else None
         log = ppo_update(self.net, self.optimizer, batch, self.settings, orders, hook,
-                         [m.policy for m in self.models],
-                         stacked_loss=self.group.policy_loss if self.group is not None else None)
+                         [m.policy for m in self.models], stacked_loss=stacked_loss, faults=faults)
         self.n_updates += log.n_updates
-        self.net.update_observation_statistics(batch.observations.cpu().numpy())
+        # one reduction per seed: a parameter the update left NaN or ±inf stops its seed
+        finite = th.isfinite(self.net.flat.detach()).all(dim=1)
+        for i in (~finite & faults.alive).nonzero().flatten().tolist():
+            faults.fail(int(i), "non-finite policy parameters after the PPO update")
+        self.net.update_observation_statistics(batch.observations.cpu().numpy(), faults.alive_indices())
         clock = self._lap("update", clock)
         if not self.batched:
             self.sync_policies()
         std = self.net.params["log_std"].detach().exp().mean(dim=1).cpu().numpy()
         seconds = time.perf_counter() - started
         if self.group is not None:
-            after = self.group.fit_after_update(rollouts)
+            after = _group_call("fit_after_update", self.group.fit_after_update, rollouts)
         else:
-            after = [b.fit_after_update(ro) for b, ro in zip(self.baselines, rollouts, strict=True)]
-        for i, ro in enumerate(rollouts):
-            m = metrics[i]
-            m.update(checked_diagnostics(self.baselines[i].name, "fit_after_update", after[i]))
+            after = self._each_seed("fit_after_update", lambda b, ro: b.fit_after_update(ro), rollouts)
+        for i in faults.alive_indices():
+            ro, m = rollouts[i], metrics[i]
+            try:
+                m.update(checked_diagnostics(self.baselines[i].name, "fit_after_update", after[i]))
+            except ValueError as err:
+                faults.fail(i, str(err))
+                continue
             m.update(policy_gradient_variance(log.gradients[i]))
             logged = {
                 "train/entropy_loss": float(np.mean(log.entropy[i])),
@@ -247,8 +271,37 @@ class CellTrainer:
             m["train/update_seconds"] = seconds
             m.update(summarize_outcomes(r.ended[i]))
             m["time/total_timesteps"] = float(self.num_timesteps)
+        for i in faults.pop_new():
+            self.net.neutralise(i)  # finite actions from now on; nobody reads its rows
         self._lap("metrics", clock)
-        return metrics
+        return [m if faults.is_alive(i) else None for i, m in enumerate(metrics)]
+
+    def _each_seed(self, hook: str, call: Any, rollouts: Sequence[Rollout]) -> list[Any]:
+        """``call(baseline, rollout)`` for each alive seed; one that raises stops its seed."""
+        out: list[Any] = [{} for _ in rollouts]
+        for i in self.faults.alive_indices():
+            try:
+                out[i] = call(self.baselines[i], rollouts[i])
+            except Exception as err:
+                self.faults.fail_raised(i, f"baseline {self.baselines[i].name!r} {hook}", err)
+        return out
+
+    def _seed_advantages(self, rollouts: Sequence[Rollout]) -> list[Any]:
+        """The alive seeds' raw advantages: seed by seed (a raise stops that seed), or in the
+        class's one call for all (``advantages_of_seeds``, a raise of which names no seed)."""
+        cls = self.baseline_class
+        if cls.advantages_of_seeds.__func__ is Baseline.advantages_of_seeds.__func__:  # type: ignore[attr-defined]
+            return self._each_seed("advantages", lambda b, ro: b.advantages(ro), rollouts)
+        alive = self.faults.alive_indices()
+        got = _group_call("advantages_of_seeds", cls.advantages_of_seeds, [self.baselines[i] for i in alive],
+                          [rollouts[i] for i in alive])
+        if len(got) != len(alive):
+            raise ValueError(f"baseline {self.baselines[0].name!r} returned {len(got)} advantages for "
+                             f"{len(alive)} seeds")
+        out: list[Any] = [None for _ in rollouts]
+        for i, a in zip(alive, got, strict=True):
+            out[i] = a
+        return out
 
     def _lap(self, name: str, since: float) -> float:
         now = time.perf_counter()
@@ -270,6 +323,14 @@ class CellTrainer:
     def close(self) -> None:
         self.env.close()
         self.eval_env.close()
+
+
+def _group_call(hook: str, call: Any, *args: Any) -> Any:
+    """A hook of every seed at once; what it raises names no seed: ``GroupFault``."""
+    try:
+        return call(*args)
+    except Exception as err:
+        raise GroupFault(hook, err) from err
 
 
 def _explained_variance(rollout: Rollout) -> float:

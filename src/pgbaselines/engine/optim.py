@@ -3,8 +3,11 @@
 Both reproduce, seed by seed, what SB3's PPO does to one model per minibatch:
 ``th.nn.utils.clip_grad_norm_(policy.parameters(), max_grad_norm)`` then
 ``th.optim.Adam(lr, eps=1e-5).step()`` (torch's single-tensor Adam, its order of operations).
-A seed that is not ``active`` (its ``target_kl`` stop has fired) is left exactly as it is: no
-step, no moment update, its step count unchanged.
+A seed that is not ``active`` (its ``target_kl`` stop has fired, or it has failed:
+``engine.faults``) is left exactly as it is: no step, no moment update, its step count unchanged.
+While the active seeds have taken the same number of steps, they step with torch Adam's own
+in-place operations (the inactive rows put back afterwards), so an active seed's weights do not
+depend on whether another seed of its cell is active.
 """
 
 from __future__ import annotations
@@ -53,20 +56,25 @@ class StackedAdam:
         bias2 = 1.0 - beta2 ** steps.clamp(min=1.0)
         step_size = (self.lr / bias1).to(self.params[0].dtype)
         bias2_sqrt = bias2.sqrt().to(self.params[0].dtype)
-        # every seed steps and all have taken the same number of steps (no target_kl stop so far):
-        # one step size for all, and torch Adam's own in-place operations
-        in_step = bool(active.all()) and bool((steps == steps[0]).all())
+        # the active seeds have all taken the same number of steps: one step size for them, torch
+        # Adam's own in-place operations on every row, and the inactive rows restored
+        taken = steps[active]
+        in_step = taken.numel() > 0 and bool((taken == taken[0]).all())
+        idle = (~active).nonzero().flatten()
         for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True):
             if p.grad is None:
                 continue
             shape = (self.k, *([1] * (p.dim() - 1)))
             g = p.grad
             if in_step:
-                step = float(steps[0])
+                kept = [t[idle].clone() for t in (p, m, v)] if idle.numel() else []
+                step = float(taken[0])
                 m.lerp_(g, 1.0 - beta1)
                 v.mul_(beta2).addcmul_(g, g, value=1.0 - beta2)
                 denom = (v.sqrt() / ((1.0 - beta2**step) ** 0.5)).add_(self.eps)
                 p.addcdiv_(m, denom, value=-self.lr / (1.0 - beta1**step))
+                for t, rows in zip((p, m, v), kept, strict=False):
+                    t[idle] = rows
                 continue
             mask = active.view(shape)
             new_m = m.lerp(g, 1.0 - beta1)

@@ -7,7 +7,8 @@ time-limit truncation the reward gets SB3's bootstrap γ V^π(final observation)
 rollout records what the harness's callbacks record: the final ``info`` of each ended episode
 (outcome rates) and each truncation's final observation and raw reward (``Rollout.truncations``).
 Baselines that need SB3 callbacks during the rollout (Q-Prop's replay feed) get them called per
-seed with SB3's ``locals`` (``SeedCallbacks``).
+seed with SB3's ``locals`` (``SeedCallbacks``); a callback that raises stops its seed alone
+(``engine.faults``: no callback of that seed is called again).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pgbaselines.baselines.base import TimeLimitEnd
+from pgbaselines.engine.faults import SeedFaults
 from pgbaselines.engine.stacked import StackedActorCritic
 
 if TYPE_CHECKING:
@@ -73,12 +75,14 @@ class RolloutCollector:
     """Steps one VecEnv of K · n_envs copies with K stacked policies."""
 
     def __init__(self, env: Any, net: StackedActorCritic, settings: RolloutSettings,
-                 noise_rngs: Sequence[np.random.Generator], callbacks: Sequence[SeedCallbacks | None]) -> None:
+                 noise_rngs: Sequence[np.random.Generator], callbacks: Sequence[SeedCallbacks | None],
+                 faults: SeedFaults | None = None) -> None:
         self.env, self.net = env, net
         self.n_envs, self.n_steps, self.gamma = settings.n_envs, settings.n_steps, settings.gamma
         self.k = net.k
         self.noise_rngs = list(noise_rngs)
         self.callbacks = list(callbacks)
+        self.faults = faults or SeedFaults(self.k)
         space = env.action_space
         self.act_dim = int(np.prod(space.shape))
         self.low, self.high = space.low, space.high
@@ -152,16 +156,19 @@ class RolloutCollector:
 
     # ---- SB3 callbacks, per seed -----------------------------------------------------------------
     def _each_callback(self, method: str) -> None:
-        for entry in self.callbacks:
-            if entry is not None:
-                for cb in entry.callbacks:
-                    getattr(cb, method)()
+        for seed_index, entry in enumerate(self.callbacks):
+            if entry is not None and self.faults.is_alive(seed_index):
+                try:
+                    for cb in entry.callbacks:
+                        getattr(cb, method)()
+                except Exception as err:
+                    self.faults.fail_raised(seed_index, f"its baseline's rollout callback ({method})", err)
 
     def _call_callbacks(self, actions: np.ndarray, new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray,
                         infos: Sequence[dict[str, Any]]) -> None:
         n = self.n_envs
         for seed_index, entry in enumerate(self.callbacks):
-            if entry is None:
+            if entry is None or not self.faults.is_alive(seed_index):
                 continue
             part = slice(seed_index * n, (seed_index + 1) * n)
             entry.model._last_obs = self.last_obs[part]
@@ -169,6 +176,9 @@ class RolloutCollector:
             local = {"actions": actions[part], "clipped_actions": np.clip(actions[part], self.low, self.high),
                      "new_obs": new_obs[part], "rewards": rewards[part].copy(), "dones": np.asarray(dones[part]),
                      "infos": list(infos[part])}
-            for cb in entry.callbacks:
-                cb.update_locals(local)
-                cb.on_step()
+            try:
+                for cb in entry.callbacks:
+                    cb.update_locals(local)
+                    cb.on_step()
+            except Exception as err:
+                self.faults.fail_raised(seed_index, "its baseline's rollout callback (on_step)", err)

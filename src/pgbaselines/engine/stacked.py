@@ -141,13 +141,23 @@ class StackedActorCritic:
                 module.var.copy_(th.as_tensor(self.obs_var[seed_index]))
                 module.count.fill_(float(self.obs_count[seed_index]))
 
+    def neutralise(self, seed_index: int) -> None:
+        """A failed seed's weights set to zeros and its observation statistics to the identity,
+        so that its rows of every later forward are finite (its env copies keep stepping with
+        actions inside the bounds; nothing reads what they produce). Its Adam state is untouched."""
+        with th.no_grad():
+            self.flat[seed_index] = 0.0
+        self.obs_mean[seed_index], self.obs_var[seed_index], self.obs_count[seed_index] = 0.0, 1.0, 1e-4
+        self.refresh_numpy()
+
     # ---- observation statistics ----------------------------------------------------------------
-    def update_observation_statistics(self, observations: np.ndarray) -> None:
+    def update_observation_statistics(self, observations: np.ndarray, seeds: Sequence[int] | None = None) -> None:
         """Fold each seed's rollout observations (K, N, obs_dim) into its statistics, with SB3's
-        ``RunningMeanStd`` (the harness's update after the epochs), seed by seed."""
+        ``RunningMeanStd`` (the harness's update after the epochs), seed by seed (those of
+        ``seeds`` only, if given)."""
         if not self.normalize:
             return
-        for i in range(self.k):
+        for i in range(self.k) if seeds is None else seeds:
             rms = RunningMeanStd(shape=self.obs_mean.shape[1:])
             rms.mean, rms.var, rms.count = self.obs_mean[i].copy(), self.obs_var[i].copy(), float(self.obs_count[i])
             rms.update(np.asarray(observations[i], dtype=np.float64).reshape(-1, self.obs_mean.shape[1]))

@@ -9,6 +9,11 @@ minibatch is logged, not stepped). A baseline with its own actor loss gets every
 minibatch at once (``StackedMinibatch``, its ``SeedGroup``), or, without a batched form, each
 seed's ``Minibatch`` (slices of the stacked tensors, so its loss's gradient reaches that seed's
 weights).
+
+A seed that is dead (``faults``, ``engine.faults``) takes no step: it starts the iteration
+inactive. A seed dies here when its own actor-loss hook raises, or when its minibatch loss or its
+gradient norm is not finite (the norm is computed for the clipping anyway: checking it costs one
+comparison per seed); it then takes no step from that minibatch on.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import torch as th
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 
 from pgbaselines.baselines import Minibatch, StackedMinibatch
+from pgbaselines.engine.faults import SeedFaults
 from pgbaselines.engine.optim import StackedAdam, clip_grad_norm_per_seed
 from pgbaselines.engine.stacked import LOG_SQRT_2PI, StackedActorCritic
 
@@ -96,7 +102,7 @@ class SeedLog:
             per_seed = []
             for i in range(self.k):
                 rows = masks[:, i].copy()
-                if name == "kl":
+                if name == "kl" and rows.any():
                     rows &= epochs == epochs[masks[:, i]].max()
                 per_seed.append(values[rows, j, i].astype(np.float64))  # a 1-D copy, as SB3's list
             setattr(self, name, per_seed)
@@ -104,11 +110,14 @@ class SeedLog:
 
 def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBatch, settings: UpdateSettings,
                orders: Callable[[int], np.ndarray], policy_loss: PolicyLossHook = None,
-               policies: Sequence[Any] | None = None, stacked_loss: StackedLossHook = None) -> SeedLog:
-    """One iteration's epochs. ``orders(epoch)`` gives each seed's sample order (K, N)."""
+               policies: Sequence[Any] | None = None, stacked_loss: StackedLossHook = None,
+               faults: SeedFaults | None = None) -> SeedLog:
+    """One iteration's epochs. ``orders(epoch)`` gives each seed's sample order (K, N);
+    ``faults`` the cell's alive seeds (all, if None), updated as seeds fail."""
     k, n = batch.advantages.shape
     log = SeedLog(k)
-    active = th.ones(k, dtype=th.bool)
+    faults = faults or SeedFaults(k)
+    active = faults.alive.clone()
     actor_columns = net.actor_mask()
     act_dim = batch.actions.shape[-1]
     # the observation statistics do not move during the epochs: normalise the batch once
@@ -151,13 +160,20 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
                 obs = shuffled[5][:, part]
                 per_seed = []
                 for i in range(k):
+                    if not faults.is_alive(i):
+                        per_seed.append(th.zeros((), dtype=surrogate.dtype, device=surrogate.device))
+                        continue
                     dist = DiagGaussianDistribution(act_dim).proba_distribution(mean[i], log_std[i])
                     mb = Minibatch(observations=obs[i], actions=actions[i], old_log_prob=old_log_prob[i],
                                    raw_advantages=raw_adv[i], advantages=adv[i], indices=idx[i].numpy(),
                                    log_prob=log_prob[i], ratio=ratio[i], distribution=dist,
                                    clip_range=float(settings.clip_range), clipped_surrogate=surrogate[i],
                                    policy=policies[i] if policies is not None else None, epoch=epoch)
-                    per_seed.append(policy_loss(i, mb))
+                    try:
+                        per_seed.append(policy_loss(i, mb))
+                    except Exception as err:
+                        faults.fail_raised(i, "its baseline's policy_loss", err)
+                        per_seed.append(th.zeros((), dtype=surrogate.dtype, device=surrogate.device))
                 losses = th.stack(per_seed)
             was_active = active.clone()
             mask = was_active.to(losses.dtype)
@@ -177,11 +193,17 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
             log.add(epoch, was_active.numpy().copy(), logged)
             if settings.target_kl is not None:
                 active = active & ~(approx_kl > 1.5 * settings.target_kl)
+            faults.check_finite(th.where(active, loss.detach(), 0.0), f"loss in epoch {epoch + 1}")
+            active = active & faults.alive
             if not bool(active.any()):
                 break
             optimizer.zero_grad()
-            (loss * active.to(loss.dtype)).sum().backward()
-            clip_grad_norm_per_seed([net.flat], settings.max_grad_norm)
+            th.where(active, loss, 0.0).sum().backward()
+            norms = clip_grad_norm_per_seed([net.flat], settings.max_grad_norm)
+            faults.check_finite(th.where(active, norms, 0.0), f"gradient norm in epoch {epoch + 1}")
+            active = active & faults.alive
+            if not bool(active.any()):
+                break
             optimizer.step(active)
     optimizer.zero_grad()
     net.refresh_numpy()

@@ -5,6 +5,11 @@ The trials must differ only in their seed (``TrialConfig.cell_key``) and run wit
 ``progress.csv`` and ``eval.csv`` as it trains, then ``model.zip`` and ``result.json``. The seeds
 of a cell finish together, so a cell killed mid-training leaves no seed complete and reruns whole;
 a seed whose result exists is not part of the rerun.
+
+A seed that fails (``engine.faults``) stops alone: its ``error.txt`` is written when it fails, it
+records nothing more, and the others train to the end and are saved; its outcome is a failure
+(``run.failures``), so a rerun trains it alone. A batched hook that raises (``GroupFault``)
+leaves the cell to ``run.execute``, which retrains its seeds in halves.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import torch as th
 
 from pgbaselines.engine.cell import CellTrainer
 from pgbaselines.run.config import TrialConfig
+from pgbaselines.run.failures import failure
 from pgbaselines.run.trial import TrialRecorder, build_model
 
 
@@ -35,7 +41,8 @@ def check_cell(trials: Sequence[TrialConfig]) -> None:
 
 
 def run_cell(trials: Sequence[TrialConfig], folders: Sequence[Path]) -> list[dict[str, Any]]:
-    """Train the cell's seeds together; returns each seed's result (``result.json``)."""
+    """Train the cell's seeds together; returns each seed's result (``result.json``), or its
+    failure (``run.failures``, its ``error.txt`` written)."""
     check_cell(trials)
     th.set_num_threads(1)
     started = time.perf_counter()
@@ -45,16 +52,27 @@ def run_cell(trials: Sequence[TrialConfig], folders: Sequence[Path]) -> list[dic
     trainer = CellTrainer(models, [t.seed for t in trials], first.env_id, first.env_config, first.ppo,
                           first.env_seeding, first.device)
     trainer.plan(first.iterations)
+    failed: dict[int, dict[str, Any]] = {}
     try:
         for _ in range(first.iterations):
             for recorder, metrics in zip(recorders, trainer.iterate(), strict=True):
-                recorder.record_iteration(metrics)
-            if recorders[0].evaluation_due():
+                if metrics is not None:
+                    recorder.record_iteration(metrics)
+            for i, fault in trainer.faults.faults.items():
+                if i not in failed:  # written at once: a cell killed later still says why the seed stopped
+                    failed[i] = failure(trials[i], folders[i], fault.reason, fault.details)
+            alive = trainer.faults.alive_indices()
+            if not alive:
+                break
+            if recorders[alive[0]].evaluation_due():
                 results = trainer.evaluate(first.eval.episodes, first.eval.seed_offset, first.eval.deterministic)
-                for recorder, result in zip(recorders, results, strict=True):
-                    recorder.record_evaluation(result, trainer.num_timesteps)
+                for i in alive:
+                    recorders[i].record_evaluation(results[i], trainer.num_timesteps)
         out = []
         for i, (trial, folder, recorder) in enumerate(zip(trials, folders, recorders, strict=True)):
+            if i in failed:
+                out.append(failed[i])
+                continue
             if trial.save_model:
                 trainer.save(i, folder / "model.zip")
             out.append(recorder.finish(trainer.num_timesteps, trainer.baselines[i].trial_info(), len(trials)))

@@ -15,7 +15,8 @@ from typing import Any
 
 from pgbaselines.core.atomic_io import exit_with_parent, output_root
 from pgbaselines.run.config import TrialConfig
-from pgbaselines.run.store import RunStore, atomic_write_text
+from pgbaselines.run.failures import failure
+from pgbaselines.run.store import RunStore
 
 
 def work_units(pending: list[TrialConfig], workers: int, max_cell_seeds: int | None = None) -> list[list[TrialConfig]]:
@@ -58,27 +59,47 @@ def _cell_units(pending: list[TrialConfig], workers: int) -> list[list[TrialConf
 
 
 def execute_unit(trial_dicts: list[dict[str, Any]], run_dir: str) -> list[dict[str, Any]]:
-    """Run one unit from scratch; a failure leaves its traceback in each trial's ``error.txt``."""
+    """Run one unit from scratch; per trial its result or its failure (``run.failures``: its
+    ``error.txt`` written, naming the seed). A failure of one seed of a vectorised cell is that
+    seed's alone; an error of the whole unit (an env that raises, a bug) fails each of its trials."""
     with output_root(Path(run_dir)):  # nothing below the run folder is written through a link
-        return _execute(trial_dicts, run_dir)
+        trials = [TrialConfig.from_dict(d) for d in trial_dicts]
+        store = RunStore(Path(run_dir))
+        if len(trials) == 1 and trials[0].engine != "vectorized":
+            return _sb3_trial(trials[0], store)
+        return _cell(trials, store)
 
 
-def _execute(trial_dicts: list[dict[str, Any]], run_dir: str) -> list[dict[str, Any]]:
-    trials = [TrialConfig.from_dict(d) for d in trial_dicts]
-    store = RunStore(Path(run_dir))
+def _sb3_trial(trial: TrialConfig, store: RunStore) -> list[dict[str, Any]]:
+    from pgbaselines.run.trial import run_trial  # torch and SB3 load in the worker, not the scheduler
+
+    folder = store.begin_trial(trial)
+    try:
+        return [run_trial(trial, folder)]
+    except Exception as err:
+        return [failure(trial, folder, f"{type(err).__name__}: {err}", traceback.format_exc())]
+
+
+def _cell(trials: list[TrialConfig], store: RunStore) -> list[dict[str, Any]]:
+    """The seeds of a vectorised unit, from fresh folders. When a batched hook raises
+    (``GroupFault``: no seed named), each half of the seeds is trained again from scratch, and
+    so on until the seed whose group raises is alone and fails by itself; the others end as they
+    would in any cell (a seed's numbers do not depend on its cell), at the cost of about
+    ``log2 K`` reruns of parts of the cell up to the fault."""
+    from pgbaselines.engine.faults import GroupFault
+    from pgbaselines.run.cell import run_cell
+
     folders = [store.begin_trial(t) for t in trials]
     try:
-        if len(trials) == 1 and trials[0].engine != "vectorized":
-            from pgbaselines.run.trial import run_trial  # torch and SB3 load in the worker, not the scheduler
-
-            return [run_trial(trials[0], folders[0])]
-        from pgbaselines.run.cell import run_cell
-
         return run_cell(trials, folders)
-    except Exception:
-        for folder in folders:
-            atomic_write_text(folder / "error.txt", traceback.format_exc())
-        raise
+    except GroupFault as fault:
+        if len(trials) == 1:
+            return [failure(trials[0], folders[0], str(fault), fault.details)]
+        half = len(trials) // 2
+        return _cell(trials[:half], store) + _cell(trials[half:], store)
+    except Exception as err:
+        reason = f"the cell of {len(trials)} seed(s) failed: {type(err).__name__}: {err}"
+        return [failure(t, f, reason, traceback.format_exc()) for t, f in zip(trials, folders, strict=True)]
 
 
 def worker_init(parent_pid: int) -> None:
@@ -88,5 +109,5 @@ def worker_init(parent_pid: int) -> None:
 
 
 def execute_trial(trial_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
-    """Run one trial from scratch in its folder (a unit of one)."""
+    """Run one trial from scratch in its folder (a unit of one); its result or failure."""
     return execute_unit([trial_dict], run_dir)[0]

@@ -18,6 +18,7 @@ from typing import Any
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.execute import execute_unit
+from pgbaselines.run.failures import split_outcome
 
 MAX_RETRIES = 2  # a worker that dies (node loss, OOM kill) is retried; the trial restarts from scratch
 
@@ -73,5 +74,5 @@ def run_on_ray(
                 for trial in unit:
                     on_done(trial, None, error)
             else:
-                for trial, result in zip(unit, results, strict=True):
-                    on_done(trial, result, None)
+                for trial, outcome in zip(unit, results, strict=True):
+                    on_done(trial, *split_outcome(outcome))

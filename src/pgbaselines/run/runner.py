@@ -32,6 +32,7 @@ from pgbaselines.run.config import Experiment, TrialConfig
 from pgbaselines.run.deadline import Deadline
 from pgbaselines.run.env_contract import check_api, check_task_spec
 from pgbaselines.run.execute import execute_unit, work_units, worker_init
+from pgbaselines.run.failures import split_outcome
 from pgbaselines.run.out_folders import refuse_foreign, refuse_nested
 from pgbaselines.run.processes import terminate_pool, workers_ignore_sigint
 from pgbaselines.run.store import RunLock, RunStore
@@ -234,7 +235,10 @@ def _run_local(
 
     def finish(unit: list[TrialConfig], results: list[dict[str, Any]] | None, error: str | None) -> None:
         for i, trial in enumerate(unit):
-            on_done(trial, None if results is None else results[i], error)
+            if results is None:
+                on_done(trial, None, error)
+            else:
+                on_done(trial, *split_outcome(results[i]))
 
     if workers <= 1:
         for i, unit in enumerate(units):
