@@ -50,7 +50,7 @@ def run_on_ray(
     units: list[list[TrialConfig]],
     run_dir: Path,
     address: str | None,
-    on_start: Callable[[], None],
+    on_start: Callable[[TrialConfig], None],
     on_done: Callable[[TrialConfig, dict[str, Any] | None, str | None], None],
     num_cpus: int | None = None,
 ) -> None:
@@ -60,8 +60,8 @@ def run_on_ray(
     refs = {}
     for unit in units:
         refs[remote.remote([t.to_dict() for t in unit], str(Path(run_dir).resolve()))] = unit
-        for _ in unit:
-            on_start()
+        for trial in unit:
+            on_start(trial)
     while refs:
         done, _ = ray.wait(list(refs), num_returns=1)
         for ref in done:

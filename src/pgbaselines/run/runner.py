@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from pgbaselines.baselines import Baseline
 from pgbaselines.core.atomic_io import output_root, remove_empty_folder, remove_tree
@@ -30,6 +29,7 @@ from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.core.errors import one_line
 from pgbaselines.run.config import Experiment, TrialConfig
 from pgbaselines.run.deadline import Deadline
+from pgbaselines.run.display import RunDisplay, describe
 from pgbaselines.run.env_contract import check_api, check_task_spec
 from pgbaselines.run.execute import execute_unit, work_units, worker_init
 from pgbaselines.run.failures import split_outcome
@@ -187,44 +187,8 @@ def _label(trial: TrialConfig) -> str:
     return f"{trial.env_id.removeprefix('pgbaselines/')}/{trial.baseline}/seed-{trial.seed}"
 
 
-class _Display:
-    """Live progress (rich) on a terminal; one line per finished trial otherwise."""
-
-    def __init__(self, total: int, console: Console) -> None:
-        self.console = console
-        self.live = console.is_terminal
-        self.running = 0
-        self.progress = Progress(
-            TextColumn("[bold]trials"), BarColumn(), MofNCompleteColumn(), TextColumn("running {task.fields[running]}"),
-            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console, disable=not self.live,
-        )
-        self.task = self.progress.add_task("trials", total=total, running=0)
-
-    def __enter__(self) -> _Display:
-        self.progress.__enter__()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.progress.__exit__(*exc)
-
-    def started(self) -> None:
-        self.running += 1
-        self.progress.update(self.task, running=self.running)
-
-    def finished(self, label: str, ok: bool, detail: str) -> None:
-        self.running -= 1
-        self.progress.update(self.task, advance=1, running=self.running)
-        if not self.live and not self.console.quiet:
-            print(f"{'done' if ok else 'FAILED'} {label}: {detail}", file=sys.stderr, flush=True)
-
-
-def _describe(result: dict[str, Any]) -> str:
-    parts = [f"{k}={result[k]:.2f}" for k in ("success_rate", "trap_rate", "collision_rate") if k in result]
-    return " ".join(parts) + f" ({result.get('wall_seconds', 0.0):.0f} s)"
-
-
 def _run_local(
-    units: list[list[TrialConfig]], run_dir: Path, workers: int, on_start: Callable[[], None],
+    units: list[list[TrialConfig]], run_dir: Path, workers: int, on_start: Callable[[TrialConfig], None],
     on_done: Callable[[TrialConfig, dict[str, Any] | None, str | None], None], deadline: Deadline,
 ) -> None:
     """Every unit, or those started before ``deadline`` passed (the running ones finish); the
@@ -244,8 +208,8 @@ def _run_local(
         for i, unit in enumerate(units):
             if not may_start(i):
                 return
-            for _ in unit:
-                on_start()
+            for trial in unit:
+                on_start(trial)
             try:
                 results = execute_unit([t.to_dict() for t in unit], str(run_dir))
             except Exception as err:
@@ -268,8 +232,8 @@ def _run_local(
                     with workers_ignore_sigint():  # Ctrl-C is the main process's to handle
                         future = pool.submit(execute_unit, [t.to_dict() for t in unit], str(run_dir))
                         running[future] = unit  # before a held-back Ctrl-C is raised at the block's end
-                    for _ in unit:
-                        on_start()
+                    for trial in unit:
+                        on_start(trial)
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 for future in done:
                     unit = running.pop(future)
@@ -344,17 +308,17 @@ def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: st
     store.record_invocation(experiment, command or sys.argv, started_at)
     summary = RunSummary(run_dir=run_dir, total=len(trials), skipped=len(trials) - len(pending))
 
-    with _Display(len(pending), console) as display:
+    with RunDisplay(pending, store.trial_dir, console) as display:
 
         def on_done(trial: TrialConfig, result: dict[str, Any] | None, error: str | None) -> None:
             if result is not None:
                 summary.completed.append(result)
-                display.finished(_label(trial), True, _describe(result))
+                display.finished(trial, _label(trial), True, describe(result, display.rate_columns(trial)))
             else:
                 error = " ".join((error or "unknown error").split())  # one line (a message may span several)
                 error = error if len(error) <= 300 else error[:297] + "…"
                 summary.failed.append((str(store.trial_dir(trial)), error))
-                display.finished(_label(trial), False, error)
+                display.finished(trial, _label(trial), False, error)
             store.record_progress(time.perf_counter() - started, len(summary.completed) + len(summary.failed))
 
         if backend == "ray":
