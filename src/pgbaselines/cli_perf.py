@@ -13,6 +13,7 @@ from pgbaselines.tools.perf_envs import env_perf_table
 
 MAX_SECONDS = 3600.0  # per measured row [s]
 MAX_ITERATIONS = 10_000  # PPO iterations per measured row
+MAX_REPEATS = 100  # rounds of `perf engine`
 
 def _registered(baselines: str) -> list[str]:
     """The names of ``--baselines``, each a registered baseline."""
@@ -67,12 +68,15 @@ def perf_baselines(
 def perf_engine(
     iterations: Annotated[int, typer.Option(help="Measured PPO iterations per row (after one warm-up).")] = 3,
     baselines: Annotated[str, typer.Option(help="Comma-separated baselines to measure.")] = "vpi,oc,stein,qprop",
-    seeds: Annotated[str, typer.Option(help="Comma-separated K values (seeds per vectorised cell).")] = "1,10,30",
+    seeds: Annotated[str, typer.Option(help="Comma-separated K values (seeds per vectorised cell).")] = "1,10,30,64",
+    repeats: Annotated[int, typer.Option(help="Rounds of every measurement; rows show their median and range, "
+                                              "verdicts use the median.")] = 1,
 ) -> None:
     """The vectorised engine (K seeds in one process) against K stock-SB3 trials' work on one core, paper settings."""
     from pgbaselines.tools.perf_engine import engine_perf_rows, stacking_rows  # lazy: 0.1 s, torch on use
 
     check_range("--iterations", iterations, 1, MAX_ITERATIONS)
+    check_range("--repeats", repeats, 1, MAX_REPEATS)
     names = _registered(baselines)
     seed_items = comma_items(seeds, "--seeds")
     try:
@@ -81,8 +85,9 @@ def perf_engine(
         raise ConfigError(f"--seeds must be comma-separated integers >= 1, got {seeds!r}") from None
     if not ks or any(k < 1 or k > 1000 for k in ks):
         raise ConfigError(f"--seeds must be comma-separated integers in [1, 1000], got {seeds!r}")
-    print_rows(f"vectorised engine against K sb3 trials, CPU s per PPO iteration ({iterations} measured)",
-                engine_perf_rows(names, ks, iterations))
+    spread = "" if repeats == 1 else f"; median (min–max) of {repeats} rounds"
+    print_rows(f"vectorised engine against K sb3 trials, CPU s per PPO iteration ({iterations} measured{spread})",
+               engine_perf_rows(names, ks, iterations, repeats))
     print_rows("stacking K actor-critics: forward + backward of one 64-sample minibatch (best of 3)",
                stacking_rows([k for k in ks if k > 1] or [10]))
 

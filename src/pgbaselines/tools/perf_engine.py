@@ -10,10 +10,16 @@ and one vectorised cell per K are measured, each in its own spawned process on o
   one per ``EVAL_EVERY`` iterations) included;
 - the reference: K stock-SB3 trials' work on the same core = K × the sb3 trial's seconds;
 - throughput ratio = K × t_sb3 / t_vectorized(K), the engine's target
-  (``TARGETS``: vpi and oc ≥ 10× at K = 10 and ≥ 18× at K = 30, stein and qprop ≥ 5× at K = 10);
-- peak resident memory of the process (``ru_maxrss``; target ≤ 2 GB at K = 30);
+  (``TARGETS``: vpi and oc ≥ 12× at K = 10, ≥ 20× at K = 30 and ≥ 30× at K = 64; stein and
+  qprop ≥ 10× at K = 10);
+- peak resident memory of the process (``ru_maxrss``; target ≤ 3 GB at K = 64, ``MEMORY_TARGETS_MB``);
 - where the vectorised time goes: rollout (of which env step), GAE, baseline hooks, PPO
   update, metrics and evaluation, as shares of the iteration.
+
+With ``repeats`` R > 1 every measurement is taken R times (round r: the sb3 trial, then each K,
+each in a fresh process, so a change of load hits a round's rows alike); a row shows the median
+and the range (min–max) of the R values of each figure, the ratio of round r being
+K × t_sb3,r / t_vectorized,r, and its verdict is the median's.
 
 ``cell_cost_rows`` (``pgbaselines perf engine-cost``) compares the baselines with each other
 instead: one vectorised cell of K seeds per (env, baseline), all built in this process, one
@@ -34,9 +40,10 @@ from typing import Any
 
 ENV_ID = "pgbaselines/CarNav-v1"
 EVAL_EVERY = 10  # the paper experiment evaluates every 10 iterations
-TARGETS: dict[tuple[str, int], float] = {("vpi", 10): 10.0, ("vpi", 30): 18.0, ("oc", 10): 10.0, ("oc", 30): 18.0,
-                                         ("stein", 10): 5.0, ("qprop", 10): 5.0}
-MEMORY_TARGET_MB = 2048.0  # at K = 30
+TARGETS: dict[tuple[str, int], float] = {("vpi", 10): 12.0, ("vpi", 30): 20.0, ("vpi", 64): 30.0,
+                                         ("oc", 10): 12.0, ("oc", 30): 20.0, ("oc", 64): 30.0,
+                                         ("stein", 10): 10.0, ("qprop", 10): 10.0}
+MEMORY_TARGETS_MB: dict[int, float] = {64: 3072.0}  # [MB] peak resident memory of a K-seed cell
 
 
 def _trials(baseline: str, k: int, engine: str, env: str = ENV_ID) -> list[Any]:
@@ -162,37 +169,60 @@ def _in_subprocess(function: Any, *args: Any) -> dict[str, Any]:
         return pool.submit(function, *args).result()
 
 
-def engine_perf_rows(baselines: Sequence[str] = ("vpi", "oc", "stein", "qprop"), ks: Sequence[int] = (1, 10, 30),
-                     iterations: int = 3) -> list[dict[str, Any]]:
-    """One row per (baseline, K): the vectorised cell beside K sb3 trials' work."""
+def engine_perf_rows(baselines: Sequence[str] = ("vpi", "oc", "stein", "qprop"), ks: Sequence[int] = (1, 10, 30, 64),
+                     iterations: int = 3, repeats: int = 1) -> list[dict[str, Any]]:
+    """One row per (baseline, K): the vectorised cell beside K sb3 trials' work, the median and
+    range of ``repeats`` rounds."""
+    from rich.console import Console
+
     from pgbaselines.run.runner import prepare_shared
 
     for baseline in baselines:  # V_oc into the cache once, outside the measured processes
-        from rich.console import Console
-
         prepare_shared(_trials(baseline, 1, "sb3"), 1, Console(stderr=True, quiet=True))
     rows = []
     for baseline in baselines:
-        sb3 = _in_subprocess(measure_sb3, baseline, iterations)
-        for k in ks:
-            vec = _in_subprocess(measure_vectorized, baseline, k, iterations)
-            ratio = k * sb3["seconds"] / vec["seconds"]
-            target = TARGETS.get((baseline, k))
-            shares = vec["shares"]
-            rows.append({
-                "baseline": baseline, "K": k,
-                "sb3 s/iter (1 seed)": round(sb3["seconds"], 3),
-                "K × sb3 s/iter": round(k * sb3["seconds"], 2),
-                "vectorized s/iter": round(vec["seconds"], 3),
-                "throughput ratio": round(ratio, 1),
-                "target": "-" if target is None else f"≥ {target:g}×",
-                "met": "-" if target is None else ("yes" if ratio >= target else "no"),
-                "peak MB (vectorized / sb3)": f"{vec['peak_mb']:.0f} / {sb3['peak_mb']:.0f}",
-                "rollout % (env step %)": f"{100 * shares['rollout']:.0f} ({100 * shares['env_step']:.0f})",
-                "gae / baseline / update / metrics / eval %": " / ".join(
-                    f"{100 * shares[n]:.0f}" for n in ("gae", "baseline", "update", "metrics", "evaluation")),
-            })
+        sb3: list[dict[str, Any]] = []
+        vec: dict[int, list[dict[str, Any]]] = {k: [] for k in ks}
+        for _ in range(repeats):
+            sb3.append(_in_subprocess(measure_sb3, baseline, iterations))
+            for k in ks:
+                vec[k].append(_in_subprocess(measure_vectorized, baseline, k, iterations))
+        rows += [_row(baseline, k, sb3, vec[k]) for k in ks]
     return rows
+
+
+def _spread(values: Sequence[float], digits: int) -> tuple[float, str]:
+    """(median, "median (min–max)") of one figure's repeats; the median alone for one value."""
+    import numpy as np
+
+    median = float(np.median(values))
+    if len(values) == 1:
+        return median, f"{median:.{digits}f}"
+    return median, f"{median:.{digits}f} ({min(values):.{digits}f}–{max(values):.{digits}f})"
+
+
+def _row(baseline: str, k: int, sb3: list[dict[str, Any]], vec: list[dict[str, Any]]) -> dict[str, Any]:
+    import numpy as np
+
+    ratios = [k * s["seconds"] / v["seconds"] for s, v in zip(sb3, vec, strict=True)]
+    ratio, ratio_text = _spread(ratios, 1)
+    target = TARGETS.get((baseline, k))
+    peak = max(v["peak_mb"] for v in vec)
+    memory = MEMORY_TARGETS_MB.get(k)
+    shares = {name: float(np.median([v["shares"][name] for v in vec])) for name in vec[0]["shares"]}
+    return {
+        "baseline": baseline, "K": k,
+        "sb3 s/iter (1 seed)": _spread([s["seconds"] for s in sb3], 3)[1],
+        "vectorized s/iter": _spread([v["seconds"] for v in vec], 3)[1],
+        "throughput ratio": ratio_text,
+        "target": "-" if target is None else f"≥ {target:g}×",
+        "met": "-" if target is None else ("yes" if ratio >= target else "no"),
+        "peak MB (vectorized / sb3)": f"{peak:.0f} / {max(s['peak_mb'] for s in sb3):.0f}"
+                                      + ("" if memory is None else f" ({'≤' if peak <= memory else '>'} {memory:.0f})"),
+        "rollout % (env step %)": f"{100 * shares['rollout']:.0f} ({100 * shares['env_step']:.0f})",
+        "gae / baseline / update / metrics / eval %": " / ".join(
+            f"{100 * shares[n]:.0f}" for n in ("gae", "baseline", "update", "metrics", "evaluation")),
+    }
 
 
 def stacking_rows(ks: Sequence[int] = (10, 30), batch: int = 64, repeat: int = 50) -> list[dict[str, Any]]:
