@@ -54,19 +54,36 @@ class FaultOneSeed(Baseline):
         return rollout.critic_advantages
 
 
+class FaultInLoss(FaultOneSeed):
+    """Its own actor loss (so the engine calls it seed by seed, per minibatch): the faulty seed's
+    raises, or is NaN, in its fault iteration."""
+
+    def advantages(self, rollout: Any) -> np.ndarray:
+        self.calls += 1
+        return rollout.critic_advantages
+
+    def policy_loss(self, mb: Any) -> th.Tensor:
+        if self.ctx.seed == self.config.seed and self.calls == self.config.iteration:
+            if self.config.mode == "raise":
+                raise RuntimeError("injected fault")
+            return mb.clipped_surrogate * float("nan")
+        return mb.clipped_surrogate
+
+
 @pytest.fixture
 def plugin(monkeypatch: pytest.MonkeyPatch) -> None:
     registry_module.available_baselines()
     monkeypatch.setattr(registry_module, "_REGISTRY", dict(registry_module._REGISTRY))
     registry_module.register_baseline("faulty")(FaultOneSeed)
+    registry_module.register_baseline("faulty-loss")(FaultInLoss)
 
 
 def _doc(engine: str, baseline: str, seeds: list[int], mode: str = "raise") -> dict[str, Any]:
     doc = {"name": "faults", "engine": engine, "envs": ["pgbaselines/CarNav-v1"], "baselines": [baseline],
            "seeds": seeds, "iterations": 3, "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 2},
            "eval": {"every_iterations": 1, "episodes": 2}}
-    if baseline == "faulty":
-        doc["baseline"] = {"faulty": {"mode": mode}}
+    if baseline.startswith("faulty"):
+        doc["baseline"] = {baseline: {"mode": mode}}
     return doc
 
 
@@ -125,6 +142,16 @@ def _check_fault_costs_one_seed(tmp_path: Path, engine: str, baseline: str, mode
 def test_a_plugins_fault_in_one_seed_costs_that_seed(plugin: None, tmp_path: Path, engine: str, mode: str,
                                                      reason: str) -> None:
     _check_fault_costs_one_seed(tmp_path, engine, "faulty", mode, reason)
+
+
+@pytest.mark.parametrize(("engine", "mode", "reason"), [
+    ("vectorized", "raise", "policy_loss raised RuntimeError: injected fault"),
+    ("sb3", "raise", "RuntimeError: injected fault"),
+    ("vectorized", "nan", "non-finite loss in epoch 1"),
+])
+def test_a_fault_in_one_seeds_own_loss_costs_that_seed(plugin: None, tmp_path: Path, engine: str, mode: str,
+                                                       reason: str) -> None:
+    _check_fault_costs_one_seed(tmp_path, engine, "faulty-loss", mode, reason)
 
 
 @pytest.fixture
