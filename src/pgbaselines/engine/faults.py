@@ -56,7 +56,7 @@ class SeedFaults:
         return bool(self.alive[index])
 
     def alive_indices(self) -> list[int]:
-        return [int(i) for i in (self.alive).nonzero().flatten()]
+        return self.alive.nonzero().flatten().tolist()
 
     def fail(self, index: int, reason: str, details: str = "") -> None:
         """Seed ``index`` stops now (its first reason is kept)."""
@@ -73,8 +73,10 @@ class SeedFaults:
 
     def check_finite(self, values: th.Tensor, what: str) -> None:
         """Each alive seed whose entry of ``values`` (K,) is NaN or ±inf stops, ``what`` naming it."""
-        bad = ~th.isfinite(values.detach()) & self.alive
-        for index in (bad).nonzero().flatten().tolist():
+        finite = th.isfinite(values.detach())
+        if bool(finite.all()):  # the usual case: one reduction, nothing more
+            return
+        for index in (~finite & self.alive).nonzero().flatten().tolist():
             self.fail(int(index), f"non-finite {what} ({float(values[index])})")
 
     def pop_new(self) -> list[int]:
