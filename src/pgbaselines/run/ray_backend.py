@@ -18,6 +18,7 @@ from typing import Any
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.execute import execute_unit
+from pgbaselines.run.failures import split_outcome
 
 MAX_RETRIES = 2  # a worker that dies (node loss, OOM kill) is retried; the trial restarts from scratch
 
@@ -49,7 +50,7 @@ def run_on_ray(
     units: list[list[TrialConfig]],
     run_dir: Path,
     address: str | None,
-    on_start: Callable[[], None],
+    on_start: Callable[[TrialConfig], None],
     on_done: Callable[[TrialConfig, dict[str, Any] | None, str | None], None],
     num_cpus: int | None = None,
 ) -> None:
@@ -59,8 +60,8 @@ def run_on_ray(
     refs = {}
     for unit in units:
         refs[remote.remote([t.to_dict() for t in unit], str(Path(run_dir).resolve()))] = unit
-        for _ in unit:
-            on_start()
+        for trial in unit:
+            on_start(trial)
     while refs:
         done, _ = ray.wait(list(refs), num_returns=1)
         for ref in done:
@@ -73,5 +74,5 @@ def run_on_ray(
                 for trial in unit:
                     on_done(trial, None, error)
             else:
-                for trial, result in zip(unit, results, strict=True):
-                    on_done(trial, result, None)
+                for trial, outcome in zip(unit, results, strict=True):
+                    on_done(trial, *split_outcome(outcome))
