@@ -52,7 +52,7 @@ def test_units_are_cells_chunked_to_fill_the_workers() -> None:
 @pytest.mark.parametrize(("change", "message"), [
     ({"engine": "jax"}, "engine: 'jax' is not valid; choose one of sb3, vectorized"),
     ({"engine": 3}, "experiment key 'engine' must be a str"),
-    ({"env_seeding": "v9"}, "env_seeding: 'v9' is not valid; choose one of v1, v2"),
+    ({"env_seeding": "v9"}, "env_seeding: 'v9' is not valid; choose one of v1, v2, v3"),
     ({"engine": "sb3", "device": "cuda"}, "needs engine = 'vectorized'"),
     ({"tensorboard": True}, "tensorboard = true needs engine = 'sb3'"),
 ])

@@ -9,9 +9,9 @@ is not batched, and before saving. A baseline class with a batched form (``seed_
 its hooks called once for all seeds, its networks stacked too; its state goes back into each
 seed's instance before that seed is saved.
 
-Random streams are per seed and named: env copies by ``copy_seeds``, action noise and
-minibatch orders by ``SeedSequence([seed, stream])``; no stream depends on which other seeds
-share the process.
+Random streams are per seed and named (``pgbaselines.envs.seeding``): env copies by
+``copy_seeds``, action noise and minibatch orders by ``stream_rng``, a stochastic evaluation's
+noise by ``evaluation_rng``; no stream depends on which other seeds share the process.
 """
 
 from __future__ import annotations
@@ -33,20 +33,14 @@ from pgbaselines.engine.optim import StackedAdam
 from pgbaselines.engine.rollout import RolloutCollector, RolloutSettings, SeedCallbacks, StackedRollout
 from pgbaselines.engine.stacked import StackedActorCritic
 from pgbaselines.engine.update import UpdateBatch, UpdateSettings, ppo_update
-from pgbaselines.envs import copy_seeds, make_vec
+from pgbaselines.envs import make_vec
+from pgbaselines.envs.seeding import EVAL_STREAM, NOISE_STREAM, ORDER_STREAM, copy_seeds, evaluation_rng, stream_rng
 from pgbaselines.harness.evaluation import EvaluationEnv
 from pgbaselines.harness.metrics import advantage_metrics, policy_gradient_variance, summarize_outcomes
 from pgbaselines.harness.ppo import RENAMED, BaselinePPO
 
 if TYPE_CHECKING:
     from pgbaselines.run.trial_config import PPOConfig
-
-NOISE_STREAM, ORDER_STREAM, EVAL_STREAM = 1, 2, 3  # SeedSequence([seed, stream]) of each random stream
-
-
-def seed_rng(seed: int, stream: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([seed, stream]))
-
 
 class CellTrainer:
     """Trains ``models`` (one per seed, same config but the seed) together.
@@ -88,9 +82,10 @@ class CellTrainer:
             own = list(baseline.callbacks())
             callbacks.append(SeedCallbacks(model, own) if own else None)
         self.collector = RolloutCollector(self.env, self.net, self.rollout_settings,
-                                          [seed_rng(s, NOISE_STREAM) for s in self.seeds], callbacks)
-        self.order_rngs = [seed_rng(s, ORDER_STREAM) for s in self.seeds]
-        self.eval_rngs = [seed_rng(s, EVAL_STREAM) for s in self.seeds]
+                                          [stream_rng(s, NOISE_STREAM) for s in self.seeds], callbacks)
+        self.order_rngs = [stream_rng(s, ORDER_STREAM) for s in self.seeds]
+        self.env_seeding = env_seeding
+        self.eval_rngs = [stream_rng(s, EVAL_STREAM) for s in self.seeds]  # v1 and v2's evaluation noise
         self.settings = UpdateSettings.of(ppo)
         self.n_updates = np.zeros(len(self.seeds), dtype=np.int64)
         self.total_timesteps = 0  # set by ``learn``-style callers through ``plan``
@@ -255,14 +250,19 @@ class CellTrainer:
         self.timings[name] += now - since
         return now
 
-    def evaluate(self, episodes: int, seed_offset: int, deterministic: bool) -> list[dict[str, float]]:
-        """Every seed's evaluation (SB3 path: ``evaluate_policy_outcomes``), in one batched env."""
+    def evaluate(self, episodes: int, seed_offset: int, deterministic: bool,
+                 iteration: int = 0) -> list[dict[str, float]]:
+        """Every seed's evaluation (SB3 path: ``evaluate_policy_outcomes``) after ``iteration``,
+        in one batched env."""
+        rngs = [evaluation_rng(s, iteration, self.env_seeding) for s in self.seeds]
         return evaluate_stacked(self.net, self.eval_env, self.env.action_space, [s + seed_offset for s in self.seeds],
-                                episodes, deterministic, self.eval_rngs)
+                                episodes, deterministic, self.eval_rngs if None in rngs else rngs)
 
     def save(self, index: int, path: Path) -> None:
-        """Seed ``index``'s model as the sb3 engine saves it (SB3 zip + the baseline's state)."""
+        """Seed ``index``'s model as the sb3 engine saves it: SB3's zip with the seed's weights and
+        Adam state (``policy.optimizer``), and the baseline's state."""
         self._sync(index)
+        self.optimizer.write_seed_state(index, self.models[index].policy.optimizer)
         if self.group is not None:
             self.group.sync()
         self.models[index].save(path)

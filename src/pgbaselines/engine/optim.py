@@ -77,3 +77,26 @@ class StackedAdam:
             v.copy_(th.where(mask, new_v, v))
             p.copy_(th.where(mask, new_p, p))
         self.steps = steps
+
+    @th.no_grad()
+    def write_seed_state(self, index: int, optimizer: th.optim.Optimizer) -> None:
+        """Seed ``index``'s Adam state into ``optimizer``, a torch Adam over that seed's own
+        parameters in the order of the stacked columns (SB3's ``policy.optimizer``, whose
+        ``state_dict`` ``PPO.save`` stores): step count, first and second moments, learning rate."""
+        params = [p for group in optimizer.param_groups for p in group["params"]]
+        sizes = [p.numel() for p in params]
+        exp_avg = th.cat([m[index].reshape(-1) for m in self.exp_avg])
+        exp_avg_sq = th.cat([v[index].reshape(-1) for v in self.exp_avg_sq])
+        if sum(sizes) != exp_avg.numel():
+            raise ValueError(f"the optimizer holds {sum(sizes)} parameters, seed {index} has {exp_avg.numel()}")
+        for group in optimizer.param_groups:
+            group["lr"] = self.lr
+        if not self.steps[index] > 0:  # torch's Adam has no state before its first step
+            return
+        step = float(self.steps[index])
+        for p, m, v in zip(params, exp_avg.split(sizes), exp_avg_sq.split(sizes), strict=True):
+            # torch's scalar step tensor (float32 unless the default dtype is float64)
+            optimizer.state[p] = {"step": th.tensor(step, dtype=th.float64 if th.get_default_dtype() == th.float64
+                                                    else th.float32),
+                                  "exp_avg": m.view_as(p).to(p.device).clone(),
+                                  "exp_avg_sq": v.view_as(p).to(p.device).clone()}

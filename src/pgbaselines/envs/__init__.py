@@ -190,6 +190,8 @@ def reseed_copies(venv: Any, seeds: Sequence[int]) -> None:
     a freshly built copy with that seed would (``tests/harness/test_evaluation.py``)."""
     if len(seeds) != venv.num_envs:
         raise ConfigError(f"seeds: need {venv.num_envs}, one per copy, got {len(seeds)}")
+    while hasattr(venv, "venv"):  # a VecEnvWrapper: the wrapped VecEnv resets the copies
+        venv = venv.venv
     venv._seeds = [int(s) for s in seeds]
 
 

@@ -24,7 +24,7 @@ import pathlib
 import sys
 import time
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -40,6 +40,7 @@ from torch.nn import functional as F
 from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, make_baseline
 from pgbaselines.baselines.base import checked_advantages, checked_diagnostics
 from pgbaselines.core.atomic_io import atomic_write_bytes
+from pgbaselines.envs import reseed_copies
 from pgbaselines.envs.task_spec import TaskSpec
 from pgbaselines.harness.buffer import BaselineRolloutBuffer, TimeLimitRecorder, task_spec_of_vec_env
 from pgbaselines.harness.metrics import EpisodeOutcomeCallback, advantage_metrics, policy_gradient_variance
@@ -68,6 +69,8 @@ class BaselinePPO(PPO):
     :param task_spec: RL info for baselines that need it; default: the env's ``task_spec``
     :param measure_pg_variance: compute the policy-gradient variance of the first epoch
         (one extra backward pass of the actor loss per minibatch of epoch 0)
+    :param env_seeds: the seed of each env copy at the first reset, in place of the ``seed + i``
+        that SB3's ``set_random_seed`` gives them (``pgbaselines.envs.seeding``)
     Everything else is SB3 ``PPO``'s.
     """
 
@@ -79,6 +82,7 @@ class BaselinePPO(PPO):
         baseline_kwargs: dict[str, Any] | None = None,
         task_spec: TaskSpec | None = None,
         measure_pg_variance: bool = True,
+        env_seeds: Sequence[int] | None = None,
         _init_setup_model: bool = True,
         **ppo_kwargs: Any,
     ) -> None:
@@ -94,6 +98,7 @@ class BaselinePPO(PPO):
             self.baseline_config = dict(baseline_kwargs or {})
         self.task_spec = task_spec
         self.measure_pg_variance = measure_pg_variance
+        self.env_seeds = None if env_seeds is None else [int(s) for s in env_seeds]
         buffer_class = ppo_kwargs.pop("rollout_buffer_class", None) or BaselineRolloutBuffer
         if not issubclass(buffer_class, BaselineRolloutBuffer):
             raise TypeError("rollout_buffer_class must subclass BaselineRolloutBuffer")
@@ -130,6 +135,11 @@ class BaselinePPO(PPO):
         self._actor_params = [
             p for n, p in self.policy.named_parameters() if p.requires_grad and not n.startswith(critic_prefixes)
         ]
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        super().set_random_seed(seed)  # Python, numpy, torch, and the env copies to seed + i
+        if self.env_seeds is not None and self.env is not None:
+            reseed_copies(self.env, self.env_seeds)
 
     def _init_callback(self, callback: Any, progress_bar: bool = False) -> BaseCallback:
         # The callback hook: the outcome counter and the baseline's own callbacks run with the user's.
@@ -329,6 +339,7 @@ class BaselinePPO(PPO):
             "_actor_params",
             "iteration_listeners",
             "last_iteration_metrics",
+            "env_seeds",  # of the env it trained on; a loaded model's env is the caller's
         ]
 
     def save(self, path: str | pathlib.Path | io.BufferedIOBase, exclude: Any = None, include: Any = None) -> None:

@@ -10,7 +10,8 @@ a seed whose result exists is not part of the rerun.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -34,13 +35,17 @@ def check_cell(trials: Sequence[TrialConfig]) -> None:
         raise ValueError(f"a cell's seeds must be distinct, got {seeds}")
 
 
-def run_cell(trials: Sequence[TrialConfig], folders: Sequence[Path]) -> list[dict[str, Any]]:
-    """Train the cell's seeds together; returns each seed's result (``result.json``)."""
+def run_cell(trials: Sequence[TrialConfig], folders: Sequence[Path],
+             on_evaluation: Callable[[int, dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+    """Train the cell's seeds together; returns each seed's result (``result.json``).
+    ``on_evaluation(i, row)`` gets seed i's eval.csv rows as they are written, every seed's
+    after each evaluation (an exception it raises ends the cell)."""
     check_cell(trials)
     th.set_num_threads(1)
     started = time.perf_counter()
     first = trials[0]
-    recorders = [TrialRecorder(t, f, started) for t, f in zip(trials, folders, strict=True)]
+    recorders = [TrialRecorder(t, f, started, None if on_evaluation is None else partial(on_evaluation, i))
+                 for i, (t, f) in enumerate(zip(trials, folders, strict=True))]
     models = [build_model(t) for t in trials]
     trainer = CellTrainer(models, [t.seed for t in trials], first.env_id, first.env_config, first.ppo,
                           first.env_seeding, first.device)
@@ -50,7 +55,8 @@ def run_cell(trials: Sequence[TrialConfig], folders: Sequence[Path]) -> list[dic
             for recorder, metrics in zip(recorders, trainer.iterate(), strict=True):
                 recorder.record_iteration(metrics)
             if recorders[0].evaluation_due():
-                results = trainer.evaluate(first.eval.episodes, first.eval.seed_offset, first.eval.deterministic)
+                results = trainer.evaluate(first.eval.episodes, first.eval.seed_offset, first.eval.deterministic,
+                                           recorders[0].iteration)
                 for recorder, result in zip(recorders, results, strict=True):
                     recorder.record_evaluation(result, trainer.num_timesteps)
         out = []

@@ -22,7 +22,7 @@ An experiment file looks like this (every key optional except ``name``)::
     [eval]                          # EvalConfig fields
     every_iterations = 5
     engine = "vectorized"           # "sb3" (default) or "vectorized": every seed of a cell in one process
-    env_seeding = "v2"              # per-copy env seeds (pgbaselines.envs.seeding; "v1" = seed + i)
+    env_seeding = "v3"              # version of the random streams (pgbaselines.envs.seeding))
     device = "cpu"                  # torch device of the vectorized engine's update
     bootstrap_reps = 50000          # the report's bootstrap replicates per interval (≥ 100)
 
@@ -100,7 +100,7 @@ class Experiment:
     # ``omit_at_default``: in the resolved document only when not at the default, so that the run
     # folders made before these keys existed keep resuming (their experiment.toml is compared as text)
     engine: str = doc_field("sb3", "see pgbaselines.run.trial_config.ENGINES", omit_at_default=True)
-    env_seeding: str = doc_field("v2", 'per-copy env seeds (pgbaselines.envs.seeding); "v1" = seed + i',
+    env_seeding: str = doc_field("v3", "version of the trials' random streams (pgbaselines.envs.seeding)",
                                  omit_at_default=True)
     device: str = doc_field("cpu", "torch device of the vectorized engine's update", omit_at_default=True)
     ppo: Mapping[str, Any] = doc_field(doc="[ppo]: PPOConfig keys of every trial", factory=dict)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import traceback
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -68,17 +69,28 @@ def _execute(trial_dicts: list[dict[str, Any]], run_dir: str) -> list[dict[str, 
     store = RunStore(Path(run_dir))
     folders = [store.begin_trial(t) for t in trials]
     try:
-        if len(trials) == 1 and trials[0].engine != "vectorized":
-            from pgbaselines.run.trial import run_trial  # torch and SB3 load in the worker, not the scheduler
-
-            return [run_trial(trials[0], folders[0])]
-        from pgbaselines.run.cell import run_cell
-
-        return run_cell(trials, folders)
+        return train_unit(trials, folders)
     except Exception:
         for folder in folders:
             atomic_write_text(folder / "error.txt", traceback.format_exc())
         raise
+
+
+def train_unit(trials: Sequence[TrialConfig], folders: Sequence[Path],
+               on_evaluation: Callable[[int, dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+    """Train one unit into its folders (each holding its config.json) by the trials' engine: the
+    one place that picks it, for ``run`` and ``tune`` alike. An sb3 unit is one trial
+    (``run_trial``), a vectorised one the seeds of one cell (``run_cell``). ``on_evaluation(i,
+    row)`` gets trial i's eval.csv rows as they are written; returns each trial's result."""
+    if trials and trials[0].engine != "vectorized":
+        if len(trials) != 1:
+            raise ValueError(f"an sb3 unit is one trial, got {len(trials)}")
+        from pgbaselines.run.trial import run_trial  # torch and SB3 load in the worker, not the scheduler
+
+        return [run_trial(trials[0], folders[0], None if on_evaluation is None else lambda row: on_evaluation(0, row))]
+    from pgbaselines.run.cell import run_cell
+
+    return run_cell(trials, folders, on_evaluation)
 
 
 def worker_init(parent_pid: int) -> None:

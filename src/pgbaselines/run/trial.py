@@ -1,10 +1,11 @@
 """One trial: (env, baseline, seed) → a trained policy, its per-iteration metrics and a result.
 
 A trial is a pure function of its ``TrialConfig``: it seeds Python, numpy and torch through
-SB3 (``set_random_seed``), builds the env with per-copy seeds ``copy_seeds(seed, n_envs,
+SB3 (``set_random_seed``), resets its env copies with ``sb3_copy_seeds(seed, n_envs,
 env_seeding)``, runs on one torch thread, and evaluates on held-out seeds
-``seed + eval.seed_offset + j``. Two runs of the same
-config write the same ``progress.csv`` numbers (wall-time columns aside).
+``seed + eval.seed_offset + j`` (a stochastic evaluation's noise from its own generator,
+``evaluation_rng``). Two runs of the same config write the same ``progress.csv`` numbers
+(wall-time columns aside).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ import numpy as np
 import torch as th
 
 from pgbaselines.baselines import make_baseline
-from pgbaselines.envs import copy_seeds, make_vec
+from pgbaselines.envs import make_vec
+from pgbaselines.envs.seeding import evaluation_rng, sb3_copy_seeds
 from pgbaselines.harness.evaluation import EvaluationEnv, evaluation_row
 from pgbaselines.harness.obs_norm import NormalizedObservations
 from pgbaselines.harness.ppo import BaselinePPO
@@ -33,20 +35,37 @@ WALL_TIME_COLUMNS = ("time/wall_seconds", "train/update_seconds")
 
 def evaluate_policy_outcomes(
     model: BaselinePPO, env_id: str, episodes: int, seed: int, env_config: Any, deterministic: bool = True,
-    env: EvaluationEnv | None = None,
+    env: EvaluationEnv | None = None, rng: np.random.Generator | None = None,
 ) -> dict[str, float]:
     """Run ``episodes`` episodes (one per env copy, seeds ``seed + j``) with the policy and
-    return outcome rates and the mean return. Uses no training RNG (deterministic actions).
-    ``env``: the trial's evaluation env, reused across its evaluations (else one built and closed)."""
+    return outcome rates and the mean return. ``env``: the trial's evaluation env, reused across
+    its evaluations (else one built and closed). Stochastic actions (not ``deterministic``) are
+    μ + σ ε with ε from ``rng``, clipped to the action bounds as SB3's ``predict`` clips its
+    samples; without ``rng``, SB3's sample from torch's global generator (the training one)."""
     own = env is None
     evaluation = EvaluationEnv(env_id, env_config) if env is None else env
+    act = (lambda obs: model.predict(obs, deterministic=deterministic)[0]) if deterministic or rng is None \
+        else gaussian_actions(model, rng)
     try:
-        returns, lengths, final_infos = evaluation.episodes(
-            range(seed, seed + episodes), lambda obs: model.predict(obs, deterministic=deterministic)[0])
+        returns, lengths, final_infos = evaluation.episodes(range(seed, seed + episodes), act)
     finally:
         if own:
             evaluation.close()
     return evaluation_row(returns, lengths, final_infos)
+
+
+def gaussian_actions(model: BaselinePPO, rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
+    """The policy's Gaussian actions μ(obs) + σ ε, ε ~ N(0, 1) from ``rng`` (one (copies, action
+    dims) float32 draw per step, as the vectorised engine draws a seed's), clipped to the bounds."""
+    space = model.action_space
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with th.no_grad():
+            dist = model.policy.get_distribution(model.policy.obs_to_tensor(obs)[0]).distribution
+        mean, std = dist.mean.numpy(), dist.stddev.numpy()
+        return np.clip(mean + std * rng.standard_normal(mean.shape, dtype=np.float32), space.low, space.high)
+
+    return act
 
 
 def policy_kwargs_of(ppo: PPOConfig) -> dict[str, Any]:
@@ -83,12 +102,13 @@ def load_trial_model(trial: TrialConfig, path: Path, env: Any) -> BaselinePPO:
 
 def build_model(trial: TrialConfig, tensorboard_dir: Path | None = None) -> BaselinePPO:
     """The trial's model: its env copies (``n_envs``, per-copy seeds), its baseline and every PPO key."""
-    env = make_vec(trial.env_id, trial.ppo.n_envs, config=trial.env_config,
-                   seeds=copy_seeds(trial.seed, trial.ppo.n_envs, trial.env_seeding))
+    seeds = sb3_copy_seeds(trial.seed, trial.ppo.n_envs, trial.env_seeding)
+    env = make_vec(trial.env_id, trial.ppo.n_envs, config=trial.env_config, seeds=seeds)
     return BaselinePPO(
         "MlpPolicy",
         env,
         baseline=make_baseline(trial.baseline_class, trial.baseline_config),
+        env_seeds=seeds,  # SB3's set_random_seed would reset them to seed + i
         **model_kwargs(trial.ppo),
         tensorboard_log=str(tensorboard_dir) if tensorboard_dir else None,
         seed=trial.seed,
@@ -169,6 +189,7 @@ def run_trial(
             result = evaluate_policy_outcomes(
                 model, trial.env_id, trial.eval.episodes, trial.seed + trial.eval.seed_offset,
                 trial.env_config, trial.eval.deterministic, evaluation,
+                evaluation_rng(trial.seed, recorder.iteration, trial.env_seeding),
             )
             recorder.record_evaluation(result, model.num_timesteps)
 

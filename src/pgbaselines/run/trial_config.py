@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 from pgbaselines.core.config_tools import ConfigError, build_config, config_to_dict, doc_field
 from pgbaselines.core.config_tools import check_name as check_name  # re-exported: run.config and its callers
-from pgbaselines.envs.seeding import ENV_SEEDING_SCHEMES
+from pgbaselines.envs.seeding import DEFAULT_SCHEME, ENV_SEEDING_SCHEMES
 from pgbaselines.run.json_files import content_digest
 
 # In [baseline.<name>], ``use = "<registered name>"`` makes <name> an alias: the same baseline with
@@ -156,8 +156,8 @@ class TrialConfig:
     save_model: bool = doc_field(True, "write model.zip at the end", experiment_wide=True)
     tensorboard: bool = doc_field(False, "write TensorBoard event files (sb3 engine only)", experiment_wide=True)
     engine: str = doc_field("sb3", '"sb3" or "vectorized" (ENGINES)', experiment_wide=True)
-    env_seeding: str = doc_field("v2", 'per-copy env seeds (pgbaselines.envs.seeding); "v1" = seed + i',
-                                 experiment_wide=True)
+    env_seeding: str = doc_field(DEFAULT_SCHEME, "version of the trial's random streams: env copies' seeds, "
+                                 'stochastic evaluation (pgbaselines.envs.seeding)', experiment_wide=True)
     device: str = doc_field("cpu", "torch device of the vectorized engine's update (the rollout stays on the CPU)",
                             experiment_wide=True)
 
@@ -229,15 +229,31 @@ class TrialConfig:
 
 def trial_digest(trial: Mapping[str, Any]) -> str:
     """The digest of a trial config in its ``to_dict`` / config.json form. Keys at the value that
-    older run folders ran with are left out (``_DIGEST_NEUTRAL``; ``env_seeding`` when it is "v1"
-    or the trial has one env copy, where both schemes give the same seeds), so those folders keep
-    their digests."""
+    older run folders ran with are left out (``_DIGEST_NEUTRAL``), and ``env_seeding`` stands for
+    what it changes of the trial (``digest_seeding``), so those folders keep their digests."""
     data = {k: v for k, v in trial.items() if not (k in _DIGEST_NEUTRAL and v == _DIGEST_NEUTRAL[k])}
-    ppo = data.get("ppo")
-    n_envs = ppo.get("n_envs") if isinstance(ppo, Mapping) else None
-    if data.get("env_seeding") == "v1" or ("env_seeding" in data and n_envs == 1):
-        data.pop("env_seeding")
+    scheme = digest_seeding(trial)
+    if scheme is None:
+        data.pop("env_seeding", None)
+    else:
+        data["env_seeding"] = scheme
     return content_digest(data)
+
+
+def digest_seeding(trial: Mapping[str, Any]) -> str | None:
+    """The scheme a trial's digest names, None where it computes v1's trial
+    (``pgbaselines.envs.seeding``): v1; v2 with one env copy (v1's seeds, v1's evaluation noise);
+    v3 with one copy and deterministic evaluation. v3 is named "v2" where it computes v2's trial:
+    the vectorised engine with deterministic evaluation (that engine honoured v2's seeds)."""
+    scheme = trial.get("env_seeding")
+    ppo, evaluation = trial.get("ppo"), trial.get("eval")
+    n_envs = ppo.get("n_envs") if isinstance(ppo, Mapping) else None
+    stochastic = isinstance(evaluation, Mapping) and evaluation.get("deterministic") is False
+    if scheme in (None, "v1") or (n_envs == 1 and (scheme == "v2" or not stochastic)):
+        return None
+    if scheme == "v3" and not stochastic and trial.get("engine") == "vectorized":
+        return "v2"
+    return str(scheme)
 
 
 def typed_env_config(env_id: str, given: Mapping[str, Any]) -> Any:

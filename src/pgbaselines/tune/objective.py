@@ -1,8 +1,10 @@
 """The objective of a tuning trial: the mean over the K tuning seeds of one metric of a run.
 
-A tuning trial runs the suite's own trial (``run_trial``: the same ``BaselinePPO``, the same
-periodic evaluation into eval.csv) once per tuning seed, with the trial's sampled settings, into
-``RUN_DIR/trials/<env>/<baseline>/trial-<n>/seed-<s>/``. The metrics, all maximised, read the
+A tuning trial trains the suite's own trials, one per tuning seed, with the trial's sampled
+settings, through ``run``'s engine dispatch (``run.execute.train_unit``: the same models, the
+same periodic evaluation into eval.csv), into
+``RUN_DIR/trials/<env>/<baseline>/trial-<n>/seed-<s>/``: under ``engine = "vectorized"`` its
+seeds as one vectorised cell, under ``"sb3"`` one after another. The metrics, all maximised, read the
 evaluation curve (deterministic policy on held-out episodes):
 
 - ``success_auc``: the area under the evaluation success-rate curve over env steps, divided by
@@ -10,11 +12,12 @@ evaluation curve (deterministic policy on held-out episodes):
 - ``final_success_rate``: the last evaluation's success rate;
 - ``return_auc`` / ``final_return``: the same for the evaluation return.
 
-Pruning (``tune.pruner = "median"``): after each evaluation the trial reports its running
-objective — the completed seeds' metric and the current run's metric so far, averaged — at step
-``seed index × evaluations per run + evaluation index``, so every trial's step k has seen the
-same env steps, and Optuna's MedianPruner stops a trial below the median of the earlier trials
-at that step (not before half of the first run, where one evaluation says little).
+Pruning (``tune.pruner = "median"``): after each evaluation of a unit's seeds the trial reports
+its running objective — the completed seeds' metric and the running seeds' metric so far,
+averaged — at step ``unit index × evaluations per run + evaluation index`` (one unit on the
+vectorised engine, one per seed on sb3), so every trial of a study has seen the same env steps
+at step k, and Optuna's MedianPruner stops a trial below the median of the earlier trials at
+that step (not before half of the first run, where one evaluation says little).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import os
 import platform
 import time
 import traceback
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +81,7 @@ class Objective:
     def __call__(self, trial: Any) -> float:
         import optuna
 
-        from pgbaselines.run.trial import run_trial  # torch loads in the worker
+        from pgbaselines.run.execute import train_unit  # torch loads in the worker
 
         spec = self.plan.spec
         self.current = trial.number
@@ -88,37 +92,51 @@ class Objective:
         done: list[float] = []
         steps = 0
         started = time.perf_counter()
-        for k, seed in enumerate(spec.seeds):
-            config = tuning_trial(self.cell, values, seed, spec.iterations)
-            folder = trial_folder(self.run_dir, self.cell, trial.number, seed)
-            rows: list[dict[str, Any]] = []
+        for u, seeds in enumerate(tuning_units(self.cell, spec.seeds)):
+            configs = [tuning_trial(self.cell, values, seed, spec.iterations) for seed in seeds]
+            folders = [trial_folder(self.run_dir, self.cell, trial.number, seed) for seed in seeds]
+            rows: list[list[dict[str, Any]]] = [[] for _ in seeds]
 
-            def on_evaluation(row: dict[str, Any], k: int = k, seed: int = seed,
-                              rows: list[dict[str, Any]] = rows) -> None:
-                rows.append(row)
-                running = (sum(done) + metric_value(spec.metric, rows)) / (len(done) + 1)
-                trial.report(running, k * per_run + len(rows) - 1)
+            def on_evaluation(i: int, row: dict[str, Any], u: int = u, seeds: tuple[int, ...] = seeds,
+                              rows: list[list[dict[str, Any]]] = rows) -> None:
+                rows[i].append(row)
+                if any(len(r) != len(rows[i]) for r in rows):  # the unit's other seeds have yet to report
+                    return
+                running = (sum(done) + sum(metric_value(spec.metric, r) for r in rows)) / (len(done) + len(rows))
+                trial.report(running, u * per_run + len(rows[i]) - 1)
                 if spec.pruner != "none" and trial.should_prune():
-                    raise optuna.TrialPruned(f"running {spec.metric} {running:.3f} at evaluation {len(rows)} of "
-                                             f"seed {seed}")
+                    raise optuna.TrialPruned(f"running {spec.metric} {running:.3f} at evaluation {len(rows[i])} of "
+                                             f"seed(s) {', '.join(map(str, seeds))}")
 
             try:
-                _begin(folder, config, trial.number, values)
-                result = run_trial(config, folder, on_evaluation)
+                for folder, config in zip(folders, configs, strict=True):
+                    _begin(folder, config, trial.number, values)
+                results = train_unit(configs, folders, on_evaluation)
             except optuna.TrialPruned:
                 trial.set_user_attr("seed_values", done)
-                trial.set_user_attr("env_steps", steps + int(rows[-1]["timesteps"]))
+                trial.set_user_attr("env_steps", steps + sum(int(r[-1]["timesteps"]) for r in rows if r))
                 raise
             except KeyboardInterrupt:  # stopped, not failed: retried under a new number, so nothing to keep
-                if folder.is_dir():
-                    remove_tree(folder)
+                for folder in folders:
+                    if folder.is_dir():
+                        remove_tree(folder)
                 raise
             except BaseException:
-                atomic_write_text(folder / "error.txt", traceback.format_exc())
+                for folder in folders:
+                    if folder.is_dir():
+                        atomic_write_text(folder / "error.txt", traceback.format_exc())
                 raise
-            steps += int(result["timesteps"])
-            done.append(metric_value(spec.metric, rows))
+            steps += sum(int(result["timesteps"]) for result in results)
+            done.extend(metric_value(spec.metric, r) for r in rows)
         trial.set_user_attr("seed_values", done)
         trial.set_user_attr("env_steps", steps)
         trial.set_user_attr("seconds", time.perf_counter() - started)
         return float(np.mean(done))
+
+
+def tuning_units(cell: StudyCell, seeds: Sequence[int]) -> list[tuple[int, ...]]:
+    """How a tuning trial's seeds train (``run.execute.train_unit``): one vectorised cell of all
+    of them under ``engine = "vectorized"``, one after another under ``"sb3"``."""
+    if cell.base.engine == "vectorized":
+        return [tuple(seeds)]
+    return [(seed,) for seed in seeds]

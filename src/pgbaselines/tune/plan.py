@@ -3,7 +3,7 @@
 Fair means every baseline of an env gets the same number of tuning trials and the same env
 steps per trial (budget parity: the same seeds, iterations and ``n_steps × n_envs``), and no
 tuning run shares a seed with an evaluation run — neither a training env copy
-(``copy_seeds(seed, n_envs, env_seeding)``) nor an evaluation episode
+(``copy_seeds`` / ``sb3_copy_seeds`` of the seed, by engine) nor an evaluation episode
 (``seed + eval.seed_offset + j``). Everything here is checked before anything is written.
 """
 
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from pgbaselines.core.config_tools import ConfigError, build_config, config_to_dict
-from pgbaselines.envs.seeding import copy_seeds
+from pgbaselines.envs.seeding import copy_seeds, sb3_copy_seeds
 from pgbaselines.run.config import Experiment, PPOConfig, TrialConfig
 from pgbaselines.run.store import env_slug
 from pgbaselines.tune.space import Param, TuneSpec, parse_tune_spec
@@ -98,7 +98,8 @@ def tuning_trial(cell: StudyCell, values: dict[str, Any], seed: int, iterations:
 
 def _env_seeds(seed: int, n_envs: int, trial: TrialConfig) -> set[int]:
     """Every env seed a run of ``seed`` uses: its training copies and its evaluation episodes."""
-    training = set(copy_seeds(seed, n_envs, trial.env_seeding))
+    copies = copy_seeds if trial.engine == "vectorized" else sb3_copy_seeds
+    training = set(copies(seed, n_envs, trial.env_seeding))
     return training | {seed + trial.eval.seed_offset + j for j in range(trial.eval.episodes)}
 
 
