@@ -214,7 +214,7 @@ def test_a_trial_of_vpi_trains_as_stock_ppo_with_the_same_settings():
     """The trial path (PPOConfig → model_kwargs → BaselinePPO) is stock SB3 PPO given every key."""
     from stable_baselines3 import PPO
 
-    from pgbaselines.envs import copy_seeds, make_vec
+    from pgbaselines.envs import copy_seeds, make_vec, reseed_copies
 
     ppo = PPOConfig(n_steps=32, n_envs=2, batch_size=16, n_epochs=2, learning_rate=1e-3, gamma=0.99,
                     gae_lambda=0.9, clip_range=0.3, ent_coef=0.01, vf_coef=0.4, max_grad_norm=0.7, target_kl=0.5,
@@ -227,6 +227,8 @@ def test_a_trial_of_vpi_trains_as_stock_ppo_with_the_same_settings():
                 gae_lambda=0.9, clip_range=0.3, ent_coef=0.01, vf_coef=0.4, max_grad_norm=0.7, target_kl=0.5,
                 normalize_advantage=True, policy_kwargs={"net_arch": [16, 16], "activation_fn": th.nn.ReLU},
                 seed=0, device="cpu")
+    # SB3's set_random_seed reset the copies to seed + i; the trial's copies get the scheme's seeds
+    reseed_copies(stock.env, copy_seeds(trial.seed, 2, trial.env_seeding))
     stock.learn(128)
     theirs = stock.policy.state_dict()
     assert all(th.equal(tensor, theirs[name]) for name, tensor in ours.policy.state_dict().items())
