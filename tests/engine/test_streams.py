@@ -128,6 +128,17 @@ def test_stochastic_evaluation_leaves_sb3_training_alone(scheme, tmp_path):
         assert evaluated[0] == not_evaluated[0] and evaluated != not_evaluated
 
 
+def test_stochastic_evaluation_of_discrete_actions_leaves_sb3_training_alone(tmp_path):
+    def run(every: int) -> tuple[list[dict[str, str]], list[dict[str, str]]]:
+        ev = EvalConfig(every_iterations=every, episodes=3, deterministic=False)
+        (folder,) = _train([_trial(2, "sb3", "CartPole-v1", n_envs=1, iterations=2, ev=ev)], tmp_path / str(every))
+        return _numbers(folder / "progress.csv"), _numbers(folder / "eval.csv")
+
+    (tmp_path / "1").mkdir(), (tmp_path / "0").mkdir()
+    (evaluated, evals), (not_evaluated, last) = run(1), run(0)
+    assert evaluated == not_evaluated and len(evals) == 2 and evals[-1] == last[-1]
+
+
 def test_stochastic_evaluation_is_stochastic_and_the_same_draws_on_both_engines(tmp_path):
     """Seed 5 before any training (its initial weights are the same on both engines): its
     stochastic evaluation draws the same noise on both, and differs from the deterministic one."""

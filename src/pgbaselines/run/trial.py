@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 
 from pgbaselines.baselines import make_baseline
 from pgbaselines.envs import make_vec
@@ -40,12 +41,13 @@ def evaluate_policy_outcomes(
     """Run ``episodes`` episodes (one per env copy, seeds ``seed + j``) with the policy and
     return outcome rates and the mean return. ``env``: the trial's evaluation env, reused across
     its evaluations (else one built and closed). Stochastic actions (not ``deterministic``) are
-    μ + σ ε with ε from ``rng``, clipped to the action bounds as SB3's ``predict`` clips its
-    samples; without ``rng``, SB3's sample from torch's global generator (the training one)."""
+    drawn with the noise of ``rng`` (``sampled_actions``: SB3's distribution, clipped as its
+    ``predict`` clips); without ``rng``, SB3's sample from torch's global generator (the
+    training one)."""
     own = env is None
     evaluation = EvaluationEnv(env_id, env_config) if env is None else env
     act = (lambda obs: model.predict(obs, deterministic=deterministic)[0]) if deterministic or rng is None \
-        else gaussian_actions(model, rng)
+        else sampled_actions(model, rng)
     try:
         returns, lengths, final_infos = evaluation.episodes(range(seed, seed + episodes), act)
     finally:
@@ -54,14 +56,21 @@ def evaluate_policy_outcomes(
     return evaluation_row(returns, lengths, final_infos)
 
 
-def gaussian_actions(model: BaselinePPO, rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
-    """The policy's Gaussian actions μ(obs) + σ ε, ε ~ N(0, 1) from ``rng`` (one (copies, action
-    dims) float32 draw per step, as the vectorised engine draws a seed's), clipped to the bounds."""
+def sampled_actions(model: BaselinePPO, rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
+    """The policy's sampled actions with the noise from ``rng``: on a Box, μ(obs) + σ ε with one
+    (copies, action dims) float32 draw of ε ~ N(0, 1) per step (as the vectorised engine draws a
+    seed's), clipped to the bounds; on a Discrete space, one uniform per copy through the
+    categorical's cumulative probabilities."""
     space = model.action_space
+    if not isinstance(space, spaces.Box | spaces.Discrete):
+        raise ValueError(f"stochastic evaluation needs a Box or Discrete action space, got {space}")
 
     def act(obs: np.ndarray) -> np.ndarray:
         with th.no_grad():
             dist = model.policy.get_distribution(model.policy.obs_to_tensor(obs)[0]).distribution
+        if isinstance(space, spaces.Discrete):
+            cumulative = np.cumsum(dist.probs.numpy(), axis=1)
+            return (rng.random((len(cumulative), 1)) < cumulative).argmax(axis=1)
         mean, std = dist.mean.numpy(), dist.stddev.numpy()
         return np.clip(mean + std * rng.standard_normal(mean.shape, dtype=np.float32), space.low, space.high)
 
