@@ -71,3 +71,17 @@ def test_rerunning_a_finished_tuning_changes_nothing(tmp_path, tiny):
     again = CliRunner().invoke(app, args)
     assert again.exit_code == 0 and "trial 0 complete" not in again.stderr  # nothing reran
     assert (tmp_path / "tune" / "tuned.toml").read_text() == first
+
+
+def test_tuned_toml_runs_on_the_engine_the_tuning_trained_on(tmp_path, tiny):
+    tiny["tune"]["trials"] = 1
+    tiny["engine"], tiny["env_seeding"] = "vectorized", "v2"
+    exp_file = tmp_path / "exp.toml"
+    exp_file.write_text(tomli_w.dumps(tiny))
+    out = tmp_path / "tune"
+    result = CliRunner().invoke(app, ["tune", str(exp_file), "--out", str(out), "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    doc = tomllib.loads((out / "tuned.toml").read_text())
+    assert (doc["engine"], doc["env_seeding"]) == ("vectorized", "v2") and "device" not in doc  # at its default
+    assert {(t.engine, t.env_seeding) for t in load_experiment(str(out / "tuned.toml")).trials()} == {("vectorized",
+                                                                                                        "v2")}

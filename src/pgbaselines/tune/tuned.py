@@ -122,6 +122,8 @@ def tuned_document(plan: TuningPlan, states: dict[str, StudyState], run_dir: Pat
                        f"{len(spec.seeds)} seeds per env × baseline, objective {spec.metric}).",
         "envs": list(exp.envs), "baselines": baselines, "seeds": list(spec.eval_seeds),
         "iterations": exp.iterations, "save_model": exp.save_model, "tensorboard": exp.tensorboard,
+        # how the tuning's trials trained (left out at their defaults, as in the experiment's document)
+        **{key: exp.raw[key] for key in ("engine", "env_seeding", "device") if key in exp.raw},
         "ppo": dict(exp.ppo), "ppo_overrides": copy.deepcopy(dict(exp.ppo_overrides)), "baseline": sections,
         "env": copy.deepcopy(dict(exp.env)), "eval": dict(exp.eval), CELL_KEY: cells,
         "tuned": {
