@@ -15,7 +15,8 @@ leaves the cell to ``run.execute``, which retrains its seeds in halves.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -40,14 +41,18 @@ def check_cell(trials: Sequence[TrialConfig]) -> None:
         raise ValueError(f"a cell's seeds must be distinct, got {seeds}")
 
 
-def run_cell(trials: Sequence[TrialConfig], folders: Sequence[Path]) -> list[dict[str, Any]]:
+def run_cell(trials: Sequence[TrialConfig], folders: Sequence[Path],
+             on_evaluation: Callable[[int, dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
     """Train the cell's seeds together; returns each seed's result (``result.json``), or its
-    failure (``run.failures``, its ``error.txt`` written)."""
+    failure (``run.failures``, its ``error.txt`` written). ``on_evaluation(i, row)`` gets seed i's
+    eval.csv rows as they are written, every live seed's after each evaluation (an exception it
+    raises ends the cell)."""
     check_cell(trials)
     th.set_num_threads(1)
     started = time.perf_counter()
     first = trials[0]
-    recorders = [TrialRecorder(t, f, started) for t, f in zip(trials, folders, strict=True)]
+    recorders = [TrialRecorder(t, f, started, None if on_evaluation is None else partial(on_evaluation, i))
+                 for i, (t, f) in enumerate(zip(trials, folders, strict=True))]
     models = [build_model(t) for t in trials]
     trainer = CellTrainer(models, [t.seed for t in trials], first.env_id, first.env_config, first.ppo,
                           first.env_seeding, first.device)
@@ -65,7 +70,8 @@ def run_cell(trials: Sequence[TrialConfig], folders: Sequence[Path]) -> list[dic
             if not alive:
                 break
             if recorders[alive[0]].evaluation_due():
-                results = trainer.evaluate(first.eval.episodes, first.eval.seed_offset, first.eval.deterministic)
+                results = trainer.evaluate(first.eval.episodes, first.eval.seed_offset, first.eval.deterministic,
+                                           recorders[alive[0]].iteration)
                 for i in alive:
                     recorders[i].record_evaluation(results[i], trainer.num_timesteps)
         out = []

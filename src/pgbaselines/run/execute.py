@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import traceback
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -71,11 +72,9 @@ def execute_unit(trial_dicts: list[dict[str, Any]], run_dir: str) -> list[dict[s
 
 
 def _sb3_trial(trial: TrialConfig, store: RunStore) -> list[dict[str, Any]]:
-    from pgbaselines.run.trial import run_trial  # torch and SB3 load in the worker, not the scheduler
-
     folder = store.begin_trial(trial)
     try:
-        return [run_trial(trial, folder)]
+        return train_unit([trial], [folder])
     except Exception as err:
         return [failure(trial, folder, f"{type(err).__name__}: {err}", traceback.format_exc())]
 
@@ -86,12 +85,11 @@ def _cell(trials: list[TrialConfig], store: RunStore) -> list[dict[str, Any]]:
     so on until the seed whose group raises is alone and fails by itself; the others end as they
     would in any cell (a seed's numbers do not depend on its cell), at the cost of about
     ``log2 K`` reruns of parts of the cell up to the fault."""
-    from pgbaselines.engine.faults import GroupFault
-    from pgbaselines.run.cell import run_cell
+    from pgbaselines.engine.faults import GroupFault  # torch loads in the worker, not the scheduler
 
     folders = [store.begin_trial(t) for t in trials]
     try:
-        return run_cell(trials, folders)
+        return train_unit(trials, folders)
     except GroupFault as fault:
         if len(trials) == 1:
             return [failure(trials[0], folders[0], str(fault), fault.details)]
@@ -100,6 +98,23 @@ def _cell(trials: list[TrialConfig], store: RunStore) -> list[dict[str, Any]]:
     except Exception as err:
         reason = f"the cell of {len(trials)} seed(s) failed: {type(err).__name__}: {err}"
         return [failure(t, f, reason, traceback.format_exc()) for t, f in zip(trials, folders, strict=True)]
+
+
+def train_unit(trials: Sequence[TrialConfig], folders: Sequence[Path],
+               on_evaluation: Callable[[int, dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+    """Train one unit into its folders (each holding its config.json) by the trials' engine: the
+    one place that picks it, for ``run`` and ``tune`` alike. An sb3 unit is one trial
+    (``run_trial``), a vectorised one the seeds of one cell (``run_cell``). ``on_evaluation(i,
+    row)`` gets trial i's eval.csv rows as they are written; returns each trial's result."""
+    if trials and trials[0].engine != "vectorized":
+        if len(trials) != 1:
+            raise ValueError(f"an sb3 unit is one trial, got {len(trials)}")
+        from pgbaselines.run.trial import run_trial  # torch and SB3 load in the worker, not the scheduler
+
+        return [run_trial(trials[0], folders[0], None if on_evaluation is None else lambda row: on_evaluation(0, row))]
+    from pgbaselines.run.cell import run_cell
+
+    return run_cell(trials, folders, on_evaluation)
 
 
 def worker_init(parent_pid: int) -> None:
