@@ -175,11 +175,11 @@ def test_every_experiment_key_is_a_documented_field():
     assert all(f.metadata["doc"] for f in keys.values())
     # the document-only keys are the ones their readers look up
     from pgbaselines.run.cells import CELL_KEY
-    from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
+    from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY, SEQUENTIAL_KEY
     from pgbaselines.run.sweep import SWEEP_KEY
 
     assert {f.name for f in dataclasses.fields(run_config.DocumentKeys)} == {
-        run_config.BOOTSTRAP_REPS_KEY, *run_config.TUNE_KEYS, CLAIM_KEY, EXCLUDED_KEY, SWEEP_KEY}
+        run_config.BOOTSTRAP_REPS_KEY, *run_config.TUNE_KEYS, CLAIM_KEY, EXCLUDED_KEY, SEQUENTIAL_KEY, SWEEP_KEY}
     assert CELL_KEY in keys and not {f.name for f in dataclasses.fields(Experiment)} & {
         f.name for f in dataclasses.fields(run_config.DocumentKeys)}
 
