@@ -16,7 +16,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from pgbaselines.cli_common import out_console, user_errors
+from pgbaselines.cli_common import MEMORY_LIMIT_HELP, out_console, user_errors
 from pgbaselines.cli_errors import OneLineErrorGroup
 from pgbaselines.cli_perf import perf_app
 from pgbaselines.cli_until_decided import MAX_SEEDS_HELP, ROUND_HELP, UNTIL_DECIDED_HELP, until_decided_command
@@ -141,6 +141,7 @@ def run_command(
     stop_after: Annotated[str | None, typer.Option(
         help="Start no new unit of work after this wall time (90m, 2h30m, 3600s; each worker's first starts "
              "anyway); running ones finish and are saved, a rerun resumes. Exit code 3 if trials are left.")] = None,
+    memory_limit: Annotated[str | None, typer.Option(help=MEMORY_LIMIT_HELP)] = None,
     until_decided: Annotated[bool, typer.Option("--until-decided", help=UNTIL_DECIDED_HELP)] = False,
     max_seeds: Annotated[int | None, typer.Option(help=MAX_SEEDS_HELP)] = None,
     round_: Annotated[int | None, typer.Option("--round", help=ROUND_HELP)] = None,
@@ -161,14 +162,12 @@ def run_command(
     budget = None if stop_after is None else parse_duration(stop_after)
     exp = load_experiment(experiment, set_ or [], split(envs, "--envs"), split(baselines, "--baselines"), seed_list)
     run_dir = out or Path("runs") / exp.name
+    runner = dict(workers=workers, backend=backend, address=address, force=force, max_cell_seeds=max_cell_seeds,
+                  memory_limit=memory_limit)
     if until_decided or max_seeds is not None or round_ is not None:
         return until_decided_command(exp, run_dir, until_decided, max_seeds, round_, stop_after,
-                                     report and _write_report, workers=workers, backend=backend,
-                                     address=address, force=force, max_cell_seeds=max_cell_seeds)
-    summary = run_experiment(
-        exp, run_dir, workers=workers, backend=backend, address=address, force=force,
-        command=["pgbaselines", *sys.argv[1:]], max_cell_seeds=max_cell_seeds, stop_after=budget,
-    )
+                                     report and _write_report, **runner)
+    summary = run_experiment(exp, run_dir, command=["pgbaselines", *sys.argv[1:]], stop_after=budget, **runner)
     print(
         f"{len(summary.completed)} trial(s) run, {summary.skipped} already complete, {len(summary.failed)} failed "
         f"in {summary.wall_seconds:.0f} s → {run_dir}",

@@ -20,6 +20,9 @@ F = TypeVar("F", bound=Callable[..., Any])
 out_console = Console(width=None if sys.stdout is not None and sys.stdout.isatty() else 200)  # None: stdout closed
 
 
+MEMORY_LIMIT_HELP = ("Memory the run's processes may use together (8G, 512M; default: what is available now × 0.75); "
+                     "a vectorised cell is split into units that fit one worker's share.")
+
 def user_errors(fn: F, plugin: str | None = None) -> F:
     """Turn user errors into one line on stderr and exit code 2; Ctrl-C or SIGTERM into the line
     ``INTERRUPTED`` and exit code 130 (every write is atomic, so nothing is half-written).

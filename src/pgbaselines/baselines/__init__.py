@@ -13,6 +13,7 @@ if TYPE_CHECKING:
     from pgbaselines.baselines.base import (
         Baseline,
         BaselineContext,
+        MemoryRequest,
         Minibatch,
         NoConfig,
         Rollout,
@@ -31,6 +32,7 @@ if TYPE_CHECKING:
 __all__ = [
     "Baseline",
     "BaselineContext",
+    "MemoryRequest",
     "Minibatch",
     "NoConfig",
     "Rollout",

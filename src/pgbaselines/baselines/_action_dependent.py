@@ -14,8 +14,17 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 
-from pgbaselines.baselines._nets import flat_tensor, unflatten
-from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, SeedGroup, SeedPolicies, StackedMinibatch
+from pgbaselines.baselines._nets import flat_tensor, network_parameters, unflatten
+from pgbaselines.baselines.base import (
+    FLOAT32_BYTES,
+    Baseline,
+    BaselineContext,
+    MemoryRequest,
+    Rollout,
+    SeedGroup,
+    SeedPolicies,
+    StackedMinibatch,
+)
 from pgbaselines.core.config_tools import ConfigError
 
 
@@ -43,6 +52,18 @@ class ActionDependentBaseline(Baseline):
         self.act_dim = check_gaussian_policy(self.name, ctx)
         self._advantages: np.ndarray | None = None
         super().setup(ctx)
+
+    @classmethod
+    def memory_per_seed(cls, config: Any, request: MemoryRequest) -> int:
+        """Two networks of ``config.hidden_sizes`` (φ; or Q_w and its target Q′), each with its
+        gradient and Adam moments, held per seed and again in the engine's stacked copy; and one
+        rollout's activations of a full-batch fit (forward, backward and ∇_a, both hidden layers),
+        with the stacked observations and actions."""
+        act = 0 if getattr(config, "state_only", False) else request.act_dim
+        params = network_parameters(request.obs_dim, act, config.hidden_sizes)
+        networks = 2 * 2 * 4 * params
+        activations = request.rollout_rows * (3 * 2 * sum(config.hidden_sizes) + request.obs_dim + request.act_dim)
+        return FLOAT32_BYTES * (networks + activations)
 
     @abstractmethod
     def corrected_advantages(self, rollout: Rollout) -> tuple[np.ndarray, dict[str, float]]:

@@ -83,6 +83,13 @@ def make_network(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], seed: 
         return StateActionMLP(obs_dim, act_dim, hidden_sizes)
 
 
+def network_parameters(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int]) -> int:
+    """Weights of the ``StateActionMLP`` ``make_network`` builds for these sizes (counted on one
+    built on the side, so the count is exact whatever the layout)."""
+    with th.random.fork_rng(devices=[]):
+        return sum(p.numel() for p in StateActionMLP(obs_dim, act_dim, hidden_sizes).parameters())
+
+
 def frozen_call(net: nn.Module, obs: th.Tensor, actions: th.Tensor | None = None) -> th.Tensor:
     """``net(obs, actions)`` with the parameters detached: gradients reach the inputs (μ_θ, σ_θ)
     but never the network, so a frozen φ / Q_w term can sit in the policy loss."""

@@ -9,7 +9,19 @@ import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 
+from pgbaselines.baselines.base import FLOAT32_BYTES, MemoryRequest
+
 _REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def replay_bytes(buffer_size: int, request: MemoryRequest) -> int:
+    """Resident bytes of one seed's SB3 ``ReplayBuffer`` at the end of its trial: the rows the
+    trial fills (SB3 allocates ``buffer_size // n_envs`` rows of zeros, and the kernel backs
+    only the pages written), each with the observation and next observation, the action (float32)
+    and the reward, done and timeout flags (float32)."""
+    rows = min(max(buffer_size // request.n_envs, 1), request.iterations * request.n_steps)
+    per_transition = 2 * request.obs_dim * request.obs_itemsize + FLOAT32_BYTES * (request.act_dim + 3)
+    return rows * request.n_envs * per_transition
 
 
 def replay_state(replay: ReplayBuffer) -> dict[str, Any]:

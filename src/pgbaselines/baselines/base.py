@@ -30,8 +30,10 @@ What the suite asks a baseline *class* (so that the suite never imports a specif
 ``summary`` and ``Config`` for ``pgbaselines list``, ``env_notes`` (per-env facts for the same
 listing), ``diagnostics``, ``report_figures`` (figures of its own for the report, e.g. OC's V_oc
 heatmap), ``estimator_variants`` (its variants for the estimator-correctness check) and
-``prepare`` (work shared by all trials of a grid cell). Command-line tools of a baseline are
-entry points of the group ``pgbaselines.commands``.
+``prepare`` (work shared by all trials of a grid cell) and ``memory_per_seed`` /
+``memory_per_process`` (what it holds, so that the runner splits a vectorised cell into units
+that fit in memory). Command-line tools of a baseline are entry points of the group
+``pgbaselines.commands``.
 """
 
 from __future__ import annotations
@@ -64,8 +66,9 @@ if TYPE_CHECKING:
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-__all__ = ["Baseline", "BaselineContext", "Minibatch", "NoConfig", "Rollout", "SeedGroup", "SeedPolicies",
-           "StackedMinibatch", "TimeLimitEnd", "checked_advantages", "checked_diagnostics", "compute_gae"]
+__all__ = ["Baseline", "BaselineContext", "MemoryRequest", "Minibatch", "NoConfig", "Rollout", "SeedGroup",
+           "SeedPolicies", "StackedMinibatch", "TimeLimitEnd", "checked_advantages", "checked_diagnostics",
+           "compute_gae"]
 
 
 @dataclass(frozen=True)
@@ -91,6 +94,32 @@ class BaselineContext:
     seed: int | None
     device: th.device
     normalize_advantage: bool = True  # whether PPO standardises each minibatch's advantages
+
+
+FLOAT32_BYTES = 4
+
+
+@dataclass(frozen=True)
+class MemoryRequest:
+    """What a baseline's memory estimate depends on: one seed's sizes, known before it is built."""
+
+    obs_dim: int  # flattened observation size
+    obs_itemsize: int  # [bytes] per observation entry (the observation space's dtype)
+    act_dim: int  # flattened action size
+    n_envs: int
+    n_steps: int
+    iterations: int
+    policy_parameters: int  # weights of the seed's policy and critic MLPs together
+
+    @property
+    def rollout_rows(self) -> int:
+        """Samples of one PPO iteration (n_steps × n_envs)."""
+        return self.n_steps * self.n_envs
+
+    @property
+    def env_steps(self) -> int:
+        """Transitions of the whole trial (every env copy)."""
+        return self.iterations * self.rollout_rows
 
 
 class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclasses override some
@@ -142,6 +171,22 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
         """This baseline's estimators for the estimator-correctness check (one-step problem with
         a closed-form gradient, ``pgbaselines check-estimators``)."""
         return []
+
+    @classmethod
+    def memory_per_seed(cls, config: Any, request: MemoryRequest) -> int:
+        """Peak bytes one seed of this baseline holds beyond what the harness holds for every
+        baseline (rollout buffer, policy and critic with Adam, env copies: the runner counts
+        those): its own networks, optimisers, buffers and per-iteration work arrays. Default:
+        as much again as the policy and critic with their gradients and Adam moments, which
+        covers a plug-in's networks of similar size; a baseline that holds more (a replay
+        buffer) or nothing overrides it."""
+        return 4 * FLOAT32_BYTES * request.policy_parameters
+
+    @classmethod
+    def memory_per_process(cls, config: Any, request: MemoryRequest) -> int:
+        """Peak bytes held once per process whatever the number of seeds in it (e.g. a copy made
+        while one seed at a time is saved). Default: none."""
+        return 0
 
     # ---- the vectorised engine (every seed of a cell in one process) ---------------------------
     @classmethod

@@ -75,7 +75,7 @@ from pgbaselines.baselines._nets import (
     soft_update,
     unflatten,
 )
-from pgbaselines.baselines._replay import ReplayFeedCallback, load_replay_state, replay_state
+from pgbaselines.baselines._replay import ReplayFeedCallback, load_replay_state, replay_bytes, replay_state
 from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout, SeedGroup, SeedPolicies
 from pgbaselines.baselines.estimators import (
     Estimator,
@@ -317,6 +317,16 @@ class QPropBaseline(ActionDependentBaseline):
 
     def state_dict(self) -> dict[str, Any]:
         return {"critic": self.critic.state_dict(), "replay": replay_state(self.replay)}
+
+    @classmethod
+    def memory_per_seed(cls, config: Any, request: Any) -> int:  # request: base.MemoryRequest
+        """The networks (``ActionDependentBaseline``) and the seed's own replay buffer."""
+        return super().memory_per_seed(config, request) + replay_bytes(config.buffer_size, request)
+
+    @classmethod
+    def memory_per_process(cls, config: Any, request: Any) -> int:
+        """Saving one seed at a time: its buffer copied (``replay_state``), serialised, archived."""
+        return 3 * replay_bytes(config.buffer_size, request)
 
     @classmethod
     def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SeedGroup:

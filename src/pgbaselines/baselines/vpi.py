@@ -6,10 +6,16 @@ b(s) = V^π(s), A = GAE(γ, λ) of the critic: every hook keeps the base class's
 
 from __future__ import annotations
 
-from pgbaselines.baselines.base import Baseline
+from typing import Any
+
+from pgbaselines.baselines.base import Baseline, MemoryRequest
 from pgbaselines.baselines.registry import register_baseline
 
 
 @register_baseline("vpi")
 class ValueFunctionBaseline(Baseline):
     summary = "on-policy critic V^π as baseline (stock PPO with GAE)"
+
+    @classmethod
+    def memory_per_seed(cls, config: Any, request: MemoryRequest) -> int:
+        return 0  # nothing beyond the harness's own critic

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import traceback
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -18,17 +19,24 @@ from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.store import RunStore, atomic_write_text
 
 
-def work_units(pending: list[TrialConfig], workers: int, max_cell_seeds: int | None = None) -> list[list[TrialConfig]]:
+def work_units(pending: list[TrialConfig], workers: int, max_cell_seeds: int | None = None,
+               fits: Mapping[str, int] | None = None) -> list[list[TrialConfig]]:
     """Pending trials grouped into units: each sb3 trial alone; the vectorised trials of one cell
     together, split into equal chunks when there are fewer cells than workers (so that
     ``--workers 2`` on one cell still uses two processes) and into chunks of at most
-    ``max_cell_seeds`` seeds if given (a cell saves its seeds when it ends, so smaller units lose
-    less to an interrupt and hold less memory; a seed's numbers do not depend on its unit). Units
-    keep the grid's order."""
+    ``max_cell_seeds`` seeds if given, or of at most ``fits[cell_key]`` (the seeds that fit in a
+    worker's memory, ``memory.memory_plan``) where that is smaller (a cell saves its seeds when it
+    ends, so smaller units lose less to an interrupt and hold less memory; a seed's numbers do not
+    depend on its unit). Units keep the grid's order."""
     units = _cell_units(pending, workers)
-    if max_cell_seeds is None:
+    if max_cell_seeds is None and not fits:
         return units
-    return [unit[i:i + max_cell_seeds] for unit in units for i in range(0, len(unit), max_cell_seeds)]
+    out: list[list[TrialConfig]] = []
+    for unit in units:
+        caps = [c for c in (max_cell_seeds, (fits or {}).get(unit[0].cell_key())) if c is not None]
+        size = max(1, min(caps)) if caps else len(unit)
+        out.extend(unit[i:i + size] for i in range(0, len(unit), size))
+    return out
 
 
 def _cell_units(pending: list[TrialConfig], workers: int) -> list[list[TrialConfig]]:

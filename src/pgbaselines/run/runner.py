@@ -31,7 +31,8 @@ from pgbaselines.core.errors import one_line
 from pgbaselines.run.config import Experiment, TrialConfig
 from pgbaselines.run.deadline import Deadline
 from pgbaselines.run.env_contract import check_api, check_task_spec
-from pgbaselines.run.execute import execute_unit, work_units, worker_init
+from pgbaselines.run.execute import execute_unit, worker_init
+from pgbaselines.run.memory import memory_plan, parse_size
 from pgbaselines.run.out_folders import refuse_foreign, refuse_nested
 from pgbaselines.run.processes import terminate_pool, workers_ignore_sigint
 from pgbaselines.run.store import RunLock, RunStore
@@ -301,11 +302,14 @@ def run_experiment(
     max_cell_seeds: int | None = None,
     stop_after: float | None = None,
     only: Callable[[TrialConfig], bool] | None = None,
+    memory_limit: int | str | None = None,
 ) -> RunSummary:
     """Run every missing trial of ``experiment`` into ``run_dir`` (``max_cell_seeds``: at most
     that many seeds of a vectorised cell per unit of work, ``execute.work_units``; ``stop_after``
     [s]: start no unit after that much wall time, ``deadline``; ``only``: the trials of the grid
-    to run now, e.g. a round of ``until_decided``; the folder records the whole grid)."""
+    to run now, e.g. a round of ``until_decided``; the folder records the whole grid;
+    ``memory_limit`` [bytes, or a size such as "8G"]: what the run's units may use together,
+    default the memory available, ``memory.memory_plan``)."""
     if backend not in BACKENDS:
         raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
     if stop_after is not None and backend == "ray":
@@ -314,6 +318,8 @@ def run_experiment(
     console = console or Console(stderr=True)
     if max_cell_seeds is not None and not 1 <= max_cell_seeds <= 2**31 - 1:
         raise ConfigError(f"--max-cell-seeds must be >= 1 (and below 2**31), got {max_cell_seeds}")
+    if isinstance(memory_limit, str):
+        memory_limit = parse_size(memory_limit)
     check_requirements(experiment.trials())  # every trial config resolved and checked before anything is written
     refuse_nested(run_dir)
     refuse_foreign(run_dir)
@@ -321,7 +327,7 @@ def run_experiment(
     try:
         with RunLock(run_dir, command or sys.argv):
             return _run_locked(experiment, run_dir, workers, backend, address, force, command, console,
-                               max_cell_seeds, Deadline(stop_after), only)
+                               max_cell_seeds, Deadline(stop_after), only, memory_limit)
     except ConfigError:
         if fresh:
             remove_empty_folder(run_dir)  # refused before anything was written: no empty folder left behind
@@ -331,13 +337,16 @@ def run_experiment(
 def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: str, address: str | None,
                 force: bool, command: list[str] | None, console: Console,
                 max_cell_seeds: int | None = None, deadline: Deadline | None = None,
-                only: Callable[[TrialConfig], bool] | None = None) -> RunSummary:
+                only: Callable[[TrialConfig], bool] | None = None, memory_limit: int | None = None) -> RunSummary:
     store = RunStore(run_dir)
     store.check_experiment(experiment, force=force)
     trials = [t for t in experiment.trials() if only is None or only(t)]
     pending = [t for t in trials if not store.is_complete(t)]
     for trial in pending:  # a link placed in the folder is refused before any trial runs
         store.check_links(trial)
+    units, plan = memory_plan(pending, workers, max_cell_seeds, memory_limit)  # may refuse: nothing written yet
+    for line in plan:
+        console.print(line, markup=False, highlight=False)
     started, started_at = time.perf_counter(), time.strftime("%Y-%m-%dT%H:%M:%S%z")
     prepare_shared(pending, workers, console)  # may refuse (a V_oc failing acceptance): nothing written yet
     store.record_invocation(experiment, command or sys.argv, started_at)
@@ -359,11 +368,9 @@ def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: st
         if backend == "ray":
             from pgbaselines.run.ray_backend import run_on_ray
 
-            run_on_ray(work_units(pending, workers, max_cell_seeds), run_dir, address=address, on_start=display.started,
-                       on_done=on_done)
+            run_on_ray(units, run_dir, address=address, on_start=display.started, on_done=on_done)
         else:
-            _run_local(work_units(pending, workers, max_cell_seeds), run_dir, workers, display.started, on_done,
-                       deadline or Deadline())
+            _run_local(units, run_dir, workers, display.started, on_done, deadline or Deadline())
 
     summary.wall_seconds = time.perf_counter() - started
     run = len(summary.completed) + len(summary.failed)

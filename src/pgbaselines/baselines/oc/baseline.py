@@ -27,13 +27,14 @@ flat: every key of ``OCConfig``, ``DatasetConfig`` and ``FitConfig`` (see ``conf
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, compute_gae
+from pgbaselines.baselines.base import Baseline, BaselineContext, MemoryRequest, Rollout, compute_gae
 from pgbaselines.baselines.figures import BaselineFigure, FigureRequest
 from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, ValueConfig
 from pgbaselines.baselines.oc.fit import ValueFunction
@@ -132,6 +133,15 @@ class OptimalControlBaseline(Baseline):
         from pgbaselines.baselines.oc.value_map import report_heatmap
 
         return [report_heatmap(request)]
+
+    @classmethod
+    def memory_per_seed(cls, config: Any, request: MemoryRequest) -> int:
+        """Each seed's own V_oc (weights) and one rollout's evaluation through it (its inputs,
+        at most sin and cos of every observation entry, and two arrays per hidden layer), float64."""
+        n_in, hidden = 2 * request.obs_dim, tuple(config.hidden)
+        widths = (n_in, *hidden, 1)
+        weights = sum((a + 1) * b for a, b in itertools.pairwise(widths))
+        return 8 * (weights + request.rollout_rows * (3 * n_in + 2 * sum(hidden)))
 
     def build(self, ctx: BaselineContext) -> None:
         cfg = self.config.value_config()
