@@ -346,7 +346,7 @@ def _run_locked(experiment: Experiment, run_dir: Path, workers: int, backend: st
         store.check_links(trial)
     units, plan = memory_plan(pending, workers, max_cell_seeds, memory_limit)  # may refuse: nothing written yet
     for line in plan:
-        console.print(line, markup=False, highlight=False)
+        console.print(line, markup=False, highlight=False, soft_wrap=True)
     started, started_at = time.perf_counter(), time.strftime("%Y-%m-%dT%H:%M:%S%z")
     prepare_shared(pending, workers, console)  # may refuse (a V_oc failing acceptance): nothing written yet
     store.record_invocation(experiment, command or sys.argv, started_at)
