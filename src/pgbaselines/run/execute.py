@@ -17,6 +17,7 @@ from typing import Any
 from pgbaselines.core.atomic_io import exit_with_parent, output_root
 from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.store import RunStore, atomic_write_text
+from pgbaselines.run.trial_files import read_json_file
 
 
 def work_units(pending: list[TrialConfig], workers: int, max_cell_seeds: int | None = None,
@@ -72,8 +73,27 @@ def execute_unit(trial_dicts: list[dict[str, Any]], run_dir: str) -> list[dict[s
 
 
 def _execute(trial_dicts: list[dict[str, Any]], run_dir: str) -> list[dict[str, Any]]:
-    trials = [TrialConfig.from_dict(d) for d in trial_dicts]
     store = RunStore(Path(run_dir))
+    every = [TrialConfig.from_dict(d) for d in trial_dicts]
+    # A retried unit (Ray reruns a task whose worker died) keeps the seeds its first attempt
+    # finished: each trial is written once, and a seed's numbers do not depend on its unit.
+    finished = {i: _stored_result(store, t) for i, t in enumerate(every) if store.is_complete(t)}
+    trials = [t for i, t in enumerate(every) if i not in finished]
+    if not trials:
+        return [finished[i] for i in range(len(every))]
+    results = iter(_run_fresh(store, trials))
+    return [finished[i] if i in finished else next(results) for i in range(len(every))]
+
+
+def _stored_result(store: RunStore, trial: TrialConfig) -> dict[str, Any]:
+    result, problem = read_json_file(store.trial_dir(trial) / "result.json")
+    if problem is not None or not isinstance(result, dict):
+        raise RuntimeError(f"{store.trial_dir(trial)}: complete, yet its result.json cannot be read: {problem}")
+    # as ``TrialRecorder.finish`` returned it: JSON stores its NaN figures as null
+    return {k: math.nan if v is None else v for k, v in result.items()}
+
+
+def _run_fresh(store: RunStore, trials: list[TrialConfig]) -> list[dict[str, Any]]:
     folders = [store.begin_trial(t) for t in trials]
     try:
         if len(trials) == 1 and trials[0].engine != "vectorized":
