@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,19 +18,27 @@ from pgbaselines.core.atomic_io import exit_with_parent, output_root
 from pgbaselines.run.config import TrialConfig
 from pgbaselines.run.failures import failure
 from pgbaselines.run.store import RunStore
+from pgbaselines.run.trial_files import read_json_file
 
 
-def work_units(pending: list[TrialConfig], workers: int, max_cell_seeds: int | None = None) -> list[list[TrialConfig]]:
+def work_units(pending: list[TrialConfig], workers: int, max_cell_seeds: int | None = None,
+               fits: Mapping[str, int] | None = None) -> list[list[TrialConfig]]:
     """Pending trials grouped into units: each sb3 trial alone; the vectorised trials of one cell
     together, split into equal chunks when there are fewer cells than workers (so that
     ``--workers 2`` on one cell still uses two processes) and into chunks of at most
-    ``max_cell_seeds`` seeds if given (a cell saves its seeds when it ends, so smaller units lose
-    less to an interrupt and hold less memory; a seed's numbers do not depend on its unit). Units
-    keep the grid's order."""
+    ``max_cell_seeds`` seeds if given, or of at most ``fits[cell_key]`` (the seeds that fit in a
+    worker's memory, ``memory.memory_plan``) where that is smaller (a cell saves its seeds when it
+    ends, so smaller units lose less to an interrupt and hold less memory; a seed's numbers do not
+    depend on its unit). Units keep the grid's order."""
     units = _cell_units(pending, workers)
-    if max_cell_seeds is None:
+    if max_cell_seeds is None and not fits:
         return units
-    return [unit[i:i + max_cell_seeds] for unit in units for i in range(0, len(unit), max_cell_seeds)]
+    out: list[list[TrialConfig]] = []
+    for unit in units:
+        caps = [c for c in (max_cell_seeds, (fits or {}).get(unit[0].cell_key())) if c is not None]
+        size = max(1, min(caps)) if caps else len(unit)
+        out.extend(unit[i:i + size] for i in range(0, len(unit), size))
+    return out
 
 
 def _cell_units(pending: list[TrialConfig], workers: int) -> list[list[TrialConfig]]:
@@ -62,13 +70,28 @@ def _cell_units(pending: list[TrialConfig], workers: int) -> list[list[TrialConf
 def execute_unit(trial_dicts: list[dict[str, Any]], run_dir: str) -> list[dict[str, Any]]:
     """Run one unit from scratch; per trial its result or its failure (``run.failures``: its
     ``error.txt`` written, naming the seed). A failure of one seed of a vectorised cell is that
-    seed's alone; an error of the whole unit (an env that raises, a bug) fails each of its trials."""
+    seed's alone; an error of the whole unit (an env that raises, a bug) fails each of its trials.
+    A retried unit (Ray reruns a task whose worker died) keeps the seeds its first attempt
+    finished: each trial is written once, and a seed's numbers do not depend on its unit."""
     with output_root(Path(run_dir)):  # nothing below the run folder is written through a link
-        trials = [TrialConfig.from_dict(d) for d in trial_dicts]
         store = RunStore(Path(run_dir))
-        if len(trials) == 1 and trials[0].engine != "vectorized":
-            return _sb3_trial(trials[0], store)
-        return _cell(trials, store)
+        every = [TrialConfig.from_dict(d) for d in trial_dicts]
+        finished = {i: _stored_result(store, t) for i, t in enumerate(every) if store.is_complete(t)}
+        trials = [t for i, t in enumerate(every) if i not in finished]
+        if not trials:
+            return [finished[i] for i in range(len(every))]
+        fresh = _sb3_trial(trials[0], store) if len(trials) == 1 and trials[0].engine != "vectorized" \
+            else _cell(trials, store)
+        results = iter(fresh)
+        return [finished[i] if i in finished else next(results) for i in range(len(every))]
+
+
+def _stored_result(store: RunStore, trial: TrialConfig) -> dict[str, Any]:
+    result, problem = read_json_file(store.trial_dir(trial) / "result.json")
+    if problem is not None or not isinstance(result, dict):
+        raise RuntimeError(f"{store.trial_dir(trial)}: complete, yet its result.json cannot be read: {problem}")
+    # as ``TrialRecorder.finish`` returned it: JSON stores its NaN figures as null
+    return {k: math.nan if v is None else v for k, v in result.items()}
 
 
 def _sb3_trial(trial: TrialConfig, store: RunStore) -> list[dict[str, Any]]:
