@@ -80,6 +80,39 @@ def test_packaged_plan_loads_and_names_every_open_choice():
         assert exp.baselines == ("vpi",) and "claim" not in exp.raw and "excluded_seeds" not in exp.raw
 
 
+def _all_seeds(value):
+    """Every integer of a list under a key containing 'seed', at any depth of a document."""
+    if isinstance(value, dict):
+        return {s for k, v in value.items() for s in (_all_seeds(v) if "seed" not in k else _ints(v))}
+    if isinstance(value, list):
+        return {s for v in value for s in _all_seeds(v)}
+    return set()
+
+
+def _ints(value):
+    return {v for v in value if isinstance(v, int)} if isinstance(value, list) else _all_seeds(value)
+
+
+def test_packaged_plan_has_the_precision_and_seeds_the_verdicts_need():
+    from pgbaselines.run.config import load_document, packaged_experiments
+
+    plan = load_plan("paper-tasks")
+    assert len(plan.seeds) >= 30 and len(set(plan.seeds)) == len(plan.seeds)
+    grids = set(range(5, 305))  # the paper grid and its run-until-decided extension
+    for name in packaged_experiments():
+        grids |= _all_seeds(load_document(name))
+    assert 5 in grids and 900 in grids and 1000 in grids  # the walk finds grid, excluded and tuning seeds
+    assert not grids & set(plan.seeds)
+    car = [c for c in plan.candidates if c.env == "pgbaselines/CarNav-v1" and c.ablation_of is None]
+    assert 2 <= len(car) <= 4 and car[0].name == "car-v1" and not car[0].config and all(c.note for c in car)
+    assert plan.candidates[:len(car)] == tuple(car)  # CarNav's candidates train first
+    target = plan.target("pgbaselines/CarNav-v1")
+    assert 0.0 < target.target_success < 0.5 and target.source  # "struggles", as a number with its reason
+    for cand in plan.candidates:  # the control arm on the vectorised engine, on the plan's seeds
+        trials = candidate_experiment(plan, cand).trials()
+        assert {t.engine for t in trials} == {"vectorized"} and [t.seed for t in trials] == list(plan.seeds)
+
+
 @pytest.mark.parametrize(("body", "message"), [
     ('[[candidate]]\nname = "a"\nenv = "pgbaselines/QuadTrap-v1"\ncolour = 1\n', "unknown key 'colour'"),
     ('[[candidate]]\nname = "a"\nenv = "pgbaselines/CarNav-v1"\n', "has no \\[\\[env\\]\\] target"),
