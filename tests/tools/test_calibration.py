@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -20,6 +21,7 @@ from pgbaselines.tools.calibration import (
     precondition,
     write_calibration_report,
 )
+from pgbaselines.tools.calibration_stats import difference, intervals, per_seed
 
 QUAD = "pgbaselines/QuadTrap-v1"
 TINY_EXPERIMENT = """
@@ -191,3 +193,61 @@ def test_calibrate_stop_after_trains_one_unit_then_exits_3_and_a_rerun_finishes(
     assert "not started" not in finished.output and "<- picked" in finished.output
     bad = CliRunner().invoke(app, [*args, "--stop-after", "soon"])
     assert bad.exit_code == 2 and "--stop-after must be a duration" in bad.output
+
+
+def _seeds(successes: int, n: int, trap: float = 0.0) -> dict:
+    """Per-seed rates of n all-or-nothing seeds, ``successes`` of them reaching the goal."""
+    s = np.array([1.0] * successes + [0.0] * (n - successes))
+    return {"success_rate": s, "trap_rate": np.full(n, trap), "collision_rate": 1.0 - s,
+            "timeout_rate": np.zeros(n)}
+
+
+def test_per_seed_orders_by_seed_and_keeps_missing_figures_as_nan():
+    got = per_seed([{"seed": 7, "success_rate": 1.0, "trap_rate": 0.0},
+                    {"seed": 2, "success_rate": 0.25, "trap_rate": 0.5}])
+    assert got["success_rate"].tolist() == [0.25, 1.0] and got["trap_rate"].tolist() == [0.5, 0.0]
+    assert np.isnan(got["collision_rate"]).all()
+
+
+def test_intervals_by_hand():
+    flat = intervals(_seeds(30, 30, trap=0.25), (0.13, 0.65))  # no spread: the interval is the point
+    assert flat["success_rate"] == flat["success_rate_lo"] == flat["success_rate_hi"] == 1.0
+    assert flat["distance"] == pytest.approx(0.87 + 0.40) and flat["distance_lo"] == pytest.approx(0.87 + 0.40)
+    half = intervals(_seeds(15, 30), (0.13, 0.0))
+    se = math.sqrt(0.25 / 30)  # normal approximation of the bootstrap of a mean of 0/1 values
+    assert half["success_rate"] == 0.5
+    assert half["success_rate_lo"] == pytest.approx(0.5 - 1.96 * se, abs=0.04)
+    assert half["success_rate_hi"] == pytest.approx(0.5 + 1.96 * se, abs=0.04)
+    assert half["distance"] == pytest.approx(0.37)
+    assert intervals(_seeds(15, 30), (0.13, 0.0)) == half  # a fixed generator: the same report twice
+
+
+@pytest.mark.parametrize(("a", "b", "apart"), [
+    ((1, 5), (3, 5), False),  # 0.2 against 0.6 on 5 seeds: the v1 calibration could not tell them apart
+    ((7, 30), (18, 30), True),  # 0.23 against 0.6 on 30 seeds
+    ((4, 30), (4, 30), False),  # the same figures
+    ((0, 30), (30, 30), True),
+])
+def test_difference_says_when_two_candidates_can_be_told_apart(a, b, apart):
+    got = difference(_seeds(*a), _seeds(*b), (0.13, 0.0))
+    d_a, d_b = abs(a[0] / a[1] - 0.13), abs(b[0] / b[1] - 0.13)
+    assert got["d_diff"] == pytest.approx(d_b - d_a) and got["told_apart"] is apart
+    assert got["d_diff_lo"] <= got["d_diff"] <= got["d_diff_hi"]
+    assert got["success_diff"] == pytest.approx(b[0] / b[1] - a[0] / a[1])
+
+
+def test_report_gives_intervals_the_pick_and_what_cannot_be_told_apart(tmp_path):
+    plan = load_plan(str(_plan(tmp_path, CANDIDATES)))
+    base = {"env": QUAD, "role": "candidate", "env_config": "{}", "ppo": "{}", "note": "", "precondition": "met",
+            "seeds_done": 2, "trained_at": "abc1234", "return": 10.0}
+    rows = [{**base, "candidate": "thrust-5-11", **intervals(_seeds(1, 2), (0.13, 0.65)), "picked": True,
+             "target_inside": False},
+            {**base, "candidate": "thrust-7-10", **intervals(_seeds(0, 2), (0.13, 0.65)), "picked": False,
+             **difference(_seeds(1, 2), _seeds(0, 2), (0.13, 0.65))},
+            {**base, "candidate": "sigma-1", "role": "ablation of thrust-7-10", "seeds_done": 1, "picked": False}]
+    text = write_calibration_report(plan, rows, tmp_path / "report", "rev", "cmd").read_text()
+    assert "The rule picks `thrust-5-11`" in text and "cannot be told apart from `thrust-7-10`" in text
+    assert "| thrust-5-11 | candidate | met | 2 | 0.50 [0.00, 1.00] |" in text
+    assert "No candidate's intervals hold them" in text and "| **no** |" in text
+    header = (tmp_path / "report" / "candidates.csv").read_text().splitlines()[0].split(",")
+    assert {"success_rate_lo", "distance_hi", "told_apart", "target_inside"} <= set(header)

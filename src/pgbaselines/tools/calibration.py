@@ -11,7 +11,10 @@ the authors' code leave open. For every candidate:
    control arm is trained on every seed (a run folder per candidate, resumable);
 3. the rule: among the eligible candidates of an env (precondition met, every seed complete,
    not an ablation) the one whose mean final evaluation is nearest the targets,
-   d = |success − target_success| + |trap − target_trap|; ties go to the first listed.
+   d = |success − target_success| + |trap − target_trap|; ties go to the first listed. Every
+   figure has its 95 % interval over seeds, and each eligible candidate is compared with the
+   pick: the two cannot be told apart when the interval of their difference in d contains 0
+   (``calibration_stats``; the report: ``calibration_report``).
 
 Ablation candidates repeat a base candidate with other PPO settings, to measure each setting's
 effect on the control arm; they are reported, never picked. Every candidate appears in the
@@ -36,7 +39,9 @@ from pgbaselines.core.limits import load_json, load_toml
 from pgbaselines.run.claims import CLAIM_KEY, EXCLUDED_KEY
 from pgbaselines.run.config import ConfigError, experiment_from_document, load_document
 from pgbaselines.run.invocation_log import read_invocations
-from pgbaselines.run.store import atomic_write_json, atomic_write_text, write_csv
+from pgbaselines.run.store import atomic_write_json
+from pgbaselines.tools.calibration_report import write_calibration_report
+from pgbaselines.tools.calibration_stats import difference, intervals, per_seed
 
 PACKAGED_PLANS = "pgbaselines.experiments"
 PLAN_FOLDER = "calibration"
@@ -288,8 +293,11 @@ def calibrate(plan: CalibrationPlan, out: Path, workers: int, only: list[str] | 
 
 
 def summarize(plan: CalibrationPlan, out: Path) -> list[dict[str, Any]]:
-    """One row per candidate: configs, probe, precondition, control-arm results, distance, pick."""
+    """One row per candidate: configs, probe, precondition, control-arm results with their 95 %
+    intervals over seeds, distance, pick, and each eligible candidate against the pick
+    (``calibration_stats``)."""
     rows: list[dict[str, Any]] = []
+    values: dict[str, dict[str, np.ndarray]] = {}  # per-seed rates of every candidate with results
     for cand in plan.candidates:
         target = plan.target(cand.env)
         env_cfg, ppo = resolved(plan, cand)
@@ -309,11 +317,12 @@ def summarize(plan: CalibrationPlan, out: Path) -> list[dict[str, Any]]:
         row["seeds_done"] = len(results)
         row["trained_at"] = trained_at(out / cand.name / "run")
         if results:
-            for key in ("success_rate", "trap_rate", "collision_rate", "timeout_rate", "return"):
-                vals = np.array([float(r.get(key, math.nan)) for r in results])
-                row[key] = float(np.nanmean(vals))
-            row["distance"] = (abs(row["success_rate"] - target.target_success)
-                               + abs(row["trap_rate"] - target.target_trap))
+            targets = (target.target_success, target.target_trap)
+            values[cand.name] = per_seed(results)
+            row.update(intervals(values[cand.name], targets))
+            row["return"] = float(np.nanmean([float(r.get("return", math.nan)) for r in results]))
+            row["target_inside"] = bool(row["success_rate_lo"] <= targets[0] <= row["success_rate_hi"]
+                                        and row["trap_rate_lo"] <= targets[1] <= row["trap_rate_hi"])
         rows.append(row)
     for target in plan.envs:
         eligible = [r for r in rows if r["env"] == target.id and r["role"] == "candidate" and r["precondition"] == "met"
@@ -321,6 +330,10 @@ def summarize(plan: CalibrationPlan, out: Path) -> list[dict[str, Any]]:
         if eligible:
             best = min(eligible, key=lambda r: r["distance"])  # min keeps the first of equal distances
             best["picked"] = True
+            for r in eligible:
+                if r is not best:
+                    r.update(difference(values[best["candidate"]], values[r["candidate"]],
+                                        (target.target_success, target.target_trap)))
     for r in rows:
         r.setdefault("picked", False)
     return rows
@@ -335,51 +348,6 @@ def trained_at(run_dir: Path) -> str:
     invocations, problem = read_invocations(run_dir / "run.json")
     revisions = [str(i.get("git_revision", "unknown"))[:7] for i in invocations if i.get("trials_run", 1) > 0]
     return ", ".join(dict.fromkeys(revisions)) or ("unknown" if problem else "")
-
-
-COLUMNS = ["env", "candidate", "role", "env_config", "ppo", "random_goal", "random_trap", "random_collision",
-           "random_timeout", "precondition", "seeds_done", "trained_at", "success_rate", "trap_rate",
-           "collision_rate", "timeout_rate", "return", "distance", "picked", "note"]
-
-
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        return "–" if math.isnan(v) else f"{v:.3f}"
-    if isinstance(v, bool):
-        return "**picked**" if v else ""
-    return "–" if v is None else str(v)
-
-
-def write_calibration_report(plan: CalibrationPlan, rows: list[dict[str, Any]], out: Path, revision: str,
-                             command: str) -> Path:
-    """``candidates.csv`` and ``calibration.md``: every candidate, its figures and the rule's pick."""
-    write_csv(out / "candidates.csv", rows, COLUMNS)
-    lines = [f"# Calibration `{plan.name}`", "", plan.description.strip(), "",
-             f"Control arm: `{plan.control}` of experiment `{plan.experiment}` (its budget and PPO settings), "
-             f"seeds {', '.join(map(str, plan.seeds))}; random-policy probe over {plan.random_episodes} episodes "
-             "of the untrained policy (same network, log σ and observation normalisation).", "",
-             f"Made by `{command}` at revision `{revision}` (`RUN`: the calibration folder); the control-arm "
-             "trials of each candidate were trained at the revisions in its `trained_at` column.", "",
-             "**Rule.** Among the candidates of an env that meet the probe's precondition, have every seed "
-             "trained and are not ablations, pick the one whose mean final evaluation (deterministic policy) "
-             "minimises |success − target success| + |trap − target trap|; ties go to the first listed. "
-             "The OC baseline is never run here.", ""]
-    for target in plan.envs:
-        lines += [f"## {target.id}", "",
-                  f"Targets: success {target.target_success}, trap {target.target_trap} ({target.source}). "
-                  f"Precondition: random goal ≥ {target.min_random_goal}"
-                  + (", random trap > random goal." if target.random_trap_above_goal else "."), ""]
-        cols = [c for c in COLUMNS if c not in ("env", "note")]  # one table per env; notes below it
-        lines.append("| " + " | ".join(cols) + " |")
-        lines.append("|" + "---|" * len(cols))
-        for r in rows:
-            if r["env"] == target.id:
-                lines.append("| " + " | ".join(_fmt(r.get(c)).replace("|", "\\|") for c in cols) + " |")
-        notes = [f"- `{r['candidate']}`: {r['note']}" for r in rows if r["env"] == target.id and r["note"]]
-        lines += ["", *notes, ""]
-    path = out / "calibration.md"
-    atomic_write_text(path, "\n".join(lines) + "\n")
-    return path
 
 
 __all__ = ["CalibrationPlan", "Candidate", "EnvTarget", "calibrate", "load_plan", "summarize",
