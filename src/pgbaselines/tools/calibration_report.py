@@ -8,13 +8,10 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pgbaselines.run.store import atomic_write_text, write_csv
 from pgbaselines.tools.calibration_stats import BOOTSTRAP_REPS
-
-if TYPE_CHECKING:
-    from pgbaselines.tools.calibration import CalibrationPlan
 
 INTERVALS = ("success_rate", "trap_rate", "collision_rate", "timeout_rate", "distance", "d_diff", "success_diff")
 COLUMNS = ["env", "candidate", "role", "env_config", "ppo", "random_goal", "random_trap", "random_collision",
@@ -76,9 +73,10 @@ def verdict(rows: list[Mapping[str, Any]], n_seeds: int) -> list[str]:
     return [" ".join(lines), ""]
 
 
-def write_calibration_report(plan: CalibrationPlan, rows: list[dict[str, Any]], out: Path, revision: str,
+def write_calibration_report(plan: Any, rows: list[dict[str, Any]], out: Path, revision: str,
                              command: str) -> Path:
-    """``candidates.csv`` and ``calibration.md``: every candidate, its figures and the rule's pick."""
+    """``candidates.csv`` and ``calibration.md``: every candidate, its figures and the rule's pick
+    (``plan``: a ``calibration.CalibrationPlan``; not imported here, which imports this module)."""
     write_csv(out / "candidates.csv", rows, COLUMNS)
     seeds = plan.seeds
     shown = ", ".join(map(str, seeds)) if len(seeds) <= 6 else f"{len(seeds)} seeds {seeds[0]}…{seeds[-1]}"
