@@ -248,6 +248,10 @@ def test_report_gives_intervals_the_pick_and_what_cannot_be_told_apart(tmp_path)
     text = write_calibration_report(plan, rows, tmp_path / "report", "rev", "cmd").read_text()
     assert "The rule picks `thrust-5-11`" in text and "cannot be told apart from `thrust-7-10`" in text
     assert "| thrust-5-11 | candidate | met | 2 | 0.50 [0.00, 1.00] |" in text
-    assert "No candidate's intervals hold them" in text and "| **no** |" in text
+    assert "No finished candidate's intervals hold them" in text and "| **no** |" in text
+    assert "Provisional" not in text  # every candidate of the env is done
+    rows[1].update(seeds_done=1)
+    text = write_calibration_report(plan, rows, tmp_path / "report", "rev", "cmd").read_text()
+    assert "**Provisional**" in text and "seeds left to train): `thrust-7-10`" in text
     header = (tmp_path / "report" / "candidates.csv").read_text().splitlines()[0].split(",")
     assert {"success_rate_lo", "distance_hi", "told_apart", "target_inside"} <= set(header)

@@ -47,15 +47,17 @@ def cell(row: Mapping[str, Any], key: str) -> str:
 def verdict(rows: list[Mapping[str, Any]], n_seeds: int) -> list[str]:
     """What the rule picks on one env and how sure that is, in sentences."""
     pick = next((r for r in rows if r["picked"]), None)
-    waiting = [r["candidate"] for r in rows if r["role"] == "candidate" and r["precondition"] == "met"
-               and r["seeds_done"] < n_seeds]
+    waiting = [r["candidate"] for r in rows if r["role"] == "candidate" and (
+        r["precondition"] == "not probed" or (r["precondition"] == "met" and r["seeds_done"] < n_seeds))]
     lines = []
     if pick is None:
         lines.append("No candidate is eligible yet (precondition met and every seed trained): nothing picked.")
     else:
         apart = [r for r in rows if "told_apart" in r]
         same = [r["candidate"] for r in apart if not r["told_apart"]]
-        lines.append(f"The rule picks `{pick['candidate']}` (d = {cell(pick, 'distance')}).")
+        so_far = "**Provisional** (candidates still to probe or train, listed below): among those done, the rule" \
+            if waiting else "The rule"
+        lines.append(f"{so_far} picks `{pick['candidate']}` (d = {cell(pick, 'distance')}).")
         if same:
             lines.append("It cannot be told apart from " + ", ".join(f"`{n}`" for n in same)
                          + ": the 95 % interval of the difference in d contains 0.")
@@ -65,10 +67,10 @@ def verdict(rows: list[Mapping[str, Any]], n_seeds: int) -> list[str]:
         lines.append(("The paper's figures lie inside the pick's 95 % intervals." if pick.get("target_inside") else
                       "The paper's figures lie outside the pick's 95 % intervals.")
                      + (" Candidates whose intervals hold them: " + ", ".join(f"`{n}`" for n in inside) + "."
-                        if inside else " No candidate's intervals hold them: no candidate reproduces the paper's "
+                        if inside else " No finished candidate's intervals hold them: none reproduces the paper's "
                         "control arm."))
     if waiting:
-        lines.append("Not eligible yet (seeds left to train): " + ", ".join(f"`{n}`" for n in waiting)
+        lines.append("Not eligible yet (not probed, or seeds left to train): " + ", ".join(f"`{n}`" for n in waiting)
                      + "; the pick can change when they finish.")
     return [" ".join(lines), ""]
 
