@@ -108,8 +108,16 @@ def test_quad_value_is_clipped_beyond_its_support_and_exact_in_terminal_regions(
     x0 = np.array([1.2, 0.0, 2.0, 0.0, 0.0, 0.0])
     fast = np.repeat(x0[None], 3, axis=0)
     fast[:, 3] = [hi[3], hi[3] + 5.0, hi[3] + 50.0]  # v_z at the support's edge and beyond
-    v = vf.of_states(fast)
+    from pgbaselines.baselines.oc.acceptance import doom_head_off
+
+    with doom_head_off(vf):  # the regressor alone: clipped beyond the support
+        v = vf.of_states(fast)
     assert v[1] == v[0] and v[2] == v[0]
+    # climbing at 50 m/s past the support's edge the crash is certain: the doom head's value there
+    doomed, v_doom = vf.doom.crash_value(quad, {n: fast[:, i] for i, n in enumerate(vf.state_names)}, oc_state=True)
+    assert not doomed[0] and doomed[2]
+    v = vf.of_states(fast)
+    assert v[2] == v_doom[2] < quad.collision_reward * vf.doom.gamma_step ** 10
     # the terminal head: inside the pillar's collision zone and the trap, r(x) exactly
     cx, cz = quad.obstacles[3].center
     assert vf.of_states(np.array([cx, 0.0, cz, 0.0, 0.0, 0.0])) == quad.collision_reward

@@ -27,19 +27,30 @@ fixed threshold:
    ``beyond_support_rise``, the largest rise of V_oc when one speed/rate component of a probe
    state is moved beyond the support's edge (by ``BEYOND_STEPS`` × the support's width) over
    V_oc at the edge, in units of the label spread, must be ≤ ``MAX_BEYOND_RISE``: V_oc must not
-   rise without bound with speed or spin outside its data.
+   rise without bound with speed or spin outside its data. Judged on the regressor alone (the
+   doom head off): the doom head's verdict is a certificate, not an extrapolation, and can change
+   either way with speed (a faster robot may pass an obstacle it would have hit).
+6.–9. on the states that matter (``doom_figures.py``): ``doom_gap`` (V_oc at certified-doomed
+   states far below the start), ``crash_error_ratio`` (V_oc against the crash rollouts' labels
+   where the crash is certain), ``return_rank_corr`` (V_oc against the initial policy's
+   Monte-Carlo return-to-go) and ``speed_gap`` (a model blind to a velocity of the RL state).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 
 from pgbaselines.baselines.oc.config import DatasetConfig, OCConfig
+from pgbaselines.baselines.oc.coverage import Probe
 from pgbaselines.baselines.oc.dataset import GOAL, discounted_values, label_trajectory, solve_starts
+from pgbaselines.baselines.oc.doom import DoomTest
+from pgbaselines.baselines.oc.doom_figures import THRESHOLDS, advisory_problems, doom_figures
 from pgbaselines.baselines.oc.fit import ValueFunction
 from pgbaselines.baselines.oc.problem import ProblemSpec
 from pgbaselines.envs.task_spec import OUTCOME_COLLISION, OUTCOME_NONE, TaskSpec
@@ -145,6 +156,19 @@ def obstacle_contrast(vf: ValueFunction, task: TaskSpec, state_names: tuple[str,
     return rows
 
 
+@contextlib.contextmanager
+def doom_head_off(vf: Any) -> Iterator[None]:
+    """``vf`` without its doom head (``fit.ValueFunction.doom``) for the duration."""
+    doom = getattr(vf, "doom", None)
+    if doom is not None:
+        vf.doom = None
+    try:
+        yield
+    finally:
+        if doom is not None:
+            vf.doom = doom
+
+
 def coverage(vf: ValueFunction, task: TaskSpec, probe: np.ndarray, support: tuple[np.ndarray, np.ndarray],
              spread: float) -> dict[str, Any]:
     """Figure 5 (module doc): share of ``probe`` states inside ``support`` and V_oc's largest rise
@@ -179,19 +203,23 @@ def coverage(vf: ValueFunction, task: TaskSpec, probe: np.ndarray, support: tupl
 def acceptance(vf: ValueFunction, task: TaskSpec, state_names: tuple[str, ...],
                paths: list[tuple[np.ndarray, np.ndarray]], asked: int, label_spread: float | None = None,
                probe: np.ndarray | None = None, support: tuple[np.ndarray, np.ndarray] | None = None,
-               probe_note: str = "") -> dict[str, Any]:
+               probe_note: str = "", doom: DoomTest | None = None, episodes: Probe | None = None,
+               crash: tuple[np.ndarray, np.ndarray] | None = None, return_gamma: float | None = None,
+               doom_figures_on: bool = False) -> dict[str, Any]:
     """The figures, their thresholds, the failing ones and ``passed`` (``asked``: the number of
     start-region solves behind ``paths``; ``label_spread``: std of the dataset's trajectory labels,
-    None = figures 4 and 5 not computed; ``probe``: the initial policy's OC states and
+    None = figures 4–9 not computed; ``probe``: the initial policy's OC states and
     ``support`` the dataset's (low, high) box, None = figure 5 not computed, ``probe_note`` says
-    why)."""
+    why). Figures 6–9 (``doom_figures_on``): ``doom`` the task's doom test (None: nothing is
+    doomed there), ``episodes`` the initial policy's episodes, ``crash`` the dataset's crash-rollout
+    (OC states, labels), ``return_gamma`` the labels' discount per env step."""
     centre = np.asarray(task.start.center)
     need = min(MIN_START_PATHS, asked)
     out: dict[str, Any] = {"thresholds": {"start_error_ratio_max": MAX_START_ERROR_RATIO,
                                           "progress_rank_corr_min": MIN_PROGRESS_RANK_CORR,
                                           "obstacle_contrast_min": MIN_OBSTACLE_CONTRAST,
                                           "coverage_share_min": MIN_COVERAGE,
-                                          "beyond_support_rise_max": MAX_BEYOND_RISE},
+                                          "beyond_support_rise_max": MAX_BEYOND_RISE, **THRESHOLDS},
                            "start_paths": asked, "start_paths_solved": len(paths)}
     failing: list[str] = []
     if len(paths) >= need and paths:
@@ -245,7 +273,8 @@ def acceptance(vf: ValueFunction, task: TaskSpec, state_names: tuple[str, ...],
             failing.append(f"obstacle_contrast_min {worst:.2f} < {MIN_OBSTACLE_CONTRAST} (obstacle at "
                            f"{tuple(rows[k]['center'])})")
         if probe is not None and support is not None:
-            cov = coverage(vf, task, probe, support, float(label_spread))
+            with doom_head_off(vf):  # figure 5 judges the regressor (module doc)
+                cov = coverage(vf, task, probe, support, float(label_spread))
             out.update(cov)
             if not cov["coverage_share"] >= MIN_COVERAGE:
                 failing.append(f"coverage_share {cov['coverage_share']:.2f} < {MIN_COVERAGE}")
@@ -255,6 +284,12 @@ def acceptance(vf: ValueFunction, task: TaskSpec, state_names: tuple[str, ...],
         else:
             out.update(coverage_share=math.nan, beyond_support_rise=math.nan,
                        coverage_note=probe_note or "no probe states")
+        if doom_figures_on:
+            figures, fails = doom_figures(vf, task, state_names, doom, v_start, float(label_spread), episodes,
+                                          crash, return_gamma)
+            out.update(figures)
+            failing += fails
+            out["advisory"] = advisory_problems(figures)
     out["failing"] = failing
     out["passed"] = not failing
     return out

@@ -224,6 +224,7 @@ class OptimalControlBaseline(Baseline):
                 "cache_hit", "wall_time")
         check = self.stats.get("acceptance") or {}
         figures = ("passed", "start_error_ratio", "progress_rank_corr", "v_start", "v_trap", "v_trap_approach",
-                   "obstacle_contrast_min", "coverage_share", "beyond_support_rise")
+                   "obstacle_contrast_min", "coverage_share", "beyond_support_rise", "doom_gap", "crash_error_ratio",
+                   "return_rank_corr", "speed_gap")
         return {"oc_cache_key": self.cache_key, **{f"oc_{k}": self.stats[k] for k in keep if k in self.stats},
                 **{f"oc_acceptance_{k}": check[k] for k in figures if k in check}}

@@ -45,8 +45,9 @@ from pgbaselines.core.limits import load_json
 from pgbaselines.envs.task_spec import TaskSpec
 
 # oc-3: the acceptance check is part of every entry; oc-4: terminal head, support clip, wide
-# starts, obstacle-contrast and coverage figures
-PIPELINE_VERSION = "oc-4"
+# starts, obstacle-contrast and coverage figures; oc-5: the doom head (doom.py) and the
+# acceptance figures on doomed, crash, probe-return and speed states (doom_figures.py)
+PIPELINE_VERSION = "oc-5"
 
 
 def cache_root(cache_dir: str | None = None) -> Path:

@@ -204,6 +204,10 @@ class FitConfig:
     # ``classify``), the network elsewhere: the paper's "square concaves" exactly, without asking
     # the network to fit a −400 step next to +800 labels
     terminal_head: bool = doc_field(True, "V_oc = r(x) in goal, collision and trap regions")
+    # V_oc = the crash's discounted reward γ^n r_collision at states from which the robot cannot
+    # avoid the crash under its limits (``doom.py``, a reachability test that certifies doom): the
+    # network, fitted on goal-reaching solutions, is optimistic there
+    doom_head: bool = doc_field(True, "V_oc = the discounted crash reward at certified-doomed states")
     # inputs clipped to the per-component range of the dataset's states (the support), so that
     # beyond it V_oc stays at its value at the support's edge instead of extrapolating
     clip_to_support: bool = doc_field(True, "clip speeds and rates to the dataset's range before the network")

@@ -18,6 +18,10 @@ Two parts besides the network (``FitConfig``):
   obstacles, exact, while the network fits the free space. Terminal-region samples of the
   dataset enter the network's loss with weight ``terminal_weight`` (default 0: with any weight
   the network pulls the free states next to a region toward its −400, see ``FitConfig``).
+- the *doom head* (``doom_head``): at a state from which a crash is certain under the robot's
+  limits (``doom.py``: a reachability test that certifies doom, never escape), V_oc = the crash's
+  discounted reward (γ^n r_collision, n OC steps to the latest impact), wherever the network
+  stands there; the network never saw such states (they are no MPC solution).
 - the *support clip* (``clip_to_support``): every non-position, non-angle component is clipped
   to its range over the dataset's states before the network sees it, so that beyond the data
   (a speed or spin no solved trajectory had) V_oc keeps its value at the support's edge and
@@ -39,6 +43,7 @@ import numpy as np
 
 from pgbaselines.baselines.oc.config import FitConfig
 from pgbaselines.baselines.oc.dataset import FAILED, TERMINAL, Dataset
+from pgbaselines.baselines.oc.doom import DoomTest
 from pgbaselines.envs.task_spec import OUTCOME_NONE, TaskSpec
 
 
@@ -104,11 +109,13 @@ class ValueFunction:
     """V_oc: observations (..., obs_size) → values (...) [reward units]."""
 
     def __init__(self, features: Features, hidden: tuple[int, ...], weights: list[np.ndarray],
-                 norm: dict[str, np.ndarray], state_names: tuple[str, ...] = (), terminal_head: bool = False) -> None:
+                 norm: dict[str, np.ndarray], state_names: tuple[str, ...] = (), terminal_head: bool = False,
+                 doom: DoomTest | None = None) -> None:
         import torch as th
 
         self.features, self.hidden, self.state_names = features, tuple(hidden), tuple(state_names)
         self.terminal_head = bool(terminal_head)
+        self.doom = doom  # the doom head (module doc); None = off
         self.norm = {k: np.asarray(v, dtype=np.float64) for k, v in norm.items()}
         self.net = _mlp(len(self.norm["x_mean"]), self.hidden)
         with th.no_grad():
@@ -167,15 +174,29 @@ class ValueFunction:
         v[hit] = task.reward_of_outcome(out[hit])
         return v.reshape(values.shape)
 
+    def _doomed(self, values: np.ndarray, comps: dict[str, np.ndarray], task: TaskSpec | None,
+                oc_state: bool) -> np.ndarray:
+        """The doom head: the crash's discounted reward where ``doom.py`` certifies a crash."""
+        if self.doom is None:
+            return values
+        task = task or self._task
+        if task is None:
+            raise ValueError("V_oc with a doom head: attach the TaskSpec (attach_task) before evaluating it")
+        doomed, v_doom = self.doom.crash_value(task, {k: c.reshape(-1) for k, c in comps.items()}, oc_state)
+        return np.where(doomed, v_doom, values.reshape(-1)).reshape(values.shape)
+
     def __call__(self, observations: np.ndarray) -> np.ndarray:
         o = np.asarray(observations, dtype=np.float64)
         v = self.predict_features(self.features.from_observations(self._clip_observations(o)))
-        if not self.terminal_head:
+        if not self.terminal_head and self.doom is None:
             return v
         task = self._task
         if task is None:
             raise ValueError("V_oc with a terminal head: attach the TaskSpec (attach_task) before evaluating it")
-        return self._gate(v, o[..., list(task.position_indices)], task)
+        if self.terminal_head:
+            v = self._gate(v, o[..., list(task.position_indices)], task)
+        # on observations the doom test reads every RL state component (the car's speed too)
+        return self._doomed(v, {c.name: o[..., c.index] for c in task.state_components}, task, False)
 
     def clip_states(self, states: np.ndarray) -> np.ndarray:
         """OC states (..., n) clipped to the support box."""
@@ -194,18 +215,21 @@ class ValueFunction:
                 raise ValueError("full_observation inputs: pass the TaskSpec to evaluate at OC states")
             obs = observations_from_states(task, self.state_names, self.clip_states(x).reshape(-1, x.shape[-1]))
             v = self.predict_features(self.features.from_observations(obs)).reshape(x.shape[:-1])
-        if not self.terminal_head:
+        if not self.terminal_head and self.doom is None:
             return v
         if task is None:
-            raise ValueError("V_oc with a terminal head: pass or attach the TaskSpec to evaluate it")
-        ix, iy = (self.state_names.index(n) for n in task.position_names)
-        return self._gate(v, np.stack([x[..., ix], x[..., iy]], axis=-1), task)
+            raise ValueError("V_oc with a terminal or doom head: pass or attach the TaskSpec to evaluate it")
+        if self.terminal_head:
+            ix, iy = (self.state_names.index(n) for n in task.position_names)
+            v = self._gate(v, np.stack([x[..., ix], x[..., iy]], axis=-1), task)
+        return self._doomed(v, {n: x[..., i] for i, n in enumerate(self.state_names)}, task, True)
 
     def state_dict(self) -> dict[str, Any]:
         return {
             "mode": self.features.mode, "obs_indices": list(self.features.obs_indices),
             "angle_mask": list(self.features.angle_mask), "obs_size": self.features.obs_size,
             "hidden": list(self.hidden), "state_names": list(self.state_names), "terminal_head": self.terminal_head,
+            "doom": None if self.doom is None else self.doom.to_dict(),
             "weights": [p.detach().numpy().copy() for p in self.net.parameters()],
             "norm": {k: v.copy() for k, v in self.norm.items()},
         }
@@ -215,7 +239,8 @@ class ValueFunction:
         feats = Features(str(state["mode"]), tuple(int(i) for i in state["obs_indices"]),
                          tuple(bool(b) for b in state["angle_mask"]), int(state["obs_size"]))
         return cls(feats, tuple(int(h) for h in state["hidden"]), [np.asarray(w) for w in state["weights"]],
-                   dict(state["norm"]), tuple(state.get("state_names", ())), bool(state.get("terminal_head", False)))
+                   dict(state["norm"]), tuple(state.get("state_names", ())), bool(state.get("terminal_head", False)),
+                   None if state.get("doom") is None else DoomTest.from_dict(state["doom"]))
 
 
 def _mlp(n_in: int, hidden: tuple[int, ...]) -> Any:
@@ -266,11 +291,11 @@ def validation_mask(ds: Dataset, cfg: FitConfig) -> np.ndarray:
 
 
 def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_names: tuple[str, ...],
-                       cfg: FitConfig) -> tuple[ValueFunction, dict[str, float]]:
+                       cfg: FitConfig, doom: DoomTest | None = None) -> tuple[ValueFunction, dict[str, float]]:
     """Train the MLP on D; returns V_oc and fit stats (validation RMSE [reward units], R², ...):
     ``fit_val_*`` over every validation state (terminal ones at the head's exact value, crash
     rollouts also when their weight is 0), ``fit_val_free_*`` over the free states the network
-    is fitted on (weight > 0)."""
+    is fitted on (weight > 0). ``doom``: the doom head's test (None = no doom head)."""
     import torch as th
 
     t0 = time.perf_counter()
@@ -331,7 +356,7 @@ def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_na
                 break
         assert best_state is not None
         vf = ValueFunction(features, tuple(cfg.hidden), [p.numpy() for p in best_state], norm, state_names,
-                           cfg.terminal_head)
+                           cfg.terminal_head, doom)
         vf.attach_task(task)
         pred = vf.of_states(ds.states, task)
     finally:

@@ -13,8 +13,9 @@ import numpy as np
 from pgbaselines.baselines.oc import cache
 from pgbaselines.baselines.oc.acceptance import acceptance, start_paths
 from pgbaselines.baselines.oc.config import ValueConfig, resolve_solver
-from pgbaselines.baselines.oc.coverage import probe_states
-from pgbaselines.baselines.oc.dataset import TERMINAL, Dataset, build_dataset
+from pgbaselines.baselines.oc.coverage import probe_episodes
+from pgbaselines.baselines.oc.dataset import FAILED, TERMINAL, Dataset, build_dataset
+from pgbaselines.baselines.oc.doom import doom_test
 from pgbaselines.baselines.oc.fit import ValueFunction, fit_value_function, make_features, support_box
 from pgbaselines.baselines.oc.problem import ProblemSpec, problem_from_task
 from pgbaselines.baselines.oc.selection import ModelChoice, select_model
@@ -89,20 +90,36 @@ def build_or_load(task: TaskSpec | None, config: Mapping[str, Any] | ValueConfig
     return _build_fresh(task, cfg, choice, spec, key, root, t0)
 
 
+def crash_rollouts(ds: Dataset, task: TaskSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(OC states, labels) of the dataset's crash rollouts: the failed solves kept because their
+    clipped controls crash (each such trajectory's last label is the collision reward)."""
+    label = np.asarray(ds.labels)[ds.traj]
+    failed = label == FAILED
+    crashed = {int(t) for t in np.unique(ds.traj[failed])
+               if ds.values[ds.traj == t][np.argmax(ds.step[ds.traj == t])] == task.collision_reward}
+    keep = failed & np.isin(ds.traj, sorted(crashed))
+    return ds.states[keep], ds.values[keep]
+
+
 def acceptance_inputs(ds: Dataset, task: TaskSpec, choice: ModelChoice, feats: Any,
-                      cfg: ValueConfig) -> dict[str, Any]:
-    """Figures 4 and 5's inputs (``acceptance.py``): the label spread (std of the dataset's
-    trajectory labels), the dataset's support box and the initial policy's states."""
+                      cfg: ValueConfig, spec: ProblemSpec) -> dict[str, Any]:
+    """Figures 4–9's inputs (``acceptance.py``): the label spread (std of the dataset's
+    trajectory labels), the dataset's support box, the initial policy's episodes and states, the
+    task's doom test, the crash rollouts and the labels' discount per env step."""
     label = np.asarray(ds.labels)[ds.traj]
     free = label != TERMINAL  # the spread of every trajectory label, crash rollouts included
-    probe = probe_states(task, choice.obs_indices, cfg.dataset.coverage_episodes, cfg.dataset.coverage_sigma)
+    episodes = probe_episodes(task, cfg.dataset.coverage_episodes, cfg.dataset.coverage_sigma)
+    probe = None if episodes is None else episodes.observations[:, list(choice.obs_indices)]
     note = ""
     if probe is None:
         note = ("coverage_episodes = 0" if cfg.dataset.coverage_episodes == 0 else
                 f"{task.env_id} is neither a registered nor an adapted env, or its default config has another "
                 "TaskSpec: no probe of this task")
     return {"label_spread": float(np.std(ds.values[free])) if free.any() else 0.0, "probe": probe,
-            "support": support_box(ds, task, choice.model.state_names, feats, cfg.fit), "probe_note": note}
+            "support": support_box(ds, task, choice.model.state_names, feats, cfg.fit), "probe_note": note,
+            "doom": doom_test(task, choice.model, spec), "episodes": episodes, "crash": crash_rollouts(ds, task),
+            # the labels' discount per env step: γ per OC step of dt seconds, to the env step
+            "return_gamma": float(spec.gamma_step ** (task.dt / spec.dt)), "doom_figures_on": True}
 
 
 def _build_fresh(task: TaskSpec, cfg: ValueConfig, choice: ModelChoice, spec: ProblemSpec, key: str,
@@ -110,14 +127,16 @@ def _build_fresh(task: TaskSpec, cfg: ValueConfig, choice: ModelChoice, spec: Pr
     ds = build_dataset(task, spec, cfg.oc, cfg.dataset)
     feats = make_features(task, choice.model.state_names, choice.model.angle_names, choice.obs_indices,
                           cfg.fit.inputs)
-    vf, fit_stats = fit_value_function(ds, feats, task, choice.model.state_names, cfg.fit)
+    inputs = acceptance_inputs(ds, task, choice, feats, cfg, spec)
+    vf, fit_stats = fit_value_function(ds, feats, task, choice.model.state_names, cfg.fit,
+                                       inputs["doom"] if cfg.fit.doom_head else None)
     paths = start_paths(task, spec, cfg.oc, cfg.dataset, choice.model.state_names)
-    check = acceptance(vf, task, choice.model.state_names, paths, cfg.dataset.acceptance_paths,
-                       **acceptance_inputs(ds, task, choice, feats, cfg))
+    check = acceptance(vf, task, choice.model.state_names, paths, cfg.dataset.acceptance_paths, **inputs)
     stats: dict[str, Any] = {
         "env_id": task.env_id, "model": choice.model.name, "horizon": spec.horizon, "dt": spec.dt,
         "gamma_step": spec.gamma_step, "Q": list(spec.Q), "R": list(spec.R), "W": list(spec.W),
-        "inputs": cfg.fit.inputs, **ds.stats, **fit_stats, "cache_key": key, "acceptance": check,
+        "inputs": cfg.fit.inputs, "doom_head": vf.doom is not None, **ds.stats, **fit_stats, "cache_key": key,
+        "acceptance": check,
     }
     stats["build_time"] = time.perf_counter() - t0
     if cfg.use_cache:

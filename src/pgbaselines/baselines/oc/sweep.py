@@ -37,19 +37,21 @@ from pgbaselines.envs.task_spec import TaskSpec
 # terminal sample with the weight of a trajectory state (what terminal samples alone give);
 # "+clip": with the support clip; "head": the terminal head and the support clip, the network's
 # loss weight of terminal samples after "tw" and of failed solves' crash rollouts after "cw";
-# "wide": 128-unit layers.
-_BASE: dict[str, Any] = {"terminal_head": True, "terminal_weight": 0.0, "crash_weight": 0.0, "clip_to_support": True,
-                         "hidden": (64, 64, 64)}
+# "wide": 128-unit layers; every candidate has the doom head (``doom.py``) but "no-doom".
+_BASE: dict[str, Any] = {"doom_head": True, "terminal_head": True, "terminal_weight": 0.0, "crash_weight": 0.0,
+                         "clip_to_support": True, "hidden": (64, 64, 64)}
 CANDIDATES: tuple[tuple[str, dict[str, Any]], ...] = (
     ("plain", {**_BASE, "terminal_head": False, "terminal_weight": 1.0, "clip_to_support": False}),
     ("plain+clip", {**_BASE, "terminal_head": False, "terminal_weight": 1.0}),
+    ("head tw0 cw0 no-doom", {**_BASE, "doom_head": False}),
     ("head tw0 cw0", _BASE),
     ("head tw0.1 cw0", {**_BASE, "terminal_weight": 0.1}),
     ("head tw0 cw0.05", {**_BASE, "crash_weight": 0.05}),
     ("head tw0 cw0 wide", {**_BASE, "hidden": (128, 128, 128)}),
 )
 FIGURES = ("passed", "start_error_ratio", "progress_rank_corr", "v_start", "v_trap", "v_trap_approach",
-           "obstacle_contrast_min", "coverage_share", "beyond_support_rise", "fit_val_rmse", "fit_val_free_rmse")
+           "obstacle_contrast_min", "coverage_share", "beyond_support_rise", "doom_gap", "crash_error_ratio",
+           "return_rank_corr", "speed_gap", "fit_val_rmse", "fit_val_free_rmse")
 _SLUG = str.maketrans({"/": "_", " ": "_"})
 
 
@@ -80,8 +82,9 @@ def sweep(task: TaskSpec, cfg: ValueConfig,
     for name, settings in candidates:
         fit = dataclasses.replace(cfg.fit, **settings)
         feats = make_features(task, choice.model.state_names, choice.model.angle_names, choice.obs_indices, fit.inputs)
-        vf, stats = fit_value_function(ds, feats, task, choice.model.state_names, fit)
-        inputs = acceptance_inputs(ds, task, choice, feats, dataclasses.replace(cfg, fit=fit))
+        inputs = acceptance_inputs(ds, task, choice, feats, dataclasses.replace(cfg, fit=fit), spec)
+        vf, stats = fit_value_function(ds, feats, task, choice.model.state_names, fit,
+                                       inputs["doom"] if fit.doom_head else None)
         check = acceptance(vf, task, choice.model.state_names, paths, cfg.dataset.acceptance_paths, **inputs)
         row = {"env": task.env_id, "candidate": name, **{k: _text(v) for k, v in settings.items()},
                **{k: check.get(k, stats.get(k, math.nan)) for k in FIGURES},
