@@ -83,16 +83,17 @@ def test_docs_do_not_enter_config_values_or_digests():
 
 # The digests of default trials as main computed them before the configs carried docs; a change
 # here is a changed trial, which must be versioned (``trial_config._DIGEST_NEUTRAL``), not silent.
+# The oc trials changed with V_oc's doom head (``FitConfig.doom_head``, on by default).
 PINNED_DIGESTS = {
-    ("pgbaselines/CarNav-v1", "oc"): "1a35b3870c5b2dcb",
+    ("pgbaselines/CarNav-v1", "oc"): "223089c70029adfe",
     ("pgbaselines/CarNav-v1", "qprop"): "8c1b96fe0a9ff2de",
     ("pgbaselines/CarNav-v1", "stein"): "d97e7c90d07a6cb8",
     ("pgbaselines/CarNav-v1", "vpi"): "ad7e274742e93441",
-    ("pgbaselines/QuadTrap-v1", "oc"): "b02d7d2b1f715fe3",
+    ("pgbaselines/QuadTrap-v1", "oc"): "d274fb28b109472b",
     ("pgbaselines/QuadTrap-v1", "qprop"): "c49b48955c0a7698",
     ("pgbaselines/QuadTrap-v1", "stein"): "2d0b4375ffbae4b8",
     ("pgbaselines/QuadTrap-v1", "vpi"): "f09877b984213d55",
-    ("pgbaselines/HighwayNav-v1", "oc"): "6cbbac2ef719c707",
+    ("pgbaselines/HighwayNav-v1", "oc"): "9aff27b88fdfd9a2",
     ("pgbaselines/HighwayNav-v1", "qprop"): "9b06bc9cfb47990f",
     ("pgbaselines/HighwayNav-v1", "stein"): "dd0464747ed9c4bb",
     ("pgbaselines/HighwayNav-v1", "vpi"): "b16b936026a9c925",

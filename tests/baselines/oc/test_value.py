@@ -172,3 +172,18 @@ def test_a_fast_start_widens_the_state_bounds_of_its_solve(quad):
     np.testing.assert_array_equal(hi[1 : 5 * n : n], 5.0)  # v_x ≤ 5 at every knot
     np.testing.assert_array_equal(lo[3 : 5 * n : n], -3.0)  # v_z ≥ −3 at every knot
     np.testing.assert_array_equal(hi[3 : 5 * n : n], 2.0)
+
+
+def test_the_doom_head_never_fires_on_goal_reaching_paths(quad, car, quad_build, car_build):
+    """At most 1 % of the states of the dataset's goal-reaching MPC paths are certified doomed,
+    and the acceptance figures on doomed and crash states are stored with the entry."""
+    for task, b in ((quad, quad_build), (car, car_build)):
+        ds, vf = b.dataset, b.value
+        goal = ds.labels[ds.traj] == "goal"
+        assert goal.sum() > 50
+        states = ds.states[goal]
+        doomed, _ = vf.doom.check(task, {n: states[:, i] for i, n in enumerate(vf.state_names)}, oc_state=True)
+        assert doomed.mean() <= 0.01
+        check = b.stats["acceptance"]
+        assert {"doom_gap", "crash_error_ratio", "return_rank_corr", "speed_gap", "advisory"} <= set(check)
+        assert b.stats["doom_head"] is True
