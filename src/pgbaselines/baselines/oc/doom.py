@@ -16,8 +16,9 @@ set found is a subset of the truly doomed one, a lower bound on doom (equivalent
 states it does not flag is an upper bound on the escapable ones: "not doomed" means "not
 certified", never "can escape"). A family of simulated brake/escape manoeuvres would give the
 opposite bound (an escape found is real, a failure to find one proves nothing), which is why a
-relaxation is used. At rest the box contains the start position (every relaxed acceleration
-interval holds 0 where the robot can hover or stop), so a rest state in free space is never flagged.
+relaxation is used. At rest (the quadrotor level) the box contains the start position at every
+step (every relaxed acceleration interval holds 0: the robot can hover or stay stopped), so a
+rest state in free space is never flagged.
 Both integrators of the envs (explicit Euler: the quadrotor; semi-implicit: the car) are covered:
 a position step uses the wider of the two velocity bounds around it.
 
