@@ -228,18 +228,18 @@ def _propagate(p0: tuple[np.ndarray, np.ndarray], v0: tuple[np.ndarray, np.ndarr
     + u dt; a position step uses the wider of v and v' (explicit and semi-implicit Euler alike).
     Exact extremes of this linear system: p and v are monotone in every u and in v0 (1 − k dt > 0)."""
     n = len(p0[0])
-    shape = (n, steps)
-    ul, uh = np.broadcast_to(u_lo, shape), np.broadcast_to(u_hi, shape)
+    # step-major (steps+1, N) while iterating, so each step writes one contiguous row
+    ul = np.ascontiguousarray(np.broadcast_to(u_lo, (n, steps)).T)
+    uh = np.ascontiguousarray(np.broadcast_to(u_hi, (n, steps)).T)
     decay = 1.0 - k * dt
-    pl, ph = np.empty((n, steps + 1)), np.empty((n, steps + 1))
-    vl, vh = np.empty((n, steps + 1)), np.empty((n, steps + 1))
-    pl[:, 0], ph[:, 0], vl[:, 0], vh[:, 0] = p0[0], p0[1], v0[0], v0[1]
+    pl, ph, vl, vh = (np.empty((steps + 1, n)) for _ in range(4))
+    pl[0], ph[0], vl[0], vh[0] = p0[0], p0[1], v0[0], v0[1]
     for j in range(steps):
-        vl[:, j + 1] = vl[:, j] * decay + ul[:, j] * dt
-        vh[:, j + 1] = vh[:, j] * decay + uh[:, j] * dt
-        pl[:, j + 1] = pl[:, j] + dt * np.minimum(vl[:, j], vl[:, j + 1])
-        ph[:, j + 1] = ph[:, j] + dt * np.maximum(vh[:, j], vh[:, j + 1])
-    return (pl, ph), (vl, vh)
+        vl[j + 1] = vl[j] * decay + ul[j] * dt
+        vh[j + 1] = vh[j] * decay + uh[j] * dt
+        pl[j + 1] = pl[j] + dt * np.minimum(vl[j], vl[j + 1])
+        ph[j + 1] = ph[j] + dt * np.maximum(vh[j], vh[j + 1])
+    return (pl.T, ph.T), (vl.T, vh.T)
 
 
 def _cos_range(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
