@@ -189,12 +189,14 @@ def _print_stats(stats: dict[str, Any]) -> None:
                     acc.add_row(f"obstacle at {tuple(o['center'])}",
                                 f"centre {o['v_center']:.4g}, margin max {o['v_margin_max']:.4g}, "
                                 f"ring mean {o['v_ring_mean']:.4g}, contrast {o['contrast']:.3g}")
-            elif k not in ("failing", "passed", "thresholds"):
+            elif k not in ("failing", "passed", "thresholds", "advisory"):
                 acc.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
         for k, v in check.get("thresholds", {}).items():
             acc.add_row(f"threshold {k}", str(v))
         for why in check.get("failing", []):
             acc.add_row("failing", why)
+        for why in check.get("advisory", []):  # reported, not judged (doom_figures.py)
+            acc.add_row("advisory", why)
         Console(stderr=True).print(acc)
 
 
