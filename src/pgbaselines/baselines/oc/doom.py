@@ -52,9 +52,11 @@ Per robot type (``doom_test``):
   steered car's slip angle, ≤ atan(tan δ_max / 2), widens the direction). Where the speed is not
   in the state: at an OC state of a constant-speed model (the 3D Dubins car) it is the model's
   speed and cannot change, and ω is its bounded control; otherwise (a speed that is a control)
-  any speed of the range at once. CarNav-v1's V_oc is the Dubins car's, blind to speed, but on
-  RL observations the test reads the env's speed and rate, so V_oc tells a car racing at a wall
-  from one parked there (``acceptance.py``'s speed-sensitivity figure).
+  any speed of the range at once (HighwayNav-v1's kinematic car: never doomed at an OC state).
+  CarNav-v1's V_oc is the Dubins car's, blind to speed, but on RL observations the test reads
+  the env's speed and rate, so V_oc tells a car racing at a wall from one parked there
+  (``doom_figures.py``'s speed-sensitivity figure). The crash set is the TaskSpec's reward rule:
+  CarNav's own; for HighwayNav-v1 its disc-margin abstraction of highway-env's rectangles.
 - **point mass** (PointMaze): no doomed states. The env has no crash: a wall contact is no
   outcome (``collision_reward = 0``, never terminal), so nothing is unavoidable.
 """
