@@ -183,7 +183,9 @@ def doom_figures(vf: Any, task: TaskSpec, state_names: tuple[str, ...], doom: Do
     if probe is not None and return_gamma is not None and len(probe_obs) >= 3:
         from scipy.stats import spearmanr
 
-        rho = float(spearmanr(vf(probe_obs), probe.returns_to_go(return_gamma)).statistic)
+        v, g = vf(probe_obs), probe.returns_to_go(return_gamma)
+        # a constant side (PointMaze's initial policy never scores: every return is 0) has no rank order
+        rho = float(spearmanr(v, g).statistic) if np.ptp(v) > 0 and np.ptp(g) > 0 else math.nan
         out.update(return_rank_corr=rho, return_gamma=return_gamma)  # advisory (module doc)
     else:
         out.update(return_rank_corr=math.nan)
