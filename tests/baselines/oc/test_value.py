@@ -108,8 +108,16 @@ def test_quad_value_is_clipped_beyond_its_support_and_exact_in_terminal_regions(
     x0 = np.array([1.2, 0.0, 2.0, 0.0, 0.0, 0.0])
     fast = np.repeat(x0[None], 3, axis=0)
     fast[:, 3] = [hi[3], hi[3] + 5.0, hi[3] + 50.0]  # v_z at the support's edge and beyond
-    v = vf.of_states(fast)
+    from pgbaselines.baselines.oc.acceptance import doom_head_off
+
+    with doom_head_off(vf):  # the regressor alone: clipped beyond the support
+        v = vf.of_states(fast)
     assert v[1] == v[0] and v[2] == v[0]
+    # climbing at 50 m/s past the support's edge the crash is certain: the doom head's value there
+    doomed, v_doom = vf.doom.crash_value(quad, {n: fast[:, i] for i, n in enumerate(vf.state_names)}, oc_state=True)
+    assert not doomed[0] and doomed[2]
+    v = vf.of_states(fast)
+    assert v[2] == v_doom[2] < quad.collision_reward * vf.doom.gamma_step ** 10
     # the terminal head: inside the pillar's collision zone and the trap, r(x) exactly
     cx, cz = quad.obstacles[3].center
     assert vf.of_states(np.array([cx, 0.0, cz, 0.0, 0.0, 0.0])) == quad.collision_reward
@@ -164,3 +172,18 @@ def test_a_fast_start_widens_the_state_bounds_of_its_solve(quad):
     np.testing.assert_array_equal(hi[1 : 5 * n : n], 5.0)  # v_x ≤ 5 at every knot
     np.testing.assert_array_equal(lo[3 : 5 * n : n], -3.0)  # v_z ≥ −3 at every knot
     np.testing.assert_array_equal(hi[3 : 5 * n : n], 2.0)
+
+
+def test_the_doom_head_never_fires_on_goal_reaching_paths(quad, car, quad_build, car_build):
+    """At most 1 % of the states of the dataset's goal-reaching MPC paths are certified doomed,
+    and the acceptance figures on doomed and crash states are stored with the entry."""
+    for task, b in ((quad, quad_build), (car, car_build)):
+        ds, vf = b.dataset, b.value
+        goal = ds.labels[ds.traj] == "goal"
+        assert goal.sum() > 50
+        states = ds.states[goal]
+        doomed, _ = vf.doom.check(task, {n: states[:, i] for i, n in enumerate(vf.state_names)}, oc_state=True)
+        assert doomed.mean() <= 0.01
+        check = b.stats["acceptance"]
+        assert {"doom_gap", "crash_error_ratio", "return_rank_corr", "speed_gap", "advisory"} <= set(check)
+        assert b.stats["doom_head"] is True
