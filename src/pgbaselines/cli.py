@@ -331,15 +331,21 @@ def show_env_command(
 @app.command("check-estimators")
 @user_errors
 def check_estimators_command(
-    batches: Annotated[int, typer.Option(help="Independent batches per variant.")] = 400,
+    batches: Annotated[int, typer.Option(help="Independent batches per row documented unbiased.")] = 10_000,
     batch_size: Annotated[int, typer.Option(help="Samples per batch.")] = 64,
     seed: Annotated[int, typer.Option(help="Seed of the whole check.")] = 0,
-    out: Annotated[Path | None, typer.Option(help="Also write the markdown table here.")] = None,
+    problems: Annotated[str | None, typer.Option(
+        help="Comma-separated problems (smooth, clipped, heavy-tailed); default: all.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Also write the markdown report here.")] = None,
 ) -> None:
-    """Bias and variance of each baseline's gradient estimator on an analytic problem."""
+    """Bias and variance of every baseline's gradient estimator, through its hooks (per seed and
+    batched), on one-step problems with a known ∇J; exit 1 if one documented unbiased is biased."""
     from pgbaselines.tools.estimator_check import check_estimators_command as check  # lazy: torch
 
-    check(batches=batches, batch_size=batch_size, seed=seed, out=out)
+    chosen = None if problems is None else [p.strip() for p in problems.split(",") if p.strip()]
+    rows = check(batches=batches, batch_size=batch_size, seed=seed, out=out, problems=chosen)
+    if any(r["failed"] for r in rows):
+        raise typer.Exit(1)
 
 
 def add_plugin_commands() -> None:

@@ -1,4 +1,4 @@
-"""Shared pieces of the action-dependent baselines (``stein``, ``qprop``) and their checker.
+"""Shared pieces of the action-dependent baselines (``stein``, ``qprop``).
 
 - ``StateActionMLP``: the one network architecture both papers use for φ(s, a) (Liu et al.
   2018) and Q_w(s, a) (Gu et al. 2017): s → Linear(100) → ReLU → [·, a] → Linear(100) → ReLU →
@@ -9,8 +9,8 @@
 - Diagonal-Gaussian helpers (the SB3 ``DiagGaussianDistribution`` parameters, ξ, the score
   function in closed form, KL) and the batch statistics every baseline reports.
 
-Everything here is a pure function of its tensor arguments so that the estimator checker
-(``pgbaselines.tools.estimator_check``) runs the same code as the baselines.
+Everything here is a pure function of its tensor arguments, shared by the per-seed and the
+batched forms.
 """
 
 from __future__ import annotations
@@ -163,6 +163,14 @@ def harness_advantage_scale(raw_advantages: th.Tensor, normalize: bool) -> th.Te
     if normalize and raw_advantages.numel() > 1:
         return raw_advantages.std() + 1e-8
     return 1.0
+
+
+def target_std(adv: th.Tensor, dim: int | None = None) -> th.Tensor:
+    """The std of a batch's advantages (over ``dim``, all samples when None), at least 1e-6:
+    the factor between Stein's φ units and Â's with ``target_scale = "batch"`` (per-seed and
+    batched forms alike)."""
+    std = adv.std() if dim is None else adv.std(dim=dim)
+    return std.clamp(min=1e-6)
 
 
 def derive_seed(seed: int | None, tag: str) -> int:

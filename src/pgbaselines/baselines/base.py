@@ -29,7 +29,7 @@ A baseline never touches the critic or the policy optimiser.
 What the suite asks a baseline *class* (so that the suite never imports a specific baseline):
 ``summary`` and ``Config`` for ``pgbaselines list``, ``env_notes`` (per-env facts for the same
 listing), ``diagnostics``, ``report_figures`` (figures of its own for the report, e.g. OC's V_oc
-heatmap), ``estimator_variants`` (its variants for the estimator-correctness check) and
+heatmap), ``estimator_cases`` (its configs for the estimator-correctness check) and
 ``prepare`` (work shared by all trials of a grid cell). Command-line tools of a baseline are
 entry points of the group ``pgbaselines.commands``.
 """
@@ -55,7 +55,7 @@ from pgbaselines.baselines.batch import (
     TimeLimitEnd,
     compute_gae,
 )
-from pgbaselines.baselines.estimators import EstimatorSetting, EstimatorVariants
+from pgbaselines.baselines.estimators import EstimatorCase, EstimatorSetting
 from pgbaselines.baselines.figures import BaselineFigure, FigureRequest
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
@@ -138,9 +138,10 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
         return []
 
     @classmethod
-    def estimator_variants(cls, setting: EstimatorSetting) -> list[EstimatorVariants]:
-        """This baseline's estimators for the estimator-correctness check (one-step problem with
-        a closed-form gradient, ``pgbaselines check-estimators``)."""
+    def estimator_cases(cls, setting: EstimatorSetting) -> list[EstimatorCase]:
+        """Configs of this baseline for the estimator-correctness check, each with its documented
+        status (``pgbaselines check-estimators`` drives the hooks on one-step problems whose ∇J
+        is known; ``baselines.estimators``). Default: none."""
         return []
 
     # ---- the vectorised engine (every seed of a cell in one process) ---------------------------

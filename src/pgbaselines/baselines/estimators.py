@@ -1,70 +1,43 @@
-"""What the estimator-correctness check (``pgbaselines check-estimators``) hands a baseline so it
-can put its own gradient estimators under test (``Baseline.estimator_variants``).
+"""What the estimator-correctness check (``pgbaselines check-estimators``) asks a baseline class
+so it can put its gradient estimators under test (``Baseline.estimator_cases``).
 
-The check's problem is one step with a Gaussian policy a ~ N(μ_θ(s), diag σ²) and a closed-form
-∇J. A variant is a surrogate whose θ-gradient at θ_old is its per-batch estimate: the harness's
-terms (ratio · A plus the baseline's correction) with ratio = 1, no clipping, no normalisation.
+The check's problems are one step long with a linear-Gaussian policy a ~ N(W s + b, diag σ²)
+and a ∇J independent of every estimator. A case is a config of the baseline; the check builds
+the baseline with it and drives its real hooks, per seed (``setup``, ``callbacks``,
+``fit_before_update``, ``advantages``, ``policy_loss``) and in the batched form of the
+vectorised engine (``seed_group``), with PPO's ratio at 1 and no advantage normalisation: the
+estimate of a batch is −∇_θ ``policy_loss`` at θ_old. Each case is first warmed up on a
+separate sample (``warm_config``: its fits there), and every batch then starts from that state,
+so the batches' estimates are i.i.d.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-
-import torch as th
-
-
-@dataclass
-class EstimatorBatch:
-    """One batch as float32 tensors: s (N, d_s), a (N, d_a), r (N,), the old policy's μ and σ
-    (N, d_a), and Â = r − V̂(s) (N,), the stand-in for the critic's advantage."""
-
-    s: th.Tensor
-    a: th.Tensor
-    r: th.Tensor
-    mu: th.Tensor
-    sigma: th.Tensor
-    adv: th.Tensor
-
-
-@dataclass
-class PolicyAtTheta:
-    """The policy at θ, with graph: μ_θ(s), σ_θ and ratio_i = π_θ(a_i|s_i) / π_old(a_i|s_i)."""
-
-    mu: th.Tensor
-    sigma: th.Tensor
-    ratio: th.Tensor
-
-
-Estimator = Callable[[EstimatorBatch, PolicyAtTheta], th.Tensor]  # the surrogate to differentiate
-
-
-@dataclass
-class EstimatorGroup:
-    """Estimators sharing one fitted network. ``refit`` (variants fitted on the batch they
-    correct) runs once per batch before the heads."""
-
-    heads: dict[str, Estimator]
-    refit: Callable[[EstimatorBatch], None] | None = None
+from typing import Any
 
 
 @dataclass(frozen=True)
 class EstimatorSetting:
-    """What a baseline may use to build its variants."""
+    """The check's sizes, for a baseline to build its cases from."""
 
-    fit: EstimatorBatch  # an independent sample for networks fitted once, then frozen
-    policy_mean: Callable[[th.Tensor], th.Tensor]  # μ_old(s) of the problem's policy
-    obs_dim: int
-    act_dim: int
-    gamma: float  # discount for networks that bootstrap (every episode is one step long)
-    fit_steps: int  # steps of the once-only fit on ``fit``
-    same_batch_steps: int  # extra steps of a "same batch" variant on each batch it corrects
+    fit_steps: int  # fitting steps of the warm-up on the separate sample (φ full-batch / Q_w TD steps)
+    batch_steps: int  # steps of a "same batch" case on each batch it corrects
+    fit_samples: int  # size of the separate sample (a replay buffer must hold it and one batch)
+    batch_size: int  # samples per batch
 
 
 @dataclass(frozen=True)
-class EstimatorVariants:
-    """Named variants built together (lazily: the check builds only the groups it runs).
-    ``unbiased_in_theory`` names every head ``build()`` returns, with the textbook verdict."""
+class EstimatorCase:
+    """One config of a baseline under test. ``unbiased`` is its documented status (the check
+    fails when a case documented unbiased shows bias); ``status`` says why in a phrase;
+    ``warm_config`` is the config of the warm-up fits on the separate sample (None: ``config``);
+    ``fits_on_batch``: its ``fit_before_update`` changes its state (a "same batch" fit), so every
+    batch restarts from the warm-up state (otherwise the state is loaded once)."""
 
-    unbiased_in_theory: Mapping[str, bool]
-    build: Callable[[], EstimatorGroup]
+    name: str
+    config: Any
+    unbiased: bool
+    status: str
+    warm_config: Any = None
+    fits_on_batch: bool = False

@@ -14,7 +14,7 @@ whose expectation under π is known analytically: E_a[∇_θ log π(a|s) Ā(s, a
 unbiased for η = 1 (``ones``) and a Q_w independent of the batch. The paper's adaptive
 variants pick η per sample from the sign of Â · Ā: ``conservative`` η = 1[Â Ā > 0] (default,
 the paper's best) and ``aggressive`` η = sign(Â Ā); an η that depends on the sampled action
-is no longer covered by (1), which the estimator checker quantifies.
+is no longer covered by (1), which ``pgbaselines check-estimators`` quantifies.
 
 In the harness ``advantages`` returns Â − η Ā (Â = the critic's GAE advantage) and the actor
 loss is PPO's clipped surrogate minus c · mean(η Q_w(s, μ_θ(s))), Q_w frozen (gradient into θ
@@ -58,7 +58,6 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -77,14 +76,7 @@ from pgbaselines.baselines._nets import (
 )
 from pgbaselines.baselines._replay import ReplayFeedCallback, load_replay_state, replay_state
 from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout, SeedGroup, SeedPolicies
-from pgbaselines.baselines.estimators import (
-    Estimator,
-    EstimatorBatch,
-    EstimatorGroup,
-    EstimatorSetting,
-    EstimatorVariants,
-    PolicyAtTheta,
-)
+from pgbaselines.baselines.estimators import EstimatorCase, EstimatorSetting
 from pgbaselines.baselines.qprop_batched import QPropSeedGroup
 from pgbaselines.baselines.registry import register_baseline
 from pgbaselines.core.config_tools import doc_field
@@ -119,7 +111,7 @@ class QPropConfig:
             raise ValueError(f"hidden_sizes must be positive, got {self.hidden_sizes}")
 
 
-# ---- the estimator's terms as pure functions (shared with the estimator checker) ---------------
+# ---- the estimator's terms as pure functions (shared with the batched form) --------------------
 def taylor_control_variate(
     q: th.nn.Module, obs: th.Tensor, actions: th.Tensor, mu: th.Tensor, reward_scale: float = 1.0
 ) -> tuple[th.Tensor, th.Tensor]:
@@ -329,59 +321,21 @@ class QPropBaseline(ActionDependentBaseline):
         load_replay_state(self.replay, state["replay"])
 
     @classmethod
-    def estimator_variants(cls, setting: EstimatorSetting) -> list[EstimatorVariants]:
-        """Q_w fitted on separate data with each η (only η = 1 is unbiased: an η chosen from the
-        sampled action is outside (1)), and Q_w refitted on each batch it corrects."""
-        fitted: list[QPropCritic] = []
+    def estimator_cases(cls, setting: EstimatorSetting) -> list[EstimatorCase]:
+        """Q_w fitted on the separate sample and then frozen, with η = 1 (unbiased) and the default
+        conservative η (an η chosen from the sampled action is outside (1)), and η = 1 with Q_w
+        refitted on a replay holding the batch it corrects (the harness's order: the rollout is in
+        the replay before ``fit_before_update``)."""
+        replay = setting.fit_samples + setting.batch_size
 
-        def critic() -> QPropCritic:
-            if not fitted:
-                fitted.append(QPropCritic(QPropConfig(), setting.obs_dim, setting.act_dim, setting.gamma, seed=4321))
-                fitted[0].fit(_one_step_replay(setting.fit), setting.policy_mean, steps=setting.fit_steps)
-            return fitted[0]
-
-        def same_batch() -> EstimatorGroup:
-            q = copy.deepcopy(critic())
-            start = copy.deepcopy({k: v for k, v in q.state_dict().items() if k != "rng"})
-
-            def refit(d: EstimatorBatch) -> None:  # restart from the separate fit: batches stay i.i.d.
-                q.q.load_state_dict(start["q"])
-                q.q_target.load_state_dict(start["q_target"])
-                q.optimizer.load_state_dict(start["optimizer"])
-                q.fit(_one_step_replay(d), setting.policy_mean, steps=setting.same_batch_steps)
-
-            return EstimatorGroup({f"qprop {m} same batch": _estimator(q, m) for m in ETA_MODES}, refit)
+        def case(name: str, unbiased: bool, status: str, steps: int, eta: EtaMode) -> EstimatorCase:
+            return EstimatorCase(name, QPropConfig(eta=eta, critic_steps=steps, buffer_size=replay), unbiased, status,
+                                 warm_config=QPropConfig(eta=eta, critic_steps=setting.fit_steps, buffer_size=replay),
+                                 fits_on_batch=steps > 0)
 
         return [
-            EstimatorVariants({f"qprop {m} separate Q": m == "ones" for m in ETA_MODES},
-                              lambda: EstimatorGroup({f"qprop {m} separate Q": _estimator(critic(), m)
-                                                      for m in ETA_MODES})),
-            EstimatorVariants({f"qprop {m} same batch": False for m in ETA_MODES}, same_batch),
+            case("qprop", False, "η = 1[ÂĀ > 0] depends on the sampled action", 0, "conservative"),
+            case("qprop-ones", True, "η = 1, Q_w fitted on other data", 0, "ones"),
+            case("qprop-ones refit", False, "Q_w refitted on a replay that holds the batch", setting.batch_steps,
+                 "ones"),
         ]
-
-
-ETA_MODES: tuple[EtaMode, ...] = ("ones", "conservative", "aggressive")
-
-
-def _estimator(critic: QPropCritic, mode: EtaMode) -> Estimator:
-    """mean(ratio · (Â − ηĀ)) + mean(η Q_w(s, μ_θ(s))): the harness's terms with c = 1, unclipped."""
-
-    def estimator(d: EstimatorBatch, p: PolicyAtTheta) -> th.Tensor:
-        cv = critic.control_variate(d.s, d.a, d.mu)
-        eta = qprop_eta(d.adv, cv, mode)
-        return (p.ratio * (d.adv - eta * cv)).mean() + (eta * critic.analytic_term(d.s, p.mu)).mean()
-
-    return estimator
-
-
-def _one_step_replay(d: EstimatorBatch) -> ReplayBuffer:
-    """A replay buffer of one-step episodes holding ``d`` (each sample its own env; every episode
-    ends, so the TD target is reward_scale · r)."""
-    n, obs_dim = d.s.shape
-    act_dim = d.a.shape[1]
-    replay = ReplayBuffer(n, spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32),
-                          spaces.Box(-np.inf, np.inf, (act_dim,), np.float32), "cpu", n_envs=n)
-    infos: list[dict[str, Any]] = [{} for _ in range(n)]
-    replay.add(d.s.numpy(), np.zeros((n, obs_dim), np.float32), d.a.numpy(), d.r.numpy(), np.ones(n, np.float32),
-               infos)
-    return replay

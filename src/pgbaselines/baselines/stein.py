@@ -36,14 +36,25 @@ a state-dependent baseline (the ∇_a φ term vanishes).
 Target units (``target_scale``): the advantages of a sparse-reward task shrink by two orders of
 magnitude over training (QuadTrap: std ≈ 100 early, ≈ 3–20 once the policy is consistent).
 ``"batch"`` (default) is what the authors' code does (it standardises each batch's advantages,
-then fits φ to them): φ is fitted to Â/s_b, s_b the std of the Â of the batch it is fitted
-on, and applied as s_c φ(s, a) with s_c the std of the Â of the batch it corrects (the same
-batch for the default, the next one for ``unbiased``), in both halves of (1) (the authors also
-subtract the batch mean: a constant, which PPO's normalisation removes anyway). A φ warm-started across
-iterations then carries its shape, not its scale, from one batch to the next. ``"popart"`` fits
-raw Â through a Pop-Art output map, which keeps φ in raw units: with ``unbiased`` a φ shaped by
-early, large advantages then overcorrects late, small ones. ``"raw"`` fits raw Â. s_c is a
-batch statistic, as SB3's normalisation is.
+then fits φ to them): φ is fitted to Â/s_b, s_b the std of the Â of the batch it is fitted on,
+and s_b is stored with φ: the control variate is s_b φ(s, a), in both halves of (1), until the
+next fit (the authors also subtract the batch mean: a constant, which PPO's normalisation
+removes anyway). With ``unbiased`` the batch being corrected is not the one φ and s_b come from,
+so s_b φ is a function of (s, a) alone and (1) holds; scaling by the corrected batch's own std
+instead would make the control variate depend on every sampled action of that batch (the
+sample's own included) and (1) biased. A φ warm-started across iterations carries its shape, not
+its scale, from one batch to the next. ``"popart"`` fits raw Â through a Pop-Art output map,
+which keeps φ in raw units: with ``unbiased`` a φ shaped by early, large advantages then
+overcorrects late, small ones until its fits catch up. ``"raw"`` fits raw Â.
+``phi_scale_version`` names the stored-scale rule in the trial digests of the configs it changes
+(``unbiased`` with ``"batch"``); it is left out of every other config's digest, whose numbers it
+does not change.
+
+Bias: ``unbiased`` (with any ``target_scale``) is unbiased by (1) — beyond what PPO does to every
+estimator alike (clipping, the minibatch normalisation). The default is biased in two ways, both
+because φ is fitted on the batch it corrects: φ's weights depend on that batch's actions (Tucker
+et al.), and with ``"batch"`` so does its scale s_b, the std of that batch's Â.
+``pgbaselines check-estimators`` measures both.
 
 Loss forms (per minibatch; A = Â − φ(s, a) is what ``advantages`` returns):
 
@@ -64,7 +75,6 @@ measures it).
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -85,17 +95,11 @@ from pgbaselines.baselines._nets import (
     harness_advantage_scale,
     make_network,
     standardized_noise,
+    target_std,
     unflatten,
 )
 from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout, SeedPolicies
-from pgbaselines.baselines.estimators import (
-    Estimator,
-    EstimatorBatch,
-    EstimatorGroup,
-    EstimatorSetting,
-    EstimatorVariants,
-    PolicyAtTheta,
-)
+from pgbaselines.baselines.estimators import EstimatorCase, EstimatorSetting
 from pgbaselines.baselines.registry import register_baseline
 from pgbaselines.baselines.stein_batched import SteinSeedGroup
 from pgbaselines.core.config_tools import doc_field
@@ -117,6 +121,10 @@ class SteinConfig:
     state_only: bool = doc_field(False, "φ(s): a state-dependent baseline")
     loss_form: Literal["clipped", "reference"] = doc_field("clipped", "PPO's clipped surrogate or the authors' KL form")
     kl_coef: float = doc_field(1.0, "KL(π_old ‖ π_θ) coefficient of the ``reference`` loss form")
+    phi_scale_version: int = doc_field(
+        2, "rule of φ's scale (module docstring): 2 = the std of the Â φ was fitted to, stored with φ; "
+        "the only value (it marks the change in digests)",
+        omit_if=lambda c: not (c.unbiased and c.target_scale == "batch"))
 
     def __post_init__(self) -> None:
         if self.phi_steps < 0:
@@ -129,9 +137,11 @@ class SteinConfig:
             raise ValueError(f"target_scale must be 'batch', 'popart' or 'raw', got {self.target_scale!r}")
         if min(self.hidden_sizes) < 1:
             raise ValueError(f"hidden_sizes must be positive, got {self.hidden_sizes}")
+        if self.phi_scale_version != 2:
+            raise ValueError(f"phi_scale_version must be 2 (the only rule), got {self.phi_scale_version}")
 
 
-# ---- the estimator's terms as pure functions (shared with the estimator checker) ---------------
+# ---- the estimator's terms as pure functions (shared with the batched form) --------------------
 def stein_reparam_term(phi: th.nn.Module, obs: th.Tensor, mu: th.Tensor, sigma: th.Tensor, xi: th.Tensor) -> th.Tensor:
     """φ(s, μ_θ(s) + σ_θ(s) ξ) per sample with φ frozen. Its θ-gradient is
     ∇_a φ(s, a) · ∇_θ(μ_θ + σ_θ ξ): the second term of (1); ξ is held fixed."""
@@ -164,7 +174,7 @@ def minvar_objective(g_mu: th.Tensor, g_var: th.Tensor) -> th.Tensor:
 class SteinBatch:
     """One batch in flat order: s, a (unclipped), Â, the pre-update (μ, σ), ξ = (a − μ)/σ,
     ξ̃, the noise of the ∇_a φ term (ξ, or a fresh ξ′ with ``extra_sample``), and s, the factor
-    from φ's units to Â's on this batch (``target_scale``)."""
+    from Â's units to φ's targets on this batch (``target_scale``; a fit stores it with φ)."""
 
     obs: th.Tensor
     actions: th.Tensor
@@ -187,7 +197,7 @@ class SteinBatch:
 
 class SteinControlVariate:
     """φ, its Adam optimiser and the ξ′ generator: fitting and the estimator's terms on plain
-    tensors, independent of SB3 (the baseline and the estimator checker both drive it)."""
+    tensors, independent of SB3."""
 
     def __init__(self, config: SteinConfig, obs_dim: int, act_dim: int, seed: int, device: th.device | str = "cpu"):
         self.config = config
@@ -195,6 +205,9 @@ class SteinControlVariate:
         self.phi = make_network(obs_dim, 0 if config.state_only else act_dim, config.hidden_sizes, seed).to(self.device)
         self.optimizer = th.optim.Adam(self.phi.parameters(), lr=config.phi_lr)
         self.generator = th.Generator(device="cpu").manual_seed(seed + 1)
+        # φ's units → Â's: the s of the batch φ was last fitted on (1 before the first fit), so
+        # the control variate s φ(s, a) never depends on the batch it corrects
+        self.scale = 1.0
 
     def make_batch(
         self, obs: th.Tensor, actions: th.Tensor, adv: th.Tensor, mu: th.Tensor, sigma: th.Tensor
@@ -208,13 +221,17 @@ class SteinControlVariate:
         adv = adv.detach()
         scale = 1.0
         if self.config.target_scale == "batch" and adv.numel() > 1:
-            scale = max(float(adv.std()), 1e-6)
+            scale = float(target_std(adv))
         return SteinBatch(obs, actions, adv, mu, sigma, xi, xi_grad, scale)
+
+    def output_scale(self, batch: SteinBatch) -> float:
+        """The factor from φ's output to Â's units on ``batch``: the stored s of φ's own fit."""
+        return self.scale
 
     def values(self, batch: SteinBatch) -> th.Tensor:
         """φ(s, a) on ``batch`` in Â's units (s φ)."""
         with th.no_grad():
-            return batch.scale * self.phi(batch.obs, batch.actions)
+            return self.output_scale(batch) * self.phi(batch.obs, batch.actions)
 
     def objective(self, batch: SteinBatch, create_graph: bool = True) -> th.Tensor:
         """The fitting loss (``fitq`` MSE or ``minvar`` variance) of the current φ on ``batch``."""
@@ -235,6 +252,7 @@ class SteinControlVariate:
         steps = self.config.phi_steps if steps is None else steps
         if self.config.target_scale == "popart" and batch.adv.numel() > 1:
             self.phi.set_output_stats(float(batch.adv.mean()), float(batch.adv.std()))
+        self.scale = batch.scale
         batch = batch.in_phi_units()
         loss_before = float("nan")
         for step in range(steps):
@@ -254,23 +272,25 @@ class SteinControlVariate:
 
     def reparam_term(self, obs: th.Tensor, mu: th.Tensor, sigma: th.Tensor, xi: th.Tensor,
                      batch: SteinBatch) -> th.Tensor:
-        """Per-sample frozen φ(s, μ_θ + σ_θ ξ) in the units of ``batch`` (the batch being
+        """Per-sample frozen φ(s, μ_θ + σ_θ ξ) in Â's units on ``batch`` (the batch being
         corrected: the same factor as its Â − φ); zeros for a state-only φ (no ∇_a φ term)."""
         if self.config.state_only:
             return th.zeros(mu.shape[0], device=mu.device)
-        return batch.scale * stein_reparam_term(self.phi, obs, mu, sigma.expand_as(mu), xi)
+        return self.output_scale(batch) * stein_reparam_term(self.phi, obs, mu, sigma.expand_as(mu), xi)
 
     def state_dict(self) -> dict[str, Any]:
         return {
             "phi": self.phi.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "generator": self.generator.get_state(),
+            "scale": self.scale,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.phi.load_state_dict(state["phi"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])
+        self.scale = float(state.get("scale", 1.0))  # absent from states saved before it was stored
 
 
 @register_baseline("stein")
@@ -338,63 +358,20 @@ class SteinBaseline(ActionDependentBaseline):
         self.cv.load_state_dict(state)
 
     @classmethod
-    def estimator_variants(cls, setting: EstimatorSetting) -> list[EstimatorVariants]:
-        """φ fitted on separate data (fitq, with and without the extra sample; minvar; state-only),
-        all unbiased by (1), and fitq refitted on each batch it corrects (biased, Tucker et al.)."""
-        f = setting.fit
+    def estimator_cases(cls, setting: EstimatorSetting) -> list[EstimatorCase]:
+        """The default (fitted on the batch it corrects: biased) and ``unbiased`` with each
+        objective and unit (unbiased by (1)). ``extra_sample`` is left out: every batch restarts
+        from the warm-up state, generator included, so each batch would draw the same ξ′."""
 
-        def fitted(config: SteinConfig, seed: int = 1234) -> SteinControlVariate:
-            cv = SteinControlVariate(config, setting.obs_dim, setting.act_dim, seed=seed)
-            cv.fit(cv.make_batch(f.s, f.a, f.adv, f.mu, f.sigma), steps=setting.fit_steps)
-            return cv
+        def case(name: str, documented: bool, status: str, **knobs: Any) -> EstimatorCase:
+            return EstimatorCase(name, SteinConfig(phi_steps=setting.batch_steps, **knobs), documented, status,
+                                 warm_config=SteinConfig(phi_steps=setting.fit_steps, **knobs),
+                                 fits_on_batch=not knobs.get("unbiased", False))
 
-        fitq_cache: list[SteinControlVariate] = []
-
-        def fitq() -> SteinControlVariate:
-            if not fitq_cache:
-                fitq_cache.append(fitted(SteinConfig(objective="fitq")))
-            return fitq_cache[0]
-
-        def with_extra_sample(cv: SteinControlVariate, seed: int) -> SteinControlVariate:
-            """A second head on the same φ that draws a fresh a′ for the ∇_a φ term."""
-            extra = SteinControlVariate(dataclasses.replace(cv.config, extra_sample=True), setting.obs_dim,
-                                        setting.act_dim, seed=seed)
-            extra.phi = cv.phi
-            return extra
-
-        def same_batch() -> EstimatorGroup:
-            start_from = fitq()
-            cv = SteinControlVariate(start_from.config, setting.obs_dim, setting.act_dim, seed=7)
-            start = copy.deepcopy((start_from.phi.state_dict(), start_from.optimizer.state_dict()))
-
-            def refit(d: EstimatorBatch) -> None:  # restart from the separate fit: batches stay i.i.d.
-                cv.phi.load_state_dict(start[0])
-                cv.optimizer.load_state_dict(start[1])
-                cv.fit(cv.make_batch(d.s, d.a, d.adv, d.mu, d.sigma), steps=setting.same_batch_steps)
-
-            return EstimatorGroup({"stein fitq same batch": _estimator(cv),
-                                   "stein fitq same batch extra_sample": _estimator(with_extra_sample(cv, 98))}, refit)
-
+        previous = "φ and its scale from another batch"
         return [
-            EstimatorVariants({"stein fitq unbiased": True, "stein fitq unbiased extra_sample": True},
-                              lambda: EstimatorGroup({"stein fitq unbiased": _estimator(fitq()),
-                                                      "stein fitq unbiased extra_sample":
-                                                          _estimator(with_extra_sample(fitq(), 99))})),
-            EstimatorVariants({"stein minvar unbiased": True}, lambda: EstimatorGroup(
-                {"stein minvar unbiased": _estimator(fitted(SteinConfig(objective="minvar")))})),
-            EstimatorVariants({"stein state_only unbiased": True}, lambda: EstimatorGroup(
-                {"stein state_only unbiased": _estimator(fitted(SteinConfig(state_only=True)))})),
-            EstimatorVariants({"stein fitq same batch": False, "stein fitq same batch extra_sample": False},
-                              same_batch),
+            case("stein", False, "φ and its scale fitted on the batch they correct"),
+            case("stein-unbiased", True, previous, unbiased=True),
+            case("stein-unbiased minvar", True, previous, unbiased=True, objective="minvar"),
+            case("stein-unbiased popart", True, previous, unbiased=True, target_scale="popart"),
         ]
-
-
-def _estimator(cv: SteinControlVariate) -> Estimator:
-    """mean(ratio · (Â − φ(s, a))) + mean φ(s, μ_θ + σ_θ ξ̃): the harness's terms, unclipped."""
-
-    def estimator(d: EstimatorBatch, p: PolicyAtTheta) -> th.Tensor:
-        batch = cv.make_batch(d.s, d.a, d.adv, d.mu, d.sigma)
-        corrected, _ = cv.corrected_advantage(batch)
-        return (p.ratio * corrected).mean() + cv.reparam_term(d.s, p.mu, p.sigma, batch.xi_grad, batch).mean()
-
-    return estimator

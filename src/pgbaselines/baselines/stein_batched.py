@@ -13,14 +13,14 @@ from typing import Any
 import torch as th
 
 from pgbaselines.baselines._action_dependent import ActionDependentSeedGroup, harness_scales, stacked_rollout
-from pgbaselines.baselines._nets import control_variate_stats, gaussian_kl
+from pgbaselines.baselines._nets import control_variate_stats, gaussian_kl, target_std
 from pgbaselines.baselines._stacked import StackedAdam, StackedStateActionMLP
 from pgbaselines.baselines.batch import Rollout, SeedPolicies, StackedMinibatch
 
 
 @dataclass
 class StackedSteinBatch:
-    """``stein.SteinBatch`` of every seed: (K, N, …) tensors and the (K,) unit factors."""
+    """``stein.SteinBatch`` of every seed: (K, N, …) tensors and the (K,) target scales."""
 
     obs: th.Tensor
     actions: th.Tensor
@@ -46,6 +46,8 @@ class SteinSeedGroup(ActionDependentSeedGroup):
         self.sample_gradients = sample_gradients
         self.phi = StackedStateActionMLP([b.cv.phi for b in self.baselines], self.device)
         self.adam = StackedAdam(self.phi, [b.cv.optimizer for b in self.baselines])
+        # each seed's stored s of φ's last fit (``stein.SteinControlVariate.scale``)
+        self.scale = th.tensor([b.cv.scale for b in self.baselines], dtype=th.float32, device=self.device)
         self._batch: StackedSteinBatch | None = None
 
     # ---- φ ---------------------------------------------------------------------------------------
@@ -61,7 +63,7 @@ class SteinSeedGroup(ActionDependentSeedGroup):
             xi_grad = xi
         scale = th.ones(adv.shape[0], device=self.device)
         if self.config.target_scale == "batch" and adv.shape[1] > 1:
-            scale = adv.std(dim=1).clamp(min=1e-6)
+            scale = target_std(adv, dim=1)
         return StackedSteinBatch(obs, actions, adv, mu, sigma, xi, xi_grad, scale)
 
     def _objective(self, b: StackedSteinBatch, create_graph: bool = True) -> th.Tensor:
@@ -84,6 +86,7 @@ class SteinSeedGroup(ActionDependentSeedGroup):
         steps = self.config.phi_steps
         if self.config.target_scale == "popart" and batch.adv.shape[1] > 1:
             self.phi.set_output_stats(batch.adv.mean(dim=1), batch.adv.std(dim=1))
+        self.scale = batch.scale.clone()
         b = batch.in_phi_units()
         before = None
         for step in range(steps):
@@ -98,10 +101,14 @@ class SteinSeedGroup(ActionDependentSeedGroup):
         return [{"phi_loss_before": float(x), "phi_loss_after": float(y)}
                 for x, y in zip(before.tolist(), after.tolist(), strict=True)]
 
+    def _output_scale(self, b: StackedSteinBatch) -> th.Tensor:
+        """(K, 1): each seed's factor from φ's output to Â's units, the stored s of its own fit."""
+        return self.scale.unsqueeze(1)
+
     def _values(self, b: StackedSteinBatch) -> th.Tensor:
         """φ(s, a) in Â's units (s φ), (K, N)."""
         with th.no_grad():
-            return b.scale.unsqueeze(1) * self.phi(b.obs, b.actions if self.phi.act_dim else None)
+            return self._output_scale(b) * self.phi(b.obs, b.actions if self.phi.act_dim else None)
 
     # ---- the hooks -------------------------------------------------------------------------------
     def fit_before_update(self, rollouts: Sequence[Rollout]) -> list[dict[str, float]]:
@@ -123,7 +130,7 @@ class SteinSeedGroup(ActionDependentSeedGroup):
         if not self.config.state_only:
             xi = th.take_along_dim(b.xi_grad, mb.indices.unsqueeze(-1), dim=1)
             phi = self.phi(mb.observations, mb.mean + sigma * xi, frozen=True)
-            reparam = (b.scale.unsqueeze(1) * phi).mean(dim=1)
+            reparam = (self._output_scale(b) * phi).mean(dim=1)
         reparam = reparam / harness_scales(mb)
         if self.config.loss_form == "clipped":
             return mb.clipped_surrogate - reparam
@@ -141,3 +148,4 @@ class SteinSeedGroup(ActionDependentSeedGroup):
         for i, b in enumerate(self.baselines):
             self.phi.write_to(i, b.cv.phi)
             self.adam.write_to(i, b.cv.optimizer)
+            b.cv.scale = float(self.scale[i])

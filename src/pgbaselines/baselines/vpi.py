@@ -7,9 +7,14 @@ b(s) = V^π(s), A = GAE(γ, λ) of the critic: every hook keeps the base class's
 from __future__ import annotations
 
 from pgbaselines.baselines.base import Baseline
+from pgbaselines.baselines.estimators import EstimatorCase, EstimatorSetting
 from pgbaselines.baselines.registry import register_baseline
 
 
 @register_baseline("vpi")
 class ValueFunctionBaseline(Baseline):
     summary = "on-policy critic V^π as baseline (stock PPO with GAE)"
+
+    @classmethod
+    def estimator_cases(cls, setting: EstimatorSetting) -> list[EstimatorCase]:
+        return [EstimatorCase("vpi", cls.Config(), True, "A = the critic's advantage, a state baseline")]

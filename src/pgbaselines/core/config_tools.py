@@ -98,11 +98,12 @@ def build_config(cls: type[T], values: Mapping[str, Any] | None = None, where: s
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
-    """JSON-friendly dict of a (nested) config dataclass; tuples become lists."""
+    """JSON-friendly dict of a (nested) config dataclass; tuples become lists. A field whose
+    ``omit_if`` (``doc_field``) holds for the config and that is at its default is left out."""
 
     def convert(v: Any) -> Any:
         if dataclasses.is_dataclass(v) and not isinstance(v, type):
-            return {f.name: convert(getattr(v, f.name)) for f in dataclasses.fields(v)}
+            return {f.name: convert(getattr(v, f.name)) for f in dataclasses.fields(v) if not _omitted(v, f)}
         if isinstance(v, tuple | list):
             return [convert(x) for x in v]
         return v
@@ -110,11 +111,20 @@ def config_to_dict(config: Any) -> dict[str, Any]:
     return convert(config)
 
 
+def _omitted(config: Any, f: dataclasses.Field) -> bool:
+    omit_if = f.metadata.get("omit_if")
+    return omit_if is not None and getattr(config, f.name) == f.default and bool(omit_if(config))
+
+
 def doc_field(default: Any = dataclasses.MISSING, doc: str = "", *, factory: Any = dataclasses.MISSING,
               repr: bool = True, **metadata: Any) -> Any:
     """A dataclass field whose meaning ``doc`` ("meaning [unit]") is kept in its metadata, the one
     place a config key is explained: ``pgbaselines list`` shows it (``describe_fields``). Metadata
-    is not part of a config's value, so ``config_to_dict`` and every digest ignore it."""
+    is not part of a config's value, so ``config_to_dict`` and every digest ignore it.
+    ``omit_if`` (a predicate on the config): at its default the key is left out of
+    ``config_to_dict`` (so of a trial's config.json and digest) whenever the predicate holds — for
+    a key added after run folders existed, in the configs whose numbers it cannot change, so
+    those folders keep their digests (building the config without the key gives it back)."""
     if not doc.strip():
         raise TypeError("doc_field needs a doc: the key's meaning, with its unit")
     return dataclasses.field(default=default, default_factory=factory, repr=repr,  # type: ignore[call-overload]

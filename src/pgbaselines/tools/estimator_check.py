@@ -1,287 +1,253 @@
-"""Estimator-correctness check: every baseline's gradient estimator against a closed-form ∇J.
+"""Estimator-correctness check: every baseline's gradient estimator, through its real hooks,
+against a ∇J computed without any estimator (``pgbaselines check-estimators``).
 
-Problem (one step, so Â needs no bootstrapping): s ~ N(0, I₂), a ~ π_θ(·|s) = N(W s + b,
-diag σ²), θ = (W, b, log σ), reward r(s, a) = −‖a − K s‖² + c(s) with a large state-dependent
-part c(s) = 4 sin(2 s₀) + 2 s₁² + 3 s₀ − s₁ (so baselines matter). With E[s sᵀ] = I,
+Problems (``estimator_problems``): one step, a linear-Gaussian policy over a 2-D action; ``smooth``
+(unbounded actions, constant reward scale), ``clipped`` (actions clipped at ±1, 42 % of them
+outside the box; reward scale exp(0.5 s₀)) and ``heavy-tailed`` (clipped, lognormal reward scale
+exp(0.6 s₀), Student-t(3) reward noise). Â = r − V̂(s), V̂ = V plus a smooth state-dependent error,
+stands in for the critic's advantage. Rows: ``none`` (A = r) and ``V(s) true`` (the closed-form V), the
+check's own, then every registered baseline's ``estimator_cases`` through its per-seed hooks
+and, where the class has one, its batched ``seed_group`` (``estimator_hooks``), each marked with
+its documented status (unbiased / biased by design).
 
-    J(θ) = −‖W − K‖²_F − ‖b‖² − Σ_j σ_j² + E c(s)
-    ∇_W J = −2 (W − K),   ∇_b J = −2 b,   ∇_{log σ_j} J = −2 σ_j²,
-    V(s) = E[r | s] = −‖(W − K) s + b‖² − Σ_j σ_j² + c(s).
+Statistics per row over B independent batches: the bias ḡ − ∇J, its norm as a percentage of
+‖∇J‖ with a 95 % interval (parametric bootstrap ḡ + N(0, Σ/B): biased upwards near 0, so it is
+shown beside the noise floor, the 95 % radius of ‖ḡ − ∇J‖ for an unbiased estimator of the same
+covariance), the per-coordinate z_j = bias_j / SE_j (SE_j = batch-to-batch std / √B), tr Cov(ĝ)
+relative to ``vpi``'s on the same problem, and "5σ", the bias (% of ‖∇J‖) that has expected
+|z| = 5 on the row's noisiest coordinate, 5 max_j SE_j / ‖∇J‖. A row shows bias when
+max_j |z_j| exceeds the Bonferroni critical value for every coordinate of every row documented
+unbiased at familywise level 1 % (a clean run fails by chance at most 1 % of the time); the
+check fails when a row documented unbiased shows bias.
 
-Each variant's per-batch estimate is the θ-gradient of its surrogate at θ_old (ratio = 1, no
-clipping, no normalisation): mean_i[ratio_i · A_i] + its correction term. The state baselines
-(none, the true V, a fitted V̂) are the check's own; every registered baseline adds its variants
-through ``Baseline.estimator_variants`` (Stein and Q-Prop: their real ``SteinControlVariate`` /
-``QPropCritic``, fitting, A = Â − φ or Â − ηĀ, and the reparameterised / analytic terms the harness
-puts into the actor loss), with Â = r − V̂(s) standing in for the critic's advantage.
-"Separate data" networks (and V̂, least squares on quadratic features) are fitted once on an
-independent sample and then frozen, so the batch estimates are i.i.d.; "same batch" networks
-restart from that fit and take
-``same_batch_steps`` more steps on the batch they then correct (the biased practice Tucker et
-al. 2018 point out).
-
-Per variant, over ``batches`` independent batches of ``batch_size``: the bias vector ḡ − ∇J;
-its norm with a 95 % bootstrap interval over batches (biased upwards near 0, so it is shown
-beside the 95 % radius that ‖ḡ − ∇J‖ stays within for an unbiased estimator of the same
-covariance, ḡ − ∇J ~ N(0, Σ/batches)); per-coordinate z_j = bias_j / SE_j with SE_j the
-batch-to-batch std / √batches, and the verdict *unbiased within the CI* when max_j |z_j| ≤ the
-Bonferroni 95 % critical value for the P coordinates; the variance tr Cov(ĝ) and the SNR
-‖ḡ‖² / tr Cov(ĝ), both also relative to no baseline.
+Batch count: B is set so that "5σ" ≤ 2 % for the rows documented unbiased, that is
+B ≥ (5 SE₁ / (0.02 ‖∇J‖))², SE₁ the noisiest coordinate's per-batch std, taken from a pilot run
+of the default command (README's check-estimators row gives it and the run time).
 """
 
 from __future__ import annotations
 
 import os
 import pathlib
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 import torch as th
 
-from pgbaselines.baselines import available_baselines
-from pgbaselines.baselines.estimators import (
-    Estimator,
-    EstimatorBatch,
-    EstimatorGroup,
-    EstimatorSetting,
-    EstimatorVariants,
-    PolicyAtTheta,
-)
+from pgbaselines.baselines import Baseline, available_baselines
+from pgbaselines.baselines.estimators import EstimatorCase, EstimatorSetting
 from pgbaselines.core.atomic_io import check_folder_target
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.run.store import atomic_write_text
+from pgbaselines.tools.estimator_hooks import Draws, HookDriver, draw
+from pgbaselines.tools.estimator_problems import PROBLEMS, Problem, critic
 
-W0 = np.array([[0.3, -0.2], [0.1, 0.4]])
-B0 = np.array([0.2, -0.3])
-SIGMA0 = np.array([0.5, 0.7])
-K0 = np.array([[1.0, 0.5], [-0.5, 1.0]])
-
-
-def state_term(s: np.ndarray) -> np.ndarray:
-    """c(s) = 4 sin(2 s₀) + 2 s₁² + 3 s₀ − s₁."""
-    return 4 * np.sin(2 * s[:, 0]) + 2 * s[:, 1] ** 2 + 3 * s[:, 0] - s[:, 1]
-
-
-def reward(s: np.ndarray, a: np.ndarray) -> np.ndarray:
-    return -((a - s @ K0.T) ** 2).sum(axis=1) + state_term(s)
+DEFAULT_BATCHES = 10_000
+# rows documented biased only have to show their bias, not to bound it: the first this many batches
+BIASED_BATCHES = 2000
+FAMILY_LEVEL = 0.01  # familywise false-alarm level of the verdicts over the rows documented unbiased
+DETECT_Z = 5.0
+OWN_ROWS = {"none": "A = r, no baseline", "V(s) true": "the closed-form V(s)"}
+FORMS = ("per-seed", "batched")
 
 
-def true_value(s: np.ndarray) -> np.ndarray:
-    return -((s @ (W0 - K0).T + B0) ** 2).sum(axis=1) - (SIGMA0**2).sum() + state_term(s)
+def registered_cases(setting: EstimatorSetting) -> list[tuple[type[Baseline], EstimatorCase]]:
+    """Every registered baseline's cases, in registry order."""
+    return [(cls, case) for cls in available_baselines().values() for case in cls.estimator_cases(setting)]
 
 
-def true_gradient() -> np.ndarray:
-    """∇J in the order (W row-major, b, log σ)."""
-    return np.concatenate([(-2 * (W0 - K0)).ravel(), -2 * B0, -2 * SIGMA0**2])
-
-
-def _quadratic_features(s: np.ndarray) -> np.ndarray:
-    i, j = np.triu_indices(s.shape[1])
-    return np.column_stack([np.ones(len(s)), s, s[:, i] * s[:, j]])
-
-
-Draws = EstimatorBatch  # one batch: s, a, r, the old policy's (μ, σ), Â = r − V̂(s)
-Policy = PolicyAtTheta
-
-
-def _draw(rng: np.random.Generator, n: int, v_hat: Callable[[np.ndarray], np.ndarray]) -> Draws:
-    s = rng.standard_normal((n, 2))
-    mu = s @ W0.T + B0
-    a = mu + SIGMA0 * rng.standard_normal((n, 2))
-    r = reward(s, a)
-    t = lambda x: th.as_tensor(np.asarray(x, dtype=np.float32))  # noqa: E731
-    return Draws(t(s), t(a), t(r), t(mu), t(np.broadcast_to(SIGMA0, mu.shape)), t(r - v_hat(s)))
-
-
-def _gradient(estimator: Estimator, d: Draws) -> np.ndarray:
-    w = th.tensor(W0, dtype=th.float32, requires_grad=True)
-    b = th.tensor(B0, dtype=th.float32, requires_grad=True)
-    log_std = th.tensor(np.log(SIGMA0), dtype=th.float32, requires_grad=True)
-    mu = d.s @ w.T + b
-    sigma = log_std.exp().expand_as(mu)
-    log_prob = th.distributions.Normal(mu, sigma).log_prob(d.a).sum(-1)
-    ratio = th.exp(log_prob - log_prob.detach())
-    grads = th.autograd.grad(estimator(d, Policy(mu, sigma, ratio)), [w, b, log_std])
-    return th.cat([g.flatten() for g in grads]).double().numpy()
-
-
-# ---- the variants ------------------------------------------------------------------------------------
-STATE_VARIANTS = {"none": True, "V(s) true": True, "V(s) fitted": True}  # the check's own; unbiased in theory
-
-
-def _state_head(b: Callable[[np.ndarray], np.ndarray]) -> Estimator:
-    def estimator(d: Draws, p: Policy) -> th.Tensor:
-        base = th.as_tensor(b(d.s.double().numpy()), dtype=th.float32)
-        return (p.ratio * (d.r - base)).mean()
-
-    return estimator
-
-
-def _policy_mean(obs: th.Tensor) -> th.Tensor:
-    return obs @ th.tensor(W0.T, dtype=th.float32) + th.tensor(B0, dtype=th.float32)
-
-
-def baseline_variants(setting: EstimatorSetting) -> list[EstimatorVariants]:
-    """Every registered baseline's variants, in registry order."""
-    out: list[EstimatorVariants] = []
-    for cls in available_baselines().values():
-        out += cls.estimator_variants(setting)
-    return out
-
-
-def variant_names() -> dict[str, bool]:
-    """Every variant the check knows, with its textbook verdict (unbiased in theory or not)."""
-    dummy = _draw(np.random.default_rng(0), 2, lambda s: np.zeros(len(s)))
-    setting = EstimatorSetting(dummy, _policy_mean, 2, 2, 0.99, 0, 0)
-    names = dict(STATE_VARIANTS)
-    for variants in baseline_variants(setting):
-        names.update(variants.unbiased_in_theory)
+def case_names() -> dict[str, bool]:
+    """Every row name the check knows (its own and the baselines' cases) → documented unbiased."""
+    names = dict.fromkeys(OWN_ROWS, True)
+    names.update({c.name: c.unbiased for _, c in registered_cases(EstimatorSetting(0, 0, 64, 64))})
     return names
 
 
-# ---- statistics --------------------------------------------------------------------------------------
-def summarize(name: str, unbiased_in_theory: bool, grads: np.ndarray, truth: np.ndarray, rng: np.random.Generator,
-              n_boot: int = 1000) -> dict[str, Any]:
+def _own_gradients(problem: Problem, batches: Sequence[Draws], baseline: str) -> np.ndarray:
+    """Per batch mean_i ∇_θ log π(a_i|s_i) (r_i − b(s_i)) in closed form (W, b, log σ)."""
+    out = np.empty((len(batches), 8))
+    for k, d in enumerate(batches):
+        xi = (d.a - problem.mean(d.s)) / problem.sigma
+        weight = d.r - (problem.value(d.s) if baseline == "V(s) true" else 0.0)
+        score_mu = xi / problem.sigma
+        g_w = np.einsum("n,na,nd->ad", weight, score_mu, d.s) / len(d.r)
+        out[k] = np.concatenate([g_w.ravel(), (weight[:, None] * score_mu).mean(0),
+                                 (weight[:, None] * (xi**2 - 1)).mean(0)])
+    return out
+
+
+def summarize(grads: np.ndarray, truth: np.ndarray, rng: np.random.Generator, n_boot: int = 2000) -> dict[str, Any]:
     n, p = grads.shape
-    mean = grads.mean(axis=0)
-    bias = mean - truth
+    norm = float(np.linalg.norm(truth))
+    bias = grads.mean(axis=0) - truth
     se = grads.std(axis=0, ddof=1) / np.sqrt(n)
     z = np.divide(bias, se, out=np.zeros_like(bias), where=se > 0)
-    z_crit = NormalDist().inv_cdf(1 - 0.05 / (2 * p))
-    boot = np.linalg.norm(grads[rng.integers(0, n, size=(n_boot, n))].mean(axis=1) - truth, axis=1)
-    # ‖ḡ − ∇J‖ of an unbiased estimator with this covariance: ḡ − ∇J ~ N(0, Σ/n).
     cov = np.atleast_2d(np.cov(grads, rowvar=False)) / n
-    null = rng.multivariate_normal(np.zeros(p), cov, size=n_boot, method="eigh")
-    radius = float(np.percentile(np.linalg.norm(null, axis=1), 95))
-    variance = float(grads.var(axis=0, ddof=1).sum())
+    noise = rng.multivariate_normal(np.zeros(p), cov, size=n_boot, method="eigh")
+    boot = np.linalg.norm(bias + noise, axis=1)
     return {
-        "variant": name,
-        "unbiased_in_theory": unbiased_in_theory,
-        "bias_norm": float(np.linalg.norm(bias)),
-        "bias_ci_low": float(np.percentile(boot, 2.5)),
-        "bias_ci_high": float(np.percentile(boot, 97.5)),
-        "noise_radius": radius,
-        "relative_bias": float(np.linalg.norm(bias) / np.linalg.norm(truth)),
+        "bias_pct": 100 * float(np.linalg.norm(bias)) / norm,
+        "ci_low_pct": 100 * float(np.percentile(boot, 2.5)) / norm,
+        "ci_high_pct": 100 * float(np.percentile(boot, 97.5)) / norm,
+        "noise_pct": 100 * float(np.percentile(np.linalg.norm(noise, axis=1), 95)) / norm,
         "max_abs_z": float(np.abs(z).max()),
-        "z_crit": float(z_crit),
-        "within_ci": bool(np.abs(z).max() <= z_crit),
+        "detect_pct": 100 * DETECT_Z * float(se.max()) / norm,
+        "variance": float(grads.var(axis=0, ddof=1).sum()),
         "bias": bias.tolist(),
         "z": z.tolist(),
-        "variance": variance,
-        "snr": float(mean @ mean / variance) if variance > 0 else float("nan"),
     }
 
 
+def _problem_rows(problem: Problem, index: int, cases: Sequence[tuple[type[Baseline], EstimatorCase]],
+                  own: Sequence[str], forms: Sequence[str], batches: int, batch_size: int, seed: int,
+                  fit_samples: int, chunk: int, biased_batches: int) -> list[dict[str, Any]]:
+    rng = np.random.default_rng([seed, index])
+    v_hat = critic(problem)
+    fit = draw(problem, rng, fit_samples, v_hat)
+    pool = draw(problem, rng, batches * batch_size, v_hat)
+    split = [pool.part(k * batch_size, (k + 1) * batch_size) for k in range(batches)]
+    truth = problem.true_gradient()
+    stats_rng = np.random.default_rng([seed, index, 2])
+    rows = []
+
+    def add(name: str, form: str, unbiased: bool, status: str, grads: np.ndarray) -> None:
+        rows.append({"problem": problem.name, "estimator": name, "form": form, "unbiased": unbiased,
+                     "status": status, "batches": len(grads), **summarize(grads, truth, stats_rng)})
+
+    for name in own:
+        add(name, "closed form", True, OWN_ROWS[name], _own_gradients(problem, split, name))
+    for cls, case in cases:
+        driver = HookDriver(cls, case, problem, batch_size, seed)
+        driver.warm_up(fit)
+        mine = split if case.unbiased else split[:biased_batches]
+        if "per-seed" in forms:
+            add(case.name, "per-seed", case.unbiased, case.status, driver.per_seed(mine))
+        if "batched" in forms:
+            grads = driver.batched(mine, chunk)
+            if grads is not None:
+                add(case.name, "batched", case.unbiased, case.status, grads)
+    ref = next((r for r in rows if r["estimator"] == "vpi" and r["form"] == "per-seed"), None)
+    for row in rows:
+        row["var_rel"] = row["variance"] / ref["variance"] if ref else float("nan")
+    return rows
+
+
 def run_estimator_check(
-    batches: int = 400,
+    batches: int = DEFAULT_BATCHES,
     batch_size: int = 64,
     seed: int = 0,
-    variants: Sequence[str] | None = None,
+    problems: Sequence[str] | None = None,
+    estimators: Sequence[str] | None = None,
+    forms: Sequence[str] = FORMS,
     fit_samples: int = 4096,
     fit_steps: int = 500,
-    same_batch_steps: int = 50,
+    batch_steps: int = 10,
+    chunk: int = 250,
+    biased_batches: int = BIASED_BATCHES,
 ) -> tuple[list[dict[str, Any]], str]:
-    """Rows (one dict per variant) and the markdown report. ``fit_steps``: full-batch φ steps /
-    minibatch Q_w steps on the separate ``fit_samples`` draws; ``same_batch_steps``: the extra
-    steps of the "same batch" variants on each batch. ``none`` is always included (the
-    reference of the relative columns)."""
-    known = variant_names()
-    unknown = sorted(set(variants or ()) - set(known))
-    if unknown:
-        raise ConfigError(f"unknown estimator-check variant {unknown[0]!r}; choose from {', '.join(known)}")
+    """Rows (one dict per problem × estimator × form) and the markdown report. ``fit_steps``:
+    the warm-up's fitting steps on the separate ``fit_samples`` draws; ``batch_steps``: the
+    fitting steps of the cases fitted on the batch they correct; ``chunk``: batches per
+    batched group; ``biased_batches``: the batches of the rows documented biased. ``vpi`` is
+    always included (the reference of the variance column)."""
+    known = case_names()
+    for what, given, choices in (("problem", problems, list(PROBLEMS)), ("estimator", estimators, list(known)),
+                                 ("form", forms, list(FORMS))):
+        bad = sorted(set(given or ()) - set(choices))
+        if bad:
+            raise ConfigError(f"unknown estimator-check {what} {bad[0]!r}; choose from {', '.join(choices)}")
     for name, value, low in (("batches", batches, 2), ("batch_size", batch_size, 2), ("fit_samples", fit_samples, 2),
-                             ("fit_steps", fit_steps, 0), ("same_batch_steps", same_batch_steps, 0)):
+                             ("fit_steps", fit_steps, 0), ("batch_steps", batch_steps, 0), ("chunk", chunk, 1)):
         if not isinstance(value, int) or value < low:
             raise ConfigError(f"{name}: {value!r} is not valid; need an integer >= {low}")
-    wanted = set(known if variants is None else variants) | {"none"}
-    rng = np.random.default_rng(seed)
+    fit_samples = -(-fit_samples // batch_size) * batch_size  # whole rollout steps of batch_size envs
+    wanted = set(known if estimators is None else estimators) | {"vpi"}
+    setting = EstimatorSetting(fit_steps, batch_steps, fit_samples, batch_size)
+    cases = [(cls, c) for cls, c in registered_cases(setting) if c.name in wanted]
+    own = [n for n in OWN_ROWS if n in wanted]
+    rows: list[dict[str, Any]] = []
     threads = th.get_num_threads()
-    th.set_num_threads(1)  # tiny tensors: more threads only add overhead (7× slower with 2 here)
+    th.set_num_threads(1)  # tiny tensors: more threads only add overhead
     try:
         with th.random.fork_rng(devices=[]):
             th.manual_seed(seed)
-            fit_rng = np.random.default_rng([seed, 1])
-            v_data = _draw(fit_rng, fit_samples, lambda s: np.zeros(len(s)))
-            features = _quadratic_features(v_data.s.double().numpy())
-            coef, *_ = np.linalg.lstsq(features, v_data.r.double().numpy(), rcond=None)
-            v_hat = lambda s: _quadratic_features(s) @ coef  # noqa: E731
-            setting = EstimatorSetting(_draw(fit_rng, fit_samples, v_hat), _policy_mean, 2, 2, 0.99, fit_steps,
-                                       same_batch_steps)
-            state = EstimatorGroup({"none": _state_head(lambda s: np.zeros(len(s))),
-                                    "V(s) true": _state_head(true_value), "V(s) fitted": _state_head(v_hat)})
-            groups = [state] + [v.build() for v in baseline_variants(setting) if wanted & set(v.unbiased_in_theory)]
-            names = [n for n in known if n in wanted]
-            grads = {n: np.empty((batches, true_gradient().size)) for n in names}
-            for k in range(batches):
-                d = _draw(rng, batch_size, v_hat)
-                for group in groups:
-                    if group.refit is not None:
-                        group.refit(d)
-                    for name, estimator in group.heads.items():
-                        if name in wanted:
-                            grads[name][k] = _gradient(estimator, d)
+            for index, name in enumerate(PROBLEMS):
+                if problems is None or name in problems:
+                    rows += _problem_rows(PROBLEMS[name], index, cases, own, forms, batches, batch_size, seed,
+                                          fit_samples, chunk, min(batches, biased_batches))
     finally:
         th.set_num_threads(threads)
-    truth = true_gradient()
-    rows = [summarize(n, known[n], grads[n], truth, np.random.default_rng([seed, 2])) for n in names]
-    ref = rows[0]
+    tested = sum(r["unbiased"] for r in rows) * len(rows[0]["z"])
+    z_crit = NormalDist().inv_cdf(1 - FAMILY_LEVEL / (2 * max(tested, 1)))
     for row in rows:
-        row["variance_rel"] = row["variance"] / ref["variance"]
-        row["snr_rel"] = row["snr"] / ref["snr"]
-    return rows, markdown_report(rows, batches, batch_size, seed)
+        row["z_crit"] = z_crit
+        row["shows_bias"] = row["max_abs_z"] > z_crit
+        row["failed"] = row["unbiased"] and row["shows_bias"]
+    return rows, markdown_report(rows, batches, min(batches, biased_batches), batch_size, seed, z_crit)
 
 
-def markdown_report(rows: Sequence[dict[str, Any]], batches: int, batch_size: int, seed: int) -> str:
-    truth = ", ".join(f"{x:.2f}" for x in true_gradient())
+def _verdict(row: dict[str, Any]) -> str:
+    if row["unbiased"]:
+        return "**FAIL: biased**" if row["shows_bias"] else "ok: no bias seen"
+    return "bias seen, as documented" if row["shows_bias"] else "no bias resolved at this size"
+
+
+def markdown_report(rows: Sequence[dict[str, Any]], batches: int, biased_batches: int, batch_size: int, seed: int,
+                    z_crit: float) -> str:
     lines = [
-        "# Estimator check: one-step linear-Gaussian problem with a closed-form gradient",
+        "# Estimator check: every baseline's estimator through its hooks, against the true ∇J",
         "",
-        f"{batches} batches of {batch_size} samples, seed {seed}; ∇J = ({truth}) for (W, b, log σ).",
-        "Verdict: max_j |z_j| against the Bonferroni 95 % critical value over the coordinates. The CI of",
-        "‖bias‖ is a bootstrap over batches (biased upwards near 0); compare it with the radius that",
-        "‖ḡ − ∇J‖ stays within 95 % of the time for an unbiased estimator of the same covariance.",
-        "",
-        "| variant | unbiased in theory | ‖bias‖ [95 % CI] | 95 % radius if unbiased | rel. bias "
-        "| max abs z (crit) | verdict | tr Var | Var / none | SNR / none |",
-        "|---|---|---|---:|---:|---|---|---:|---:|---:|",
+        f"{batches} independent batches of {batch_size} samples per row ({biased_batches} for the "
+        f"rows documented biased, which only have to show it), seed {seed}. A row shows bias when "
+        f"max |z| > {z_crit:.2f} (Bonferroni over every coordinate of the rows documented unbiased, familywise "
+        f"{100 * FAMILY_LEVEL:g} %); the check fails when a row documented unbiased does. Bias is "
+        "‖ḡ − ∇J‖ in % of ‖∇J‖ with a 95 % interval (parametric bootstrap, biased upwards near 0: compare the "
+        "noise floor, the 95 % radius for an unbiased estimator of the same covariance); 5σ: the bias on the "
+        "noisiest coordinate whose expected |z| is 5; Var / vpi: tr Cov(ĝ) over vpi's (per-seed) on the problem.",
     ]
-    for r in rows:
-        verdict = "unbiased within CI" if r["within_ci"] else "**biased**"
-        lines.append(
-            f"| {r['variant']} | {'yes' if r['unbiased_in_theory'] else 'no'} "
-            f"| {r['bias_norm']:.3f} [{r['bias_ci_low']:.3f}, {r['bias_ci_high']:.3f}] | {r['noise_radius']:.3f} "
-            f"| {100 * r['relative_bias']:.1f} % | {r['max_abs_z']:.2f} ({r['z_crit']:.2f}) | {verdict} "
-            f"| {r['variance']:.3g} | {r['variance_rel']:.3f} | {r['snr_rel']:.2f} |"
-        )
-    biased = [r for r in rows if not r["within_ci"]]
+    for problem in dict.fromkeys(r["problem"] for r in rows):
+        p = PROBLEMS[problem]
+        truth = p.true_gradient()
+        lines += [
+            "", f"## {problem}: {p.summary}", "",
+            f"‖∇J‖ = {np.linalg.norm(truth):.3f}; with a component outside [−1, 1]: "
+            f"{100 * p.outside_share()[0]:.0f} % of the actions, {100 * p.outside_share()[1]:.0f} % of the policy "
+            "means.", "",
+            "| estimator | form | documented | bias, % of ‖∇J‖ [95 %] | noise floor | 5σ | max abs z | Var / vpi "
+            "| verdict |",
+            "|---|---|---|---|---:|---:|---:|---:|---|",
+        ]
+        for r in (r for r in rows if r["problem"] == problem):
+            documented = "unbiased" if r["unbiased"] else "biased by design"
+            lines.append(
+                f"| {r['estimator']} | {r['form']} | {documented} ({r['status']}) | {r['bias_pct']:.1f} "
+                f"[{r['ci_low_pct']:.1f}, {r['ci_high_pct']:.1f}] | {r['noise_pct']:.1f} | {r['detect_pct']:.1f} "
+                f"| {r['max_abs_z']:.1f} | {r['var_rel']:.2f} | {_verdict(r)} |")
+    failed = [r for r in rows if r["failed"]]
     lines.append("")
-    if biased:
-        lines.append("Variants with detectable bias: " + "; ".join(
-            f"{r['variant']} (‖bias‖ = {r['bias_norm']:.3f}, {100 * r['relative_bias']:.1f} % of ‖∇J‖)" for r in biased
-        ) + ".")
+    if failed:
+        lines.append("FAILED: documented unbiased but biased: " + "; ".join(
+            f"{r['estimator']} ({r['form']}, {r['problem']}: {r['bias_pct']:.1f} %, |z| = {r['max_abs_z']:.1f})"
+            for r in failed) + ".")
     else:
-        lines.append("No variant shows detectable bias at this size.")
-    surprising = [r["variant"] for r in rows if r["unbiased_in_theory"] and not r["within_ci"]]
-    if surprising:
-        lines.append(f"Unexpected (unbiased in theory, flagged here): {', '.join(surprising)}.")
+        lines.append("Passed: no row documented unbiased shows bias.")
     return "\n".join(lines) + "\n"
 
 
 MAX_BATCHES = 1_000_000  # batches (and samples per batch) of the check; all are held in memory at once
-
-
 # The verdict's z uses each coordinate's spread over the batches: from fewer, its heavy tails
 # flag unbiased estimators as biased (at 2 batches every variant, plain GAE included, was).
 MIN_VERDICT_BATCHES = 30
 
 
 def check_estimators(
-    batches: int = 400, batch_size: int = 64, seed: int = 0, out: str | os.PathLike[str] | None = None, **kwargs: Any
+    batches: int = DEFAULT_BATCHES, batch_size: int = 64, seed: int = 0, out: str | os.PathLike[str] | None = None,
+    **kwargs: Any,
 ) -> tuple[list[dict[str, Any]], str]:
     """Run the check; write the markdown to ``out`` when given (checked before the run, written
-    atomically: a temporary file renamed into place). About 1 min on one core at the defaults."""
+    atomically: a temporary file renamed into place)."""
     for name, value, low, high in (("--batches", batches, MIN_VERDICT_BATCHES, MAX_BATCHES),
                                    ("--batch-size", batch_size, 2, MAX_BATCHES),
                                    ("--seed", seed, 0, 2**32 - 1)):
@@ -294,7 +260,7 @@ def check_estimators(
         what = "is a file, not a folder" if path.parent.exists() else "does not exist"
         raise ConfigError(f"--out: the folder {str(path.parent)!r} {what}; give a file in an existing folder")
     if path is not None:
-        check_folder_target(path.parent, "--out")  # a read-only folder fails now, not after the check's minute
+        check_folder_target(path.parent, "--out")  # a read-only folder fails now, not after the check
     rows, markdown = run_estimator_check(batches=batches, batch_size=batch_size, seed=seed, **kwargs)
     if path is not None:
         atomic_write_text(path, markdown)
@@ -302,10 +268,12 @@ def check_estimators(
 
 
 def check_estimators_command(
-    batches: int = 400, batch_size: int = 64, seed: int = 0, out: str | os.PathLike[str] | None = None
+    batches: int = DEFAULT_BATCHES, batch_size: int = 64, seed: int = 0, out: str | os.PathLike[str] | None = None,
+    problems: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
-    """``pgbaselines check-estimators``: run the check and print the markdown report."""
-    rows, markdown = check_estimators(batches=batches, batch_size=batch_size, seed=seed, out=out)
+    """``pgbaselines check-estimators``: run the check and print the markdown report (the CLI
+    exits 1 when a row documented unbiased shows bias)."""
+    rows, markdown = check_estimators(batches=batches, batch_size=batch_size, seed=seed, out=out, problems=problems)
     print(markdown, end="")
     if out is not None:
         print(f"\nwritten to {out}")
