@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 
 from pgbaselines.baselines import Baseline
 from pgbaselines.baselines import registry as registry_module
-from pgbaselines.baselines.estimators import EstimatorGroup, EstimatorVariants
+from pgbaselines.baselines.estimators import EstimatorCase
 from pgbaselines.baselines.figures import BaselineFigure
 from pgbaselines.core.config_tools import doc_field
 
@@ -52,11 +52,8 @@ class ShrinkAdvantage(Baseline):
                                caption=f"factor {request.config.factor} of {len(request.trial_infos)} trial(s)")]
 
     @classmethod
-    def estimator_variants(cls, setting: Any) -> list[EstimatorVariants]:
-        def build() -> EstimatorGroup:
-            return EstimatorGroup({"shrink half": lambda d, p: (p.ratio * d.adv * 0.5).mean()})
-
-        return [EstimatorVariants({"shrink half": False}, build)]
+    def estimator_cases(cls, setting: Any) -> list[EstimatorCase]:
+        return [EstimatorCase("shrink half", ShrinkConfig(0.5), False, "halves the advantage")]
 
 
 @pytest.fixture
@@ -89,18 +86,20 @@ def test_report_shows_a_plugins_own_diagnostics_and_figure(plugin: type[Baseline
 
 def test_list_and_estimator_check_ask_the_plugin(plugin: type[Baseline]):
     from pgbaselines.cli import app
-    from pgbaselines.tools.estimator_check import run_estimator_check, variant_names
+    from pgbaselines.tools.estimator_check import case_names, run_estimator_check
 
     data = json.loads(CliRunner().invoke(app, ["list", "--json"]).output)
     assert data["env_notes"]["pgbaselines/CarNav-v1"]["shrink note"] == "8 rays"
     assert {f["name"]: f["doc"] for f in data["baselines"]["shrink"]["config"]} == {
         "factor": "share of the critic's advantage that is kept"}
-    assert variant_names()["shrink half"] is False
-    rows, _ = run_estimator_check(batches=40, batch_size=16, variants=["shrink half"], fit_samples=64, fit_steps=0,
-                                  same_batch_steps=0)
-    by_name = {r["variant"]: r for r in rows}
-    # A halved advantage halves the gradient: biased by half of ∇J, which the check sees.
-    assert not by_name["shrink half"]["within_ci"] and by_name["shrink half"]["relative_bias"] > 0.3
+    assert case_names()["shrink half"] is False
+    rows, _ = run_estimator_check(batches=40, batch_size=16, problems=["smooth"], estimators=["shrink half"],
+                                  fit_samples=64, fit_steps=0, batch_steps=0, biased_batches=40)
+    by_name = {r["estimator"]: r for r in rows}
+    # A halved advantage halves the gradient: biased by half of ∇J, which the check sees (through
+    # its hooks; it has no batched form, so one row).
+    assert [r["form"] for r in rows if r["estimator"] == "shrink half"] == ["per-seed"]
+    assert by_name["shrink half"]["shows_bias"] and by_name["shrink half"]["bias_pct"] > 30
 
 
 def test_a_plugin_whose_hook_fails_does_not_take_list_down(plugin: type[Baseline], monkeypatch: pytest.MonkeyPatch):

@@ -217,7 +217,7 @@ def test_policy_loss_adds_the_scaled_reparameterised_term(loss_form):
     mu, sigma = mb.distribution.distribution.mean, mb.distribution.distribution.stddev
     b = baseline._batch
     with th.no_grad():
-        phi = b.scale * baseline.cv.phi(mb.observations, mu + sigma * b.xi[mb.indices])  # in Â's units
+        phi = baseline.cv.scale * baseline.cv.phi(mb.observations, mu + sigma * b.xi[mb.indices])  # in Â's units
         term = phi.mean() / (mb.raw_advantages.std() + 1e-8)
         expected = mb.clipped_surrogate - term
         if loss_form == "reference":
@@ -241,37 +241,57 @@ def _shrinking_advantages(scale: float, seed: int) -> tuple[th.Tensor, ...]:
 
 
 @pytest.mark.parametrize("target_scale", ["batch", "popart"])
-def test_phi_fitted_on_large_advantages_corrects_small_ones_in_their_units(target_scale):
+def test_phi_fitted_on_large_advantages_corrects_small_ones_after_a_short_refit(target_scale):
     """``unbiased`` corrects batch t + 1 with the φ fitted on batch t. With ``batch`` units φ
-    carries the advantage's shape, scaled by the corrected batch's std, so Var(Â − φ)/Var(Â) on a
-    30× smaller batch is what it is on a large one; ``popart`` keeps φ in raw units and the
-    same φ multiplies the small batch's variance (the QuadTrap failure)."""
+    carries the advantage's shape and a fit stores the fitted batch's std, so after a few steps
+    on a 30× smaller batch Var(Â − φ)/Var(Â) on the next small batch is what it was on a large
+    one; ``popart`` keeps φ in raw units and the same few steps leave it overcorrecting (the
+    QuadTrap failure)."""
     cv = SteinControlVariate(SteinConfig(target_scale=target_scale), 3, 2, seed=0)
     cv.fit(cv.make_batch(*_shrinking_advantages(100.0, seed=1)), steps=300)
-    ratios = {}
-    for scale in (100.0, 100.0 / 30):
-        batch = cv.make_batch(*_shrinking_advantages(scale, seed=2))
-        corrected, _ = cv.corrected_advantage(batch)
-        ratios[scale] = float(corrected.var() / batch.adv.var())
-    large, small = ratios[100.0], ratios[100.0 / 30]
-    assert large < 0.5, ratios  # φ learned the action effect
+    large_batch = cv.make_batch(*_shrinking_advantages(100.0, seed=2))
+    large = float(cv.corrected_advantage(large_batch)[0].var() / large_batch.adv.var())
+    cv.fit(cv.make_batch(*_shrinking_advantages(100.0 / 30, seed=3)), steps=5)
+    small_batch = cv.make_batch(*_shrinking_advantages(100.0 / 30, seed=2))
+    small = float(cv.corrected_advantage(small_batch)[0].var() / small_batch.adv.var())
+    assert large < 0.5, large  # φ learned the action effect
     if target_scale == "batch":
-        assert small == pytest.approx(large, rel=0.05), ratios
+        assert small == pytest.approx(large, rel=0.3), (large, small)
     else:
-        assert small > 10.0, ratios
+        assert small > 10.0, (large, small)
 
 
-def test_batch_units_scale_both_halves_of_the_estimator_alike():
-    """φ in Â's units is s · φ on the corrected batch, in Â − φ and in the reparameterised term."""
-    cv = SteinControlVariate(SteinConfig(), 3, 2, seed=0)
+def test_the_scale_comes_from_the_fit_not_from_the_corrected_batch():
+    """s φ(s, a) with s the std of the Â φ was fitted to, stored with φ: correcting a batch
+    whose Â changed elsewhere leaves every other sample's φ as it was, in Â − φ and in the
+    reparameterised term alike (with the corrected batch's own std it would not be a function
+    of (s, a) alone, and (1) would be biased)."""
+    cv = SteinControlVariate(SteinConfig(unbiased=True), 3, 2, seed=0)
     th.nn.init.normal_(cv.phi.out.weight)
+    assert cv.scale == 1.0  # before any fit
     obs, actions, adv, mu, sigma = _shrinking_advantages(7.0, seed=3)
-    batch = cv.make_batch(obs, actions, adv, mu, sigma)
-    assert batch.scale == pytest.approx(float(adv.std()))
-    corrected, phi_sa = cv.corrected_advantage(batch)
+    cv.fit(cv.make_batch(obs, actions, adv, mu, sigma), steps=0)
+    assert cv.scale == pytest.approx(float(adv.std()))
     with th.no_grad():
         raw = cv.phi(obs, actions)
-    th.testing.assert_close(phi_sa, batch.scale * raw)
-    th.testing.assert_close(corrected, adv - batch.scale * raw)
-    term = cv.reparam_term(obs, mu, sigma, batch.xi, batch)
-    th.testing.assert_close(term, batch.scale * raw)  # a = μ + σ ξ: the batch's own actions
+    other_adv = adv.clone()
+    other_adv[0] += 500.0  # the corrected batch's std changes, sample 0's Â only
+    for a in (adv, other_adv):
+        batch = cv.make_batch(obs, actions, a, mu, sigma)
+        corrected, phi_sa = cv.corrected_advantage(batch)
+        th.testing.assert_close(phi_sa, cv.scale * raw)
+        th.testing.assert_close(corrected, a - cv.scale * raw)
+        th.testing.assert_close(cv.reparam_term(obs, mu, sigma, batch.xi, batch), cv.scale * raw)
+    restored = SteinControlVariate(SteinConfig(unbiased=True), 3, 2, seed=1)
+    restored.load_state_dict(cv.state_dict())
+    assert restored.scale == cv.scale
+
+
+def test_the_scale_version_is_in_the_digest_of_the_configs_it_changes():
+    from pgbaselines.core.config_tools import config_to_dict
+
+    assert "phi_scale_version" not in config_to_dict(SteinConfig())  # the default's numbers are unchanged
+    assert "phi_scale_version" not in config_to_dict(SteinConfig(unbiased=True, target_scale="popart"))
+    assert config_to_dict(SteinConfig(unbiased=True))["phi_scale_version"] == 2
+    with pytest.raises(ConfigError, match="phi_scale_version must be 2"):
+        make_baseline("stein", {"phi_scale_version": 1})

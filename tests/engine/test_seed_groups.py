@@ -62,6 +62,8 @@ def test_seed_group_equals_the_per_seed_hooks(baseline: str, config: dict) -> No
             z = theirs[net] if baseline == "stein" else theirs["critic"][net]
             for key in a:
                 th.testing.assert_close(a[key], z[key], rtol=1e-3, atol=1e-5, msg=f"{net}.{key}")
+        if baseline == "stein":  # the stored scale of φ's last fit
+            assert mine["scale"] == pytest.approx(theirs["scale"], rel=1e-5)
         opt = mine["optimizer"] if baseline == "stein" else mine["critic"]["optimizer"]
         ref = theirs["optimizer"] if baseline == "stein" else theirs["critic"]["optimizer"]
         assert opt["state"].keys() == ref["state"].keys()

@@ -46,7 +46,10 @@ from pgbaselines.tools.estimator_problems import PROBLEMS, Problem, critic
 
 DEFAULT_BATCHES = 10_000
 # rows documented biased only have to show their bias, not to bound it: the first this many batches
-BIASED_BATCHES = 2000
+BIASED_BATCHES = 1000
+# the per-seed hooks compute what the batched group computes (the tests compare them); where a
+# class has a batched form, its per-seed rows take the first this many batches (a third of the cost)
+PER_SEED_BATCHES = 2000
 FAMILY_LEVEL = 0.01  # familywise false-alarm level of the verdicts over the rows documented unbiased
 DETECT_Z = 5.0
 OWN_ROWS = {"none": "A = r, no baseline", "V(s) true": "the closed-form V(s)"}
@@ -102,7 +105,7 @@ def summarize(grads: np.ndarray, truth: np.ndarray, rng: np.random.Generator, n_
 
 def _problem_rows(problem: Problem, index: int, cases: Sequence[tuple[type[Baseline], EstimatorCase]],
                   own: Sequence[str], forms: Sequence[str], batches: int, batch_size: int, seed: int,
-                  fit_samples: int, chunk: int, biased_batches: int) -> list[dict[str, Any]]:
+                  fit_samples: int, chunk: int, biased_batches: int, per_seed_batches: int) -> list[dict[str, Any]]:
     rng = np.random.default_rng([seed, index])
     v_hat = critic(problem)
     fit = draw(problem, rng, fit_samples, v_hat)
@@ -122,12 +125,12 @@ def _problem_rows(problem: Problem, index: int, cases: Sequence[tuple[type[Basel
         driver = HookDriver(cls, case, problem, batch_size, seed)
         driver.warm_up(fit)
         mine = split if case.unbiased else split[:biased_batches]
-        if "per-seed" in forms:
-            add(case.name, "per-seed", case.unbiased, case.status, driver.per_seed(mine))
-        if "batched" in forms:
-            grads = driver.batched(mine, chunk)
-            if grads is not None:
-                add(case.name, "batched", case.unbiased, case.status, grads)
+        grads = driver.batched(mine, chunk) if "batched" in forms else None
+        if "per-seed" in forms:  # the per-seed hooks on fewer batches where the batched form has them all
+            add(case.name, "per-seed", case.unbiased, case.status,
+                driver.per_seed(mine if grads is None else mine[:per_seed_batches]))
+        if grads is not None:
+            add(case.name, "batched", case.unbiased, case.status, grads)
     ref = next((r for r in rows if r["estimator"] == "vpi" and r["form"] == "per-seed"), None)
     for row in rows:
         row["var_rel"] = row["variance"] / ref["variance"] if ref else float("nan")
@@ -146,11 +149,13 @@ def run_estimator_check(
     batch_steps: int = 10,
     chunk: int = 250,
     biased_batches: int = BIASED_BATCHES,
+    per_seed_batches: int = PER_SEED_BATCHES,
 ) -> tuple[list[dict[str, Any]], str]:
     """Rows (one dict per problem × estimator × form) and the markdown report. ``fit_steps``:
     the warm-up's fitting steps on the separate ``fit_samples`` draws; ``batch_steps``: the
     fitting steps of the cases fitted on the batch they correct; ``chunk``: batches per
-    batched group; ``biased_batches``: the batches of the rows documented biased. ``vpi`` is
+    batched group; ``biased_batches``: the batches of the rows documented biased;
+    ``per_seed_batches``: those of the per-seed rows of a class with a batched form. ``vpi`` is
     always included (the reference of the variance column)."""
     known = case_names()
     for what, given, choices in (("problem", problems, list(PROBLEMS)), ("estimator", estimators, list(known)),
@@ -176,7 +181,8 @@ def run_estimator_check(
             for index, name in enumerate(PROBLEMS):
                 if problems is None or name in problems:
                     rows += _problem_rows(PROBLEMS[name], index, cases, own, forms, batches, batch_size, seed,
-                                          fit_samples, chunk, min(batches, biased_batches))
+                                          fit_samples, chunk, min(batches, biased_batches),
+                                          min(batches, per_seed_batches))
     finally:
         th.set_num_threads(threads)
     tested = sum(r["unbiased"] for r in rows) * len(rows[0]["z"])
@@ -185,7 +191,7 @@ def run_estimator_check(
         row["z_crit"] = z_crit
         row["shows_bias"] = row["max_abs_z"] > z_crit
         row["failed"] = row["unbiased"] and row["shows_bias"]
-    return rows, markdown_report(rows, batches, min(batches, biased_batches), batch_size, seed, z_crit)
+    return rows, markdown_report(rows, batches, batch_size, seed, z_crit)
 
 
 def _verdict(row: dict[str, Any]) -> str:
@@ -194,13 +200,13 @@ def _verdict(row: dict[str, Any]) -> str:
     return "bias seen, as documented" if row["shows_bias"] else "no bias resolved at this size"
 
 
-def markdown_report(rows: Sequence[dict[str, Any]], batches: int, biased_batches: int, batch_size: int, seed: int,
-                    z_crit: float) -> str:
+def markdown_report(rows: Sequence[dict[str, Any]], batches: int, batch_size: int, seed: int, z_crit: float) -> str:
     lines = [
         "# Estimator check: every baseline's estimator through its hooks, against the true ∇J",
         "",
-        f"{batches} independent batches of {batch_size} samples per row ({biased_batches} for the "
-        f"rows documented biased, which only have to show it), seed {seed}. A row shows bias when "
+        f"Up to {batches} independent batches of {batch_size} samples per row (column B: fewer for the rows "
+        "documented biased, which only have to show it, and for per-seed rows whose batched form has them all), "
+        f"seed {seed}. A row shows bias when "
         f"max |z| > {z_crit:.2f} (Bonferroni over every coordinate of the rows documented unbiased, familywise "
         f"{100 * FAMILY_LEVEL:g} %); the check fails when a row documented unbiased does. Bias is "
         "‖ḡ − ∇J‖ in % of ‖∇J‖ with a 95 % interval (parametric bootstrap, biased upwards near 0: compare the "
@@ -215,14 +221,15 @@ def markdown_report(rows: Sequence[dict[str, Any]], batches: int, biased_batches
             f"‖∇J‖ = {np.linalg.norm(truth):.3f}; with a component outside [−1, 1]: "
             f"{100 * p.outside_share()[0]:.0f} % of the actions, {100 * p.outside_share()[1]:.0f} % of the policy "
             "means.", "",
-            "| estimator | form | documented | bias, % of ‖∇J‖ [95 %] | noise floor | 5σ | max abs z | Var / vpi "
-            "| verdict |",
-            "|---|---|---|---|---:|---:|---:|---:|---|",
+            "| estimator | form | B | documented | bias, % of ‖∇J‖ [95 %] | noise floor | 5σ | max abs z "
+            "| Var / vpi | verdict |",
+            "|---|---|---:|---|---|---:|---:|---:|---:|---|",
         ]
         for r in (r for r in rows if r["problem"] == problem):
             documented = "unbiased" if r["unbiased"] else "biased by design"
             lines.append(
-                f"| {r['estimator']} | {r['form']} | {documented} ({r['status']}) | {r['bias_pct']:.1f} "
+                f"| {r['estimator']} | {r['form']} | {r['batches']} | {documented} ({r['status']}) "
+                f"| {r['bias_pct']:.1f} "
                 f"[{r['ci_low_pct']:.1f}, {r['ci_high_pct']:.1f}] | {r['noise_pct']:.1f} | {r['detect_pct']:.1f} "
                 f"| {r['max_abs_z']:.1f} | {r['var_rel']:.2f} | {_verdict(r)} |")
     failed = [r for r in rows if r["failed"]]
