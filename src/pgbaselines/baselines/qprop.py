@@ -11,7 +11,10 @@ whose expectation under π is known analytically: E_a[∇_θ log π(a|s) Ā(s, a
 
     ∇J = E[ ∇_θ log π(a|s) (Â − η Ā) ] + E[ η ∇_θ Q_w(s, μ_θ(s)) ],                    (1)
 
-unbiased for η = 1 (``ones``) and a Q_w independent of the batch. The paper's adaptive
+unbiased for η = 1 (``ones``) and a Q_w independent of the batch (in the harness the rollout is
+in the replay before ``fit_before_update`` fits Q_w, so Q_w has seen the batch it corrects: a
+share ≈ batch / replay size of its TD draws; ``pgbaselines check-estimators``' "qprop-ones refit"
+row measures that order, "qprop-ones" a frozen Q_w). The paper's adaptive
 variants pick η per sample from the sign of Â · Ā: ``conservative`` η = 1[Â Ā > 0] (default,
 the paper's best) and ``aggressive`` η = sign(Â Ā); an η that depends on the sampled action
 is no longer covered by (1), which ``pgbaselines check-estimators`` quantifies.

@@ -114,8 +114,8 @@ class SteinConfig:
     phi_lr: float = doc_field(5e-4, "Adam learning rate of φ (paper)")
     hidden_sizes: tuple[int, int] = doc_field((100, 100), "φ's two ReLU layers (paper)")
     target_scale: Literal["batch", "popart", "raw"] = doc_field(
-        "batch", "units φ is fitted in: the batch's standardised Â, scaled back with that batch's statistics "
-        "(authors' code) | raw Â through a Pop-Art output map | raw Â (module docstring)")
+        "batch", "units φ is fitted in: the batch's standardised Â, scaled back by the std of the batch φ was "
+        "fitted on (authors' code) | raw Â through a Pop-Art output map | raw Â (module docstring)")
     unbiased: bool = doc_field(False, "fit after the update, correct with the previous φ (Tucker et al.)")
     extra_sample: bool = doc_field(False, "∇_a φ at a fresh a′ ~ π(·|s) instead of the batch action")
     state_only: bool = doc_field(False, "φ(s): a state-dependent baseline")
