@@ -31,7 +31,7 @@ What the suite asks a baseline *class* (so that the suite never imports a specif
 ``summary`` and ``Config`` for ``pgbaselines list``, ``env_notes`` (per-env facts for the same
 listing), ``diagnostics``, ``report_figures`` (figures of its own for the report, e.g. OC's V_oc
 heatmap), ``report_facts`` (text beside its cell in the report, e.g. OC's MPC ceiling),
-``estimator_variants`` (its variants for the estimator-correctness check),
+``estimator_cases`` (its configs for the estimator-correctness check),
 ``prepare`` (work shared by all trials of a grid cell) and ``memory_per_seed`` /
 ``memory_per_process`` (what it holds, so that the runner splits a vectorised cell into units
 that fit in memory). Command-line tools of a baseline are entry points of the group
@@ -59,7 +59,7 @@ from pgbaselines.baselines.batch import (
     TimeLimitEnd,
     compute_gae,
 )
-from pgbaselines.baselines.estimators import EstimatorSetting, EstimatorVariants
+from pgbaselines.baselines.estimators import EstimatorCase, EstimatorSetting
 from pgbaselines.baselines.figures import BaselineFigure, FigureRequest
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.envs.task_spec import TaskSpec
@@ -176,9 +176,10 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
         return {}
 
     @classmethod
-    def estimator_variants(cls, setting: EstimatorSetting) -> list[EstimatorVariants]:
-        """This baseline's estimators for the estimator-correctness check (one-step problem with
-        a closed-form gradient, ``pgbaselines check-estimators``)."""
+    def estimator_cases(cls, setting: EstimatorSetting) -> list[EstimatorCase]:
+        """Configs of this baseline for the estimator-correctness check, each with its documented
+        status (``pgbaselines check-estimators`` drives the hooks on one-step problems whose ∇J
+        is known; ``baselines.estimators``). Default: none."""
         return []
 
     @classmethod

@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 from pgbaselines.baselines.base import Baseline, MemoryRequest
+from pgbaselines.baselines.estimators import EstimatorCase, EstimatorSetting
 from pgbaselines.baselines.registry import register_baseline
 
 
@@ -19,3 +20,7 @@ class ValueFunctionBaseline(Baseline):
     @classmethod
     def memory_per_seed(cls, config: Any, request: MemoryRequest) -> int:
         return 0  # nothing beyond the harness's own critic
+
+    @classmethod
+    def estimator_cases(cls, setting: EstimatorSetting) -> list[EstimatorCase]:
+        return [EstimatorCase("vpi", cls.Config(), True, "A = the critic's advantage, a state baseline")]
