@@ -4,6 +4,7 @@ registering itself; nothing here names them."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -23,7 +24,16 @@ ALL_ENVS = (*ENV_IDS, *(env_id for env_id, a in adapters().items() if a.availabl
 # A V_oc from a handful of short MPC solves, kept even where a 10-step horizon misses the goal:
 # enough to exercise the pipeline, not to guide (so it may fail its acceptance check and run anyway).
 TINY_OC = {"n_starts": 6, "terminal_samples": 60, "horizon": 10, "keep_unconverged": True, "steps": 60,
-           "n_workers": 1, "progress": False, "acceptance_paths": 2, "require_acceptance": False}
+           "n_workers": 1, "progress": False, "acceptance_paths": 2, "require_acceptance": False,
+           "init_episodes": 2, "init_steps": 50}
+
+
+def tiny_config(baseline: str, cache_dir: Path) -> dict[str, object]:
+    """The tiny V_oc's keys for a baseline whose config has them (every arm holding a V_oc), else {}."""
+    keys = {f.name for f in dataclasses.fields(available_baselines()[baseline].Config)}
+    if "n_starts" not in keys:
+        return {}
+    return {k: v for k, v in {**TINY_OC, "cache_dir": str(cache_dir)}.items() if k in keys}
 
 
 @pytest.mark.parametrize("engine", ["sb3", "vectorized"])
@@ -42,8 +52,8 @@ def test_baseline_trains_on_env_through_the_runner(baseline: str, env_id: str, e
         "eval": {"every_iterations": 2, "episodes": 1},
         "save_model": False,
     }
-    if baseline == "oc":
-        doc["baseline"] = {"oc": {**TINY_OC, "cache_dir": str(tmp_path / "oc-cache")}}
+    if config := tiny_config(baseline, tmp_path / "oc-cache"):
+        doc["baseline"] = {baseline: config}
     summary = run_experiment(experiment_from_document(doc), tmp_path / "run", workers=1,
                              console=Console(stderr=True, quiet=True))
     assert summary.failed == [] and len(summary.completed) == len(seeds)

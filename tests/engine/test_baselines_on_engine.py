@@ -17,7 +17,16 @@ from pgbaselines.run.config import EvalConfig, PPOConfig, TrialConfig
 
 BUILT_IN = sorted(available_baselines())
 TINY_OC = {"n_starts": 6, "terminal_samples": 60, "horizon": 10, "keep_unconverged": True, "steps": 60,
-           "n_workers": 1, "progress": False, "acceptance_paths": 2, "require_acceptance": False}
+           "n_workers": 1, "progress": False, "acceptance_paths": 2, "require_acceptance": False,
+           "init_episodes": 2, "init_steps": 50}
+
+
+def tiny_config(baseline: str, cache_dir: Path) -> dict[str, object]:
+    """The tiny V_oc's keys for a baseline whose config has them (every arm holding a V_oc), else {}."""
+    keys = {f.name for f in dataclasses.fields(get_baseline_class(baseline).Config)}
+    if "n_starts" not in keys:
+        return {}
+    return {k: v for k, v in {**TINY_OC, "cache_dir": str(cache_dir)}.items() if k in keys}
 VOLATILE = ("time/wall_seconds", "train/update_seconds")
 
 
@@ -27,7 +36,7 @@ def oc_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _numbers(baseline: str, seeds: list[int], root: Path, oc_cache: Path) -> dict[int, list[dict[str, str]]]:
-    config = {**TINY_OC, "cache_dir": str(oc_cache)} if baseline == "oc" else {}
+    config = tiny_config(baseline, oc_cache)
     trials = [TrialConfig(experiment="t", env_id="pgbaselines/CarNav-v1", baseline=baseline, seed=s, iterations=2,
                           ppo=dataclasses.replace(PPOConfig(), n_steps=64, batch_size=32, n_epochs=2),
                           eval=EvalConfig(every_iterations=2, episodes=2), baseline_config=config,
@@ -75,7 +84,7 @@ def test_advantages_of_seeds_equal_each_seeds_own(baseline: str, oc_cache: Path)
     from pgbaselines.engine.cell import CellTrainer
     from pgbaselines.run.trial import build_model
 
-    config = {**TINY_OC, "cache_dir": str(oc_cache)} if baseline == "oc" else {}
+    config = tiny_config(baseline, oc_cache)
     trials = [TrialConfig(experiment="t", env_id="pgbaselines/QuadTrap-v1", baseline=baseline, seed=s, iterations=1,
                           ppo=dataclasses.replace(PPOConfig(), n_steps=128, batch_size=32),
                           eval=EvalConfig(), baseline_config=config, engine="vectorized",

@@ -14,6 +14,7 @@ Lifecycle, in the order the harness calls it::
     per PPO iteration:
         fit_before_update(rollout)  fit own networks on the fresh batch (Stein φ, Q-Prop Q_w)
         advantages(rollout)         raw advantages (n_steps, n_envs), before PPO's normalisation
+        critic_returns(rollout)     the critic's regression targets; None (default) = SB3's G^λ
         policy_loss(mb)             per minibatch, every epoch: the actor loss to minimise
         fit_after_update(rollout)   fitting that must not see this batch's update (Stein `unbiased`)
     state_dict() / load_state_dict(state)   own networks, optimisers, replay buffer
@@ -24,7 +25,9 @@ state needs no context (OC's frozen V_oc) may override ``load_state_dict`` to re
 
 Every ``fit_*`` returns a dict of diagnostics (floats) that land in the per-iteration metrics
 under ``baseline/<key>``; the keys a baseline declares in ``diagnostics`` appear in the report.
-A baseline never touches the critic or the policy optimiser.
+A baseline never touches the policy optimiser; the critic it may change only through
+``critic_returns`` (what V^π regresses on, e.g. shaped returns) and, once at ``build``, the
+critic's initial weights through ``ctx.policy`` (``oc-init``), never the actor's.
 
 What the suite asks a baseline *class* (so that the suite never imports a specific baseline):
 ``summary`` and ``Config`` for ``pgbaselines list``, ``env_notes`` (per-env facts for the same
@@ -200,6 +203,12 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
         """Raw advantages (n_steps, n_envs) for the policy update; default: the critic's GAE."""
         return rollout.critic_advantages
 
+    def critic_returns(self, rollout: Rollout) -> np.ndarray | None:
+        """The targets (n_steps, n_envs) the critic V^π regresses on this iteration, called after
+        ``advantages``; None (the default) keeps SB3's TD(λ) returns ``rollout.returns``. A
+        baseline that changes the rewards the critic learns (``oc-shaping``) returns its own."""
+        return None
+
     def policy_loss(self, mb: Minibatch) -> th.Tensor:
         """Actor loss of one minibatch; default: SB3's clipped surrogate."""
         return mb.clipped_surrogate
@@ -233,21 +242,22 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
 
 
 # ---- what a hook hands back, checked where the harness and the engine take it -------------------
-def checked_advantages(name: str, raw: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """A baseline's ``advantages`` as float32 of ``shape`` (n_steps, n_envs), every entry finite;
-    else a ``ValueError`` naming the baseline (a plug-in's wrong shape or NaN would otherwise
-    surface iterations later as a NaN policy). The values are not changed."""
+def checked_advantages(name: str, raw: Any, shape: tuple[int, ...], what: str = "advantage") -> np.ndarray:
+    """A baseline's ``advantages`` (or, ``what="critic return"``, its ``critic_returns``) as
+    float32 of ``shape`` (n_steps, n_envs), every entry finite; else a ``ValueError`` naming the
+    baseline (a plug-in's wrong shape or NaN would otherwise surface iterations later as a NaN
+    policy). The values are not changed."""
     try:
         out = np.asarray(raw, dtype=np.float32)
     except (TypeError, ValueError) as err:
-        raise ValueError(f"baseline {name!r} returned advantages that are not an array of numbers "
+        raise ValueError(f"baseline {name!r} returned {what}s that are not an array of numbers "
                          f"({type(raw).__name__}: {' '.join(str(err).split())[:120]})") from None
     if out.shape != tuple(shape):
-        raise ValueError(f"baseline {name!r} returned advantages of shape {out.shape}, expected {tuple(shape)}")
+        raise ValueError(f"baseline {name!r} returned {what}s of shape {out.shape}, expected {tuple(shape)}")
     bad = int(out.size - np.count_nonzero(np.isfinite(out)))
     if bad:
-        raise ValueError(f"baseline {name!r} returned {bad} non-finite advantage(s) (NaN or ±inf) of {out.size}; "
-                         "every advantage must be a finite number")
+        raise ValueError(f"baseline {name!r} returned {bad} non-finite {what}(s) (NaN or ±inf) of {out.size}; "
+                         f"every {what} must be a finite number")
     return out
 
 

@@ -1,7 +1,8 @@
 """The baseline registry: ``@register_baseline("name")``, built-in discovery, entry points.
 
 Built-in baselines are the modules of this package (one file per baseline) and the
-``baseline`` module of each sub-package (``oc/baseline.py``);
+``baseline`` and ``baseline_*`` modules of each sub-package (``oc/baseline.py`` registers ``oc``,
+``oc/baseline_init.py`` ``oc-init``, ``oc/baseline_shaping.py`` ``oc-shaping``);
 out-of-tree packages register through the entry-point group ``pgbaselines.baselines``: an
 entry point names a module (imported for its ``@register_baseline`` side effect) or a
 ``Baseline`` subclass (registered under the entry point's name if it has none).
@@ -77,7 +78,13 @@ def _discover() -> None:
     for info in pkgutil.iter_modules(package.__path__):
         if info.name not in _NOT_BASELINE_MODULES and not info.name.startswith("_"):
             module = f"pgbaselines.baselines.{info.name}"
-            importlib.import_module(f"{module}.baseline" if info.ispkg else module)
+            if not info.ispkg:
+                importlib.import_module(module)
+                continue
+            sub = importlib.import_module(module)
+            for part in sorted(m.name for m in pkgutil.iter_modules(sub.__path__)):
+                if part == "baseline" or part.startswith("baseline_"):
+                    importlib.import_module(f"{module}.{part}")
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         try:
             obj = ep.load()

@@ -197,6 +197,9 @@ class CellTrainer:
         for i, (a, ro) in enumerate(zip(raw, rollouts, strict=True)):
             a = checked_advantages(names[i], a, ro.rewards.shape)
             advantages.append(a)
+            targets = self.baselines[i].critic_returns(ro)  # the sb3 harness's call, seed by seed
+            if targets is not None:
+                ro.returns = checked_advantages(names[i], targets, ro.rewards.shape, "critic return")
             metrics[i].update(advantage_metrics(a, ro.returns))
         clock = self._lap("baseline", clock)
         # SB3's progress remaining, for the learning-rate schedule

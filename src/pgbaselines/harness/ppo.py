@@ -171,6 +171,9 @@ class BaselinePPO(PPO):
         advantages_raw = checked_advantages(name, self.baseline.advantages(rollout), shape)
         if advantages_raw is not self.rollout_buffer.advantages:
             self.rollout_buffer.advantages[...] = advantages_raw
+        targets = self.baseline.critic_returns(rollout)
+        if targets is not None:  # the critic regresses on the baseline's targets (e.g. shaped returns)
+            self.rollout_buffer.returns[...] = checked_advantages(name, targets, shape, "critic return")
         metrics.update(advantage_metrics(self.rollout_buffer.advantages, self.rollout_buffer.returns))
         return metrics
 

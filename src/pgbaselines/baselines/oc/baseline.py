@@ -16,6 +16,15 @@ no bootstrap, and CarNav-v1's timeout pays −400 like a crash) or bootstraps on
 final state (``truncation = "v_oc"``); never on V^π. The critic V^π still trains (it serves
 the ``critic`` form and the diagnostics) but does not enter the ``oc`` advantage.
 
+The OC information is used four ways, each an arm of its own (issue #42): ``oc`` (this module,
+the authors' code: frozen V_oc inside GAE — the paper's method); ``oc-critic``, the paper text's
+form, is this baseline with ``bootstrap = "critic"`` — a packaged alias, not a registered name
+(``[baseline.oc-critic] use = "oc"`` in ``paper-variants``; any experiment may define it so);
+``oc-init`` (``baseline_init.py``: a V^π critic distilled to V_oc before the first iteration,
+then trained as PPO's critic) and ``oc-shaping`` (``baseline_shaping.py``: potential-based
+reward shaping with Φ = V_oc) are extensions, not in the paper. ``VocBaseline`` is what the
+arms share.
+
 V_oc is built (or loaded from the cache) at ``setup`` and frozen during training. The config is
 flat: every key of ``OCConfig``, ``DatasetConfig`` and ``FitConfig`` (see ``config.py``), plus
 ``cache_dir``, ``use_cache``, ``bootstrap``, ``gae_lambda``, ``truncation``, ``require_acceptance``
@@ -42,22 +51,18 @@ from pgbaselines.baselines.registry import register_baseline
 from pgbaselines.core.config_tools import ConfigError, doc_field
 from pgbaselines.envs.task_spec import TaskSpec
 
-__all__ = ["OCBaselineConfig", "OptimalControlBaseline", "build_value_function"]
+__all__ = ["OCBaselineConfig", "OptimalControlBaseline", "VocBaseline", "VocConfig", "build_value_function"]
 
 @dataclass(frozen=True)
-class OCBaselineConfig(FitConfig, DatasetConfig, OCConfig):
-    """Config of the ``oc`` baseline: every key of ``OCConfig`` (the MPC problem),
-    ``DatasetConfig`` (the starts and labels) and ``FitConfig`` (the MLP), flat, plus these.
+class VocConfig(FitConfig, DatasetConfig, OCConfig):
+    """The keys every arm holding a V_oc shares (``oc``, ``oc-init``, ``oc-shaping``): every key of
+    ``OCConfig`` (the MPC problem), ``DatasetConfig`` (the starts and labels) and ``FitConfig``
+    (the MLP), flat, plus the cache and acceptance settings.
 
     Flat because ``[baseline.oc]`` and a trial's ``config.json`` (so its digest) hold one level
     of keys; the sections' fields are inherited with their docs, and ``value_config`` sends each
     key back to its section by name (``ValueConfig.from_flat``, as the command line does)."""
 
-    bootstrap: Literal["oc", "critic"] = doc_field(
-        "oc", "\"oc\": V_oc inside GAE (authors' code); \"critic\": G^λ(V^π) − V_oc")
-    gae_lambda: float | None = doc_field(0.95, "λ of the \"oc\" form (authors' ppo_params.json); None = PPO's λ")
-    truncation: Literal["terminal", "v_oc"] = doc_field(
-        "terminal", "at a time-limit end: stop the λ-return, or bootstrap γ V_oc")
     require_acceptance: bool = doc_field(True, "refuse a V_oc that fails its acceptance check")
     cache_dir: str | None = doc_field(None, "OC cache folder (default: the user cache folder)")
     use_cache: bool = doc_field(True, "load/store V_oc in the OC cache")
@@ -65,12 +70,27 @@ class OCBaselineConfig(FitConfig, DatasetConfig, OCConfig):
 
     def __post_init__(self) -> None:
         self.value_config()  # validates every section (ConfigError with the key's name)
-        if self.gae_lambda is not None and not 0.0 <= self.gae_lambda <= 1.0:
-            raise ConfigError(f"gae_lambda: must be in [0, 1] or None, got {self.gae_lambda}")
 
     def value_config(self) -> ValueConfig:
         """The V_oc pipeline's config: the three sections and the cache settings, each key by name."""
         return ValueConfig.from_flat({key: getattr(self, key) for key in ValueConfig.flat_keys()})
+
+
+@dataclass(frozen=True)
+class OCBaselineConfig(VocConfig):
+    """Config of the ``oc`` baseline: the shared V_oc keys (``VocConfig``) plus how the advantage
+    uses V_oc. (A key's position does not enter a trial's digest: config.json is key-sorted.)"""
+
+    bootstrap: Literal["oc", "critic"] = doc_field(
+        "oc", "\"oc\": V_oc inside GAE (authors' code); \"critic\": G^λ(V^π) − V_oc")
+    gae_lambda: float | None = doc_field(0.95, "λ of the \"oc\" form (authors' ppo_params.json); None = PPO's λ")
+    truncation: Literal["terminal", "v_oc"] = doc_field(
+        "terminal", "at a time-limit end: stop the λ-return, or bootstrap γ V_oc")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.gae_lambda is not None and not 0.0 <= self.gae_lambda <= 1.0:
+            raise ConfigError(f"gae_lambda: must be in [0, 1] or None, got {self.gae_lambda}")
 
 
 def _check_acceptance(config: Any, task_spec: Any, stats: dict[str, Any]) -> None:
@@ -80,16 +100,20 @@ def _check_acceptance(config: Any, task_spec: Any, stats: dict[str, Any]) -> Non
     if config.require_acceptance and not check.get("passed", False):
         failing = "; ".join(check.get("failing", ["no acceptance check in the cache entry"]))
         raise ConfigError(f"V_oc of {task_spec.env_id} fails its acceptance check ({failing}); fix the OC config "
-                          "or set baseline.oc.require_acceptance = false to run on it anyway")
+                          "or set require_acceptance = false in the baseline's table to run on it anyway")
 
 
-@register_baseline("oc")
-class OptimalControlBaseline(Baseline):
-    summary = "optimal-control value function V_oc (casadi/IPOPT MPC dataset + MLP) as baseline"
-    Config = OCBaselineConfig
-    config: OCBaselineConfig
+class VocBaseline(Baseline):
+    """What every arm using the OC information shares: V_oc built (or loaded from the cache) at
+    ``setup`` and frozen, its acceptance check, the model note, the heatmap, persistence and the
+    trial facts. Not registered itself; ``oc``, ``oc-init`` and ``oc-shaping`` are its arms and
+    differ only in how V_oc enters the update. ``extra_state`` names a subclass's own state keys."""
+
+    Config: ClassVar[type] = VocConfig
+    config: VocConfig
     requires_task_spec = True
     diagnostics: ClassVar[Mapping[str, str]] = {"v_oc_mean": "V_oc mean", "v_oc_std": "V_oc std"}
+    extra_state: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, config: Any = None) -> None:
         super().__init__(config)
@@ -152,6 +176,49 @@ class OptimalControlBaseline(Baseline):
             self.value, self.stats, self.cache_key = b.value, b.stats, b.key
         return self.value
 
+    def _v_oc(self, observations: np.ndarray) -> np.ndarray:
+        """V_oc(x_t) of observations (n_steps, n_envs, …); records its diagnostics."""
+        v = self._ensure_value()(observations).astype(np.float32)
+        self._diag = {"v_oc_mean": float(v.mean()), "v_oc_std": float(v.std())}
+        return v
+
+    def fit_after_update(self, rollout: Rollout) -> dict[str, float]:
+        return dict(self._diag)
+
+    # ---- persistence -------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        if self.value is None:
+            return {"cache_key": self.cache_key}
+        return {"cache_key": self.cache_key, "value": self.value.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restored at once, also before ``setup``: V_oc needs no context (``build`` then
+        finds it and does not solve)."""
+        unknown = sorted(set(state) - {"cache_key", "value", *self.extra_state})
+        if unknown:
+            raise ValueError(f"baseline {self.name!r}: unexpected state keys {unknown}")
+        self.cache_key = state.get("cache_key")
+        if state.get("value") is not None:
+            self.value = ValueFunction.from_state_dict(state["value"])
+            if self.ctx is not None and self.ctx.task_spec is not None:
+                self.value.attach_task(self.ctx.task_spec)
+
+    def trial_info(self) -> dict[str, Any]:
+        keep = ("model", "dataset_size", "n_starts", "solve_success_rate", "fit_val_rmse", "fit_val_r2",
+                "cache_hit", "wall_time")
+        check = self.stats.get("acceptance") or {}
+        figures = ("passed", "start_error_ratio", "progress_rank_corr", "v_start", "v_trap", "v_trap_approach",
+                   "obstacle_contrast_min", "coverage_share", "beyond_support_rise")
+        return {"oc_cache_key": self.cache_key, **{f"oc_{k}": self.stats[k] for k in keep if k in self.stats},
+                **{f"oc_acceptance_{k}": check[k] for k in figures if k in check}}
+
+
+@register_baseline("oc")
+class OptimalControlBaseline(VocBaseline):
+    summary = "optimal-control value function V_oc (casadi/IPOPT MPC dataset + MLP) as baseline"
+    Config = OCBaselineConfig
+    config: OCBaselineConfig
+
     @classmethod
     def advantages_of_seeds(cls, baselines: Sequence[Baseline], rollouts: Sequence[Rollout]) -> list[np.ndarray]:
         """The vectorised engine's call. V_oc is evaluated seed by seed: one call on every seed's
@@ -173,12 +240,6 @@ class OptimalControlBaseline(Baseline):
             return (np.asarray(rollout.returns, dtype=np.float32) - v).astype(np.float32)  # G^λ_t − V_oc(x_t)
         return self._gae_with_v_oc([self], [rollout])[0]
 
-    def _v_oc(self, observations: np.ndarray) -> np.ndarray:
-        """b(s_t) = V_oc(x_t) of observations (n_steps, n_envs, …); records its diagnostics."""
-        v = self._ensure_value()(observations).astype(np.float32)
-        self._diag = {"v_oc_mean": float(v.mean()), "v_oc_std": float(v.std())}
-        return v
-
     @staticmethod
     def _gae_with_v_oc(ocs: Sequence[OptimalControlBaseline], rollouts: Sequence[Rollout]) -> list[np.ndarray]:
         """The ``bootstrap = "oc"`` advantage of each seed (same config): GAE(γ, λ) with V_oc as the
@@ -197,33 +258,3 @@ class OptimalControlBaseline(Baseline):
                           np.concatenate([r.last_dones for r in rollouts]), rollouts[0].gamma, lam)
         edges = np.cumsum([0, *(r.n_envs for r in rollouts)])
         return [adv[:, edges[i]:edges[i + 1]].astype(np.float32) for i in range(len(rollouts))]
-
-    def fit_after_update(self, rollout: Rollout) -> dict[str, float]:
-        return dict(self._diag)
-
-    # ---- persistence -------------------------------------------------------------------------
-    def state_dict(self) -> dict[str, Any]:
-        if self.value is None:
-            return {"cache_key": self.cache_key}
-        return {"cache_key": self.cache_key, "value": self.value.state_dict()}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restored at once, also before ``setup``: V_oc needs no context (``build`` then
-        finds it and does not solve)."""
-        unknown = sorted(set(state) - {"cache_key", "value"})
-        if unknown:
-            raise ValueError(f"baseline 'oc': unexpected state keys {unknown}")
-        self.cache_key = state.get("cache_key")
-        if state.get("value") is not None:
-            self.value = ValueFunction.from_state_dict(state["value"])
-            if self.ctx is not None and self.ctx.task_spec is not None:
-                self.value.attach_task(self.ctx.task_spec)
-
-    def trial_info(self) -> dict[str, Any]:
-        keep = ("model", "dataset_size", "n_starts", "solve_success_rate", "fit_val_rmse", "fit_val_r2",
-                "cache_hit", "wall_time")
-        check = self.stats.get("acceptance") or {}
-        figures = ("passed", "start_error_ratio", "progress_rank_corr", "v_start", "v_trap", "v_trap_approach",
-                   "obstacle_contrast_min", "coverage_share", "beyond_support_rise")
-        return {"oc_cache_key": self.cache_key, **{f"oc_{k}": self.stats[k] for k in keep if k in self.stats},
-                **{f"oc_acceptance_{k}": check[k] for k in figures if k in check}}
