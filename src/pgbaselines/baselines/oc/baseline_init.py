@@ -51,7 +51,8 @@ INIT_STREAM = 4  # SeedSequence([seed, stream]); the vectorised engine's own str
 
 @dataclass(frozen=True)
 class OCInitConfig(VocConfig):
-    """Config of ``oc-init``: the shared V_oc keys plus the distillation's."""
+    """Config of ``oc-init``: the shared V_oc keys plus the distillation's. ``lazy`` does not
+    defer a fresh model's V_oc: the distillation needs it at ``build``."""
 
     init_episodes: int = doc_field(20, "episodes of the initial policy whose states the critic is distilled on")
     init_steps: int = doc_field(2000, "Adam steps of the distillation")
