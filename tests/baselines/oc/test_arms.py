@@ -124,8 +124,10 @@ def test_distillation_reaches_v_oc_on_the_value_path_only(car):
     b = _oc_init(car)
     model = _model(b)
     d = b.distillation
-    # the bound: RMSE below 20 % of V_oc's spread over the states, and a third of the error before
-    assert d["states"] > 100 and d["error_ratio"] < 0.2 and d["rmse"] < d["rmse_before"] / 3, d
+    # the bound: RMSE below 20 % of V_oc's spread on the fitted states, and a third of the error
+    # before (the one held-out episode of this tiny case lies elsewhere: its error is only reported)
+    assert d["states"] > 100 and d["held_out_states"] > 10 and np.isfinite(d["val_rmse"]), d
+    assert d["error_ratio"] < 0.2 and d["rmse"] < d["rmse_before"] / 3, d
     plain = _model("vpi")  # the same seed: the same initial weights
     trained = dict(model.policy.named_parameters())
     critic = ("value_net.", "mlp_extractor.value_net.")
@@ -133,7 +135,8 @@ def test_distillation_reaches_v_oc_on_the_value_path_only(car):
         same = th.equal(p, trained[name])
         assert same != name.startswith(critic), name  # the actor untouched, the critic moved
     extractor = model.policy.features_extractor
-    assert float(extractor.count) == pytest.approx(d["states"] + 1e-4)  # the states folded into the statistics
+    # every state, fitted or held out, folded into the statistics
+    assert float(extractor.count) == pytest.approx(d["states"] + d["held_out_states"] + 1e-4)
     assert b.trial_info()["oc_init_rmse"] == d["rmse"]
 
 

@@ -22,11 +22,16 @@ The distillation:
   actor and critic; its shared features extractor here holds statistics, not weights). The
   actor's parameters and PPO's optimiser state are not touched;
 - *loss and steps*: the output bias is first moved by the mean residual, then ``init_steps``
-  Adam steps (lr ``init_lr``, V_oc's own fit settings) on the mean squared error
-  (V^π(s) − V_oc(s))² over minibatches of ``init_batch_size`` states drawn from the same stream.
-  The error before and after (RMSE in reward units, and over the targets' spread) is in the
-  trial's ``result.json`` (``oc_init_*``) and, with the critic's distance to V_oc on every rollout,
-  in the per-iteration diagnostics.
+  Adam steps (lr ``init_lr``) on the mean squared error (V^π(s) − V_oc(s))² over minibatches of
+  ``init_batch_size`` states drawn from the same stream. Every fifth episode is held out
+  (whole episodes, as V_oc's own validation split): its states measure how well the distilled
+  critic carries to states it was not fitted on. The errors (RMSE in reward units before and
+  after on the fitted states, after on the held-out ones, and both over V_oc's spread) are in the
+  trial's ``result.json`` (``oc_init_*``); the per-iteration diagnostics add the critic's distance
+  to V_oc on every rollout (``critic_voc_rmse``: how far PPO moves it from V_oc);
+- *the defaults*: ``init_lr`` and ``init_batch_size`` are V_oc's own fit settings; 20 episodes
+  and 2000 steps were set without any RL run or OC trial (no sweep was made), and the held-out
+  error above is what checks them on every trial.
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ from pgbaselines.envs.task_spec import TaskSpec
 __all__ = ["OCInitBaseline", "OCInitConfig", "distil_critic", "initial_policy_observations"]
 
 INIT_STREAM = 4  # SeedSequence([seed, stream]); the vectorised engine's own streams are 1–3
+HOLD_OUT_EVERY = 5  # every 5th episode's states are held out to measure the distillation's error
 
 
 @dataclass(frozen=True)
@@ -68,9 +74,11 @@ class OCInitConfig(VocConfig):
             raise ConfigError(f"init_lr: must be > 0, got {self.init_lr}")
 
 
-def initial_policy_observations(policy: Any, task: TaskSpec, episodes: int, rng: np.random.Generator) -> np.ndarray:
+def initial_policy_observations(policy: Any, task: TaskSpec, episodes: int,
+                                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Observations (N, obs_dim) of ``episodes`` episodes of ``policy`` (its Gaussian sampled with
-    ``rng``) in the default-config env of ``task.env_id``; every state an action is taken in."""
+    ``rng``) in the default-config env of ``task.env_id`` (every state an action is taken in), and
+    each one's episode number (N,)."""
     from pgbaselines.envs import make_env, task_spec_of
 
     env = make_env(task.env_id)
@@ -80,19 +88,20 @@ def initial_policy_observations(policy: Any, task: TaskSpec, episodes: int, rng:
                               "differs from this trial's (an env key changes the map, start or rewards); "
                               "use the default env config or another OC arm")
         low, high = env.action_space.low, env.action_space.high
-        seen = []
-        for _ in range(episodes):
+        seen, episode_of = [], []
+        for j in range(episodes):
             obs, _ = env.reset(seed=int(rng.integers(2**31 - 1)))
             done = False
             while not done:
                 seen.append(np.asarray(obs, dtype=np.float32))
+                episode_of.append(j)
                 with th.no_grad():
                     dist = policy.get_distribution(th.as_tensor(seen[-1][None])).distribution
                     mean, std = dist.mean.numpy()[0], dist.stddev.numpy()[0]
                 action = np.clip(mean + std * rng.standard_normal(mean.shape).astype(np.float32), low, high)
                 obs, _, terminated, truncated, _ = env.step(action.astype(env.action_space.dtype))
                 done = bool(terminated or truncated)
-        return np.stack(seen)
+        return np.stack(seen), np.asarray(episode_of)
     finally:
         env.close()
 
@@ -105,12 +114,19 @@ def _value_path(policy: Any) -> list[th.nn.Parameter]:
     return params
 
 
-def distil_critic(policy: Any, observations: np.ndarray, targets: np.ndarray, steps: int, lr: float,
-                  batch_size: int, rng: np.random.Generator) -> dict[str, float]:
+def _rmse(errors: th.Tensor) -> float:
+    return float(errors.pow(2).mean().sqrt()) if errors.numel() else float("nan")
+
+
+def distil_critic(policy: Any, observations: np.ndarray, targets: np.ndarray, held_out: np.ndarray, steps: int,
+                  lr: float, batch_size: int, rng: np.random.Generator) -> dict[str, float]:
     """Regress ``policy``'s critic on ``targets`` (N,) at ``observations`` (N, obs_dim), the value
-    path only (module doc); returns the error before and after."""
+    path only (module doc), on the states not ``held_out`` (N,) bool; returns the error before and
+    after on the fitted states and after on the held-out ones, in reward units and over V_oc's
+    spread over all of them."""
     obs = th.as_tensor(np.asarray(observations, dtype=np.float32))
     y = th.as_tensor(np.asarray(targets, dtype=np.float32))
+    fit = th.as_tensor(~np.asarray(held_out, dtype=bool))
     extractor = policy.vf_features_extractor
     if callable(getattr(extractor, "update", None)) and hasattr(extractor, "mean"):  # running statistics
         extractor.update(np.asarray(observations))
@@ -122,19 +138,22 @@ def distil_critic(policy: Any, observations: np.ndarray, targets: np.ndarray, st
 
     before = errors()
     with th.no_grad():
-        policy.value_net.bias -= before.mean()  # the mean residual first: the head starts near 0
+        policy.value_net.bias -= before[fit].mean()  # the mean residual first: the head starts near 0
     optimiser = th.optim.Adam(params, lr=lr)
+    rows = th.nonzero(fit).flatten()
     for _ in range(steps):
-        idx = th.as_tensor(rng.integers(0, len(y), size=min(batch_size, len(y))))
+        idx = rows[th.as_tensor(rng.integers(0, len(rows), size=min(batch_size, len(rows))))]
         loss = th.mean((policy.predict_values(obs[idx]).flatten() - y[idx]) ** 2)
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
     after = errors()
-    spread = float(y.std()) if len(y) > 1 else 0.0
-    rmse_before, rmse_after = float(before.pow(2).mean().sqrt()), float(after.pow(2).mean().sqrt())
-    return {"states": float(len(y)), "steps": float(steps), "rmse_before": rmse_before, "rmse": rmse_after,
-            "target_std": spread, "error_ratio": rmse_after / spread if spread > 0 else float("nan")}
+    spread = float(y.std()) if len(y) > 1 else 0.0  # V_oc's spread over every state: one scale for both
+    out = {"states": float(fit.sum()), "held_out_states": float((~fit).sum()), "steps": float(steps),
+           "rmse_before": _rmse(before[fit]), "rmse": _rmse(after[fit]), "val_rmse": _rmse(after[~fit])}
+    out["error_ratio"] = out["rmse"] / spread if spread > 0 else float("nan")
+    out["val_error_ratio"] = out["val_rmse"] / spread if spread > 0 else float("nan")
+    return out
 
 
 @register_baseline("oc-init")
@@ -144,7 +163,7 @@ class OCInitBaseline(VocBaseline):
     config: OCInitConfig
     diagnostics: ClassVar[Mapping[str, str]] = {
         "critic_voc_rmse": "RMSE of V^π against V_oc on the rollout",
-        "init_rmse": "RMSE of the distilled critic against V_oc (before iteration 1)",
+        "init_val_rmse": "RMSE of the distilled critic against V_oc on held-out states (before iteration 1)",
     }
     extra_state: ClassVar[tuple[str, ...]] = ("distillation",)
 
@@ -158,16 +177,16 @@ class OCInitBaseline(VocBaseline):
             return
         vf = self._ensure_value()
         rng = np.random.default_rng(np.random.SeedSequence([0 if ctx.seed is None else int(ctx.seed), INIT_STREAM]))
-        obs = initial_policy_observations(ctx.policy, ctx.task_spec, self.config.init_episodes, rng)
-        targets = vf(obs)
-        self.distillation = distil_critic(ctx.policy, obs, targets, self.config.init_steps, self.config.init_lr,
-                                          self.config.init_batch_size, rng)
+        obs, episode = initial_policy_observations(ctx.policy, ctx.task_spec, self.config.init_episodes, rng)
+        held_out = episode % HOLD_OUT_EVERY == HOLD_OUT_EVERY - 1  # whole episodes, as V_oc's own validation
+        self.distillation = distil_critic(ctx.policy, obs, vf(obs), held_out, self.config.init_steps,
+                                          self.config.init_lr, self.config.init_batch_size, rng)
 
     def fit_after_update(self, rollout: Rollout) -> dict[str, float]:
         v = self._v_oc(rollout.observations)
         gap = np.asarray(rollout.values, dtype=np.float64) - v
         return {"critic_voc_rmse": float(np.sqrt(np.mean(gap**2))),
-                "init_rmse": float(self.distillation.get("rmse", float("nan")))}
+                "init_val_rmse": float(self.distillation.get("val_rmse", float("nan")))}
 
     def state_dict(self) -> dict[str, Any]:
         return {**super().state_dict(), "distillation": dict(self.distillation)}
