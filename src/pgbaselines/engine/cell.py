@@ -203,12 +203,17 @@ class CellTrainer:
         else:
             fitted = self._each_seed("fit_before_update", lambda b, ro: b.fit_before_update(ro), rollouts)
             raw = self._seed_advantages(rollouts)
+        # the critic's regression targets, seed by seed as the sb3 harness calls it; None = SB3's G^λ
+        targets = self._each_seed("critic_returns", lambda b, ro: b.critic_returns(ro), rollouts)
         metrics: list[dict[str, float]] = [{} for _ in names]
         advantages = [np.zeros(ro.rewards.shape, dtype=np.float32) for ro in rollouts]  # a dead seed's
         for i in faults.alive_indices():
             try:
                 metrics[i] = checked_diagnostics(names[i], "fit_before_update", fitted[i])
                 advantages[i] = checked_advantages(names[i], raw[i], rollouts[i].rewards.shape)
+                if targets[i] is not None:
+                    rollouts[i].returns = checked_advantages(names[i], targets[i], rollouts[i].rewards.shape,
+                                                             "critic return")
             except ValueError as err:
                 faults.fail(i, str(err))
                 continue
