@@ -1,8 +1,9 @@
 """The layout rules of the package, checked on the source: imports flow core → envs → baselines →
 benchmark only (core imports none of them, envs import neither baselines nor the suite, baselines
 never import the suite), no import circle between modules (counting imports inside functions and
-under TYPE_CHECKING), the suite imports no specific baseline's module, no module imports another
-module's private (``_``-prefixed) name, and no module exceeds 400 lines."""
+under TYPE_CHECKING), the suite imports no specific baseline's module, and no module imports another
+module's private (``_``-prefixed) name. A function's branching is capped by ruff's mccabe rule
+(C901 in pyproject.toml), not a module's length."""
 
 from __future__ import annotations
 
@@ -13,7 +14,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"src/pgbaselines": "pgbaselines"}
-MAX_LINES = 400
 
 
 def _modules() -> dict[str, Path]:
@@ -143,12 +143,6 @@ def test_the_private_name_check_sees_imports(tmp_path):
     for text, private in cases.items():
         path.write_text(text + "\n")
         assert bool(_private_imports("pgbaselines.run.cells", path)) is private, text
-
-
-@pytest.mark.parametrize("module", sorted(MODULES))
-def test_module_size(module: str):
-    lines = len(MODULES[module].read_text(encoding="utf-8").splitlines())
-    assert lines <= MAX_LINES, f"{MODULES[module].relative_to(ROOT)}: {lines} lines > {MAX_LINES}"
 
 
 # ---- one write path: every file the suite writes goes through core/atomic_io.py ----------------
