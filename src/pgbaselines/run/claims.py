@@ -162,26 +162,8 @@ def parse_claim(table: Any, where: str, envs: Sequence[str], baselines: Sequence
         raise ConfigError(f"{where}: missing key(s) {', '.join(missing)}")
     where = f"{where} ({table['id']!r})"
     kind, of = table["kind"], table.get("of", "final")
-    if kind not in KINDS:
-        raise ConfigError(f"{where}: kind {kind!r} is not one of {', '.join(KINDS)}")
-    if of not in SOURCES:
-        raise ConfigError(f"{where}: of {of!r} is not one of {', '.join(SOURCES)}")
-    if table["env"] not in envs:
-        raise ConfigError(f"{where}: env {table['env']!r} is not in this experiment; valid: {', '.join(envs)}")
-    than = _names(table["than"], f"{where}: than") if "than" in table else ()
-    for name in (table["baseline"], *than):
-        if name not in baselines:
-            raise ConfigError(f"{where}: baseline {name!r} is not in this experiment; valid: {', '.join(baselines)}")
-    relation = kind in ("greater", "best")
-    if relation and not than:
-        raise ConfigError(f"{where}: a {kind!r} claim needs 'than' (the other baseline(s))")
-    if kind == "greater" and len(than) != 1:
-        raise ConfigError(f"{where}: a 'greater' claim compares with one baseline, got than = {list(than)}")
-    if not relation and than:
-        raise ConfigError(f"{where}: 'than' belongs to greater / best claims, not to {kind!r}")
-    if relation == ("value" in table):
-        problem = "a relation takes no 'value'" if relation else f"a {kind!r} claim needs 'value'"
-        raise ConfigError(f"{where}: {problem}")
+    than = _claim_names(table, kind, of, where, envs, baselines)
+    _check_relation(table, kind, than, where)
     value = float(table.get("value", math.nan))
     claim_metric = _names(table["metric"], f"{where}: metric")
     minus = _names(table["minus"], f"{where}: minus") if "minus" in table else ()
@@ -203,6 +185,36 @@ def parse_claim(table: Any, where: str, envs: Sequence[str], baselines: Sequence
                               "(the CI half-width below which agreement means something)")
         claim = Claim(**{**claim.__dict__, "max_half_width": RATE_HALF_WIDTH})
     return claim
+
+
+def _claim_names(table: Mapping[str, Any], kind: str, of: str, where: str, envs: Sequence[str],
+                 baselines: Sequence[str]) -> tuple[str, ...]:
+    """The claim's ``than`` baselines, its kind, source, env and every baseline it names checked first."""
+    if kind not in KINDS:
+        raise ConfigError(f"{where}: kind {kind!r} is not one of {', '.join(KINDS)}")
+    if of not in SOURCES:
+        raise ConfigError(f"{where}: of {of!r} is not one of {', '.join(SOURCES)}")
+    if table["env"] not in envs:
+        raise ConfigError(f"{where}: env {table['env']!r} is not in this experiment; valid: {', '.join(envs)}")
+    than = _names(table["than"], f"{where}: than") if "than" in table else ()
+    for name in (table["baseline"], *than):
+        if name not in baselines:
+            raise ConfigError(f"{where}: baseline {name!r} is not in this experiment; valid: {', '.join(baselines)}")
+    return than
+
+
+def _check_relation(table: Mapping[str, Any], kind: str, than: tuple[str, ...], where: str) -> None:
+    """A relation (greater / best) needs ``than`` and no ``value``; any other kind the reverse."""
+    relation = kind in ("greater", "best")
+    if relation and not than:
+        raise ConfigError(f"{where}: a {kind!r} claim needs 'than' (the other baseline(s))")
+    if kind == "greater" and len(than) != 1:
+        raise ConfigError(f"{where}: a 'greater' claim compares with one baseline, got than = {list(than)}")
+    if not relation and than:
+        raise ConfigError(f"{where}: 'than' belongs to greater / best claims, not to {kind!r}")
+    if relation == ("value" in table):
+        problem = "a relation takes no 'value'" if relation else f"a {kind!r} claim needs 'value'"
+        raise ConfigError(f"{where}: {problem}")
 
 
 def _bounds(value: Any, where: str) -> tuple[float, float]:

@@ -294,6 +294,22 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     # lists as tuples and tables as plain dicts (copies: the document stays the caller's); the
     # element types are checked below, after the checks that name what a key must hold
     exp = Experiment(**{k: tuple(v) if isinstance(v, list) else _document_form(v) for k, v in given.items()})
+    envs, baselines = _checked_names(exp)
+    _check_counts(document, exp)
+    _check_sections(exp, envs, baselines)
+    check_cell_tables(exp.cell, envs, baselines)
+    parse_claims(document, envs, baselines), parse_excluded(document, envs), parse_sequential(document)
+    # every field in its typed form (a field added without a check of its own is still typed)
+    exp = dataclasses.replace(exp, **{k: check_field_value(k, getattr(exp, k), hints[k]) for k in given})
+    exp = dataclasses.replace(exp, raw=_resolved_document(document, exp, hints))
+    _check_tensorboard(exp)
+    _build_sub_configs(exp, envs, baselines)
+    check_cell_settings(exp)
+    return exp
+
+
+def _checked_names(exp: Experiment) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(envs, baselines) of the experiment, its name, each env id and each registered baseline checked."""
     check_name(exp.name, "name")
     envs = _names(list(exp.envs), "envs")
     for env_id in envs:
@@ -302,6 +318,11 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     for name in baselines:
         check_name(name, "baselines")
         registered_baseline(name, exp.baseline.get(name, {}))
+    return envs, baselines
+
+
+def _check_counts(document: Mapping[str, Any], exp: Experiment) -> None:
+    """The seeds, the bootstrap replicates, the ``[tuned]`` table and the iterations."""
     seeds = exp.seeds
     if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s < 2**31 for s in seeds):
         raise ConfigError(f"seeds must be a non-empty list of integers in [0, 2^31), got {list(seeds)}")
@@ -314,23 +335,31 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
         check_tuned_table(document["tuned"])
     if exp.iterations <= 0:
         raise ConfigError(f"iterations must be > 0, got {exp.iterations}")
+
+
+def _check_sections(exp: Experiment, envs: tuple[str, ...], baselines: tuple[str, ...]) -> None:
+    """Each key of ``[ppo_overrides]`` and ``[env]`` names an env of this experiment, of ``[baseline]`` a baseline."""
     for section, valid in (("ppo_overrides", envs), ("env", envs), ("baseline", baselines)):
         for key in getattr(exp, section):
             if key not in valid:
                 raise ConfigError(
                     f"[{section}.{key!r}] names something not in this experiment; valid: {', '.join(valid)}"
                 )
-    check_cell_tables(exp.cell, envs, baselines)
-    parse_claims(document, envs, baselines), parse_excluded(document, envs), parse_sequential(document)
-    # every field in its typed form (a field added without a check of its own is still typed)
-    exp = dataclasses.replace(exp, **{k: check_field_value(k, getattr(exp, k), hints[k]) for k in given})
-    # The resolved document (defaults filled in) is what the run folder records and compares.
+
+
+def _resolved_document(document: Mapping[str, Any], exp: Experiment, hints: Mapping[str, Any]) -> dict[str, Any]:
+    """The document with defaults filled in (empty tables and lists left out): what the run folder
+    records and compares."""
     resolved = {}
     for f, _ in document_fields():  # an Experiment field (in ``hints``) or a DocumentKeys one
         value = getattr(exp, f.name) if f.name in hints else document.get(f.name, _default(f))
         if not (f.metadata.get("omit_at_default") and value == _default(f)):
             resolved[f.name] = _document_form(value)
-    exp = dataclasses.replace(exp, raw={k: v for k, v in resolved.items() if v not in ({}, [])})
+    return {k: v for k, v in resolved.items() if v not in ({}, [])}
+
+
+def _check_tensorboard(exp: Experiment) -> None:
+    """``tensorboard = true`` needs the tensorboard package installed."""
     if exp.tensorboard:
         try:
             import tensorboard  # noqa: F401
@@ -338,7 +367,10 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
             raise ConfigError(
                 'tensorboard = true needs the tensorboard package: pip install -c constraints.txt ".[tensorboard]"'
             ) from None
-    # Build every sub-config once now so that a bad key fails before any trial starts.
+
+
+def _build_sub_configs(exp: Experiment, envs: tuple[str, ...], baselines: tuple[str, ...]) -> None:
+    """Build every sub-config once now so that a bad key fails before any trial starts."""
     TrialConfig(experiment=exp.name, env_id=envs[0], baseline="vpi", seed=0, ppo=PPOConfig(), eval=EvalConfig(),
                 **exp.shared_trial_keys())
     for env_id in envs:
@@ -347,8 +379,6 @@ def experiment_from_document(document: Mapping[str, Any]) -> Experiment:
     for name in baselines:
         section = exp.baseline.get(name, {})
         typed_baseline_config(name, registered_baseline(name, section).name, section)
-    check_cell_settings(exp)
-    return exp
 
 
 def packaged_experiments() -> dict[str, Path]:

@@ -206,21 +206,36 @@ def _run_local(
                 on_done(trial, *split_outcome(results[i]))
 
     if workers <= 1:
-        for i, unit in enumerate(units):
-            if not may_start(i):
-                return
-            for trial in unit:
-                on_start(trial)
-            try:
-                results = execute_unit([t.to_dict() for t in unit], str(run_dir))
-            except Exception as err:
-                finish(unit, None, f"{type(err).__name__}: {err}")
-            except BaseException:
-                discard_unfinished(run_dir, [unit])
-                raise
-            else:
-                finish(unit, results, None)
-        return
+        _run_in_process(units, run_dir, may_start, on_start, finish)
+    else:
+        _run_in_pool(units, run_dir, workers, may_start, on_start, finish)
+
+
+_Finish = Callable[[list[TrialConfig], list[dict[str, Any]] | None, str | None], None]
+
+
+def _run_in_process(units: list[list[TrialConfig]], run_dir: Path, may_start: Callable[[int], bool],
+                    on_start: Callable[[TrialConfig], None], finish: _Finish) -> None:
+    """``_run_local`` with one worker: each unit in this process, one after the other."""
+    for i, unit in enumerate(units):
+        if not may_start(i):
+            return
+        for trial in unit:
+            on_start(trial)
+        try:
+            results = execute_unit([t.to_dict() for t in unit], str(run_dir))
+        except Exception as err:
+            finish(unit, None, f"{type(err).__name__}: {err}")
+        except BaseException:
+            discard_unfinished(run_dir, [unit])
+            raise
+        else:
+            finish(unit, results, None)
+
+
+def _run_in_pool(units: list[list[TrialConfig]], run_dir: Path, workers: int, may_start: Callable[[int], bool],
+                 on_start: Callable[[TrialConfig], None], finish: _Finish) -> None:
+    """``_run_local`` with several workers: a process pool kept full while units may start."""
     # spawn: clean workers (no forked torch/casadi state); each runs one torch thread.
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=worker_init,
                              initargs=(os.getpid(),)) as pool:

@@ -151,17 +151,27 @@ def parse_param(scope: str, key: str, spec: Any, annotation: Any, where: str) ->
         raise ConfigError(f"{where} must be a table such as {{low = 1e-4, high = 1e-3, log = true}} or "
                           f"{{choices = [...]}}, got {spec!r}")
     if "choices" in spec:
-        if set(spec) != {"choices"}:
-            extra = sorted(set(spec) - {"choices"})[0]
-            raise ConfigError(f"{where}: {extra!r} cannot go with choices; give either choices or low/high")
-        choices = spec["choices"]
-        if not isinstance(choices, list) or not choices:
-            raise ConfigError(f"{where}: choices must be a non-empty list, got {choices!r}")
-        if not all(isinstance(c, bool | int | float | str) for c in choices):
-            raise ConfigError(f"{where}: choices must be numbers, strings or booleans, got {choices!r}")
-        if len({json.dumps(c) for c in choices}) != len(choices):
-            raise ConfigError(f"{where}: choices must be distinct, got {choices!r}")
-        return Param(scope, key, "choice", choices=tuple(choices))
+        return _parse_choices(scope, key, spec, where)
+    return _parse_range(scope, key, spec, annotation, where)
+
+
+def _parse_choices(scope: str, key: str, spec: dict[str, Any], where: str) -> Param:
+    """A ``{choices = [...]}`` entry: a non-empty list of distinct numbers, strings or booleans, alone."""
+    if set(spec) != {"choices"}:
+        extra = sorted(set(spec) - {"choices"})[0]
+        raise ConfigError(f"{where}: {extra!r} cannot go with choices; give either choices or low/high")
+    choices = spec["choices"]
+    if not isinstance(choices, list) or not choices:
+        raise ConfigError(f"{where}: choices must be a non-empty list, got {choices!r}")
+    if not all(isinstance(c, bool | int | float | str) for c in choices):
+        raise ConfigError(f"{where}: choices must be numbers, strings or booleans, got {choices!r}")
+    if len({json.dumps(c) for c in choices}) != len(choices):
+        raise ConfigError(f"{where}: choices must be distinct, got {choices!r}")
+    return Param(scope, key, "choice", choices=tuple(choices))
+
+
+def _parse_range(scope: str, key: str, spec: dict[str, Any], annotation: Any, where: str) -> Param:
+    """A ``{low, high, log?, step?}`` entry of a number key; a float key's bounds become floats."""
     unknown = sorted(set(spec) - set(RANGE_KEYS))
     if unknown:
         raise ConfigError(f"{where}: unknown key {unknown[0]!r}; give low, high (and log or step) or choices")
@@ -171,6 +181,14 @@ def parse_param(scope: str, key: str, spec: Any, annotation: Any, where: str) ->
     kind = _numeric_kind(annotation)
     if kind == "choice":
         raise ConfigError(f"{where}: {key} is not a number; give choices = [...] instead of a range")
+    _check_range(key, kind, low, high, log, step, where)
+    if kind == "float":
+        low, high, step = float(low), float(high), None if step is None else float(step)
+    return Param(scope, key, kind, low=low, high=high, log=log, step=step)
+
+
+def _check_range(key: str, kind: str, low: Any, high: Any, log: Any, step: Any, where: str) -> None:
+    """ConfigError for bounds of the wrong type, an empty range, a log range not above 0 or a bad step."""
     if not (_number(low) and _number(high)):
         raise ConfigError(f"{where}: low and high must be numbers, got {low!r} and {high!r}")
     if kind == "int" and not (isinstance(low, int) and isinstance(high, int) and (step is None or
@@ -186,9 +204,6 @@ def parse_param(scope: str, key: str, spec: Any, annotation: Any, where: str) ->
         raise ConfigError(f"{where}: step must be a number > 0 and cannot go with log, got {step!r}")
     if step is not None and step > high - low:
         raise ConfigError(f"{where}: step ({step}) is wider than the range [{low}, {high}]")
-    if kind == "float":
-        low, high, step = float(low), float(high), None if step is None else float(step)
-    return Param(scope, key, kind, low=low, high=high, log=log, step=step)
 
 
 def _table(value: Any, where: str) -> dict[str, Any]:
