@@ -11,7 +11,7 @@ import dataclasses
 import math
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, TypeVar, get_args, get_origin
 
 from pgbaselines.core.errors import ConfigError as ConfigError
@@ -20,6 +20,7 @@ T = TypeVar("T")
 
 
 def check_field_value(name: str, value: Any, annotation: Any) -> Any:
+    """``value`` of field ``name`` checked against (and converted to) its ``annotation``, or ConfigError."""
     origin = get_origin(annotation)
     if annotation is Any:
         return value
@@ -29,47 +30,73 @@ def check_field_value(name: str, value: Any, annotation: Any) -> Any:
             raise ConfigError(f"{name}: {value!r} is not valid; choose one of {', '.join(map(repr, choices))}")
         return value
     if origin in (typing.Union, types.UnionType):
-        errors = []
-        for arg in get_args(annotation):
-            if arg is type(None):
-                if value is None:
-                    return None
-                continue
-            try:
-                return check_field_value(name, value, arg)
-            except ConfigError as err:
-                errors.append(str(err))
-        raise ConfigError(errors[0] if errors else f"{name}: {value!r} is not valid")
+        return _check_union(name, value, annotation)
     if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{name}: expected a list, got {value!r}")
-        args = get_args(annotation)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(check_field_value(f"{name}[{i}]", v, args[0]) for i, v in enumerate(value))
-        if args and len(args) != len(value):
-            raise ConfigError(f"{name}: expected {len(args)} values, got {len(value)}")
-        return tuple(check_field_value(f"{name}[{i}]", v, a) for i, (v, a) in enumerate(zip(value, args, strict=False)))
-    if annotation is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{name}: expected a number, got {value!r}")
-        if not math.isfinite(float(value)):  # NaN and ±inf are never a setting
-            raise ConfigError(f"{name}: expected a finite number, got {value!r}")
-        return float(value)
-    if annotation is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name}: expected an integer, got {value!r}")
-        return value
-    if annotation is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{name}: expected true or false, got {value!r}")
-        return value
-    if annotation is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{name}: expected a string, got {value!r}")
-        return value
+        return _check_tuple(name, value, annotation)
+    for scalar, check in _SCALAR_CHECKS:
+        if annotation is scalar:
+            return check(name, value)
     if dataclasses.is_dataclass(annotation) and isinstance(value, Mapping):
         return build_config(annotation, value, where=name)
     return value
+
+
+def _check_union(name: str, value: Any, annotation: Any) -> Any:
+    """The first member of the union that takes ``value``, else the first member's error."""
+    errors = []
+    for arg in get_args(annotation):
+        if arg is type(None):
+            if value is None:
+                return None
+            continue
+        try:
+            return check_field_value(name, value, arg)
+        except ConfigError as err:
+            errors.append(str(err))
+    raise ConfigError(errors[0] if errors else f"{name}: {value!r} is not valid")
+
+
+def _check_tuple(name: str, value: Any, annotation: Any) -> tuple[Any, ...]:
+    """A list as a tuple, each element checked (``tuple[T, ...]``) or of the given length and types."""
+    if not isinstance(value, list | tuple):
+        raise ConfigError(f"{name}: expected a list, got {value!r}")
+    args = get_args(annotation)
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(check_field_value(f"{name}[{i}]", v, args[0]) for i, v in enumerate(value))
+    if args and len(args) != len(value):
+        raise ConfigError(f"{name}: expected {len(args)} values, got {len(value)}")
+    return tuple(check_field_value(f"{name}[{i}]", v, a) for i, (v, a) in enumerate(zip(value, args, strict=False)))
+
+
+def _check_float(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{name}: expected a number, got {value!r}")
+    if not math.isfinite(float(value)):  # NaN and ±inf are never a setting
+        raise ConfigError(f"{name}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _check_int(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{name}: expected an integer, got {value!r}")
+    return value
+
+
+def _check_bool(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{name}: expected true or false, got {value!r}")
+    return value
+
+
+def _check_str(name: str, value: Any) -> str:
+    if not isinstance(value, str):
+        raise ConfigError(f"{name}: expected a string, got {value!r}")
+    return value
+
+
+# matched by identity: the annotation is the type itself
+_SCALAR_CHECKS: tuple[tuple[type, Callable[[str, Any], Any]], ...] = (
+    (float, _check_float), (int, _check_int), (bool, _check_bool), (str, _check_str))
 
 
 def build_config(cls: type[T], values: Mapping[str, Any] | None = None, where: str = "") -> T:

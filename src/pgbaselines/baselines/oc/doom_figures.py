@@ -63,9 +63,21 @@ def approach_states(task: TaskSpec) -> tuple[np.ndarray, np.ndarray]:
     ``QUAD_APPROACH_SPEEDS``, the car facing it at ``CAR_APPROACH_SHARES`` of its top speed),
     plus the quadrotor's ``TURNOVER_PROBES`` at the start centre — and the same states at rest.
     Only free states (no terminal region) are kept."""
+    names = task.state_names
+    moving = _approach_grid(task, _approach_faces(task))
+    if task.robot_type == "quadrotor" and "psi" in names and "omega" in names:
+        moving = np.concatenate([moving, _turnover_states(task)])
+    stopped = _at_rest(task, moving)
+    pos = [names.index(n) for n in task.position_names]
+    free = task.classify(moving[:, pos]) == OUTCOME_NONE
+    return moving[free], stopped[free]
+
+
+def _approach_faces(task: TaskSpec) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    """(point on the collision edge, unit normal pointing into the face): three along each wall and obstacle face."""
     (x_lo, x_hi), (y_lo, y_hi) = task.map_bounds
     m = task.collision_margin
-    faces = []  # (point on the edge, unit normal pointing into the face)
+    faces = []
     for f in (0.25, 0.5, 0.75):
         xs, ys = x_lo + f * (x_hi - x_lo), y_lo + f * (y_hi - y_lo)
         faces += [((x_lo + m, ys), (-1.0, 0.0)), ((x_hi - m, ys), (1.0, 0.0)),
@@ -75,6 +87,11 @@ def approach_states(task: TaskSpec) -> tuple[np.ndarray, np.ndarray]:
         for f in (-0.5, 0.0, 0.5):
             faces += [((cx - hx - m, cy + f * hy), (1.0, 0.0)), ((cx + hx + m, cy + f * hy), (-1.0, 0.0)),
                       ((cx + f * hx, cy - hy - m), (0.0, 1.0)), ((cx + f * hx, cy + hy + m), (0.0, -1.0))]
+    return faces
+
+
+def _approach_grid(task: TaskSpec, faces: list[tuple[tuple[float, float], tuple[float, float]]]) -> np.ndarray:
+    """RL states at every ``APPROACH_GAPS`` outside each face, moving straight at it at each approach speed."""
     rows = []
     speeds = QUAD_APPROACH_SPEEDS
     if task.robot_type == "car" and isinstance(task.dynamics, CarLimits):
@@ -93,24 +110,32 @@ def approach_states(task: TaskSpec) -> tuple[np.ndarray, np.ndarray]:
         else:
             values.update(theta=r["heading"], v=r["speed"])
         moving[i] = [values.get(n, 0.0) for n in names]
-    if task.robot_type == "quadrotor" and "psi" in names and "omega" in names:
-        spin = []
-        for psi, om in TURNOVER_PROBES:
-            for sign in (1.0, -1.0):
-                x = np.zeros(len(names))
-                x[names.index(task.position_names[0])], x[names.index(task.position_names[1])] = task.start.center
-                x[names.index("psi")], x[names.index("omega")] = sign * psi, sign * om
-                spin.append(x)
-        moving = np.concatenate([moving, np.array(spin)])
+    return moving
+
+
+def _turnover_states(task: TaskSpec) -> np.ndarray:
+    """The quadrotor at the start centre, tilted and spinning toward a turnover (``TURNOVER_PROBES``, both signs)."""
+    names = task.state_names
+    spin = []
+    for psi, om in TURNOVER_PROBES:
+        for sign in (1.0, -1.0):
+            x = np.zeros(len(names))
+            x[names.index(task.position_names[0])], x[names.index(task.position_names[1])] = task.start.center
+            x[names.index("psi")], x[names.index("omega")] = sign * psi, sign * om
+            spin.append(x)
+    return np.array(spin)
+
+
+def _at_rest(task: TaskSpec, moving: np.ndarray) -> np.ndarray:
+    """The same states with every speed and rate zero (and the quadrotor level)."""
+    names = task.state_names
     stopped = moving.copy()
     for i, n in enumerate(names):
         if n.startswith("v") or n == "omega":  # every speed and rate: v, v_x, v_z, ω
             stopped[:, i] = 0.0
     if task.robot_type == "quadrotor" and "psi" in names:
         stopped[:, names.index("psi")] = 0.0
-    pos = [names.index(n) for n in task.position_names]
-    free = task.classify(moving[:, pos]) == OUTCOME_NONE
-    return moving[free], stopped[free]
+    return stopped
 
 
 def _observations(task: TaskSpec, states: np.ndarray) -> np.ndarray:
