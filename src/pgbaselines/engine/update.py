@@ -150,31 +150,14 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
             surrogate = -th.min(adv * ratio, adv * th.clamp(ratio, 1 - settings.clip_range,
                                                             1 + settings.clip_range)).mean(dim=1)
             losses = surrogate
-            if stacked_loss is not None:
-                losses = stacked_loss(StackedMinibatch(
+            if stacked_loss is not None or policy_loss is not None:
+                minibatch = StackedMinibatch(
                     observations=shuffled[5][:, part], actions=actions, old_log_prob=old_log_prob,
                     raw_advantages=raw_adv, advantages=adv, indices=idx, log_prob=log_prob, ratio=ratio, mean=mean,
                     log_std=log_std, clip_range=float(settings.clip_range), clipped_surrogate=surrogate,
-                    normalize_advantage=settings.normalize_advantage, epoch=epoch))
-            elif policy_loss is not None:
-                obs = shuffled[5][:, part]
-                per_seed = []
-                for i in range(k):
-                    if not faults.is_alive(i):
-                        per_seed.append(th.zeros((), dtype=surrogate.dtype, device=surrogate.device))
-                        continue
-                    dist = DiagGaussianDistribution(act_dim).proba_distribution(mean[i], log_std[i])
-                    mb = Minibatch(observations=obs[i], actions=actions[i], old_log_prob=old_log_prob[i],
-                                   raw_advantages=raw_adv[i], advantages=adv[i], indices=idx[i].numpy(),
-                                   log_prob=log_prob[i], ratio=ratio[i], distribution=dist,
-                                   clip_range=float(settings.clip_range), clipped_surrogate=surrogate[i],
-                                   policy=policies[i] if policies is not None else None, epoch=epoch)
-                    try:
-                        per_seed.append(policy_loss(i, mb))
-                    except Exception as err:
-                        faults.fail_raised(i, "its baseline's policy_loss", err)
-                        per_seed.append(th.zeros((), dtype=surrogate.dtype, device=surrogate.device))
-                losses = th.stack(per_seed)
+                    normalize_advantage=settings.normalize_advantage, epoch=epoch)
+                losses = stacked_loss(minibatch) if stacked_loss is not None else _per_seed_losses(
+                    policy_loss, minibatch, faults, policies, act_dim)
             was_active = active.clone()
             mask = was_active.to(losses.dtype)
             if epoch == 0 and settings.measure_pg_variance:
@@ -209,3 +192,28 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
     net.refresh_numpy()
     log.finish()
     return log
+
+
+def _per_seed_losses(policy_loss: Callable[[int, Minibatch], th.Tensor], stacked: StackedMinibatch,
+                     faults: SeedFaults, policies: Sequence[Any] | None, act_dim: int) -> th.Tensor:
+    """(K,) actor losses of a hook without a batched form, called on each alive seed's ``Minibatch``
+    (its slice of ``stacked``); a dead seed's loss is 0, as is that of a seed whose hook raises (it fails)."""
+    surrogate = stacked.clipped_surrogate
+    per_seed = []
+    for i in range(len(surrogate)):
+        if not faults.is_alive(i):
+            per_seed.append(th.zeros((), dtype=surrogate.dtype, device=surrogate.device))
+            continue
+        dist = DiagGaussianDistribution(act_dim).proba_distribution(stacked.mean[i], stacked.log_std[i])
+        mb = Minibatch(observations=stacked.observations[i], actions=stacked.actions[i],
+                       old_log_prob=stacked.old_log_prob[i], raw_advantages=stacked.raw_advantages[i],
+                       advantages=stacked.advantages[i], indices=stacked.indices[i].numpy(),
+                       log_prob=stacked.log_prob[i], ratio=stacked.ratio[i], distribution=dist,
+                       clip_range=stacked.clip_range, clipped_surrogate=surrogate[i],
+                       policy=policies[i] if policies is not None else None, epoch=stacked.epoch)
+        try:
+            per_seed.append(policy_loss(i, mb))
+        except Exception as err:
+            faults.fail_raised(i, "its baseline's policy_loss", err)
+            per_seed.append(th.zeros((), dtype=surrogate.dtype, device=surrogate.device))
+    return th.stack(per_seed)

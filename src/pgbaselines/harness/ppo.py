@@ -251,13 +251,7 @@ class BaselinePPO(PPO):
                     )
                 )
                 if epoch == 0 and self.measure_pg_variance:
-                    grads = th.autograd.grad(policy_loss, self._actor_params, retain_graph=True, allow_unused=True)
-                    first_epoch_gradients.append(
-                        th.cat([
-                            (g if g is not None else th.zeros_like(p)).flatten()
-                            for g, p in zip(grads, self._actor_params, strict=True)
-                        ]).detach()
-                    )
+                    first_epoch_gradients.append(self._actor_gradient(policy_loss))
 
                 pg_losses.append(policy_loss.item())
                 clip_fraction = th.mean((th.abs(ratio - 1) > clip_range).float()).item()
@@ -320,6 +314,20 @@ class BaselinePPO(PPO):
         if self.clip_range_vf is not None:
             self.logger.record("train/clip_range_vf", clip_range_vf)
         # ---- end of SB3's loop ----
+        self._finish_iteration(rollout, metrics, logged, first_epoch_gradients, started)
+
+    def _actor_gradient(self, policy_loss: th.Tensor) -> th.Tensor:
+        """The actor loss's gradient over the actor's parameters, flattened (zeros for a parameter it misses)."""
+        grads = th.autograd.grad(policy_loss, self._actor_params, retain_graph=True, allow_unused=True)
+        return th.cat([
+            (g if g is not None else th.zeros_like(p)).flatten()
+            for g, p in zip(grads, self._actor_params, strict=True)
+        ]).detach()
+
+    def _finish_iteration(self, rollout: Rollout, metrics: dict[str, float], logged: dict[str, float],
+                          first_epoch_gradients: list[th.Tensor], started: float) -> None:
+        """After the epochs: the observation statistics and the baseline's post-update fit move, then
+        the iteration's metrics are logged and handed to the listeners."""
         # Observation statistics move after the epochs, so the epochs' ratios start at 1 against
         # the log-probabilities the rollout stored; the next rollout uses the new statistics.
         update_observation_statistics(self.policy, self.rollout_buffer.observations)
