@@ -3,11 +3,13 @@ benchmark only (core imports none of them, envs import neither baselines nor the
 never import the suite), no import circle between modules (counting imports inside functions and
 under TYPE_CHECKING), the suite imports no specific baseline's module, and no module imports another
 module's private (``_``-prefixed) name. A function's branching is capped by ruff's mccabe rule
-(C901 in pyproject.toml), not a module's length."""
+(C901 in pyproject.toml), not a module's length; a module past ``SOFT_MODULE_LINES`` is named in a
+warning (one job per module is the rule; length is only a hint of two)."""
 
 from __future__ import annotations
 
 import ast
+import warnings
 from pathlib import Path
 
 import pytest
@@ -28,6 +30,7 @@ def _modules() -> dict[str, Path]:
 
 
 MODULES = _modules()
+SOFT_MODULE_LINES = 600
 
 
 def _layer(module: str) -> str:
@@ -224,3 +227,15 @@ def test_the_write_path_check_sees_writes():
     for text in ['open(p)', 'p.open()', "fig.savefig(buffer, format='png')", "np.savez(buffer, a=a)",
                  "th.save(state, buffer)", "s.replace('a', 'b')"]:
         assert _writes(ast.parse(text).body[0].value) is None, text
+
+
+
+def _long_modules(limit: int) -> dict[str, int]:
+    lines = {m: len(p.read_text(encoding="utf-8").splitlines()) for m, p in MODULES.items()}
+    return {m: n for m, n in lines.items() if n > limit}
+
+
+def test_long_modules_are_named_not_refused():
+    assert set(_long_modules(0)) == {m for m, p in MODULES.items() if p.read_text(encoding="utf-8").strip()}
+    for module, lines in sorted(_long_modules(SOFT_MODULE_LINES).items()):
+        warnings.warn(f"{module}: {lines} lines > {SOFT_MODULE_LINES}: does it hold two jobs?", stacklevel=1)
