@@ -22,7 +22,7 @@ check fails when a row documented unbiased shows bias.
 
 Batch count: B is set so that "5σ" ≤ 2 % for the rows documented unbiased, that is
 B ≥ (5 SE₁ / (0.02 ‖∇J‖))², SE₁ the noisiest coordinate's per-batch std, taken from a pilot run
-of the default command (README's check-estimators row gives it and the run time).
+of the default command.
 """
 
 from __future__ import annotations
