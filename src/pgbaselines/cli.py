@@ -147,7 +147,7 @@ def run_command(
     round_: Annotated[int | None, typer.Option("--round", help=ROUND_HELP)] = None,
 ) -> None:
     """Run (or resume) an experiment grid: env × baseline × seed trials."""
-    from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
+    from pgbaselines.run.config import load_experiment  # lazy: experiment parsing
     from pgbaselines.run.deadline import parse_duration
     from pgbaselines.run.runner import run_experiment  # lazy: torch and stable-baselines3
 
@@ -188,8 +188,8 @@ def run_command(
 
 def _write_report(run_dir: Path, out: Path | None) -> None:
     from pgbaselines.report.build import write_report  # lazy: pandas, matplotlib, scipy, rliable
-    from pgbaselines.run.out_folders import refuse_report_in_trials  # lazy: with the run store, 0.4 s
-    from pgbaselines.run.store import RunLock  # lazy: the run store and its writers, 0.4 s
+    from pgbaselines.run.out_folders import refuse_report_in_trials  # lazy: with the run store
+    from pgbaselines.run.store import RunLock  # lazy: the run store and its writers
 
     if out is not None:
         refuse_report_in_trials(run_dir, out)
@@ -261,7 +261,7 @@ def calibrate_command(
     train the control arm on those meeting the precondition, pick by the plan's rule, report all."""
     from pgbaselines.run.deadline import parse_duration
     from pgbaselines.run.runner import checked_workers  # lazy: torch and stable-baselines3
-    from pgbaselines.run.store import git_revision  # lazy: the run store, 0.4 s
+    from pgbaselines.run.store import git_revision  # lazy: the run store
     from pgbaselines.tools.calibration import calibrate, check_outputs, load_plan, write_calibration_report
 
     n_workers = checked_workers(workers)
@@ -310,7 +310,7 @@ def show_env_command(
     if not 0 <= seed <= 2**32 - 1:  # numpy's and gymnasium's seed range
         raise ConfigError(f"--seed must lie in [0, {2**32 - 1}], got {seed}")
     if random_episodes is not None:
-        from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
+        from pgbaselines.run.config import load_experiment  # lazy: experiment parsing
         from pgbaselines.run.probe import CONTACTS, OUTCOMES, probe_trial, random_policy_outcomes  # lazy: torch on use
         from pgbaselines.run.runner import check_requirements  # lazy: torch, SB3
 

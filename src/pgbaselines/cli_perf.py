@@ -73,7 +73,7 @@ def perf_engine(
                                               "verdicts use the median.")] = 1,
 ) -> None:
     """The vectorised engine (K seeds in one process) against K stock-SB3 trials' work on one core, paper settings."""
-    from pgbaselines.tools.perf_engine import engine_perf_rows, stacking_rows  # lazy: 0.1 s, torch on use
+    from pgbaselines.tools.perf_engine import engine_perf_rows, stacking_rows  # lazy: torch on use
 
     check_range("--iterations", iterations, 1, MAX_ITERATIONS)
     check_range("--repeats", repeats, 1, MAX_REPEATS)
@@ -121,7 +121,7 @@ def perf_engine_cost(
 @user_errors
 def perf_ray() -> None:
     """Overhead of the Ray backend against the local process pool on this machine."""
-    from pgbaselines.run.ray_backend import import_ray  # lazy: the run store, 0.4 s (ray itself on call)
+    from pgbaselines.run.ray_backend import import_ray  # lazy: the run store (ray itself on call)
     from pgbaselines.tools.perf_harness import ray_rows  # lazy: torch and stable-baselines3
 
     import_ray()

@@ -1,7 +1,7 @@
 """``pgbaselines tune EXPERIMENT``: equal-budget Optuna tuning of every (env, baseline) cell.
 
 Registered in ``pgbaselines.cli``, so it is imported at every start-up: what it needs beyond typer
-is imported when it runs (each import says what it would cost at start-up).
+is imported when it runs (each import says what it would load at start-up).
 """
 
 from __future__ import annotations
@@ -36,14 +36,14 @@ def tune_command(
 ) -> None:
     """Tune every (env, baseline) cell with the same trials and env steps (Optuna), resumably, and
     write tuned.toml: each cell's best settings beside the defaults, for `pgbaselines run`."""
-    from pgbaselines.run.config import load_experiment  # lazy: experiment parsing, 0.2 s
+    from pgbaselines.run.config import load_experiment  # lazy: experiment parsing
     from pgbaselines.run.deadline import parse_duration
-    from pgbaselines.run.out_folders import refuse_foreign, refuse_nested  # lazy: with the run store, 0.4 s
+    from pgbaselines.run.out_folders import refuse_foreign, refuse_nested  # lazy: with the run store
     from pgbaselines.run.runner import check_requirements, checked_workers, prepare_shared  # lazy: torch, SB3
-    from pgbaselines.run.store import RunLock, RunStore  # lazy: the run store, 0.4 s
-    from pgbaselines.tune import study as studies  # lazy: the study runner, 0.6 s (optuna on use)
-    from pgbaselines.tune.plan import make_plan  # lazy: the search spaces, 0.5 s with the run store
-    from pgbaselines.tune.tuned import finish  # lazy: tuned.toml writing, 0.2 s
+    from pgbaselines.run.store import RunLock, RunStore  # lazy: the run store
+    from pgbaselines.tune import study as studies  # lazy: the study runner (optuna on use)
+    from pgbaselines.tune.plan import make_plan  # lazy: the search spaces, with the run store
+    from pgbaselines.tune.tuned import finish  # lazy: tuned.toml writing
 
     n_workers = checked_workers(workers)
     budget = None if stop_after is None else parse_duration(stop_after)
