@@ -2,7 +2,7 @@
 
 The names below are loaded on first use (PEP 562 ``__getattr__``): the command line imports a
 baseline's command-line tools (``oc.commands``) at start-up, and those need neither torch nor the
-registry, which would cost seconds before every command."""
+registry, which would otherwise load before every command."""
 
 from __future__ import annotations
 

@@ -58,7 +58,7 @@ class TimeLimitEnd:
 
 @dataclass
 class Rollout:
-    """One filled rollout, arrays shaped (n_steps, n_envs, ...) as SB3 stores them.
+    """One filled rollout, arrays shaped (n_steps, n_envs, ...).
 
     ``actions`` are the unclipped actions sampled from the policy (what SB3 stores);
     ``returns`` are the TD(λ) returns G^λ = GAE(V^π) + V^π the critic is trained on, and

@@ -44,9 +44,9 @@ from pgbaselines.core.atomic_io import (
 from pgbaselines.core.limits import load_json
 from pgbaselines.envs.task_spec import TaskSpec
 
-# oc-3: the acceptance check is part of every entry; oc-4: terminal head, support clip, wide
-# starts, obstacle-contrast and coverage figures; oc-5: the doom head (doom.py) and the
-# acceptance figures on doomed, crash, probe-return and speed states (doom_figures.py)
+# Part of every entry's key (module doc): an entry built by code whose output differs is never
+# loaded. An entry of this version holds V_oc with its terminal and doom heads and support clip,
+# and its acceptance check with every figure (acceptance.py, doom_figures.py).
 PIPELINE_VERSION = "oc-5"
 
 

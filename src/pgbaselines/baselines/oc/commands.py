@@ -256,7 +256,7 @@ def oc_perf_table(env_ids: list[str]) -> list[dict[str, Any]]:
     """Per env, at the default OC config: full build with 2 workers (solves + fit), the dataset
     stage with 1 vs 2 workers and with warm vs cold starts, and the cache-hit load time. Wall
     times; the solvers' CPU time and the machine's load average beside them, since other jobs on
-    the 2 cores change the wall-clock speed-up."""
+    its cores change the wall-clock speed-up."""
     from pgbaselines.baselines.oc.dataset import build_dataset
     from pgbaselines.baselines.oc.pipeline import build_or_load, problem_and_key, value_config
 
@@ -294,7 +294,7 @@ def oc_perf_table(env_ids: list[str]) -> list[dict[str, Any]]:
                 "solve p50 [ms]": 1e3 * st["solve_time_median"], "solve p90 [ms]": 1e3 * st["solve_time_p90"],
                 "fit [s]": st["fit_time"], "val RMSE": st["fit_val_rmse"], "val R²": st["fit_val_r2"],
                 "cache hit [s]": t_hit,
-                "load avg": load,  # other jobs on the machine share its 2 cores
+                "load avg": load,  # other jobs on the machine share its cores
             })
     return rows
 

@@ -320,7 +320,7 @@ def fit_value_function(ds: Dataset, features: Features, task: TaskSpec, state_na
     T = th.as_tensor((y - norm["y_mean"]) / norm["y_std"], dtype=th.float32)[:, None]
     Wt = th.as_tensor(weight, dtype=th.float32)[:, None]
     threads = th.get_num_threads()
-    th.set_num_threads(1)  # a 2×64 MLP: 1 thread is ~50× faster than 2 contended ones here
+    th.set_num_threads(1)  # a 2×64 MLP gains nothing from threads, and contended ones slow it down
     try:
         th.manual_seed(cfg.fit_seed)
         net = _mlp(X.shape[1], tuple(cfg.hidden))
