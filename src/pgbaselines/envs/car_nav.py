@@ -49,7 +49,7 @@ class CarNavConfig:
     dt: float = doc_field(0.1, "[s] control period (10 Hz, a TurtleBot's usual command rate)")
     goal_reward: float = doc_field(1000.0, "reward of reaching the goal (ends the episode)")
     collision_reward: float = doc_field(-400.0, "reward of a collision (ends the episode)")
-    # reward added on the timeout step (≤ 0). v1: −400 as in both DubinsCarEnv versions of the
+    # reward added on the timeout step (≤ 0): −400 as in both DubinsCarEnv versions of the
     # authors' code; with 0, standing still (0) beats exploring (risk −400) and PPO learns to wait
     timeout_penalty: float = doc_field(-400.0, "reward added on the timeout step (≤ 0)")
     max_episode_steps: int = doc_field(300, "time limit [steps] = 30 s")

@@ -85,8 +85,8 @@ def boxes_to_arrays(boxes: Sequence[BoxLike]) -> tuple[np.ndarray, np.ndarray]:
 
 # The internal functions use an "axis-first" layout so that numpy broadcasts over outer
 # dimensions and runs long contiguous inner loops: origins (2, N), inverse directions and their
-# absolute values (2, R, N), box centres and half extents (2, K, 1). That is ~3x faster than
-# (N, R, K, 2) with reductions over short trailing axes.
+# absolute values (2, R, N), box centres and half extents (2, K, 1), rather than (N, R, K, 2)
+# with reductions over short trailing axes.
 
 
 def _box_hits(origins: np.ndarray, inv: np.ndarray, abs_inv: np.ndarray, centers: np.ndarray,

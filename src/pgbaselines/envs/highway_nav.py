@@ -6,9 +6,9 @@ road, the obstacles, the goal landmark and the collision test are all highway-en
 separating-axis tests). ``highway_scene`` builds the scene from highway-env's objects; this module
 maps the normalised action onto ``Vehicle.act``, reads ``vehicle.crashed`` / ``landmark.hit`` for
 the sparse reward, and computes the observation itself with numpy — highway-env's built-in
-observations go through pandas data frames and cost milliseconds per step (highway-env's own
-parking env steps a few hundred times per second), while this env steps 4,000–7,000 times per
-second (see ``pgbaselines.tools.perf_highway`` for the measurements and the profile).
+observations go through pandas data frames, which would dominate the cost of a step
+(``pgbaselines perf envs`` measures this env's speed, ``pgbaselines.tools.perf_highway`` profiles
+it).
 
 The ``TaskSpec`` is an abstraction of highway-env's geometry for the OC baseline (see the
 environment docstring, "RL info"); ``tests/envs/test_highway_nav.py`` checks that it agrees with
@@ -86,9 +86,8 @@ class HighwayNavEnv(gym.Env[np.ndarray, np.ndarray]):
 
     The rays are exact (``pgbaselines.envs.geometry``) against the obstacle boxes and the walls'
     inner faces; the pad does not block them. Not highway-env's ``LidarObservation`` /
-    ``KinematicObservation``: those go through pandas data frames, and highway-env's parking env
-    built on them steps ≈ 250 times/s here against ≈ 4,000–7,000 for this env
-    (``pgbaselines.tools.perf_highway``).
+    ``KinematicObservation``: those go through pandas data frames, which would dominate the cost
+    of a step (``pgbaselines perf envs`` measures the env's speed).
 
     Exposed state: x, y, θ, v — exactly the state of highway-env's kinematic ``Vehicle``. The
     steering angle is an input, not a state (δ acts instantaneously), and the turn rate

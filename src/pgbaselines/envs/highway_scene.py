@@ -39,8 +39,8 @@ POS_SLACK = 1.0  # [m] observation bounds beyond the walls (a crash stops the ca
 
 
 def highway() -> SimpleNamespace:
-    """highway-env's classes, imported on first use: importing highway-env costs about a second
-    (it imports pandas, pygame and all its envs), which ``import pgbaselines.envs`` should not pay."""
+    """highway-env's classes, imported on first use: importing highway-env imports pandas,
+    pygame and all its envs, which ``import pgbaselines.envs`` should not pay for."""
     from highway_env.road.lane import LineType, StraightLane
     from highway_env.road.road import Road, RoadNetwork
     from highway_env.utils import lmap
@@ -89,7 +89,7 @@ class HighwayNavConfig:
     ray_max_range: float = doc_field(20.0, "[m] half the yard's width (40 m)")
     goal_reward: float = doc_field(1000.0, "reward of reaching the goal pad (ends the episode)")
     collision_reward: float = doc_field(-400.0, "reward of a collision (ends the episode)")
-    timeout_penalty: float = doc_field(-400.0, "reward added on the timeout step (≤ 0); v1: −400 as CarNav-v1")
+    timeout_penalty: float = doc_field(-400.0, "reward added on the timeout step (≤ 0); −400 as on CarNav-v1")
     max_episode_steps: int = doc_field(150, "time limit [steps] = 30 s at 5 Hz")
 
     @property

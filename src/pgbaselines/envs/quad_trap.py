@@ -43,14 +43,14 @@ class QuadTrapConfig:
         (-2.0, 5.0, 0.75, 0.75), (1.0, 8.5, 0.75, 0.5), (3.75, 5.0, 1.5, 0.75), (0.0, 1.0, 0.25, 1.0),
     ), "[m] (centre x, centre z, half width, half height)")  # fmt: skip
     inflation: float = doc_field(0.55, "[m] collision margin around obstacles, walls, ground and ceiling")
-    # v1 (calibrated, see the class doc): under the gap left of the big obstacle, 0.1 m right of
+    # calibrated (see the class doc): under the gap left of the big obstacle, 0.1 m right of
     # the pillar's margin; the authors' (3.75, 2.0) ± 0.5 under the big obstacle lets no initial
     # policy reach the goal
     start_center: tuple[float, float] = doc_field((1.2, 2.0), "[m] centre of the start region (x, z)")
     start_half_extent: float = doc_field(0.3, "[m] start uniform in centre ± this per axis; at rest")
     goal_center: tuple[float, float] = doc_field((4.0, 9.0), "[m] centre of the goal disc (x, z)")
     goal_radius: float = doc_field(1.0, "[m] radius of the goal disc")
-    # [m] v1 (calibrated): the space under the big obstacle right of the start, from the floor
+    # [m] calibrated: the space under the big obstacle right of the start, from the floor
     # to 0.45 m under the obstacle's margin: x ∈ [2.25, 4.45], z ∈ [0.25, 3.25]
     trap_center: tuple[float, float] = doc_field((3.35, 1.75), "[m] centre of the trap region (x, z)")
     trap_half_extents: tuple[float, float] = doc_field((1.1, 1.5), "[m] its half width and half height")
@@ -60,12 +60,12 @@ class QuadTrapConfig:
     drag_v: float = doc_field(0.25, "C_D^v [kg/s]")
     drag_psi: float = doc_field(0.02255, "C_D^ψ [kg m²/s]")
     gravity: float = doc_field(9.81, "g [m/s²]")
-    # [N] per rotor at action −1 / +1. v1: the appendix's MPC range [5, 11] (calibrated among the
+    # [N] per rotor at action −1 / +1: the appendix's MPC range [5, 11] (calibrated among the
     # authors' three: env [7, 10], value iteration [7, 12]); the only one whose minimum (10 N in
     # all < m g = 12.26 N) lets the level robot fall. Hover m g / 2 = 6.13 N is action −0.62
     thrust_min: float = doc_field(5.0, "[N] rotor thrust at action −1")
     thrust_max: float = doc_field(11.0, "[N] rotor thrust at action +1")
-    # v1: the authors' env ends an episode when the pitch leaves ±1.4 rad (a turned-over
+    # the authors' env ends an episode when the pitch leaves ±1.4 rad (a turned-over
     # quadrotor); here that is a crash (collision outcome, ``collision_reward``). None = off
     turnover_angle: float | None = doc_field(1.4, "[rad] |pitch| beyond which the quadrotor crashes; None = off")
     start_pitch_spread: float = doc_field(0.1, "[rad] start pitch uniform in ±this (the authors' env: ±0.1)")
