@@ -39,10 +39,10 @@ def first_episodes(env: Any, act: Callable[[np.ndarray], np.ndarray],
 class EvaluationEnv:
     """The env copies of a trial's (or cell's) evaluations, built at the first and reseeded for each
     later one (copy j reset with ``seeds[j]``) instead of built anew: building a MuJoCo copy parses
-    its XML model, ≈ 0.1 CPU s a PointMaze copy, ¾ of an evaluation of 100 copies, and a 5-seed
-    PointMaze cell evaluates 31 times (``pgbaselines perf evaluation``). A reseeded copy plays the
-    episode a fresh one would (``tests/harness/test_evaluation.py``), so the numbers are
-    those of fresh copies."""
+    its XML model, which costs most of a PointMaze evaluation, and a 5-seed PointMaze cell
+    evaluates 31 times (``pgbaselines perf evaluation`` measures both routes). A reseeded copy
+    plays the episode a fresh one would (``tests/harness/test_evaluation.py``), so the numbers
+    are those of fresh copies."""
 
     def __init__(self, env_id: str, env_config: Any) -> None:
         self.env_id, self.env_config = env_id, env_config

@@ -17,7 +17,7 @@ Method (a parametric-free resampling estimate, seeded, so the report stays a fun
 
 Vectorised: a resample of an arm is a vector of counts over the pooled distinct values
 (bincount of resampled indices), and the U statistic of counts is a rank sum with mid-ranks, O(distinct values)
-per resample, so a whole ladder takes a fraction of a second even at 50 seeds per arm.
+per resample, so a whole ladder stays cheap even at 50 seeds per arm.
 """
 
 from __future__ import annotations

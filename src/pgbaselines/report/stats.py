@@ -13,8 +13,8 @@ a pure function of the run folder and the seed. Every call uses the same seed (c
 numbers), so an interval does not depend on which other intervals were computed before it.
 
 Speed: the bootstrap calls the statistic once per replicate (50,000 for publication).
-``scipy.stats.trim_mean`` and ``scipy.stats.mannwhitneyu`` cost ~0.5 ms per call in argument
-handling alone, so the *resampled* statistics use numpy equivalents (``iqm_columns``,
+``scipy.stats.trim_mean`` and ``scipy.stats.mannwhitneyu`` spend most of a call on argument
+handling, so the *resampled* statistics use numpy equivalents (``iqm_columns``,
 ``improvement_probability``) that reproduce rliable's values exactly (tested); the point
 estimates are rliable's own functions.
 """

@@ -5,10 +5,10 @@ network, same initial log σ, same observation normalisation) and samples its st
 for N episodes, one per env copy (seeds ``seed + j``). A task on which the initial policy never
 reaches the goal cannot be learned by any baseline that only reweights what exploration finds.
 A task with a batched core runs all N copies as one array; an env built copy by copy runs them
-``PROBE_CHUNK`` copies at a time, so that memory stays bounded (one PointMaze copy holds ≈ 12 MB:
-1,000 at once would need ≈ 12 GB). The chunk's copies are built once and reseeded for the next
-chunk (a reset with a seed starts an episode afresh: gymnasium's ``Env.reset`` contract), since
-building a MuJoCo copy costs far more than its 300-step episode.
+``PROBE_CHUNK`` copies at a time, so that memory stays bounded (each PointMaze copy holds its own
+MuJoCo model and data: 1,000 at once may not fit in memory). The chunk's copies are built once
+and reseeded for the next chunk (a reset with a seed starts an episode afresh: gymnasium's
+``Env.reset`` contract), since building a MuJoCo copy costs far more than its 300-step episode.
 
 On an env that counts wall contacts without ending the episode (PointMaze, ``envs/outcomes.py``)
 the probe also gives ``wall_contact``, the fraction of episodes that touched a wall on at least

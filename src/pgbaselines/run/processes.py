@@ -7,7 +7,7 @@ traceback on stderr, a half-written trial folder). Workers are therefore started
 blocked (``workers_ignore_sigint``): the signal mask is inherited across ``fork`` and kept
 across ``exec``, so a worker never receives it. A Ctrl-C that reaches the main process while
 it starts them is held back and delivered when the block ends; with SIGINT *ignored* there
-instead, a Ctrl-C landing while the next unit was submitted was lost and the run went on.
+instead, a Ctrl-C landing while the next unit is submitted would be lost and the run go on.
 The main process turns SIGTERM into the same ``KeyboardInterrupt`` (``sigterm_interrupts``),
 terminates its workers and removes the folders of the units they were running, which a
 resume redoes from scratch.

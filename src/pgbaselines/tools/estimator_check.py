@@ -245,7 +245,7 @@ def markdown_report(rows: Sequence[dict[str, Any]], batches: int, batch_size: in
 
 MAX_BATCHES = 1_000_000  # batches (and samples per batch) of the check; all are held in memory at once
 # The verdict's z uses each coordinate's spread over the batches: from fewer, its heavy tails
-# flag unbiased estimators as biased (at 2 batches every variant, plain GAE included, was).
+# flag unbiased estimators as biased (at 2 batches every variant, plain GAE included, is flagged).
 MIN_VERDICT_BATCHES = 30
 
 

@@ -1,6 +1,6 @@
 """``pgbaselines perf engine``: the vectorised engine against stock-SB3 trials, at the paper settings.
 
-For each baseline, one sb3-engine trial (``BaselinePPO``, what one process of today's grid runs)
+For each baseline, one sb3-engine trial (``BaselinePPO``, what one process of an sb3 grid runs)
 and one vectorised cell per K are measured, each in its own spawned process on one torch thread
 (so each row's peak memory is its own), one after the other:
 

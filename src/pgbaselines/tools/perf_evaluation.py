@@ -1,4 +1,4 @@
-"""Evaluation cost: the copies of every evaluation built anew (the suite before ``EvaluationEnv``)
+"""Evaluation cost: the copies of every evaluation built anew (the route without ``EvaluationEnv``)
 against one ``EvaluationEnv`` reseeded for each, side by side in this process.
 
 ``evaluation_perf_rows`` is wired to ``pgbaselines perf evaluation``. Each row plays the same

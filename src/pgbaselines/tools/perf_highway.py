@@ -5,7 +5,7 @@ auto-resets, as in training, with the row keys of ``perf_envs.env_perf_table``:
 
 - ``single``: one ``make_env`` env (gymnasium wrappers included), CPU time of this process;
 - ``subproc`` ×2: SB3 ``SubprocVecEnv`` of 2 Monitor-wrapped envs, wall-clock time (the work is in
-  the child processes, so another job on the 2 cores counts against this row);
+  the child processes, so another job on the machine's cores counts against this row);
 - ``dummy`` ×64: SB3 ``DummyVecEnv`` of 64 Monitor-wrapped envs (what ``make_vec`` returns), CPU
   time, the reference of the ``speedup_vs_dummy64`` column as in the numpy envs' rows;
 - ``parking-v0`` ``single``: highway-env's own parking env (built-in observation and reward,
