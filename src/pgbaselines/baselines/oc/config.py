@@ -144,8 +144,8 @@ class DatasetConfig:
     # uniform states of the goal/collision/trap regions (collision zones include the env's margin)
     # labelled V = r(x), so that V_oc knows the obstacles (paper Fig. 4). Fitted with weight
     # ``terminal_weight`` and, with ``terminal_head``, V_oc = r(x) there exactly; a plain MLP fitted on
-    # them with full weight smears the −400 jump over the start region (QuadTrap-v1, 1500 samples:
-    # start-error ratio 1.64 > 0.5)
+    # them with full weight smears the −400 jump over the start region (the "plain" candidates of
+    # reports/voc-acceptance/QuadTrap-v1.md fail the start-error figure)
     terminal_samples: int = doc_field(1000, "extra terminal-region states labelled V = r(x)")
     wide_share: float = doc_field(
         0.5, "share of the starts drawn over the physical state box (module doc of dataset.py)")
@@ -193,8 +193,8 @@ class FitConfig:
     val_fraction: float = doc_field(0.15, "split by trajectory, so validation states are unseen starts")
     # loss weight of a terminal-region sample relative to a trajectory state; with terminal_head the
     # network's value there is replaced by r(x) anyway, so the weight only shapes the network next
-    # to the regions (QuadTrap-v1: weight 0.1 already pulls V_oc at the start, 0.1 m from the
-    # pillar's margin, from the labels' 795 to 621; start-error ratio 2.95)
+    # to the regions; even a small weight pulls V_oc at QuadTrap-v1's start, 0.1 m from the
+    # pillar's margin, below its label (reports/voc-acceptance/QuadTrap-v1.md, "head tw0.1")
     terminal_weight: float = doc_field(0.0, "loss weight of a terminal-region sample (a trajectory state: 1)")
     # loss weight of the states of a failed solve's crash rollout (``failed_labels``): lower bounds
     # of the value (a control sequence that crashes, not the optimum), so they conflict with the
