@@ -1,14 +1,16 @@
-"""The layout rules of the package, checked on the source: imports flow core → envs → baselines →
-benchmark only (core imports none of them, envs import neither baselines nor the suite, baselines
-never import the suite), no import circle between modules (counting imports inside functions and
-under TYPE_CHECKING), the suite imports no specific baseline's module, and no module imports another
-module's private (``_``-prefixed) name. A function's branching is capped by ruff's mccabe rule
-(C901 in pyproject.toml), not a module's length; a module past ``SOFT_MODULE_LINES`` is named in a
-warning (one job per module is the rule; length is only a hint of two)."""
+"""The layout rules of the package, checked on the source: imports flow core → {nn, envs} →
+baselines → benchmark only (core imports none of them; nn and envs import only core, not each
+other; baselines never import the suite; nn's third-party imports are torch and numpy alone), no
+import circle between modules (counting imports inside functions and under TYPE_CHECKING), the
+suite imports no specific baseline's module, and no module imports another module's private
+(``_``-prefixed) name. A function's branching is capped by ruff's mccabe rule (C901 in
+pyproject.toml), not a module's length; a module past ``SOFT_MODULE_LINES`` is named in a warning
+(one job per module is the rule; length is only a hint of two)."""
 
 from __future__ import annotations
 
 import ast
+import sys
 import warnings
 from pathlib import Path
 
@@ -36,6 +38,8 @@ SOFT_MODULE_LINES = 600
 def _layer(module: str) -> str:
     if module.startswith("pgbaselines.core"):
         return "core"
+    if module.startswith("pgbaselines.nn"):
+        return "nn"
     if module.startswith("pgbaselines.envs"):
         return "envs"
     if module.startswith("pgbaselines.baselines"):
@@ -75,10 +79,33 @@ GRAPH = {m: _imports(m, p) for m, p in MODULES.items()}
 
 
 def test_imports_flow_envs_to_baselines_to_benchmark():
-    allowed = {"core": {"core"}, "envs": {"core", "envs"}, "baselines": {"core", "envs", "baselines"},
-               "benchmark": {"core", "envs", "baselines", "benchmark"}}
+    allowed = {"core": {"core"}, "nn": {"core", "nn"}, "envs": {"core", "envs"},
+               "baselines": {"core", "nn", "envs", "baselines"},
+               "benchmark": {"core", "nn", "envs", "baselines", "benchmark"}}
     wrong = [(m, d) for m, deps in GRAPH.items() for d in deps if _layer(d) not in allowed[_layer(m)]]
     assert not wrong, wrong
+
+
+NN_THIRD_PARTY = {"torch", "numpy"}
+
+
+def _third_party(path: Path) -> set[str]:
+    """The top-level packages outside the standard library and ``pgbaselines`` that a module imports."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            found |= {a.name.partition(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            found.add(node.module.partition(".")[0])
+    return found - set(sys.stdlib_module_names) - {"__future__", "pgbaselines"}
+
+
+def test_the_stacked_network_toolkit_needs_torch_and_numpy_only():
+    """``pgbaselines.nn`` sits below the baselines and the engine alike: no SB3, gymnasium or
+    harness, so that both can share it."""
+    wrong = {m: sorted(_third_party(p) - NN_THIRD_PARTY) for m, p in MODULES.items() if _layer(m) == "nn"}
+    assert any(_layer(m) == "nn" for m in MODULES)
+    assert not any(wrong.values()), wrong
 
 
 def test_the_suite_imports_no_specific_baseline():

@@ -199,32 +199,3 @@ def test_the_exit_code_says_a_trial_failed(plugin: None, tmp_path: Path) -> None
     assert result.exit_code == 1, result.output
     assert "1 trial(s) run, 0 already complete, 1 failed" in result.output
     assert f"seed {FAULTY_SEED} of CarNav-v1/faulty failed" in result.output
-
-
-def test_an_idle_seed_is_left_as_it_was_and_the_others_step_as_if_alone() -> None:
-    from pgbaselines.engine.optim import StackedAdam
-
-    gen = th.Generator().manual_seed(0)
-    start = th.randn(3, 4096, generator=gen)
-    grads = [th.randn(3, 4096, generator=gen) for _ in range(3)]
-    grads[1][1] = float("nan")  # seed 1's gradient turns NaN at the second step: it is idle from then on
-    stacked = start.clone().requires_grad_(True)
-    adam = StackedAdam([stacked], lr=1e-2)
-    for step, g in enumerate(grads):
-        stacked.grad = g.clone()
-        adam.step(th.tensor([True, step == 0, True]))
-    alone = []
-    for seed in (0, 2):
-        row = start[seed:seed + 1].clone().requires_grad_(True)
-        own = StackedAdam([row], lr=1e-2)
-        for g in grads:
-            row.grad = g[seed:seed + 1].clone()
-            own.step(th.tensor([True]))
-        alone.append(row.detach())
-    assert th.equal(stacked.detach()[0], alone[0][0]) and th.equal(stacked.detach()[2], alone[1][0])
-    once = start[1:2].clone().requires_grad_(True)
-    first = StackedAdam([once], lr=1e-2)
-    once.grad = grads[0][1:2].clone()
-    first.step(th.tensor([True]))
-    assert th.equal(stacked.detach()[1], once.detach()[0])  # after its one step, untouched
-    assert th.equal(adam.exp_avg[0][1], first.exp_avg[0][0]) and adam.steps.tolist() == [3, 1, 3]

@@ -1,8 +1,9 @@
 """Q-Prop of K seeds at once (``QPropBaseline.seed_group``, the vectorised engine's form): every
-seed's Q_w, Q′ and Adam stacked (``_stacked``), one TD step and one frozen analytic term per call
-for all seeds. Each seed keeps its own replay buffer (fed per seed by its callback) and its own
-sampling generator, so it draws exactly the transitions the per-seed form draws; seed by seed it
-computes what ``qprop.QPropBaseline`` computes (see ``qprop``'s docstring), in batched matmuls.
+seed's Q_w, Q′ and Adam stacked (``_stacked``, ``pgbaselines.nn``), one TD step and one frozen
+analytic term per call for all seeds. Each seed keeps its own replay buffer (fed per seed by its
+callback) and its own sampling generator, so it draws exactly the transitions the per-seed form
+draws; seed by seed it computes what ``qprop.QPropBaseline`` computes (see ``qprop``'s
+docstring), in batched matmuls.
 """
 
 from __future__ import annotations
@@ -14,8 +15,9 @@ import torch as th
 
 from pgbaselines.baselines._action_dependent import ActionDependentSeedGroup, harness_scales, stacked_rollout
 from pgbaselines.baselines._nets import control_variate_stats
-from pgbaselines.baselines._stacked import StackedAdam, StackedStateActionMLP
+from pgbaselines.baselines._stacked import StackedStateActionMLP
 from pgbaselines.baselines.batch import Rollout, SeedPolicies, StackedMinibatch
+from pgbaselines.nn.optim import StackedAdam
 
 
 class QPropSeedGroup(ActionDependentSeedGroup):
@@ -30,7 +32,7 @@ class QPropSeedGroup(ActionDependentSeedGroup):
         self.q = StackedStateActionMLP([c.q for c in critics], self.device)
         self.q_target = StackedStateActionMLP([c.q_target for c in critics], self.device)
         self.q_target.flat.requires_grad_(False)
-        self.adam = StackedAdam(self.q, [c.optimizer for c in critics])
+        self.adam = StackedAdam.resuming([self.q.flat], [c.optimizer for c in critics])
         self.low = critics[0].boxed.low.to(self.device)
         self.high = critics[0].boxed.high.to(self.device)
         self.gamma = critics[0].gamma
@@ -59,7 +61,8 @@ class QPropSeedGroup(ActionDependentSeedGroup):
                 y = scale * data["rewards"][:, sl] + gamma * (1.0 - data["dones"][:, sl]) * target
             actions = th.clamp(data["actions"][:, sl], self.low, self.high)  # Q(s, clip(a)), as ``_boxed``
             loss, grad = self.q.mse_gradient(data["obs"][:, sl], actions, y)  # the TD loss's gradient by hand
-            self.adam.step_with_gradient(grad)
+            self.q.flat.grad = grad
+            self.adam.step()
             self.q_target.soft_update_from(self.q, tau)
             losses[step] = loss.detach()
         # each seed's mean over its own contiguous column: a reduction across the seed axis would
@@ -97,4 +100,4 @@ class QPropSeedGroup(ActionDependentSeedGroup):
         for i, b in enumerate(self.baselines):
             self.q.write_to(i, b.critic.q)
             self.q_target.write_to(i, b.critic.q_target)
-            self.adam.write_to(i, b.critic.optimizer)
+            self.adam.write_seed_state(i, b.critic.optimizer)

@@ -1,7 +1,8 @@
 """The Stein control variate of K seeds at once (``SteinBaseline.seed_group``, the vectorised
-engine's form): every seed's φ stacked (``_stacked``), one fitting step and one frozen φ term per
-call for all seeds. Seed by seed it computes what ``stein.SteinBaseline`` computes (the same
-equations, batch units, toggles and loss forms; see ``stein``'s docstring), in batched matmuls.
+engine's form): every seed's φ and its Adam stacked (``_stacked``, ``pgbaselines.nn``), one
+fitting step and one frozen φ term per call for all seeds. Seed by seed it computes what
+``stein.SteinBaseline`` computes (the same equations, batch units, toggles and loss forms; see
+``stein``'s docstring), in batched matmuls.
 """
 
 from __future__ import annotations
@@ -14,8 +15,9 @@ import torch as th
 
 from pgbaselines.baselines._action_dependent import ActionDependentSeedGroup, harness_scales, stacked_rollout
 from pgbaselines.baselines._nets import control_variate_stats, gaussian_kl, target_std
-from pgbaselines.baselines._stacked import StackedAdam, StackedStateActionMLP
+from pgbaselines.baselines._stacked import StackedStateActionMLP
 from pgbaselines.baselines.batch import Rollout, SeedPolicies, StackedMinibatch
+from pgbaselines.nn.optim import StackedAdam
 
 
 @dataclass
@@ -45,7 +47,7 @@ class SteinSeedGroup(ActionDependentSeedGroup):
         super().__init__(baselines, policies)
         self.sample_gradients = sample_gradients
         self.phi = StackedStateActionMLP([b.cv.phi for b in self.baselines], self.device)
-        self.adam = StackedAdam(self.phi, [b.cv.optimizer for b in self.baselines])
+        self.adam = StackedAdam.resuming([self.phi.flat], [b.cv.optimizer for b in self.baselines])
         # each seed's stored s of φ's last fit (``stein.SteinControlVariate.scale``)
         self.scale = th.tensor([b.cv.scale for b in self.baselines], dtype=th.float32, device=self.device)
         self._batch: StackedSteinBatch | None = None
@@ -93,7 +95,9 @@ class SteinSeedGroup(ActionDependentSeedGroup):
             # autograd, not ``mse_gradient``: on the full batch (K × 1024 samples) the fit is the
             # matmuls' own work, and the hand-written backward measured twice autograd's CPU time
             losses = self._objective(b)
-            self.adam.step(losses.sum())
+            self.adam.zero_grad()
+            losses.sum().backward()
+            self.adam.step()
             if step == 0:
                 before = losses.detach().clone()
         after = self._objective(b, create_graph=False).detach()
@@ -147,5 +151,5 @@ class SteinSeedGroup(ActionDependentSeedGroup):
     def sync(self) -> None:
         for i, b in enumerate(self.baselines):
             self.phi.write_to(i, b.cv.phi)
-            self.adam.write_to(i, b.cv.optimizer)
+            self.adam.write_seed_state(i, b.cv.optimizer)
             b.cv.scale = float(self.scale[i])

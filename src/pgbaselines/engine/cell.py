@@ -33,7 +33,6 @@ from pgbaselines.baselines import Baseline, Rollout, SeedPolicies, compute_gae
 from pgbaselines.baselines.base import checked_advantages, checked_diagnostics
 from pgbaselines.engine.evaluate import evaluate_stacked
 from pgbaselines.engine.faults import GroupFault, SeedFaults
-from pgbaselines.engine.optim import StackedAdam
 from pgbaselines.engine.rollout import RolloutCollector, RolloutSettings, SeedCallbacks, StackedRollout
 from pgbaselines.engine.stacked import StackedActorCritic
 from pgbaselines.engine.update import UpdateBatch, UpdateSettings, ppo_update
@@ -47,6 +46,7 @@ from pgbaselines.harness.metrics import (
     value_return_gaps,
 )
 from pgbaselines.harness.ppo import RENAMED, BaselinePPO
+from pgbaselines.nn.optim import StackedAdam
 
 if TYPE_CHECKING:
     from pgbaselines.run.trial_config import PPOConfig
@@ -249,7 +249,7 @@ class CellTrainer:
         clock = self._lap("update", clock)
         if not self.batched:
             self.sync_policies()
-        std = self.net.params["log_std"].detach().exp().mean(dim=1).cpu().numpy()
+        std = self.net.named_views()["log_std"].detach().exp().mean(dim=1).cpu().numpy()
         seconds = time.perf_counter() - started
         if self.group is not None:
             after = _group_call("fit_after_update", self.group.fit_after_update, rollouts)

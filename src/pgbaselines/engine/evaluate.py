@@ -25,7 +25,7 @@ def evaluate_stacked(net: StackedActorCritic, env: EvaluationEnv, action_space: 
     k = len(eval_seeds)
     seeds = [s + j for s in eval_seeds for j in range(episodes)]
     low, high = action_space.low, action_space.high
-    std = np.exp(net.params["log_std"].detach().cpu().numpy()[:, None, :])
+    std = np.exp(net.named_views()["log_std"].detach().cpu().numpy()[:, None, :])
 
     def act(obs: np.ndarray) -> np.ndarray:
         actions = net.mean_np(np.asarray(obs, dtype=np.float32).reshape(k, episodes, -1))

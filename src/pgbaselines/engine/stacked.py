@@ -2,10 +2,11 @@
 
 Every parameter keeps the name and layout of SB3's ``ActorCriticPolicy.named_parameters()``
 (``mlp_extractor.policy_net.0.weight`` … ``log_std``), stacked to (K, *shape), so a seed's
-weights move to and from its SB3 policy by name (``load_from`` / ``write_to``). Two forwards:
+weights move to and from its SB3 policy by position (``write_to``); all of them are views into one
+(K, P) leaf (``pgbaselines.nn.stacked.FlatParameters``). Two forwards:
 
-- ``forward`` (torch, differentiable): batched matmuls ``baddbmm`` over the seed axis, used by
-  the PPO update; inputs (K, B, obs_dim);
+- ``forward`` (torch, differentiable): batched matmuls over the seed axis
+  (``pgbaselines.nn.stacked.stacked_linear``), used by the PPO update; inputs (K, B, obs_dim);
 - ``act`` / ``values_np`` (numpy, float32): the rollout's per-step forward, cheaper than torch's
   dispatch at batch sizes of a few rows (one ``matmul`` over the stack per layer).
 
@@ -23,9 +24,9 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.running_mean_std import RunningMeanStd
-from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from pgbaselines.harness.obs_norm import NormalizedObservations
+from pgbaselines.nn.stacked import FlatParameters, stacked_linear
 
 _LAYER = re.compile(r"^mlp_extractor\.(policy_net|value_net)\.(\d+)\.weight$")
 LOG_SQRT_2PI = math.log(math.sqrt(2.0 * math.pi))  # torch Normal.log_prob's constant
@@ -63,36 +64,27 @@ def _linear_layers(names: Sequence[str], branch: str) -> list[str]:
     return [prefix for _, prefix in found]
 
 
-class StackedActorCritic:
+class StackedActorCritic(FlatParameters):
     """K copies of one SB3 ``ActorCriticPolicy`` (MLP extractor, Gaussian head, state-independent
-    log-std), trained together. ``params`` maps SB3's parameter names to (K, *shape) leaf tensors."""
+    log-std), trained together: ``flat`` and its views (``FlatParameters``) under SB3's parameter
+    names (``named_views``), and each seed's observation statistics."""
 
     def __init__(self, policies: Sequence[Any], activation: str, device: th.device | str = "cpu") -> None:
-        if not policies:
-            raise ValueError("a stacked actor-critic needs at least one policy")
-        self.k = len(policies)
-        self.device = th.device(device)
-        names = [n for n, _ in policies[0].named_parameters()]
-        self.names = names
-        # one (K, P) leaf holds every parameter of every seed (Adam and the norm clip then touch
-        # one tensor); ``params`` are views into it, made afresh for each forward
-        shapes = {n: tuple(p.shape) for n, p in policies[0].named_parameters()}
-        self._layout: dict[str, tuple[int, int, tuple[int, ...]]] = {}
-        offset = 0
-        for name in names:
-            size = math.prod(shapes[name])
-            self._layout[name] = (offset, offset + size, shapes[name])
-            offset += size
-        rows = [parameters_to_vector(policy.parameters()).detach().cpu() for policy in policies]
-        self.flat = th.stack(rows).to(self.device).requires_grad_(True)
-        self.pi_layers = _linear_layers(names, "policy_net")
-        self.vf_layers = _linear_layers(names, "value_net")
+        super().__init__(policies, device)
+        self.pi_layers = _linear_layers(self.names, "policy_net")
+        self.vf_layers = _linear_layers(self.names, "value_net")
         self.activation = {"tanh": (fast_tanh, np.tanh), "relu": (th.relu, lambda x: np.maximum(x, 0))}[activation]
+        self._observation_statistics(policies)
+        self.refresh_numpy()
+
+    def _observation_statistics(self, policies: Sequence[Any]) -> None:
+        """Each seed's running mean, variance and count of its ``NormalizedObservations`` (the
+        identity statistics if the policies do not normalise), and the clip and epsilon they share."""
         norm = [m for m in policies[0].modules() if isinstance(m, NormalizedObservations)]
         self.normalize = bool(norm)
         self.obs_clip = float(norm[0].clip) if norm else 0.0
         self.obs_eps = float(norm[0].epsilon) if norm else 0.0
-        obs_dim = self._layout[f"{self.pi_layers[0]}.weight"][2][-1]
+        obs_dim = self.shapes[self.names.index(f"{self.pi_layers[0]}.weight")][-1]
         self.obs_mean = np.zeros((self.k, obs_dim))
         self.obs_var = np.ones((self.k, obs_dim))
         self.obs_count = np.full(self.k, 1e-4)
@@ -102,24 +94,13 @@ class StackedActorCritic:
                 self.obs_mean[i] = extractor.mean.numpy()
                 self.obs_var[i] = extractor.var.numpy()
                 self.obs_count[i] = float(extractor.count)
-        self.refresh_numpy()
 
     # ---- the parameters ------------------------------------------------------------------------
-    @property
-    def params(self) -> dict[str, th.Tensor]:
-        """SB3's parameter names → (K, *shape) views of ``flat`` (differentiable)."""
-        # one split (its backward is one concatenation), not a slice per parameter
-        sizes = [b - a for a, b, _ in self._layout.values()]
-        chunks = th.split(self.flat, sizes, dim=1)
-        return {name: chunk.view(self.k, *shape)
-                for (name, (_, _, shape)), chunk in zip(self._layout.items(), chunks, strict=True)}
-
     def actor_mask(self) -> th.Tensor:
         """(P,) bool: the columns of ``flat`` that the actor loss reaches."""
         mask = th.zeros(self.flat.shape[1], dtype=th.bool)
         for name in self.actor_names:
-            a, b, _ = self._layout[name]
-            mask[a:b] = True
+            mask[self.columns[name]] = True
         return mask
 
     @property
@@ -131,10 +112,7 @@ class StackedActorCritic:
 
     def write_to(self, seed_index: int, policy: Any) -> None:
         """Copy seed ``seed_index``'s weights and observation statistics into an SB3 policy."""
-        # ``flat``'s row is laid out in the order of ``policy.parameters()``; a copy, so the
-        # policy does not follow the stacked weights through later updates
-        row = self.flat[seed_index].detach().clone()
-        vector_to_parameters(row.to(next(policy.parameters()).device), policy.parameters())
+        self.write_row(seed_index, policy)
         for module in policy.modules():
             if isinstance(module, NormalizedObservations):
                 module.mean.copy_(th.as_tensor(self.obs_mean[seed_index]))
@@ -181,12 +159,7 @@ class StackedActorCritic:
 
     @staticmethod
     def _linear(params: dict[str, th.Tensor], x: th.Tensor, prefix: str) -> th.Tensor:
-        w, b = params[f"{prefix}.weight"], params[f"{prefix}.bias"]
-        if w.shape[1] == 1:
-            # one output (the value head): CPU bmm picks a kernel by the batch count for a
-            # one-column product, so seed k's value would depend on K; a product-and-sum does not
-            return (x * w).sum(dim=-1, keepdim=True) + b.unsqueeze(1)
-        return th.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+        return stacked_linear(x, params[f"{prefix}.weight"], params[f"{prefix}.bias"])
 
     def forward(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """(mean actions (K, B, act_dim), values (K, B), log-std (K, act_dim)) for obs (K, B, obs_dim)."""
@@ -196,12 +169,12 @@ class StackedActorCritic:
         """The Gaussian head alone, (mean actions (K, B, act_dim), log-std (K, act_dim)), for
         already normalised observations: ``forward_features`` without the critic branch (the
         same operations on the policy branch, so the same numbers)."""
-        params = self.params
+        params = self.named_views()
         return self._linear(params, self._mlp(params, features, self.pi_layers), "action_net"), params["log_std"]
 
     def forward_features(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """``forward`` from already normalised observations (``features``)."""
-        params = self.params
+        params = self.named_views()
         mean = self._linear(params, self._mlp(params, features, self.pi_layers), "action_net")
         values = self._linear(params, self._mlp(params, features, self.vf_layers), "value_net").squeeze(-1)
         return mean, values, params["log_std"]
@@ -210,7 +183,8 @@ class StackedActorCritic:
     def refresh_numpy(self) -> None:
         """Take float32 numpy copies of the weights (transposed for ``x @ W``); call after an update."""
         flat = self.flat.detach().cpu().numpy().copy()
-        self._np = {name: flat[:, a:b].reshape(self.k, *shape) for name, (a, b, shape) in self._layout.items()}
+        self._np = {name: flat[:, self.columns[name]].reshape(self.k, *shape)
+                    for name, shape in zip(self.names, self.shapes, strict=True)}
         self._np_t = {name: np.ascontiguousarray(a.transpose(0, 2, 1)) for name, a in self._np.items() if a.ndim == 3}
         self._norm_np = None
 

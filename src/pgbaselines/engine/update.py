@@ -29,8 +29,8 @@ from stable_baselines3.common.distributions import DiagGaussianDistribution
 
 from pgbaselines.baselines import Minibatch, StackedMinibatch
 from pgbaselines.engine.faults import SeedFaults
-from pgbaselines.engine.optim import StackedAdam, clip_grad_norm_per_seed
 from pgbaselines.engine.stacked import LOG_SQRT_2PI, StackedActorCritic
+from pgbaselines.nn.optim import StackedAdam, clip_grad_norm_per_seed
 
 if TYPE_CHECKING:
     from pgbaselines.run.trial_config import PPOConfig
