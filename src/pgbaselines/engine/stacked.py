@@ -34,9 +34,8 @@ LOG_SQRT_2PI = math.log(math.sqrt(2.0 * math.pi))  # torch Normal.log_prob's con
 
 class _NumpyTanh(th.autograd.Function):
     """tanh through NumPy's vectorised kernel, backward 1 − tanh² (``tanh_backward``, torch's own
-    formula). On the reference machine's torch 2.13 CPU build ``torch.tanh`` of a (30, 64, 64)
-    float32 tensor takes ≈ 1.25 ms against ≈ 0.06–0.12 ms for ``np.tanh`` (max difference 6e-8),
-    and the update of 30 seeds calls it 640 times per iteration (``pgbaselines perf engine``)."""
+    formula): torch's CPU tanh of the update's (K, batch, 64) activations is several times slower
+    than NumPy's (max difference 6e-8); ``pgbaselines perf engine`` measures what it saves."""
 
     @staticmethod
     def forward(ctx: Any, x: th.Tensor) -> th.Tensor:
