@@ -64,7 +64,7 @@ def write_frame(frame: pd.DataFrame, path: Path, float_format: str | None = None
         atomic_write_text(path, buffer.getvalue())
 
 
-def _has_trap(run: RunData, env: str, trials: pd.DataFrame) -> bool:
+def has_trap(env: str, trials: pd.DataFrame) -> bool:
     """Whether the env has a trap region: from its TaskSpec when the env package knows it, else
     from the data (a trap rate > 0 anywhere)."""
     spec = task_spec_of(env)
@@ -95,7 +95,7 @@ def draw_figures(
         out.append(_safe(lambda env=env: learning_curves(run, env, fig_dir, colors, returns.get(env)), "curves", env,
                          "Learning curves"))
         out.append(_safe(
-            lambda env=env: outcome_bars(cells, env, fig_dir, colors, _has_trap(run, env, trials), points.get(env)),
+            lambda env=env: outcome_bars(cells, env, fig_dir, colors, has_trap(env, trials), points.get(env)),
             "outcomes", env, "Final outcome rates"))
         out.append(_safe(lambda env=env: advantage_percentile_figure(run, env, fig_dir, colors), "advantage", env,
                          "Advantage spread"))

@@ -73,7 +73,7 @@ def _fmt_est(e: Estimate, rate: bool) -> str:
     return f"{_fmt(e.value, rate)} [{_fmt(e.low, rate)}, {_fmt(e.high, rate)}]"
 
 
-def _label(claim: Claim) -> str:
+def quantity_label(claim: Claim) -> str:
     text = " + ".join(claim.metric) + "".join(f" − {m}" for m in claim.minus)
     if claim.of != "series":
         return text
@@ -167,12 +167,12 @@ def claim_values_by_seed(run: RunData, trials: pd.DataFrame, claim: Claim, basel
     if len(finite) < len(values):
         note = "; ".join(filter(None, [note, f"{len(values) - len(finite)} seed(s) without a value left out"]))
     if not len(finite):
-        raise NotRecorded(f"no {baseline} seed has a value of {_label(claim)}")
+        raise NotRecorded(f"no {baseline} seed has a value of {quantity_label(claim)}")
     return finite, note
 
 
 # ---- verdicts ------------------------------------------------------------------------------------
-def _paper_text(claim: Claim) -> str:
+def paper_text(claim: Claim) -> str:
     rate = claim.is_rate
     if claim.kind == "value":
         tol = f" ± {_fmt(claim.tolerance, rate)}" if claim.tolerance else ""
@@ -202,7 +202,7 @@ def _single(claim: Claim, values: np.ndarray, note: str, reps: int, seed: int) -
     if claim.kind == "value":
         lo, hi = v - claim.tolerance, v + claim.tolerance
         half = (est.high - est.low) / 2
-        target = f"the paper's {_paper_text(claim)}"
+        target = f"the paper's {paper_text(claim)}"
         need = n if half <= claim.max_half_width else math.ceil(n * (half / claim.max_half_width) ** 2)
         decide = f"{need} ✓" if need <= n else str(need)
         if est.high < lo or est.low > hi:
@@ -246,19 +246,19 @@ def _relation(claim: Claim, values: dict[str, np.ndarray], reps: int, seed: int)
 def check_claim(run: RunData, trials: pd.DataFrame, claim: Claim, reps: int = PUBLICATION_REPS,
                 seed: int = 0) -> ClaimCheck:
     base = {"id": claim.id, "env": claim.env, "claim": claim.text, "source": claim.source,
-            "paper": _paper_text(claim)}
+            "paper": paper_text(claim)}
     arms = (claim.baseline, *claim.than)
     try:
         found = {b: claim_values(run, trials, claim, b) for b in arms}
     except NotRecorded as missing:
         return ClaimCheck(**base, ours="not recorded", verdict="inconclusive",
-                          sentence=f"Inconclusive, not recorded: {missing} ({_label(claim)}).")
+                          sentence=f"Inconclusive, not recorded: {missing} ({quantity_label(claim)}).")
     values = {b: v for b, (v, _) in found.items()}
     n = ", ".join(f"{len(v)}" for v in values.values())
     if claim.is_relation:
         ours, verdict, sentence, decide = _relation(claim, values, reps, seed)
         notes = "; ".join(dict.fromkeys(note for _, note in found.values() if note))
-        ours += f" ({_label(claim)}{'; ' + notes if notes else ''})"
+        ours += f" ({quantity_label(claim)}{'; ' + notes if notes else ''})"
     else:
         (v, note), = found.values()
         ours, verdict, sentence, decide = _single(claim, v, note, reps, seed)

@@ -73,7 +73,7 @@ class Side:
         return bool(self.revisions)
 
 
-def _read_csv(path: Path, what: str, **kwargs: Any) -> pd.DataFrame:
+def read_csv(path: Path, what: str, **kwargs: Any) -> pd.DataFrame:
     """A CSV of a report folder within the size limits of ``core.limits``, or one ``ConfigError``
     line naming the file (a report folder is hand-copied input like any other)."""
     try:
@@ -145,7 +145,7 @@ def _report_side(folder: Path, label: str) -> Side:
     trials_path = folder / "trials.csv"
     if not trials_path.is_file():
         raise ConfigError(f"{folder}: neither a run folder (experiment.toml) nor a report folder (trials.csv)")
-    trials = _read_csv(trials_path, "CSV")
+    trials = read_csv(trials_path, "CSV")
     missing = [c for c in _TRIAL_COLUMNS if c not in trials.columns]
     if missing:
         raise ConfigError(f"{trials_path}: lacks column(s) {', '.join(missing)}; a report's trials.csv has them")
@@ -156,9 +156,9 @@ def _report_side(folder: Path, label: str) -> Side:
         trials[column] = trials[column].astype(str)
     curves = None
     if (folder / CELL_CURVES_FILE).exists():
-        curves = _checked_curves(_read_csv(folder / CELL_CURVES_FILE, "gzip CSV"), folder / CELL_CURVES_FILE)
+        curves = _checked_curves(read_csv(folder / CELL_CURVES_FILE, "gzip CSV"), folder / CELL_CURVES_FILE)
     elif (folder / "curves.csv.gz").is_file():  # an older report: every trial's series
-        wide = _read_csv(folder / "curves.csv.gz", "gzip CSV",
+        wide = read_csv(folder / "curves.csv.gz", "gzip CSV",
                          usecols=lambda c: c in {"env", "baseline", "seed", "iteration", "timesteps", *CURVES})
         lacking = [c for c in ("env", "baseline", "seed", *CURVES) if c not in wide]
         if lacking:
@@ -173,7 +173,7 @@ def read_side(folder: Path, label: str) -> Side:
     return _run_side(folder, label) if (folder / "experiment.toml").is_file() else _report_side(folder, label)
 
 
-def _bootstrap_difference(a: np.ndarray, b: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
+def bootstrap_difference(a: np.ndarray, b: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
     """95 % percentile interval of mean(b*) − mean(a*) over independent resamples of each side."""
     ia = rng.integers(0, len(a), size=(BOOTSTRAP_REPS, len(a)))
     ib = rng.integers(0, len(b), size=(BOOTSTRAP_REPS, len(b)))
@@ -221,7 +221,7 @@ def compare_rows(ref: Side, other: Side) -> list[dict[str, Any]]:
             if len(xa) < 2 or len(xb) < 2:
                 continue
             rng = np.random.default_rng(SEED)  # common random numbers: a row does not depend on the others
-            low, high = _bootstrap_difference(xa, xb, rng)
+            low, high = bootstrap_difference(xa, xb, rng)
             poi = probability_of_improvement(xb, xa, reps=BOOTSTRAP_REPS, seed=SEED)
             with warnings.catch_warnings():  # identical sides (a rerun of the same trials): p is NaN, said so
                 warnings.simplefilter("ignore", RuntimeWarning)
@@ -288,12 +288,8 @@ def write_comparison(folders: list[Path], out: Path, labels: list[str], paired: 
     if len(folders) < 2 or len(labels) != len(folders):
         raise ConfigError(f"give at least two folders and one label per folder, got {len(folders)} folder(s) and "
                           f"{len(labels)} label(s)")
-    if len(set(labels)) != len(labels):
-        raise ConfigError(f"labels must differ, got {', '.join(labels)}")
-    bad = [label for label in labels if not label.strip() or not label.isprintable() or "|" in label]
-    if bad:  # a label is a table cell and a legend entry of compare.md
-        raise ConfigError(f"label {bad[0]!r} is not valid; give printable text on one line, without '|'")
-    _check_out(folders, out)
+    check_labels(labels)
+    check_out(folders, out)
     sides = [read_side(f, label) for f, label in zip(folders, labels, strict=True)]
     for folder in (out, out / FIGURES_DIR):  # written only into plain folders, never through a link
         if folder.is_symlink():
@@ -314,7 +310,17 @@ def write_comparison(folders: list[Path], out: Path, labels: list[str], paired: 
     return out / "compare.md"
 
 
-def _check_out(folders: list[Path], out: Path) -> None:
+def check_labels(labels: list[str]) -> None:
+    """Distinct labels, each printable text on one line without '|' (a label is a table cell and a
+    legend entry)."""
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"labels must differ, got {', '.join(labels)}")
+    bad = [label for label in labels if not label.strip() or not label.isprintable() or "|" in label]
+    if bad:
+        raise ConfigError(f"label {bad[0]!r} is not valid; give printable text on one line, without '|'")
+
+
+def check_out(folders: list[Path], out: Path, example: str = "compare/") -> None:
     """``out`` may be none of the compared folders, lie inside one (nothing in them is changed) or
     hold one (it is replaced whole)."""
     target = Path(out).resolve()
@@ -322,7 +328,7 @@ def _check_out(folders: list[Path], out: Path) -> None:
         source = Path(folder).resolve()
         if target == source or target.is_relative_to(source) or source.is_relative_to(target):
             raise ConfigError(f"--out {out} must not be one of the compared folders, lie inside one or hold one "
-                              f"({folder}); give a folder of its own, e.g. compare/")
+                              f"({folder}); give a folder of its own, e.g. {example}")
 
 
 def _write_into(out: Path, sides: list[Side], rows: list[dict[str, Any]], pairs: dict[str, Any],
