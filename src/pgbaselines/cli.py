@@ -243,6 +243,33 @@ def compare_command(
     out_console.print(f"comparison → {path}")
 
 
+@app.command("attribute")
+@user_errors
+def attribute_command(
+    folders: Annotated[list[Path], typer.Argument(help="Run folders or report folders, in the order of the tables.")],
+    out: Annotated[Path, typer.Option(help="Folder for attribution.md and attribution.csv.")] = Path("attribution"),
+    label: Annotated[list[str] | None, typer.Option(
+        help="Name of each folder in the tables, in order (repeat it); default the folders' names.")] = None,
+    ceiling: Annotated[Path | None, typer.Option(
+        help="Folder of `oc-value --closed-loop` JSON results: the MPC ceiling line of each env.")] = None,
+    reference: Annotated[str, typer.Option(
+        help="The control arm: first in each table, P(arm > it) within each folder.")] = "vpi",
+    exclude: Annotated[list[str] | None, typer.Option(
+        help="A cell to leave out: ARM (in every folder) or LABEL:ARM (repeat it).")] = None,
+    claims: Annotated[str | None, typer.Option(
+        help="Experiment (packaged name or TOML file) whose [[claim]] tables to attribute; default: those of the "
+        "first run folder that declares any.")] = None,
+) -> None:
+    """What the evidence attributes to the OC-information arms: per env the MPC ceiling, every arm's rates with
+    bootstrap CIs and P(arm > reference) within its folder, then one rule-made paragraph per paper claim."""
+    from pgbaselines.report.attribution import write_attribution  # lazy: pandas, scipy, rliable
+
+    with output_root(out):  # no write below --out goes through a link
+        path = write_attribution(folders, out, label, ceiling=ceiling, reference=reference, exclude=exclude or (),
+                                 claims=claims)
+    out_console.print(f"attribution → {path}")
+
+
 @app.command("calibrate")
 @user_errors
 def calibrate_command(
