@@ -12,7 +12,9 @@ import pytest
 from typer.testing import CliRunner
 
 from pgbaselines.cli import app
-from pgbaselines.report.attribution import oc_arms, write_attribution
+from pgbaselines.report.attribution import Folder, claim_paragraph, load_claims, oc_arms, write_attribution
+from pgbaselines.report.compare import Side
+from pgbaselines.report.load import RunData, TrialData
 
 ENV = "pgbaselines/QuadTrap-v1"  # has a trap (its TaskSpec says so)
 REPS = 1000  # enough for the tests' few seeds; the command uses compare.BOOTSTRAP_REPS
@@ -184,3 +186,27 @@ def test_a_run_folder_tells_its_oc_arms_through_the_registry(tmp_path: Path) -> 
                                    (ENV, "stein-x", 0): {"baseline_config": {"use": "stein"}},
                                    (ENV, "vpi", 0): {"baseline_config": {}}})
     assert oc_arms(tmp_path, trials, run) == {"oc-critic", "oc-shaping"}
+
+
+def test_a_run_folder_gives_its_claims_and_its_series(tmp_path: Path) -> None:
+    """A run folder's experiment declares the claims, and a claim on a series reads its trials' progress."""
+    rising = {"id": "oc-goal-rises", "kind": "above", "env": ENV, "baseline": "oc", "of": "series",
+              "metric": "rollout/outcome_success_rate", "early": 0.2, "late": 0.2, "value": 0.0, "source": "§IV-E",
+              "text": "an increasing goal-reaching rate"}
+
+    def trial(baseline: str, seed: int, rates: list[float]) -> TrialData:
+        progress = pd.DataFrame({"iteration": range(1, 11), "rollout/outcome_success_rate": rates})
+        return TrialData(ENV, baseline, seed, tmp_path, {}, {}, "complete", progress=progress)
+
+    trials = ([trial("oc", k, [0.1] * 2 + [0.3] * 6 + [0.6 + 0.01 * k] * 2) for k in range(6)]
+              + [trial("vpi", k, [0.3] * 10) for k in range(6)])
+    document = {"name": "x", "claim": [rising]}
+    run = RunData(run_dir=tmp_path, document=document, run_info={}, name="x", description="", envs=(ENV,),
+                  baselines=("vpi", "oc"), seeds=tuple(range(6)), planned={}, trials=trials)
+    frame = pd.DataFrame([{"env": ENV, "baseline": t.baseline, "seed": t.seed, "success_rate": 0.5} for t in trials])
+    folder = Folder(Side("R", tmp_path, frame, None, {}, ("0" * 40,)), run, {}, frozenset({"oc"}))
+    claims, where = load_claims([folder], None)
+    assert [c.id for c in claims] == ["oc-goal-rises"] and where == "the experiment.toml of run folder `R`"
+    text = " ".join(claim_paragraph(claims[0], claims, [folder], "vpi", REPS))
+    assert "CIs entirely above 0.00: `R:oc`." in text and "`R:oc` 0.53 [" in text  # late − early, mean over seeds
+    assert "Change: no other OC arm (with ≥ 2 seeds) to set against `R:oc`." in text

@@ -80,7 +80,7 @@ from pgbaselines.report.compare import (
     read_side,
 )
 from pgbaselines.report.markdown import fmt_est, markdown_table
-from pgbaselines.report.numbers import significant
+from pgbaselines.report.numbers import fmt, significant
 from pgbaselines.report.stats import Estimate, column_estimates, probability_of_improvement
 from pgbaselines.run.claims import Claim, parse_claims
 from pgbaselines.run.portable import portable_path
@@ -416,7 +416,7 @@ def _paper_in_ours(claim: Claim, arms: list[ArmValues], metric: str, reps: int) 
                 f"{fmt_est(near.estimate, metric)}).")
     below = claim.kind == "below"
     hits = [f"`{a.name}`" for a in arms if (a.estimate.high < claim.value if below else a.estimate.low > claim.value)]
-    side = f"entirely {claim.kind} {significant(claim.value)}"
+    side = f"entirely {claim.kind} {fmt(claim.value, metric)}"
     return f"CIs {side}: {', '.join(hits)}." if hits else f"No arm's CI lies {side}."
 
 
