@@ -67,6 +67,7 @@ import pandas as pd
 from pgbaselines.core.atomic_io import atomic_write_text, replaced_folder
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.core.limits import load_json
+from pgbaselines.report.analysis import REFERENCE
 from pgbaselines.report.build import has_trap
 from pgbaselines.report.claims import NotRecorded, claim_values_by_seed, paper_text, quantity_label
 from pgbaselines.report.compare import (
@@ -89,7 +90,6 @@ from pgbaselines.run.trial_config import ALIAS_KEY
 
 MARKER = "attribution.md"
 OC_ARM = "oc"
-REFERENCE = "vpi"
 RATES = (("success_rate", "success"), ("trap_rate", "trap"), ("collision_rate", "collision"),
          ("timeout_rate", "timeout"))
 METRICS = (*RATES, ("final_return", "final return"))
