@@ -298,6 +298,15 @@ CASES: dict[str, tuple[Callable[[Path, Path], list[str]], str]] = {
     "compare one folder": (lambda t, f: [*_reports()(t, f)[:2], "--out", str(t / "cmp")], "give at least two"),
     "compare folder missing": (lambda t, f: ["compare", str(t / "nope"), str(f), "--out", str(t / "cmp")],
                                "is not a folder"),
+    # attribute: the same readers as compare, plus the ceiling files and labels
+    "attribute trials.csv binary": (lambda t, f: [*_attribute(t, b"\xff\xfe\x00garbage\n")], "not a readable CSV"),
+    "attribute folder missing": (lambda t, f: ["attribute", str(t / "nope"), "--out", str(t / "att")],
+                                 "is not a folder"),
+    "attribute ceiling not JSON": (lambda t, f: [*_attribute(t), "--ceiling", str(_write_in(t / "ceil", "x.json",
+                                                                                              "{bad"))],
+                                   "x.json: not valid JSON"),
+    "attribute labels per folder": (lambda t, f: [*_attribute(t), "--label", "A", "--label", "B"],
+                                    "one --label per folder"),
     # perf and the worker counts
     "perf envs seconds NaN": (lambda t, f: ["perf", "envs", "--seconds", "nan"], "--seconds must lie in"),
     "perf envs seconds negative": (lambda t, f: ["perf", "envs", "--seconds", "-1"], "--seconds must lie in"),
@@ -326,6 +335,19 @@ CASES: dict[str, tuple[Callable[[Path, Path], list[str]], str]] = {
     "check-estimators out under a file": (
         lambda t, f: ["check-estimators", "--out", str(_write(t / "f", "x") / "m.md")], "is a file, not a folder"),
 }
+
+
+def _attribute(tmp: Path, trials: str | bytes = GOOD_TRIALS) -> list[str]:
+    """``attribute`` of one report folder holding this ``trials.csv``."""
+    (tmp / "a").mkdir()
+    (tmp / "a" / "trials.csv").write_bytes(trials if isinstance(trials, bytes) else trials.encode())
+    return ["attribute", str(tmp / "a"), "--out", str(tmp / "att")]
+
+
+def _write_in(folder: Path, name: str, text: str) -> Path:
+    folder.mkdir()
+    (folder / name).write_text(text)
+    return folder
 
 
 def _write(path: Path, text: str) -> Path:
