@@ -10,12 +10,13 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 
 from pgbaselines import BaselinePPO
-from pgbaselines.baselines import make_baseline
+from pgbaselines.baselines import SeedPolicies, make_baseline
 from pgbaselines.baselines._nets import StateActionMLP
 from pgbaselines.baselines.qprop import (
     BoxedActionQ,
     QPropConfig,
     QPropCritic,
+    QPropGroup,
     qprop_analytic_term,
     qprop_eta,
     taylor_control_variate,
@@ -93,7 +94,10 @@ def test_critic_fits_and_bootstraps_on_clipped_actions():
             replay.add(obs[i:i + 1], next_obs[i:i + 1], actions[i:i + 1], rewards[i:i + 1], np.zeros(1), [{}])
         critic = QPropCritic(QPropConfig(critic_steps=5, critic_batch_size=16, tau=0.5), 3, 2, gamma=0.9, seed=1,
                              action_bounds=(box.low, box.high))
-        critic.fit(replay, lambda s: th.full((s.shape[0], 2), 1.0 + mu_offset))
+        policy = SeedPolicies(lambda s: (th.full((*s.shape[:2], 2), 1.0 + mu_offset), th.ones(1, 2)), th.device("cpu"))
+        group = QPropGroup([critic], [replay], policy)
+        group.fit()
+        group.sync()
         return th.cat([p.detach().flatten() for p in critic.q.parameters()])
 
     th.testing.assert_close(fitted(raw_actions, 5.0), fitted(np.clip(raw_actions, -1, 1), 0.0))

@@ -13,6 +13,7 @@ from pgbaselines.baselines._nets import StateActionMLP, action_gradient, gaussia
 from pgbaselines.baselines.stein import (
     SteinConfig,
     SteinControlVariate,
+    SteinGroup,
     minvar_objective,
     stein_reparam_term,
     stein_sample_gradients,
@@ -114,6 +115,11 @@ def test_sample_gradients_and_minvar_by_autograd(extra):
     th.testing.assert_close(minvar_objective(g_mu, g_var), expected)
 
 
+def one_seed_batch(group: SteinGroup, obs, actions, adv, mu, sigma):
+    """The group's ``SteinBatch`` of one seed (K = 1) from (N, …) tensors."""
+    return group.batch(obs[None], actions[None], adv[None], mu[None], sigma[None])
+
+
 @pytest.mark.parametrize(
     "config",
     [SteinConfig(phi_steps=30), SteinConfig(objective="minvar", phi_steps=30),
@@ -123,12 +129,12 @@ def test_fit_lowers_its_objective(config):
     g = th.Generator().manual_seed(0)
     obs, actions = th.randn(64, 3, generator=g), th.randn(64, 2, generator=g)
     adv = 5 * actions[:, 0] - obs[:, 1] ** 2 + 10.0
-    cv = SteinControlVariate(config, 3, 2, seed=0)
-    batch = cv.make_batch(obs, actions, adv, th.zeros(64, 2), th.ones(64, 2))
-    out = cv.fit(batch)
+    group = SteinGroup([SteinControlVariate(config, 3, 2, seed=0)])
+    batch = one_seed_batch(group, obs, actions, adv, th.zeros(64, 2), th.ones(64, 2))
+    (out,) = group.fit(batch)
     assert out["phi_loss_after"] < out["phi_loss_before"]
-    corrected, phi_sa = cv.corrected_advantage(batch)
-    th.testing.assert_close(corrected, adv - phi_sa)
+    corrected, phi_sa = group.corrected(batch)
+    th.testing.assert_close(corrected[0], adv - phi_sa[0])
 
 
 def test_config_is_strict():
@@ -202,8 +208,8 @@ def _minibatch(model, n: int = 16):
     actions = th.as_tensor(buf.actions[idx])
     dist = model.policy.get_distribution(obs)
     log_prob = dist.log_prob(actions)
-    old = th.as_tensor(buf.log_probs[idx])
-    raw = th.as_tensor(buf.advantages[idx])
+    old = th.as_tensor(buf.log_probs[idx]).flatten()  # (B,), as the harness's minibatch holds them
+    raw = th.as_tensor(buf.advantages[idx]).flatten()
     return Minibatch(obs, actions, old, raw, (raw - raw.mean()) / (raw.std() + 1e-8), idx, log_prob,
                      th.exp(log_prob - old), dist, 0.2, th.tensor(0.0), model.policy, 0)
 
@@ -215,15 +221,15 @@ def test_policy_loss_adds_the_scaled_reparameterised_term(loss_form):
     mb = _minibatch(model)
     baseline = model.baseline
     mu, sigma = mb.distribution.distribution.mean, mb.distribution.distribution.stddev
-    b = baseline._batch
+    b = baseline._batch  # the K = 1 group's: (1, N, …)
     with th.no_grad():
-        phi = baseline.cv.scale * baseline.cv.phi(mb.observations, mu + sigma * b.xi[mb.indices])  # in Â's units
+        phi = baseline.cv.scale * baseline.cv.phi(mb.observations, mu + sigma * b.xi[0, mb.indices])  # in Â's units
         term = phi.mean() / (mb.raw_advantages.std() + 1e-8)
         expected = mb.clipped_surrogate - term
         if loss_form == "reference":
             kl = th.distributions.kl_divergence(
-                th.distributions.Normal(b.mu[mb.indices], b.sigma[mb.indices]), th.distributions.Normal(mu, sigma)
-            ).sum(-1).mean()
+                th.distributions.Normal(b.mu[0, mb.indices], b.sigma[0, mb.indices]),
+                th.distributions.Normal(mu, sigma)).sum(-1).mean()
             expected = -(mb.ratio * mb.advantages).mean() - term + 0.7 * kl
     th.testing.assert_close(baseline.policy_loss(mb).detach(), expected)
 
@@ -247,13 +253,13 @@ def test_phi_fitted_on_large_advantages_corrects_small_ones_after_a_short_refit(
     on a 30× smaller batch Var(Â − φ)/Var(Â) on the next small batch is what it was on a large
     one; ``popart`` keeps φ in raw units and the same few steps leave it overcorrecting (the
     QuadTrap failure)."""
-    cv = SteinControlVariate(SteinConfig(target_scale=target_scale), 3, 2, seed=0)
-    cv.fit(cv.make_batch(*_shrinking_advantages(100.0, seed=1)), steps=300)
-    large_batch = cv.make_batch(*_shrinking_advantages(100.0, seed=2))
-    large = float(cv.corrected_advantage(large_batch)[0].var() / large_batch.adv.var())
-    cv.fit(cv.make_batch(*_shrinking_advantages(100.0 / 30, seed=3)), steps=5)
-    small_batch = cv.make_batch(*_shrinking_advantages(100.0 / 30, seed=2))
-    small = float(cv.corrected_advantage(small_batch)[0].var() / small_batch.adv.var())
+    group = SteinGroup([SteinControlVariate(SteinConfig(target_scale=target_scale), 3, 2, seed=0)])
+    group.fit(one_seed_batch(group, *_shrinking_advantages(100.0, seed=1)), steps=300)
+    large_batch = one_seed_batch(group, *_shrinking_advantages(100.0, seed=2))
+    large = float(group.corrected(large_batch)[0].var() / large_batch.adv.var())
+    group.fit(one_seed_batch(group, *_shrinking_advantages(100.0 / 30, seed=3)), steps=5)
+    small_batch = one_seed_batch(group, *_shrinking_advantages(100.0 / 30, seed=2))
+    small = float(group.corrected(small_batch)[0].var() / small_batch.adv.var())
     assert large < 0.5, large  # φ learned the action effect
     if target_scale == "batch":
         assert small == pytest.approx(large, rel=0.3), (large, small)
@@ -269,19 +275,22 @@ def test_the_scale_comes_from_the_fit_not_from_the_corrected_batch():
     cv = SteinControlVariate(SteinConfig(unbiased=True), 3, 2, seed=0)
     th.nn.init.normal_(cv.phi.out.weight)
     assert cv.scale == 1.0  # before any fit
+    group = SteinGroup([cv])
     obs, actions, adv, mu, sigma = _shrinking_advantages(7.0, seed=3)
-    cv.fit(cv.make_batch(obs, actions, adv, mu, sigma), steps=0)
+    group.fit(one_seed_batch(group, obs, actions, adv, mu, sigma), steps=0)
+    group.sync()
     assert cv.scale == pytest.approx(float(adv.std()))
     with th.no_grad():
         raw = cv.phi(obs, actions)
     other_adv = adv.clone()
     other_adv[0] += 500.0  # the corrected batch's std changes, sample 0's Â only
     for a in (adv, other_adv):
-        batch = cv.make_batch(obs, actions, a, mu, sigma)
-        corrected, phi_sa = cv.corrected_advantage(batch)
-        th.testing.assert_close(phi_sa, cv.scale * raw)
-        th.testing.assert_close(corrected, a - cv.scale * raw)
-        th.testing.assert_close(cv.reparam_term(obs, mu, sigma, batch.xi, batch), cv.scale * raw)
+        batch = one_seed_batch(group, obs, actions, a, mu, sigma)
+        corrected, phi_sa = group.corrected(batch)
+        th.testing.assert_close(phi_sa[0], cv.scale * raw)
+        th.testing.assert_close(corrected[0], a - cv.scale * raw)
+        th.testing.assert_close(group.reparam_term(obs[None], mu[None], sigma[None], batch.xi, batch)[0],
+                                cv.scale * raw)
     restored = SteinControlVariate(SteinConfig(unbiased=True), 3, 2, seed=1)
     restored.load_state_dict(cv.state_dict())
     assert restored.scale == cv.scale

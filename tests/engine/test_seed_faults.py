@@ -161,12 +161,12 @@ def test_a_fault_in_one_seeds_own_loss_costs_that_seed(plugin: None, tmp_path: P
 def faulty_stein_group(monkeypatch: pytest.MonkeyPatch, request: pytest.FixtureRequest) -> str:
     """The batched Stein group faults at its second ``fit_before_update`` when the faulty seed is
     among its seeds: it raises (naming no seed), or hands back NaN advantages in that seed's row."""
-    from pgbaselines.baselines.stein_batched import SteinSeedGroup
+    from pgbaselines.baselines.stein import SteinGroup
 
     mode = request.param
-    original = SteinSeedGroup.fit_before_update
+    original = SteinGroup.fit_before_update
 
-    def fit_before_update(self: SteinSeedGroup, rollouts: Any) -> Any:
+    def fit_before_update(self: SteinGroup, rollouts: Any) -> Any:
         self.calls = getattr(self, "calls", 0) + 1
         out = original(self, rollouts)
         seeds = [b.ctx.seed for b in self.baselines]
@@ -176,7 +176,7 @@ def faulty_stein_group(monkeypatch: pytest.MonkeyPatch, request: pytest.FixtureR
             self._advantages[seeds.index(FAULTY_SEED)][:] = np.nan
         return out
 
-    monkeypatch.setattr(SteinSeedGroup, "fit_before_update", fit_before_update)
+    monkeypatch.setattr(SteinGroup, "fit_before_update", fit_before_update)
     return mode
 
 

@@ -9,10 +9,8 @@ import numpy as np
 import pytest
 import torch as th
 
-from pgbaselines.baselines.qprop import QPropCritic, qprop_analytic_term
-from pgbaselines.baselines.qprop_batched import QPropSeedGroup
-from pgbaselines.baselines.stein import SteinControlVariate
-from pgbaselines.baselines.stein_batched import SteinSeedGroup
+from pgbaselines.baselines.qprop import QPropGroup
+from pgbaselines.baselines.stein import SteinGroup
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.tools import estimator_check as ec
 from pgbaselines.tools.estimator_problems import K0, PROBLEMS, W0, state_term
@@ -78,9 +76,9 @@ def test_small_check_passes_and_sees_the_documented_biases(tmp_path):
 
 
 def test_putting_the_batch_scale_back_into_stein_unbiased_fails(monkeypatch):
-    """The control variate s_c φ(s, a) with s_c the std of the batch being corrected (both forms)."""
-    monkeypatch.setattr(SteinControlVariate, "output_scale", lambda self, batch: batch.scale)
-    monkeypatch.setattr(SteinSeedGroup, "_output_scale", lambda self, b: b.scale.unsqueeze(1))
+    """The control variate s_c φ(s, a) with s_c the std of the batch being corrected (both forms:
+    one group, K = 1 per seed)."""
+    monkeypatch.setattr(SteinGroup, "output_scale", lambda self, b: b.scale.unsqueeze(1))
     # 16 samples a batch, where this bias is ≈ 10 % of ‖∇J‖ on ``smooth`` with a φ fitted well enough
     rows, markdown = ec.run_estimator_check(batches=1000, batch_size=16, problems=["smooth"],
                                             estimators=["stein-unbiased"], fit_samples=2048, fit_steps=500, chunk=500)
@@ -97,9 +95,7 @@ def test_q_props_analytic_term_ignoring_the_clip_fails(monkeypatch):
         analytic = (eta * self.q(mb.observations, mb.mean, frozen=True) / self.config.reward_scale).mean(dim=1)
         return mb.clipped_surrogate - analytic
 
-    monkeypatch.setattr(QPropCritic, "analytic_term",
-                        lambda self, obs, mu: qprop_analytic_term(self.q, obs, mu, self.config.reward_scale))
-    monkeypatch.setattr(QPropSeedGroup, "policy_loss", unclipped)
+    monkeypatch.setattr(QPropGroup, "policy_loss", unclipped)
     far = dataclasses.replace(PROBLEMS["clipped"], bias=np.array([1.0, -1.0]))
     monkeypatch.setitem(ec.PROBLEMS, "clipped", far)
     rows, _ = ec.run_estimator_check(batches=150, batch_size=32, problems=["clipped"], estimators=["qprop-ones"],

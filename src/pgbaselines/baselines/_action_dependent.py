@@ -1,11 +1,12 @@
-"""What the action-dependent control variates (``stein``, ``qprop``) share in the harness: a
-diagonal-Gaussian policy over a Box action space, and an advantage computed once per iteration
-in ``fit_before_update`` (where their networks are fitted) and handed out by ``advantages`` —
-per seed (``ActionDependentBaseline``) and for K seeds at once (``ActionDependentSeedGroup``)."""
+"""What the action-dependent control variates (``stein``, ``qprop``) share: a diagonal-Gaussian
+policy over a Box action space, and one ``SeedGroup`` per method that computes it for K seeds at
+once. Each method is written once, as that group: the vectorised engine runs it over the K seeds
+of a cell, and a seed alone (the sb3 harness, the per-seed estimator check) runs it with K = 1
+(``ActionDependentBaseline``'s hooks). Its corrected advantage is computed in
+``fit_before_update`` (where the networks are fitted) and handed out by ``advantages``."""
 
 from __future__ import annotations
 
-from abc import abstractmethod
 from collections.abc import Sequence
 from typing import Any
 
@@ -14,12 +15,13 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 
-from pgbaselines.baselines._nets import flat_tensor, network_parameters, unflatten
+from pgbaselines.baselines._nets import flat_tensor, gaussian_params, network_parameters, unflatten
 from pgbaselines.baselines.base import (
     FLOAT32_BYTES,
     Baseline,
     BaselineContext,
     MemoryRequest,
+    Minibatch,
     Rollout,
     SeedGroup,
     SeedPolicies,
@@ -41,16 +43,44 @@ def check_gaussian_policy(name: str, ctx: BaselineContext) -> int:
     return int(np.prod(ctx.action_space.shape))
 
 
+def policy_of_one_seed(ctx: BaselineContext) -> SeedPolicies:
+    """``SeedPolicies`` of K = 1 over the seed's own SB3 policy (``ctx.policy``), no graph."""
+
+    def distribution(obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        with th.no_grad():
+            mu, sigma = gaussian_params(ctx.policy.get_distribution(obs[0]))
+        return mu.unsqueeze(0), sigma[:1]
+
+    return SeedPolicies(distribution, ctx.device)
+
+
+def one_seed_minibatch(mb: Minibatch, normalize_advantage: bool) -> StackedMinibatch:
+    """A seed's ``Minibatch`` as the ``StackedMinibatch`` of K = 1 (the current Gaussian's μ and σ
+    from ``mb.distribution``, with their graph)."""
+    mean, std = gaussian_params(mb.distribution)
+    one = lambda t: t.unsqueeze(0)  # noqa: E731
+    per_sample = lambda t: t.reshape(1, -1)  # noqa: E731 - (B,) or (B, 1) → (1, B)
+    indices = th.as_tensor(mb.indices, dtype=th.long, device=mb.observations.device)
+    return StackedMinibatch(
+        observations=one(mb.observations), actions=one(mb.actions), old_log_prob=per_sample(mb.old_log_prob),
+        raw_advantages=per_sample(mb.raw_advantages), advantages=per_sample(mb.advantages),
+        indices=per_sample(indices), log_prob=per_sample(mb.log_prob), ratio=per_sample(mb.ratio), mean=one(mean),
+        log_std=std[:1].log(), clip_range=mb.clip_range, clipped_surrogate=mb.clipped_surrogate.reshape(1),
+        normalize_advantage=normalize_advantage, epoch=mb.epoch, std=one(std))
+
+
 class ActionDependentBaseline(Baseline):
-    """A control variate φ(s, a) on a Gaussian policy: ``build`` gets the dimensions, and the
-    corrected advantage of each iteration comes from ``corrected_advantages``."""
+    """A control variate φ(s, a) on a Gaussian policy whose method is its ``seed_group``: this
+    seed's hooks run that group with K = 1 (built on first use from this instance, dropped when
+    a state is restored), its state written back into this instance after every fit.
+    A subclass's ``restore`` sets ``_group`` to None."""
 
     requires_continuous_actions = True
 
     def setup(self, ctx: BaselineContext) -> None:
         self.obs_dim = spaces.flatdim(ctx.observation_space)
         self.act_dim = check_gaussian_policy(self.name, ctx)
-        self._advantages: np.ndarray | None = None
+        self._group: SeedGroup | None = None
         super().setup(ctx)
 
     @classmethod
@@ -65,22 +95,36 @@ class ActionDependentBaseline(Baseline):
         activations = request.rollout_rows * (3 * 2 * sum(config.hidden_sizes) + request.obs_dim + request.act_dim)
         return FLOAT32_BYTES * (networks + activations)
 
-    @abstractmethod
-    def corrected_advantages(self, rollout: Rollout) -> tuple[np.ndarray, dict[str, float]]:
-        """Fit on the fresh batch as the method says and return (advantages (n_steps, n_envs),
-        diagnostics)."""
+    def _one_seed(self) -> SeedGroup:
+        assert self.ctx is not None
+        if self._group is None:
+            group = self.seed_group([self], policy_of_one_seed(self.ctx))
+            assert group is not None
+            self._group = group
+        return self._group
 
     def fit_before_update(self, rollout: Rollout) -> dict[str, float]:
-        self._advantages, diagnostics = self.corrected_advantages(rollout)
+        group = self._one_seed()
+        (diagnostics,) = group.fit_before_update([rollout])
+        group.sync()
         return diagnostics
 
     def advantages(self, rollout: Rollout) -> np.ndarray:
-        if self._advantages is None:
-            raise RuntimeError(f"{self.name}: advantages() called before fit_before_update()")
-        return self._advantages
+        (advantages,) = self._one_seed().advantages([rollout])
+        return advantages
+
+    def policy_loss(self, mb: Minibatch) -> th.Tensor:
+        assert self.ctx is not None
+        return self._one_seed().policy_loss(one_seed_minibatch(mb, self.ctx.normalize_advantage))[0]
+
+    def fit_after_update(self, rollout: Rollout) -> dict[str, float]:
+        group = self._one_seed()
+        (diagnostics,) = group.fit_after_update([rollout])
+        group.sync()
+        return diagnostics
 
 
-# ---- K seeds at once (the vectorised engine) ----------------------------------------------------
+# ---- K seeds at once -----------------------------------------------------------------------------
 def stacked_rollout(rollouts: Sequence[Rollout], device: th.device) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
     """(observations (K, N, obs_dim), actions (K, N, act_dim), Â (K, N)) in flat sample order."""
     obs = th.stack([flat_tensor(r.observations, device) for r in rollouts])
@@ -98,20 +142,22 @@ def harness_scales(mb: StackedMinibatch) -> th.Tensor:
 
 
 class ActionDependentSeedGroup(SeedGroup):
-    """A ``SeedGroup`` whose corrected advantages are computed in ``fit_before_update``
-    (``keep_advantages``) and handed out by ``advantages``."""
+    """A ``SeedGroup`` of one config whose corrected advantages are computed in
+    ``fit_before_update`` (``keep_advantages``) and handed out by ``advantages``."""
 
     name = ""
     _advantages: list[np.ndarray] | None = None
 
-    def __init__(self, baselines: Sequence[Baseline], policies: SeedPolicies) -> None:
-        """``baselines``: the seeds' instances of one baseline class, sharing one config."""
-        self.baselines: list[Any] = list(baselines)
-        self.config = self.baselines[0].config
-        if any(b.config != self.config for b in self.baselines):
+    def __init__(self, config: Any, configs: Sequence[Any], policies: SeedPolicies | None,
+                 baselines: Sequence[Baseline] = ()) -> None:
+        """``configs``: every seed's config, which must all be ``config``; ``baselines``: the
+        seeds' instances when the group is theirs (``seed_group``), else empty."""
+        if any(c != config for c in configs):
             raise ValueError(f"the seeds of a cell must share one {self.name} config")
+        self.config = config
+        self.baselines = list(baselines)
         self.policies = policies
-        self.device = policies.device
+        self.device = policies.device if policies is not None else th.device("cpu")
 
     def keep_advantages(self, corrected: th.Tensor, rollouts: Sequence[Rollout]) -> None:
         """Keep each seed's (N,) corrected advantages as its (n_steps, n_envs) array."""

@@ -92,7 +92,10 @@ def network_parameters(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int]) 
 
 def frozen_call(net: nn.Module, obs: th.Tensor, actions: th.Tensor | None = None) -> th.Tensor:
     """``net(obs, actions)`` with the parameters detached: gradients reach the inputs (μ_θ, σ_θ)
-    but never the network, so a frozen φ / Q_w term can sit in the policy loss."""
+    but never the network, so a frozen φ / Q_w term can sit in the policy loss. A stacked
+    network's ``frozen`` (not a module) is called as it is."""
+    if not isinstance(net, nn.Module):
+        return net(obs, actions)
     params = {name: p.detach() for name, p in net.named_parameters()}
     return functional_call(net, params, (obs, actions))
 

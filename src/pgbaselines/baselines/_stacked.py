@@ -1,7 +1,7 @@
 """K seeds' ``StateActionMLP`` networks (Stein's φ, Q-Prop's Q_w and Q′) as one, their parameters
 stacked on a leading seed axis (``pgbaselines.nn.stacked.FlatParameters``).
 
-The batched forms of the action-dependent baselines (``stein_batched``, ``qprop_batched``) fit
+The action-dependent baselines' seed groups (``stein.SteinGroup``, ``qprop.QPropGroup``) fit
 and evaluate every seed's network in one call per step instead of one per seed, with one
 ``pgbaselines.nn.optim.StackedAdam`` over the stack's leaf for the seeds' optimisers.
 ``write_to`` puts seed i's weights back into its own network, which is what gets saved. Each
@@ -41,6 +41,10 @@ class StackedStateActionMLP(FlatParameters):
         hidden = th.relu(stacked_linear(hidden, w2, b2))
         raw = stacked_linear(hidden, w3, b3).squeeze(-1)
         return self.out_mean.unsqueeze(1) + self.out_std.unsqueeze(1) * raw
+
+    def frozen(self, obs: th.Tensor, actions: th.Tensor | None = None) -> th.Tensor:
+        """``self(obs, actions, frozen=True)``: the network as a function of its inputs alone."""
+        return self(obs, actions, frozen=True)
 
     @th.no_grad()
     def mse_gradient(self, obs: th.Tensor, actions: th.Tensor | None, target: th.Tensor) -> tuple[th.Tensor, th.Tensor]:

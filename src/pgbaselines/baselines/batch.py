@@ -164,8 +164,9 @@ class Minibatch:
 class StackedMinibatch:
     """One PPO minibatch of every seed of a cell, tensors (K, B, …) (``Minibatch``'s fields,
     stacked). ``mean`` (K, B, act_dim) and ``log_std`` (K, act_dim) are the current Gaussian
-    policies' parameters with their graph to the weights being trained; ``clipped_surrogate``
-    (K,) is each seed's SB3 loss."""
+    policies' parameters with their graph to the weights being trained (``std``, (K, B, act_dim):
+    σ as the caller has it, or None: exp(``log_std``)); ``clipped_surrogate`` (K,) is each
+    seed's SB3 loss."""
 
     observations: th.Tensor
     actions: th.Tensor
@@ -181,6 +182,13 @@ class StackedMinibatch:
     clipped_surrogate: th.Tensor
     normalize_advantage: bool
     epoch: int
+    std: th.Tensor | None = None
+
+    def sigma(self) -> th.Tensor:
+        """σ of the current policies, (K, B, act_dim), with its graph."""
+        if self.std is not None:
+            return self.std
+        return self.log_std.exp().unsqueeze(1).expand_as(self.mean)
 
 
 @dataclass(frozen=True)

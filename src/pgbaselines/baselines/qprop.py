@@ -46,6 +46,12 @@ bootstrapped targets, and on QuadTrap, where the thrust means run into the bound
 diverged. ∇_a Q_w∘clip is 0 along a clipped dimension, in Ā and in ∇_θ Q_w(s, clip(μ_θ)) alike,
 so (1) still holds (Ā stays linear in a with an action-independent slope).
 
+Written once, for K seeds (``QPropGroup``): every seed's Q_w, Q′ and Adam stacked (``_stacked``,
+``pgbaselines.nn``), one TD step and one frozen analytic term per call for all the seeds of a
+vectorised cell; a seed alone (the sb3 harness) runs the same group with K = 1. Each seed keeps
+its own replay buffer (fed per seed by its callback) and its own sampling generator, so it draws
+the same transitions whichever seeds share its group.
+
 Defaults: the paper takes one critic step per environment sample; ``critic_steps = 256`` keeps
 an iteration within 2× a ``vpi`` iteration (``pgbaselines perf baselines`` measures it). τ = 0.001,
 buffer 10⁶ and reward scale 0.1 are the DDPG settings Q-Prop's critic used. Observations are
@@ -55,7 +61,7 @@ stored as the policy saw them (so with ``VecNormalize`` old data keeps old stati
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
@@ -64,25 +70,26 @@ import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 
-from pgbaselines.baselines._action_dependent import ActionDependentBaseline
+from pgbaselines.baselines._action_dependent import (
+    ActionDependentBaseline,
+    ActionDependentSeedGroup,
+    harness_scales,
+    stacked_rollout,
+)
 from pgbaselines.baselines._nets import (
     action_gradient,
     control_variate_stats,
     derive_seed,
-    flat_tensor,
     frozen_call,
-    gaussian_params,
-    harness_advantage_scale,
     make_network,
-    soft_update,
-    unflatten,
 )
 from pgbaselines.baselines._replay import ReplayFeedCallback, load_replay_state, replay_bytes, replay_state
-from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout, SeedGroup, SeedPolicies
+from pgbaselines.baselines._stacked import StackedStateActionMLP
+from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, SeedPolicies, StackedMinibatch
 from pgbaselines.baselines.estimators import EstimatorCase, EstimatorSetting
-from pgbaselines.baselines.qprop_batched import QPropSeedGroup
 from pgbaselines.baselines.registry import register_baseline
 from pgbaselines.core.config_tools import doc_field
+from pgbaselines.nn.optim import StackedAdam
 
 EtaMode = Literal["ones", "conservative", "aggressive"]
 
@@ -114,11 +121,12 @@ class QPropConfig:
             raise ValueError(f"hidden_sizes must be positive, got {self.hidden_sizes}")
 
 
-# ---- the estimator's terms as pure functions (shared with the batched form) --------------------
+# ---- the estimator's terms as pure functions ------------------------------------------------------
 def taylor_control_variate(
-    q: th.nn.Module, obs: th.Tensor, actions: th.Tensor, mu: th.Tensor, reward_scale: float = 1.0
+    q: Any, obs: th.Tensor, actions: th.Tensor, mu: th.Tensor, reward_scale: float = 1.0
 ) -> tuple[th.Tensor, th.Tensor]:
-    """(Ā, ∇_a Q) with Ā = ∇_a Q_w(s, μ)/reward_scale · (a − μ) per sample; no graph kept."""
+    """(Ā, ∇_a Q) with Ā = ∇_a Q_w(s, μ)/reward_scale · (a − μ) per sample; no graph kept.
+    ``q``: a module or a stacked network's callable, (…, N, ·) inputs."""
     _, grad = action_gradient(q, obs, mu.detach())
     grad = grad / reward_scale
     return (grad * (actions - mu.detach())).sum(dim=-1).detach(), grad.detach()
@@ -136,14 +144,15 @@ def qprop_eta(adv: th.Tensor, cv: th.Tensor, mode: EtaMode) -> th.Tensor:
     raise ValueError(f"unknown eta mode {mode!r}")
 
 
-def qprop_analytic_term(q: th.nn.Module, obs: th.Tensor, mu_theta: th.Tensor, reward_scale: float = 1.0) -> th.Tensor:
+def qprop_analytic_term(q: Any, obs: th.Tensor, mu_theta: th.Tensor, reward_scale: float = 1.0) -> th.Tensor:
     """Q_w(s, μ_θ(s))/reward_scale per sample with Q_w frozen; its θ-gradient is
-    ∇_a Q_w(s, μ_θ) · ∇_θ μ_θ(s), the analytic half of (1)."""
+    ∇_a Q_w(s, μ_θ) · ∇_θ μ_θ(s), the analytic half of (1). ``q``: a module, or a stacked
+    network's frozen callable."""
     return frozen_call(q, obs, mu_theta) / reward_scale
 
 
 def td_targets(
-    q_target: th.nn.Module,
+    q_target: Any,
     rewards: th.Tensor,
     next_obs: th.Tensor,
     next_mu: th.Tensor,
@@ -172,8 +181,8 @@ class BoxedActionQ(th.nn.Module):
 
 
 class QPropCritic:
-    """Q_w, its target network, optimiser and sampling RNG; TD fitting from an SB3
-    ``ReplayBuffer`` and the estimator's terms, independent of the harness."""
+    """One seed's Q_w, its target network, optimiser and sampling RNG: what is saved and resumed,
+    and its draws from a replay. ``QPropGroup`` does the TD fitting and the estimator's terms."""
 
     def __init__(
         self, config: QPropConfig, obs_dim: int, act_dim: int, gamma: float, seed: int, device: th.device | str = "cpu",
@@ -206,39 +215,6 @@ class QPropCritic:
             "dones": as_t(done).reshape(n),
         }
 
-    def fit(
-        self, replay: ReplayBuffer, mean_fn: Callable[[th.Tensor], th.Tensor], steps: int | None = None
-    ) -> dict[str, float]:
-        """``steps`` (default ``critic_steps``) TD(0) Adam steps on minibatches drawn uniformly
-        from ``replay``; ``mean_fn`` maps next observations to μ_θ(s′) (the policy is fixed
-        while the critic fits, so μ_θ(s′) is computed for all steps at once)."""
-        steps = self.config.critic_steps if steps is None else steps
-        b = self.config.critic_batch_size
-        if steps == 0 or replay.size() == 0:
-            return {"q_loss": float("nan"), "replay_size": float(replay.size() * replay.n_envs)}
-        data = self.sample(replay, steps * b)
-        with th.no_grad():
-            next_mu = mean_fn(data["next_obs"])
-        losses = th.empty(steps)
-        scale = self.config.reward_scale
-        for step in range(steps):
-            sl = slice(step * b, (step + 1) * b)
-            y = td_targets(self.boxed_target, data["rewards"][sl], data["next_obs"][sl], next_mu[sl],
-                           data["dones"][sl], self.gamma, scale)
-            loss = ((self.boxed(data["obs"][sl], data["actions"][sl]) - y) ** 2).mean()
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.optimizer.step()
-            soft_update(self.q_target, self.q, self.config.tau)
-            losses[step] = loss.detach()
-        return {"q_loss": float(losses.mean()), "replay_size": float(replay.size() * replay.n_envs)}
-
-    def control_variate(self, obs: th.Tensor, actions: th.Tensor, mu: th.Tensor) -> th.Tensor:
-        return taylor_control_variate(self.boxed, obs, actions, mu, self.config.reward_scale)[0]
-
-    def analytic_term(self, obs: th.Tensor, mu_theta: th.Tensor) -> th.Tensor:
-        return qprop_analytic_term(self.boxed, obs, mu_theta, self.config.reward_scale)
-
     def state_dict(self) -> dict[str, Any]:
         return {
             "q": self.q.state_dict(),
@@ -252,6 +228,87 @@ class QPropCritic:
         self.q_target.load_state_dict(state["q_target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.rng.bit_generator.state = state["rng"]
+
+
+class QPropGroup(ActionDependentSeedGroup):
+    """Q-Prop of K seeds (``QPropCritic`` and replay buffer each): every seed's Q_w, Q′ and Adam
+    stacked; ``sync`` writes them back into the seeds' own critics."""
+
+    name = "qprop"
+
+    def __init__(self, critics: Sequence[QPropCritic], replays: Sequence[ReplayBuffer], policies: SeedPolicies,
+                 baselines: Sequence[Baseline] = ()) -> None:
+        super().__init__(critics[0].config, [c.config for c in critics], policies, baselines)
+        self.critics, self.replays = list(critics), list(replays)
+        self.q = StackedStateActionMLP([c.q for c in critics], self.device)
+        self.q_target = StackedStateActionMLP([c.q_target for c in critics], self.device)
+        self.q_target.flat.requires_grad_(False)
+        self.adam = StackedAdam.resuming([self.q.flat], [c.optimizer for c in critics])
+        self.low = critics[0].boxed.low.to(self.device)
+        self.high = critics[0].boxed.high.to(self.device)
+        self.gamma = critics[0].gamma
+        self._eta: th.Tensor | None = None
+
+    def boxed(self, net: StackedStateActionMLP, frozen: bool = False) -> Any:
+        """Q(s, clip(a)) per seed (``BoxedActionQ``) as a function of (s, a)."""
+        return lambda obs, actions: net(obs, th.clamp(actions, self.low, self.high), frozen=frozen)
+
+    def fit(self) -> list[dict[str, float]]:
+        """Every seed's TD(0) steps: its own draws from its own replay, one stacked step per step.
+        The policy is fixed while the critic fits, so μ_θ(s′) is computed for all steps at once."""
+        steps, b = self.config.critic_steps, self.config.critic_batch_size
+        sizes = [float(r.size() * r.n_envs) for r in self.replays]
+        if steps == 0 or self.replays[0].size() == 0:
+            return [{"q_loss": float("nan"), "replay_size": s} for s in sizes]
+        draws = [c.sample(r, steps * b) for c, r in zip(self.critics, self.replays, strict=True)]
+        data = {key: th.stack([d[key] for d in draws]).to(self.device) for key in draws[0]}
+        next_mu, _ = self.policies.distribution(data["next_obs"])
+        scale, tau = self.config.reward_scale, self.config.tau
+        target = self.boxed(self.q_target)
+        losses = th.empty(steps, len(self.critics))
+        for step in range(steps):
+            sl = slice(step * b, (step + 1) * b)
+            y = td_targets(target, data["rewards"][:, sl], data["next_obs"][:, sl], next_mu[:, sl],
+                           data["dones"][:, sl], self.gamma, scale)
+            actions = th.clamp(data["actions"][:, sl], self.low, self.high)  # Q(s, clip(a)), as ``boxed``
+            loss, grad = self.q.mse_gradient(data["obs"][:, sl], actions, y)  # the TD loss's gradient by hand
+            self.q.flat.grad = grad
+            self.adam.step()
+            self.q_target.soft_update_from(self.q, tau)
+            losses[step] = loss.detach()
+        # each seed's mean over its own contiguous column: a reduction across the seed axis would
+        # sum in an order that depends on K
+        per_seed = [float(losses[:, i].contiguous().mean()) for i in range(losses.shape[1])]
+        return [{"q_loss": q, "replay_size": s} for q, s in zip(per_seed, sizes, strict=True)]
+
+    def fit_before_update(self, rollouts: Sequence[Rollout]) -> list[dict[str, float]]:
+        diagnostics = self.fit()
+        obs, actions, adv = stacked_rollout(rollouts, self.device)
+        mu, _ = self.policies.distribution(obs)
+        cv, _ = taylor_control_variate(self.boxed(self.q, frozen=True), obs, actions, mu, self.config.reward_scale)
+        eta = qprop_eta(adv, cv, self.config.eta)
+        corrected = adv - eta * cv
+        for i, d in enumerate(diagnostics):
+            d["eta_mean"] = float(eta[i].mean())
+            d.update(control_variate_stats(adv[i], cv[i], corrected[i], "cv"))
+        self._eta = eta
+        self.keep_advantages(corrected, rollouts)
+        return diagnostics
+
+    def policy_loss(self, mb: StackedMinibatch) -> th.Tensor:
+        assert self._eta is not None
+        eta = th.take_along_dim(self._eta, mb.indices, dim=1)
+        frozen = self.boxed(self.q, frozen=True)
+        analytic = (eta * qprop_analytic_term(frozen, mb.observations, mb.mean, self.config.reward_scale)).mean(dim=1)
+        if self.config.analytic_scale == "std":
+            analytic = analytic / harness_scales(mb)
+        return mb.clipped_surrogate - analytic
+
+    def sync(self) -> None:
+        for i, c in enumerate(self.critics):
+            self.q.write_to(i, c.q)
+            self.q_target.write_to(i, c.q_target)
+            self.adam.write_seed_state(i, c.optimizer)
 
 
 @register_baseline("qprop")
@@ -275,40 +332,14 @@ class QPropBaseline(ActionDependentBaseline):
         space = ctx.action_space  # a Box (checked by ``ActionDependentBaseline.setup``)
         self.critic = QPropCritic(self.config, self.obs_dim, self.act_dim, ctx.gamma, derive_seed(ctx.seed, "qprop"),
                                   ctx.device, action_bounds=(space.low.reshape(-1), space.high.reshape(-1)))
-        self._eta: th.Tensor | None = None
 
     def callbacks(self) -> list[BaseCallback]:
         return [ReplayFeedCallback(self.replay)]
 
-    def _policy_mean(self, obs: th.Tensor) -> th.Tensor:
-        assert self.ctx is not None
-        with th.no_grad():
-            return gaussian_params(self.ctx.policy.get_distribution(obs))[0]
-
-    def corrected_advantages(self, rollout: Rollout) -> tuple[np.ndarray, dict[str, float]]:
-        assert self.ctx is not None
-        diagnostics = self.critic.fit(self.replay, self._policy_mean)
-        device = self.ctx.device
-        obs = flat_tensor(rollout.observations, device)
-        actions = flat_tensor(rollout.actions, device)
-        adv = flat_tensor(rollout.critic_advantages, device, feature_dims=0)
-        cv = self.critic.control_variate(obs, actions, self._policy_mean(obs))
-        eta = qprop_eta(adv, cv, self.config.eta)
-        corrected = adv - eta * cv
-        diagnostics["eta_mean"] = float(eta.mean())
-        diagnostics.update(control_variate_stats(adv, cv, corrected, "cv"))
-        self._eta = eta
-        return unflatten(corrected, rollout.n_steps, rollout.n_envs), diagnostics
-
-    def policy_loss(self, mb: Minibatch) -> th.Tensor:
-        assert self._eta is not None and self.ctx is not None
-        idx = th.as_tensor(mb.indices, dtype=th.long, device=mb.observations.device)
-        mu_theta, _ = gaussian_params(mb.distribution)
-        scale = 1.0
-        if self.config.analytic_scale == "std":
-            scale = harness_advantage_scale(mb.raw_advantages, self.ctx.normalize_advantage)
-        analytic = (self._eta[idx] * self.critic.analytic_term(mb.observations, mu_theta)).mean()
-        return mb.clipped_surrogate - analytic / scale
+    @property
+    def _eta(self) -> th.Tensor | None:
+        """The K = 1 group's η (1, N) of this iteration (None before the first fit)."""
+        return getattr(self._group, "_eta", None)
 
     def state_dict(self) -> dict[str, Any]:
         return {"critic": self.critic.state_dict(), "replay": replay_state(self.replay)}
@@ -324,14 +355,16 @@ class QPropBaseline(ActionDependentBaseline):
         return 3 * replay_bytes(config.buffer_size, request)
 
     @classmethod
-    def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SeedGroup:
-        """Every seed's Q_w, Q′ and Adam stacked (``qprop_batched``); replay buffers stay per seed."""
-        return QPropSeedGroup([b for b in baselines if isinstance(b, QPropBaseline)], policies, qprop_eta)
+    def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> QPropGroup:
+        """Every seed's Q_w, Q′ and Adam stacked (``QPropGroup``); replay buffers stay per seed."""
+        mine = [b for b in baselines if isinstance(b, QPropBaseline)]
+        return QPropGroup([b.critic for b in mine], [b.replay for b in mine], policies, mine)
 
     def restore(self, state: dict[str, Any]) -> None:
         """Q_w, Q′, the optimiser, the sampling RNG and the replay buffer."""
         self.critic.load_state_dict(state["critic"])
         load_replay_state(self.replay, state["replay"])
+        self._group = None
 
     @classmethod
     def estimator_cases(cls, setting: EstimatorSetting) -> list[EstimatorCase]:

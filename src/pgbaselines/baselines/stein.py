@@ -68,6 +68,10 @@ Loss forms (per minibatch; A = Â − φ(s, a) is what ``advantages`` returns):
 - ``reference``: the linear form of the authors' code (built on a KL-penalty PPO):
   −mean(ratio · A_norm) − mean φ(s, μ_θ + σ_θ ξ_old)/std_mb + kl_coef · mean KL(π_old ‖ π_θ).
 
+Written once, for K seeds (``SteinGroup``): every seed's φ and its Adam stacked
+(``_stacked``, ``pgbaselines.nn``), one fitting step and one frozen φ term per call for all the
+seeds of a vectorised cell; a seed alone (the sb3 harness) runs the same group with K = 1.
+
 Steps: the paper fitted φ for 500 steps per iteration; ``phi_steps = 80`` (φ warm-started across
 iterations) keeps an iteration within 1.5× a ``vpi`` iteration (``pgbaselines perf baselines``
 measures it).
@@ -80,29 +84,28 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
-import numpy as np
 import torch as th
 
-from pgbaselines.baselines._action_dependent import ActionDependentBaseline
+from pgbaselines.baselines._action_dependent import (
+    ActionDependentBaseline,
+    ActionDependentSeedGroup,
+    harness_scales,
+    stacked_rollout,
+)
 from pgbaselines.baselines._nets import (
-    action_gradient,
     control_variate_stats,
     derive_seed,
-    flat_tensor,
     frozen_call,
     gaussian_kl,
-    gaussian_params,
-    harness_advantage_scale,
     make_network,
-    standardized_noise,
     target_std,
-    unflatten,
 )
-from pgbaselines.baselines.base import Baseline, BaselineContext, Minibatch, Rollout, SeedPolicies
+from pgbaselines.baselines._stacked import StackedStateActionMLP
+from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, SeedPolicies, StackedMinibatch
 from pgbaselines.baselines.estimators import EstimatorCase, EstimatorSetting
 from pgbaselines.baselines.registry import register_baseline
-from pgbaselines.baselines.stein_batched import SteinSeedGroup
 from pgbaselines.core.config_tools import doc_field
+from pgbaselines.nn.optim import StackedAdam
 
 
 @dataclass(frozen=True)
@@ -141,10 +144,11 @@ class SteinConfig:
             raise ValueError(f"phi_scale_version must be 2 (the only rule), got {self.phi_scale_version}")
 
 
-# ---- the estimator's terms as pure functions (shared with the batched form) --------------------
-def stein_reparam_term(phi: th.nn.Module, obs: th.Tensor, mu: th.Tensor, sigma: th.Tensor, xi: th.Tensor) -> th.Tensor:
+# ---- the estimator's terms as pure functions ------------------------------------------------------
+def stein_reparam_term(phi: Any, obs: th.Tensor, mu: th.Tensor, sigma: th.Tensor, xi: th.Tensor) -> th.Tensor:
     """φ(s, μ_θ(s) + σ_θ(s) ξ) per sample with φ frozen. Its θ-gradient is
-    ∇_a φ(s, a) · ∇_θ(μ_θ + σ_θ ξ): the second term of (1); ξ is held fixed."""
+    ∇_a φ(s, a) · ∇_θ(μ_θ + σ_θ ξ): the second term of (1); ξ is held fixed. ``phi``: a
+    module, or a stacked network's ``frozen``."""
     return frozen_call(phi, obs, mu + sigma * xi)
 
 
@@ -156,7 +160,7 @@ def stein_sample_gradients(
     xi_grad: th.Tensor,
     sigma: th.Tensor,
 ) -> tuple[th.Tensor, th.Tensor]:
-    """Per-sample estimate (1) with respect to (μ, σ²) of a diagonal Gaussian, (N, d) each:
+    """Per-sample estimate (1) with respect to (μ, σ²) of a diagonal Gaussian, (…, N, d) each:
     g_μ = ξ/σ (Â − φ) + ∇_a φ,  g_σ² = (ξ² − 1)/(2σ²) (Â − φ) + ∇_a φ ⊙ ξ̃/(2σ).
     ``xi`` is the batch action's noise, ``xi_grad`` (ξ̃) the one ∇_a φ was evaluated at."""
     residual = (adv - phi_sa).unsqueeze(-1)
@@ -166,15 +170,18 @@ def stein_sample_gradients(
 
 
 def minvar_objective(g_mu: th.Tensor, g_var: th.Tensor) -> th.Tensor:
-    """Σ_j batch variance of g_μ,j and g_σ²,j (population variance over the samples)."""
-    return g_mu.var(dim=0, unbiased=False).sum() + g_var.var(dim=0, unbiased=False).sum()
+    """Σ_j batch variance of g_μ,j and g_σ²,j (population variance over the samples, the
+    second-to-last axis): a number for (N, d), one per seed for (K, N, d)."""
+    return (g_mu.var(dim=-2, unbiased=False).sum(dim=-1)
+            + g_var.var(dim=-2, unbiased=False).sum(dim=-1))
 
 
 @dataclass
 class SteinBatch:
-    """One batch in flat order: s, a (unclipped), Â, the pre-update (μ, σ), ξ = (a − μ)/σ,
-    ξ̃, the noise of the ∇_a φ term (ξ, or a fresh ξ′ with ``extra_sample``), and s, the factor
-    from Â's units to φ's targets on this batch (``target_scale``; a fit stores it with φ)."""
+    """One batch of K seeds in flat order, (K, N, …): s, a (unclipped), Â, the pre-update
+    (μ, σ), ξ = (a − μ)/σ, ξ̃, the noise of the ∇_a φ term (ξ, or a fresh ξ′ with
+    ``extra_sample``), and per seed (K,) s, the factor from Â's units to φ's targets on this
+    batch (``target_scale``; a fit stores it with φ)."""
 
     obs: th.Tensor
     actions: th.Tensor
@@ -183,11 +190,11 @@ class SteinBatch:
     sigma: th.Tensor
     xi: th.Tensor
     xi_grad: th.Tensor
-    scale: float = 1.0
+    scale: th.Tensor
 
     def in_phi_units(self) -> SteinBatch:
         """This batch with Â replaced by Â/s, the targets φ is fitted to."""
-        return dataclasses.replace(self, adv=self.adv / self.scale)
+        return dataclasses.replace(self, adv=self.adv / self.scale.unsqueeze(1))
 
     @property
     def actions_grad(self) -> th.Tensor:
@@ -196,8 +203,8 @@ class SteinBatch:
 
 
 class SteinControlVariate:
-    """φ, its Adam optimiser and the ξ′ generator: fitting and the estimator's terms on plain
-    tensors, independent of SB3."""
+    """One seed's φ, its Adam optimiser, its ξ′ generator and the stored scale s: what is saved
+    and resumed. ``SteinGroup`` does the fitting and the estimator's terms."""
 
     def __init__(self, config: SteinConfig, obs_dim: int, act_dim: int, seed: int, device: th.device | str = "cpu"):
         self.config = config
@@ -208,75 +215,6 @@ class SteinControlVariate:
         # φ's units → Â's: the s of the batch φ was last fitted on (1 before the first fit), so
         # the control variate s φ(s, a) never depends on the batch it corrects
         self.scale = 1.0
-
-    def make_batch(
-        self, obs: th.Tensor, actions: th.Tensor, adv: th.Tensor, mu: th.Tensor, sigma: th.Tensor
-    ) -> SteinBatch:
-        mu, sigma = mu.detach(), sigma.detach().expand_as(mu)
-        xi = standardized_noise(actions, mu, sigma)
-        if self.config.extra_sample:
-            xi_grad = th.randn(mu.shape, generator=self.generator).to(self.device)
-        else:
-            xi_grad = xi
-        adv = adv.detach()
-        scale = 1.0
-        if self.config.target_scale == "batch" and adv.numel() > 1:
-            scale = float(target_std(adv))
-        return SteinBatch(obs, actions, adv, mu, sigma, xi, xi_grad, scale)
-
-    def output_scale(self, batch: SteinBatch) -> float:
-        """The factor from φ's output to Â's units on ``batch``: the stored s of φ's own fit."""
-        return self.scale
-
-    def values(self, batch: SteinBatch) -> th.Tensor:
-        """φ(s, a) on ``batch`` in Â's units (s φ)."""
-        with th.no_grad():
-            return self.output_scale(batch) * self.phi(batch.obs, batch.actions)
-
-    def objective(self, batch: SteinBatch, create_graph: bool = True) -> th.Tensor:
-        """The fitting loss (``fitq`` MSE or ``minvar`` variance) of the current φ on ``batch``."""
-        if self.config.objective == "fitq":
-            return ((self.phi(batch.obs, batch.actions) - batch.adv) ** 2).mean()
-        phi_sa = self.phi(batch.obs, batch.actions)
-        if self.config.state_only:
-            grad_phi = th.zeros_like(batch.mu)
-        elif self.config.extra_sample:
-            grad_phi = action_gradient(self.phi, batch.obs, batch.actions_grad, create_graph)[1]
-        else:
-            phi_sa, grad_phi = action_gradient(self.phi, batch.obs, batch.actions, create_graph)
-        g_mu, g_var = stein_sample_gradients(batch.adv, phi_sa, grad_phi, batch.xi, batch.xi_grad, batch.sigma)
-        return minvar_objective(g_mu, g_var)
-
-    def fit(self, batch: SteinBatch, steps: int | None = None) -> dict[str, float]:
-        """``steps`` (default ``phi_steps``) full-batch Adam steps on ``batch``."""
-        steps = self.config.phi_steps if steps is None else steps
-        if self.config.target_scale == "popart" and batch.adv.numel() > 1:
-            self.phi.set_output_stats(float(batch.adv.mean()), float(batch.adv.std()))
-        self.scale = batch.scale
-        batch = batch.in_phi_units()
-        loss_before = float("nan")
-        for step in range(steps):
-            loss = self.objective(batch)
-            if step == 0:
-                loss_before = float(loss.detach())
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.optimizer.step()
-        loss_after = float(self.objective(batch, create_graph=False).detach())
-        return {"phi_loss_before": loss_before if steps else loss_after, "phi_loss_after": loss_after}
-
-    def corrected_advantage(self, batch: SteinBatch) -> tuple[th.Tensor, th.Tensor]:
-        """(Â − φ(s, a), φ(s, a)) with the current φ, in Â's units."""
-        phi_sa = self.values(batch)
-        return batch.adv - phi_sa, phi_sa
-
-    def reparam_term(self, obs: th.Tensor, mu: th.Tensor, sigma: th.Tensor, xi: th.Tensor,
-                     batch: SteinBatch) -> th.Tensor:
-        """Per-sample frozen φ(s, μ_θ + σ_θ ξ) in Â's units on ``batch`` (the batch being
-        corrected: the same factor as its Â − φ); zeros for a state-only φ (no ∇_a φ term)."""
-        if self.config.state_only:
-            return th.zeros(mu.shape[0], device=mu.device)
-        return self.output_scale(batch) * stein_reparam_term(self.phi, obs, mu, sigma.expand_as(mu), xi)
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -291,6 +229,139 @@ class SteinControlVariate:
         self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])
         self.scale = float(state.get("scale", 1.0))  # absent from states saved before it was stored
+
+
+class SteinGroup(ActionDependentSeedGroup):
+    """The Stein control variate of K seeds (``SteinControlVariate`` each): every seed's φ and
+    its Adam stacked, in batched matmuls; ``sync`` writes them back into the seeds' own."""
+
+    name = "stein"
+
+    def __init__(self, cvs: Sequence[SteinControlVariate], policies: SeedPolicies | None = None,
+                 baselines: Sequence[Baseline] = ()) -> None:
+        """``policies``: the seeds' current policies (``fit_before_update`` needs them; the
+        batch-level methods take μ, σ given)."""
+        super().__init__(cvs[0].config, [cv.config for cv in cvs], policies, baselines)
+        self.cvs = list(cvs)
+        if policies is None:
+            self.device = self.cvs[0].device
+        self.phi = StackedStateActionMLP([cv.phi for cv in self.cvs], self.device)
+        self.adam = StackedAdam.resuming([self.phi.flat], [cv.optimizer for cv in self.cvs])
+        self.scale = th.tensor([cv.scale for cv in self.cvs], dtype=th.float32, device=self.device)
+        self._batch: SteinBatch | None = None
+
+    # ---- φ on one batch --------------------------------------------------------------------------
+    def batch(self, obs: th.Tensor, actions: th.Tensor, adv: th.Tensor, mu: th.Tensor, sigma: th.Tensor) -> SteinBatch:
+        """The ``SteinBatch`` of (K, N, …) samples whose pre-update policies are (μ (K, N, d),
+        σ (K, d) or (K, N, d)); ξ′ from each seed's own generator."""
+        mu, sigma = mu.detach(), sigma.detach()
+        sigma = (sigma.unsqueeze(1) if sigma.dim() == 2 else sigma).expand_as(mu)
+        xi = (actions - mu) / sigma
+        if self.config.extra_sample:
+            noise = [th.randn(mu.shape[1:], generator=cv.generator) for cv in self.cvs]
+            xi_grad = th.stack(noise).to(self.device)
+        else:
+            xi_grad = xi
+        adv = adv.detach()
+        scale = th.ones(adv.shape[0], device=self.device)
+        if self.config.target_scale == "batch" and adv.shape[1] > 1:
+            scale = target_std(adv, dim=1)
+        return SteinBatch(obs, actions, adv, mu, sigma, xi, xi_grad, scale)
+
+    def objective(self, b: SteinBatch, create_graph: bool = True) -> th.Tensor:
+        """Each seed's fitting loss (K,): fitq MSE or the minvar variance (``minvar_objective``)."""
+        if self.config.objective == "fitq":
+            return ((self.phi(b.obs, b.actions if self.phi.act_dim else None) - b.adv) ** 2).mean(dim=1)
+        at = b.actions_grad if self.config.extra_sample else b.actions
+        with th.enable_grad():
+            a = at.detach().requires_grad_(True)
+            phi_at = self.phi(b.obs, a if self.phi.act_dim else None)
+            if self.phi.act_dim:
+                (grad_phi,) = th.autograd.grad(phi_at.sum(), a, create_graph=create_graph)
+            else:
+                grad_phi = th.zeros_like(b.mu)
+        phi_sa = self.phi(b.obs, b.actions) if self.config.extra_sample and self.phi.act_dim else phi_at
+        return minvar_objective(*stein_sample_gradients(b.adv, phi_sa, grad_phi, b.xi, b.xi_grad, b.sigma))
+
+    def fit(self, batch: SteinBatch, steps: int | None = None) -> list[dict[str, float]]:
+        """``steps`` (default ``phi_steps``) full-batch Adam steps on ``batch``, every seed at once."""
+        steps = self.config.phi_steps if steps is None else steps
+        if self.config.target_scale == "popart" and batch.adv.shape[1] > 1:
+            self.phi.set_output_stats(batch.adv.mean(dim=1), batch.adv.std(dim=1))
+        self.scale = batch.scale.clone()
+        b = batch.in_phi_units()
+        before = None
+        for step in range(steps):
+            # autograd, not ``mse_gradient``: on the full batch (K × 1024 samples) the fit is the
+            # matmuls' own work, and the hand-written backward measured twice autograd's CPU time
+            losses = self.objective(b)
+            self.adam.zero_grad()
+            losses.sum().backward()
+            self.adam.step()
+            if step == 0:
+                before = losses.detach().clone()
+        after = self.objective(b, create_graph=False).detach()
+        before = after if before is None else before
+        return [{"phi_loss_before": float(x), "phi_loss_after": float(y)}
+                for x, y in zip(before.tolist(), after.tolist(), strict=True)]
+
+    def output_scale(self, b: SteinBatch) -> th.Tensor:
+        """(K, 1): each seed's factor from φ's output to Â's units on ``b``, the stored s of its
+        own fit (never the corrected batch's: the control variate stays a function of (s, a))."""
+        return self.scale.unsqueeze(1)
+
+    def values(self, b: SteinBatch) -> th.Tensor:
+        """φ(s, a) in Â's units (s φ), (K, N)."""
+        with th.no_grad():
+            return self.output_scale(b) * self.phi(b.obs, b.actions if self.phi.act_dim else None)
+
+    def corrected(self, b: SteinBatch) -> tuple[th.Tensor, th.Tensor]:
+        """(Â − φ(s, a), φ(s, a)) with the current φ, in Â's units, (K, N) each."""
+        phi_sa = self.values(b)
+        return b.adv - phi_sa, phi_sa
+
+    def reparam_term(self, obs: th.Tensor, mu: th.Tensor, sigma: th.Tensor, xi: th.Tensor, b: SteinBatch) -> th.Tensor:
+        """Per sample (K, B) frozen φ(s, μ_θ + σ_θ ξ) in Â's units on ``b`` (the batch being
+        corrected: the same factor as its Â − φ); zeros for a state-only φ (no ∇_a φ term)."""
+        if self.config.state_only:
+            return th.zeros(mu.shape[:2], device=mu.device)
+        return self.output_scale(b) * stein_reparam_term(self.phi.frozen, obs, mu, sigma, xi)
+
+    # ---- the hooks -------------------------------------------------------------------------------
+    def fit_before_update(self, rollouts: Sequence[Rollout]) -> list[dict[str, float]]:
+        assert self.policies is not None
+        obs, actions, adv = stacked_rollout(rollouts, self.device)
+        batch = self.batch(obs, actions, adv, *self.policies.distribution(obs))
+        diagnostics = [{} for _ in rollouts] if self.config.unbiased else self.fit(batch)
+        corrected, phi_sa = self.corrected(batch)
+        for i, d in enumerate(diagnostics):
+            d.update(control_variate_stats(batch.adv[i], phi_sa[i], corrected[i], "phi"))
+        self._batch = batch
+        self.keep_advantages(corrected, rollouts)
+        return diagnostics
+
+    def policy_loss(self, mb: StackedMinibatch) -> th.Tensor:
+        assert self._batch is not None
+        b = self._batch
+        sigma = mb.sigma()
+        at = lambda t: th.take_along_dim(t, mb.indices.unsqueeze(-1), dim=1)  # noqa: E731
+        reparam = self.reparam_term(mb.observations, mb.mean, sigma, at(b.xi_grad), b).mean(dim=1)
+        reparam = reparam / harness_scales(mb)
+        if self.config.loss_form == "clipped":
+            return mb.clipped_surrogate - reparam
+        kl = gaussian_kl(at(b.mu), at(b.sigma), mb.mean, sigma).mean(dim=1)
+        return -(mb.ratio * mb.advantages).mean(dim=1) - reparam + self.config.kl_coef * kl
+
+    def fit_after_update(self, rollouts: Sequence[Rollout]) -> list[dict[str, float]]:
+        if not self.config.unbiased or self._batch is None:
+            return [{} for _ in rollouts]
+        return self.fit(self._batch)
+
+    def sync(self) -> None:
+        for i, cv in enumerate(self.cvs):
+            self.phi.write_to(i, cv.phi)
+            self.adam.write_seed_state(i, cv.optimizer)
+            cv.scale = float(self.scale[i])
 
 
 @register_baseline("stein")
@@ -309,53 +380,25 @@ class SteinBaseline(ActionDependentBaseline):
     def build(self, ctx: BaselineContext) -> None:
         self.cv = SteinControlVariate(self.config, self.obs_dim, self.act_dim, derive_seed(ctx.seed, "stein"),
                                       ctx.device)
-        self._batch: SteinBatch | None = None
 
-    def _make_batch(self, rollout: Rollout) -> SteinBatch:
-        assert self.ctx is not None
-        device = self.ctx.device
-        obs = flat_tensor(rollout.observations, device)
-        actions = flat_tensor(rollout.actions, device)
-        adv = flat_tensor(rollout.critic_advantages, device, feature_dims=0)
-        with th.no_grad():
-            mu, sigma = gaussian_params(self.ctx.policy.get_distribution(obs))
-        return self.cv.make_batch(obs, actions, adv, mu, sigma)
-
-    def corrected_advantages(self, rollout: Rollout) -> tuple[np.ndarray, dict[str, float]]:
-        batch = self._make_batch(rollout)
-        diagnostics = {} if self.config.unbiased else self.cv.fit(batch)
-        corrected, phi_sa = self.cv.corrected_advantage(batch)
-        diagnostics.update(control_variate_stats(batch.adv, phi_sa, corrected, "phi"))
-        self._batch = batch
-        return unflatten(corrected, rollout.n_steps, rollout.n_envs), diagnostics
-
-    def policy_loss(self, mb: Minibatch) -> th.Tensor:
-        assert self._batch is not None and self.ctx is not None
-        idx = th.as_tensor(mb.indices, dtype=th.long, device=mb.observations.device)
-        mu, sigma = gaussian_params(mb.distribution)
-        scale = harness_advantage_scale(mb.raw_advantages, self.ctx.normalize_advantage)
-        reparam = self.cv.reparam_term(mb.observations, mu, sigma, self._batch.xi_grad[idx], self._batch).mean() / scale
-        if self.config.loss_form == "clipped":
-            return mb.clipped_surrogate - reparam
-        kl = gaussian_kl(self._batch.mu[idx], self._batch.sigma[idx], mu, sigma.expand_as(mu)).mean()
-        return -(mb.ratio * mb.advantages).mean() - reparam + self.config.kl_coef * kl
-
-    def fit_after_update(self, rollout: Rollout) -> dict[str, float]:
-        if not self.config.unbiased or self._batch is None:
-            return {}
-        return self.cv.fit(self._batch)
+    @property
+    def _batch(self) -> SteinBatch | None:
+        """The K = 1 group's batch of this iteration (None before the first fit)."""
+        return getattr(self._group, "_batch", None)
 
     def state_dict(self) -> dict[str, Any]:
         return self.cv.state_dict()
 
     @classmethod
-    def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SteinSeedGroup:
-        """Every seed's φ stacked (``stein_batched``)."""
-        return SteinSeedGroup([b for b in baselines if isinstance(b, SteinBaseline)], policies, stein_sample_gradients)
+    def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SteinGroup:
+        """Every seed's φ stacked (``SteinGroup``)."""
+        mine = [b for b in baselines if isinstance(b, SteinBaseline)]
+        return SteinGroup([b.cv for b in mine], policies, mine)
 
     def restore(self, state: dict[str, Any]) -> None:
-        """φ, its optimiser and the ξ′ generator."""
+        """φ, its optimiser, the ξ′ generator and the stored scale."""
         self.cv.load_state_dict(state)
+        self._group = None
 
     @classmethod
     def estimator_cases(cls, setting: EstimatorSetting) -> list[EstimatorCase]:
