@@ -1,5 +1,5 @@
-"""Q-Prop's replay plumbing on SB3's ``ReplayBuffer``: the callback that feeds it from the
-on-policy rollouts, and its state for saving and resuming (plain arrays, nothing pickled)."""
+"""Q-Prop's replay plumbing on SB3's ``ReplayBuffer``: feeding it from each on-policy rollout,
+and its state for saving and resuming (plain arrays, nothing pickled)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,8 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
 
-from pgbaselines.baselines.base import FLOAT32_BYTES, MemoryRequest
+from pgbaselines.baselines.base import FLOAT32_BYTES, MemoryRequest, Rollout
 
 _REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
@@ -53,22 +52,24 @@ def load_replay_state(replay: ReplayBuffer, state: dict[str, Any]) -> None:
     replay.pos = 0 if replay.full else rows
 
 
-class ReplayFeedCallback(BaseCallback):
-    """Adds every env step of the on-policy rollouts to the replay buffer: the observation the
-    action was taken in, the *unclipped* policy sample (SB3's ``actions`` local, before
-    clipping), the raw reward (read before SB3 adds its time-out bootstrap), and the true next
-    state (``terminal_observation`` at an episode end; ``TimeLimit.truncated`` marks timeouts)."""
-
-    def __init__(self, replay: ReplayBuffer) -> None:
-        super().__init__()
-        self.replay = replay
-
-    def _on_step(self) -> bool:
-        obs = np.asarray(self.model._last_obs)
-        dones, infos = self.locals["dones"], self.locals["infos"]
-        next_obs = np.array(self.locals["new_obs"], copy=True)
-        for i, done in enumerate(dones):
-            if done and infos[i].get("terminal_observation") is not None:
-                next_obs[i] = infos[i]["terminal_observation"]
-        self.replay.add(obs, next_obs, np.asarray(self.locals["actions"]), self.locals["rewards"], dones, infos)
-        return True
+def feed_replay(replay: ReplayBuffer, rollout: Rollout) -> None:
+    """Every env step of ``rollout`` into ``replay``, in order, as an SB3 callback fed during the
+    collection would have: the observation the action was taken in, the *unclipped* policy
+    sample, the env's own reward (before SB3's time-out bootstrap, ``rewards_at_truncation``),
+    and the true next state (``final_observations`` at an episode end); an end by the time limit
+    (``truncations``) is marked a timeout."""
+    rewards = rollout.rewards_at_truncation(None)
+    n_steps = rollout.n_steps
+    for step in range(n_steps):
+        last = step == n_steps - 1
+        next_obs = np.array(rollout.last_observations if last else rollout.observations[step + 1], copy=True)
+        dones = np.asarray(rollout.last_dones if last else rollout.episode_starts[step + 1]).astype(bool)
+        infos: list[dict[str, Any]] = [{} for _ in range(rollout.n_envs)]
+        for env in np.flatnonzero(dones).tolist():
+            final = rollout.final_observations.get((step, env))
+            if final is not None:
+                next_obs[env] = final
+            if (step, env) in rollout.truncations:
+                infos[env]["TimeLimit.truncated"] = True
+        replay.add(np.asarray(rollout.observations[step]), next_obs, np.asarray(rollout.actions[step]),
+                   rewards[step], dones, infos)

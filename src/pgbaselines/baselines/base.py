@@ -10,7 +10,7 @@ Lifecycle, in the order the harness calls it::
 
     setup(ctx)                      once, when the model is built (ctx: spaces, policy, TaskSpec, γ, λ)
         build(ctx)                  the subclass's own networks; then a state loaded earlier is restored
-    callbacks()                     SB3 callbacks to run during rollouts (e.g. fill a replay buffer)
+    callbacks()                     SB3 callbacks to run during rollouts (the sb3 engine only)
     per PPO iteration:
         fit_before_update(rollout)  fit own networks on the fresh batch (Stein φ, Q-Prop Q_w)
         advantages(rollout)         raw advantages (n_steps, n_envs), before PPO's normalisation

@@ -69,9 +69,12 @@ class Rollout:
     so whenever ``info["TimeLimit.truncated"]`` is set). ``truncations[(step, env)]``
     holds, for every episode cut by the time limit, its true final observation and the env's own
     reward of that step, so a baseline can bootstrap there with its own value or not at all
-    (``rewards_at_truncation``). ``episode_ends[(step, env)]`` is the outcome label (goal, trap,
-    collision, timeout; ``envs.outcomes``) of each episode that ended at that step, for the
-    value-against-return diagnostics (``harness.metrics.value_return_gaps``).
+    (``rewards_at_truncation``). ``final_observations[(step, env)]`` is the true final
+    observation (SB3's ``terminal_observation``) of every episode that ended at that step, by
+    the time limit or not (the next state of that transition). ``episode_ends[(step, env)]`` is
+    the outcome label (goal, trap, collision, timeout; ``envs.outcomes``) of each episode that
+    ended at that step, for the value-against-return diagnostics
+    (``harness.metrics.value_return_gaps``).
     """
 
     observations: np.ndarray
@@ -90,6 +93,7 @@ class Rollout:
     buffer: RolloutBuffer | None = None
     truncations: Mapping[tuple[int, int], TimeLimitEnd] = field(default_factory=dict)
     episode_ends: Mapping[tuple[int, int], str] = field(default_factory=dict)
+    final_observations: Mapping[tuple[int, int], np.ndarray] = field(default_factory=dict)
 
     @property
     def n_steps(self) -> int:

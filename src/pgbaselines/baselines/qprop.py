@@ -30,7 +30,8 @@ normalise advantages. When the harness does not normalise, ``"std"`` also uses c
 
 Critic: ``StateActionMLP`` 100×100 ReLU, action at the second layer, Adam 1e-3, minibatch 64,
 DDPG-style TD(0) (Lillicrap et al. 2016) on SB3's ``ReplayBuffer``, fed every env step by
-``ReplayFeedCallback`` with the unclipped policy action and the true next state::
+the rollout itself before each fit (``_replay.feed_replay``) with the unclipped policy action and the
+true next state::
 
     y = reward_scale · r + γ (1 − done) Q′(s′, μ_θ(s′)),   Q′ ← τ Q_w + (1 − τ) Q′ per step,
 
@@ -49,7 +50,7 @@ so (1) still holds (Ā stays linear in a with an action-independent slope).
 Written once, for K seeds (``QPropGroup``): every seed's Q_w, Q′ and Adam stacked (``_stacked``,
 ``pgbaselines.nn``), one TD step and one frozen analytic term per call for all the seeds of a
 vectorised cell; a seed alone (the sb3 harness) runs the same group with K = 1. Each seed keeps
-its own replay buffer (fed per seed by its callback) and its own sampling generator, so it draws
+its own replay buffer (fed with its own rollout, ``_replay.feed_replay``) and its own sampling generator, so it draws
 the same transitions whichever seeds share its group.
 
 Defaults: the paper takes one critic step per environment sample; ``critic_steps = 256`` keeps
@@ -68,7 +69,6 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
 
 from pgbaselines.baselines._action_dependent import (
     ActionDependentBaseline,
@@ -83,7 +83,7 @@ from pgbaselines.baselines._nets import (
     frozen_call,
     make_network,
 )
-from pgbaselines.baselines._replay import ReplayFeedCallback, load_replay_state, replay_bytes, replay_state
+from pgbaselines.baselines._replay import feed_replay, load_replay_state, replay_bytes, replay_state
 from pgbaselines.baselines._stacked import StackedStateActionMLP
 from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, SeedPolicies, StackedMinibatch
 from pgbaselines.baselines.estimators import EstimatorCase, EstimatorSetting
@@ -282,6 +282,8 @@ class QPropGroup(ActionDependentSeedGroup):
         return [{"q_loss": q, "replay_size": s} for q, s in zip(per_seed, sizes, strict=True)]
 
     def fit_before_update(self, rollouts: Sequence[Rollout]) -> list[dict[str, float]]:
+        for replay, rollout in zip(self.replays, rollouts, strict=True):
+            feed_replay(replay, rollout)  # the fresh rollout, before Q_w fits (the harness's order)
         diagnostics = self.fit()
         obs, actions, adv = stacked_rollout(rollouts, self.device)
         mu, _ = self.policies.distribution(obs)
@@ -332,9 +334,6 @@ class QPropBaseline(ActionDependentBaseline):
         space = ctx.action_space  # a Box (checked by ``ActionDependentBaseline.setup``)
         self.critic = QPropCritic(self.config, self.obs_dim, self.act_dim, ctx.gamma, derive_seed(ctx.seed, "qprop"),
                                   ctx.device, action_bounds=(space.low.reshape(-1), space.high.reshape(-1)))
-
-    def callbacks(self) -> list[BaseCallback]:
-        return [ReplayFeedCallback(self.replay)]
 
     @property
     def _eta(self) -> th.Tensor | None:

@@ -31,9 +31,10 @@ from stable_baselines3.common.utils import explained_variance
 
 from pgbaselines.baselines import Baseline, Rollout, SeedPolicies, compute_gae
 from pgbaselines.baselines.base import checked_advantages, checked_diagnostics
+from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.engine.evaluate import evaluate_stacked
 from pgbaselines.engine.faults import GroupFault, SeedFaults
-from pgbaselines.engine.rollout import RolloutCollector, RolloutSettings, SeedCallbacks, StackedRollout
+from pgbaselines.engine.rollout import RolloutCollector, RolloutSettings, StackedRollout
 from pgbaselines.engine.stacked import StackedActorCritic
 from pgbaselines.engine.update import UpdateBatch, UpdateSettings, ppo_update
 from pgbaselines.envs import make_vec
@@ -76,6 +77,9 @@ class CellTrainer:
                              f"expected {dataclasses.asdict(self.rollout_settings)}")
         self.baselines = [m.baseline for m in self.models]
         self.baseline_class = type(self.baselines[0])
+        if self.baseline_class.callbacks is not Baseline.callbacks:
+            raise ConfigError(f"baseline {self.baselines[0].name!r} has rollout callbacks (``callbacks``), which only "
+                              "the sb3 engine runs: train it with engine = \"sb3\"")
         self.device = th.device(device)
         self.net = StackedActorCritic([m.policy for m in self.models], ppo.activation, self.device)
         self.optimizer = StackedAdam([self.net.flat], lr=first.lr_schedule(1.0), eps=1e-5)
@@ -86,14 +90,10 @@ class CellTrainer:
         copies = [s for seed in self.seeds for s in copy_seeds(seed, self.n_envs, env_seeding)]
         self.env = make_vec(env_id, len(copies), config=env_config, seeds=copies)
         self.eval_env = EvaluationEnv(env_id, env_config)
-        callbacks = []
-        for model, baseline in zip(self.models, self.baselines, strict=True):
-            own = list(baseline.callbacks())
-            callbacks.append(SeedCallbacks(model, own) if own else None)
         self.faults = SeedFaults(len(self.seeds))
         self.iteration = 0
         self.collector = RolloutCollector(self.env, self.net, self.rollout_settings,
-                                          [stream_rng(s, NOISE_STREAM) for s in self.seeds], callbacks, self.faults)
+                                          [stream_rng(s, NOISE_STREAM) for s in self.seeds], self.faults)
         self.order_rngs = [stream_rng(s, ORDER_STREAM) for s in self.seeds]
         self.env_seeding = env_seeding
         self.eval_rngs = [stream_rng(s, EVAL_STREAM) for s in self.seeds]  # v1 and v2's evaluation noise
@@ -161,7 +161,8 @@ class CellTrainer:
                 returns=returns[:, part], critic_advantages=advantages[:, part].copy(),
                 last_observations=r.last_observations[part], last_values=r.last_values[part],
                 last_dones=r.last_dones[part], gamma=self.gamma, gae_lambda=self.gae_lambda, buffer=None,
-                truncations=r.truncations[i], episode_ends=r.episode_ends[i]))
+                truncations=r.truncations[i], episode_ends=r.episode_ends[i],
+                final_observations=r.final_observations[i]))
         return out
 
     def _stacked(self, arrays: Sequence[np.ndarray]) -> th.Tensor:
@@ -172,7 +173,7 @@ class CellTrainer:
         """Collect one rollout, update every seed; returns each seed's metrics of the iteration
         (the keys and order of the sb3 engine's ``BaselinePPO.last_iteration_metrics``)."""
         started = time.perf_counter()
-        self.faults.iteration = self.iteration + 1  # a rollout callback's fault is this iteration's
+        self.faults.iteration = self.iteration + 1  # a fault during the rollout is this iteration's
         rollout = self.collector.collect()
         self.timings["rollout"] += time.perf_counter() - started
         self.timings["env_step"] += self.collector.pop_env_seconds()

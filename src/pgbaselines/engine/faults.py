@@ -1,7 +1,7 @@
 """Faults of one seed in a vectorised cell: which seeds are still training, and why the others stopped.
 
-A seed stops alone when its own hook raises (a baseline hook called for that seed, its rollout
-callbacks, its actor loss), when a value of its own is not finite (its advantages, its loss, its
+A seed stops alone when its own hook raises (a baseline hook called for that seed, its actor
+loss), when a value of its own is not finite (its advantages, its loss, its
 gradient norm, its parameters after the update: one ``isfinite`` reduction per seed each), or when
 a hook's diagnostics for it are not numbers. A stopped seed is *dead*: its rows take no part in
 any later update (its gradient is masked, its Adam state is left as it was), its parameters are

@@ -7,9 +7,9 @@ time-limit truncation the reward gets SB3's bootstrap γ V^π(final observation)
 rollout records what the harness's callbacks record: the final ``info`` of each ended episode
 (outcome rates; its label at (step, env), ``Rollout.episode_ends``) and each truncation's final
 observation and raw reward (``Rollout.truncations``).
-Baselines that need SB3 callbacks during the rollout (Q-Prop's replay feed) get them called per
-seed with SB3's ``locals`` (``SeedCallbacks``); a callback that raises stops its seed alone
-(``engine.faults``: no callback of that seed is called again).
+Per seed it also keeps the final observation of every ended episode (``Rollout.final_observations``:
+Q-Prop feeds its replay from the rollout). No SB3 callback runs here: a baseline with rollout
+callbacks runs on the sb3 engine only (``engine.cell``).
 """
 
 from __future__ import annotations
@@ -49,14 +49,6 @@ class RolloutSettings:
 
 
 @dataclass
-class SeedCallbacks:
-    """One seed's SB3 callbacks and the model they read (its ``_last_obs``, ``num_timesteps``)."""
-
-    model: Any
-    callbacks: Sequence[Any]
-
-
-@dataclass
 class StackedRollout:
     """Arrays (n_steps, K · n_envs, …) as SB3's buffer stores them, and per-seed records."""
 
@@ -72,19 +64,18 @@ class StackedRollout:
     ended: list[list[dict[str, Any]]] = field(default_factory=list)  # per seed: final infos
     truncations: list[dict[tuple[int, int], TimeLimitEnd]] = field(default_factory=list)  # per seed
     episode_ends: list[dict[tuple[int, int], str]] = field(default_factory=list)  # per seed: outcome labels
+    final_observations: list[dict[tuple[int, int], np.ndarray]] = field(default_factory=list)  # per seed
 
 
 class RolloutCollector:
     """Steps one VecEnv of K · n_envs copies with K stacked policies."""
 
     def __init__(self, env: Any, net: StackedActorCritic, settings: RolloutSettings,
-                 noise_rngs: Sequence[np.random.Generator], callbacks: Sequence[SeedCallbacks | None],
-                 faults: SeedFaults | None = None) -> None:
+                 noise_rngs: Sequence[np.random.Generator], faults: SeedFaults | None = None) -> None:
         self.env, self.net = env, net
         self.n_envs, self.n_steps, self.gamma = settings.n_envs, settings.n_steps, settings.gamma
         self.k = net.k
         self.noise_rngs = list(noise_rngs)
-        self.callbacks = list(callbacks)
         self.faults = faults or SeedFaults(self.k)
         space = env.action_space
         self.act_dim = int(np.prod(space.shape))
@@ -94,10 +85,6 @@ class RolloutCollector:
         self.last_starts = np.ones(self.k * self.n_envs, dtype=bool)
         self.num_timesteps = 0  # per seed
         self._env_seconds = 0.0  # [s] inside env.step since the last ``pop_env_seconds``
-        for entry in self.callbacks:
-            if entry is not None:
-                for cb in entry.callbacks:
-                    cb.init_callback(entry.model)
 
     def _stack(self, flat: np.ndarray) -> np.ndarray:
         return flat.reshape(self.k, self.n_envs, *flat.shape[1:])
@@ -112,9 +99,9 @@ class RolloutCollector:
             values=np.zeros((steps, copies), dtype=np.float32),
             log_probs=np.zeros((steps, copies), dtype=np.float32),
             ended=[[] for _ in range(k)], truncations=[{} for _ in range(k)], episode_ends=[{} for _ in range(k)],
+            final_observations=[{} for _ in range(k)],
         )
         noise = np.stack([rng.standard_normal((steps, n, self.act_dim), dtype=np.float32) for rng in self.noise_rngs])
-        self._each_callback("on_rollout_start")
         dones = self.last_starts
         for step in range(steps):
             actions, values, log_probs = self.net.act(self._stack(self.last_obs), noise[:, step])
@@ -125,13 +112,15 @@ class RolloutCollector:
             new_obs = np.asarray(new_obs, dtype=np.float32)
             rewards = np.asarray(rewards, dtype=np.float32).copy()
             self.num_timesteps += n
-            self._call_callbacks(actions, new_obs, rewards, dones, infos)
             ended = np.flatnonzero(dones)
             truncated = [c for c in ended.tolist() if infos[c].get("TimeLimit.truncated", False)
                          and infos[c].get("terminal_observation") is not None]
             for c in ended.tolist():
                 out.ended[c // n].append(dict(infos[c]))
                 out.episode_ends[c // n][(step, c % n)] = episode_label(infos[c])
+                if infos[c].get("terminal_observation") is not None:
+                    out.final_observations[c // n][(step, c % n)] = np.array(infos[c]["terminal_observation"],
+                                                                             dtype=np.float32, copy=True)
             for c in truncated:
                 final = np.array(infos[c]["terminal_observation"], dtype=np.float32, copy=True)
                 out.truncations[c // n][(step, c % n)] = TimeLimitEnd(final, float(rewards[c]))
@@ -151,38 +140,8 @@ class RolloutCollector:
         out.last_observations = self.last_obs.copy()
         out.last_values = self.net.values_np(self._stack(self.last_obs)).reshape(copies).astype(np.float32)
         out.last_dones = np.asarray(dones, dtype=bool).copy()
-        self._each_callback("on_rollout_end")
         return out
 
     def pop_env_seconds(self) -> float:
         seconds, self._env_seconds = self._env_seconds, 0.0
         return seconds
-
-    # ---- SB3 callbacks, per seed -----------------------------------------------------------------
-    def _each_callback(self, method: str) -> None:
-        for seed_index, entry in enumerate(self.callbacks):
-            if entry is not None and self.faults.is_alive(seed_index):
-                try:
-                    for cb in entry.callbacks:
-                        getattr(cb, method)()
-                except Exception as err:
-                    self.faults.fail_raised(seed_index, f"its baseline's rollout callback ({method})", err)
-
-    def _call_callbacks(self, actions: np.ndarray, new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray,
-                        infos: Sequence[dict[str, Any]]) -> None:
-        n = self.n_envs
-        for seed_index, entry in enumerate(self.callbacks):
-            if entry is None or not self.faults.is_alive(seed_index):
-                continue
-            part = slice(seed_index * n, (seed_index + 1) * n)
-            entry.model._last_obs = self.last_obs[part]
-            entry.model.num_timesteps = self.num_timesteps
-            local = {"actions": actions[part], "clipped_actions": np.clip(actions[part], self.low, self.high),
-                     "new_obs": new_obs[part], "rewards": rewards[part].copy(), "dones": np.asarray(dones[part]),
-                     "infos": list(infos[part])}
-            try:
-                for cb in entry.callbacks:
-                    cb.update_locals(local)
-                    cb.on_step()
-            except Exception as err:
-                self.faults.fail_raised(seed_index, "its baseline's rollout callback (on_step)", err)

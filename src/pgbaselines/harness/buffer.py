@@ -48,20 +48,25 @@ class BaselineRolloutBuffer(RolloutBuffer):
 class TimeLimitRecorder(BaseCallback):
     """Records, per rollout, the episodes the time limit cut: their final observation and the
     env's reward of that step, keyed (buffer step, env). SB3 adds γ V^π(final) to that reward
-    after the callbacks run (``collect_rollouts``), so ``on_step`` still sees the env's own."""
+    after the callbacks run (``collect_rollouts``), so ``on_step`` still sees the env's own.
+    ``finals`` holds the final observation of every episode end (``Rollout.final_observations``)."""
 
     def __init__(self) -> None:
         super().__init__()
         self.ends: dict[tuple[int, int], TimeLimitEnd] = {}
+        self.finals: dict[tuple[int, int], np.ndarray] = {}
 
     def _on_rollout_start(self) -> None:
         self.ends = {}
+        self.finals = {}
 
     def _on_step(self) -> bool:
         step = int(self.model.rollout_buffer.pos)
         rewards = self.locals["rewards"]
         for env, (done, info) in enumerate(zip(self.locals["dones"], self.locals["infos"], strict=True)):
             final = info.get("terminal_observation")
+            if done and final is not None:
+                self.finals[(step, env)] = np.array(final, copy=True)
             if done and final is not None and info.get("TimeLimit.truncated", False):
                 self.ends[(step, env)] = TimeLimitEnd(np.array(final, copy=True), float(rewards[env]))
         return True

@@ -7,7 +7,7 @@ clipped surrogate stay SB3's; the advantage and the actor loss of each minibatch
 
 - ``rollout_buffer_class``: ``BaselineRolloutBuffer`` remembers the bootstrap values and yields
   minibatches that carry their sample indices;
-- callbacks: the baseline's own (e.g. Q-Prop's replay feed) and an episode-outcome counter;
+- callbacks: the baseline's own (a plug-in's; the sb3 engine only) and an episode-outcome counter;
 - one ``train()`` override (SB3's loop, with the two delegation points and the metrics).
 
 With ``baseline="vpi"`` every delegation returns SB3's own tensor, so training is bit-identical
@@ -177,6 +177,7 @@ class BaselinePPO(PPO):
             buffer=buf,
             truncations=dict(self._time_limits.ends),
             episode_ends=dict(self._outcomes.ends),
+            final_observations=dict(self._time_limits.finals),
         )
 
     def _baseline_advantages(self, rollout: Rollout) -> dict[str, float]:

@@ -3,9 +3,10 @@ as ``BaselinePPO`` calls them, and K batches at once through the class's ``seed_
 vectorised engine calls it.
 
 A batch of N one-step episodes is one rollout step of N env copies (n_steps = 1, n_envs = N); the
-separate warm-up sample is ``fit_samples / N`` such steps. Rollout callbacks (Q-Prop's replay
-feed) get each step's locals as SB3's ``collect_rollouts`` hands them over: the unclipped
-action, the reward, ``dones`` all true (every episode ends) and the reset observation. The
+separate warm-up sample is ``fit_samples / N`` such steps: every episode ends, its final
+observation its own state (``Rollout.final_observations``, what Q-Prop's replay reads). A
+plug-in's rollout callbacks get each step's locals as SB3's ``collect_rollouts`` hands them
+over: the unclipped action, the reward, ``dones`` all true and the reset observation. The
 policy is SB3's ``ActorCriticPolicy`` with no hidden layer, so μ = W s + b is its ``action_net``
 and θ = (W, b, log σ) its parameters; the minibatch is the whole batch with PPO's ratio at 1 and
 no advantage normalisation, and a batch's estimate is −∇_θ of the hook's ``policy_loss``.
@@ -84,7 +85,8 @@ def make_rollout(d: Draws, n_envs: int, log_prob: np.ndarray) -> Rollout:
                    episode_starts=np.ones((steps, n_envs), np.float32), values=grid(d.v_hat),
                    log_probs=grid(log_prob), returns=grid(d.r), critic_advantages=grid(d.adv),
                    last_observations=np.zeros((n_envs, 2), np.float32), last_values=np.zeros(n_envs, np.float32),
-                   last_dones=np.ones(n_envs, bool), gamma=0.99, gae_lambda=1.0)
+                   last_dones=np.ones(n_envs, bool), gamma=0.99, gae_lambda=1.0,
+                   final_observations={(i, j): o for i, row in enumerate(grid(d.s)) for j, o in enumerate(row)})
 
 
 def feed_callbacks(baseline: Baseline, rollout: Rollout, state: SimpleNamespace) -> None:
