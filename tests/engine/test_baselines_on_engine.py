@@ -74,13 +74,13 @@ def test_batched_flags() -> None:
     assert not PerSeed.is_batched()
 
 
-OVERRIDES = [n for n in BUILT_IN if get_baseline_class(n).advantages_of_seeds.__func__
-             is not Baseline.advantages_of_seeds.__func__]
+# groups that call each seed's own hooks but compute every seed's advantages in one call (``OCSeedGroup``)
+OWN_ADVANTAGES = ["oc"]
 
 
-@pytest.mark.parametrize("baseline", OVERRIDES)
-def test_advantages_of_seeds_equal_each_seeds_own(baseline: str, oc_cache: Path) -> None:
-    from pgbaselines.baselines import compute_gae
+@pytest.mark.parametrize("baseline", OWN_ADVANTAGES)
+def test_a_groups_advantages_equal_each_seeds_own(baseline: str, oc_cache: Path) -> None:
+    from pgbaselines.baselines import SeedRollouts, compute_gae
     from pgbaselines.engine.cell import CellTrainer
     from pgbaselines.run.trial import build_model
 
@@ -98,6 +98,21 @@ def test_advantages_of_seeds_equal_each_seeds_own(baseline: str, oc_cache: Path)
     assert sum(len(t) for t in r.truncations) > 0  # the time limit cut episodes: the truncation path runs
     for b, ro in zip(trainer.baselines, rollouts, strict=True):
         b.fit_before_update(ro)
-    together = type(trainer.baselines[0]).advantages_of_seeds(trainer.baselines, rollouts)
+    together = trainer.group.advantages(SeedRollouts.of(rollouts))
     one_by_one = [b.advantages(ro) for b, ro in zip(trainer.baselines, rollouts, strict=True)]
     assert all(np.array_equal(a, b) for a, b in zip(together, one_by_one, strict=True))
+
+
+def test_the_engine_refuses_a_baseline_with_rollout_callbacks(monkeypatch: pytest.MonkeyPatch) -> None:
+    """SB3 callbacks run on the sb3 engine only: the vectorised engine names the baseline."""
+    from pgbaselines.core.config_tools import ConfigError
+    from pgbaselines.engine.cell import CellTrainer
+    from pgbaselines.run.trial import build_model
+
+    trial = TrialConfig(experiment="t", env_id="pgbaselines/CarNav-v1", baseline="vpi", seed=0, iterations=1,
+                        ppo=dataclasses.replace(PPOConfig(), n_steps=64, batch_size=32), eval=EvalConfig(),
+                        engine="vectorized")
+    model = build_model(trial)
+    monkeypatch.setattr(type(model.baseline), "callbacks", lambda self: [])
+    with pytest.raises(ConfigError, match="'vpi' has rollout callbacks"):
+        CellTrainer([model], [0], trial.env_id, None, trial.ppo, "v2")

@@ -15,7 +15,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 
-from pgbaselines.baselines._nets import flat_tensor, gaussian_params, network_parameters, unflatten
+from pgbaselines.baselines._nets import gaussian_params, network_parameters, unflatten
 from pgbaselines.baselines.base import (
     FLOAT32_BYTES,
     Baseline,
@@ -25,6 +25,7 @@ from pgbaselines.baselines.base import (
     Rollout,
     SeedGroup,
     SeedPolicies,
+    SeedRollouts,
     StackedMinibatch,
 )
 from pgbaselines.core.config_tools import ConfigError
@@ -103,14 +104,18 @@ class ActionDependentBaseline(Baseline):
             self._group = group
         return self._group
 
+    def _one_rollout(self, rollout: Rollout) -> SeedRollouts:
+        assert self.ctx is not None
+        return SeedRollouts.of([rollout], self.ctx.device)
+
     def fit_before_update(self, rollout: Rollout) -> dict[str, float]:
         group = self._one_seed()
-        (diagnostics,) = group.fit_before_update([rollout])
+        (diagnostics,) = group.fit_before_update(self._one_rollout(rollout))
         group.sync()
         return diagnostics
 
     def advantages(self, rollout: Rollout) -> np.ndarray:
-        (advantages,) = self._one_seed().advantages([rollout])
+        (advantages,) = self._one_seed().advantages(self._one_rollout(rollout))
         return advantages
 
     def policy_loss(self, mb: Minibatch) -> th.Tensor:
@@ -119,20 +124,12 @@ class ActionDependentBaseline(Baseline):
 
     def fit_after_update(self, rollout: Rollout) -> dict[str, float]:
         group = self._one_seed()
-        (diagnostics,) = group.fit_after_update([rollout])
+        (diagnostics,) = group.fit_after_update(self._one_rollout(rollout))
         group.sync()
         return diagnostics
 
 
 # ---- K seeds at once -----------------------------------------------------------------------------
-def stacked_rollout(rollouts: Sequence[Rollout], device: th.device) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-    """(observations (K, N, obs_dim), actions (K, N, act_dim), Â (K, N)) in flat sample order."""
-    obs = th.stack([flat_tensor(r.observations, device) for r in rollouts])
-    actions = th.stack([flat_tensor(r.actions, device) for r in rollouts])
-    adv = th.stack([flat_tensor(r.critic_advantages, device, feature_dims=0) for r in rollouts])
-    return obs, actions, adv
-
-
 def harness_scales(mb: StackedMinibatch) -> th.Tensor:
     """Per seed, the std the harness divides the minibatch's advantages by
     (``_nets.harness_advantage_scale``)."""
@@ -159,11 +156,11 @@ class ActionDependentSeedGroup(SeedGroup):
         self.policies = policies
         self.device = policies.device if policies is not None else th.device("cpu")
 
-    def keep_advantages(self, corrected: th.Tensor, rollouts: Sequence[Rollout]) -> None:
+    def keep_advantages(self, corrected: th.Tensor, rollouts: SeedRollouts) -> None:
         """Keep each seed's (N,) corrected advantages as its (n_steps, n_envs) array."""
         self._advantages = [unflatten(corrected[i], r.n_steps, r.n_envs) for i, r in enumerate(rollouts)]
 
-    def advantages(self, rollouts: Sequence[Rollout]) -> list[np.ndarray]:
+    def advantages(self, rollouts: SeedRollouts) -> list[np.ndarray]:
         if self._advantages is None:
             raise RuntimeError(f"{self.name}: advantages() called before fit_before_update()")
         return self._advantages

@@ -35,7 +35,8 @@ What the suite asks a baseline *class* (so that the suite never imports a specif
 listing), ``diagnostics``, ``report_figures`` (figures of its own for the report, e.g. OC's V_oc
 heatmap), ``report_facts`` (text beside its cell in the report, e.g. OC's MPC ceiling),
 ``estimator_cases`` (its configs for the estimator-correctness check),
-``prepare`` (work shared by all trials of a grid cell) and ``memory_per_seed`` /
+``prepare`` (work shared by all trials of a grid cell), ``seed_group`` (the K seeds of a
+vectorised cell as one ``SeedGroup``; default: each seed's own hooks in turn) and ``memory_per_seed`` /
 ``memory_per_process`` (what it holds, so that the runner splits a vectorised cell into units
 that fit in memory). Command-line tools of a baseline are entry points of the group
 ``pgbaselines.commands``.
@@ -58,6 +59,7 @@ from pgbaselines.baselines.batch import (
     Rollout,
     SeedGroup,
     SeedPolicies,
+    SeedRollouts,
     StackedMinibatch,
     TimeLimitEnd,
     compute_gae,
@@ -71,9 +73,9 @@ if TYPE_CHECKING:
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-__all__ = ["Baseline", "BaselineContext", "MemoryRequest", "Minibatch", "NoConfig", "Rollout", "SeedGroup",
-           "SeedPolicies", "StackedMinibatch", "TimeLimitEnd", "checked_advantages", "checked_diagnostics",
-           "compute_gae"]
+__all__ = ["Baseline", "BaselineContext", "MemoryRequest", "Minibatch", "NoConfig", "PerSeedGroup", "Rollout",
+           "SeedGroup", "SeedPolicies", "SeedRollouts", "StackedMinibatch", "TimeLimitEnd", "checked_advantages",
+           "checked_diagnostics", "compute_gae"]
 
 
 @dataclass(frozen=True)
@@ -204,33 +206,24 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
     # ---- the vectorised engine (every seed of a cell in one process) ---------------------------
     @classmethod
     def is_batched(cls) -> bool:
-        """Whether the vectorised engine runs this baseline in a batched form: either its actor
-        loss is the clipped surrogate (``policy_loss`` not overridden) and it needs no rollout
-        callbacks, so every seed's loss is one stacked operation, or it has a ``seed_group``. A
-        baseline with neither still runs on the engine, its hooks called seed by seed (correct,
-        slower)."""
-        own_group = cls.seed_group.__func__ is not Baseline.seed_group.__func__  # type: ignore[attr-defined]
-        return cls.needs_nothing_per_seed() or own_group
+        """Whether the vectorised engine runs this baseline without a call per seed in its
+        update: it has a group of its own (``seed_group`` overridden), or its actor loss is the
+        clipped surrogate (``policy_loss`` not overridden), so every seed's loss is one stacked
+        operation. Otherwise the default group calls its hooks seed by seed (correct, slower)."""
+        return cls.has_own_seed_group() or cls.policy_loss is Baseline.policy_loss
 
     @classmethod
-    def needs_nothing_per_seed(cls) -> bool:
-        """Its actor loss is the clipped surrogate and it has no rollout callbacks: the engine's
-        stacked update is its update, with no hook of its called per minibatch or per step."""
-        return cls.policy_loss is Baseline.policy_loss and cls.callbacks is Baseline.callbacks
+    def has_own_seed_group(cls) -> bool:
+        """Whether this class returns a ``SeedGroup`` of its own (``seed_group`` overridden)."""
+        return cls.seed_group.__func__ is not Baseline.seed_group.__func__  # type: ignore[attr-defined]
 
     @classmethod
-    def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SeedGroup | None:
-        """The batched form of K seeds' set-up instances of this class (the vectorised engine's),
-        or None (the default): then the engine calls every hook seed by seed. Rollout callbacks
-        still run per seed (``callbacks``)."""
-        return None
-
-    @classmethod
-    def advantages_of_seeds(cls, baselines: Sequence[Baseline], rollouts: Sequence[Rollout]) -> list[np.ndarray]:
-        """Every seed's raw advantages in one call (the vectorised engine's; ``baselines[i]`` is
-        seed i's instance, of this class). Default: ``advantages`` seed by seed. A baseline whose
-        seeds share work overrides it (OC evaluates its one frozen V_oc once for all seeds)."""
-        return [b.advantages(r) for b, r in zip(baselines, rollouts, strict=True)]
+    def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SeedGroup:
+        """The K seeds' set-up instances of this class as one ``SeedGroup``, the vectorised
+        engine's only way to them. Default: ``PerSeedGroup``, each seed's own hooks seed by seed.
+        A class whose seeds share work returns its own (Stein and Q-Prop stack their networks;
+        OC evaluates its advantages over every seed's columns at once)."""
+        return PerSeedGroup(baselines, policies)
 
     # ---- lifecycle ---------------------------------------------------------------------------
     def setup(self, ctx: BaselineContext) -> None:
@@ -301,6 +294,75 @@ class Baseline(ABC):  # noqa: B024 - every hook has a sensible default; subclass
 
     def config_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self.config)
+
+
+class PerSeedGroup(SeedGroup):
+    """The default ``SeedGroup``: every seed's own hooks, called seed by seed with its own
+    ``Rollout`` and ``Minibatch``. A hook that raises for one seed stops that seed alone
+    (``policies.faults``); a dead seed's hooks are not called (its entries are {} or None)."""
+
+    def __init__(self, baselines: Sequence[Baseline], policies: SeedPolicies) -> None:
+        self.baselines = list(baselines)
+        self.faults = policies.faults
+        self._own_loss = type(self.baselines[0]).policy_loss is not Baseline.policy_loss
+
+    def has_own_loss(self) -> bool:
+        return self._own_loss
+
+    def reads_seed_policies(self) -> bool:
+        """A baseline with its own actor loss is given its seed's SB3 policy (``Minibatch.policy``,
+        ``ctx.policy``) up to date; one with the clipped surrogate is taken not to read it."""
+        return self._own_loss
+
+    def alive(self) -> list[int]:
+        return list(range(len(self.baselines))) if self.faults is None else self.faults.alive_indices()
+
+    def _each(self, hook: str, rollouts: SeedRollouts, missing: Any) -> list[Any]:
+        """``hook(rollout)`` of each alive seed; one that raises stops its seed."""
+        out = [missing for _ in rollouts]
+        for i in self.alive():
+            b = self.baselines[i]
+            try:
+                out[i] = getattr(b, hook)(rollouts[i])
+            except Exception as err:
+                if self.faults is None:
+                    raise
+                self.faults.fail_raised(i, f"baseline {b.name!r} {hook}", err)
+        return out
+
+    def fit_before_update(self, rollouts: SeedRollouts) -> list[dict[str, float]]:
+        return self._each("fit_before_update", rollouts, {})
+
+    def advantages(self, rollouts: SeedRollouts) -> list[np.ndarray]:
+        return self._each("advantages", rollouts, None)
+
+    def fit_after_update(self, rollouts: SeedRollouts) -> list[dict[str, float]]:
+        return self._each("fit_after_update", rollouts, {})
+
+    def policy_loss(self, mb: StackedMinibatch) -> th.Tensor:
+        """(K,) actor losses, each seed's hook on its own ``Minibatch`` (its slice of ``mb``, the
+        distribution built on the stacked forward so the gradient reaches that seed's weights);
+        a dead seed's loss is 0, as is that of a seed whose hook raises (it fails)."""
+        from stable_baselines3.common.distributions import DiagGaussianDistribution
+
+        surrogate = mb.clipped_surrogate
+        zero = th.zeros((), dtype=surrogate.dtype, device=surrogate.device)
+        per_seed = [zero for _ in self.baselines]
+        for i in self.alive():
+            b = self.baselines[i]
+            dist = DiagGaussianDistribution(mb.mean.shape[-1]).proba_distribution(mb.mean[i], mb.log_std[i])
+            one = Minibatch(observations=mb.observations[i], actions=mb.actions[i], old_log_prob=mb.old_log_prob[i],
+                            raw_advantages=mb.raw_advantages[i], advantages=mb.advantages[i],
+                            indices=mb.indices[i].cpu().numpy(), log_prob=mb.log_prob[i], ratio=mb.ratio[i],
+                            distribution=dist, clip_range=mb.clip_range, clipped_surrogate=surrogate[i],
+                            policy=b.ctx.policy if b.ctx is not None else None, epoch=mb.epoch)
+            try:
+                per_seed[i] = b.policy_loss(one)
+            except Exception as err:
+                if self.faults is None:
+                    raise
+                self.faults.fail_raised(i, "its baseline's policy_loss", err)
+        return th.stack(per_seed)
 
 
 # ---- what a hook hands back, checked where the harness and the engine take it -------------------

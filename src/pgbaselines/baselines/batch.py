@@ -6,9 +6,9 @@ Arrays are shaped (n_steps, n_envs, ...) as SB3's ``RolloutBuffer`` stores them.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch as th
@@ -195,33 +195,90 @@ class StackedMinibatch:
         return self.log_std.exp().unsqueeze(1).expand_as(self.mean)
 
 
+def seed_major(array: np.ndarray, k: int) -> np.ndarray:
+    """(n_steps, K · n_envs, ...), seed k's env copies the k-th block of columns, → (K, N, ...)
+    with N = n_envs · n_steps in the order of each seed's buffer samples (``Rollout.flatten`` of
+    each seed's columns, stacked)."""
+    a = np.asarray(array)
+    n_steps, copies = a.shape[:2]
+    n_envs = copies // k
+    split = a.reshape(n_steps, k, n_envs, *a.shape[2:])
+    return np.moveaxis(split, 0, 2).reshape(k, n_envs * n_steps, *a.shape[2:])
+
+
+@dataclass
+class SeedRollouts:
+    """One rollout of each of K seeds, what a ``SeedGroup``'s hooks take: ``seeds[i]`` (also
+    ``self[i]``) is seed i's ``Rollout``, and ``observations`` (K, N, obs_dim), ``actions``
+    (K, N, act_dim) and ``critic_advantages`` (K, N) are every seed's samples in its buffer's
+    flat order, as tensors: the vectorised engine makes them from its stacked arrays at once,
+    ``of`` stacks given rollouts (K = 1 for a seed alone)."""
+
+    seeds: list[Rollout]
+    observations: th.Tensor
+    actions: th.Tensor
+    critic_advantages: th.Tensor
+
+    @classmethod
+    def of(cls, rollouts: Sequence[Rollout], device: th.device | str = "cpu") -> SeedRollouts:
+        def stacked(name: str) -> th.Tensor:
+            arrays = [Rollout.flatten(np.asarray(getattr(r, name), dtype=np.float32)) for r in rollouts]
+            return th.as_tensor(np.stack(arrays), device=device)
+
+        return cls(list(rollouts), stacked("observations"), stacked("actions"), stacked("critic_advantages"))
+
+    def __len__(self) -> int:
+        return len(self.seeds)
+
+    def __getitem__(self, index: int) -> Rollout:
+        return self.seeds[index]
+
+    def __iter__(self) -> Iterator[Rollout]:
+        return iter(self.seeds)
+
+
 @dataclass(frozen=True)
 class SeedPolicies:
-    """The K seeds' current Gaussian policies as one function, for a ``SeedGroup``:
-    ``distribution(obs (K, N, obs_dim)) → (μ (K, N, act_dim), σ (K, act_dim))`` without a graph."""
+    """What the engine hands a ``SeedGroup`` (``Baseline.seed_group``): the K seeds' current
+    Gaussian policies as one function, ``distribution(obs (K, N, obs_dim)) → (μ (K, N, act_dim),
+    σ (K, act_dim))`` without a graph, the device, and the cell's seed faults
+    (``engine.faults.SeedFaults``; None: every seed alive, a raise propagates)."""
 
     distribution: Callable[[th.Tensor], tuple[th.Tensor, th.Tensor]]
     device: th.device
+    faults: Any = None
 
 
 class SeedGroup:
-    """The batched form of one baseline class over the K seeds of a cell (``Baseline.seed_group``):
-    the per-iteration hooks of every seed in one call each, with the seeds' networks stacked.
-    Each hook returns or takes one item per seed, in the order of the seeds; ``policy_loss``
-    returns the (K,) actor losses. ``sync`` writes the stacked state back into each seed's own
-    baseline instance, which is what gets saved (called before a seed is saved)."""
+    """One baseline class over the K seeds of a cell (``Baseline.seed_group``), the one way a
+    baseline reaches the vectorised engine: the per-iteration hooks of every seed in one call
+    each. Each hook takes the K seeds' ``SeedRollouts`` (or ``StackedMinibatch``) and returns one
+    item per seed, in the order of the seeds; ``policy_loss`` returns the (K,) actor losses.
+    ``sync`` writes a stacked state back into each seed's own baseline instance, which is what
+    gets saved (called before a seed is saved). The default group (``base.PerSeedGroup``) calls
+    each seed's own hooks; a class whose seeds share work (their networks stacked, one V_oc)
+    returns its own."""
 
-    def fit_before_update(self, rollouts: Sequence[Rollout]) -> list[dict[str, float]]:
+    def fit_before_update(self, rollouts: SeedRollouts) -> list[dict[str, float]]:
         raise NotImplementedError
 
-    def advantages(self, rollouts: Sequence[Rollout]) -> list[np.ndarray]:
+    def advantages(self, rollouts: SeedRollouts) -> list[np.ndarray]:
         raise NotImplementedError
 
     def policy_loss(self, mb: StackedMinibatch) -> th.Tensor:
         return mb.clipped_surrogate
 
-    def fit_after_update(self, rollouts: Sequence[Rollout]) -> list[dict[str, float]]:
+    def fit_after_update(self, rollouts: SeedRollouts) -> list[dict[str, float]]:
         return [{} for _ in rollouts]
+
+    def has_own_loss(self) -> bool:
+        """Whether ``policy_loss`` is more than the clipped surrogate (else the engine skips it)."""
+        return type(self).policy_loss is not SeedGroup.policy_loss
+
+    def reads_seed_policies(self) -> bool:
+        """Whether a hook reads a seed's SB3 policy (``ctx.policy``, ``Minibatch.policy``): the
+        engine then writes each seed's weights into it before every per-iteration hook."""
+        return False
 
     def sync(self) -> None:
         """Every seed's stacked state into its own instance."""

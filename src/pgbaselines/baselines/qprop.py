@@ -74,7 +74,6 @@ from pgbaselines.baselines._action_dependent import (
     ActionDependentBaseline,
     ActionDependentSeedGroup,
     harness_scales,
-    stacked_rollout,
 )
 from pgbaselines.baselines._nets import (
     action_gradient,
@@ -85,7 +84,7 @@ from pgbaselines.baselines._nets import (
 )
 from pgbaselines.baselines._replay import feed_replay, load_replay_state, replay_bytes, replay_state
 from pgbaselines.baselines._stacked import StackedStateActionMLP
-from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, SeedPolicies, StackedMinibatch
+from pgbaselines.baselines.base import Baseline, BaselineContext, SeedPolicies, SeedRollouts, StackedMinibatch
 from pgbaselines.baselines.estimators import EstimatorCase, EstimatorSetting
 from pgbaselines.baselines.registry import register_baseline
 from pgbaselines.core.config_tools import doc_field
@@ -281,11 +280,11 @@ class QPropGroup(ActionDependentSeedGroup):
         per_seed = [float(losses[:, i].contiguous().mean()) for i in range(losses.shape[1])]
         return [{"q_loss": q, "replay_size": s} for q, s in zip(per_seed, sizes, strict=True)]
 
-    def fit_before_update(self, rollouts: Sequence[Rollout]) -> list[dict[str, float]]:
+    def fit_before_update(self, rollouts: SeedRollouts) -> list[dict[str, float]]:
         for replay, rollout in zip(self.replays, rollouts, strict=True):
             feed_replay(replay, rollout)  # the fresh rollout, before Q_w fits (the harness's order)
         diagnostics = self.fit()
-        obs, actions, adv = stacked_rollout(rollouts, self.device)
+        obs, actions, adv = rollouts.observations, rollouts.actions, rollouts.critic_advantages
         mu, _ = self.policies.distribution(obs)
         cv, _ = taylor_control_variate(self.boxed(self.q, frozen=True), obs, actions, mu, self.config.reward_scale)
         eta = qprop_eta(adv, cv, self.config.eta)

@@ -90,7 +90,6 @@ from pgbaselines.baselines._action_dependent import (
     ActionDependentBaseline,
     ActionDependentSeedGroup,
     harness_scales,
-    stacked_rollout,
 )
 from pgbaselines.baselines._nets import (
     control_variate_stats,
@@ -101,7 +100,7 @@ from pgbaselines.baselines._nets import (
     target_std,
 )
 from pgbaselines.baselines._stacked import StackedStateActionMLP
-from pgbaselines.baselines.base import Baseline, BaselineContext, Rollout, SeedPolicies, StackedMinibatch
+from pgbaselines.baselines.base import Baseline, BaselineContext, SeedPolicies, SeedRollouts, StackedMinibatch
 from pgbaselines.baselines.estimators import EstimatorCase, EstimatorSetting
 from pgbaselines.baselines.registry import register_baseline
 from pgbaselines.core.config_tools import doc_field
@@ -328,10 +327,10 @@ class SteinGroup(ActionDependentSeedGroup):
         return self.output_scale(b) * stein_reparam_term(self.phi.frozen, obs, mu, sigma, xi)
 
     # ---- the hooks -------------------------------------------------------------------------------
-    def fit_before_update(self, rollouts: Sequence[Rollout]) -> list[dict[str, float]]:
+    def fit_before_update(self, rollouts: SeedRollouts) -> list[dict[str, float]]:
         assert self.policies is not None
-        obs, actions, adv = stacked_rollout(rollouts, self.device)
-        batch = self.batch(obs, actions, adv, *self.policies.distribution(obs))
+        obs = rollouts.observations
+        batch = self.batch(obs, rollouts.actions, rollouts.critic_advantages, *self.policies.distribution(obs))
         diagnostics = [{} for _ in rollouts] if self.config.unbiased else self.fit(batch)
         corrected, phi_sa = self.corrected(batch)
         for i, d in enumerate(diagnostics):
@@ -352,7 +351,7 @@ class SteinGroup(ActionDependentSeedGroup):
         kl = gaussian_kl(at(b.mu), at(b.sigma), mb.mean, sigma).mean(dim=1)
         return -(mb.ratio * mb.advantages).mean(dim=1) - reparam + self.config.kl_coef * kl
 
-    def fit_after_update(self, rollouts: Sequence[Rollout]) -> list[dict[str, float]]:
+    def fit_after_update(self, rollouts: SeedRollouts) -> list[dict[str, float]]:
         if not self.config.unbiased or self._batch is None:
             return [{} for _ in rollouts]
         return self.fit(self._batch)

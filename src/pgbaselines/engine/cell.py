@@ -5,9 +5,11 @@ its trial's model, so seed i starts from the same initial weights and the same s
 as its sb3 trial; the model also holds the seed's baseline (whose ``ctx.policy`` is its policy)
 and is what gets saved. Training itself runs on the stacked copy (``StackedActorCritic``); a
 seed's weights go back into its SB3 policy before every per-iteration hook of a baseline that
-is not batched, and before saving. A baseline class with a batched form (``seed_group``) has
-its hooks called once for all seeds, its networks stacked too; its state goes back into each
-seed's instance before that seed is saved.
+reads it (``SeedGroup.reads_seed_policies``), and before saving. Every baseline reaches the
+cell through one ``SeedGroup`` (``Baseline.seed_group``): each hook is called once for all seeds
+with the stacked rollout (``SeedRollouts``); the default group calls each seed's own hooks, a
+class with its own stacks its networks too, and its state goes back into each seed's instance
+before that seed is saved.
 
 Random streams are per seed and named (``pgbaselines.envs.seeding``): env copies by
 ``copy_seeds``, action noise and minibatch orders by ``stream_rng``, a stochastic evaluation's
@@ -29,8 +31,9 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.utils import explained_variance
 
-from pgbaselines.baselines import Baseline, Rollout, SeedPolicies, compute_gae
+from pgbaselines.baselines import Baseline, PerSeedGroup, Rollout, SeedPolicies, SeedRollouts, compute_gae
 from pgbaselines.baselines.base import checked_advantages, checked_diagnostics
+from pgbaselines.baselines.batch import seed_major
 from pgbaselines.core.config_tools import ConfigError
 from pgbaselines.engine.evaluate import evaluate_stacked
 from pgbaselines.engine.faults import GroupFault, SeedFaults
@@ -83,14 +86,15 @@ class CellTrainer:
         self.device = th.device(device)
         self.net = StackedActorCritic([m.policy for m in self.models], ppo.activation, self.device)
         self.optimizer = StackedAdam([self.net.flat], lr=first.lr_schedule(1.0), eps=1e-5)
-        self.group = self.baseline_class.seed_group(self.baselines, SeedPolicies(self._distribution, self.device))
-        # hooks seed by seed (and so the seeds' SB3 policies kept up to date) unless the class has a
-        # group or needs nothing per seed (``Baseline.is_batched``; a group may also decline: None)
-        self.batched = self.group is not None or self.baseline_class.needs_nothing_per_seed()
+        self.faults = SeedFaults(len(self.seeds))
+        policies = SeedPolicies(self._distribution, self.device, self.faults)
+        self.group = self.baseline_class.seed_group(self.baselines, policies)
+        self.per_seed = PerSeedGroup(self.baselines, policies)  # each seed's own hooks (``group`` None)
+        # False: the seeds' SB3 policies are kept up to date for the hooks that read them
+        self.batched = not self.group.reads_seed_policies()
         copies = [s for seed in self.seeds for s in copy_seeds(seed, self.n_envs, env_seeding)]
         self.env = make_vec(env_id, len(copies), config=env_config, seeds=copies)
         self.eval_env = EvaluationEnv(env_id, env_config)
-        self.faults = SeedFaults(len(self.seeds))
         self.iteration = 0
         self.collector = RolloutCollector(self.env, self.net, self.rollout_settings,
                                           [stream_rng(s, NOISE_STREAM) for s in self.seeds], self.faults)
@@ -169,6 +173,10 @@ class CellTrainer:
         """Per-seed (n_steps, n_envs, …) arrays → (K, N, …) in SB3's flattened sample order."""
         return th.as_tensor(np.stack([Rollout.flatten(a) for a in arrays]), device=self.device)
 
+    def _seed_major(self, array: np.ndarray) -> th.Tensor:
+        """A stacked (n_steps, K · n_envs, …) array → (K, N, …) in SB3's flattened sample order."""
+        return th.as_tensor(seed_major(array, self.k), device=self.device)
+
     def iterate(self) -> list[dict[str, float]]:
         """Collect one rollout, update every seed; returns each seed's metrics of the iteration
         (the keys and order of the sb3 engine's ``BaselinePPO.last_iteration_metrics``)."""
@@ -191,19 +199,18 @@ class CellTrainer:
                                  self.gamma, self.gae_lambda)
         returns = critic_adv + r.values
         rollouts = self._seed_rollouts(r, critic_adv, returns)
+        group = self.group if self.group is not None else self.per_seed
+        seeds = SeedRollouts(rollouts, self._seed_major(r.observations), self._seed_major(r.actions),
+                             self._seed_major(critic_adv))
         clock = self._lap("gae", clock)
         if not self.batched:
             self.sync_policies()
         names = [b.name for b in self.baselines]
-        if self.group is not None:
-            fitted = _group_call("fit_before_update", self.group.fit_before_update, rollouts)
-            raw = _group_call("advantages", self.group.advantages, rollouts)
-            if len(fitted) != len(names) or len(raw) != len(names):
-                raise ValueError(f"baseline {names[0]!r} returned {len(fitted)} diagnostics and {len(raw)} "
-                                 f"advantages for {len(names)} seeds")
-        else:
-            fitted = self._each_seed("fit_before_update", lambda b, ro: b.fit_before_update(ro), rollouts)
-            raw = self._seed_advantages(rollouts)
+        fitted = _group_call("fit_before_update", group.fit_before_update, seeds)
+        raw = _group_call("advantages", group.advantages, seeds)
+        if len(fitted) != len(names) or len(raw) != len(names):
+            raise ValueError(f"baseline {names[0]!r} returned {len(fitted)} diagnostics and {len(raw)} "
+                             f"advantages for {len(names)} seeds")
         # the critic's regression targets, seed by seed as the sb3 harness calls it; None = SB3's G^λ
         targets = self._each_seed("critic_returns", lambda b, ro: b.critic_returns(ro), rollouts)
         metrics: list[dict[str, float]] = [{} for _ in names]
@@ -235,12 +242,9 @@ class CellTrainer:
         def orders(epoch: int) -> np.ndarray:
             return np.stack([rng.permutation(n_samples) for rng in self.order_rngs])
 
-        own_loss = self.group is None and self.baseline_class.policy_loss is not Baseline.policy_loss
-        hook = (lambda i, mb: self.baselines[i].policy_loss(mb)) if own_loss else None
-        group = self.group
-        stacked_loss = (lambda mb: _group_call("policy_loss", group.policy_loss, mb)) if group is not None else None
-        log = ppo_update(self.net, self.optimizer, batch, self.settings, orders, hook,
-                         [m.policy for m in self.models], stacked_loss=stacked_loss, faults=faults)
+        stacked_loss = (lambda mb: _group_call("policy_loss", group.policy_loss, mb)) if group.has_own_loss() else None
+        log = ppo_update(self.net, self.optimizer, batch, self.settings, orders, stacked_loss=stacked_loss,
+                         faults=faults)
         self.n_updates += log.n_updates
         # one reduction per seed: a parameter the update left NaN or ±inf stops its seed
         finite = th.isfinite(self.net.flat.detach()).all(dim=1)
@@ -252,10 +256,7 @@ class CellTrainer:
             self.sync_policies()
         std = self.net.named_views()["log_std"].detach().exp().mean(dim=1).cpu().numpy()
         seconds = time.perf_counter() - started
-        if self.group is not None:
-            after = _group_call("fit_after_update", self.group.fit_after_update, rollouts)
-        else:
-            after = self._each_seed("fit_after_update", lambda b, ro: b.fit_after_update(ro), rollouts)
+        after = _group_call("fit_after_update", group.fit_after_update, seeds)
         for i in faults.alive_indices():
             ro, m = rollouts[i], metrics[i]
             try:
@@ -291,23 +292,6 @@ class CellTrainer:
                 out[i] = call(self.baselines[i], rollouts[i])
             except Exception as err:
                 self.faults.fail_raised(i, f"baseline {self.baselines[i].name!r} {hook}", err)
-        return out
-
-    def _seed_advantages(self, rollouts: Sequence[Rollout]) -> list[Any]:
-        """The alive seeds' raw advantages: seed by seed (a raise stops that seed), or in the
-        class's one call for all (``advantages_of_seeds``, a raise of which names no seed)."""
-        cls = self.baseline_class
-        if cls.advantages_of_seeds.__func__ is Baseline.advantages_of_seeds.__func__:  # type: ignore[attr-defined]
-            return self._each_seed("advantages", lambda b, ro: b.advantages(ro), rollouts)
-        alive = self.faults.alive_indices()
-        got = _group_call("advantages_of_seeds", cls.advantages_of_seeds, [self.baselines[i] for i in alive],
-                          [rollouts[i] for i in alive])
-        if len(got) != len(alive):
-            raise ValueError(f"baseline {self.baselines[0].name!r} returned {len(got)} advantages for "
-                             f"{len(alive)} seeds")
-        out: list[Any] = [None for _ in rollouts]
-        for i, a in zip(alive, got, strict=True):
-            out[i] = a
         return out
 
     def _lap(self, name: str, since: float) -> float:

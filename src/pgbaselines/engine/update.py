@@ -6,12 +6,12 @@ per-seed losses (seeds share no parameter, so the gradient of the sum is each se
 gradient), then clips each seed's gradient norm and takes each seed's Adam step. A seed whose
 approximate KL passes 1.5 × ``target_kl`` stops for the rest of the iteration, as in SB3 (its
 minibatch is logged, not stepped). A baseline with its own actor loss gets every seed's
-minibatch at once (``StackedMinibatch``, its ``SeedGroup``), or, without a batched form, each
-seed's ``Minibatch`` (slices of the stacked tensors, so its loss's gradient reaches that seed's
-weights).
+minibatch at once (``StackedMinibatch``, through its ``SeedGroup``; the default group hands each
+seed its ``Minibatch``, slices of the stacked tensors, so its loss's gradient reaches that
+seed's weights).
 
 A seed that is dead (``faults``, ``engine.faults``) takes no step: it starts the iteration
-inactive. A seed dies here when its own actor-loss hook raises, or when its minibatch loss or its
+inactive. A seed dies here when its own actor-loss hook raises (``PerSeedGroup``), or when its minibatch loss or its
 gradient norm is not finite (the norm is computed for the clipping anyway: checking it costs one
 comparison per seed); it then takes no step from that minibatch on.
 """
@@ -19,15 +19,14 @@ comparison per seed); it then takes no step from that minibatch on.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.distributions import DiagGaussianDistribution
 
-from pgbaselines.baselines import Minibatch, StackedMinibatch
+from pgbaselines.baselines import StackedMinibatch
 from pgbaselines.engine.faults import SeedFaults
 from pgbaselines.engine.stacked import LOG_SQRT_2PI, StackedActorCritic
 from pgbaselines.nn.optim import StackedAdam, clip_grad_norm_per_seed
@@ -35,9 +34,7 @@ from pgbaselines.nn.optim import StackedAdam, clip_grad_norm_per_seed
 if TYPE_CHECKING:
     from pgbaselines.run.trial_config import PPOConfig
 
-# per-seed actor-loss hook: (seed index, Minibatch) → loss, or None for the clipped surrogate
-PolicyLossHook = Callable[[int, Minibatch], th.Tensor] | None
-# every seed's actor loss at once: StackedMinibatch → (K,) losses
+# every seed's actor loss at once: StackedMinibatch → (K,) losses; None for the clipped surrogate
 StackedLossHook = Callable[[StackedMinibatch], th.Tensor] | None
 
 
@@ -109,8 +106,7 @@ class SeedLog:
 
 
 def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBatch, settings: UpdateSettings,
-               orders: Callable[[int], np.ndarray], policy_loss: PolicyLossHook = None,
-               policies: Sequence[Any] | None = None, stacked_loss: StackedLossHook = None,
+               orders: Callable[[int], np.ndarray], stacked_loss: StackedLossHook = None,
                faults: SeedFaults | None = None) -> SeedLog:
     """One iteration's epochs. ``orders(epoch)`` gives each seed's sample order (K, N);
     ``faults`` the cell's alive seeds (all, if None), updated as seeds fail."""
@@ -119,7 +115,6 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
     faults = faults or SeedFaults(k)
     active = faults.alive.clone()
     actor_columns = net.actor_mask()
-    act_dim = batch.actions.shape[-1]
     # the observation statistics do not move during the epochs: normalise the batch once
     with th.no_grad():
         features = net.features(batch.observations)
@@ -130,7 +125,7 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
         order = th.as_tensor(orders(epoch), dtype=th.long, device=batch.advantages.device)
         # the epoch's data in each seed's sample order, gathered once; minibatches are then slices
         columns = [features, batch.actions, batch.old_log_prob, batch.advantages, batch.returns]
-        if policy_loss is not None or stacked_loss is not None:
+        if stacked_loss is not None:
             columns.append(batch.observations)  # a baseline's own loss reads the raw states
         shuffled = [th.take_along_dim(t, order.view(k, n, *([1] * (t.dim() - 2))), dim=1) for t in columns]
         for start in range(0, n, settings.batch_size):
@@ -150,14 +145,13 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
             surrogate = -th.min(adv * ratio, adv * th.clamp(ratio, 1 - settings.clip_range,
                                                             1 + settings.clip_range)).mean(dim=1)
             losses = surrogate
-            if stacked_loss is not None or policy_loss is not None:
+            if stacked_loss is not None:
                 minibatch = StackedMinibatch(
                     observations=shuffled[5][:, part], actions=actions, old_log_prob=old_log_prob,
                     raw_advantages=raw_adv, advantages=adv, indices=idx, log_prob=log_prob, ratio=ratio, mean=mean,
                     log_std=log_std, clip_range=float(settings.clip_range), clipped_surrogate=surrogate,
                     normalize_advantage=settings.normalize_advantage, epoch=epoch)
-                losses = stacked_loss(minibatch) if stacked_loss is not None else _per_seed_losses(
-                    policy_loss, minibatch, faults, policies, act_dim)
+                losses = stacked_loss(minibatch)
             was_active = active.clone()
             mask = was_active.to(losses.dtype)
             if epoch == 0 and settings.measure_pg_variance:
@@ -192,28 +186,3 @@ def ppo_update(net: StackedActorCritic, optimizer: StackedAdam, batch: UpdateBat
     net.refresh_numpy()
     log.finish()
     return log
-
-
-def _per_seed_losses(policy_loss: Callable[[int, Minibatch], th.Tensor], stacked: StackedMinibatch,
-                     faults: SeedFaults, policies: Sequence[Any] | None, act_dim: int) -> th.Tensor:
-    """(K,) actor losses of a hook without a batched form, called on each alive seed's ``Minibatch``
-    (its slice of ``stacked``); a dead seed's loss is 0, as is that of a seed whose hook raises (it fails)."""
-    surrogate = stacked.clipped_surrogate
-    per_seed = []
-    for i in range(len(surrogate)):
-        if not faults.is_alive(i):
-            per_seed.append(th.zeros((), dtype=surrogate.dtype, device=surrogate.device))
-            continue
-        dist = DiagGaussianDistribution(act_dim).proba_distribution(stacked.mean[i], stacked.log_std[i])
-        mb = Minibatch(observations=stacked.observations[i], actions=stacked.actions[i],
-                       old_log_prob=stacked.old_log_prob[i], raw_advantages=stacked.raw_advantages[i],
-                       advantages=stacked.advantages[i], indices=stacked.indices[i].numpy(),
-                       log_prob=stacked.log_prob[i], ratio=stacked.ratio[i], distribution=dist,
-                       clip_range=stacked.clip_range, clipped_surrogate=surrogate[i],
-                       policy=policies[i] if policies is not None else None, epoch=stacked.epoch)
-        try:
-            per_seed.append(policy_loss(i, mb))
-        except Exception as err:
-            faults.fail_raised(i, "its baseline's policy_loss", err)
-            per_seed.append(th.zeros((), dtype=surrogate.dtype, device=surrogate.device))
-    return th.stack(per_seed)

@@ -25,7 +25,15 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from pgbaselines.baselines import Baseline, BaselineContext, Minibatch, Rollout, SeedPolicies, StackedMinibatch
+from pgbaselines.baselines import (
+    Baseline,
+    BaselineContext,
+    Minibatch,
+    Rollout,
+    SeedPolicies,
+    SeedRollouts,
+    StackedMinibatch,
+)
 from pgbaselines.baselines.base import checked_advantages
 from pgbaselines.baselines.estimators import EstimatorCase
 from pgbaselines.tools.estimator_problems import W0, Problem
@@ -167,8 +175,10 @@ class HookDriver:
 
     def batched(self, batches: Sequence[Draws], chunk: int) -> np.ndarray | None:
         """(B, 8) estimates through the class's ``seed_group``, ``chunk`` batches (seeds) per
-        group; None when the class has no batched form. A case that does not fit on the batch
-        keeps one group for all chunks."""
+        group; None when the class has no group of its own (the default one calls the per-seed
+        hooks). A case that does not fit on the batch keeps one group for all chunks."""
+        if not self.cls.has_own_seed_group():
+            return None
         out = np.empty((len(batches), 8))
         pairs = [self._instance(self.case.config) for _ in range(min(chunk, len(batches)))]
         group = None
@@ -177,8 +187,6 @@ class HookDriver:
             rollouts = [self._start(b, d, s, start == 0) for (b, s), d in zip(pairs, part, strict=False)]
             if group is None or self.case.fits_on_batch or len(part) < len(pairs):
                 group = self.cls.seed_group([b for b, _ in pairs[:len(part)]], self._policies())
-            if group is None:
-                return None
             out[start:start + len(part)] = self._group_gradients(group, part, rollouts)
         return out
 
@@ -193,9 +201,10 @@ class HookDriver:
         return SeedPolicies(distribution, th.device("cpu"))
 
     def _group_gradients(self, group: Any, part: Sequence[Draws], rollouts: Sequence[Rollout]) -> np.ndarray:
-        group.fit_before_update(rollouts)
+        seeds = SeedRollouts.of(rollouts)
+        group.fit_before_update(seeds)
         adv = th.stack([th.as_tensor(Rollout.flatten(checked_advantages(self.case.name, a, (1, self.n))))
-                        for a in group.advantages(rollouts)])
+                        for a in group.advantages(seeds)])
         k = len(part)
         w = th.as_tensor(W0, dtype=th.float32).repeat(k, 1, 1).requires_grad_(True)
         b = th.as_tensor(self.problem.bias, dtype=th.float32).repeat(k, 1).requires_grad_(True)

@@ -43,7 +43,17 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from pgbaselines.baselines.base import Baseline, BaselineContext, MemoryRequest, Rollout, compute_gae
+from pgbaselines.baselines.base import (
+    Baseline,
+    BaselineContext,
+    MemoryRequest,
+    PerSeedGroup,
+    Rollout,
+    SeedGroup,
+    SeedPolicies,
+    SeedRollouts,
+    compute_gae,
+)
 from pgbaselines.baselines.figures import BaselineFigure, FigureRequest
 from pgbaselines.baselines.oc.config import DatasetConfig, FitConfig, OCConfig, ValueConfig
 from pgbaselines.baselines.oc.fit import ValueFunction
@@ -241,19 +251,10 @@ class OptimalControlBaseline(VocBaseline):
     config: OCBaselineConfig
 
     @classmethod
-    def advantages_of_seeds(cls, baselines: Sequence[Baseline], rollouts: Sequence[Rollout]) -> list[np.ndarray]:
-        """The vectorised engine's call. V_oc is evaluated seed by seed: one call on every seed's
-        states stacked changes the row count of V_oc's matrix products, and MKL's blocking then
-        changes a seed's values in the last bits, so a seed would depend on its cell. The GAE
-        recursion, elementwise over env columns, runs once over every seed's columns (one Python
-        loop instead of K)."""
-        ocs: list[OptimalControlBaseline] = [b for b in baselines if isinstance(b, OptimalControlBaseline)]
-        first = ocs[0] if ocs else None
-        same = (first is not None and len(ocs) == len(baselines) and all(b.config == first.config for b in ocs)
-                and len({(r.gamma, r.gae_lambda) for r in rollouts}) == 1)
-        if first is None or not same or first.config.bootstrap == "critic":
-            return super().advantages_of_seeds(baselines, rollouts)
-        return cls._gae_with_v_oc(ocs, rollouts)
+    def seed_group(cls, baselines: Sequence[Baseline], policies: SeedPolicies) -> SeedGroup:
+        """Each seed's own hooks, but the advantages of every alive seed in one call
+        (``OCSeedGroup``)."""
+        return OCSeedGroup(baselines, policies)
 
     def advantages(self, rollout: Rollout) -> np.ndarray:
         if self.config.bootstrap == "critic":
@@ -285,3 +286,25 @@ class OptimalControlBaseline(VocBaseline):
                           np.concatenate([r.last_dones for r in rollouts]), rollouts[0].gamma, lam)
         edges = np.cumsum([0, *(r.n_envs for r in rollouts)])
         return [adv[:, edges[i]:edges[i + 1]].astype(np.float32) for i in range(len(rollouts))]
+
+
+class OCSeedGroup(PerSeedGroup):
+    """``oc`` over the K seeds of a cell: V_oc is evaluated seed by seed (one call on every seed's
+    states stacked changes the row count of V_oc's matrix products, and MKL's blocking then
+    changes a seed's values in the last bits, so a seed would depend on its cell); the GAE
+    recursion, elementwise over env columns, runs once over every alive seed's columns (one
+    Python loop instead of K)."""
+
+    def advantages(self, rollouts: SeedRollouts) -> list[np.ndarray]:
+        alive = self.alive()
+        ocs = [self.baselines[i] for i in alive]
+        parts = [rollouts[i] for i in alive]
+        first = ocs[0].config if ocs else None
+        same = (first is not None and all(isinstance(b, OptimalControlBaseline) and b.config == first for b in ocs)
+                and len({(r.gamma, r.gae_lambda) for r in parts}) == 1)
+        if first is None or not same or first.bootstrap == "critic":
+            return super().advantages(rollouts)
+        out: list[np.ndarray | None] = [None for _ in rollouts]
+        for i, adv in zip(alive, OptimalControlBaseline._gae_with_v_oc(ocs, parts), strict=True):
+            out[i] = adv
+        return out  # type: ignore[return-value]
