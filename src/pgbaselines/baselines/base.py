@@ -91,7 +91,8 @@ class BaselineContext:
     observation_space: spaces.Space
     action_space: spaces.Space
     # the seed's SB3 policy; under the vectorised engine a per-seed copy whose weights (and
-    # observation statistics) are brought up to date before every per-iteration hook
+    # observation statistics) are brought up to date before every per-iteration hook of a group
+    # that reads it (``SeedGroup.reads_seed_policies``: the default group, for an own actor loss)
     policy: ActorCriticPolicy
     task_spec: TaskSpec | None  # None for an env that has no RL info (any gymnasium id)
     gamma: float

@@ -232,9 +232,9 @@ class CellTrainer:
         progress = 1.0 - self.num_timesteps / max(self.total_timesteps, 1)
         self.optimizer.lr = self.models[0].lr_schedule(progress)
         batch = UpdateBatch(
-            observations=self._stacked([ro.observations for ro in rollouts]),
-            actions=self._stacked([ro.actions for ro in rollouts]),
-            old_log_prob=self._stacked([ro.log_probs for ro in rollouts]),
+            observations=seeds.observations,
+            actions=seeds.actions,
+            old_log_prob=self._seed_major(r.log_probs),
             advantages=self._stacked(advantages),
             returns=self._stacked([ro.returns for ro in rollouts]))
         n_samples = self.n_steps * self.n_envs
