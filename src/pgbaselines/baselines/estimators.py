@@ -4,8 +4,9 @@ so it can put its gradient estimators under test (``Baseline.estimator_cases``).
 The check's problems are one step long with a linear-Gaussian policy a ~ N(W s + b, diag σ²)
 and a ∇J independent of every estimator. A case is a config of the baseline; the check builds
 the baseline with it and drives its real hooks, per seed (``setup``, ``callbacks``,
-``fit_before_update``, ``advantages``, ``policy_loss``) and in the batched form of the
-vectorised engine (``seed_group``), with PPO's ratio at 1 and no advantage normalisation: the
+``fit_before_update``, ``advantages``, ``policy_loss``; Stein's and Q-Prop's run their group
+with K = 1) and, where the class has a group of its own, through it as the vectorised engine
+calls it (``seed_group``), with PPO's ratio at 1 and no advantage normalisation: the
 estimate of a batch is −∇_θ ``policy_loss`` at θ_old. Each case is first warmed up on a
 separate sample (``warm_config``: its fits there), and every batch then starts from that state,
 so the batches' estimates are i.i.d.
