@@ -131,8 +131,11 @@ class ActionDependentBaseline(Baseline):
 
 # ---- K seeds at once -----------------------------------------------------------------------------
 def harness_scales(mb: StackedMinibatch) -> th.Tensor:
-    """Per seed, the std the harness divides the minibatch's advantages by
-    (``_nets.harness_advantage_scale``)."""
+    """Per seed (K,), the std the harness divides the minibatch's advantages by (SB3:
+    ``A.std() + 1e-8`` when ``normalize_advantage`` and the minibatch has > 1 sample; else 1). A
+    correction term added to the clipped surrogate must be divided by it too, or the
+    score-function half of the estimator (normalised) and its analytic half (not) no longer
+    cancel in expectation."""
     if mb.normalize_advantage and mb.raw_advantages.shape[1] > 1:
         return mb.raw_advantages.std(dim=1) + 1e-8
     return th.ones(mb.raw_advantages.shape[0], device=mb.raw_advantages.device)

@@ -9,8 +9,8 @@
 - Diagonal-Gaussian helpers (the SB3 ``DiagGaussianDistribution`` parameters, ξ, the score
   function in closed form, KL) and the batch statistics every baseline reports.
 
-Everything here is a pure function of its tensor arguments, shared by the per-seed and the
-batched forms.
+Everything here is a pure function of its tensor arguments, used by the seed groups of
+``stein`` and ``qprop`` (each the one form of its method, for K seeds).
 """
 
 from __future__ import annotations
@@ -90,7 +90,7 @@ def network_parameters(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int]) 
         return sum(p.numel() for p in StateActionMLP(obs_dim, act_dim, hidden_sizes).parameters())
 
 
-def frozen_call(net: nn.Module, obs: th.Tensor, actions: th.Tensor | None = None) -> th.Tensor:
+def frozen_call(net: Any, obs: th.Tensor, actions: th.Tensor | None = None) -> th.Tensor:
     """``net(obs, actions)`` with the parameters detached: gradients reach the inputs (μ_θ, σ_θ)
     but never the network, so a frozen φ / Q_w term can sit in the policy loss. A stacked
     network's ``frozen`` (not a module) is called as it is."""
@@ -101,11 +101,12 @@ def frozen_call(net: nn.Module, obs: th.Tensor, actions: th.Tensor | None = None
 
 
 def action_gradient(
-    net: nn.Module, obs: th.Tensor, actions: th.Tensor, create_graph: bool = False
+    net: Any, obs: th.Tensor, actions: th.Tensor, create_graph: bool = False
 ) -> tuple[th.Tensor, th.Tensor]:
-    """(f(s, a), ∇_a f(s, a)) per sample. The samples are independent, so ∇_a Σ_i f(s_i, a_i)
-    stacks the per-sample gradients. ``create_graph`` keeps the graph (minvar's objective
-    differentiates ∇_a φ with respect to φ's parameters)."""
+    """(f(s, a), ∇_a f(s, a)) per sample (``net``: a module or a stacked network's callable).
+    The samples are independent, so ∇_a Σ_i f(s_i, a_i) stacks the per-sample gradients.
+    ``create_graph`` keeps the graph (minvar's objective differentiates ∇_a φ with respect to φ's
+    parameters)."""
     with th.enable_grad():
         a = actions.detach().requires_grad_(True)
         values = net(obs.detach(), a)
@@ -113,26 +114,7 @@ def action_gradient(
     return values, grad
 
 
-@th.no_grad()
-def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """θ′ ← τ θ + (1 − τ) θ′ for parameters; buffers are copied."""
-    for t, s in zip(target.parameters(), source.parameters(), strict=True):
-        t.lerp_(s, tau)
-    for t, s in zip(target.buffers(), source.buffers(), strict=True):
-        t.copy_(s)
-
-
 # ---- layout helpers ------------------------------------------------------------------------------
-def flat_tensor(array: np.ndarray, device: th.device | str = "cpu", feature_dims: int = 1) -> th.Tensor:
-    """(n_steps, n_envs, ...) rollout array → float32 tensor in ``Rollout.flatten`` order,
-    features flattened to one axis (``feature_dims=1``) or none (``0``, per-sample scalars)."""
-    a = np.asarray(array)
-    flat = a.swapaxes(0, 1).reshape(a.shape[0] * a.shape[1], -1)
-    if feature_dims == 0:
-        flat = flat.reshape(-1)
-    return th.as_tensor(flat, dtype=th.float32, device=device)
-
-
 def unflatten(flat: th.Tensor | np.ndarray, n_steps: int, n_envs: int) -> np.ndarray:
     """Inverse of ``Rollout.flatten`` for per-sample scalars: (n_envs·n_steps,) → (n_steps, n_envs)."""
     a = flat.detach().cpu().numpy() if isinstance(flat, th.Tensor) else np.asarray(flat)
@@ -165,20 +147,9 @@ def gaussian_kl(mu_old: th.Tensor, sigma_old: th.Tensor, mu: th.Tensor, sigma: t
     return kl.sum(dim=-1)
 
 
-def harness_advantage_scale(raw_advantages: th.Tensor, normalize: bool) -> th.Tensor | float:
-    """The std ``BaselinePPO`` divides a minibatch's advantages by (SB3: ``A.std() + 1e-8`` when
-    ``normalize_advantage`` and the minibatch has > 1 sample; else 1). A correction term added
-    to the clipped surrogate must be divided by it too, or the score-function half of the
-    estimator (normalised) and its analytic half (not) no longer cancel in expectation."""
-    if normalize and raw_advantages.numel() > 1:
-        return raw_advantages.std() + 1e-8
-    return 1.0
-
-
 def target_std(adv: th.Tensor, dim: int | None = None) -> th.Tensor:
     """The std of a batch's advantages (over ``dim``, all samples when None), at least 1e-6:
-    the factor between Stein's φ units and Â's with ``target_scale = "batch"`` (per-seed and
-    batched forms alike)."""
+    the factor between Stein's φ units and Â's with ``target_scale = "batch"``."""
     std = adv.std() if dim is None else adv.std(dim=dim)
     return std.clamp(min=1e-6)
 

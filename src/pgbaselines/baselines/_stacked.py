@@ -90,7 +90,7 @@ class StackedStateActionMLP(FlatParameters):
 
     @th.no_grad()
     def soft_update_from(self, source: StackedStateActionMLP, tau: float) -> None:
-        """θ′ ← τ θ + (1 − τ) θ′ for every seed (``_nets.soft_update``)."""
+        """θ′ ← τ θ + (1 − τ) θ′ for every seed (DDPG's soft target update); the output map is copied."""
         self.flat.lerp_(source.flat, tau)
         self.out_mean.copy_(source.out_mean)
         self.out_std.copy_(source.out_std)
