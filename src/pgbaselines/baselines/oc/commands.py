@@ -164,7 +164,8 @@ def oc_sweep_command(env_id: str, overrides: dict[str, Any], out_dir: Path) -> P
     check_folder_target(out_dir)  # the sweep takes minutes: a bad --out is refused before it
     rows, facts = run_sweep(task, cfg)
     sets = "".join(f" --set {k}={v}" for k, v in overrides.items())
-    shown = Path(os.path.relpath(out_dir)) if Path(out_dir).resolve().is_relative_to(Path.cwd()) else out_dir
+    # a committed report names no machine's folders: outside the current folder, --out is OUT
+    shown = Path(os.path.relpath(out_dir)) if Path(out_dir).resolve().is_relative_to(Path.cwd()) else "OUT"
     path = write_env_report(Path(out_dir), rows, facts, f"pgbaselines oc-value {env_id} --sweep{sets} --out {shown}")
     from rich.console import Console
     from rich.table import Table

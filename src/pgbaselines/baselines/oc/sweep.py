@@ -130,7 +130,7 @@ def write_env_report(out: Path, rows: list[dict[str, Any]], facts: dict[str, Any
     csv_path = out / f"{slug}.csv"
     atomic_write_text(csv_path, _csv_text(rows))
     keys = [k for k in rows[0] if k not in ("env", "failing")]
-    md = [f"# V_oc candidates on {facts['env']}", "", f"Produced by `{command}`.", "",
+    md = [f"# V_oc candidates on {facts['env']}", "", f"Produced by `{command}` (`OUT`: this folder).", "",
           "Dataset (built once, shared by every candidate): " + ", ".join(f"{k} = {_fmt(v)}" for k, v in facts.items()
                                                                           if k != "env") + ".", "",
           *_table(rows, keys), "", "Failing figures per candidate:", ""]
