@@ -132,3 +132,23 @@ def test_config_errors_name_the_problem() -> None:
     assert gym.make(CAR_NAV_ID, config={"goal_radius": 0.5}).unwrapped.task_spec.goal.radius == 0.5
     with pytest.raises(ValueError, match="unknown state component"):
         CarNavEnv().reset(options={"state": {"z": 1.0}})
+
+
+def test_v2_is_v1_with_the_calibrated_control_period():
+    """CarNav-v2 changes v1's defaults in the calibrated field alone, names itself in its TaskSpec,
+    and a v2 trajectory equals v1's with that field set (the same physics)."""
+    from dataclasses import asdict
+
+    from pgbaselines.envs import task_spec_of
+    from pgbaselines.envs.car_nav import CAR_NAV_V2_ID, CarNavV2Config
+
+    v1, v2 = asdict(CarNavConfig()), asdict(CarNavV2Config())
+    assert {k for k in v1 if v1[k] != v2[k]} == {"dt"} and v2["dt"] == 0.05
+    assert task_spec_of(CAR_NAV_V2_ID).env_id == CAR_NAV_V2_ID and task_spec_of(CAR_NAV_V2_ID).dt == 0.05
+    assert task_spec_of(CAR_NAV_ID).env_id == CAR_NAV_ID and task_spec_of(CAR_NAV_ID).dt == 0.1
+    envs = [make_env(CAR_NAV_V2_ID), make_env(CAR_NAV_ID, {"dt": 0.05})]
+    obs = [e.reset(seed=3)[0] for e in envs]
+    action = np.array([0.7, -0.3], dtype=np.float32)
+    for _ in range(20):
+        obs = [e.step(action)[0] for e in envs]
+    np.testing.assert_array_equal(obs[0], obs[1])

@@ -54,6 +54,9 @@ def quad_reward(x: float, z: float) -> float:
 def test_gymnasium_and_sb3_checkers_pass_without_warnings(env_id: str) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        # gymnasium's own note on an id with a newer version (CarNav-v1 beside v2) is not a check
+        warnings.filterwarnings("ignore", message=".*is out of date. You should consider upgrading",
+                                category=DeprecationWarning)
         gym_check_env(gym.make(env_id).unwrapped)
         sb3_check_env(gym.make(env_id).unwrapped, warn=True)
 
@@ -162,7 +165,7 @@ def test_one_registry_gymnasium_builds_the_batch() -> None:
 
 
 @pytest.mark.parametrize(("env_id", "suggested"), [
-    ("pgbaselines/CarNav-v0", "did you mean pgbaselines/CarNav-v1"),
+    ("pgbaselines/CarNav-v0", "did you mean pgbaselines/CarNav-v2, pgbaselines/CarNav-v1"),
     ("pgbaselines/quadtrap-v1", "did you mean pgbaselines/QuadTrap-v1"),
     ("CartPole-v9", "did you mean CartPole-v1"),
     ("zzzz", None),

@@ -25,7 +25,7 @@ from pgbaselines.core.config_tools import ConfigError
 from . import adapters as _adapter_registry
 from .adapters import SUITE_NAMESPACE, adapter_of
 from .base import coerce_config
-from .car_nav import CAR_NAV_ID, CarNavConfig, CarNavEnv
+from .car_nav import CAR_NAV_ID, CAR_NAV_V2_ID, CarNavConfig, CarNavEnv, CarNavV2Config, CarNavV2Env
 from .highway_nav import HighwayNavEnv
 from .highway_scene import HIGHWAY_NAV_ID, HighwayNavConfig
 from .quad_trap import QUAD_TRAP_ID, QuadTrapConfig, QuadTrapEnv
@@ -33,7 +33,8 @@ from .seeding import ENV_SEEDING_SCHEMES, copy_seeds
 from .task_spec import TaskSpec
 
 __all__ = [
-    "ENV_IDS", "ENV_SEEDING_SCHEMES", "NAMESPACE", "CarNavConfig", "CarNavEnv", "HighwayNavConfig", "HighwayNavEnv",
+    "ENV_IDS", "ENV_SEEDING_SCHEMES", "NAMESPACE", "CarNavConfig", "CarNavEnv", "CarNavV2Config", "CarNavV2Env",
+    "HighwayNavConfig", "HighwayNavEnv",
     "QuadTrapConfig", "QuadTrapEnv", "SuiteEnv",
     "check_env_id", "copy_seeds", "env_config_class", "env_summaries", "has_batched_core", "make_env", "make_vec",
     "register_envs", "reseed_copies",
@@ -64,6 +65,7 @@ def _register(env_id: str, env_class: type, vector_entry_point: str | None = Non
 def register_envs() -> None:
     """Register the suite's envs with gymnasium (idempotent; runs on import of this package)."""
     _register(CAR_NAV_ID, CarNavEnv, "pgbaselines.envs.vec:car_nav_batch")
+    _register(CAR_NAV_V2_ID, CarNavV2Env, "pgbaselines.envs.vec:car_nav_v2_batch")
     _register(QUAD_TRAP_ID, QuadTrapEnv, "pgbaselines.envs.vec:quad_trap_batch")
     _register(HIGHWAY_NAV_ID, HighwayNavEnv)  # highway-env's vehicle steps one env at a time
 

@@ -1,8 +1,9 @@
-"""CarNav-v1: a differential-drive car (TurtleBot-like) navigating to a goal among box obstacles.
+"""CarNav: a differential-drive car (TurtleBot-like) navigating to a goal among box obstacles.
 
 The paper's first task (paper §IV-A), simulated in numpy instead of Gazebo. The physics
 and the lidar live in ``CarNavCore`` (N copies at once); ``CarNavEnv`` is that core with N = 1,
-and ``pgbaselines.envs.vec.BatchedVecEnv`` runs it with N copies.
+and ``pgbaselines.envs.vec.BatchedVecEnv`` runs it with N copies. ``CarNavV2Env`` is the same
+task with the calibrated defaults of ``CarNavV2Config`` (``reports/calibration/``).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from .base import BatchCore, TaskEnv, common_config_problems, common_task_spec_f
 from .task_spec import Box, CarLimits, StartRegion, TaskSpec
 
 CAR_NAV_ID = "pgbaselines/CarNav-v1"
+CAR_NAV_V2_ID = "pgbaselines/CarNav-v2"
 _POS_SLACK = 1.0  # [m] observation bounds beyond the map: room for the overshoot of a collision step
 
 
@@ -26,6 +28,8 @@ _POS_SLACK = 1.0  # [m] observation bounds beyond the map: room for the overshoo
 class CarNavConfig:
     """Every number of the car task (units and sources in the field docs, the differences from
     the paper in ``CarNavEnv``'s docstring); build with ``build_config`` (strict keys)."""
+
+    env_id: ClassVar[str] = CAR_NAV_ID  # the registered id whose defaults these are
 
     map_bounds: tuple[tuple[float, float], tuple[float, float]] = doc_field(
         ((-5.0, 5.0), (-5.0, 5.0)), "[m] (x range, y range) of the map")
@@ -69,13 +73,14 @@ class CarNavConfig:
             raise ConfigError(f"CarNavConfig: {problems[0]}")
 
 
-def car_task_spec(cfg: CarNavConfig, env_id: str = CAR_NAV_ID) -> TaskSpec:
-    """The RL info of the car task (paper §III-A) for a config."""
+def car_task_spec(cfg: CarNavConfig, env_id: str | None = None) -> TaskSpec:
+    """The RL info of the car task (paper §III-A) for a config; ``env_id`` defaults to the id
+    whose config class ``cfg`` is."""
     names = (("x", "m", "position"), ("y", "m", "position"), ("theta", "rad", "heading, wrapped to [−π, π)"),
              ("v", "m/s", "forward speed"), ("omega", "rad/s", "turn rate"))
     h = cfg.obstacle_half_size
     return TaskSpec(
-        env_id=env_id,
+        env_id=type(cfg).env_id if env_id is None else env_id,
         robot_type="car",
         position_names=("x", "y"),
         obstacles=tuple(Box(c, (h, h)) for c in cfg.obstacle_centers),
@@ -211,3 +216,30 @@ class CarNavEnv(TaskEnv[CarNavConfig]):
     summary: ClassVar[str] = ("differential-drive car to a goal among 6 boxes; 8-ray lidar; "
                               "+1000 goal, −400 crash or timeout; 300 steps")
     spec_of_config = staticmethod(car_task_spec)
+
+
+@dataclass(frozen=True)
+class CarNavV2Config(CarNavConfig):
+    """CarNav-v2's defaults: v1's, with the control period that ``pgbaselines calibrate
+    paper-tasks`` picked against plain PPO (``reports/calibration/``, candidate ``car-20hz``)."""
+
+    env_id: ClassVar[str] = CAR_NAV_V2_ID
+    dt: float = doc_field(0.05, "[s] control period (20 Hz: the authors' step is paced by 40 Hz lidar scans)")
+    max_episode_steps: int = doc_field(300, "time limit [steps] = 15 s")
+
+
+class CarNavV2Env(CarNavEnv):
+    """CarNav-v2: ``CarNavEnv`` with ``CarNavV2Config``'s defaults: 0.05 s steps, so the 300-step
+    episode lasts 15 s (the speed and turn-rate limits, and everything else, as v1).
+
+    ## Version History
+
+    * v2: the control period 0.05 s (v1: 0.1 s), picked by the calibration of the task's open
+      choices against plain PPO (paper §IV-D: PPO "struggles"; ``reports/calibration/``).
+    * v1, v0: see ``CarNavEnv``.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}  # 1/dt
+    config_class = CarNavV2Config
+    summary: ClassVar[str] = ("CarNav-v1 at 0.05 s steps (calibrated): car to a goal among 6 boxes; 8-ray lidar; "
+                              "+1000 goal, −400 crash or timeout; 300 steps")

@@ -29,7 +29,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvO
 from pgbaselines.core.config_tools import ConfigError
 
 from .base import TaskEnv, coerce_config, render_rgb, step_infos
-from .car_nav import CarNavEnv
+from .car_nav import CarNavEnv, CarNavV2Env
 from .quad_trap import QuadTrapEnv
 from .task_spec import TaskSpec
 
@@ -204,6 +204,11 @@ def batched_vec_env(env_class: type[TaskEnv[Any]], num_envs: int, *, config: Map
 def car_nav_batch(num_envs: int, **kwargs: Any) -> BatchedVecEnv:
     """Vector entry point of pgbaselines/CarNav-v1 (keywords of ``batched_vec_env``)."""
     return batched_vec_env(CarNavEnv, num_envs, **kwargs)
+
+
+def car_nav_v2_batch(num_envs: int, **kwargs: Any) -> BatchedVecEnv:
+    """Vector entry point of pgbaselines/CarNav-v2 (keywords of ``batched_vec_env``)."""
+    return batched_vec_env(CarNavV2Env, num_envs, **kwargs)
 
 
 def quad_trap_batch(num_envs: int, **kwargs: Any) -> BatchedVecEnv:
