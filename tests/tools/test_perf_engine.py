@@ -26,3 +26,14 @@ def test_one_round_shows_its_value_and_k64_its_memory_target() -> None:
     assert row["throughput ratio"] == "32.0" and row["met"] == "yes"
     assert row["peak MB (vectorized / sb3)"] == "3500 / 300 (> 3072)"
     assert _row("stein", 1, *_rounds([1.0], [0.5]))["met"] == "-"
+
+
+def test_the_rows_trials_are_the_paper_grids():
+    """Every row trains the `paper` experiment's car task at its settings: the env the benchmark
+    names must be one of that grid's (a task version the grid left fails here, not at run time)."""
+    from pgbaselines.run.config import load_experiment
+    from pgbaselines.tools.perf_engine import ENV_ID, _trials
+
+    assert ENV_ID in load_experiment("paper").envs
+    trials = _trials("vpi", 2, "vectorized")
+    assert len(trials) == 2 and {t.env_id for t in trials} == {ENV_ID}

@@ -38,7 +38,7 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from typing import Any
 
-ENV_ID = "pgbaselines/CarNav-v1"
+ENV_ID = "pgbaselines/CarNav-v2"  # the `paper` grid's car task, whose settings the rows use
 EVAL_EVERY = 10  # the paper experiment evaluates every 10 iterations
 TARGETS: dict[tuple[str, int], float] = {("vpi", 10): 12.0, ("vpi", 30): 20.0, ("vpi", 64): 30.0,
                                          ("oc", 10): 12.0, ("oc", 30): 20.0, ("oc", 64): 30.0,
